@@ -5,7 +5,7 @@
 //! independent samples, a paired t-test, the Wilcoxon signed-rank test) and the
 //! error handling for degenerate inputs (too few samples, non-finite values).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 use thiserror::Error;
 
@@ -32,7 +32,7 @@ fn check_finite(xs: &[f64]) -> Result<(), StatsError> {
 }
 
 /// Mean, sample standard deviation and a two-sided Student-t confidence interval.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub n: usize,
     pub mean: f64,
@@ -105,7 +105,7 @@ pub fn summarize95(xs: &[f64]) -> Result<Summary, StatsError> {
 }
 
 /// Result of a t-test.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TTest {
     pub t: f64,
     pub df: f64,

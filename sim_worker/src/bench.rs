@@ -1,0 +1,104 @@
+//! Throughput figures: control steps per second on one core (LiDAR, pedestrians
+//! and the DWA expert every step), and the cost of one TEB call.
+
+use crate::eval::{Controller, PlannerController};
+use crate::map::Map;
+use crate::planner::PlannerKind;
+use crate::scenario::EpisodeSpec;
+use crate::world::{Outcome, World, WorldConfig};
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub pedestrians: usize,
+    pub beams: usize,
+    pub control_steps: usize,
+    pub control_steps_per_s: f64,
+    /// Mean time of each part of a control step (µs).
+    pub world_step_us: f64,
+    pub dwa_us: f64,
+    pub teb_calls: usize,
+    pub teb_mean_ms: f64,
+    pub teb_p50_ms: f64,
+    pub teb_p99_ms: f64,
+    pub teb_max_ms: f64,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+/// Run `steps` control steps of random episodes driven by DWA on this thread, then
+/// `teb_calls` TEB calls on the states of TEB-driven episodes.
+pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed: u64) -> Result<BenchReport, String> {
+    let peds = cfg.crowd.count;
+    let beams = cfg.lidar.beams;
+    let mut world = World::new(map.clone(), cfg.clone()).map_err(|e| e.to_string())?;
+    let mut dwa = PlannerController::new(PlannerKind::Dwa);
+    // Warm-up (untimed): fills the map's shared pedestrian-route cache, as any
+    // long run does after its first episodes.
+    map.warm_routes(cfg.crowd.wheelchair_radius.max(cfg.crowd.walker_radius));
+    let (mut t_world, mut t_dwa) = (0.0, 0.0);
+    let mut done = 0;
+    let mut episode = 0u64;
+    let start = Instant::now();
+    while done < steps {
+        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius + 0.1).map_err(|e| e.to_string())?;
+        episode += 1;
+        let mut obs = world.reset(&spec).map_err(|e| e.to_string())?;
+        while done < steps {
+            let t0 = Instant::now();
+            let cmd = dwa.act(&world, &obs, crate::Twist::ZERO);
+            let t1 = Instant::now();
+            let r = world.step(cmd).map_err(|e| e.to_string())?;
+            obs = world.observation();
+            let t2 = Instant::now();
+            t_dwa += (t1 - t0).as_secs_f64();
+            t_world += (t2 - t1).as_secs_f64();
+            done += 1;
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    let mut teb = PlannerKind::Teb.build();
+    let mut times = Vec::with_capacity(teb_calls);
+    let mut episode = 0u64;
+    while times.len() < teb_calls {
+        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius + 0.1).map_err(|e| e.to_string())?;
+        episode += 1;
+        world.reset(&spec).map_err(|e| e.to_string())?;
+        teb.reset();
+        while times.len() < teb_calls {
+            let t0 = Instant::now();
+            let out = teb.plan(&world.planner_input());
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            let r = world.step(out.cmd).map_err(|e| e.to_string())?;
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+    }
+    let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    times.sort_by(f64::total_cmp);
+    Ok(BenchReport {
+        pedestrians: peds,
+        beams,
+        control_steps: steps,
+        control_steps_per_s: steps as f64 / elapsed,
+        world_step_us: t_world / steps as f64 * 1e6,
+        dwa_us: t_dwa / steps as f64 * 1e6,
+        teb_calls,
+        teb_mean_ms: mean,
+        teb_p50_ms: percentile(&times, 0.5),
+        teb_p99_ms: percentile(&times, 0.99),
+        teb_max_ms: times.last().copied().unwrap_or(f64::NAN),
+    })
+}

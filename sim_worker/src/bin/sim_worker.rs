@@ -1,0 +1,262 @@
+//! `sim_worker`: evaluate planners on seeded episodes, benchmark the simulator,
+//! check maps. A thin CLI over the library.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_worker::Map;
+use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSummary, PlannerController};
+use sim_worker::planner::PlannerKind;
+use sim_worker::world::WorldConfig;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(name = "sim_worker", version, about = "Tether's hospital simulator and classical planners")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum Format {
+    Jsonl,
+    Csv,
+}
+
+#[derive(clap::Args)]
+struct WorldArgs {
+    /// Map file: Tether TOML or ROS map_server YAML (default: the built-in hospital).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// World configuration (TOML with [robot], [lidar], [crowd], [reward], [episode]).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Pedestrians in random episodes (default from the config: 14).
+    #[arg(long)]
+    pedestrians: Option<usize>,
+}
+
+impl WorldArgs {
+    fn load(&self) -> Result<(Arc<Map>, WorldConfig)> {
+        let map = match &self.map {
+            Some(p) => Map::load(p)?,
+            None => Map::hospital(),
+        };
+        let mut cfg: WorldConfig = match &self.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("config {} is not a valid world configuration", p.display()))?
+            }
+            None => WorldConfig::default(),
+        };
+        if let Some(n) = self.pedestrians {
+            cfg.crowd.count = n;
+        }
+        cfg.validate()?;
+        Ok((Arc::new(map), cfg))
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run paired seeded episodes for each planner and print the paper's Table I.
+    Eval {
+        /// Planners to evaluate, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "dwa,teb")]
+        planner: Vec<PlannerKind>,
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Method the deltas and p-values are computed against (default: the first planner).
+        #[arg(long)]
+        baseline: Option<PlannerKind>,
+        /// Planner whose commands the similarity RMSE is measured against (default: the baseline).
+        #[arg(long)]
+        reference: Option<PlannerKind>,
+        /// Run a named scenario instead of random episodes.
+        #[arg(long)]
+        scenario: Option<String>,
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Directory for episodes.{jsonl,csv} and signals.{jsonl,csv}.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "jsonl")]
+        format: Format,
+        /// Write the summary (per method: steps, proximity, stuck, aborted, rmse with CIs) as JSON.
+        #[arg(long)]
+        summary_json: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Measure control steps per second on one core and TEB's time per call.
+    Bench {
+        #[arg(long, default_value_t = 4000)]
+        steps: usize,
+        #[arg(long, default_value_t = 300)]
+        teb_calls: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Write the figures as JSON (includes control_steps_per_s).
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Load a map, validate it and print what it holds.
+    CheckMap {
+        map: PathBuf,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Eval {
+            planner,
+            episodes,
+            seed,
+            baseline,
+            reference,
+            scenario,
+            world,
+            out,
+            format,
+            summary_json,
+            threads,
+        } => {
+            if planner.is_empty() {
+                bail!("--planner needs at least one planner");
+            }
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            if let Some(t) = threads {
+                rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
+            }
+            let (map, cfg) = world.load()?;
+            let baseline = baseline.unwrap_or(planner[0]);
+            let reference = reference.unwrap_or(baseline);
+            let source = match scenario {
+                Some(name) => {
+                    if map.scenario(&name).is_none() {
+                        bail!(
+                            "unknown scenario {name:?}; {} has: {}",
+                            map.name,
+                            map.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                        );
+                    }
+                    EpisodeSource::Scenario(name)
+                }
+                None => EpisodeSource::Random { pedestrians: cfg.crowd.count },
+            };
+            let ecfg = EvalConfig {
+                episodes,
+                seed,
+                source,
+                reference,
+                world: cfg,
+                keep_signals: out.is_some(),
+            };
+            let mut order = planner.clone();
+            if !order.contains(&baseline) {
+                order.insert(0, baseline);
+            }
+            let bar = ProgressBar::new((episodes * order.len()) as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}")
+                    .unwrap()
+                    .progress_chars("=> "),
+            );
+            let mut runs = Vec::new();
+            for kind in &order {
+                bar.set_message(kind.name());
+                let make = move || -> Box<dyn eval::Controller> { Box::new(PlannerController::new(*kind)) };
+                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1)).map_err(anyhow::Error::msg)?;
+                runs.push((*kind, run));
+            }
+            bar.finish_and_clear();
+            let base_eps = runs.iter().find(|(k, _)| *k == baseline).map(|(_, r)| r.episodes.clone()).unwrap_or_default();
+            let rows: Vec<MethodSummary> = runs
+                .iter()
+                .map(|(k, r)| eval::summarize_method(&r.episodes, if *k == baseline { None } else { Some(&base_eps) }))
+                .collect();
+            println!(
+                "Table I — {} episodes, seeds {}..{}, map {}, baseline {}, similarity to {}",
+                episodes,
+                seed,
+                seed + episodes as u64 - 1,
+                map.name,
+                baseline,
+                reference
+            );
+            print!("{}", eval::format_table(&rows, reference));
+            println!("Steps over episodes that reached the goal; proximity = % of steps with clearance < 0.5 m; p: Welch's t-test.");
+            if let Some(dir) = out {
+                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                let ext = if format == Format::Csv { "csv" } else { "jsonl" };
+                let all_eps: Vec<_> = runs.iter().flat_map(|(_, r)| r.episodes.clone()).collect();
+                let all_sig: Vec<_> = runs.iter().flat_map(|(_, r)| r.signals.clone()).collect();
+                eval::write_records(&dir.join(format!("episodes.{ext}")), &all_eps, format == Format::Csv)?;
+                eval::write_records(&dir.join(format!("signals.{ext}")), &all_sig, format == Format::Csv)?;
+                eprintln!("wrote {} episodes and {} step signals to {}", all_eps.len(), all_sig.len(), dir.display());
+            }
+            if let Some(p) = summary_json {
+                let doc = serde_json::json!({
+                    "map": map.name,
+                    "episodes": episodes,
+                    "seed": seed,
+                    "baseline": baseline.name(),
+                    "reference": reference.name(),
+                    "methods": rows,
+                });
+                std::fs::write(&p, serde_json::to_string_pretty(&doc)?).with_context(|| format!("writing {}", p.display()))?;
+            }
+            Ok(())
+        }
+        Cmd::Bench {
+            steps,
+            teb_calls,
+            seed,
+            world,
+            json,
+        } => {
+            let (map, cfg) = world.load()?;
+            let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed).map_err(anyhow::Error::msg)?;
+            println!("control steps/s (1 core, {} pedestrians, {} beams, DWA every step): {:.0}", r.pedestrians, r.beams, r.control_steps_per_s);
+            println!("  world step (physics, pedestrians, LiDAR, global planner): {:.1} µs", r.world_step_us);
+            println!("  DWA call: {:.1} µs", r.dwa_us);
+            println!(
+                "TEB call over {} calls: mean {:.2} ms, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+                r.teb_calls, r.teb_mean_ms, r.teb_p50_ms, r.teb_p99_ms, r.teb_max_ms
+            );
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?).with_context(|| format!("writing {}", p.display()))?;
+            }
+            Ok(())
+        }
+        Cmd::CheckMap { map } => {
+            let m = Map::load(&map)?;
+            println!(
+                "map {}: {:.1} x {:.1} m, {} static shapes, {} rooms, {} pedestrian goals, scenarios: [{}]",
+                m.name,
+                m.max.x - m.min.x,
+                m.max.y - m.min.y,
+                m.scene.shapes.len(),
+                m.rooms.len(),
+                m.pedestrian_goals.len(),
+                m.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+            );
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,393 @@
+//! Paired evaluation: every method drives the same seeded episodes; per-step
+//! signals (every 0.5 s control step) and per-episode metrics are recorded, and
+//! the paper's Table I rows are computed from them.
+
+use crate::map::Map;
+use crate::planner::{LocalPlanner, PlannerKind};
+use crate::robot::Twist;
+use crate::scenario::EpisodeSpec;
+use crate::world::{Observation, Outcome, SimError, World, WorldConfig};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use stats::{Summary, summarize95, welch_t_test};
+use std::io::Write;
+use std::sync::Arc;
+
+/// Proximity risk threshold: the paper's "within 50 cm of an obstacle".
+pub const PROXIMITY_THRESHOLD: f64 = 0.5;
+
+/// Anything that turns an observation into a velocity command.
+pub trait Controller: Send {
+    fn name(&self) -> String;
+    fn reset(&mut self);
+    /// `expert` is the reference planner's command in this same state.
+    fn act(&mut self, world: &World, obs: &Observation, expert: Twist) -> Twist;
+    /// The planner this controller is, if it is one (its command is then the expert's
+    /// when it is also the reference, and need not be computed twice).
+    fn planner_kind(&self) -> Option<PlannerKind> {
+        None
+    }
+}
+
+/// A classical planner driving the robot.
+pub struct PlannerController {
+    pub kind: PlannerKind,
+    pub planner: Box<dyn LocalPlanner>,
+}
+
+impl PlannerController {
+    pub fn new(kind: PlannerKind) -> Self {
+        PlannerController { kind, planner: kind.build() }
+    }
+}
+
+impl Controller for PlannerController {
+    fn name(&self) -> String {
+        self.kind.name().to_string()
+    }
+    fn reset(&mut self) {
+        self.planner.reset();
+    }
+    fn act(&mut self, world: &World, _obs: &Observation, _expert: Twist) -> Twist {
+        self.planner.plan(&world.planner_input()).cmd
+    }
+    fn planner_kind(&self) -> Option<PlannerKind> {
+        Some(self.kind)
+    }
+}
+
+/// One control step's signals.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StepSignal {
+    pub method: String,
+    pub episode: usize,
+    pub seed: u64,
+    pub step: usize,
+    pub t: f64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub w: f64,
+    pub cmd_v: f64,
+    pub cmd_w: f64,
+    pub expert_v: f64,
+    pub expert_w: f64,
+    /// Distance from the LiDAR to the nearest return (the paper's min_range).
+    pub min_range: f64,
+    /// min_range minus the footprint radius.
+    pub clearance: f64,
+    pub reward: f64,
+    pub stuck: bool,
+    pub collision: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpisodeMetrics {
+    pub method: String,
+    pub episode: usize,
+    pub seed: u64,
+    pub name: String,
+    pub outcome: Outcome,
+    pub steps: usize,
+    /// % of steps with clearance < 0.5 m.
+    pub proximity_pct: f64,
+    pub stuck_steps: usize,
+    pub stuck_pct: f64,
+    /// RMSE between the command and the reference planner's command.
+    pub rmse: f64,
+    pub collisions: usize,
+    /// Global replans (blocked path or deviation).
+    pub replans: usize,
+    pub episode_return: f64,
+    pub path_length: f64,
+}
+
+/// Run one episode; `signals` receives every step.
+pub fn run_episode(
+    world: &mut World,
+    spec: &EpisodeSpec,
+    episode: usize,
+    controller: &mut dyn Controller,
+    reference: &mut dyn LocalPlanner,
+    reference_kind: PlannerKind,
+    signals: &mut Vec<StepSignal>,
+) -> Result<EpisodeMetrics, SimError> {
+    let mut obs = world.reset(spec)?;
+    controller.reset();
+    reference.reset();
+    let method = controller.name();
+    let same = controller.planner_kind() == Some(reference_kind);
+    let (mut close, mut stuck, mut ret, mut path_len) = (0usize, 0usize, 0.0, 0.0);
+    let mut sq = 0.0;
+    let start_len = signals.len();
+    loop {
+        let expert = if same { None } else { Some(reference.plan(&world.planner_input()).cmd) };
+        let cmd = controller.act(world, &obs, expert.unwrap_or(Twist::ZERO));
+        let expert = expert.unwrap_or(cmd);
+        let before = world.robot.pose.pos();
+        let r = world.step(cmd)?;
+        obs = world.observation();
+        let pose = world.robot.pose;
+        path_len += (pose.pos() - before).length();
+        if r.clearance < PROXIMITY_THRESHOLD {
+            close += 1;
+        }
+        if r.stuck {
+            stuck += 1;
+        }
+        ret += r.reward;
+        sq += (cmd.v - expert.v).powi(2) + (cmd.w - expert.w).powi(2);
+        signals.push(StepSignal {
+            method: method.clone(),
+            episode,
+            seed: spec.seed,
+            step: world.steps,
+            t: world.time(),
+            x: pose.x,
+            y: pose.y,
+            theta: pose.theta,
+            v: world.robot.vel.v,
+            w: world.robot.vel.w,
+            cmd_v: cmd.v,
+            cmd_w: cmd.w,
+            expert_v: expert.v,
+            expert_w: expert.w,
+            min_range: r.min_range,
+            clearance: r.clearance,
+            reward: r.reward,
+            stuck: r.stuck,
+            collision: r.collision,
+        });
+        if r.outcome != Outcome::Running {
+            break;
+        }
+    }
+    let steps = signals.len() - start_len;
+    let n = steps.max(1) as f64;
+    Ok(EpisodeMetrics {
+        method,
+        episode,
+        seed: spec.seed,
+        name: spec.name.clone(),
+        outcome: world.outcome,
+        steps,
+        proximity_pct: 100.0 * close as f64 / n,
+        stuck_steps: stuck,
+        stuck_pct: 100.0 * stuck as f64 / n,
+        rmse: (sq / n).sqrt(),
+        collisions: world.collisions,
+        replans: world.replans,
+        episode_return: ret,
+        path_length: path_len,
+    })
+}
+
+/// The episodes of an evaluation: random seeded episodes or one named scenario.
+#[derive(Debug, Clone)]
+pub enum EpisodeSource {
+    Random { pedestrians: usize },
+    Scenario(String),
+}
+
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub episodes: usize,
+    pub seed: u64,
+    pub source: EpisodeSource,
+    pub reference: PlannerKind,
+    pub world: WorldConfig,
+    pub keep_signals: bool,
+}
+
+/// Episode `i` of an evaluation uses seed `seed + i` for every method (paired).
+pub fn episode_spec(map: &Map, cfg: &EvalConfig, i: usize) -> Result<EpisodeSpec, String> {
+    let seed = cfg.seed.wrapping_add(i as u64);
+    match &cfg.source {
+        EpisodeSource::Random { pedestrians } => {
+            EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius + 0.1).map_err(|e| e.to_string())
+        }
+        EpisodeSource::Scenario(name) => EpisodeSpec::scenario(map, name, seed).map_err(|e| e.to_string()),
+    }
+}
+
+pub struct MethodRun {
+    pub method: String,
+    pub episodes: Vec<EpisodeMetrics>,
+    pub signals: Vec<StepSignal>,
+}
+
+/// Run `episodes` paired episodes for one method, in parallel over episodes
+/// (results are in episode order and do not depend on the thread count).
+pub fn evaluate(
+    map: &Arc<Map>,
+    cfg: &EvalConfig,
+    make_controller: &(dyn Fn() -> Box<dyn Controller> + Sync),
+    progress: &(dyn Fn() + Sync),
+) -> Result<MethodRun, String> {
+    let results: Vec<Result<(EpisodeMetrics, Vec<StepSignal>), String>> = (0..cfg.episodes)
+        .into_par_iter()
+        .map(|i| {
+            let spec = episode_spec(map, cfg, i)?;
+            let mut world = World::new(map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
+            let mut controller = make_controller();
+            let mut reference = cfg.reference.build();
+            let mut signals = Vec::new();
+            let m = run_episode(&mut world, &spec, i, controller.as_mut(), reference.as_mut(), cfg.reference, &mut signals)
+                .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;
+            progress();
+            Ok((m, if cfg.keep_signals { signals } else { Vec::new() }))
+        })
+        .collect();
+    let mut episodes = Vec::new();
+    let mut signals = Vec::new();
+    let mut method = String::new();
+    for r in results {
+        let (m, s) = r?;
+        method = m.method.clone();
+        episodes.push(m);
+        signals.extend(s);
+    }
+    Ok(MethodRun { method, episodes, signals })
+}
+
+/// One row of Table I.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MethodSummary {
+    pub method: String,
+    pub episodes: usize,
+    pub reached: usize,
+    pub aborted: usize,
+    pub timeouts: usize,
+    /// Steps over the episodes that reached the goal.
+    pub steps: Option<Summary>,
+    pub proximity_pct: Option<Summary>,
+    /// Stuck steps as a % of all steps (pooled), as the paper reports it.
+    pub stuck_pct: f64,
+    pub rmse: Option<Summary>,
+    pub collisions: usize,
+    /// Against the baseline method: delta % of the means and Welch p-values.
+    pub steps_delta_pct: Option<f64>,
+    pub steps_p: Option<f64>,
+    pub proximity_delta_pct: Option<f64>,
+    pub proximity_p: Option<f64>,
+}
+
+pub fn summarize_method(run: &[EpisodeMetrics], baseline: Option<&[EpisodeMetrics]>) -> MethodSummary {
+    let reached_steps = |eps: &[EpisodeMetrics]| -> Vec<f64> {
+        eps.iter().filter(|e| e.outcome == Outcome::ReachedGoal).map(|e| e.steps as f64).collect()
+    };
+    let prox = |eps: &[EpisodeMetrics]| -> Vec<f64> { eps.iter().map(|e| e.proximity_pct).collect() };
+    let steps_v = reached_steps(run);
+    let prox_v = prox(run);
+    let rmse_v: Vec<f64> = run.iter().map(|e| e.rmse).collect();
+    let total_steps: usize = run.iter().map(|e| e.steps).sum();
+    let stuck: usize = run.iter().map(|e| e.stuck_steps).sum();
+    let (mut sd, mut sp, mut pd, mut pp) = (None, None, None, None);
+    if let Some(b) = baseline {
+        let (bs, bp) = (reached_steps(b), prox(b));
+        if let (Ok(t), Ok(x), Ok(y)) = (welch_t_test(&steps_v, &bs), summarize95(&steps_v), summarize95(&bs)) {
+            sp = Some(t.p);
+            sd = Some(stats::delta_percent(x.mean, y.mean));
+        }
+        if let (Ok(t), Ok(x), Ok(y)) = (welch_t_test(&prox_v, &bp), summarize95(&prox_v), summarize95(&bp)) {
+            pp = Some(t.p);
+            pd = Some(stats::delta_percent(x.mean, y.mean));
+        }
+    }
+    MethodSummary {
+        method: run.first().map(|e| e.method.clone()).unwrap_or_default(),
+        episodes: run.len(),
+        reached: run.iter().filter(|e| e.outcome == Outcome::ReachedGoal).count(),
+        aborted: run.iter().filter(|e| e.outcome.is_aborted()).count(),
+        timeouts: run.iter().filter(|e| e.outcome == Outcome::Timeout).count(),
+        steps: summarize95(&steps_v).ok(),
+        proximity_pct: summarize95(&prox_v).ok(),
+        stuck_pct: if total_steps > 0 { 100.0 * stuck as f64 / total_steps as f64 } else { 0.0 },
+        rmse: summarize95(&rmse_v).ok(),
+        collisions: run.iter().map(|e| e.collisions).sum(),
+        steps_delta_pct: sd,
+        steps_p: sp,
+        proximity_delta_pct: pd,
+        proximity_p: pp,
+    }
+}
+
+fn fmt_ci(s: &Option<Summary>, prec: usize) -> String {
+    match s {
+        Some(s) if s.n > 1 => format!("{:.p$} ({:.p$}, {:.p$})", s.mean, s.ci_low, s.ci_high, p = prec),
+        Some(s) => format!("{:.p$} (n=1)", s.mean, p = prec),
+        None => "—".into(),
+    }
+}
+
+fn fmt_delta(d: Option<f64>, p: Option<f64>) -> String {
+    match (d, p) {
+        (Some(d), Some(p)) if p < 0.01 => format!("{d:+.0}% (p<0.01)"),
+        (Some(d), Some(p)) => format!("{d:+.0}% (p={p:.2})"),
+        _ => "—".into(),
+    }
+}
+
+/// The paper's Table I layout as text.
+pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
+    let mut out = String::new();
+    out.push_str(&format!(
+        "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8} {:>8} {:>8} {:>8} {:>22}\n",
+        "Method", "Steps mean (95% CI)", "Δ (p)", "Proximity % (95% CI)", "Δ (p)", "Stuck %", "Aborted", "Timeout", "Reached",
+        format!("RMSE vs {reference} (CI)")
+    ));
+    for r in rows {
+        out.push_str(&format!(
+            "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8.2} {:>8} {:>8} {:>8} {:>22}\n",
+            r.method,
+            fmt_ci(&r.steps, 2),
+            fmt_delta(r.steps_delta_pct, r.steps_p),
+            fmt_ci(&r.proximity_pct, 2),
+            fmt_delta(r.proximity_delta_pct, r.proximity_p),
+            r.stuck_pct,
+            r.aborted,
+            r.timeouts,
+            format!("{}/{}", r.reached, r.episodes),
+            fmt_ci(&r.rmse, 2),
+        ));
+    }
+    out
+}
+
+/// Write rows as JSON lines or CSV (header from the first row's fields).
+pub fn write_records<T: Serialize>(path: &std::path::Path, rows: &[T], csv: bool) -> std::io::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    if csv {
+        let mut header_done = false;
+        for r in rows {
+            let v = serde_json::to_value(r).map_err(std::io::Error::other)?;
+            let obj = v.as_object().ok_or_else(|| std::io::Error::other("record is not an object"))?;
+            if !header_done {
+                writeln!(w, "{}", obj.keys().cloned().collect::<Vec<_>>().join(","))?;
+                header_done = true;
+            }
+            let cells: Vec<String> = obj
+                .values()
+                .map(|v| match v {
+                    serde_json::Value::String(s) => {
+                        if s.contains(',') || s.contains('"') {
+                            format!("\"{}\"", s.replace('"', "\"\""))
+                        } else {
+                            s.clone()
+                        }
+                    }
+                    other => other.to_string(),
+                })
+                .collect();
+            writeln!(w, "{}", cells.join(","))?;
+        }
+    } else {
+        for r in rows {
+            serde_json::to_writer(&mut w, r).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")?;
+        }
+    }
+    w.flush()
+}

@@ -1,0 +1,458 @@
+//! Occupancy grid of the static map, its Euclidean distance transform, and A*.
+//!
+//! The distance field serves three readers: the global planner (inflation by the
+//! robot radius and a cost that keeps paths off the walls), the pedestrians' obstacle
+//! force, and the static layer of the experts' costmap — the same split as ROS's
+//! static layer + inflation layer.
+
+use crate::geometry::{StaticScene, V2, v2};
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+#[derive(Debug, Clone)]
+pub struct Grid {
+    pub origin: V2,
+    pub resolution: f64,
+    pub width: usize,
+    pub height: usize,
+    /// true = occupied by a static obstacle.
+    pub occupied: Vec<bool>,
+    /// Distance (m) from each cell centre to the nearest occupied cell centre.
+    pub distance: Vec<f32>,
+}
+
+impl Grid {
+    /// Rasterise the scene: a cell is occupied when its centre lies inside a shape
+    /// or within half a cell of one (so thin walls stay closed).
+    pub fn rasterize(scene: &StaticScene, min: V2, max: V2, resolution: f64) -> Grid {
+        let width = ((max.x - min.x) / resolution).ceil() as usize;
+        let height = ((max.y - min.y) / resolution).ceil() as usize;
+        let mut occupied = vec![false; width * height];
+        let half = resolution * 0.5;
+        for s in &scene.shapes {
+            let (lo, hi) = s.aabb();
+            let x0 = (((lo.x - half - min.x) / resolution).floor().max(0.0)) as usize;
+            let y0 = (((lo.y - half - min.y) / resolution).floor().max(0.0)) as usize;
+            let x1 = ((((hi.x + half - min.x) / resolution).ceil()) as usize).min(width);
+            let y1 = ((((hi.y + half - min.y) / resolution).ceil()) as usize).min(height);
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let c = v2(
+                        min.x + (x as f64 + 0.5) * resolution,
+                        min.y + (y as f64 + 0.5) * resolution,
+                    );
+                    if s.signed_distance(c).0 <= half {
+                        occupied[y * width + x] = true;
+                    }
+                }
+            }
+        }
+        Self::from_occupancy(min, resolution, width, height, occupied)
+    }
+
+    pub fn from_occupancy(
+        origin: V2,
+        resolution: f64,
+        width: usize,
+        height: usize,
+        occupied: Vec<bool>,
+    ) -> Grid {
+        let distance = edt(&occupied, width, height)
+            .into_iter()
+            .map(|d2| (d2.sqrt() * resolution) as f32)
+            .collect();
+        Grid {
+            origin,
+            resolution,
+            width,
+            height,
+            occupied,
+            distance,
+        }
+    }
+
+    pub fn cell_of(&self, p: V2) -> Option<(usize, usize)> {
+        let x = ((p.x - self.origin.x) / self.resolution).floor();
+        let y = ((p.y - self.origin.y) / self.resolution).floor();
+        if x < 0.0 || y < 0.0 || x >= self.width as f64 || y >= self.height as f64 {
+            None
+        } else {
+            Some((x as usize, y as usize))
+        }
+    }
+
+    pub fn center(&self, x: usize, y: usize) -> V2 {
+        v2(
+            self.origin.x + (x as f64 + 0.5) * self.resolution,
+            self.origin.y + (y as f64 + 0.5) * self.resolution,
+        )
+    }
+
+    /// Distance to the nearest static obstacle at `p` (0 outside the map).
+    pub fn distance_at(&self, p: V2) -> f64 {
+        match self.cell_of(p) {
+            Some((x, y)) => self.distance[y * self.width + x] as f64,
+            None => 0.0,
+        }
+    }
+
+    /// Gradient of the distance field (points away from the nearest obstacle).
+    pub fn distance_gradient(&self, p: V2) -> V2 {
+        let h = self.resolution;
+        let dx = self.distance_at(p + v2(h, 0.0)) - self.distance_at(p - v2(h, 0.0));
+        let dy = self.distance_at(p + v2(0.0, h)) - self.distance_at(p - v2(0.0, h));
+        v2(dx, dy) / (2.0 * h)
+    }
+
+    /// Per-cell step cost for `q`: `1 + cost_weight * exp(-k (d - clearance))` inside
+    /// `inflation_radius`, like navfn over an inflated costmap, so paths keep to the
+    /// middle of corridors; infinite where the clearance is below `q.clearance`
+    /// (except near the start, see [`PlanQuery::escape_radius`]).
+    pub fn cost_field(&self, q: &PlanQuery) -> Vec<f32> {
+        self.distance
+            .iter()
+            .zip(&self.occupied)
+            .map(|(&d, &occ)| {
+                let d = d as f64;
+                if occ {
+                    f32::INFINITY
+                } else if d < q.clearance {
+                    // Finite but marked: only crossable inside the escape radius.
+                    -1.0
+                } else if d < q.inflation_radius {
+                    (1.0 + q.cost_weight * (-q.cost_scaling * (d - q.clearance)).exp()) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect()
+    }
+
+    /// A* from `start` to `goal` over cells whose clearance is at least `q.clearance`.
+    /// `blocked` marks extra lethal cells (the scan layer).
+    pub fn astar(&self, start: V2, goal: V2, q: &PlanQuery, blocked: Option<&[bool]>) -> Option<Vec<V2>> {
+        let cost = self.cost_field(q);
+        self.astar_with(&cost, start, goal, q.escape_radius, blocked, None, &mut AstarScratch::default())
+    }
+
+    /// A* over a precomputed [`Grid::cost_field`], reusing `scratch` between calls.
+    /// `window` (min, max corners) confines the search, for bounded local repairs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn astar_with(
+        &self,
+        cost: &[f32],
+        start: V2,
+        goal: V2,
+        escape_radius: f64,
+        blocked: Option<&[bool]>,
+        window: Option<(V2, V2)>,
+        scratch: &mut AstarScratch,
+    ) -> Option<Vec<V2>> {
+        let (sx, sy) = self.cell_of(start)?;
+        let (gx, gy) = self.cell_of(goal)?;
+        let (wx0, wy0, wx1, wy1) = match window {
+            Some((lo, hi)) => {
+                let c0 = self.cell_of(lo.max(self.origin)).unwrap_or((0, 0));
+                let c1 = self
+                    .cell_of(hi.min(self.origin + V2::new(self.width as f64, self.height as f64) * self.resolution - V2::splat(1e-9)))
+                    .unwrap_or((self.width - 1, self.height - 1));
+                (c0.0 as i64, c0.1 as i64, c1.0 as i64, c1.1 as i64)
+            }
+            None => (0, 0, self.width as i64 - 1, self.height as i64 - 1),
+        };
+        let w = self.width;
+        let n = w * self.height;
+        let escape_cells2 = (escape_radius / self.resolution).powi(2);
+        // Step cost of entering cell i, or None when it cannot be entered.
+        let enter = |i: usize| -> Option<f64> {
+            if blocked.is_some_and(|b| b[i]) {
+                return None;
+            }
+            let c = cost[i];
+            if c >= 1.0 && c.is_finite() {
+                return Some(c as f64);
+            }
+            if c < 0.0 {
+                // A robot pressed against a wall may leave through low-clearance
+                // cells near its start, never through an occupied one.
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let d2 = (x - sx as f64).powi(2) + (y - sy as f64).powi(2);
+                if d2 <= escape_cells2 {
+                    return Some(1.0);
+                }
+            }
+            None
+        };
+        let s = sy * w + sx;
+        let g = gy * w + gx;
+        enter(g)?;
+        scratch.prepare(n);
+        let generation = scratch.generation;
+        let h = |i: usize| {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            let (dx, dy) = ((x - gx as f64).abs(), (y - gy as f64).abs());
+            // Octile distance: admissible for 8-connected moves with cost >= 1.
+            dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy)
+        };
+        let AstarScratch { g: gscore, parent, stamp, closed, open, .. } = scratch;
+        let seen = |stamp: &[u32], i: usize| stamp[i] == generation;
+        gscore[s] = 0.0;
+        stamp[s] = generation;
+        closed[s] = false;
+        open.clear();
+        open.push(Node { f: h(s), i: s });
+        let mut found = false;
+        while let Some(Node { i, .. }) = open.pop() {
+            if closed[i] && seen(stamp, i) {
+                continue;
+            }
+            if i == g {
+                found = true;
+                break;
+            }
+            closed[i] = true;
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            for (dx, dy, len) in NEIGHBOURS {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < wx0 || ny < wy0 || nx > wx1 || ny > wy1 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if seen(stamp, j) && closed[j] {
+                    continue;
+                }
+                let Some(c) = enter(j) else { continue };
+                let cand = gscore[i] + len * c;
+                if !seen(stamp, j) || cand < gscore[j] {
+                    if !seen(stamp, j) {
+                        stamp[j] = generation;
+                        closed[j] = false;
+                    }
+                    gscore[j] = cand;
+                    parent[j] = i as u32;
+                    open.push(Node { f: cand + h(j), i: j });
+                }
+            }
+        }
+        if !found {
+            return None;
+        }
+        let mut cells = vec![g];
+        let mut c = g;
+        while c != s {
+            c = parent[c] as usize;
+            cells.push(c);
+        }
+        cells.reverse();
+        let mut path: Vec<V2> = cells.iter().map(|&i| self.center(i % w, i / w)).collect();
+        path[0] = start;
+        *path.last_mut().unwrap() = goal;
+        Some(path)
+    }
+}
+
+/// Reusable A* buffers: a generation stamp marks which entries belong to the
+/// current search, so nothing is cleared between searches.
+#[derive(Debug, Default)]
+pub struct AstarScratch {
+    g: Vec<f64>,
+    parent: Vec<u32>,
+    stamp: Vec<u32>,
+    closed: Vec<bool>,
+    open: BinaryHeap<Node>,
+    generation: u32,
+}
+
+impl AstarScratch {
+    fn prepare(&mut self, n: usize) {
+        if self.stamp.len() != n {
+            self.g = vec![0.0; n];
+            self.parent = vec![u32::MAX; n];
+            self.stamp = vec![0; n];
+            self.closed = vec![false; n];
+            self.generation = 0;
+        }
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            self.stamp.iter_mut().for_each(|s| *s = 0);
+            self.generation = 1;
+        }
+    }
+}
+
+/// Parameters of one A* query.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanQuery {
+    /// Minimum distance from a path cell to the nearest obstacle (the agent's radius).
+    pub clearance: f64,
+    pub inflation_radius: f64,
+    pub cost_scaling: f64,
+    pub cost_weight: f64,
+    /// Radius around the start inside which low-clearance (but free) cells may be crossed.
+    pub escape_radius: f64,
+}
+
+const NEIGHBOURS: [(i64, i64, f64); 8] = [
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 1, std::f64::consts::SQRT_2),
+    (1, -1, std::f64::consts::SQRT_2),
+    (-1, 1, std::f64::consts::SQRT_2),
+    (-1, -1, std::f64::consts::SQRT_2),
+];
+
+#[derive(Debug, PartialEq)]
+struct Node {
+    f: f64,
+    i: usize,
+}
+impl Eq for Node {}
+impl Ord for Node {
+    fn cmp(&self, o: &Self) -> Ordering {
+        // Min-heap on f, ties broken by index for determinism.
+        o.f.total_cmp(&self.f).then_with(|| o.i.cmp(&self.i))
+    }
+}
+impl PartialOrd for Node {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+/// Squared Euclidean distance transform (in cells) of a binary grid,
+/// Felzenszwalb & Huttenlocher's separable algorithm (exact, linear time).
+pub fn edt(occupied: &[bool], width: usize, height: usize) -> Vec<f64> {
+    const INF: f64 = 1e20;
+    let mut f: Vec<f64> = occupied.iter().map(|&o| if o { 0.0 } else { INF }).collect();
+    let mut buf = vec![0.0; width.max(height)];
+    let mut out = vec![0.0; width.max(height)];
+    let mut v = vec![0usize; width.max(height)];
+    let mut z = vec![0.0; width.max(height) + 1];
+    for x in 0..width {
+        for y in 0..height {
+            buf[y] = f[y * width + x];
+        }
+        edt_1d(&buf[..height], &mut out[..height], &mut v, &mut z);
+        for y in 0..height {
+            f[y * width + x] = out[y];
+        }
+    }
+    for y in 0..height {
+        buf[..width].copy_from_slice(&f[y * width..(y + 1) * width]);
+        edt_1d(&buf[..width], &mut out[..width], &mut v, &mut z);
+        f[y * width..(y + 1) * width].copy_from_slice(&out[..width]);
+    }
+    f
+}
+
+fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    if n == 0 {
+        return;
+    }
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        loop {
+            let p = v[k];
+            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+            if s <= z[k] && k > 0 {
+                k -= 1;
+            } else if s <= z[k] {
+                // k == 0 and the new parabola dominates from -inf.
+                v[0] = q;
+                z[0] = f64::NEG_INFINITY;
+                z[1] = f64::INFINITY;
+                break;
+            } else {
+                k += 1;
+                v[k] = q;
+                z[k] = s;
+                z[k + 1] = f64::INFINITY;
+                break;
+            }
+        }
+    }
+    k = 0;
+    for (q, dq) in d.iter_mut().enumerate().take(n) {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        let diff = q as f64 - p as f64;
+        *dq = diff * diff + f[p];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edt_matches_brute_force() {
+        let (w, h) = (17, 11);
+        let occ: Vec<bool> = (0..w * h).map(|i| (i * 7919) % 23 == 0).collect();
+        let d = edt(&occ, w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let mut best = f64::INFINITY;
+                for yy in 0..h {
+                    for xx in 0..w {
+                        if occ[yy * w + xx] {
+                            let dd = ((x as f64 - xx as f64).powi(2)) + ((y as f64 - yy as f64).powi(2));
+                            best = best.min(dd);
+                        }
+                    }
+                }
+                assert_eq!(d[y * w + x], best, "cell {x},{y}");
+            }
+        }
+    }
+
+    /// A 10 m x 6 m room split by a wall at x = 5 with a 1 m gap at the top:
+    /// the path must pass through the gap, and its length is close to the
+    /// Euclidean detour through the gap centre.
+    #[test]
+    fn astar_goes_through_the_gap() {
+        let res = 0.1;
+        let (w, h) = (100, 60);
+        let mut occ = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let border = x == 0 || y == 0 || x == w - 1 || y == h - 1;
+                let wall = (49..=50).contains(&x) && y < 45;
+                if border || wall {
+                    occ[y * w + x] = true;
+                }
+            }
+        }
+        let g = Grid::from_occupancy(V2::ZERO, res, w, h, occ);
+        let q = PlanQuery {
+            clearance: 0.25,
+            inflation_radius: 0.0,
+            cost_scaling: 3.0,
+            cost_weight: 0.0,
+            escape_radius: 0.0,
+        };
+        let path = g.astar(v2(2.0, 1.0), v2(8.0, 1.0), &q, None).expect("path");
+        assert!(path.iter().any(|p| p.y > 4.5 && (p.x - 5.0).abs() < 0.2));
+        let len: f64 = path.windows(2).map(|s| (s[1] - s[0]).length()).sum();
+        let detour = (v2(5.0, 5.0) - v2(2.0, 1.0)).length() * 2.0;
+        assert!(len >= detour - 0.3 && len < detour + 1.0, "len {len} detour {detour}");
+        for p in &path[1..path.len() - 1] {
+            assert!(g.distance_at(*p) >= 0.25 - 1e-6);
+        }
+        // Block the gap: no path.
+        let mut blocked = vec![false; w * h];
+        for y in 45..60 {
+            for x in 45..55 {
+                blocked[y * w + x] = true;
+            }
+        }
+        assert!(g.astar(v2(2.0, 1.0), v2(8.0, 1.0), &q, Some(&blocked)).is_none());
+    }
+}

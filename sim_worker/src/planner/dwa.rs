@@ -1,0 +1,221 @@
+//! The Dynamic Window Approach as ROS's dwa_local_planner runs it for a
+//! differential-drive base: sample (v, w) inside the window reachable within one
+//! control period, roll each out at constant velocity for `sim_time`, score the
+//! rollouts with the path, goal, alignment and obstacle terms, and send the best.
+//! Parameter names and defaults are dwa_local_planner's.
+
+use super::{LocalPlanner, PlanOutput, PlannerInput, local_plan};
+use crate::costmap::{DistanceWindow, INSCRIBED, Inflation};
+use crate::geometry::{V2, v2};
+use crate::robot::Twist;
+use serde::{Deserialize, Serialize};
+
+/// dwa_local_planner parameters (ROS names; defaults from its DWAPlanner.cfg).
+/// A plain struct so that APPLR can set it every step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DwaParams {
+    pub max_vel_x: f64,
+    pub min_vel_x: f64,
+    pub max_vel_theta: f64,
+    pub min_vel_theta: f64,
+    /// Rollouts slower than both of these are not considered (ROS min_trans_vel / min_rot_vel).
+    pub min_trans_vel: f64,
+    pub min_rot_vel: f64,
+    pub acc_lim_x: f64,
+    pub acc_lim_theta: f64,
+    pub sim_time: f64,
+    pub sim_granularity: f64,
+    pub angular_sim_granularity: f64,
+    pub vx_samples: usize,
+    pub vth_samples: usize,
+    pub path_distance_bias: f64,
+    pub goal_distance_bias: f64,
+    pub occdist_scale: f64,
+    pub forward_point_distance: f64,
+    /// costmap_2d inflation layer.
+    pub inflation_radius: f64,
+    pub cost_scaling_factor: f64,
+    /// Local costmap half-size (m): the part of the global plan the planner follows.
+    pub local_window: f64,
+}
+
+impl Default for DwaParams {
+    fn default() -> Self {
+        DwaParams {
+            max_vel_x: 0.55,
+            min_vel_x: 0.0,
+            max_vel_theta: 1.0,
+            min_vel_theta: -1.0,
+            min_trans_vel: 0.1,
+            min_rot_vel: 0.4,
+            acc_lim_x: 2.5,
+            acc_lim_theta: 3.2,
+            sim_time: 1.7,
+            sim_granularity: 0.025,
+            angular_sim_granularity: 0.1,
+            vx_samples: 3,
+            vth_samples: 20,
+            path_distance_bias: 32.0,
+            goal_distance_bias: 24.0,
+            occdist_scale: 0.01,
+            forward_point_distance: 0.325,
+            inflation_radius: 0.55,
+            cost_scaling_factor: 10.0,
+            local_window: 3.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Dwa {
+    pub params: DwaParams,
+}
+
+/// Score of one rollout (lower is better), with its parts for inspection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RolloutScore {
+    pub cmd: Twist,
+    pub path: f64,
+    pub goal: f64,
+    pub obstacle: f64,
+    pub total: f64,
+}
+
+impl Dwa {
+    pub fn new(params: DwaParams) -> Self {
+        Dwa { params }
+    }
+
+    /// The dynamic window: velocities reachable within `period` under the
+    /// acceleration limits, intersected with the velocity limits.
+    pub fn window(&self, vel: Twist, period: f64) -> (f64, f64, f64, f64) {
+        let p = &self.params;
+        let v_lo = p.min_vel_x.max(vel.v - p.acc_lim_x * period);
+        let v_hi = p.max_vel_x.min(vel.v + p.acc_lim_x * period);
+        let w_lo = p.min_vel_theta.max(vel.w - p.acc_lim_theta * period);
+        let w_hi = p.max_vel_theta.min(vel.w + p.acc_lim_theta * period);
+        (v_lo, v_hi.max(v_lo), w_lo, w_hi.max(w_lo))
+    }
+
+    /// Score every sampled rollout; invalid ones (footprint in an inscribed or
+    /// lethal cell) are left out.
+    pub fn score_all(&self, input: &PlannerInput) -> Vec<RolloutScore> {
+        let p = &self.params;
+        let inflation = Inflation {
+            inscribed_radius: input.robot.radius,
+            inflation_radius: p.inflation_radius.max(input.robot.radius),
+            cost_scaling_factor: p.cost_scaling_factor,
+        };
+        let plan = local_plan(input.path, input.pose.pos(), p.local_window);
+        let local_goal = *plan.last().unwrap_or(&input.goal);
+        let (v_lo, v_hi, w_lo, w_hi) = self.window(input.vel, input.control_period);
+        let reach = v_hi.abs().max(v_lo.abs()) * p.sim_time + 0.1;
+        let window = input
+            .costmap
+            .distance_window(input.static_map, input.pose.pos(), reach, inflation.inflation_radius + 0.05);
+        let lin = |lo: f64, hi: f64, n: usize, i: usize| {
+            if n <= 1 { hi } else { lo + (hi - lo) * i as f64 / (n - 1) as f64 }
+        };
+        let mut out = Vec::with_capacity(p.vx_samples * p.vth_samples);
+        for i in 0..p.vx_samples.max(1) {
+            let v = lin(v_lo, v_hi, p.vx_samples, i);
+            for j in 0..p.vth_samples.max(1) {
+                let w = lin(w_lo, w_hi, p.vth_samples, j);
+                if v.abs() < p.min_trans_vel && w.abs() < p.min_rot_vel {
+                    continue;
+                }
+                if let Some(s) = self.score_rollout(input, &window, &inflation, plan, local_goal, Twist::new(v, w)) {
+                    out.push(s);
+                }
+            }
+        }
+        out
+    }
+
+    fn score_rollout(
+        &self,
+        input: &PlannerInput,
+        window: &DistanceWindow,
+        inflation: &Inflation,
+        plan: &[V2],
+        local_goal: V2,
+        cmd: Twist,
+    ) -> Option<RolloutScore> {
+        let p = &self.params;
+        let dist = cmd.v.abs() * p.sim_time;
+        let ang = cmd.w.abs() * p.sim_time;
+        let steps = ((dist / p.sim_granularity).ceil().max((ang / p.angular_sim_granularity).ceil()) as usize).max(1);
+        let dt = p.sim_time / steps as f64;
+        let (mut x, mut y, mut th) = (input.pose.x, input.pose.y, input.pose.theta);
+        let mut worst = 0.0f64;
+        // Heading as a unit complex number, rotated by a constant step: no sin/cos per point.
+        let (mut s, mut c) = th.sin_cos();
+        let (ds, dc) = (cmd.w * dt).sin_cos();
+        for _ in 0..steps {
+            x += cmd.v * c * dt;
+            y += cmd.v * s * dt;
+            th += cmd.w * dt;
+            (s, c) = (s * dc + c * ds, c * dc - s * ds);
+            let q = v2(x, y);
+            let d = window
+                .distance(q)
+                .unwrap_or_else(|| input.costmap.obstacle_distance(input.static_map, q, inflation.inflation_radius + 0.01));
+            let c = inflation.cost(d);
+            if c >= INSCRIBED {
+                return None;
+            }
+            worst = worst.max(c);
+        }
+        let end = v2(x, y);
+        let front = end + v2(th.cos(), th.sin()) * p.forward_point_distance;
+        // ROS scales both map-grid terms by 0.5 and adds the alignment (forward
+        // point) variants with the same weights.
+        let path = 0.5 * (distance_to_polyline(plan, end) + distance_to_polyline(plan, front));
+        let goal = 0.5 * ((end - local_goal).length() + (front - local_goal).length());
+        let total = p.path_distance_bias * path + p.goal_distance_bias * goal + p.occdist_scale * worst;
+        Some(RolloutScore {
+            cmd,
+            path,
+            goal,
+            obstacle: worst,
+            total,
+        })
+    }
+}
+
+/// Euclidean distance from `p` to a polyline (a point if it has one vertex).
+pub fn distance_to_polyline(line: &[V2], p: V2) -> f64 {
+    match line.len() {
+        0 => f64::INFINITY,
+        1 => (line[0] - p).length(),
+        _ => line
+            .windows(2)
+            .map(|s| {
+                let (a, b) = (s[0], s[1]);
+                let ab = b - a;
+                let t = ((p - a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+                (a + ab * t - p).length()
+            })
+            .fold(f64::INFINITY, f64::min),
+    }
+}
+
+impl LocalPlanner for Dwa {
+    fn name(&self) -> &'static str {
+        "dwa"
+    }
+
+    fn plan(&mut self, input: &PlannerInput) -> PlanOutput {
+        let best = self
+            .score_all(input)
+            .into_iter()
+            .min_by(|a, b| a.total.total_cmp(&b.total));
+        match best {
+            Some(s) => PlanOutput { cmd: s.cmd, ok: true },
+            None => PlanOutput { cmd: Twist::ZERO, ok: false },
+        }
+    }
+
+    fn reset(&mut self) {}
+}

@@ -1,0 +1,249 @@
+//! Differential-drive robot and its LiDAR.
+
+use crate::geometry::{StaticScene, V2, v2, wrap_angle};
+use serde::{Deserialize, Serialize};
+
+/// A velocity command or measured velocity: linear (m/s), angular (rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Twist {
+    pub v: f64,
+    pub w: f64,
+}
+
+impl Twist {
+    pub const ZERO: Twist = Twist { v: 0.0, w: 0.0 };
+    pub fn new(v: f64, w: f64) -> Self {
+        Twist { v, w }
+    }
+    pub fn is_finite(&self) -> bool {
+        self.v.is_finite() && self.w.is_finite()
+    }
+    pub fn as_array(&self) -> [f64; 2] {
+        [self.v, self.w]
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose2 {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+}
+
+impl Pose2 {
+    pub fn new(x: f64, y: f64, theta: f64) -> Self {
+        Pose2 { x, y, theta }
+    }
+    pub fn pos(&self) -> V2 {
+        v2(self.x, self.y)
+    }
+}
+
+/// Footprint and limits of a Rover-Zero-sized differential-drive base.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Circular footprint radius (m).
+    pub radius: f64,
+    pub max_v: f64,
+    pub min_v: f64,
+    pub max_w: f64,
+    /// Acceleration limits the base enforces while tracking a command (m/s^2, rad/s^2).
+    pub acc_v: f64,
+    pub acc_w: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        RobotConfig {
+            radius: 0.22,
+            max_v: 1.0,
+            min_v: -0.2,
+            max_w: 1.5,
+            acc_v: 1.5,
+            acc_w: 3.0,
+        }
+    }
+}
+
+impl RobotConfig {
+    /// The action box [min, max] for (v, w).
+    pub fn action_low(&self) -> Twist {
+        Twist::new(self.min_v, -self.max_w)
+    }
+    pub fn action_high(&self) -> Twist {
+        Twist::new(self.max_v, self.max_w)
+    }
+    pub fn clamp(&self, t: Twist) -> Twist {
+        Twist::new(t.v.clamp(self.min_v, self.max_v), t.w.clamp(-self.max_w, self.max_w))
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub pose: Pose2,
+    pub vel: Twist,
+}
+
+impl Robot {
+    /// Track `cmd` under the acceleration limits for `dt`, then move along the arc.
+    pub fn integrate(&mut self, cfg: &RobotConfig, cmd: Twist, dt: f64) {
+        let dv = (cmd.v - self.vel.v).clamp(-cfg.acc_v * dt, cfg.acc_v * dt);
+        let dw = (cmd.w - self.vel.w).clamp(-cfg.acc_w * dt, cfg.acc_w * dt);
+        self.vel = cfg.clamp(Twist::new(self.vel.v + dv, self.vel.w + dw));
+        let th = self.pose.theta;
+        let (v, w) = (self.vel.v, self.vel.w);
+        // Exact unicycle arc (falls back to the straight line for tiny w).
+        if w.abs() > 1e-9 {
+            let th2 = th + w * dt;
+            self.pose.x += v / w * (th2.sin() - th.sin());
+            self.pose.y -= v / w * (th2.cos() - th.cos());
+            self.pose.theta = wrap_angle(th2);
+        } else {
+            self.pose.x += v * th.cos() * dt;
+            self.pose.y += v * th.sin() * dt;
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LidarConfig {
+    pub beams: usize,
+    pub max_range: f64,
+    /// Standard deviation of additive Gaussian range noise (m); 0 disables it.
+    pub noise_std: f64,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        LidarConfig {
+            beams: 720,
+            max_range: 3.5,
+            noise_std: 0.0,
+        }
+    }
+}
+
+impl LidarConfig {
+    /// Beam i points at heading + angle(i), angle(i) = -pi + i * 2pi / beams (ROS angle_min = -pi).
+    pub fn beam_angle(&self, i: usize) -> f64 {
+        -std::f64::consts::PI + i as f64 * std::f64::consts::TAU / self.beams as f64
+    }
+}
+
+/// A disc the LiDAR sees besides the static scene (a pedestrian).
+#[derive(Debug, Clone, Copy)]
+pub struct Disc {
+    pub center: V2,
+    pub radius: f64,
+}
+
+/// Cast the scan from `pose` into `out` (ranges, no hit = max_range).
+pub fn cast_scan(cfg: &LidarConfig, scene: &StaticScene, discs: &[Disc], pose: &Pose2, out: &mut [f32]) {
+    let origin = pose.pos();
+    let n = cfg.beams;
+    let max = cfg.max_range;
+    // Beam directions by rotating the first one by a constant step (one sin/cos per scan).
+    let (ds, dc) = (std::f64::consts::TAU / n as f64).sin_cos();
+    let (mut s, mut c) = (pose.theta + cfg.beam_angle(0)).sin_cos();
+    for (i, r) in out.iter_mut().enumerate().take(n) {
+        if i % 90 == 0 {
+            // Re-anchor now and then so rounding cannot accumulate.
+            (s, c) = (pose.theta + cfg.beam_angle(i)).sin_cos();
+        }
+        *r = scene.cast_ray(origin, v2(c, s), max) as f32;
+        (s, c) = (s * dc + c * ds, c * dc - s * ds);
+    }
+    // Discs: only the beams inside each disc's angular span are tested.
+    let step = std::f64::consts::TAU / n as f64;
+    for d in discs {
+        let rel = d.center - origin;
+        let dist = rel.length();
+        if dist - d.radius >= max {
+            continue;
+        }
+        let bearing = rel.y.atan2(rel.x) - pose.theta;
+        let half = if dist > d.radius { (d.radius / dist).asin() } else { std::f64::consts::PI };
+        let lo = ((bearing - half + std::f64::consts::PI) / step).floor() as i64;
+        let hi = ((bearing + half + std::f64::consts::PI) / step).ceil() as i64;
+        let (lo, hi) = if hi - lo >= n as i64 { (0, n as i64 - 1) } else { (lo, hi) };
+        for k in lo..=hi {
+            let i = k.rem_euclid(n as i64) as usize;
+            let a = pose.theta + cfg.beam_angle(i);
+            let dir = v2(a.cos(), a.sin());
+            if let Some(t) = ray_disc(origin, dir, d.center, d.radius) {
+                if (t as f32) < out[i] {
+                    out[i] = t as f32;
+                }
+            }
+        }
+    }
+}
+
+/// First intersection of a unit ray with a disc (0 if the origin is inside).
+pub fn ray_disc(o: V2, dir: V2, c: V2, r: f64) -> Option<f64> {
+    let oc = o - c;
+    let b = oc.dot(dir);
+    let cc = oc.length_squared() - r * r;
+    if cc <= 0.0 {
+        return Some(0.0);
+    }
+    let disc = b * b - cc;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b - disc.sqrt();
+    if t >= 0.0 { Some(t) } else { None }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::StaticShape;
+
+    /// A 4 m x 4 m box room centred on the robot: each beam's range is the
+    /// distance to the inner wall face along that beam, max range where it is beyond.
+    #[test]
+    fn lidar_in_a_square_room_matches_geometry() {
+        let t = 0.1;
+        let shapes = vec![
+            StaticShape::rect(v2(0.0, 2.0 + t / 2.0), v2(3.0, t / 2.0), 0.0),
+            StaticShape::rect(v2(0.0, -2.0 - t / 2.0), v2(3.0, t / 2.0), 0.0),
+            StaticShape::rect(v2(2.0 + t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
+            StaticShape::rect(v2(-2.0 - t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
+        ];
+        let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
+        let cfg = LidarConfig::default();
+        let pose = Pose2::new(0.0, 0.0, 0.3);
+        let person = Disc { center: v2(1.0, 0.0), radius: 0.3 };
+        let mut out = vec![0f32; cfg.beams];
+        cast_scan(&cfg, &scene, &[person], &pose, &mut out);
+        for (i, r) in out.iter().enumerate() {
+            let a = pose.theta + cfg.beam_angle(i);
+            let (c, s) = (a.cos(), a.sin());
+            let wall = (2.0 / c.abs().max(1e-12)).min(2.0 / s.abs().max(1e-12));
+            let mut expect = wall.min(cfg.max_range);
+            if let Some(tp) = ray_disc(V2::ZERO, v2(c, s), person.center, person.radius) {
+                expect = expect.min(tp);
+            }
+            assert!((*r as f64 - expect).abs() < 1e-5, "beam {i}: {r} vs {expect}");
+        }
+        // The beam pointing straight at the person (world angle 0) reads 0.7 m.
+        let i0 = ((0.0 - pose.theta + std::f64::consts::PI) / (std::f64::consts::TAU / 720.0)).round() as usize;
+        assert!((out[i0] - 0.7).abs() < 0.01, "{}", out[i0]);
+    }
+
+    #[test]
+    fn integrate_respects_acceleration_and_limits() {
+        let cfg = RobotConfig::default();
+        let mut r = Robot { pose: Pose2::default(), vel: Twist::ZERO };
+        r.integrate(&cfg, Twist::new(5.0, 0.0), 0.05);
+        assert!((r.vel.v - cfg.acc_v * 0.05).abs() < 1e-12);
+        for _ in 0..100 {
+            r.integrate(&cfg, Twist::new(5.0, 9.0), 0.05);
+        }
+        assert_eq!(r.vel.v, cfg.max_v);
+        assert_eq!(r.vel.w, cfg.max_w);
+    }
+}

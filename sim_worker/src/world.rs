@@ -1,0 +1,719 @@
+//! The simulated episode: robot, pedestrians, LiDAR, global planner, and the
+//! paper's observation, reward and termination.
+
+use crate::costmap::LocalCostmap;
+use crate::geometry::{V2, v2, wrap_angle};
+use crate::grid::{AstarScratch, PlanQuery};
+use crate::map::{Map, PedKind};
+use crate::pedestrians::{Agent, CrowdConfig, Pedestrian, ped_query, step_crowd};
+use crate::planner::PlannerInput;
+use crate::robot::{Disc, LidarConfig, Pose2, Robot, RobotConfig, Twist, cast_scan};
+use crate::scenario::{Crowd, EpisodeSpec};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// The paper's reward terms (section "Reward Function").
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// R_t, per step.
+    pub step_penalty: f64,
+    /// d_c_offset in R_c = min(d_collision - d_c_offset, 0): 0.5 in the paper, 1.0 in the authors' code.
+    pub clearance_offset: f64,
+    /// R_s when progress < stuck_progress and clearance < stuck_clearance.
+    pub stuck_penalty: f64,
+    pub stuck_progress: f64,
+    pub stuck_clearance: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            step_penalty: -0.1,
+            clearance_offset: 0.5,
+            stuck_penalty: -2.0,
+            stuck_progress: 0.01,
+            stuck_clearance: 0.15,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    pub control_period: f64,
+    pub physics_dt: f64,
+    /// Step cap: reaching it is a timeout (truncation), not an abort.
+    pub max_steps: usize,
+    pub goal_tolerance: f64,
+    /// Waypoint: first global-path point at least this far ahead.
+    pub waypoint_lookahead: f64,
+    /// Steps in a row without a global plan before the episode is aborted.
+    pub max_no_plan_steps: usize,
+    /// Trapped: moved less than `trapped_distance` over `trapped_window` steps.
+    pub trapped_window: usize,
+    pub trapped_distance: f64,
+    /// Replan when the robot is this far from its path.
+    pub replan_deviation: f64,
+    /// Minimum steps between replans triggered by a blocked path.
+    pub replan_interval: usize,
+    /// Scans in the observation window.
+    pub history: usize,
+    /// Global costmap inflation for A*.
+    pub global_inflation_radius: f64,
+    pub global_cost_scaling: f64,
+    pub global_cost_weight: f64,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            control_period: 0.5,
+            physics_dt: 0.05,
+            max_steps: 800,
+            goal_tolerance: 1.0,
+            waypoint_lookahead: 3.0,
+            max_no_plan_steps: 20,
+            trapped_window: 60,
+            trapped_distance: 0.5,
+            replan_deviation: 1.0,
+            replan_interval: 2,
+            history: 4,
+            global_inflation_radius: 1.0,
+            global_cost_scaling: 3.0,
+            global_cost_weight: 3.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldConfig {
+    pub robot: RobotConfig,
+    pub lidar: LidarConfig,
+    pub crowd: CrowdConfig,
+    pub reward: RewardConfig,
+    pub episode: EpisodeConfig,
+}
+
+impl WorldConfig {
+    pub fn validate(&self) -> Result<(), SimError> {
+        let e = &self.episode;
+        let bad = |m: String| Err(SimError::Config(m));
+        if !(e.physics_dt > 0.0 && e.control_period >= e.physics_dt) {
+            return bad(format!("physics_dt {} must be positive and <= control_period {}", e.physics_dt, e.control_period));
+        }
+        if self.lidar.beams == 0 || !(self.lidar.max_range > 0.0) {
+            return bad("lidar needs beams > 0 and max_range > 0".into());
+        }
+        if e.history == 0 {
+            return bad("history must be at least 1 scan".into());
+        }
+        if !(self.robot.radius > 0.0 && self.robot.max_v > self.robot.min_v && self.robot.max_w > 0.0) {
+            return bad("robot needs radius > 0, max_v > min_v, max_w > 0".into());
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("start ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)")]
+    StartInObstacle { x: f64, y: f64, clearance: f64 },
+    #[error("goal ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)")]
+    GoalInObstacle { x: f64, y: f64, clearance: f64 },
+    #[error("no global path from start to goal")]
+    NoPath,
+    #[error("velocity command is not finite: v = {v}, w = {w}")]
+    NonFiniteCommand { v: f64, w: f64 },
+    #[error("episode already ended ({0:?}); call reset")]
+    Ended(Outcome),
+    #[error("invalid world configuration: {0}")]
+    Config(String),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    Running,
+    ReachedGoal,
+    /// The global planner found no plan for too long.
+    AbortedNoPlan,
+    /// The robot did not move for too long.
+    AbortedTrapped,
+    /// Step cap reached (a truncation: bootstrap, do not treat as terminal).
+    Timeout,
+}
+
+impl Outcome {
+    pub fn is_aborted(self) -> bool {
+        matches!(self, Outcome::AbortedNoPlan | Outcome::AbortedTrapped)
+    }
+}
+
+/// The policy's observation (DESIGN.md): the last `history` scans (oldest first,
+/// no-return = max range), velocity (v, w), and the waypoint as (sin, cos) of its
+/// bearing in the robot frame plus its distance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    pub scans: Vec<f32>,
+    pub velocity: [f32; 2],
+    pub waypoint: [f32; 3],
+}
+
+impl Observation {
+    /// Flat layout: scans[history][beams], v, w, sin, cos, distance.
+    pub fn to_vec(&self) -> Vec<f32> {
+        let mut v = Vec::with_capacity(self.scans.len() + 5);
+        v.extend_from_slice(&self.scans);
+        v.extend_from_slice(&self.velocity);
+        v.extend_from_slice(&self.waypoint);
+        v
+    }
+}
+
+/// What happened in one control step.
+#[derive(Debug, Clone)]
+pub struct StepResult {
+    pub reward: f64,
+    /// Terminal (goal reached or aborted): no bootstrap.
+    pub done: bool,
+    /// Time limit: bootstrap from the next state.
+    pub truncated: bool,
+    pub outcome: Outcome,
+    /// Distance from the LiDAR (robot centre) to the nearest return.
+    pub min_range: f64,
+    /// min_range minus the footprint radius: the d_collision of the reward.
+    pub clearance: f64,
+    pub progress: f64,
+    pub stuck: bool,
+    /// A new contact began during this step.
+    pub collision: bool,
+}
+
+pub struct World {
+    pub map: Arc<Map>,
+    pub cfg: WorldConfig,
+    pub robot: Robot,
+    pub peds: Vec<Pedestrian>,
+    pub goal: V2,
+    pub path: Vec<V2>,
+    pub path_index: usize,
+    pub steps: usize,
+    pub max_steps: usize,
+    pub collisions: usize,
+    /// Global replans (local repairs and full) this episode.
+    pub replans: usize,
+    pub outcome: Outcome,
+    pub costmap: LocalCostmap,
+    rng: ChaCha8Rng,
+    scans: Vec<Vec<f32>>,
+    waypoint: V2,
+    no_plan_steps: usize,
+    since_replan: usize,
+    in_contact: bool,
+    positions: Vec<V2>,
+    blocked: Vec<bool>,
+    blocked_cells: Vec<usize>,
+    plan_cost: Vec<f32>,
+    astar: AstarScratch,
+    time: f64,
+}
+
+impl World {
+    pub fn new(map: Arc<Map>, cfg: WorldConfig) -> Result<World, SimError> {
+        cfg.validate()?;
+        let n = map.plan.width * map.plan.height;
+        let beams = cfg.lidar.beams;
+        let costmap = LocalCostmap::from_scan(&cfg.lidar, &[], &Pose2::default());
+        let plan_cost = map.plan.cost_field(&Self::plan_query_for(&cfg));
+        Ok(World {
+            plan_cost,
+            astar: AstarScratch::default(),
+            robot: Robot { pose: Pose2::default(), vel: Twist::ZERO },
+            peds: Vec::new(),
+            goal: V2::ZERO,
+            path: Vec::new(),
+            path_index: 0,
+            steps: 0,
+            max_steps: cfg.episode.max_steps,
+            collisions: 0,
+            replans: 0,
+            outcome: Outcome::Running,
+            costmap,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            scans: vec![vec![0.0; beams]; cfg.episode.history],
+            waypoint: V2::ZERO,
+            no_plan_steps: 0,
+            since_replan: 0,
+            in_contact: false,
+            positions: Vec::new(),
+            blocked: vec![false; n],
+            blocked_cells: Vec::new(),
+            time: 0.0,
+            map,
+            cfg,
+        })
+    }
+
+    fn plan_query_for(cfg: &WorldConfig) -> PlanQuery {
+        let e = &cfg.episode;
+        PlanQuery {
+            clearance: cfg.robot.radius,
+            inflation_radius: e.global_inflation_radius,
+            cost_scaling: e.global_cost_scaling,
+            cost_weight: e.global_cost_weight,
+            escape_radius: 0.6,
+        }
+    }
+
+    /// Start an episode. The seed fixes everything that follows, bit for bit.
+    pub fn reset(&mut self, spec: &EpisodeSpec) -> Result<Observation, SimError> {
+        let r = self.cfg.robot.radius;
+        let (s, g) = (spec.start.pos(), spec.goal);
+        let cs = self.map.fine.distance_at(s);
+        if !s.is_finite() || !spec.start.theta.is_finite() || cs < r || self.map.scene.disc_collides(s, r) {
+            return Err(SimError::StartInObstacle { x: s.x, y: s.y, clearance: cs });
+        }
+        let cg = self.map.fine.distance_at(g);
+        if !g.is_finite() || cg < r {
+            return Err(SimError::GoalInObstacle { x: g.x, y: g.y, clearance: cg });
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(spec.seed);
+        self.robot = Robot { pose: spec.start, vel: Twist::ZERO };
+        self.goal = g;
+        let escape = Self::plan_query_for(&self.cfg).escape_radius;
+        self.path = self
+            .map
+            .plan
+            .astar_with(&self.plan_cost, s, g, escape, None, None, &mut self.astar)
+            .ok_or(SimError::NoPath)?;
+        self.path_index = 0;
+        self.steps = 0;
+        self.max_steps = spec.max_steps.unwrap_or(self.cfg.episode.max_steps);
+        self.collisions = 0;
+        self.replans = 0;
+        self.outcome = Outcome::Running;
+        self.no_plan_steps = 0;
+        self.since_replan = 0;
+        self.in_contact = false;
+        self.positions = vec![s];
+        self.time = 0.0;
+        self.peds.clear();
+        match &spec.crowd {
+            Crowd::Random { count } => self.spawn_random_crowd(*count, s),
+            Crowd::Scripted(list) => {
+                for p in list {
+                    let (radius, speed) = self.kind_defaults(p.kind);
+                    let route = self
+                        .map
+                        .plan
+                        .astar(p.start, p.goal, &ped_query(radius), None)
+                        .unwrap_or_else(|| vec![p.start, p.goal]);
+                    self.peds.push(Pedestrian {
+                        pos: p.start,
+                        vel: V2::ZERO,
+                        radius,
+                        kind: p.kind,
+                        desired_speed: p.speed.unwrap_or(speed),
+                        route,
+                        route_index: 0,
+                        goal: None,
+                        wait: p.delay,
+                        scripted: true,
+                    });
+                }
+            }
+        }
+        let scan = self.cast();
+        for h in self.scans.iter_mut() {
+            h.copy_from_slice(&scan);
+        }
+        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+        self.waypoint = self.compute_waypoint();
+        Ok(self.observation())
+    }
+
+    fn kind_defaults(&mut self, kind: PedKind) -> (f64, f64) {
+        let c = &self.cfg.crowd;
+        match kind {
+            PedKind::Walker => (c.walker_radius, self.rng.random_range(c.walker_speed[0]..=c.walker_speed[1])),
+            PedKind::Wheelchair => (c.wheelchair_radius, self.rng.random_range(c.wheelchair_speed[0]..=c.wheelchair_speed[1])),
+        }
+    }
+
+    fn route(&self, from: usize, to: usize) -> Option<Arc<Vec<V2>>> {
+        // One clearance for every body (the widest, a wheelchair) so one cache serves all.
+        let c = &self.cfg.crowd;
+        self.map.pedestrian_route(from, to, c.wheelchair_radius.max(c.walker_radius))
+    }
+
+    fn spawn_random_crowd(&mut self, count: usize, robot_start: V2) {
+        let ng = self.map.pedestrian_goals.len();
+        if ng < 2 {
+            return;
+        }
+        let mut attempts = 0;
+        while self.peds.len() < count && attempts < count * 50 {
+            attempts += 1;
+            let kind = if self.rng.random_bool(self.cfg.crowd.wheelchair_fraction.clamp(0.0, 1.0)) {
+                PedKind::Wheelchair
+            } else {
+                PedKind::Walker
+            };
+            let (radius, speed) = self.kind_defaults(kind);
+            let from = self.rng.random_range(0..ng);
+            let to = self.rng.random_range(0..ng);
+            if from == to {
+                continue;
+            }
+            let Some(route) = self.route(from, to) else { continue };
+            // Start somewhere along the route so the crowd is spread from the start.
+            let idx = self.rng.random_range(0..route.len());
+            let pos = route[idx];
+            let clear_of_robot = (pos - robot_start).length() > 2.5;
+            let clear_of_peds = self.peds.iter().all(|p| (p.pos - pos).length() > p.radius + radius + 0.2);
+            if !clear_of_robot || !clear_of_peds {
+                continue;
+            }
+            self.peds.push(Pedestrian {
+                pos,
+                vel: V2::ZERO,
+                radius,
+                kind,
+                desired_speed: speed,
+                route: route.to_vec(),
+                route_index: idx,
+                goal: Some(to),
+                wait: 0.0,
+                scripted: false,
+            });
+        }
+    }
+
+    /// Pedestrians that reached their goal dwell, then walk to a new random goal.
+    fn update_goals(&mut self) {
+        let ng = self.map.pedestrian_goals.len();
+        for i in 0..self.peds.len() {
+            let p = &self.peds[i];
+            if p.scripted || !p.at_goal() || p.wait > 0.0 {
+                continue;
+            }
+            let Some(from) = p.goal else { continue };
+            for _ in 0..8 {
+                let to = self.rng.random_range(0..ng);
+                if to == from {
+                    continue;
+                }
+                if let Some(route) = self.route(from, to) {
+                    let dwell = self.rng.random_range(self.cfg.crowd.dwell[0]..=self.cfg.crowd.dwell[1]);
+                    let p = &mut self.peds[i];
+                    p.route = route.to_vec();
+                    p.route_index = 0;
+                    p.goal = Some(to);
+                    p.wait = dwell;
+                    break;
+                }
+            }
+        }
+    }
+
+    fn discs(&self) -> Vec<Disc> {
+        self.peds.iter().map(|p| Disc { center: p.pos, radius: p.radius }).collect()
+    }
+
+    fn cast(&mut self) -> Vec<f32> {
+        let mut scan = vec![0f32; self.cfg.lidar.beams];
+        let discs = self.discs();
+        cast_scan(&self.cfg.lidar, &self.map.scene, &discs, &self.robot.pose, &mut scan);
+        if self.cfg.lidar.noise_std > 0.0 {
+            let noise = Normal::new(0.0, self.cfg.lidar.noise_std).expect("noise_std > 0");
+            let max = self.cfg.lidar.max_range as f32;
+            for r in scan.iter_mut() {
+                if *r < max {
+                    *r = (*r + noise.sample(&mut self.rng) as f32).clamp(0.0, max);
+                }
+            }
+        }
+        scan
+    }
+
+    /// The latest scan.
+    pub fn scan(&self) -> &[f32] {
+        self.scans.last().expect("history >= 1")
+    }
+
+    pub fn observation(&self) -> Observation {
+        let mut scans = Vec::with_capacity(self.scans.len() * self.cfg.lidar.beams);
+        for s in &self.scans {
+            scans.extend_from_slice(s);
+        }
+        let rel = self.waypoint - self.robot.pose.pos();
+        let bearing = wrap_angle(rel.y.atan2(rel.x) - self.robot.pose.theta);
+        Observation {
+            scans,
+            velocity: [self.robot.vel.v as f32, self.robot.vel.w as f32],
+            waypoint: [bearing.sin() as f32, bearing.cos() as f32, rel.length() as f32],
+        }
+    }
+
+    pub fn waypoint(&self) -> V2 {
+        self.waypoint
+    }
+
+    /// What the local planners may look at now.
+    pub fn planner_input(&self) -> PlannerInput<'_> {
+        PlannerInput {
+            pose: self.robot.pose,
+            vel: self.robot.vel,
+            costmap: &self.costmap,
+            static_map: &self.map.fine,
+            scene: &self.map.scene,
+            path: &self.path[self.path_index..],
+            goal: self.goal,
+            robot: &self.cfg.robot,
+            control_period: self.cfg.episode.control_period,
+        }
+    }
+
+    fn compute_waypoint(&self) -> V2 {
+        let p = self.robot.pose.pos();
+        self.path[self.path_index..]
+            .iter()
+            .find(|q| (**q - p).length() >= self.cfg.episode.waypoint_lookahead)
+            .copied()
+            .unwrap_or(self.goal)
+    }
+
+    /// Advance the closest-point index along the path (monotonically, in a window).
+    fn track_path(&mut self) -> f64 {
+        let p = self.robot.pose.pos();
+        let end = (self.path_index + 60).min(self.path.len());
+        let mut best = (f64::INFINITY, self.path_index);
+        for i in self.path_index..end {
+            let d = (self.path[i] - p).length();
+            if d < best.0 {
+                best = (d, i);
+            }
+        }
+        self.path_index = best.1;
+        best.0
+    }
+
+    /// Whether scan obstacles sit on the path within the LiDAR's range.
+    fn path_blocked(&self) -> bool {
+        let r = self.cfg.robot.radius;
+        let p = self.robot.pose.pos();
+        // Only obstacles on the next 2 m of path matter to the global planner; the
+        // local planner handles what lies further ahead as it comes closer.
+        let range = 2.0f64.min(self.cfg.lidar.max_range);
+        self.path[self.path_index..]
+            .iter()
+            .step_by(2)
+            .take_while(|q| (**q - p).length() < range)
+            .any(|q| (*q - p).length() > r + 0.1 && self.costmap.nearest_point(*q, r).is_some())
+    }
+
+    /// A* with the current scan's obstacles marked lethal (ROS's global costmap
+    /// obstacle layer).
+    fn replan(&mut self) -> bool {
+        let grid = &self.map.plan;
+        let r = self.cfg.robot.radius;
+        for &i in &self.blocked_cells {
+            self.blocked[i] = false;
+        }
+        self.blocked_cells.clear();
+        let cells = (r / grid.resolution).ceil() as i64;
+        let start = self.robot.pose.pos();
+        for q in &self.costmap.points {
+            if (*q - start).length() < r + 0.15 {
+                continue; // what the robot touches now must not wall it in
+            }
+            if let Some((cx, cy)) = grid.cell_of(*q) {
+                for dy in -cells..=cells {
+                    for dx in -cells..=cells {
+                        let (x, y) = (cx as i64 + dx, cy as i64 + dy);
+                        if x >= 0 && y >= 0 && (x as usize) < grid.width && (y as usize) < grid.height {
+                            let c = grid.center(x as usize, y as usize);
+                            let i = y as usize * grid.width + x as usize;
+                            if (c - *q).length() <= r && !self.blocked[i] {
+                                self.blocked[i] = true;
+                                self.blocked_cells.push(i);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let escape = Self::plan_query_for(&self.cfg).escape_radius;
+        // Local repair first: re-route to a path point ~8 m ahead and keep the rest
+        // of the plan (a bounded search); a full replan only if that fails.
+        let mut along = 0.0;
+        let mut target = self.path.len() - 1;
+        for i in self.path_index + 1..self.path.len() {
+            along += (self.path[i] - self.path[i - 1]).length();
+            if along >= 8.0 {
+                target = i;
+                break;
+            }
+        }
+        if target + 1 < self.path.len() {
+            let t = self.path[target];
+            let window = (start.min(t) - V2::splat(3.0), start.max(t) + V2::splat(3.0));
+            if let Some(mut seg) =
+                grid.astar_with(&self.plan_cost, start, t, escape, Some(&self.blocked), Some(window), &mut self.astar)
+            {
+                seg.extend_from_slice(&self.path[target + 1..]);
+                self.path = seg;
+                self.path_index = 0;
+                self.replans += 1;
+                return true;
+            }
+        }
+        self.replans += 1;
+        match grid.astar_with(&self.plan_cost, start, self.goal, escape, Some(&self.blocked), None, &mut self.astar) {
+            Some(path) => {
+                self.path = path;
+                self.path_index = 0;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Execute one control period with `cmd` (clamped to the robot's limits).
+    pub fn step(&mut self, cmd: Twist) -> Result<StepResult, SimError> {
+        if self.outcome != Outcome::Running {
+            return Err(SimError::Ended(self.outcome));
+        }
+        if !cmd.is_finite() {
+            return Err(SimError::NonFiniteCommand { v: cmd.v, w: cmd.w });
+        }
+        let cmd = self.cfg.robot.clamp(cmd);
+        let e = self.cfg.episode.clone();
+        let substeps = (e.control_period / e.physics_dt).round().max(1.0) as usize;
+        let dt = e.control_period / substeps as f64;
+        let prev_pos = self.robot.pose.pos();
+        let prev_wp = self.waypoint;
+        let mut contact_now = false;
+        for _ in 0..substeps {
+            let th = self.robot.pose.theta;
+            let robot_agent = Agent {
+                pos: self.robot.pose.pos(),
+                vel: v2(th.cos(), th.sin()) * self.robot.vel.v,
+            };
+            step_crowd(&self.cfg.crowd.social, &self.map.fine, &mut self.peds, robot_agent, dt);
+            self.robot.integrate(&self.cfg.robot, cmd, dt);
+            contact_now |= self.resolve_contacts();
+            self.time += dt;
+        }
+        self.update_goals();
+        let collision = contact_now && !self.in_contact;
+        if collision {
+            self.collisions += 1;
+        }
+        self.in_contact = contact_now;
+
+        let scan = self.cast();
+        self.scans.rotate_left(1);
+        self.scans.last_mut().unwrap().copy_from_slice(&scan);
+        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+        let min_range = scan.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
+        let clearance = min_range - self.cfg.robot.radius;
+
+        // Global planner: follow, and replan when off the path or blocked.
+        let deviation = self.track_path();
+        self.since_replan += 1;
+        let need = deviation > e.replan_deviation || (self.since_replan >= e.replan_interval && self.path_blocked());
+        if need {
+            self.since_replan = 0;
+            if self.replan() {
+                self.no_plan_steps = 0;
+            } else {
+                self.no_plan_steps += 1;
+            }
+        } else if self.no_plan_steps > 0 {
+            // Still without a plan until a replan succeeds.
+            self.no_plan_steps += 1;
+            if self.since_replan >= 2 * e.replan_interval {
+                self.since_replan = 0;
+                if self.replan() {
+                    self.no_plan_steps = 0;
+                }
+            }
+        }
+        self.waypoint = self.compute_waypoint();
+
+        let pos = self.robot.pose.pos();
+        let progress = (prev_wp - prev_pos).length() - (prev_wp - pos).length();
+        let rc = &self.cfg.reward;
+        let stuck = progress < rc.stuck_progress && clearance < rc.stuck_clearance;
+        let reward = rc.step_penalty
+            + progress
+            + (clearance - rc.clearance_offset).min(0.0)
+            + if stuck { rc.stuck_penalty } else { 0.0 };
+
+        self.steps += 1;
+        self.positions.push(pos);
+        let moved_recently = if self.positions.len() > e.trapped_window {
+            let old = self.positions[self.positions.len() - 1 - e.trapped_window];
+            (pos - old).length() >= e.trapped_distance
+        } else {
+            true
+        };
+        self.outcome = if (pos - self.goal).length() < e.goal_tolerance {
+            Outcome::ReachedGoal
+        } else if self.no_plan_steps >= e.max_no_plan_steps {
+            Outcome::AbortedNoPlan
+        } else if !moved_recently {
+            Outcome::AbortedTrapped
+        } else if self.steps >= self.max_steps {
+            Outcome::Timeout
+        } else {
+            Outcome::Running
+        };
+        Ok(StepResult {
+            reward,
+            done: matches!(self.outcome, Outcome::ReachedGoal) || self.outcome.is_aborted(),
+            truncated: self.outcome == Outcome::Timeout,
+            outcome: self.outcome,
+            min_range,
+            clearance,
+            progress,
+            stuck,
+            collision,
+        })
+    }
+
+    /// The robot cannot pass through walls or people: push it out of both. A
+    /// pedestrian that walked into the robot is pushed back instead.
+    fn resolve_contacts(&mut self) -> bool {
+        let r = self.cfg.robot.radius;
+        let (p, mut touched) = self.map.scene.resolve_disc(self.robot.pose.pos(), r);
+        let mut p = p;
+        for ped in &mut self.peds {
+            let d = p - ped.pos;
+            let dist = d.length();
+            let min = r + ped.radius;
+            if dist < min {
+                touched = true;
+                let n = if dist > 1e-9 { d / dist } else { V2::X };
+                // Split the overlap; then the wall check below keeps the robot out of walls.
+                ped.pos -= n * ((min - dist) * 0.5);
+                p += n * ((min - dist) * 0.5);
+            }
+        }
+        let (p, t2) = self.map.scene.resolve_disc(p, r);
+        touched |= t2;
+        self.robot.pose.x = p.x;
+        self.robot.pose.y = p.y;
+        touched
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+}
