@@ -19,6 +19,10 @@ pub struct BenchReport {
     /// Mean time of each part of a control step (µs).
     pub world_step_us: f64,
     pub dwa_us: f64,
+    /// Per-episode set-up: sampling start and goal, and World::reset.
+    pub episodes: u64,
+    pub episode_sample_ms: f64,
+    pub episode_reset_ms: f64,
     pub teb_calls: usize,
     pub teb_mean_ms: f64,
     pub teb_p50_ms: f64,
@@ -44,14 +48,18 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     // Warm-up (untimed): fills the map's shared pedestrian-route cache, as any
     // long run does after its first episodes.
     map.warm_routes(cfg.crowd.wheelchair_radius.max(cfg.crowd.walker_radius));
-    let (mut t_world, mut t_dwa) = (0.0, 0.0);
+    let (mut t_world, mut t_dwa, mut t_spec, mut t_reset) = (0.0, 0.0, 0.0, 0.0);
     let mut done = 0;
     let mut episode = 0u64;
     let start = Instant::now();
     while done < steps {
+        let t0 = Instant::now();
         let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius + 0.1).map_err(|e| e.to_string())?;
+        let t1 = Instant::now();
         episode += 1;
         let mut obs = world.reset(&spec).map_err(|e| e.to_string())?;
+        t_spec += (t1 - t0).as_secs_f64();
+        t_reset += t1.elapsed().as_secs_f64();
         while done < steps {
             let t0 = Instant::now();
             let cmd = dwa.act(&world, &obs, crate::Twist::ZERO);
@@ -68,6 +76,7 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
+    let dwa_episodes = episode;
     let mut teb = PlannerKind::Teb.build();
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
@@ -95,6 +104,9 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
         control_steps_per_s: steps as f64 / elapsed,
         world_step_us: t_world / steps as f64 * 1e6,
         dwa_us: t_dwa / steps as f64 * 1e6,
+        episodes: dwa_episodes,
+        episode_sample_ms: t_spec / dwa_episodes as f64 * 1e3,
+        episode_reset_ms: t_reset / dwa_episodes as f64 * 1e3,
         teb_calls,
         teb_mean_ms: mean,
         teb_p50_ms: percentile(&times, 0.5),

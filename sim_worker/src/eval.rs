@@ -112,8 +112,12 @@ pub fn run_episode(
     reference: &mut dyn LocalPlanner,
     reference_kind: PlannerKind,
     signals: &mut Vec<StepSignal>,
+    mut trace: Option<&mut crate::render::Trace>,
 ) -> Result<EpisodeMetrics, SimError> {
     let mut obs = world.reset(spec)?;
+    if let Some(t) = trace.as_deref_mut() {
+        t.capture(world);
+    }
     controller.reset();
     reference.reset();
     let method = controller.name();
@@ -128,6 +132,9 @@ pub fn run_episode(
         let before = world.robot.pose.pos();
         let r = world.step(cmd)?;
         obs = world.observation();
+        if let Some(t) = trace.as_deref_mut() {
+            t.capture(world);
+        }
         let pose = world.robot.pose;
         path_len += (pose.pos() - before).length();
         if r.clearance < PROXIMITY_THRESHOLD {
@@ -233,7 +240,7 @@ pub fn evaluate(
             let mut controller = make_controller();
             let mut reference = cfg.reference.build();
             let mut signals = Vec::new();
-            let m = run_episode(&mut world, &spec, i, controller.as_mut(), reference.as_mut(), cfg.reference, &mut signals)
+            let m = run_episode(&mut world, &spec, i, controller.as_mut(), reference.as_mut(), cfg.reference, &mut signals, None)
                 .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;
             progress();
             Ok((m, if cfg.keep_signals { signals } else { Vec::new() }))

@@ -200,7 +200,7 @@ impl Grid {
         stamp[s] = generation;
         closed[s] = false;
         open.clear();
-        open.push(Node { f: h(s), i: s });
+        open.push(Node { f: h(s), h: h(s), i: s });
         let mut found = false;
         while let Some(Node { i, .. }) = open.pop() {
             if closed[i] && seen(stamp, i) {
@@ -230,7 +230,8 @@ impl Grid {
                     }
                     gscore[j] = cand;
                     parent[j] = i as u32;
-                    open.push(Node { f: cand + h(j), i: j });
+                    let hj = h(j);
+                    open.push(Node { f: cand + hj, h: hj, i: j });
                 }
             }
         }
@@ -248,6 +249,44 @@ impl Grid {
         path[0] = start;
         *path.last_mut().unwrap() = goal;
         Some(path)
+    }
+}
+
+impl Grid {
+    /// Geodesic distance (m) from `start` to every cell through enterable cells of
+    /// `cost` (8-connected, each move weighted by its length only). Infinite where
+    /// unreachable.
+    pub fn geodesic_from(&self, cost: &[f32], start: V2) -> Vec<f64> {
+        let n = self.width * self.height;
+        let mut dist = vec![f64::INFINITY; n];
+        let Some((sx, sy)) = self.cell_of(start) else { return dist };
+        let s = sy * self.width + sx;
+        let mut open = BinaryHeap::new();
+        dist[s] = 0.0;
+        open.push(Node { f: 0.0, h: 0.0, i: s });
+        let w = self.width as i64;
+        while let Some(Node { f, i, .. }) = open.pop() {
+            if f > dist[i] {
+                continue;
+            }
+            let (x, y) = ((i as i64 % w), (i as i64 / w));
+            for (dx, dy, len) in NEIGHBOURS {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx < 0 || ny < 0 || nx >= w || ny >= self.height as i64 {
+                    continue;
+                }
+                let j = (ny * w + nx) as usize;
+                if !(cost[j] >= 1.0 && cost[j].is_finite()) {
+                    continue;
+                }
+                let d = f + len * self.resolution;
+                if d < dist[j] {
+                    dist[j] = d;
+                    open.push(Node { f: d, h: 0.0, i: j });
+                }
+            }
+        }
+        dist
     }
 }
 
@@ -306,13 +345,16 @@ const NEIGHBOURS: [(i64, i64, f64); 8] = [
 #[derive(Debug, PartialEq)]
 struct Node {
     f: f64,
+    h: f64,
     i: usize,
 }
 impl Eq for Node {}
 impl Ord for Node {
     fn cmp(&self, o: &Self) -> Ordering {
-        // Min-heap on f, ties broken by index for determinism.
-        o.f.total_cmp(&self.f).then_with(|| o.i.cmp(&self.i))
+        // Min-heap on f; among equal f prefer the node closer to the goal (smaller h),
+        // which keeps A* from expanding whole plateaus of equal-cost cells; then the
+        // index, for determinism.
+        o.f.total_cmp(&self.f).then_with(|| o.h.total_cmp(&self.h)).then_with(|| o.i.cmp(&self.i))
     }
 }
 impl PartialOrd for Node {
@@ -325,24 +367,43 @@ impl PartialOrd for Node {
 /// Felzenszwalb & Huttenlocher's separable algorithm (exact, linear time).
 pub fn edt(occupied: &[bool], width: usize, height: usize) -> Vec<f64> {
     const INF: f64 = 1e20;
-    let mut f: Vec<f64> = occupied.iter().map(|&o| if o { 0.0 } else { INF }).collect();
-    let mut buf = vec![0.0; width.max(height)];
-    let mut out = vec![0.0; width.max(height)];
-    let mut v = vec![0usize; width.max(height)];
-    let mut z = vec![0.0; width.max(height) + 1];
+    let mut f = vec![INF; width * height];
+    // Pass 1 (columns): for a binary image this is the squared distance to the
+    // nearest occupied cell in the column, two linear scans.
     for x in 0..width {
+        let mut last: Option<usize> = None;
         for y in 0..height {
-            buf[y] = f[y * width + x];
+            if occupied[y * width + x] {
+                last = Some(y);
+            }
+            if let Some(l) = last {
+                f[y * width + x] = ((y - l) * (y - l)) as f64;
+            }
         }
-        edt_1d(&buf[..height], &mut out[..height], &mut v, &mut z);
-        for y in 0..height {
-            f[y * width + x] = out[y];
+        let mut next: Option<usize> = None;
+        for y in (0..height).rev() {
+            if occupied[y * width + x] {
+                next = Some(y);
+            }
+            if let Some(nx) = next {
+                let d = ((nx - y) * (nx - y)) as f64;
+                if d < f[y * width + x] {
+                    f[y * width + x] = d;
+                }
+            }
         }
     }
+    // Pass 2 (rows): lower envelope of parabolas; rows with no finite value stay infinite.
+    let mut out = vec![0.0; width];
+    let mut v = vec![0usize; width];
+    let mut z = vec![0.0; width + 1];
     for y in 0..height {
-        buf[..width].copy_from_slice(&f[y * width..(y + 1) * width]);
-        edt_1d(&buf[..width], &mut out[..width], &mut v, &mut z);
-        f[y * width..(y + 1) * width].copy_from_slice(&out[..width]);
+        let row = &mut f[y * width..(y + 1) * width];
+        if row.iter().all(|&d| d >= INF) {
+            continue;
+        }
+        edt_1d(row, &mut out, &mut v, &mut z);
+        row.copy_from_slice(&out);
     }
     f
 }

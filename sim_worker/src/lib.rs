@@ -16,6 +16,7 @@ pub mod grid;
 pub mod map;
 pub mod pedestrians;
 pub mod planner;
+pub mod render;
 pub mod robot;
 pub mod scenario;
 pub mod world;

@@ -10,7 +10,7 @@ use crate::grid::Grid;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -180,11 +180,27 @@ pub struct Map {
 
 #[derive(Debug, Default)]
 pub struct RouteCache {
-    cost: OnceLock<Vec<f32>>,
+    costs: Mutex<HashMap<[u64; 5], Arc<Vec<f32>>>>,
     routes: Mutex<HashMap<(usize, usize), Option<Arc<Vec<V2>>>>>,
 }
 
 impl Map {
+    /// The planning grid's cost field for `q`, computed once per distinct query.
+    pub fn cost_field(&self, q: &crate::grid::PlanQuery) -> Arc<Vec<f32>> {
+        let key = [q.clearance, q.inflation_radius, q.cost_scaling, q.cost_weight, q.escape_radius].map(f64::to_bits);
+        let mut costs = self.routes.costs.lock().expect("cost cache lock");
+        costs.entry(key).or_insert_with(|| Arc::new(self.plan.cost_field(q))).clone()
+    }
+
+    /// A* on the planning grid with a cached cost field.
+    pub fn plan_path(&self, a: V2, b: V2, q: &crate::grid::PlanQuery) -> Option<Vec<V2>> {
+        let cost = self.cost_field(q);
+        thread_local! {
+            static SCRATCH: std::cell::RefCell<crate::grid::AstarScratch> = Default::default();
+        }
+        SCRATCH.with(|s| self.plan.astar_with(&cost, a, b, q.escape_radius, None, None, &mut s.borrow_mut()))
+    }
+
     /// Compute every pedestrian route now (on all cores).
     pub fn warm_routes(&self, radius: f64) {
         use rayon::prelude::*;
@@ -200,12 +216,8 @@ impl Map {
             return r.clone();
         }
         let q = crate::pedestrians::ped_query(radius);
-        let cost = self.routes.cost.get_or_init(|| self.plan.cost_field(&q));
         let (a, b) = (*self.pedestrian_goals.get(from)?, *self.pedestrian_goals.get(to)?);
-        let r = self
-            .plan
-            .astar_with(cost, a, b, q.escape_radius, None, None, &mut crate::grid::AstarScratch::default())
-            .map(Arc::new);
+        let r = self.plan_path(a, b, &q).map(Arc::new);
         self.routes.routes.lock().expect("route cache lock").insert((from, to), r.clone());
         r
     }

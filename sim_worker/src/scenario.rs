@@ -72,7 +72,8 @@ impl EpisodeSpec {
     }
 
     /// A random episode: start and goal in different rooms (or anywhere free on
-    /// maps without rooms), `min_dist`..`max_dist` apart, connected by a path.
+    /// maps without rooms), joined by a global path 25–35 m long (the paper's
+    /// "two locations about 30 m apart, traversing rooms").
     pub fn random(map: &Map, seed: u64, pedestrians: usize, clearance: f64) -> Result<EpisodeSpec, ScenarioError> {
         let (min_dist, max_dist) = (25.0, 35.0);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e7e_5eed_0000_0001);
@@ -83,30 +84,32 @@ impl EpisodeSpec {
             cost_weight: 0.0,
             escape_radius: 0.0,
         };
-        let tries = 500;
+        let tries = 40;
+        let cost = map.cost_field(&q);
         for _ in 0..tries {
-            let s = sample_point(map, &mut rng, 0.5);
-            let g = sample_point(map, &mut rng, 0.5);
-            let (Some(s), Some(g)) = (s, g) else { continue };
-            let d = (g - s).length();
-            if d < min_dist || d > max_dist {
-                continue;
+            let Some(s) = sample_point(map, &mut rng, 0.5) else { continue };
+            // One flood from the start gives every goal's path length.
+            let geo = map.plan.geodesic_from(&cost, s);
+            for _ in 0..200 {
+                let Some(g) = sample_point(map, &mut rng, 0.5) else { continue };
+                if !map.rooms.is_empty() && map.room_of(s) == map.room_of(g) {
+                    continue;
+                }
+                let Some((gx, gy)) = map.plan.cell_of(g) else { continue };
+                let len = geo[gy * map.plan.width + gx];
+                if !(min_dist..=max_dist).contains(&len) {
+                    continue;
+                }
+                let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+                return Ok(EpisodeSpec {
+                    name: format!("random-{seed}"),
+                    seed,
+                    start: Pose2::new(s.x, s.y, heading),
+                    goal: g,
+                    crowd: Crowd::Random { count: pedestrians },
+                    max_steps: None,
+                });
             }
-            if !map.rooms.is_empty() && map.room_of(s) == map.room_of(g) {
-                continue;
-            }
-            if map.plan.astar(s, g, &q, None).is_none() {
-                continue;
-            }
-            let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-            return Ok(EpisodeSpec {
-                name: format!("random-{seed}"),
-                seed,
-                start: Pose2::new(s.x, s.y, heading),
-                goal: g,
-                crowd: Crowd::Random { count: pedestrians },
-                max_steps: None,
-            });
         }
         Err(ScenarioError::NoPair {
             map: map.name.clone(),

@@ -218,7 +218,7 @@ pub struct World {
     positions: Vec<V2>,
     blocked: Vec<bool>,
     blocked_cells: Vec<usize>,
-    plan_cost: Vec<f32>,
+    plan_cost: Arc<Vec<f32>>,
     astar: AstarScratch,
     time: f64,
 }
@@ -229,7 +229,7 @@ impl World {
         let n = map.plan.width * map.plan.height;
         let beams = cfg.lidar.beams;
         let costmap = LocalCostmap::from_scan(&cfg.lidar, &[], &Pose2::default());
-        let plan_cost = map.plan.cost_field(&Self::plan_query_for(&cfg));
+        let plan_cost = map.cost_field(&Self::plan_query_for(&cfg));
         Ok(World {
             plan_cost,
             astar: AstarScratch::default(),
@@ -310,8 +310,7 @@ impl World {
                     let (radius, speed) = self.kind_defaults(p.kind);
                     let route = self
                         .map
-                        .plan
-                        .astar(p.start, p.goal, &ped_query(radius), None)
+                        .plan_path(p.start, p.goal, &ped_query(radius))
                         .unwrap_or_else(|| vec![p.start, p.goal]);
                     self.peds.push(Pedestrian {
                         pos: p.start,
@@ -688,22 +687,26 @@ impl World {
         })
     }
 
-    /// The robot cannot pass through walls or people: push it out of both. A
-    /// pedestrian that walked into the robot is pushed back instead.
+    /// The robot cannot pass through walls or people. A pedestrian overlapping the
+    /// robot steps back out of it; only when a wall stops the pedestrian does the
+    /// robot give way by the rest of the overlap.
     fn resolve_contacts(&mut self) -> bool {
         let r = self.cfg.robot.radius;
-        let (p, mut touched) = self.map.scene.resolve_disc(self.robot.pose.pos(), r);
-        let mut p = p;
+        let (mut p, mut touched) = self.map.scene.resolve_disc(self.robot.pose.pos(), r);
         for ped in &mut self.peds {
-            let d = p - ped.pos;
+            let d = ped.pos - p;
             let dist = d.length();
             let min = r + ped.radius;
             if dist < min {
                 touched = true;
                 let n = if dist > 1e-9 { d / dist } else { V2::X };
-                // Split the overlap; then the wall check below keeps the robot out of walls.
-                ped.pos -= n * ((min - dist) * 0.5);
-                p += n * ((min - dist) * 0.5);
+                ped.pos += n * (min - dist);
+                let (q, _) = self.map.scene.resolve_disc(ped.pos, ped.radius);
+                ped.pos = q;
+                let left = min - (ped.pos - p).length();
+                if left > 0.0 {
+                    p -= n * left;
+                }
             }
         }
         let (p, t2) = self.map.scene.resolve_disc(p, r);

@@ -106,6 +106,22 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Run one episode and draw it (map, paths, robot and pedestrian tracks) as PNG.
+    Render {
+        #[arg(long, default_value = "dwa")]
+        planner: PlannerKind,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        scenario: Option<String>,
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Metres per pixel.
+        #[arg(long, default_value_t = 0.05)]
+        px: f64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Load a map, validate it and print what it holds.
     CheckMap {
         map: PathBuf,
@@ -236,12 +252,41 @@ fn run(cli: Cli) -> Result<()> {
             println!("  world step (physics, pedestrians, LiDAR, global planner): {:.1} µs", r.world_step_us);
             println!("  DWA call: {:.1} µs", r.dwa_us);
             println!(
+                "  per episode ({} episodes): sampling start/goal {:.2} ms, reset {:.2} ms",
+                r.episodes, r.episode_sample_ms, r.episode_reset_ms
+            );
+            println!(
                 "TEB call over {} calls: mean {:.2} ms, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
                 r.teb_calls, r.teb_mean_ms, r.teb_p50_ms, r.teb_p99_ms, r.teb_max_ms
             );
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&r)?).with_context(|| format!("writing {}", p.display()))?;
             }
+            Ok(())
+        }
+        Cmd::Render {
+            planner,
+            seed,
+            scenario,
+            world,
+            px,
+            out,
+        } => {
+            let (map, cfg) = world.load()?;
+            let spec = match &scenario {
+                Some(name) => sim_worker::EpisodeSpec::scenario(&map, name, seed)?,
+                None => sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius + 0.1)?,
+            };
+            let mut w = sim_worker::World::new(map.clone(), cfg)?;
+            let mut ctrl = PlannerController::new(planner);
+            let mut reference = planner.build();
+            let mut trace = sim_worker::render::Trace::default();
+            let m = eval::run_episode(&mut w, &spec, 0, &mut ctrl, reference.as_mut(), planner, &mut Vec::new(), Some(&mut trace))?;
+            sim_worker::render::render_trace(&map, &trace, px).write_png(&out)?;
+            println!(
+                "{} seed {}: {:?} after {} steps, proximity {:.1}%, {} collisions, {} replans -> {}",
+                spec.name, seed, m.outcome, m.steps, m.proximity_pct, m.collisions, m.replans, out.display()
+            );
             Ok(())
         }
         Cmd::CheckMap { map } => {

@@ -38,6 +38,8 @@ pub struct DwaParams {
     pub cost_scaling_factor: f64,
     /// Local costmap half-size (m): the part of the global plan the planner follows.
     pub local_window: f64,
+    /// Distance the robot must travel before the oscillation flags reset (m).
+    pub oscillation_reset_dist: f64,
 }
 
 impl Default for DwaParams {
@@ -63,6 +65,7 @@ impl Default for DwaParams {
             inflation_radius: 0.55,
             cost_scaling_factor: 10.0,
             local_window: 3.0,
+            oscillation_reset_dist: 0.05,
         }
     }
 }
@@ -70,6 +73,20 @@ impl Default for DwaParams {
 #[derive(Debug, Clone)]
 pub struct Dwa {
     pub params: DwaParams,
+    oscillation: Oscillation,
+}
+
+/// dwa_local_planner's OscillationCostFunction for a differential drive: once the
+/// robot turns in place one way, turning in place the other way is refused until
+/// it has moved `oscillation_reset_dist`. ROS also resets after
+/// oscillation_reset_angle (0.2 rad), but at a 0.5 s control period a single step
+/// turns further than that, which would make the flags useless; we reset on
+/// distance only.
+#[derive(Debug, Clone, Default)]
+struct Oscillation {
+    rot_pos_only: bool,
+    rot_neg_only: bool,
+    anchor: Option<V2>,
 }
 
 /// Score of one rollout (lower is better), with its parts for inspection.
@@ -84,7 +101,31 @@ pub struct RolloutScore {
 
 impl Dwa {
     pub fn new(params: DwaParams) -> Self {
-        Dwa { params }
+        Dwa {
+            params,
+            oscillation: Oscillation::default(),
+        }
+    }
+
+    fn oscillation_allows(&self, cmd: Twist) -> bool {
+        let in_place = cmd.v.abs() < self.params.min_trans_vel;
+        let o = &self.oscillation;
+        !(in_place && ((o.rot_pos_only && cmd.w < 0.0) || (o.rot_neg_only && cmd.w > 0.0)))
+    }
+
+    fn update_oscillation(&mut self, pos: V2, chosen: Twist) {
+        let reset = self.params.oscillation_reset_dist;
+        let o = &mut self.oscillation;
+        if let Some(a) = o.anchor {
+            if (pos - a).length() > reset {
+                *o = Oscillation::default();
+            }
+        }
+        if chosen.v.abs() < self.params.min_trans_vel && chosen.w != 0.0 && !o.rot_pos_only && !o.rot_neg_only {
+            o.rot_pos_only = chosen.w > 0.0;
+            o.rot_neg_only = chosen.w < 0.0;
+            o.anchor = Some(pos);
+        }
     }
 
     /// The dynamic window: velocities reachable within `period` under the
@@ -108,7 +149,7 @@ impl Dwa {
             cost_scaling_factor: p.cost_scaling_factor,
         };
         let plan = local_plan(input.path, input.pose.pos(), p.local_window);
-        let local_goal = *plan.last().unwrap_or(&input.goal);
+        let grids = MapGrids::build(input, plan, p.local_window);
         let (v_lo, v_hi, w_lo, w_hi) = self.window(input.vel, input.control_period);
         let reach = v_hi.abs().max(v_lo.abs()) * p.sim_time + 0.1;
         let window = input
@@ -125,7 +166,10 @@ impl Dwa {
                 if v.abs() < p.min_trans_vel && w.abs() < p.min_rot_vel {
                     continue;
                 }
-                if let Some(s) = self.score_rollout(input, &window, &inflation, plan, local_goal, Twist::new(v, w)) {
+                if !self.oscillation_allows(Twist::new(v, w)) {
+                    continue;
+                }
+                if let Some(s) = self.score_rollout(input, &window, &grids, &inflation, Twist::new(v, w)) {
                     out.push(s);
                 }
             }
@@ -137,9 +181,8 @@ impl Dwa {
         &self,
         input: &PlannerInput,
         window: &DistanceWindow,
+        grids: &MapGrids,
         inflation: &Inflation,
-        plan: &[V2],
-        local_goal: V2,
         cmd: Twist,
     ) -> Option<RolloutScore> {
         let p = &self.params;
@@ -170,9 +213,10 @@ impl Dwa {
         let end = v2(x, y);
         let front = end + v2(th.cos(), th.sin()) * p.forward_point_distance;
         // ROS scales both map-grid terms by 0.5 and adds the alignment (forward
-        // point) variants with the same weights.
-        let path = 0.5 * (distance_to_polyline(plan, end) + distance_to_polyline(plan, front));
-        let goal = 0.5 * ((end - local_goal).length() + (front - local_goal).length());
+        // point) variants with the same weights; an end point the wavefront does not
+        // reach (inside an obstacle, off the window) rejects the rollout.
+        let path = 0.5 * (grids.path_distance(end)? + grids.path_distance(front)?);
+        let goal = 0.5 * (grids.goal_distance(end)? + grids.goal_distance(front)?);
         let total = p.path_distance_bias * path + p.goal_distance_bias * goal + p.occdist_scale * worst;
         Some(RolloutScore {
             cmd,
@@ -182,6 +226,147 @@ impl Dwa {
             total,
         })
     }
+}
+
+/// dwa_local_planner's MapGridCostFunction: wavefront distances (4-connected,
+/// around obstacles) from the local plan's cells and from the local goal's cell,
+/// over a window of the costmap. Obstacles are the static map's and the scan's
+/// cells within the robot radius.
+pub struct MapGrids {
+    origin: V2,
+    res: f64,
+    n: usize,
+    path: Vec<u32>,
+    goal: Vec<u32>,
+}
+
+impl MapGrids {
+    pub const RESOLUTION: f64 = 0.1;
+
+    pub fn build(input: &PlannerInput, plan: &[V2], half: f64) -> MapGrids {
+        let res = Self::RESOLUTION;
+        let n = (2.0 * half / res).ceil() as usize + 2;
+        let origin = input.pose.pos() - V2::splat(n as f64 * res / 2.0);
+        let r = input.robot.radius;
+        let mut blocked = vec![false; n * n];
+        for y in 0..n {
+            for x in 0..n {
+                let c = origin + v2((x as f64 + 0.5) * res, (y as f64 + 0.5) * res);
+                blocked[y * n + x] = input.static_map.distance_at(c) < r;
+            }
+        }
+        let k = (r / res).ceil() as i64;
+        // Each scan cell is dilated once; returns from mapped walls add nothing the
+        // static layer does not already block.
+        let mut hit = vec![false; n * n];
+        for q in &input.costmap.points {
+            let cx = ((q.x - origin.x) / res).floor() as i64;
+            let cy = ((q.y - origin.y) / res).floor() as i64;
+            if cx < -k || cy < -k || cx >= n as i64 + k || cy >= n as i64 + k {
+                continue;
+            }
+            if input.static_map.distance_at(*q) < 0.5 * res {
+                continue;
+            }
+            if cx >= 0 && cy >= 0 && cx < n as i64 && cy < n as i64 {
+                let i = cy as usize * n + cx as usize;
+                if hit[i] {
+                    continue;
+                }
+                hit[i] = true;
+            }
+            for dy in -k..=k {
+                for dx in -k..=k {
+                    let (x, y) = (cx + dx, cy + dy);
+                    if x < 0 || y < 0 || x >= n as i64 || y >= n as i64 {
+                        continue;
+                    }
+                    let c = origin + v2((x as f64 + 0.5) * res, (y as f64 + 0.5) * res);
+                    if (c - *q).length() < r {
+                        blocked[y as usize * n + x as usize] = true;
+                    }
+                }
+            }
+        }
+        let cell = |p: V2| -> Option<usize> {
+            let x = ((p.x - origin.x) / res).floor();
+            let y = ((p.y - origin.y) / res).floor();
+            (x >= 0.0 && y >= 0.0 && x < n as f64 && y < n as f64).then(|| y as usize * n + x as usize)
+        };
+        let mut path_seeds = Vec::new();
+        for s in plan.windows(2) {
+            let steps = ((s[1] - s[0]).length() / (res * 0.5)).ceil().max(1.0) as usize;
+            for i in 0..=steps {
+                if let Some(c) = cell(s[0] + (s[1] - s[0]) * (i as f64 / steps as f64)) {
+                    path_seeds.push(c);
+                }
+            }
+        }
+        if plan.len() == 1 {
+            path_seeds.extend(cell(plan[0]));
+        }
+        let goal_seed: Vec<usize> = plan.last().and_then(|g| cell(*g)).into_iter().collect();
+        MapGrids {
+            origin,
+            res,
+            n,
+            path: wavefront(&blocked, n, &path_seeds),
+            goal: wavefront(&blocked, n, &goal_seed),
+        }
+    }
+
+    fn lookup(&self, grid: &[u32], p: V2) -> Option<f64> {
+        let x = ((p.x - self.origin.x) / self.res).floor();
+        let y = ((p.y - self.origin.y) / self.res).floor();
+        if x < 0.0 || y < 0.0 || x >= self.n as f64 || y >= self.n as f64 {
+            return None;
+        }
+        let d = grid[y as usize * self.n + x as usize];
+        (d != u32::MAX).then(|| d as f64 * self.res)
+    }
+
+    pub fn path_distance(&self, p: V2) -> Option<f64> {
+        self.lookup(&self.path, p)
+    }
+
+    pub fn goal_distance(&self, p: V2) -> Option<f64> {
+        self.lookup(&self.goal, p)
+    }
+}
+
+/// Breadth-first distances (in cells, 4-connected) from the seeds through free cells.
+fn wavefront(blocked: &[bool], n: usize, seeds: &[usize]) -> Vec<u32> {
+    let mut dist = vec![u32::MAX; n * n];
+    let mut queue = std::collections::VecDeque::with_capacity(n * 4);
+    for &s in seeds {
+        if dist[s] != 0 {
+            dist[s] = 0;
+            queue.push_back(s);
+        }
+    }
+    while let Some(i) = queue.pop_front() {
+        let (x, y) = (i % n, i / n);
+        let d = dist[i] + 1;
+        let mut visit = |j: usize| {
+            if !blocked[j] && dist[j] == u32::MAX {
+                dist[j] = d;
+                queue.push_back(j);
+            }
+        };
+        if x > 0 {
+            visit(i - 1);
+        }
+        if x + 1 < n {
+            visit(i + 1);
+        }
+        if y > 0 {
+            visit(i - n);
+        }
+        if y + 1 < n {
+            visit(i + n);
+        }
+    }
+    dist
 }
 
 /// Euclidean distance from `p` to a polyline (a point if it has one vertex).
@@ -212,10 +397,15 @@ impl LocalPlanner for Dwa {
             .into_iter()
             .min_by(|a, b| a.total.total_cmp(&b.total));
         match best {
-            Some(s) => PlanOutput { cmd: s.cmd, ok: true },
+            Some(s) => {
+                self.update_oscillation(input.pose.pos(), s.cmd);
+                PlanOutput { cmd: s.cmd, ok: true }
+            }
             None => PlanOutput { cmd: Twist::ZERO, ok: false },
         }
     }
 
-    fn reset(&mut self) {}
+    fn reset(&mut self) {
+        self.oscillation = Oscillation::default();
+    }
 }
