@@ -54,7 +54,7 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     let start = Instant::now();
     while done < steps {
         let t0 = Instant::now();
-        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius + 0.1).map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius).map_err(|e| e.to_string())?;
         let t1 = Instant::now();
         episode += 1;
         let mut obs = world.reset(&spec).map_err(|e| e.to_string())?;
@@ -81,7 +81,7 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
     while times.len() < teb_calls {
-        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius + 0.1).map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius).map_err(|e| e.to_string())?;
         episode += 1;
         world.reset(&spec).map_err(|e| e.to_string())?;
         teb.reset();

@@ -212,7 +212,7 @@ pub fn episode_spec(map: &Map, cfg: &EvalConfig, i: usize) -> Result<EpisodeSpec
     let seed = cfg.seed.wrapping_add(i as u64);
     match &cfg.source {
         EpisodeSource::Random { pedestrians } => {
-            EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius + 0.1).map_err(|e| e.to_string())
+            EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius).map_err(|e| e.to_string())
         }
         EpisodeSource::Scenario(name) => EpisodeSpec::scenario(map, name, seed).map_err(|e| e.to_string()),
     }

@@ -200,9 +200,10 @@ impl Grid {
         stamp[s] = generation;
         closed[s] = false;
         open.clear();
-        open.push(Node { f: h(s), h: h(s), i: s });
+        open.push(Node::new(h(s), h(s), s));
         let mut found = false;
         while let Some(Node { i, .. }) = open.pop() {
+            let i = i as usize;
             if closed[i] && seen(stamp, i) {
                 continue;
             }
@@ -231,7 +232,7 @@ impl Grid {
                     gscore[j] = cand;
                     parent[j] = i as u32;
                     let hj = h(j);
-                    open.push(Node { f: cand + hj, h: hj, i: j });
+                    open.push(Node::new(cand + hj, hj, j));
                 }
             }
         }
@@ -263,9 +264,10 @@ impl Grid {
         let s = sy * self.width + sx;
         let mut open = BinaryHeap::new();
         dist[s] = 0.0;
-        open.push(Node { f: 0.0, h: 0.0, i: s });
+        open.push(Node::new(0.0, 0.0, s));
         let w = self.width as i64;
         while let Some(Node { f, i, .. }) = open.pop() {
+            let i = i as usize;
             if f > dist[i] {
                 continue;
             }
@@ -282,7 +284,7 @@ impl Grid {
                 let d = f + len * self.resolution;
                 if d < dist[j] {
                     dist[j] = d;
-                    open.push(Node { f: d, h: 0.0, i: j });
+                    open.push(Node::new(d, 0.0, j));
                 }
             }
         }
@@ -342,19 +344,33 @@ const NEIGHBOURS: [(i64, i64, f64); 8] = [
     (-1, -1, std::f64::consts::SQRT_2),
 ];
 
-#[derive(Debug, PartialEq)]
+/// Open-list entry. `key` packs f (high bits) and h (low 20 bits), both
+/// non-negative and quantised, so one integer comparison orders the heap: min f,
+/// then min h (prefer nodes nearer the goal on plateaus of equal f), then index.
+#[derive(Debug)]
 struct Node {
+    key: u64,
+    i: u32,
     f: f64,
-    h: f64,
-    i: usize,
+}
+
+impl Node {
+    fn new(f: f64, h: f64, i: usize) -> Node {
+        let fq = (f * 1024.0) as u64;
+        let hq = ((h * 16.0) as u64).min((1 << 20) - 1);
+        Node { key: (fq << 20) | hq, i: i as u32, f }
+    }
+}
+
+impl PartialEq for Node {
+    fn eq(&self, o: &Self) -> bool {
+        self.key == o.key && self.i == o.i
+    }
 }
 impl Eq for Node {}
 impl Ord for Node {
     fn cmp(&self, o: &Self) -> Ordering {
-        // Min-heap on f; among equal f prefer the node closer to the goal (smaller h),
-        // which keeps A* from expanding whole plateaus of equal-cost cells; then the
-        // index, for determinism.
-        o.f.total_cmp(&self.f).then_with(|| o.h.total_cmp(&self.h)).then_with(|| o.i.cmp(&self.i))
+        o.key.cmp(&self.key).then_with(|| o.i.cmp(&self.i))
     }
 }
 impl PartialOrd for Node {

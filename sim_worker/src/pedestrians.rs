@@ -95,6 +95,8 @@ pub struct Pedestrian {
     pub wait: f64,
     /// Scripted pedestrians stop at their goal instead of picking a new one.
     pub scripted: bool,
+    /// Seconds spent barely moving while wanting to walk (a jam).
+    pub stalled: f64,
 }
 
 impl Pedestrian {
@@ -156,7 +158,13 @@ pub fn social_force(cfg: &SocialForceConfig, p_pos: V2, p_vel: V2, other: &Agent
     }
     let t = interaction / ilen;
     // Signed angle from the position direction e to the interaction direction t.
-    let theta = (e.x * t.y - e.y * t.x).atan2(e.dot(t));
+    let mut theta = (e.x * t.y - e.y * t.x).atan2(e.dot(t));
+    // Head-on, theta is 0 and sign(0) = 0 leaves no evasion at all: two agents
+    // walking straight at each other (or at a robot waiting for them) would stop
+    // nose to nose for ever. Break the tie towards the right, as people do.
+    if theta.abs() < 1e-3 {
+        theta = 1e-3;
+    }
     let b = cfg.gamma * ilen;
     let f_v = (-dist / b - (cfg.n_prime * b * theta).powi(2)).exp();
     let f_a = -theta.signum() * (-dist / b - (cfg.n * b * theta).powi(2)).exp();
@@ -219,6 +227,11 @@ pub fn step_crowd(cfg: &SocialForceConfig, grid: &Grid, peds: &mut [Pedestrian],
         }
         p.vel = v;
         p.pos += v * dt;
+        if p.wait <= 0.0 && !p.at_goal() && v.length() < 0.15 {
+            p.stalled += dt;
+        } else {
+            p.stalled = 0.0;
+        }
         // Bodies do not pass through walls: push out along the distance gradient.
         let d = grid.distance_at(p.pos);
         if d < p.radius {

@@ -80,7 +80,7 @@ impl Default for EpisodeConfig {
             trapped_window: 60,
             trapped_distance: 0.5,
             replan_deviation: 1.0,
-            replan_interval: 2,
+            replan_interval: 4,
             history: 4,
             global_inflation_radius: 1.0,
             global_cost_scaling: 3.0,
@@ -214,6 +214,7 @@ pub struct World {
     waypoint: V2,
     no_plan_steps: usize,
     since_replan: usize,
+    blocked_streak: usize,
     in_contact: bool,
     positions: Vec<V2>,
     blocked: Vec<bool>,
@@ -249,6 +250,7 @@ impl World {
             waypoint: V2::ZERO,
             no_plan_steps: 0,
             since_replan: 0,
+            blocked_streak: 0,
             in_contact: false,
             positions: Vec::new(),
             blocked: vec![false; n],
@@ -299,6 +301,7 @@ impl World {
         self.outcome = Outcome::Running;
         self.no_plan_steps = 0;
         self.since_replan = 0;
+        self.blocked_streak = 0;
         self.in_contact = false;
         self.positions = vec![s];
         self.time = 0.0;
@@ -323,6 +326,7 @@ impl World {
                         goal: None,
                         wait: p.delay,
                         scripted: true,
+                        stalled: 0.0,
                     });
                 }
             }
@@ -389,19 +393,34 @@ impl World {
                 goal: Some(to),
                 wait: 0.0,
                 scripted: false,
+                stalled: 0.0,
             });
         }
     }
 
     /// Pedestrians that reached their goal dwell, then walk to a new random goal.
+    /// One stuck in a jam for `JAM_SECONDS` gives up and heads for another goal
+    /// from the nearest goal point, as people turn back in a blocked corridor.
     fn update_goals(&mut self) {
+        const JAM_SECONDS: f64 = 4.0;
         let ng = self.map.pedestrian_goals.len();
         for i in 0..self.peds.len() {
             let p = &self.peds[i];
-            if p.scripted || !p.at_goal() || p.wait > 0.0 {
+            let jammed = p.stalled > JAM_SECONDS;
+            if p.scripted || p.wait > 0.0 || !(p.at_goal() || jammed) {
                 continue;
             }
-            let Some(from) = p.goal else { continue };
+            let Some(mut from) = p.goal else { continue };
+            if jammed {
+                let pos = p.pos;
+                from = (0..ng)
+                    .min_by(|&a, &b| {
+                        let da = (self.map.pedestrian_goals[a] - pos).length();
+                        let db = (self.map.pedestrian_goals[b] - pos).length();
+                        da.total_cmp(&db)
+                    })
+                    .unwrap_or(from);
+            }
             for _ in 0..8 {
                 let to = self.rng.random_range(0..ng);
                 if to == from {
@@ -410,10 +429,16 @@ impl World {
                 if let Some(route) = self.route(from, to) {
                     let dwell = self.rng.random_range(self.cfg.crowd.dwell[0]..=self.cfg.crowd.dwell[1]);
                     let p = &mut self.peds[i];
-                    p.route = route.to_vec();
+                    let mut r = route.to_vec();
+                    if jammed {
+                        // Walk from where it stands to the route's start first.
+                        r.insert(0, p.pos);
+                    }
+                    p.route = r;
                     p.route_index = 0;
                     p.goal = Some(to);
-                    p.wait = dwell;
+                    p.wait = if jammed { 0.0 } else { dwell };
+                    p.stalled = 0.0;
                     break;
                 }
             }
@@ -626,7 +651,11 @@ impl World {
         // Global planner: follow, and replan when off the path or blocked.
         let deviation = self.track_path();
         self.since_replan += 1;
-        let need = deviation > e.replan_deviation || (self.since_replan >= e.replan_interval && self.path_blocked());
+        // A blockage must persist over two consecutive checks before the global
+        // planner routes around it: a person crossing the path is gone a second later.
+        let blocked = self.path_blocked();
+        self.blocked_streak = if blocked { self.blocked_streak + 1 } else { 0 };
+        let need = deviation > e.replan_deviation || (self.since_replan >= e.replan_interval && self.blocked_streak >= 2);
         if need {
             self.since_replan = 0;
             if self.replan() {
@@ -701,6 +730,11 @@ impl World {
                 touched = true;
                 let n = if dist > 1e-9 { d / dist } else { V2::X };
                 ped.pos += n * (min - dist);
+                // A body pressed against the robot stops pushing into it.
+                let into = ped.vel.dot(n);
+                if into < 0.0 {
+                    ped.vel -= n * into;
+                }
                 let (q, _) = self.map.scene.resolve_disc(ped.pos, ped.radius);
                 ped.pos = q;
                 let left = min - (ped.pos - p).length();

@@ -275,7 +275,7 @@ fn run(cli: Cli) -> Result<()> {
             let (map, cfg) = world.load()?;
             let spec = match &scenario {
                 Some(name) => sim_worker::EpisodeSpec::scenario(&map, name, seed)?,
-                None => sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius + 0.1)?,
+                None => sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius)?,
             };
             let mut w = sim_worker::World::new(map.clone(), cfg)?;
             let mut ctrl = PlannerController::new(planner);

@@ -40,6 +40,10 @@ pub struct DwaParams {
     pub local_window: f64,
     /// Distance the robot must travel before the oscillation flags reset (m).
     pub oscillation_reset_dist: f64,
+    /// Not a dwa_local_planner parameter: when the robot already sits within its
+    /// inscribed radius of an obstacle, allow rollouts that increase clearance
+    /// (standing in for move_base's recovery behaviours).
+    pub escape_when_inscribed: bool,
 }
 
 impl Default for DwaParams {
@@ -64,8 +68,10 @@ impl Default for DwaParams {
             forward_point_distance: 0.325,
             inflation_radius: 0.55,
             cost_scaling_factor: 10.0,
-            local_window: 3.0,
+            // A 4 m x 4 m rolling local costmap, as in common move_base set-ups.
+            local_window: 2.0,
             oscillation_reset_dist: 0.05,
+            escape_when_inscribed: true,
         }
     }
 }
@@ -155,6 +161,12 @@ impl Dwa {
         let window = input
             .costmap
             .distance_window(input.static_map, input.pose.pos(), reach, inflation.inflation_radius + 0.05);
+        // Already inside the inscribed radius (a person walked into the robot, or it
+        // was pushed against a wall): every ROS rollout would be refused and
+        // move_base would fall back on its recovery behaviours. Stand in for them:
+        // accept only rollouts that move away from the obstacle.
+        let here = window.distance(input.pose.pos()).unwrap_or(f64::INFINITY);
+        let escape_from = (p.escape_when_inscribed && here <= input.robot.radius).then_some(here);
         let lin = |lo: f64, hi: f64, n: usize, i: usize| {
             if n <= 1 { hi } else { lo + (hi - lo) * i as f64 / (n - 1) as f64 }
         };
@@ -169,7 +181,7 @@ impl Dwa {
                 if !self.oscillation_allows(Twist::new(v, w)) {
                     continue;
                 }
-                if let Some(s) = self.score_rollout(input, &window, &grids, &inflation, Twist::new(v, w)) {
+                if let Some(s) = self.score_rollout(input, &window, &grids, plan, &inflation, escape_from, Twist::new(v, w)) {
                     out.push(s);
                 }
             }
@@ -177,12 +189,15 @@ impl Dwa {
         out
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn score_rollout(
         &self,
         input: &PlannerInput,
         window: &DistanceWindow,
         grids: &MapGrids,
+        plan: &[V2],
         inflation: &Inflation,
+        escape_from: Option<f64>,
         cmd: Twist,
     ) -> Option<RolloutScore> {
         let p = &self.params;
@@ -192,6 +207,7 @@ impl Dwa {
         let dt = p.sim_time / steps as f64;
         let (mut x, mut y, mut th) = (input.pose.x, input.pose.y, input.pose.theta);
         let mut worst = 0.0f64;
+        let mut last_d = f64::INFINITY;
         // Heading as a unit complex number, rotated by a constant step: no sin/cos per point.
         let (mut s, mut c) = th.sin_cos();
         let (ds, dc) = (cmd.w * dt).sin_cos();
@@ -204,19 +220,42 @@ impl Dwa {
             let d = window
                 .distance(q)
                 .unwrap_or_else(|| input.costmap.obstacle_distance(input.static_map, q, inflation.inflation_radius + 0.01));
-            let c = inflation.cost(d);
-            if c >= INSCRIBED {
-                return None;
+            let cost = inflation.cost(d);
+            match escape_from {
+                None if cost >= INSCRIBED => return None,
+                Some(d0) if d < d0 - 0.01 => return None,
+                _ => {}
             }
-            worst = worst.max(c);
+            worst = worst.max(cost);
+            last_d = d;
+        }
+        if escape_from.is_some_and(|d0| last_d <= d0 + 0.02) {
+            return None;
         }
         let end = v2(x, y);
         let front = end + v2(th.cos(), th.sin()) * p.forward_point_distance;
         // ROS scales both map-grid terms by 0.5 and adds the alignment (forward
         // point) variants with the same weights; an end point the wavefront does not
-        // reach (inside an obstacle, off the window) rejects the rollout.
-        let path = 0.5 * (grids.path_distance(end)? + grids.path_distance(front)?);
-        let goal = 0.5 * (grids.goal_distance(end)? + grids.goal_distance(front)?);
+        // reach (inside an obstacle, off the window) rejects the rollout, except
+        // when escaping, where straight-line distances stand in.
+        let local_goal = *plan.last().unwrap_or(&input.goal);
+        let (pe, pf, ge, gf) = match (
+            grids.path_distance(end),
+            grids.path_distance(front),
+            grids.goal_distance(end),
+            grids.goal_distance(front),
+        ) {
+            (Some(a), Some(b), Some(c), Some(d)) => (a, b, c, d),
+            _ if escape_from.is_some() => (
+                distance_to_polyline(plan, end),
+                distance_to_polyline(plan, front),
+                (end - local_goal).length(),
+                (front - local_goal).length(),
+            ),
+            _ => return None,
+        };
+        let path = 0.5 * (pe + pf);
+        let goal = 0.5 * (ge + gf);
         let total = p.path_distance_bias * path + p.goal_distance_bias * goal + p.occdist_scale * worst;
         Some(RolloutScore {
             cmd,
@@ -246,13 +285,24 @@ impl MapGrids {
     pub fn build(input: &PlannerInput, plan: &[V2], half: f64) -> MapGrids {
         let res = Self::RESOLUTION;
         let n = (2.0 * half / res).ceil() as usize + 2;
-        let origin = input.pose.pos() - V2::splat(n as f64 * res / 2.0);
+        let sm = input.static_map;
+        // Cells aligned with the static grid (which is finer by an integer factor when
+        // its resolution divides ours), so the static layer is read by index.
+        let step = (res / sm.resolution).round().max(1.0) as i64;
+        let res = sm.resolution * step as f64;
+        let corner = input.pose.pos() - V2::splat(n as f64 * res / 2.0);
+        let ox = ((corner.x - sm.origin.x) / sm.resolution).floor() as i64;
+        let oy = ((corner.y - sm.origin.y) / sm.resolution).floor() as i64;
+        let origin = sm.origin + v2(ox as f64 * sm.resolution, oy as f64 * sm.resolution);
         let r = input.robot.radius;
         let mut blocked = vec![false; n * n];
+        let (sw, sh) = (sm.width as i64, sm.height as i64);
         for y in 0..n {
+            // Centre of the coarse cell, in static-grid cells.
+            let gy = oy + y as i64 * step + step / 2;
             for x in 0..n {
-                let c = origin + v2((x as f64 + 0.5) * res, (y as f64 + 0.5) * res);
-                blocked[y * n + x] = input.static_map.distance_at(c) < r;
+                let gx = ox + x as i64 * step + step / 2;
+                blocked[y * n + x] = gx < 0 || gy < 0 || gx >= sw || gy >= sh || (sm.distance[(gy * sw + gx) as usize] as f64) < r;
             }
         }
         let k = (r / res).ceil() as i64;
@@ -337,20 +387,23 @@ impl MapGrids {
 /// Breadth-first distances (in cells, 4-connected) from the seeds through free cells.
 fn wavefront(blocked: &[bool], n: usize, seeds: &[usize]) -> Vec<u32> {
     let mut dist = vec![u32::MAX; n * n];
-    let mut queue = std::collections::VecDeque::with_capacity(n * 4);
+    let mut queue = Vec::with_capacity(n * n);
     for &s in seeds {
         if dist[s] != 0 {
             dist[s] = 0;
-            queue.push_back(s);
+            queue.push(s);
         }
     }
-    while let Some(i) = queue.pop_front() {
+    let mut head = 0;
+    while head < queue.len() {
+        let i = queue[head];
+        head += 1;
         let (x, y) = (i % n, i / n);
         let d = dist[i] + 1;
         let mut visit = |j: usize| {
             if !blocked[j] && dist[j] == u32::MAX {
                 dist[j] = d;
-                queue.push_back(j);
+                queue.push(j);
             }
         };
         if x > 0 {
