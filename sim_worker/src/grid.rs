@@ -129,10 +129,10 @@ impl Grid {
     }
 
     /// A* from `start` to `goal` over cells whose clearance is at least `q.clearance`.
-    /// `blocked` marks extra lethal cells (the scan layer).
-    pub fn astar(&self, start: V2, goal: V2, q: &PlanQuery, blocked: Option<&[bool]>) -> Option<Vec<V2>> {
+    /// `extra` adds a cost per cell (the scan layer); infinity makes a cell lethal.
+    pub fn astar(&self, start: V2, goal: V2, q: &PlanQuery, extra: Option<&[f32]>) -> Option<Vec<V2>> {
         let cost = self.cost_field(q);
-        self.astar_with(&cost, start, goal, q.escape_radius, blocked, None, &mut AstarScratch::default())
+        self.astar_with(&cost, start, goal, q.escape_radius, extra, None, &mut AstarScratch::default())
     }
 
     /// A* over a precomputed [`Grid::cost_field`], reusing `scratch` between calls.
@@ -144,7 +144,7 @@ impl Grid {
         start: V2,
         goal: V2,
         escape_radius: f64,
-        blocked: Option<&[bool]>,
+        extra: Option<&[f32]>,
         window: Option<(V2, V2)>,
         scratch: &mut AstarScratch,
     ) -> Option<Vec<V2>> {
@@ -165,12 +165,13 @@ impl Grid {
         let escape_cells2 = (escape_radius / self.resolution).powi(2);
         // Step cost of entering cell i, or None when it cannot be entered.
         let enter = |i: usize| -> Option<f64> {
-            if blocked.is_some_and(|b| b[i]) {
+            let add = extra.map_or(0.0, |e| e[i]);
+            if !add.is_finite() {
                 return None;
             }
             let c = cost[i];
             if c >= 1.0 && c.is_finite() {
-                return Some(c as f64);
+                return Some((c + add) as f64);
             }
             if c < 0.0 {
                 // A robot pressed against a wall may leave through low-clearance
@@ -178,7 +179,7 @@ impl Grid {
                 let (x, y) = ((i % w) as f64, (i / w) as f64);
                 let d2 = (x - sx as f64).powi(2) + (y - sy as f64).powi(2);
                 if d2 <= escape_cells2 {
-                    return Some(1.0);
+                    return Some(1.0 + add as f64);
                 }
             }
             None
@@ -524,10 +525,10 @@ mod tests {
             assert!(g.distance_at(*p) >= 0.25 - 1e-6);
         }
         // Block the gap: no path.
-        let mut blocked = vec![false; w * h];
+        let mut blocked = vec![0f32; w * h];
         for y in 45..60 {
             for x in 45..55 {
-                blocked[y * w + x] = true;
+                blocked[y * w + x] = f32::INFINITY;
             }
         }
         assert!(g.astar(v2(2.0, 1.0), v2(8.0, 1.0), &q, Some(&blocked)).is_none());

@@ -69,8 +69,8 @@ impl Default for CrowdConfig {
         CrowdConfig {
             count: 14,
             wheelchair_fraction: 0.2,
-            walker_radius: 0.3,
-            wheelchair_radius: 0.45,
+            walker_radius: 0.25,
+            wheelchair_radius: 0.4,
             walker_speed: [0.8, 1.3],
             wheelchair_speed: [0.5, 0.8],
             dwell: [0.0, 4.0],

@@ -62,6 +62,12 @@ pub struct EpisodeConfig {
     pub replan_interval: usize,
     /// Scans in the observation window.
     pub history: usize,
+    /// Cost the global planner adds per 0.1 m cell occupied by a scan obstacle
+    /// (inflated by the robot radius). Finite: short detours around people are
+    /// taken, but a person in a doorway does not send the robot through three
+    /// other rooms; the local planner waits or squeezes by. Infinity makes scanned
+    /// obstacles lethal, as in a move_base global costmap with an obstacle layer.
+    pub scan_obstacle_cost: f64,
     /// Global costmap inflation for A*.
     pub global_inflation_radius: f64,
     pub global_cost_scaling: f64,
@@ -81,6 +87,7 @@ impl Default for EpisodeConfig {
             trapped_distance: 0.5,
             replan_deviation: 1.0,
             replan_interval: 4,
+            scan_obstacle_cost: 50.0,
             history: 4,
             global_inflation_radius: 1.0,
             global_cost_scaling: 3.0,
@@ -217,8 +224,9 @@ pub struct World {
     blocked_streak: usize,
     in_contact: bool,
     positions: Vec<V2>,
-    blocked: Vec<bool>,
-    blocked_cells: Vec<usize>,
+    /// Scan layer of the global costmap (extra cost per planning cell).
+    scan_cost: Vec<f32>,
+    scan_cells: Vec<usize>,
     plan_cost: Arc<Vec<f32>>,
     astar: AstarScratch,
     time: f64,
@@ -253,8 +261,8 @@ impl World {
             blocked_streak: 0,
             in_contact: false,
             positions: Vec::new(),
-            blocked: vec![false; n],
-            blocked_cells: Vec::new(),
+            scan_cost: vec![0.0; n],
+            scan_cells: Vec::new(),
             time: 0.0,
             map,
             cfg,
@@ -546,10 +554,11 @@ impl World {
     fn replan(&mut self) -> bool {
         let grid = &self.map.plan;
         let r = self.cfg.robot.radius;
-        for &i in &self.blocked_cells {
-            self.blocked[i] = false;
+        for &i in &self.scan_cells {
+            self.scan_cost[i] = 0.0;
         }
-        self.blocked_cells.clear();
+        self.scan_cells.clear();
+        let mark = self.cfg.episode.scan_obstacle_cost as f32;
         let cells = (r / grid.resolution).ceil() as i64;
         let start = self.robot.pose.pos();
         for q in &self.costmap.points {
@@ -563,9 +572,9 @@ impl World {
                         if x >= 0 && y >= 0 && (x as usize) < grid.width && (y as usize) < grid.height {
                             let c = grid.center(x as usize, y as usize);
                             let i = y as usize * grid.width + x as usize;
-                            if (c - *q).length() <= r && !self.blocked[i] {
-                                self.blocked[i] = true;
-                                self.blocked_cells.push(i);
+                            if (c - *q).length() <= r && self.scan_cost[i] == 0.0 {
+                                self.scan_cost[i] = mark;
+                                self.scan_cells.push(i);
                             }
                         }
                     }
@@ -588,7 +597,7 @@ impl World {
             let t = self.path[target];
             let window = (start.min(t) - V2::splat(3.0), start.max(t) + V2::splat(3.0));
             if let Some(mut seg) =
-                grid.astar_with(&self.plan_cost, start, t, escape, Some(&self.blocked), Some(window), &mut self.astar)
+                grid.astar_with(&self.plan_cost, start, t, escape, Some(&self.scan_cost), Some(window), &mut self.astar)
             {
                 seg.extend_from_slice(&self.path[target + 1..]);
                 self.path = seg;
@@ -598,7 +607,7 @@ impl World {
             }
         }
         self.replans += 1;
-        match grid.astar_with(&self.plan_cost, start, self.goal, escape, Some(&self.blocked), None, &mut self.astar) {
+        match grid.astar_with(&self.plan_cost, start, self.goal, escape, Some(&self.scan_cost), None, &mut self.astar) {
             Some(path) => {
                 self.path = path;
                 self.path_index = 0;

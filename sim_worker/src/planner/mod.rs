@@ -3,6 +3,7 @@
 //! A planner sees only what a robot has: the local costmap built from its own
 //! scan, the static map, the global path and its odometry.
 
+pub mod banded;
 pub mod dwa;
 pub mod teb;
 

@@ -11,11 +11,14 @@
 use super::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
 use crate::robot::Twist;
-use nalgebra::{DMatrix, DVector};
+use super::banded::BandedSpd;
 use serde::{Deserialize, Serialize};
 
-/// teb_local_planner parameters (ROS names and defaults from TebLocalPlannerReconfigure.cfg;
-/// `global_plan_viapoint_sep` is enabled at 0.5 m, the default -1 disables via-points).
+/// teb_local_planner parameters (ROS names and defaults from TebLocalPlannerReconfigure.cfg),
+/// with two deliberate changes: `global_plan_viapoint_sep` is 0.5 m (the default -1
+/// disables via-points), and the footprint is teb's "circular" model with the robot's
+/// radius and `min_obstacle_dist` 0.2 m instead of the "point" model with 0.5 m — with the
+/// defaults no robot could pass a 0.9 m doorway without violating the clearance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TebParams {
@@ -33,6 +36,8 @@ pub struct TebParams {
     pub acc_lim_theta: f64,
     pub min_obstacle_dist: f64,
     pub inflation_dist: f64,
+    /// Radius of teb's circular footprint model (0 = the point model).
+    pub footprint_radius: f64,
     pub penalty_epsilon: f64,
     pub obstacle_association_cutoff_factor: f64,
     pub weight_max_vel_x: f64,
@@ -65,8 +70,9 @@ impl Default for TebParams {
             max_vel_theta: 0.3,
             acc_lim_x: 0.5,
             acc_lim_theta: 0.5,
-            min_obstacle_dist: 0.5,
+            min_obstacle_dist: 0.2,
             inflation_dist: 0.6,
+            footprint_radius: 0.22,
             penalty_epsilon: 0.1,
             obstacle_association_cutoff_factor: 5.0,
             weight_max_vel_x: 2.0,
@@ -147,6 +153,18 @@ struct Problem<'a> {
 impl Problem<'_> {
     fn n_vars(&self) -> usize {
         4 * self.m - 3
+    }
+    /// Widest coupling between two variables of one edge (the normal matrix's bandwidth).
+    fn bandwidth(&self) -> usize {
+        let mut vars = Vec::with_capacity(12);
+        let mut b = 0;
+        for e in &self.edges {
+            self.edge_vars(e, &mut vars);
+            if let (Some(lo), Some(hi)) = (vars.iter().min(), vars.iter().max()) {
+                b = b.max(hi - lo);
+            }
+        }
+        b
     }
     /// Variable layout, interleaved so the normal matrix is banded:
     /// [dt_0, x_1, y_1, th_1, dt_1, x_2, ..., th_{m-1}, dt_{m-1}].
@@ -253,7 +271,7 @@ impl Problem<'_> {
             }
             Edge::Obstacle { pose, point } => {
                 let q = self.pose(x, pose);
-                let d = (v2(q[0], q[1]) - point).length();
+                let d = (v2(q[0], q[1]) - point).length() - p.footprint_radius;
                 r[0] = p.weight_obstacle.sqrt() * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
                 r[1] = p.weight_inflation.sqrt() * penalty_below(d, p.inflation_dist, 0.0);
                 2
@@ -279,9 +297,9 @@ impl Problem<'_> {
 
     /// Gauss–Newton normal equations J^T J and J^T r, with J by central differences
     /// over each edge's own variables (at most 11).
-    fn normal_equations(&self, x: &mut [f64], h: &mut DMatrix<f64>, g: &mut DVector<f64>) {
+    fn normal_equations(&self, x: &mut [f64], h: &mut BandedSpd, g: &mut [f64]) {
         h.fill(0.0);
-        g.fill(0.0);
+        g.iter_mut().for_each(|v| *v = 0.0);
         let mut vars = Vec::with_capacity(12);
         let mut jac = [[0.0f64; 2]; 12];
         let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
@@ -310,11 +328,14 @@ impl Problem<'_> {
                 }
                 g[va] += ga;
                 for (b, &vb) in vars.iter().enumerate() {
+                    if vb > va {
+                        continue; // lower triangle only; the matrix is symmetric
+                    }
                     let mut s = 0.0;
                     for k in 0..nr {
                         s += jac[a][k] * jac[b][k];
                     }
-                    h[(va, vb)] += s;
+                    h.add(va, vb, s);
                 }
             }
         }
@@ -477,7 +498,7 @@ impl Teb {
             }
         }
         edges.push(Edge::AccelerationStart);
-        let cutoff = p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
+        let cutoff = p.footprint_radius + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
         for i in 1..m {
             let q = self.band.poses[i];
             let pos = v2(q[0], q[1]);
@@ -532,8 +553,8 @@ impl Teb {
                 x[o..o + 3].copy_from_slice(&self.band.poses[k + 1]);
             }
         }
-        let mut h = DMatrix::zeros(n, n);
-        let mut g = DVector::zeros(n);
+        let mut h = BandedSpd::zeros(n, prob.bandwidth());
+        let mut g = vec![0.0; n];
         let mut cost = prob.cost(&x);
         let mut lambda = 1e-3;
         for _ in 0..self.params.no_inner_iterations {
@@ -542,13 +563,15 @@ impl Teb {
             for _ in 0..6 {
                 let mut a = h.clone();
                 for i in 0..n {
-                    a[(i, i)] += lambda * (a[(i, i)] + 1e-6);
+                    let d = a.get(i, i);
+                    a.add(i, i, lambda * (d + 1e-6));
                 }
                 let Some(chol) = a.cholesky() else {
                     lambda *= 10.0;
                     continue;
                 };
-                let delta = chol.solve(&(-&g));
+                let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
+                let delta = chol.solve(&neg_g);
                 let mut cand = x.clone();
                 for i in 0..n {
                     cand[i] += delta[i];
