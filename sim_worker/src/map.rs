@@ -508,6 +508,7 @@ fn default_free() -> f64 {
     0.196
 }
 
+#[derive(Debug)]
 pub struct Pgm {
     pub width: usize,
     pub height: usize,

@@ -27,6 +27,11 @@ pub struct SocialForceConfig {
     pub max_speed_multiplier: f64,
     /// Interaction range for the social force (m); beyond it the term is < 1e-6.
     pub interaction_range: f64,
+    /// Helbing, Farkas & Vicsek (2000) body term A exp(-gap / B) between bodies
+    /// (m/s^2 and m; 2000 N and 0.08 m for an 80 kg person). PySocialForce leaves it
+    /// out; without it nothing keeps a hurried walker from brushing the robot.
+    pub body_strength: f64,
+    pub body_range: f64,
 }
 
 impl Default for SocialForceConfig {
@@ -43,6 +48,8 @@ impl Default for SocialForceConfig {
             obstacle_threshold: 3.0,
             max_speed_multiplier: 1.3,
             interaction_range: 6.0,
+            body_strength: 25.0,
+            body_range: 0.08,
         }
     }
 }
@@ -70,9 +77,9 @@ impl Default for CrowdConfig {
             count: 14,
             wheelchair_fraction: 0.2,
             walker_radius: 0.25,
-            wheelchair_radius: 0.4,
-            walker_speed: [0.8, 1.3],
-            wheelchair_speed: [0.5, 0.8],
+            wheelchair_radius: 0.35,
+            walker_speed: [0.7, 1.0],
+            wheelchair_speed: [0.55, 0.75],
             dwell: [0.0, 4.0],
             social: SocialForceConfig::default(),
         }
@@ -111,8 +118,10 @@ impl Pedestrian {
     /// The point about 1.2 m ahead along the route: walking towards it smooths the
     /// grid path's corners.
     fn carrot(&mut self) -> V2 {
+        // Advance past route points already within reach (the first point is only
+        // passed once actually reached, so a retreat point is walked to).
         while self.route_index + 1 < self.route.len()
-            && (self.route[self.route_index] - self.pos).length() < 1.2
+            && (self.route[self.route_index] - self.pos).length() < if self.route_index == 0 { 0.3 } else { 1.2 }
         {
             self.route_index += 1;
         }
@@ -132,10 +141,11 @@ pub fn desired_force(cfg: &SocialForceConfig, p: &mut Pedestrian) -> V2 {
     let carrot = p.carrot();
     let to = carrot - p.pos;
     let dist = to.length();
+    // PySocialForce aims at max_speeds = max_speed_multiplier * initial speed.
     let speed = if p.wait > 0.0 || (p.route_index + 1 >= p.route.len() && dist < 0.3) {
         0.0
     } else {
-        p.desired_speed
+        p.desired_speed * cfg.max_speed_multiplier
     };
     let e = if dist > 1e-9 { to / dist } else { V2::ZERO };
     (e * speed - p.vel) / cfg.relaxation_time
@@ -172,9 +182,24 @@ pub fn social_force(cfg: &SocialForceConfig, p_pos: V2, p_vel: V2, other: &Agent
     (t * f_v + left * f_a) * cfg.social_factor
 }
 
+/// Helbing's short-range body repulsion from a body at `other` (`gap` = distance
+/// between the bodies' surfaces).
+pub fn body_force(cfg: &SocialForceConfig, p_pos: V2, other: V2, gap: f64) -> V2 {
+    let d = p_pos - other;
+    let len = d.length();
+    if len < 1e-9 || gap > 5.0 * cfg.body_range {
+        return V2::ZERO;
+    }
+    d / len * cfg.body_strength * (-gap.max(0.0) / cfg.body_range).exp()
+}
+
 /// Obstacle force from the static distance field: exp(-(d - r)/sigma) away from
 /// the nearest obstacle (PySocialForce's `ObstacleForce`, nearest point only).
-pub fn obstacle_force(cfg: &SocialForceConfig, grid: &Grid, pos: V2, radius: f64) -> V2 {
+/// `heading` is the direction the pedestrian wants to walk: the part of the force
+/// opposing it is halved. Near a doorway the nearest points are the jambs, whose
+/// repulsion points partly backwards and would otherwise hold a slow walker (a
+/// wheelchair) in front of every door.
+pub fn obstacle_force(cfg: &SocialForceConfig, grid: &Grid, pos: V2, radius: f64, heading: V2) -> V2 {
     let d = grid.distance_at(pos) - radius;
     if d >= cfg.obstacle_threshold {
         return V2::ZERO;
@@ -184,7 +209,9 @@ pub fn obstacle_force(cfg: &SocialForceConfig, grid: &Grid, pos: V2, radius: f64
     if gl < 1e-9 {
         return V2::ZERO;
     }
-    g / gl * (-d.max(0.0) / cfg.obstacle_sigma).exp() * cfg.obstacle_factor
+    let f = g / gl * (-d.max(0.0) / cfg.obstacle_sigma).exp() * cfg.obstacle_factor;
+    let back = f.dot(heading);
+    if back < 0.0 { f - heading * (0.5 * back) } else { f }
 }
 
 /// Planning query for a pedestrian of this radius.
@@ -201,18 +228,24 @@ pub fn ped_query(radius: f64) -> PlanQuery {
 /// One social-force step for every pedestrian, with the robot as an extra agent.
 /// Forces use the state at the start of the step (a synchronous update), so the
 /// result does not depend on the order of the pedestrians.
-pub fn step_crowd(cfg: &SocialForceConfig, grid: &Grid, peds: &mut [Pedestrian], robot: Agent, dt: f64) {
+pub fn step_crowd(cfg: &SocialForceConfig, grid: &Grid, peds: &mut [Pedestrian], robot: Agent, robot_radius: f64, dt: f64) {
     let agents: Vec<Agent> = peds.iter().map(|p| Agent { pos: p.pos, vel: p.vel }).collect();
+    let radii: Vec<f64> = peds.iter().map(|p| p.radius).collect();
     let mut forces = vec![V2::ZERO; peds.len()];
     for (i, p) in peds.iter_mut().enumerate() {
         let mut f = desired_force(cfg, p);
         for (j, a) in agents.iter().enumerate() {
             if j != i {
                 f += social_force(cfg, agents[i].pos, agents[i].vel, a);
+                let gap = (a.pos - agents[i].pos).length() - radii[i] - radii[j];
+                f += body_force(cfg, agents[i].pos, a.pos, gap);
             }
         }
         f += social_force(cfg, agents[i].pos, agents[i].vel, &robot);
-        f += obstacle_force(cfg, grid, p.pos, p.radius);
+        let gap = (robot.pos - agents[i].pos).length() - radii[i] - robot_radius;
+        f += body_force(cfg, agents[i].pos, robot.pos, gap);
+        let heading = (p.route.get(p.route_index).copied().unwrap_or(p.pos) - p.pos).normalize_or_zero();
+        f += obstacle_force(cfg, grid, p.pos, p.radius, heading);
         forces[i] = f;
     }
     for (p, f) in peds.iter_mut().zip(forces) {

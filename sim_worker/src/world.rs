@@ -53,7 +53,8 @@ pub struct EpisodeConfig {
     pub waypoint_lookahead: f64,
     /// Steps in a row without a global plan before the episode is aborted.
     pub max_no_plan_steps: usize,
-    /// Trapped: moved less than `trapped_distance` over `trapped_window` steps.
+    /// Trapped: moved less than `trapped_distance` over `trapped_window` steps
+    /// (default 30 steps = 15 s, move_base's controller_patience).
     pub trapped_window: usize,
     pub trapped_distance: f64,
     /// Replan when the robot is this far from its path.
@@ -83,7 +84,7 @@ impl Default for EpisodeConfig {
             goal_tolerance: 1.0,
             waypoint_lookahead: 3.0,
             max_no_plan_steps: 20,
-            trapped_window: 60,
+            trapped_window: 30,
             trapped_distance: 0.5,
             replan_deviation: 1.0,
             replan_interval: 4,
@@ -415,6 +416,25 @@ impl World {
         for i in 0..self.peds.len() {
             let p = &self.peds[i];
             let jammed = p.stalled > JAM_SECONDS;
+            if p.scripted && jammed {
+                // A scripted walker keeps its goal; in a jam it gives way half the
+                // time (seeded): it steps 2 m back along its route, then goes on.
+                let yields = self.rng.random_bool(0.5);
+                let p = &mut self.peds[i];
+                p.stalled = 0.0;
+                if yields {
+                    let mut k = p.route_index.min(p.route.len().saturating_sub(1));
+                    while k > 0 && (p.route[k] - p.pos).length() < 2.0 {
+                        k -= 1;
+                    }
+                    let back = p.route[k];
+                    let mut r = vec![back];
+                    r.extend_from_slice(&p.route[k..]);
+                    p.route = r;
+                    p.route_index = 0;
+                }
+                continue;
+            }
             if p.scripted || p.wait > 0.0 || !(p.at_goal() || jammed) {
                 continue;
             }
@@ -638,7 +658,7 @@ impl World {
                 pos: self.robot.pose.pos(),
                 vel: v2(th.cos(), th.sin()) * self.robot.vel.v,
             };
-            step_crowd(&self.cfg.crowd.social, &self.map.fine, &mut self.peds, robot_agent, dt);
+            step_crowd(&self.cfg.crowd.social, &self.map.fine, &mut self.peds, robot_agent, self.cfg.robot.radius, dt);
             self.robot.integrate(&self.cfg.robot, cmd, dt);
             contact_now |= self.resolve_contacts();
             self.time += dt;

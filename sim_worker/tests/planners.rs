@@ -1,0 +1,180 @@
+//! DWA and TEB on a known map, and the Table I metrics on fixture episodes.
+
+use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
+use sim_worker::geometry::v2;
+use sim_worker::map::{Map, MapSpec};
+use sim_worker::planner::{Dwa, DwaParams, PlannerKind, Teb, TebParams, LocalPlanner};
+use sim_worker::scenario::{Crowd, EpisodeSpec};
+use sim_worker::world::{Outcome, World, WorldConfig};
+use sim_worker::{Pose2, Twist};
+use std::sync::Arc;
+
+/// A 12 m x 6 m room with a 1.6 m x 1.6 m box on the straight line from start to goal.
+fn room_with_box() -> Arc<Map> {
+    let spec: MapSpec = toml::from_str(
+        r#"
+name = "box_room"
+bounds = [0.0, 0.0, 12.0, 6.0]
+[[wall]]
+from = [0.0, 0.0]
+to = [12.0, 0.0]
+[[wall]]
+from = [0.0, 6.0]
+to = [12.0, 6.0]
+[[wall]]
+from = [0.0, 0.0]
+to = [0.0, 6.0]
+[[wall]]
+from = [12.0, 0.0]
+to = [12.0, 6.0]
+[[box]]
+name = "crate"
+center = [6.0, 3.0]
+size = [1.6, 1.6]
+"#,
+    )
+    .unwrap();
+    Arc::new(Map::from_spec(&spec).unwrap())
+}
+
+fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f64) {
+    let map = room_with_box();
+    let mut cfg = WorldConfig::default();
+    cfg.episode.max_steps = max_steps;
+    let mut w = World::new(map.clone(), cfg).unwrap();
+    let spec = EpisodeSpec {
+        name: "around_the_box".into(),
+        seed: 1,
+        start: Pose2::new(1.5, 3.0, 0.0),
+        goal: v2(10.5, 3.0),
+        crowd: Crowd::Scripted(vec![]),
+        max_steps: None,
+    };
+    let mut ctrl = PlannerController::new(kind);
+    let mut reference = kind.build();
+    let mut signals = Vec::new();
+    let m = eval::run_episode(&mut w, &spec, 0, &mut ctrl, reference.as_mut(), kind, &mut signals, None).unwrap();
+    // The straight line is blocked: the robot must have left it by more than the box's half-width.
+    let max_offset = signals.iter().map(|s| (s.y - 3.0).abs()).fold(0.0, f64::max);
+    let min_clear = signals.iter().map(|s| s.clearance).fold(f64::INFINITY, f64::min);
+    (m.outcome, m.steps, m.collisions, max_offset, min_clear)
+}
+
+#[test]
+fn dwa_reaches_the_goal_around_an_obstacle() {
+    let (outcome, steps, collisions, offset, clear) = drive(PlannerKind::Dwa, 200);
+    assert_eq!(outcome, Outcome::ReachedGoal, "after {steps} steps");
+    assert_eq!(collisions, 0);
+    assert!(offset > 0.8 + 0.22, "went around: max offset {offset}");
+    assert!(clear > 0.0, "never touched anything: {clear}");
+    // 8 m at DWA's 0.55 m/s is at least 30 steps of 0.5 s.
+    assert!(steps >= 28, "{steps}");
+}
+
+#[test]
+fn teb_reaches_the_goal_around_an_obstacle() {
+    let (outcome, steps, collisions, offset, clear) = drive(PlannerKind::Teb, 300);
+    assert_eq!(outcome, Outcome::ReachedGoal, "after {steps} steps");
+    assert_eq!(collisions, 0);
+    assert!(offset > 0.8 + 0.22, "went around: max offset {offset}");
+    assert!(clear > 0.0, "{clear}");
+    // TEB's max_vel_x is 0.4 m/s: slower than DWA.
+    assert!(steps >= 40, "{steps}");
+}
+
+#[test]
+fn planners_respect_their_velocity_limits_and_see_only_the_scan() {
+    let map = room_with_box();
+    let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
+    let spec = EpisodeSpec {
+        name: "limits".into(),
+        seed: 1,
+        start: Pose2::new(1.5, 3.0, 0.0),
+        goal: v2(10.5, 3.0),
+        crowd: Crowd::Scripted(vec![]),
+        max_steps: None,
+    };
+    w.reset(&spec).unwrap();
+    let dp = DwaParams::default();
+    let tp = TebParams::default();
+    let mut dwa = Dwa::new(dp.clone());
+    let mut teb = Teb::new(tp.clone());
+    for _ in 0..40 {
+        let d = dwa.plan(&w.planner_input());
+        let t = teb.plan(&w.planner_input());
+        assert!(d.ok && t.ok);
+        assert!(d.cmd.v >= dp.min_vel_x - 1e-12 && d.cmd.v <= dp.max_vel_x + 1e-12);
+        assert!(d.cmd.w.abs() <= dp.max_vel_theta + 1e-12);
+        assert!(t.cmd.v >= -tp.max_vel_x_backwards - 1e-12 && t.cmd.v <= tp.max_vel_x + 1e-12);
+        assert!(t.cmd.w.abs() <= tp.max_vel_theta + 1e-12);
+        // TEB's band stays time-feasible: every interval positive, consecutive
+        // poses about dt_ref apart in time.
+        assert!(teb.band.dts.iter().all(|dt| *dt > 0.0));
+        assert_eq!(teb.band.poses.len(), teb.band.dts.len() + 1);
+        if w.step(d.cmd).unwrap().outcome != Outcome::Running {
+            break;
+        }
+    }
+    // The dynamic window: from rest with acc_lim_x 2.5 over 0.5 s, DWA may pick any
+    // speed up to max_vel_x; from 0.55 m/s it cannot command below 0.
+    let (lo, hi, _, _) = dwa.window(Twist::new(0.0, 0.0), 0.5);
+    assert_eq!((lo, hi), (0.0, 0.55));
+    let small = Dwa::new(DwaParams { acc_lim_x: 0.2, ..DwaParams::default() });
+    let (lo, hi, _, _) = small.window(Twist::new(0.3, 0.0), 0.5);
+    assert!((lo - 0.2).abs() < 1e-12 && (hi - 0.4).abs() < 1e-12);
+}
+
+fn ep(method: &str, outcome: Outcome, steps: usize, prox: f64, stuck: usize, rmse: f64) -> EpisodeMetrics {
+    EpisodeMetrics {
+        method: method.into(),
+        episode: 0,
+        seed: 0,
+        name: String::new(),
+        outcome,
+        steps,
+        proximity_pct: prox,
+        stuck_steps: stuck,
+        stuck_pct: 100.0 * stuck as f64 / steps as f64,
+        rmse,
+        collisions: 0,
+        replans: 0,
+        episode_return: 0.0,
+        path_length: 0.0,
+    }
+}
+
+/// Table I rows from fixture episodes; expected values computed by hand /
+/// with scipy (stats/reference/make_reference.py uses the same formulas).
+#[test]
+fn table_rows_from_fixture_episodes() {
+    use Outcome::*;
+    let base = vec![
+        ep("dwa", ReachedGoal, 100, 40.0, 1, 0.0),
+        ep("dwa", ReachedGoal, 120, 50.0, 0, 0.0),
+        ep("dwa", AbortedTrapped, 60, 30.0, 9, 0.0),
+        ep("dwa", ReachedGoal, 110, 45.0, 0, 0.0),
+    ];
+    let other = vec![
+        ep("teb", ReachedGoal, 200, 20.0, 2, 0.5),
+        ep("teb", Timeout, 800, 25.0, 8, 0.4),
+        ep("teb", ReachedGoal, 220, 30.0, 0, 0.6),
+        ep("teb", AbortedNoPlan, 90, 35.0, 0, 0.5),
+    ];
+    let b = eval::summarize_method(&base, None);
+    assert_eq!((b.reached, b.aborted, b.timeouts), (3, 1, 0));
+    let s = b.steps.unwrap();
+    assert_eq!(s.n, 3);
+    assert!((s.mean - 110.0).abs() < 1e-12);
+    // t_{0.975, 2} = 4.302652729749462; sd = 10: half width 4.3027 * 10 / sqrt(3).
+    assert!((s.half_width() - 4.302652729749462 * 10.0 / 3f64.sqrt()).abs() < 1e-9);
+    assert!((b.stuck_pct - 100.0 * 10.0 / 390.0).abs() < 1e-12);
+    let o = eval::summarize_method(&other, Some(&base));
+    assert_eq!((o.reached, o.aborted, o.timeouts), (2, 1, 1));
+    assert!((o.steps.unwrap().mean - 210.0).abs() < 1e-12);
+    assert!((o.steps_delta_pct.unwrap() - 100.0 * (210.0 - 110.0) / 110.0).abs() < 1e-9);
+    // scipy.stats.ttest_ind([20,25,30,35],[40,50,30,45], equal_var=False).pvalue
+    assert!((o.proximity_p.unwrap() - 0.045_224_646_059_66).abs() < 1e-9, "{:?}", o.proximity_p);
+    assert!((o.rmse.unwrap().mean - 0.5).abs() < 1e-12);
+    let table = eval::format_table(&[b, o], PlannerKind::Dwa);
+    assert!(table.contains("dwa") && table.contains("teb") && table.contains("+91%"), "{table}");
+}
