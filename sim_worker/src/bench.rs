@@ -44,7 +44,7 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     let peds = cfg.crowd.count;
     let beams = cfg.lidar.beams;
     let mut world = World::new(map.clone(), cfg.clone()).map_err(|e| e.to_string())?;
-    let mut dwa = PlannerController::new(PlannerKind::Dwa);
+    let mut dwa = PlannerController::with_params(PlannerKind::Dwa, &cfg.planners);
     // Warm-up (untimed): fills the map's shared pedestrian-route cache, as any
     // long run does after its first episodes.
     map.warm_routes(cfg.crowd.wheelchair_radius.max(cfg.crowd.walker_radius));
@@ -77,7 +77,7 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     }
     let elapsed = start.elapsed().as_secs_f64();
     let dwa_episodes = episode;
-    let mut teb = PlannerKind::Teb.build();
+    let mut teb = PlannerKind::Teb.build_with(&cfg.planners);
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
     while times.len() < teb_calls {

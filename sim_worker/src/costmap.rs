@@ -91,6 +91,31 @@ impl LocalCostmap {
         best
     }
 
+    /// The nearest scan point within `radius` on each side of the line through `p`
+    /// along `dir` (left, right), as teb_local_planner associates obstacles with a pose.
+    pub fn nearest_left_right(&self, p: V2, dir: V2, radius: f64) -> (Option<V2>, Option<V2>) {
+        let rel = p - self.origin;
+        let r = (radius / self.cell).ceil() as i64;
+        let cx = (rel.x / self.cell).floor() as i64;
+        let cy = (rel.y / self.cell).floor() as i64;
+        let (mut left, mut right) = ((radius * radius, None), (radius * radius, None));
+        for y in (cy - r).max(0)..=(cy + r).min(self.n as i64 - 1) {
+            for x in (cx - r).max(0)..=(cx + r).min(self.n as i64 - 1) {
+                let b = y as usize * self.n + x as usize;
+                for &k in &self.items[self.starts[b] as usize..self.starts[b + 1] as usize] {
+                    let q = self.points[k as usize];
+                    let d = q - p;
+                    let d2 = d.length_squared();
+                    let side = if dir.x * d.y - dir.y * d.x >= 0.0 { &mut left } else { &mut right };
+                    if d2 < side.0 {
+                        *side = (d2, Some(q));
+                    }
+                }
+            }
+        }
+        (left.1, right.1)
+    }
+
     /// Distance from `p` to the nearest obstacle the robot knows of (static map or
     /// scan), capped at `radius`.
     pub fn obstacle_distance(&self, static_map: &Grid, p: V2, radius: f64) -> f64 {

@@ -39,6 +39,10 @@ impl PlannerController {
     pub fn new(kind: PlannerKind) -> Self {
         PlannerController { kind, planner: kind.build() }
     }
+
+    pub fn with_params(kind: PlannerKind, params: &crate::planner::PlannerParams) -> Self {
+        PlannerController { kind, planner: kind.build_with(params) }
+    }
 }
 
 impl Controller for PlannerController {
@@ -238,7 +242,7 @@ pub fn evaluate(
             let spec = episode_spec(map, cfg, i)?;
             let mut world = World::new(map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
             let mut controller = make_controller();
-            let mut reference = cfg.reference.build();
+            let mut reference = cfg.reference.build_with(&cfg.world.planners);
             let mut signals = Vec::new();
             let m = run_episode(&mut world, &spec, i, controller.as_mut(), reference.as_mut(), cfg.reference, &mut signals, None)
                 .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;

@@ -105,6 +105,8 @@ pub struct WorldConfig {
     pub crowd: CrowdConfig,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
+    /// The classical planners' parameters (`[planners.dwa]`, `[planners.teb]`).
+    pub planners: crate::planner::PlannerParams,
 }
 
 impl WorldConfig {

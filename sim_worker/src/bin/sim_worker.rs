@@ -196,7 +196,8 @@ fn run(cli: Cli) -> Result<()> {
             let mut runs = Vec::new();
             for kind in &order {
                 bar.set_message(kind.name());
-                let make = move || -> Box<dyn eval::Controller> { Box::new(PlannerController::new(*kind)) };
+                let params = ecfg.world.planners.clone();
+                let make = move || -> Box<dyn eval::Controller> { Box::new(PlannerController::with_params(*kind, &params)) };
                 let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1)).map_err(anyhow::Error::msg)?;
                 runs.push((*kind, run));
             }
@@ -277,9 +278,10 @@ fn run(cli: Cli) -> Result<()> {
                 Some(name) => sim_worker::EpisodeSpec::scenario(&map, name, seed)?,
                 None => sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius)?,
             };
+            let params = cfg.planners.clone();
             let mut w = sim_worker::World::new(map.clone(), cfg)?;
-            let mut ctrl = PlannerController::new(planner);
-            let mut reference = planner.build();
+            let mut ctrl = PlannerController::with_params(planner, &params);
+            let mut reference = planner.build_with(&params);
             let mut trace = sim_worker::render::Trace::default();
             let m = eval::run_episode(&mut w, &spec, 0, &mut ctrl, reference.as_mut(), planner, &mut Vec::new(), Some(&mut trace))?;
             sim_worker::render::render_trace(&map, &trace, px).write_png(&out)?;

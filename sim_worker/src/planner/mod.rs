@@ -55,11 +55,24 @@ pub enum PlannerKind {
     Teb,
 }
 
+/// Parameters of both planners (the `[dwa]` and `[teb]` tables of a world config).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerParams {
+    pub dwa: DwaParams,
+    pub teb: TebParams,
+}
+
 impl PlannerKind {
+    /// The planner with default (ROS) parameters.
     pub fn build(self) -> Box<dyn LocalPlanner> {
+        self.build_with(&PlannerParams::default())
+    }
+
+    pub fn build_with(self, p: &PlannerParams) -> Box<dyn LocalPlanner> {
         match self {
-            PlannerKind::Dwa => Box::new(Dwa::new(DwaParams::default())),
-            PlannerKind::Teb => Box::new(Teb::new(TebParams::default())),
+            PlannerKind::Dwa => Box::new(Dwa::new(p.dwa.clone())),
+            PlannerKind::Teb => Box::new(Teb::new(p.teb.clone())),
         }
     }
     pub fn name(self) -> &'static str {

@@ -53,6 +53,7 @@ pub struct TebParams {
     pub no_inner_iterations: usize,
     pub no_outer_iterations: usize,
     pub feasibility_check_no_poses: usize,
+    pub control_look_ahead_poses: usize,
 }
 
 impl Default for TebParams {
@@ -88,6 +89,7 @@ impl Default for TebParams {
             no_inner_iterations: 5,
             no_outer_iterations: 4,
             feasibility_check_no_poses: 5,
+            control_look_ahead_poses: 1,
         }
     }
 }
@@ -502,14 +504,17 @@ impl Teb {
         for i in 1..m {
             let q = self.band.poses[i];
             let pos = v2(q[0], q[1]);
-            let scan = input.costmap.nearest_point(pos, cutoff).map(|(_, pt)| pt);
-            let wall = input.scene.nearest(pos, cutoff).map(|(_, pt)| pt);
-            if let Some(pt) = scan {
+            // teb associates each pose with the closest obstacle on its left and on its
+            // right, so a band in a corridor is held between both walls (or a person
+            // and a wall) instead of being pushed from one side only.
+            let (left, right) = input.costmap.nearest_left_right(pos, v2(q[2].cos(), q[2].sin()), cutoff);
+            for pt in [left, right].into_iter().flatten() {
                 edges.push(Edge::Obstacle { pose: i, point: pt });
             }
-            if let Some(pt) = wall {
-                // The scan usually sees the same wall: keep one edge per obstacle.
-                if scan.is_none_or(|s| (s - pt).length() > 0.15) {
+            // The static map covers what the scan cannot see (behind people).
+            if let Some((_, pt)) = input.scene.nearest(pos, cutoff) {
+                let seen = [left, right].into_iter().flatten().any(|s| (s - pt).length() < 0.15);
+                if !seen {
                     edges.push(Edge::Obstacle { pose: i, point: pt });
                 }
             }
@@ -620,8 +625,10 @@ impl Teb {
     /// teb's getVelocityCommand from the first segment, saturated to the limits.
     fn command(&self) -> Twist {
         let p = &self.params;
-        let (a, b) = (self.band.poses[0], self.band.poses[1]);
-        let dt = self.band.dts[0].max(1e-3);
+        // teb's control_look_ahead_poses: the command spans poses 0..k.
+        let k = p.control_look_ahead_poses.clamp(1, self.band.dts.len());
+        let (a, b) = (self.band.poses[0], self.band.poses[k]);
+        let dt = self.band.dts[..k].iter().sum::<f64>().max(1e-3);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let dist = (dx * dx + dy * dy).sqrt();
         let sign = if dx * a[2].cos() + dy * a[2].sin() >= 0.0 { 1.0 } else { -1.0 };
