@@ -40,7 +40,13 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 /// Run `steps` control steps of random episodes driven by DWA on this thread, then
 /// `teb_calls` TEB calls on the states of TEB-driven episodes.
-pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed: u64) -> Result<BenchReport, String> {
+pub fn run(
+    map: Arc<Map>,
+    cfg: WorldConfig,
+    steps: usize,
+    teb_calls: usize,
+    seed: u64,
+) -> Result<BenchReport, String> {
     let peds = cfg.crowd.count;
     let beams = cfg.lidar.beams;
     let mut world = World::new(map.clone(), cfg.clone()).map_err(|e| e.to_string())?;
@@ -54,7 +60,8 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     let start = Instant::now();
     while done < steps {
         let t0 = Instant::now();
-        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius).map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius)
+            .map_err(|e| e.to_string())?;
         let t1 = Instant::now();
         episode += 1;
         let mut obs = world.reset(&spec).map_err(|e| e.to_string())?;
@@ -81,7 +88,8 @@ pub fn run(map: Arc<Map>, cfg: WorldConfig, steps: usize, teb_calls: usize, seed
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
     while times.len() < teb_calls {
-        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius).map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius)
+            .map_err(|e| e.to_string())?;
         episode += 1;
         world.reset(&spec).map_err(|e| e.to_string())?;
         teb.reset();

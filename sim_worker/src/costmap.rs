@@ -106,7 +106,11 @@ impl LocalCostmap {
                     let q = self.points[k as usize];
                     let d = q - p;
                     let d2 = d.length_squared();
-                    let side = if dir.x * d.y - dir.y * d.x >= 0.0 { &mut left } else { &mut right };
+                    let side = if dir.x * d.y - dir.y * d.x >= 0.0 {
+                        &mut left
+                    } else {
+                        &mut right
+                    };
                     if d2 < side.0 {
                         *side = (d2, Some(q));
                     }
@@ -146,7 +150,8 @@ impl Inflation {
         } else if distance <= self.inscribed_radius {
             INSCRIBED
         } else if distance <= self.inflation_radius {
-            (INSCRIBED - 1.0) * (-self.cost_scaling_factor * (distance - self.inscribed_radius)).exp()
+            (INSCRIBED - 1.0)
+                * (-self.cost_scaling_factor * (distance - self.inscribed_radius)).exp()
         } else {
             0.0
         }
@@ -167,7 +172,13 @@ pub struct DistanceWindow {
 impl LocalCostmap {
     /// Distances inside the square of half-size `half` around `center`; scan points
     /// up to `margin` outside it are included so that distances near the border are exact.
-    pub fn distance_window(&self, static_map: &Grid, center: V2, half: f64, margin: f64) -> DistanceWindow {
+    pub fn distance_window(
+        &self,
+        static_map: &Grid,
+        center: V2,
+        half: f64,
+        margin: f64,
+    ) -> DistanceWindow {
         let res = static_map.resolution;
         let total = half + margin;
         let n = ((2.0 * total) / res).ceil() as usize;
@@ -185,7 +196,11 @@ impl LocalCostmap {
                 any = true;
             }
         }
-        let d2 = if any { crate::grid::edt(&occ, n, n) } else { vec![f64::INFINITY; n * n] };
+        let d2 = if any {
+            crate::grid::edt(&occ, n, n)
+        } else {
+            vec![f64::INFINITY; n * n]
+        };
         let (sw, sh) = (static_map.width as i64, static_map.height as i64);
         let mut dist = Vec::with_capacity(n * n);
         for y in 0..n as i64 {
@@ -198,11 +213,20 @@ impl LocalCostmap {
                     0.0
                 };
                 let k = (y as usize) * n + x as usize;
-                let scan = if d2[k] >= 1e19 { f32::INFINITY } else { (d2[k].sqrt() * res) as f32 };
+                let scan = if d2[k] >= 1e19 {
+                    f32::INFINITY
+                } else {
+                    (d2[k].sqrt() * res) as f32
+                };
                 dist.push(scan.min(stat));
             }
         }
-        DistanceWindow { origin, res, n, dist }
+        DistanceWindow {
+            origin,
+            res,
+            n,
+            dist,
+        }
     }
 }
 

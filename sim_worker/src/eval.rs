@@ -37,11 +37,17 @@ pub struct PlannerController {
 
 impl PlannerController {
     pub fn new(kind: PlannerKind) -> Self {
-        PlannerController { kind, planner: kind.build() }
+        PlannerController {
+            kind,
+            planner: kind.build(),
+        }
     }
 
     pub fn with_params(kind: PlannerKind, params: &crate::planner::PlannerParams) -> Self {
-        PlannerController { kind, planner: kind.build_with(params) }
+        PlannerController {
+            kind,
+            planner: kind.build_with(params),
+        }
     }
 }
 
@@ -107,7 +113,8 @@ pub struct EpisodeMetrics {
     pub path_length: f64,
 }
 
-/// Run one episode; `signals` receives every step.
+/// Run one episode; `signals` receives every step, `trace` (if any) every state.
+#[allow(clippy::too_many_arguments)]
 pub fn run_episode(
     world: &mut World,
     spec: &EpisodeSpec,
@@ -130,7 +137,11 @@ pub fn run_episode(
     let mut sq = 0.0;
     let start_len = signals.len();
     loop {
-        let expert = if same { None } else { Some(reference.plan(&world.planner_input()).cmd) };
+        let expert = if same {
+            None
+        } else {
+            Some(reference.plan(&world.planner_input()).cmd)
+        };
         let cmd = controller.act(world, &obs, expert.unwrap_or(Twist::ZERO));
         let expert = expert.unwrap_or(cmd);
         let before = world.robot.pose.pos();
@@ -216,9 +227,12 @@ pub fn episode_spec(map: &Map, cfg: &EvalConfig, i: usize) -> Result<EpisodeSpec
     let seed = cfg.seed.wrapping_add(i as u64);
     match &cfg.source {
         EpisodeSource::Random { pedestrians } => {
-            EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius).map_err(|e| e.to_string())
+            EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius)
+                .map_err(|e| e.to_string())
         }
-        EpisodeSource::Scenario(name) => EpisodeSpec::scenario(map, name, seed).map_err(|e| e.to_string()),
+        EpisodeSource::Scenario(name) => {
+            EpisodeSpec::scenario(map, name, seed).map_err(|e| e.to_string())
+        }
     }
 }
 
@@ -240,14 +254,31 @@ pub fn evaluate(
         .into_par_iter()
         .map(|i| {
             let spec = episode_spec(map, cfg, i)?;
-            let mut world = World::new(map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
+            let mut world =
+                World::new(map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
             let mut controller = make_controller();
             let mut reference = cfg.reference.build_with(&cfg.world.planners);
             let mut signals = Vec::new();
-            let m = run_episode(&mut world, &spec, i, controller.as_mut(), reference.as_mut(), cfg.reference, &mut signals, None)
-                .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;
+            let m = run_episode(
+                &mut world,
+                &spec,
+                i,
+                controller.as_mut(),
+                reference.as_mut(),
+                cfg.reference,
+                &mut signals,
+                None,
+            )
+            .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;
             progress();
-            Ok((m, if cfg.keep_signals { signals } else { Vec::new() }))
+            Ok((
+                m,
+                if cfg.keep_signals {
+                    signals
+                } else {
+                    Vec::new()
+                },
+            ))
         })
         .collect();
     let mut episodes = Vec::new();
@@ -259,7 +290,11 @@ pub fn evaluate(
         episodes.push(m);
         signals.extend(s);
     }
-    Ok(MethodRun { method, episodes, signals })
+    Ok(MethodRun {
+        method,
+        episodes,
+        signals,
+    })
 }
 
 /// One row of Table I.
@@ -284,11 +319,18 @@ pub struct MethodSummary {
     pub proximity_p: Option<f64>,
 }
 
-pub fn summarize_method(run: &[EpisodeMetrics], baseline: Option<&[EpisodeMetrics]>) -> MethodSummary {
+pub fn summarize_method(
+    run: &[EpisodeMetrics],
+    baseline: Option<&[EpisodeMetrics]>,
+) -> MethodSummary {
     let reached_steps = |eps: &[EpisodeMetrics]| -> Vec<f64> {
-        eps.iter().filter(|e| e.outcome == Outcome::ReachedGoal).map(|e| e.steps as f64).collect()
+        eps.iter()
+            .filter(|e| e.outcome == Outcome::ReachedGoal)
+            .map(|e| e.steps as f64)
+            .collect()
     };
-    let prox = |eps: &[EpisodeMetrics]| -> Vec<f64> { eps.iter().map(|e| e.proximity_pct).collect() };
+    let prox =
+        |eps: &[EpisodeMetrics]| -> Vec<f64> { eps.iter().map(|e| e.proximity_pct).collect() };
     let steps_v = reached_steps(run);
     let prox_v = prox(run);
     let rmse_v: Vec<f64> = run.iter().map(|e| e.rmse).collect();
@@ -297,11 +339,19 @@ pub fn summarize_method(run: &[EpisodeMetrics], baseline: Option<&[EpisodeMetric
     let (mut sd, mut sp, mut pd, mut pp) = (None, None, None, None);
     if let Some(b) = baseline {
         let (bs, bp) = (reached_steps(b), prox(b));
-        if let (Ok(t), Ok(x), Ok(y)) = (welch_t_test(&steps_v, &bs), summarize95(&steps_v), summarize95(&bs)) {
+        if let (Ok(t), Ok(x), Ok(y)) = (
+            welch_t_test(&steps_v, &bs),
+            summarize95(&steps_v),
+            summarize95(&bs),
+        ) {
             sp = Some(t.p);
             sd = Some(stats::delta_percent(x.mean, y.mean));
         }
-        if let (Ok(t), Ok(x), Ok(y)) = (welch_t_test(&prox_v, &bp), summarize95(&prox_v), summarize95(&bp)) {
+        if let (Ok(t), Ok(x), Ok(y)) = (
+            welch_t_test(&prox_v, &bp),
+            summarize95(&prox_v),
+            summarize95(&bp),
+        ) {
             pp = Some(t.p);
             pd = Some(stats::delta_percent(x.mean, y.mean));
         }
@@ -309,12 +359,19 @@ pub fn summarize_method(run: &[EpisodeMetrics], baseline: Option<&[EpisodeMetric
     MethodSummary {
         method: run.first().map(|e| e.method.clone()).unwrap_or_default(),
         episodes: run.len(),
-        reached: run.iter().filter(|e| e.outcome == Outcome::ReachedGoal).count(),
+        reached: run
+            .iter()
+            .filter(|e| e.outcome == Outcome::ReachedGoal)
+            .count(),
         aborted: run.iter().filter(|e| e.outcome.is_aborted()).count(),
         timeouts: run.iter().filter(|e| e.outcome == Outcome::Timeout).count(),
         steps: summarize95(&steps_v).ok(),
         proximity_pct: summarize95(&prox_v).ok(),
-        stuck_pct: if total_steps > 0 { 100.0 * stuck as f64 / total_steps as f64 } else { 0.0 },
+        stuck_pct: if total_steps > 0 {
+            100.0 * stuck as f64 / total_steps as f64
+        } else {
+            0.0
+        },
         rmse: summarize95(&rmse_v).ok(),
         collisions: run.iter().map(|e| e.collisions).sum(),
         steps_delta_pct: sd,
@@ -326,7 +383,13 @@ pub fn summarize_method(run: &[EpisodeMetrics], baseline: Option<&[EpisodeMetric
 
 fn fmt_ci(s: &Option<Summary>, prec: usize) -> String {
     match s {
-        Some(s) if s.n > 1 => format!("{:.p$} ({:.p$}, {:.p$})", s.mean, s.ci_low, s.ci_high, p = prec),
+        Some(s) if s.n > 1 => format!(
+            "{:.p$} ({:.p$}, {:.p$})",
+            s.mean,
+            s.ci_low,
+            s.ci_high,
+            p = prec
+        ),
         Some(s) => format!("{:.p$} (n=1)", s.mean, p = prec),
         None => "—".into(),
     }
@@ -345,7 +408,15 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
     let mut out = String::new();
     out.push_str(&format!(
         "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8} {:>8} {:>8} {:>8} {:>22}\n",
-        "Method", "Steps mean (95% CI)", "Δ (p)", "Proximity % (95% CI)", "Δ (p)", "Stuck %", "Aborted", "Timeout", "Reached",
+        "Method",
+        "Steps mean (95% CI)",
+        "Δ (p)",
+        "Proximity % (95% CI)",
+        "Δ (p)",
+        "Stuck %",
+        "Aborted",
+        "Timeout",
+        "Reached",
         format!("RMSE vs {reference} (CI)")
     ));
     for r in rows {
@@ -367,14 +438,20 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
 }
 
 /// Write rows as JSON lines or CSV (header from the first row's fields).
-pub fn write_records<T: Serialize>(path: &std::path::Path, rows: &[T], csv: bool) -> std::io::Result<()> {
+pub fn write_records<T: Serialize>(
+    path: &std::path::Path,
+    rows: &[T],
+    csv: bool,
+) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
     let mut w = std::io::BufWriter::new(file);
     if csv {
         let mut header_done = false;
         for r in rows {
             let v = serde_json::to_value(r).map_err(std::io::Error::other)?;
-            let obj = v.as_object().ok_or_else(|| std::io::Error::other("record is not an object"))?;
+            let obj = v
+                .as_object()
+                .ok_or_else(|| std::io::Error::other("record is not an object"))?;
             if !header_done {
                 writeln!(w, "{}", obj.keys().cloned().collect::<Vec<_>>().join(","))?;
                 header_done = true;

@@ -84,7 +84,11 @@ impl StaticShape {
             StaticShape::Disc { shape, pose } => shape.project_point(pose, p, false),
         };
         let d = (proj.point - p).length();
-        if proj.is_inside { (-d, proj.point) } else { (d, proj.point) }
+        if proj.is_inside {
+            (-d, proj.point)
+        } else {
+            (d, proj.point)
+        }
     }
 
     pub fn contains(&self, p: V2) -> bool {
@@ -146,8 +150,12 @@ impl StaticScene {
     }
 
     fn clamp_cell(origin: V2, cell: f64, nx: usize, ny: usize, p: V2) -> (usize, usize) {
-        let x = ((p.x - origin.x) / cell).floor().clamp(0.0, (nx - 1) as f64) as usize;
-        let y = ((p.y - origin.y) / cell).floor().clamp(0.0, (ny - 1) as f64) as usize;
+        let x = ((p.x - origin.x) / cell)
+            .floor()
+            .clamp(0.0, (nx - 1) as f64) as usize;
+        let y = ((p.y - origin.y) / cell)
+            .floor()
+            .clamp(0.0, (ny - 1) as f64) as usize;
         (x, y)
     }
 
@@ -168,8 +176,16 @@ impl StaticScene {
         let step_y: i64 = if dir.y >= 0.0 { 1 } else { -1 };
         let next_bx = if dir.x >= 0.0 { cx + 1 } else { cx } as f64;
         let next_by = if dir.y >= 0.0 { cy + 1 } else { cy } as f64;
-        let inv_x = if dir.x != 0.0 { 1.0 / dir.x } else { f64::INFINITY };
-        let inv_y = if dir.y != 0.0 { 1.0 / dir.y } else { f64::INFINITY };
+        let inv_x = if dir.x != 0.0 {
+            1.0 / dir.x
+        } else {
+            f64::INFINITY
+        };
+        let inv_y = if dir.y != 0.0 {
+            1.0 / dir.y
+        } else {
+            f64::INFINITY
+        };
         let mut t_max_x = if dir.x != 0.0 {
             (next_bx - local.x) * self.cell * inv_x
         } else {
@@ -186,10 +202,10 @@ impl StaticScene {
         loop {
             if cx >= 0 && cy >= 0 && (cx as usize) < self.nx && (cy as usize) < self.ny {
                 for &i in self.bucket(cx as usize, cy as usize) {
-                    if let Some(t) = self.shapes[i as usize].cast_ray(&ray, best) {
-                        if t < best {
-                            best = t;
-                        }
+                    if let Some(t) = self.shapes[i as usize].cast_ray(&ray, best)
+                        && t < best
+                    {
+                        best = t;
                     }
                 }
             } else {
@@ -213,8 +229,20 @@ impl StaticScene {
     /// Visit each shape whose bucket lies within `radius` of `p` (a shape may be
     /// visited more than once when it spans several buckets).
     pub fn for_each_near(&self, p: V2, radius: f64, mut f: impl FnMut(usize, &StaticShape)) {
-        let (x0, y0) = Self::clamp_cell(self.origin, self.cell, self.nx, self.ny, p - V2::splat(radius));
-        let (x1, y1) = Self::clamp_cell(self.origin, self.cell, self.nx, self.ny, p + V2::splat(radius));
+        let (x0, y0) = Self::clamp_cell(
+            self.origin,
+            self.cell,
+            self.nx,
+            self.ny,
+            p - V2::splat(radius),
+        );
+        let (x1, y1) = Self::clamp_cell(
+            self.origin,
+            self.cell,
+            self.nx,
+            self.ny,
+            p + V2::splat(radius),
+        );
         for y in y0..=y1 {
             for x in x0..=x1 {
                 for &i in self.bucket(x, y) {
@@ -320,7 +348,10 @@ mod tests {
         for a in [-10.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI] {
             let w = wrap_angle(a);
             assert!(w > -std::f64::consts::PI && w <= std::f64::consts::PI);
-            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 }

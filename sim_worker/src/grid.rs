@@ -130,9 +130,23 @@ impl Grid {
 
     /// A* from `start` to `goal` over cells whose clearance is at least `q.clearance`.
     /// `extra` adds a cost per cell (the scan layer); infinity makes a cell lethal.
-    pub fn astar(&self, start: V2, goal: V2, q: &PlanQuery, extra: Option<&[f32]>) -> Option<Vec<V2>> {
+    pub fn astar(
+        &self,
+        start: V2,
+        goal: V2,
+        q: &PlanQuery,
+        extra: Option<&[f32]>,
+    ) -> Option<Vec<V2>> {
         let cost = self.cost_field(q);
-        self.astar_with(&cost, start, goal, q.escape_radius, extra, None, &mut AstarScratch::default())
+        self.astar_with(
+            &cost,
+            start,
+            goal,
+            q.escape_radius,
+            extra,
+            None,
+            &mut AstarScratch::default(),
+        )
     }
 
     /// A* over a precomputed [`Grid::cost_field`], reusing `scratch` between calls.
@@ -154,7 +168,11 @@ impl Grid {
             Some((lo, hi)) => {
                 let c0 = self.cell_of(lo.max(self.origin)).unwrap_or((0, 0));
                 let c1 = self
-                    .cell_of(hi.min(self.origin + V2::new(self.width as f64, self.height as f64) * self.resolution - V2::splat(1e-9)))
+                    .cell_of(hi.min(
+                        self.origin
+                            + V2::new(self.width as f64, self.height as f64) * self.resolution
+                            - V2::splat(1e-9),
+                    ))
                     .unwrap_or((self.width - 1, self.height - 1));
                 (c0.0 as i64, c0.1 as i64, c1.0 as i64, c1.1 as i64)
             }
@@ -195,7 +213,14 @@ impl Grid {
             // Octile distance: admissible for 8-connected moves with cost >= 1.
             dx.max(dy) + (std::f64::consts::SQRT_2 - 1.0) * dx.min(dy)
         };
-        let AstarScratch { g: gscore, parent, stamp, closed, open, .. } = scratch;
+        let AstarScratch {
+            g: gscore,
+            parent,
+            stamp,
+            closed,
+            open,
+            ..
+        } = scratch;
         let seen = |stamp: &[u32], i: usize| stamp[i] == generation;
         gscore[s] = 0.0;
         stamp[s] = generation;
@@ -261,7 +286,9 @@ impl Grid {
     pub fn geodesic_from(&self, cost: &[f32], start: V2) -> Vec<f64> {
         let n = self.width * self.height;
         let mut dist = vec![f64::INFINITY; n];
-        let Some((sx, sy)) = self.cell_of(start) else { return dist };
+        let Some((sx, sy)) = self.cell_of(start) else {
+            return dist;
+        };
         let s = sy * self.width + sx;
         let mut open = BinaryHeap::new();
         dist[s] = 0.0;
@@ -359,7 +386,11 @@ impl Node {
     fn new(f: f64, h: f64, i: usize) -> Node {
         let fq = (f * 1024.0) as u64;
         let hq = ((h * 16.0) as u64).min((1 << 20) - 1);
-        Node { key: (fq << 20) | hq, i: i as u32, f }
+        Node {
+            key: (fq << 20) | hq,
+            i: i as u32,
+            f,
+        }
     }
 }
 
@@ -437,7 +468,8 @@ fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     for q in 1..n {
         loop {
             let p = v[k];
-            let s = ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+            let s =
+                ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
             if s <= z[k] && k > 0 {
                 k -= 1;
             } else if s <= z[k] {
@@ -481,7 +513,8 @@ mod tests {
                 for yy in 0..h {
                     for xx in 0..w {
                         if occ[yy * w + xx] {
-                            let dd = ((x as f64 - xx as f64).powi(2)) + ((y as f64 - yy as f64).powi(2));
+                            let dd =
+                                ((x as f64 - xx as f64).powi(2)) + ((y as f64 - yy as f64).powi(2));
                             best = best.min(dd);
                         }
                     }
@@ -520,7 +553,10 @@ mod tests {
         assert!(path.iter().any(|p| p.y > 4.5 && (p.x - 5.0).abs() < 0.2));
         let len: f64 = path.windows(2).map(|s| (s[1] - s[0]).length()).sum();
         let detour = (v2(5.0, 5.0) - v2(2.0, 1.0)).length() * 2.0;
-        assert!(len >= detour - 0.3 && len < detour + 1.0, "len {len} detour {detour}");
+        assert!(
+            len >= detour - 0.3 && len < detour + 1.0,
+            "len {len} detour {detour}"
+        );
         for p in &path[1..path.len() - 1] {
             assert!(g.distance_at(*p) >= 0.25 - 1e-6);
         }
@@ -531,6 +567,9 @@ mod tests {
                 blocked[y * w + x] = f32::INFINITY;
             }
         }
-        assert!(g.astar(v2(2.0, 1.0), v2(8.0, 1.0), &q, Some(&blocked)).is_none());
+        assert!(
+            g.astar(v2(2.0, 1.0), v2(8.0, 1.0), &q, Some(&blocked))
+                .is_none()
+        );
     }
 }

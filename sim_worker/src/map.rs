@@ -178,18 +178,31 @@ pub struct Map {
     pub routes: Arc<RouteCache>,
 }
 
+/// A pedestrian route, shared between worlds.
+pub type Route = Arc<Vec<V2>>;
+
 #[derive(Debug, Default)]
 pub struct RouteCache {
     costs: Mutex<HashMap<[u64; 5], Arc<Vec<f32>>>>,
-    routes: Mutex<HashMap<(usize, usize), Option<Arc<Vec<V2>>>>>,
+    routes: Mutex<HashMap<(usize, usize), Option<Route>>>,
 }
 
 impl Map {
     /// The planning grid's cost field for `q`, computed once per distinct query.
     pub fn cost_field(&self, q: &crate::grid::PlanQuery) -> Arc<Vec<f32>> {
-        let key = [q.clearance, q.inflation_radius, q.cost_scaling, q.cost_weight, q.escape_radius].map(f64::to_bits);
+        let key = [
+            q.clearance,
+            q.inflation_radius,
+            q.cost_scaling,
+            q.cost_weight,
+            q.escape_radius,
+        ]
+        .map(f64::to_bits);
         let mut costs = self.routes.costs.lock().expect("cost cache lock");
-        costs.entry(key).or_insert_with(|| Arc::new(self.plan.cost_field(q))).clone()
+        costs
+            .entry(key)
+            .or_insert_with(|| Arc::new(self.plan.cost_field(q)))
+            .clone()
     }
 
     /// A* on the planning grid with a cached cost field.
@@ -198,27 +211,53 @@ impl Map {
         thread_local! {
             static SCRATCH: std::cell::RefCell<crate::grid::AstarScratch> = Default::default();
         }
-        SCRATCH.with(|s| self.plan.astar_with(&cost, a, b, q.escape_radius, None, None, &mut s.borrow_mut()))
+        SCRATCH.with(|s| {
+            self.plan.astar_with(
+                &cost,
+                a,
+                b,
+                q.escape_radius,
+                None,
+                None,
+                &mut s.borrow_mut(),
+            )
+        })
     }
 
     /// Compute every pedestrian route now (on all cores).
     pub fn warm_routes(&self, radius: f64) {
         use rayon::prelude::*;
         let n = self.pedestrian_goals.len();
-        (0..n * n).into_par_iter().filter(|k| k / n != k % n).for_each(|k| {
-            self.pedestrian_route(k / n, k % n, radius);
-        });
+        (0..n * n)
+            .into_par_iter()
+            .filter(|k| k / n != k % n)
+            .for_each(|k| {
+                self.pedestrian_route(k / n, k % n, radius);
+            });
     }
 
     /// Route between pedestrian goals `from` and `to` for bodies up to `radius`.
     pub fn pedestrian_route(&self, from: usize, to: usize, radius: f64) -> Option<Arc<Vec<V2>>> {
-        if let Some(r) = self.routes.routes.lock().expect("route cache lock").get(&(from, to)) {
+        if let Some(r) = self
+            .routes
+            .routes
+            .lock()
+            .expect("route cache lock")
+            .get(&(from, to))
+        {
             return r.clone();
         }
         let q = crate::pedestrians::ped_query(radius);
-        let (a, b) = (*self.pedestrian_goals.get(from)?, *self.pedestrian_goals.get(to)?);
+        let (a, b) = (
+            *self.pedestrian_goals.get(from)?,
+            *self.pedestrian_goals.get(to)?,
+        );
         let r = self.plan_path(a, b, &q).map(Arc::new);
-        self.routes.routes.lock().expect("route cache lock").insert((from, to), r.clone());
+        self.routes
+            .routes
+            .lock()
+            .expect("route cache lock")
+            .insert((from, to), r.clone());
         r
     }
 }
@@ -259,22 +298,37 @@ impl Map {
         let name = spec.name.as_str();
         let [x0, y0, x1, y1] = spec.bounds;
         if !spec.bounds.iter().all(|v| v.is_finite()) || x1 <= x0 || y1 <= y0 {
-            return Err(invalid(name, format!("bounds {:?} must be finite with min < max", spec.bounds)));
+            return Err(invalid(
+                name,
+                format!("bounds {:?} must be finite with min < max", spec.bounds),
+            ));
         }
         if (x1 - x0) * (y1 - y0) > 1.0e6 {
             return Err(invalid(name, "bounds larger than 1 km^2 are not supported"));
         }
         if !(spec.wall_thickness > 0.0 && spec.wall_thickness < 2.0) {
-            return Err(invalid(name, format!("wall_thickness {} must be in (0, 2) m", spec.wall_thickness)));
+            return Err(invalid(
+                name,
+                format!("wall_thickness {} must be in (0, 2) m", spec.wall_thickness),
+            ));
         }
         let mut shapes = Vec::new();
         for (i, w) in spec.wall.iter().enumerate() {
             wall_shapes(name, i, w, spec.wall_thickness, &mut shapes)?;
         }
         for (i, b) in spec.boxes.iter().enumerate() {
-            let ok = b.center.iter().chain(&b.size).all(|v| v.is_finite()) && b.size[0] > 0.0 && b.size[1] > 0.0 && b.angle.is_finite();
+            let ok = b.center.iter().chain(&b.size).all(|v| v.is_finite())
+                && b.size[0] > 0.0
+                && b.size[1] > 0.0
+                && b.angle.is_finite();
             if !ok {
-                return Err(invalid(name, format!("box #{i} ({}) needs finite centre and positive size", b.name)));
+                return Err(invalid(
+                    name,
+                    format!(
+                        "box #{i} ({}) needs finite centre and positive size",
+                        b.name
+                    ),
+                ));
             }
             shapes.push(StaticShape::rect(
                 v2(b.center[0], b.center[1]),
@@ -284,7 +338,13 @@ impl Map {
         }
         for (i, d) in spec.discs.iter().enumerate() {
             if !(d.center.iter().all(|v| v.is_finite()) && d.radius > 0.0 && d.radius.is_finite()) {
-                return Err(invalid(name, format!("disc #{i} ({}) needs finite centre and positive radius", d.name)));
+                return Err(invalid(
+                    name,
+                    format!(
+                        "disc #{i} ({}) needs finite centre and positive radius",
+                        d.name
+                    ),
+                ));
             }
             shapes.push(StaticShape::disc(v2(d.center[0], d.center[1]), d.radius));
         }
@@ -299,17 +359,44 @@ impl Map {
                 max: v2(r.max[0], r.max[1]),
             })
             .collect();
-        let goals = spec.pedestrian_goals.iter().map(|g| v2(g[0], g[1])).collect();
-        let map = Self::assemble(spec.name.clone(), shapes, min, max, rooms, goals, spec.scenarios.clone());
+        let goals = spec
+            .pedestrian_goals
+            .iter()
+            .map(|g| v2(g[0], g[1]))
+            .collect();
+        let map = Self::assemble(
+            spec.name.clone(),
+            shapes,
+            min,
+            max,
+            rooms,
+            goals,
+            spec.scenarios.clone(),
+        );
         for g in &map.pedestrian_goals {
             if map.fine.distance_at(*g) < 0.3 {
-                return Err(invalid(name, format!("pedestrian goal ({:.2}, {:.2}) is inside or touching an obstacle", g.x, g.y)));
+                return Err(invalid(
+                    name,
+                    format!(
+                        "pedestrian goal ({:.2}, {:.2}) is inside or touching an obstacle",
+                        g.x, g.y
+                    ),
+                ));
             }
         }
         for s in &map.scenarios {
-            for (what, p) in [("start", v2(s.start[0], s.start[1])), ("goal", v2(s.goal[0], s.goal[1]))] {
+            for (what, p) in [
+                ("start", v2(s.start[0], s.start[1])),
+                ("goal", v2(s.goal[0], s.goal[1])),
+            ] {
                 if !p.x.is_finite() || !p.y.is_finite() || map.fine.distance_at(p) < 0.25 {
-                    return Err(invalid(name, format!("scenario {}: {what} ({:.2}, {:.2}) is inside an obstacle or off the map", s.name, p.x, p.y)));
+                    return Err(invalid(
+                        name,
+                        format!(
+                            "scenario {}: {what} ({:.2}, {:.2}) is inside an obstacle or off the map",
+                            s.name, p.x, p.y
+                        ),
+                    ));
                 }
             }
         }
@@ -365,18 +452,32 @@ impl Map {
             message: m,
         };
         if !(meta.resolution > 0.0 && meta.resolution.is_finite()) {
-            return Err(yerr(format!("resolution {} must be positive", meta.resolution)));
+            return Err(yerr(format!(
+                "resolution {} must be positive",
+                meta.resolution
+            )));
         }
         if meta.origin.len() < 2 || !meta.origin.iter().all(|v| v.is_finite()) {
             return Err(yerr("origin must be [x, y, yaw] with finite values".into()));
         }
         if meta.origin.get(2).is_some_and(|yaw| *yaw != 0.0) {
-            return Err(yerr("rotated map origins (yaw != 0) are not supported".into()));
+            return Err(yerr(
+                "rotated map origins (yaw != 0) are not supported".into(),
+            ));
         }
-        if !(0.0..=1.0).contains(&meta.occupied_thresh) || !(0.0..=1.0).contains(&meta.free_thresh) || meta.free_thresh > meta.occupied_thresh {
-            return Err(yerr(format!("thresholds free {} / occupied {} must satisfy 0 <= free <= occupied <= 1", meta.free_thresh, meta.occupied_thresh)));
+        if !(0.0..=1.0).contains(&meta.occupied_thresh)
+            || !(0.0..=1.0).contains(&meta.free_thresh)
+            || meta.free_thresh > meta.occupied_thresh
+        {
+            return Err(yerr(format!(
+                "thresholds free {} / occupied {} must satisfy 0 <= free <= occupied <= 1",
+                meta.free_thresh, meta.occupied_thresh
+            )));
         }
-        let image_path = yaml_path.parent().unwrap_or(Path::new(".")).join(&meta.image);
+        let image_path = yaml_path
+            .parent()
+            .unwrap_or(Path::new("."))
+            .join(&meta.image);
         let bytes = std::fs::read(&image_path).map_err(|source| MapError::Io {
             path: image_path.clone(),
             source,
@@ -431,25 +532,49 @@ impl Map {
     }
 }
 
-fn wall_shapes(map: &str, index: usize, w: &WallSpec, default_t: f64, out: &mut Vec<StaticShape>) -> Result<(), MapError> {
+fn wall_shapes(
+    map: &str,
+    index: usize,
+    w: &WallSpec,
+    default_t: f64,
+    out: &mut Vec<StaticShape>,
+) -> Result<(), MapError> {
     let a = v2(w.from[0], w.from[1]);
     let b = v2(w.to[0], w.to[1]);
     let t = w.thickness.unwrap_or(default_t);
     let len = (b - a).length();
     if !(a.is_finite() && b.is_finite()) || len < 1e-6 {
-        return Err(invalid(map, format!("wall #{index} from {:?} to {:?} has zero length or non-finite ends", w.from, w.to)));
+        return Err(invalid(
+            map,
+            format!(
+                "wall #{index} from {:?} to {:?} has zero length or non-finite ends",
+                w.from, w.to
+            ),
+        ));
     }
     if !(t > 0.0 && t.is_finite()) {
-        return Err(invalid(map, format!("wall #{index} thickness {t} must be positive")));
+        return Err(invalid(
+            map,
+            format!("wall #{index} thickness {t} must be positive"),
+        ));
     }
     let dir = (b - a) / len;
     let angle = dir.y.atan2(dir.x);
-    let mut doors: Vec<(f64, f64)> = w.doors.iter().map(|d| (d[0] - d[1] / 2.0, d[0] + d[1] / 2.0)).collect();
+    let mut doors: Vec<(f64, f64)> = w
+        .doors
+        .iter()
+        .map(|d| (d[0] - d[1] / 2.0, d[0] + d[1] / 2.0))
+        .collect();
     doors.sort_by(|x, y| x.0.total_cmp(&y.0));
     let mut cursor = 0.0;
     for (i, &(s, e)) in doors.iter().enumerate() {
         if !(s.is_finite() && e.is_finite()) || s < cursor - 1e-9 || e > len + 1e-9 || e <= s {
-            return Err(invalid(map, format!("wall #{index}: door {i} [{s:.2}, {e:.2}] overlaps another door or leaves the wall (length {len:.2})")));
+            return Err(invalid(
+                map,
+                format!(
+                    "wall #{index}: door {i} [{s:.2}, {e:.2}] overlaps another door or leaves the wall (length {len:.2})"
+                ),
+            ));
         }
         push_segment(a, dir, angle, cursor, s, t, out);
         cursor = e;
@@ -477,7 +602,10 @@ pub fn sample_free_points(map: &Map, n: usize, clearance: f64, seed: u64) -> Vec
         if out.len() >= n {
             break;
         }
-        let p = v2(rng.random_range(map.min.x..map.max.x), rng.random_range(map.min.y..map.max.y));
+        let p = v2(
+            rng.random_range(map.min.x..map.max.x),
+            rng.random_range(map.min.y..map.max.y),
+        );
         if map.fine.distance_at(p) >= clearance {
             out.push(p);
         }
@@ -544,9 +672,14 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
     };
     let magic = token(&mut pos)?;
     if magic != "P5" && magic != "P2" {
-        return Err(format!("magic number {magic:?}: expected P5 (binary) or P2 (ASCII) greyscale"));
+        return Err(format!(
+            "magic number {magic:?}: expected P5 (binary) or P2 (ASCII) greyscale"
+        ));
     }
-    let num = |s: String, what: &str| s.parse::<usize>().map_err(|_| format!("{what} {s:?} is not a number"));
+    let num = |s: String, what: &str| {
+        s.parse::<usize>()
+            .map_err(|_| format!("{what} {s:?} is not a number"))
+    };
     let width = num(token(&mut pos)?, "width")?;
     let height = num(token(&mut pos)?, "height")?;
     let max_value = num(token(&mut pos)?, "maxval")? as u32;
@@ -562,7 +695,11 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
         pos += 1; // single whitespace after maxval
         let bpp = if max_value < 256 { 1 } else { 2 };
         let data = bytes.get(pos..pos + n * bpp).ok_or_else(|| {
-            format!("pixel data truncated: {} bytes for {width}x{height}, need {}", bytes.len().saturating_sub(pos), n * bpp)
+            format!(
+                "pixel data truncated: {} bytes for {width}x{height}, need {}",
+                bytes.len().saturating_sub(pos),
+                n * bpp
+            )
         })?;
         if bpp == 1 {
             pixels.extend(data.iter().map(|&b| b as u16));
@@ -571,7 +708,10 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
         }
     } else {
         for i in 0..n {
-            let v = num(token(&mut pos).map_err(|_| format!("pixel data truncated at pixel {i} of {n}"))?, "pixel")?;
+            let v = num(
+                token(&mut pos).map_err(|_| format!("pixel data truncated at pixel {i} of {n}"))?,
+                "pixel",
+            )?;
             pixels.push(v as u16);
         }
     }

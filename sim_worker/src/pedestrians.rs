@@ -121,11 +121,15 @@ impl Pedestrian {
         // Advance past route points already within reach (the first point is only
         // passed once actually reached, so a retreat point is walked to).
         while self.route_index + 1 < self.route.len()
-            && (self.route[self.route_index] - self.pos).length() < if self.route_index == 0 { 0.3 } else { 1.2 }
+            && (self.route[self.route_index] - self.pos).length()
+                < if self.route_index == 0 { 0.3 } else { 1.2 }
         {
             self.route_index += 1;
         }
-        self.route.get(self.route_index).copied().unwrap_or(self.pos)
+        self.route
+            .get(self.route_index)
+            .copied()
+            .unwrap_or(self.pos)
     }
 }
 
@@ -199,7 +203,13 @@ pub fn body_force(cfg: &SocialForceConfig, p_pos: V2, other: V2, gap: f64) -> V2
 /// opposing it is halved. Near a doorway the nearest points are the jambs, whose
 /// repulsion points partly backwards and would otherwise hold a slow walker (a
 /// wheelchair) in front of every door.
-pub fn obstacle_force(cfg: &SocialForceConfig, grid: &Grid, pos: V2, radius: f64, heading: V2) -> V2 {
+pub fn obstacle_force(
+    cfg: &SocialForceConfig,
+    grid: &Grid,
+    pos: V2,
+    radius: f64,
+    heading: V2,
+) -> V2 {
     let d = grid.distance_at(pos) - radius;
     if d >= cfg.obstacle_threshold {
         return V2::ZERO;
@@ -211,7 +221,11 @@ pub fn obstacle_force(cfg: &SocialForceConfig, grid: &Grid, pos: V2, radius: f64
     }
     let f = g / gl * (-d.max(0.0) / cfg.obstacle_sigma).exp() * cfg.obstacle_factor;
     let back = f.dot(heading);
-    if back < 0.0 { f - heading * (0.5 * back) } else { f }
+    if back < 0.0 {
+        f - heading * (0.5 * back)
+    } else {
+        f
+    }
 }
 
 /// Planning query for a pedestrian of this radius.
@@ -228,8 +242,21 @@ pub fn ped_query(radius: f64) -> PlanQuery {
 /// One social-force step for every pedestrian, with the robot as an extra agent.
 /// Forces use the state at the start of the step (a synchronous update), so the
 /// result does not depend on the order of the pedestrians.
-pub fn step_crowd(cfg: &SocialForceConfig, grid: &Grid, peds: &mut [Pedestrian], robot: Agent, robot_radius: f64, dt: f64) {
-    let agents: Vec<Agent> = peds.iter().map(|p| Agent { pos: p.pos, vel: p.vel }).collect();
+pub fn step_crowd(
+    cfg: &SocialForceConfig,
+    grid: &Grid,
+    peds: &mut [Pedestrian],
+    robot: Agent,
+    robot_radius: f64,
+    dt: f64,
+) {
+    let agents: Vec<Agent> = peds
+        .iter()
+        .map(|p| Agent {
+            pos: p.pos,
+            vel: p.vel,
+        })
+        .collect();
     let radii: Vec<f64> = peds.iter().map(|p| p.radius).collect();
     let mut forces = vec![V2::ZERO; peds.len()];
     for (i, p) in peds.iter_mut().enumerate() {
@@ -244,7 +271,8 @@ pub fn step_crowd(cfg: &SocialForceConfig, grid: &Grid, peds: &mut [Pedestrian],
         f += social_force(cfg, agents[i].pos, agents[i].vel, &robot);
         let gap = (robot.pos - agents[i].pos).length() - radii[i] - robot_radius;
         f += body_force(cfg, agents[i].pos, robot.pos, gap);
-        let heading = (p.route.get(p.route_index).copied().unwrap_or(p.pos) - p.pos).normalize_or_zero();
+        let heading =
+            (p.route.get(p.route_index).copied().unwrap_or(p.pos) - p.pos).normalize_or_zero();
         f += obstacle_force(cfg, grid, p.pos, p.radius, heading);
         forces[i] = f;
     }

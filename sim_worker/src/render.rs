@@ -18,9 +18,15 @@ pub struct Trace {
 
 impl Trace {
     pub fn capture(&mut self, world: &World) {
-        self.robot.push((world.robot.pose.pos(), world.robot.pose.theta));
-        self.peds.push(world.peds.iter().map(|p| (p.pos, p.radius)).collect());
-        if self.paths.last().is_none_or(|p| p.last() != world.path.last() || p.len() != world.path.len()) {
+        self.robot
+            .push((world.robot.pose.pos(), world.robot.pose.theta));
+        self.peds
+            .push(world.peds.iter().map(|p| (p.pos, p.radius)).collect());
+        if self
+            .paths
+            .last()
+            .is_none_or(|p| p.last() != world.path.last() || p.len() != world.path.len())
+        {
             self.paths.push(world.path.clone());
         }
         self.goal = world.goal;
@@ -43,20 +49,33 @@ impl Canvas {
         let mut rgb = vec![255u8; width * height * 3];
         for y in 0..height {
             for x in 0..width {
-                let p = map.min + V2::new((x as f64 + 0.5) * px, (map.max.y - map.min.y) - (y as f64 + 0.5) * px);
-                if let Some((cx, cy)) = map.fine.cell_of(p) {
-                    if map.fine.occupied[cy * map.fine.width + cx] {
-                        let i = (y * width + x) * 3;
-                        rgb[i..i + 3].copy_from_slice(&[40, 40, 40]);
-                    }
+                let p = map.min
+                    + V2::new(
+                        (x as f64 + 0.5) * px,
+                        (map.max.y - map.min.y) - (y as f64 + 0.5) * px,
+                    );
+                if let Some((cx, cy)) = map.fine.cell_of(p)
+                    && map.fine.occupied[cy * map.fine.width + cx]
+                {
+                    let i = (y * width + x) * 3;
+                    rgb[i..i + 3].copy_from_slice(&[40, 40, 40]);
                 }
             }
         }
-        Canvas { width, height, rgb, origin: map.min, px }
+        Canvas {
+            width,
+            height,
+            rgb,
+            origin: map.min,
+            px,
+        }
     }
 
     fn to_px(&self, p: V2) -> (f64, f64) {
-        ((p.x - self.origin.x) / self.px, self.height as f64 - (p.y - self.origin.y) / self.px)
+        (
+            (p.x - self.origin.x) / self.px,
+            self.height as f64 - (p.y - self.origin.y) / self.px,
+        )
     }
 
     pub fn dot(&mut self, p: V2, radius_m: f64, color: [u8; 3]) {
@@ -78,7 +97,11 @@ impl Canvas {
         let n = ((bx - ax).abs().max((by - ay).abs()).ceil() as usize).max(1);
         for i in 0..=n {
             let t = i as f64 / n as f64;
-            self.set((ax + (bx - ax) * t) as i64, (ay + (by - ay) * t) as i64, color);
+            self.set(
+                (ax + (bx - ax) * t) as i64,
+                (ay + (by - ay) * t) as i64,
+                color,
+            );
         }
     }
 
@@ -91,11 +114,16 @@ impl Canvas {
 
     pub fn write_png(&self, path: &Path) -> std::io::Result<()> {
         let file = std::fs::File::create(path)?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
+        let mut enc = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            self.width as u32,
+            self.height as u32,
+        );
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header().map_err(std::io::Error::other)?;
-        w.write_image_data(&self.rgb).map_err(std::io::Error::other)?;
+        w.write_image_data(&self.rgb)
+            .map_err(std::io::Error::other)?;
         Ok(())
     }
 }

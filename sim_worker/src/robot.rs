@@ -75,7 +75,10 @@ impl RobotConfig {
         Twist::new(self.max_v, self.max_w)
     }
     pub fn clamp(&self, t: Twist) -> Twist {
-        Twist::new(t.v.clamp(self.min_v, self.max_v), t.w.clamp(-self.max_w, self.max_w))
+        Twist::new(
+            t.v.clamp(self.min_v, self.max_v),
+            t.w.clamp(-self.max_w, self.max_w),
+        )
     }
 }
 
@@ -140,7 +143,13 @@ pub struct Disc {
 }
 
 /// Cast the scan from `pose` into `out` (ranges, no hit = max_range).
-pub fn cast_scan(cfg: &LidarConfig, scene: &StaticScene, discs: &[Disc], pose: &Pose2, out: &mut [f32]) {
+pub fn cast_scan(
+    cfg: &LidarConfig,
+    scene: &StaticScene,
+    discs: &[Disc],
+    pose: &Pose2,
+    out: &mut [f32],
+) {
     let origin = pose.pos();
     let n = cfg.beams;
     let max = cfg.max_range;
@@ -164,18 +173,26 @@ pub fn cast_scan(cfg: &LidarConfig, scene: &StaticScene, discs: &[Disc], pose: &
             continue;
         }
         let bearing = rel.y.atan2(rel.x) - pose.theta;
-        let half = if dist > d.radius { (d.radius / dist).asin() } else { std::f64::consts::PI };
+        let half = if dist > d.radius {
+            (d.radius / dist).asin()
+        } else {
+            std::f64::consts::PI
+        };
         let lo = ((bearing - half + std::f64::consts::PI) / step).floor() as i64;
         let hi = ((bearing + half + std::f64::consts::PI) / step).ceil() as i64;
-        let (lo, hi) = if hi - lo >= n as i64 { (0, n as i64 - 1) } else { (lo, hi) };
+        let (lo, hi) = if hi - lo >= n as i64 {
+            (0, n as i64 - 1)
+        } else {
+            (lo, hi)
+        };
         for k in lo..=hi {
             let i = k.rem_euclid(n as i64) as usize;
             let a = pose.theta + cfg.beam_angle(i);
             let dir = v2(a.cos(), a.sin());
-            if let Some(t) = ray_disc(origin, dir, d.center, d.radius) {
-                if (t as f32) < out[i] {
-                    out[i] = t as f32;
-                }
+            if let Some(t) = ray_disc(origin, dir, d.center, d.radius)
+                && (t as f32) < out[i]
+            {
+                out[i] = t as f32;
             }
         }
     }
@@ -216,7 +233,10 @@ mod tests {
         let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
         let cfg = LidarConfig::default();
         let pose = Pose2::new(0.0, 0.0, 0.3);
-        let person = Disc { center: v2(1.0, 0.0), radius: 0.3 };
+        let person = Disc {
+            center: v2(1.0, 0.0),
+            radius: 0.3,
+        };
         let mut out = vec![0f32; cfg.beams];
         cast_scan(&cfg, &scene, &[person], &pose, &mut out);
         for (i, r) in out.iter().enumerate() {
@@ -227,17 +247,24 @@ mod tests {
             if let Some(tp) = ray_disc(V2::ZERO, v2(c, s), person.center, person.radius) {
                 expect = expect.min(tp);
             }
-            assert!((*r as f64 - expect).abs() < 1e-5, "beam {i}: {r} vs {expect}");
+            assert!(
+                (*r as f64 - expect).abs() < 1e-5,
+                "beam {i}: {r} vs {expect}"
+            );
         }
         // The beam pointing straight at the person (world angle 0) reads 0.7 m.
-        let i0 = ((0.0 - pose.theta + std::f64::consts::PI) / (std::f64::consts::TAU / 720.0)).round() as usize;
+        let i0 = ((0.0 - pose.theta + std::f64::consts::PI) / (std::f64::consts::TAU / 720.0))
+            .round() as usize;
         assert!((out[i0] - 0.7).abs() < 0.01, "{}", out[i0]);
     }
 
     #[test]
     fn integrate_respects_acceleration_and_limits() {
         let cfg = RobotConfig::default();
-        let mut r = Robot { pose: Pose2::default(), vel: Twist::ZERO };
+        let mut r = Robot {
+            pose: Pose2::default(),
+            vel: Twist::ZERO,
+        };
         r.integrate(&cfg, Twist::new(5.0, 0.0), 0.05);
         assert!((r.vel.v - cfg.acc_v * 0.05).abs() < 1e-12);
         for _ in 0..100 {

@@ -21,7 +21,9 @@ pub struct ScriptedPed {
 #[derive(Debug, Clone)]
 pub enum Crowd {
     /// `count` pedestrians walking between the map's pedestrian goals.
-    Random { count: usize },
+    Random {
+        count: usize,
+    },
     Scripted(Vec<ScriptedPed>),
 }
 
@@ -39,8 +41,15 @@ pub struct EpisodeSpec {
 pub enum ScenarioError {
     #[error("unknown scenario {name:?}; the map has: {known}")]
     Unknown { name: String, known: String },
-    #[error("no start/goal pair {min:.0}-{max:.0} m apart with a path found in {tries} tries on map {map}")]
-    NoPair { map: String, min: f64, max: f64, tries: usize },
+    #[error(
+        "no start/goal pair {min:.0}-{max:.0} m apart with a path found in {tries} tries on map {map}"
+    )]
+    NoPair {
+        map: String,
+        min: f64,
+        max: f64,
+        tries: usize,
+    },
 }
 
 impl EpisodeSpec {
@@ -48,7 +57,12 @@ impl EpisodeSpec {
     pub fn scenario(map: &Map, name: &str, seed: u64) -> Result<EpisodeSpec, ScenarioError> {
         let s = map.scenario(name).ok_or_else(|| ScenarioError::Unknown {
             name: name.into(),
-            known: map.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "),
+            known: map
+                .scenarios
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
         })?;
         Ok(EpisodeSpec {
             name: s.name.clone(),
@@ -74,7 +88,12 @@ impl EpisodeSpec {
     /// A random episode: start and goal in different rooms (or anywhere free on
     /// maps without rooms), joined by a global path 25–35 m long (the paper's
     /// "two locations about 30 m apart, traversing rooms").
-    pub fn random(map: &Map, seed: u64, pedestrians: usize, clearance: f64) -> Result<EpisodeSpec, ScenarioError> {
+    pub fn random(
+        map: &Map,
+        seed: u64,
+        pedestrians: usize,
+        clearance: f64,
+    ) -> Result<EpisodeSpec, ScenarioError> {
         let (min_dist, max_dist) = (25.0, 35.0);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e7e_5eed_0000_0001);
         let q = PlanQuery {
@@ -87,15 +106,21 @@ impl EpisodeSpec {
         let tries = 40;
         let cost = map.cost_field(&q);
         for _ in 0..tries {
-            let Some(s) = sample_point(map, &mut rng, 0.5) else { continue };
+            let Some(s) = sample_point(map, &mut rng, 0.5) else {
+                continue;
+            };
             // One flood from the start gives every goal's path length.
             let geo = map.plan.geodesic_from(&cost, s);
             for _ in 0..200 {
-                let Some(g) = sample_point(map, &mut rng, 0.5) else { continue };
+                let Some(g) = sample_point(map, &mut rng, 0.5) else {
+                    continue;
+                };
                 if !map.rooms.is_empty() && map.room_of(s) == map.room_of(g) {
                     continue;
                 }
-                let Some((gx, gy)) = map.plan.cell_of(g) else { continue };
+                let Some((gx, gy)) = map.plan.cell_of(g) else {
+                    continue;
+                };
                 let len = geo[gy * map.plan.width + gx];
                 if !(min_dist..=max_dist).contains(&len) {
                     continue;
@@ -124,10 +149,16 @@ impl EpisodeSpec {
 fn sample_point(map: &Map, rng: &mut ChaCha8Rng, clearance: f64) -> Option<V2> {
     for _ in 0..50 {
         let p = if map.rooms.is_empty() {
-            v2(rng.random_range(map.min.x..map.max.x), rng.random_range(map.min.y..map.max.y))
+            v2(
+                rng.random_range(map.min.x..map.max.x),
+                rng.random_range(map.min.y..map.max.y),
+            )
         } else {
             let r = &map.rooms[rng.random_range(0..map.rooms.len())];
-            v2(rng.random_range(r.min.x..r.max.x), rng.random_range(r.min.y..r.max.y))
+            v2(
+                rng.random_range(r.min.x..r.max.x),
+                rng.random_range(r.min.y..r.max.y),
+            )
         };
         if map.fine.distance_at(p) >= clearance {
             return Some(p);

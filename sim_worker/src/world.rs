@@ -114,15 +114,21 @@ impl WorldConfig {
         let e = &self.episode;
         let bad = |m: String| Err(SimError::Config(m));
         if !(e.physics_dt > 0.0 && e.control_period >= e.physics_dt) {
-            return bad(format!("physics_dt {} must be positive and <= control_period {}", e.physics_dt, e.control_period));
+            return bad(format!(
+                "physics_dt {} must be positive and <= control_period {}",
+                e.physics_dt, e.control_period
+            ));
         }
-        if self.lidar.beams == 0 || !(self.lidar.max_range > 0.0) {
+        if self.lidar.beams == 0 || self.lidar.max_range.is_nan() || self.lidar.max_range <= 0.0 {
             return bad("lidar needs beams > 0 and max_range > 0".into());
         }
         if e.history == 0 {
             return bad("history must be at least 1 scan".into());
         }
-        if !(self.robot.radius > 0.0 && self.robot.max_v > self.robot.min_v && self.robot.max_w > 0.0) {
+        if !(self.robot.radius > 0.0
+            && self.robot.max_v > self.robot.min_v
+            && self.robot.max_w > 0.0)
+        {
             return bad("robot needs radius > 0, max_v > min_v, max_w > 0".into());
         }
         Ok(())
@@ -131,9 +137,13 @@ impl WorldConfig {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("start ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)")]
+    #[error(
+        "start ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)"
+    )]
     StartInObstacle { x: f64, y: f64, clearance: f64 },
-    #[error("goal ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)")]
+    #[error(
+        "goal ({x:.2}, {y:.2}) is inside an obstacle or off the map (clearance {clearance:.2} m < robot radius)"
+    )]
     GoalInObstacle { x: f64, y: f64, clearance: f64 },
     #[error("no global path from start to goal")]
     NoPath,
@@ -245,7 +255,10 @@ impl World {
         Ok(World {
             plan_cost,
             astar: AstarScratch::default(),
-            robot: Robot { pose: Pose2::default(), vel: Twist::ZERO },
+            robot: Robot {
+                pose: Pose2::default(),
+                vel: Twist::ZERO,
+            },
             peds: Vec::new(),
             goal: V2::ZERO,
             path: Vec::new(),
@@ -288,15 +301,30 @@ impl World {
         let r = self.cfg.robot.radius;
         let (s, g) = (spec.start.pos(), spec.goal);
         let cs = self.map.fine.distance_at(s);
-        if !s.is_finite() || !spec.start.theta.is_finite() || cs < r || self.map.scene.disc_collides(s, r) {
-            return Err(SimError::StartInObstacle { x: s.x, y: s.y, clearance: cs });
+        if !s.is_finite()
+            || !spec.start.theta.is_finite()
+            || cs < r
+            || self.map.scene.disc_collides(s, r)
+        {
+            return Err(SimError::StartInObstacle {
+                x: s.x,
+                y: s.y,
+                clearance: cs,
+            });
         }
         let cg = self.map.fine.distance_at(g);
         if !g.is_finite() || cg < r {
-            return Err(SimError::GoalInObstacle { x: g.x, y: g.y, clearance: cg });
+            return Err(SimError::GoalInObstacle {
+                x: g.x,
+                y: g.y,
+                clearance: cg,
+            });
         }
         self.rng = ChaCha8Rng::seed_from_u64(spec.seed);
-        self.robot = Robot { pose: spec.start, vel: Twist::ZERO };
+        self.robot = Robot {
+            pose: spec.start,
+            vel: Twist::ZERO,
+        };
         self.goal = g;
         let escape = Self::plan_query_for(&self.cfg).escape_radius;
         self.path = self
@@ -354,15 +382,23 @@ impl World {
     fn kind_defaults(&mut self, kind: PedKind) -> (f64, f64) {
         let c = &self.cfg.crowd;
         match kind {
-            PedKind::Walker => (c.walker_radius, self.rng.random_range(c.walker_speed[0]..=c.walker_speed[1])),
-            PedKind::Wheelchair => (c.wheelchair_radius, self.rng.random_range(c.wheelchair_speed[0]..=c.wheelchair_speed[1])),
+            PedKind::Walker => (
+                c.walker_radius,
+                self.rng.random_range(c.walker_speed[0]..=c.walker_speed[1]),
+            ),
+            PedKind::Wheelchair => (
+                c.wheelchair_radius,
+                self.rng
+                    .random_range(c.wheelchair_speed[0]..=c.wheelchair_speed[1]),
+            ),
         }
     }
 
     fn route(&self, from: usize, to: usize) -> Option<Arc<Vec<V2>>> {
         // One clearance for every body (the widest, a wheelchair) so one cache serves all.
         let c = &self.cfg.crowd;
-        self.map.pedestrian_route(from, to, c.wheelchair_radius.max(c.walker_radius))
+        self.map
+            .pedestrian_route(from, to, c.wheelchair_radius.max(c.walker_radius))
     }
 
     fn spawn_random_crowd(&mut self, count: usize, robot_start: V2) {
@@ -373,7 +409,10 @@ impl World {
         let mut attempts = 0;
         while self.peds.len() < count && attempts < count * 50 {
             attempts += 1;
-            let kind = if self.rng.random_bool(self.cfg.crowd.wheelchair_fraction.clamp(0.0, 1.0)) {
+            let kind = if self
+                .rng
+                .random_bool(self.cfg.crowd.wheelchair_fraction.clamp(0.0, 1.0))
+            {
                 PedKind::Wheelchair
             } else {
                 PedKind::Walker
@@ -384,12 +423,17 @@ impl World {
             if from == to {
                 continue;
             }
-            let Some(route) = self.route(from, to) else { continue };
+            let Some(route) = self.route(from, to) else {
+                continue;
+            };
             // Start somewhere along the route so the crowd is spread from the start.
             let idx = self.rng.random_range(0..route.len());
             let pos = route[idx];
             let clear_of_robot = (pos - robot_start).length() > 2.5;
-            let clear_of_peds = self.peds.iter().all(|p| (p.pos - pos).length() > p.radius + radius + 0.2);
+            let clear_of_peds = self
+                .peds
+                .iter()
+                .all(|p| (p.pos - pos).length() > p.radius + radius + 0.2);
             if !clear_of_robot || !clear_of_peds {
                 continue;
             }
@@ -457,7 +501,9 @@ impl World {
                     continue;
                 }
                 if let Some(route) = self.route(from, to) {
-                    let dwell = self.rng.random_range(self.cfg.crowd.dwell[0]..=self.cfg.crowd.dwell[1]);
+                    let dwell = self
+                        .rng
+                        .random_range(self.cfg.crowd.dwell[0]..=self.cfg.crowd.dwell[1]);
                     let p = &mut self.peds[i];
                     let mut r = route.to_vec();
                     if jammed {
@@ -476,13 +522,25 @@ impl World {
     }
 
     fn discs(&self) -> Vec<Disc> {
-        self.peds.iter().map(|p| Disc { center: p.pos, radius: p.radius }).collect()
+        self.peds
+            .iter()
+            .map(|p| Disc {
+                center: p.pos,
+                radius: p.radius,
+            })
+            .collect()
     }
 
     fn cast(&mut self) -> Vec<f32> {
         let mut scan = vec![0f32; self.cfg.lidar.beams];
         let discs = self.discs();
-        cast_scan(&self.cfg.lidar, &self.map.scene, &discs, &self.robot.pose, &mut scan);
+        cast_scan(
+            &self.cfg.lidar,
+            &self.map.scene,
+            &discs,
+            &self.robot.pose,
+            &mut scan,
+        );
         if self.cfg.lidar.noise_std > 0.0 {
             let noise = Normal::new(0.0, self.cfg.lidar.noise_std).expect("noise_std > 0");
             let max = self.cfg.lidar.max_range as f32;
@@ -510,7 +568,11 @@ impl World {
         Observation {
             scans,
             velocity: [self.robot.vel.v as f32, self.robot.vel.w as f32],
-            waypoint: [bearing.sin() as f32, bearing.cos() as f32, rel.length() as f32],
+            waypoint: [
+                bearing.sin() as f32,
+                bearing.cos() as f32,
+                rel.length() as f32,
+            ],
         }
     }
 
@@ -591,7 +653,11 @@ impl World {
                 for dy in -cells..=cells {
                     for dx in -cells..=cells {
                         let (x, y) = (cx as i64 + dx, cy as i64 + dy);
-                        if x >= 0 && y >= 0 && (x as usize) < grid.width && (y as usize) < grid.height {
+                        if x >= 0
+                            && y >= 0
+                            && (x as usize) < grid.width
+                            && (y as usize) < grid.height
+                        {
                             let c = grid.center(x as usize, y as usize);
                             let i = y as usize * grid.width + x as usize;
                             if (c - *q).length() <= r && self.scan_cost[i] == 0.0 {
@@ -618,9 +684,15 @@ impl World {
         if target + 1 < self.path.len() {
             let t = self.path[target];
             let window = (start.min(t) - V2::splat(3.0), start.max(t) + V2::splat(3.0));
-            if let Some(mut seg) =
-                grid.astar_with(&self.plan_cost, start, t, escape, Some(&self.scan_cost), Some(window), &mut self.astar)
-            {
+            if let Some(mut seg) = grid.astar_with(
+                &self.plan_cost,
+                start,
+                t,
+                escape,
+                Some(&self.scan_cost),
+                Some(window),
+                &mut self.astar,
+            ) {
                 seg.extend_from_slice(&self.path[target + 1..]);
                 self.path = seg;
                 self.path_index = 0;
@@ -629,7 +701,15 @@ impl World {
             }
         }
         self.replans += 1;
-        match grid.astar_with(&self.plan_cost, start, self.goal, escape, Some(&self.scan_cost), None, &mut self.astar) {
+        match grid.astar_with(
+            &self.plan_cost,
+            start,
+            self.goal,
+            escape,
+            Some(&self.scan_cost),
+            None,
+            &mut self.astar,
+        ) {
             Some(path) => {
                 self.path = path;
                 self.path_index = 0;
@@ -660,7 +740,14 @@ impl World {
                 pos: self.robot.pose.pos(),
                 vel: v2(th.cos(), th.sin()) * self.robot.vel.v,
             };
-            step_crowd(&self.cfg.crowd.social, &self.map.fine, &mut self.peds, robot_agent, self.cfg.robot.radius, dt);
+            step_crowd(
+                &self.cfg.crowd.social,
+                &self.map.fine,
+                &mut self.peds,
+                robot_agent,
+                self.cfg.robot.radius,
+                dt,
+            );
             self.robot.integrate(&self.cfg.robot, cmd, dt);
             contact_now |= self.resolve_contacts();
             self.time += dt;
@@ -686,7 +773,8 @@ impl World {
         // planner routes around it: a person crossing the path is gone a second later.
         let blocked = self.path_blocked();
         self.blocked_streak = if blocked { self.blocked_streak + 1 } else { 0 };
-        let need = deviation > e.replan_deviation || (self.since_replan >= e.replan_interval && self.blocked_streak >= 2);
+        let need = deviation > e.replan_deviation
+            || (self.since_replan >= e.replan_interval && self.blocked_streak >= 2);
         if need {
             self.since_replan = 0;
             if self.replan() {

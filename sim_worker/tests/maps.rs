@@ -6,7 +6,9 @@ use sim_worker::map::{MapError, MapSpec, parse_pgm};
 use std::path::Path;
 
 fn data(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
 }
 
 #[test]
@@ -14,12 +16,27 @@ fn hospital_has_the_papers_geometry() {
     let map = Map::hospital();
     assert_eq!(map.name, "hospital");
     assert_eq!(map.scenarios.len(), 3);
-    for s in ["hallway_trash_can_person", "corridor_person", "doorway_crossing"] {
+    for s in [
+        "hallway_trash_can_person",
+        "corridor_person",
+        "doorway_crossing",
+    ] {
         assert!(map.scenario(s).is_some(), "scenario {s}");
     }
-    let spec: MapSpec = toml::from_str(&std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/hospital.toml")).unwrap()).unwrap();
+    let spec: MapSpec = toml::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/hospital.toml"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
     // Doorways 0.9-1.2 m (the two lobby openings are 2.8 m passages, not doors).
-    let doors: Vec<f64> = spec.wall.iter().flat_map(|w| w.doors.iter().map(|d| d[1])).filter(|w| *w < 2.0).collect();
+    let doors: Vec<f64> = spec
+        .wall
+        .iter()
+        .flat_map(|w| w.doors.iter().map(|d| d[1]))
+        .filter(|w| *w < 2.0)
+        .collect();
     assert!(doors.len() >= 20);
     assert!(doors.iter().all(|w| (0.9..=1.2).contains(w)), "{doors:?}");
     // Corridor widths between wall faces: A 2.4 - 0.15, B 1.8 - 0.15, C 3.0 - 0.15.
@@ -83,7 +100,10 @@ fn malformed_inputs_get_clear_errors() {
     let door_off_wall = dir.join("door.toml");
     std::fs::write(&door_off_wall, "name = \"x\"\nbounds = [0.0, 0.0, 10.0, 5.0]\n[[wall]]\nfrom = [0.0, 0.0]\nto = [2.0, 0.0]\ndoors = [[1.8, 1.0]]\n").unwrap();
     let e = Map::load(&door_off_wall).unwrap_err();
-    assert!(matches!(e, MapError::Invalid { .. }) && e.to_string().contains("door"), "{e}");
+    assert!(
+        matches!(e, MapError::Invalid { .. }) && e.to_string().contains("door"),
+        "{e}"
+    );
 
     let bad_scenario = dir.join("scenario.toml");
     std::fs::write(
@@ -92,20 +112,38 @@ fn malformed_inputs_get_clear_errors() {
     )
     .unwrap();
     let e = Map::load(&bad_scenario).unwrap_err();
-    assert!(e.to_string().contains("start") && e.to_string().contains("obstacle"), "{e}");
+    assert!(
+        e.to_string().contains("start") && e.to_string().contains("obstacle"),
+        "{e}"
+    );
 
     let truncated = dir.join("t.pgm");
     std::fs::write(&truncated, b"P5\n10 10\n255\n\x00\x00").unwrap();
-    std::fs::write(dir.join("t.yaml"), "image: t.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n").unwrap();
+    std::fs::write(
+        dir.join("t.yaml"),
+        "image: t.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n",
+    )
+    .unwrap();
     let e = Map::load(&dir.join("t.yaml")).unwrap_err();
-    assert!(matches!(e, MapError::Pgm { .. }) && e.to_string().contains("truncated"), "{e}");
+    assert!(
+        matches!(e, MapError::Pgm { .. }) && e.to_string().contains("truncated"),
+        "{e}"
+    );
 
-    std::fs::write(dir.join("neg.yaml"), "image: t.pgm\nresolution: -1\norigin: [0, 0, 0]\n").unwrap();
+    std::fs::write(
+        dir.join("neg.yaml"),
+        "image: t.pgm\nresolution: -1\norigin: [0, 0, 0]\n",
+    )
+    .unwrap();
     let e = Map::load(&dir.join("neg.yaml")).unwrap_err();
     assert!(e.to_string().contains("resolution"), "{e}");
 
     let e = Map::load(&dir.join("missing.yaml")).unwrap_err();
     assert!(matches!(e, MapError::Io { .. }), "{e}");
-    assert!(parse_pgm(b"P6\n1 1\n255\n\x00\x00\x00").unwrap_err().contains("P5"));
+    assert!(
+        parse_pgm(b"P6\n1 1\n255\n\x00\x00\x00")
+            .unwrap_err()
+            .contains("P5")
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -3,7 +3,7 @@
 use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
 use sim_worker::geometry::v2;
 use sim_worker::map::{Map, MapSpec};
-use sim_worker::planner::{Dwa, DwaParams, PlannerKind, Teb, TebParams, LocalPlanner};
+use sim_worker::planner::{Dwa, DwaParams, LocalPlanner, PlannerKind, Teb, TebParams};
 use sim_worker::scenario::{Crowd, EpisodeSpec};
 use sim_worker::world::{Outcome, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
@@ -53,10 +53,26 @@ fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f6
     let mut ctrl = PlannerController::new(kind);
     let mut reference = kind.build();
     let mut signals = Vec::new();
-    let m = eval::run_episode(&mut w, &spec, 0, &mut ctrl, reference.as_mut(), kind, &mut signals, None).unwrap();
+    let m = eval::run_episode(
+        &mut w,
+        &spec,
+        0,
+        &mut ctrl,
+        reference.as_mut(),
+        kind,
+        &mut signals,
+        None,
+    )
+    .unwrap();
     // The straight line is blocked: the robot must have left it by more than the box's half-width.
-    let max_offset = signals.iter().map(|s| (s.y - 3.0).abs()).fold(0.0, f64::max);
-    let min_clear = signals.iter().map(|s| s.clearance).fold(f64::INFINITY, f64::min);
+    let max_offset = signals
+        .iter()
+        .map(|s| (s.y - 3.0).abs())
+        .fold(0.0, f64::max);
+    let min_clear = signals
+        .iter()
+        .map(|s| s.clearance)
+        .fold(f64::INFINITY, f64::min);
     (m.outcome, m.steps, m.collisions, max_offset, min_clear)
 }
 
@@ -119,12 +135,22 @@ fn planners_respect_their_velocity_limits_and_see_only_the_scan() {
     // speed up to max_vel_x; from 0.55 m/s it cannot command below 0.
     let (lo, hi, _, _) = dwa.window(Twist::new(0.0, 0.0), 0.5);
     assert_eq!((lo, hi), (0.0, 0.55));
-    let small = Dwa::new(DwaParams { acc_lim_x: 0.2, ..DwaParams::default() });
+    let small = Dwa::new(DwaParams {
+        acc_lim_x: 0.2,
+        ..DwaParams::default()
+    });
     let (lo, hi, _, _) = small.window(Twist::new(0.3, 0.0), 0.5);
     assert!((lo - 0.2).abs() < 1e-12 && (hi - 0.4).abs() < 1e-12);
 }
 
-fn ep(method: &str, outcome: Outcome, steps: usize, prox: f64, stuck: usize, rmse: f64) -> EpisodeMetrics {
+fn ep(
+    method: &str,
+    outcome: Outcome,
+    steps: usize,
+    prox: f64,
+    stuck: usize,
+    rmse: f64,
+) -> EpisodeMetrics {
     EpisodeMetrics {
         method: method.into(),
         episode: 0,
@@ -173,8 +199,15 @@ fn table_rows_from_fixture_episodes() {
     assert!((o.steps.unwrap().mean - 210.0).abs() < 1e-12);
     assert!((o.steps_delta_pct.unwrap() - 100.0 * (210.0 - 110.0) / 110.0).abs() < 1e-9);
     // scipy.stats.ttest_ind([20,25,30,35],[40,50,30,45], equal_var=False).pvalue
-    assert!((o.proximity_p.unwrap() - 0.045_224_646_059_66).abs() < 1e-9, "{:?}", o.proximity_p);
+    assert!(
+        (o.proximity_p.unwrap() - 0.045_224_646_059_66).abs() < 1e-9,
+        "{:?}",
+        o.proximity_p
+    );
     assert!((o.rmse.unwrap().mean - 0.5).abs() < 1e-12);
     let table = eval::format_table(&[b, o], PlannerKind::Dwa);
-    assert!(table.contains("dwa") && table.contains("teb") && table.contains("+91%"), "{table}");
+    assert!(
+        table.contains("dwa") && table.contains("teb") && table.contains("+91%"),
+        "{table}"
+    );
 }

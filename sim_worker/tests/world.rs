@@ -59,13 +59,21 @@ fn random_episodes_are_about_30m_across_rooms() {
     let map = hospital();
     for seed in 0..10 {
         let spec = EpisodeSpec::random(&map, seed, 14, 0.22).unwrap();
-        let path = map.plan.astar(spec.start.pos(), spec.goal, &sim_worker::grid::PlanQuery {
-            clearance: 0.22,
-            inflation_radius: 0.0,
-            cost_scaling: 1.0,
-            cost_weight: 0.0,
-            escape_radius: 0.0,
-        }, None).unwrap();
+        let path = map
+            .plan
+            .astar(
+                spec.start.pos(),
+                spec.goal,
+                &sim_worker::grid::PlanQuery {
+                    clearance: 0.22,
+                    inflation_radius: 0.0,
+                    cost_scaling: 1.0,
+                    cost_weight: 0.0,
+                    escape_radius: 0.0,
+                },
+                None,
+            )
+            .unwrap();
         let len: f64 = path.windows(2).map(|w| (w[1] - w[0]).length()).sum();
         assert!((24.0..=36.0).contains(&len), "seed {seed}: path {len}");
         assert_ne!(map.room_of(spec.start.pos()), map.room_of(spec.goal));
@@ -81,7 +89,11 @@ fn observation_layout_and_reward_terms() {
     let obs = w.reset(&spec).unwrap();
     assert_eq!(obs.scans.len(), 4 * 720);
     assert_eq!(obs.to_vec().len(), 4 * 720 + 5);
-    assert!(obs.scans.iter().all(|r| r.is_finite() && *r >= 0.0 && *r <= 3.5));
+    assert!(
+        obs.scans
+            .iter()
+            .all(|r| r.is_finite() && *r >= 0.0 && *r <= 3.5)
+    );
     // Waypoint straight ahead (the corridor runs east), at least 3 m away.
     let [s, c, d] = obs.waypoint;
     assert!(c > 0.95 && s.abs() < 0.3, "{s} {c}");
@@ -89,7 +101,8 @@ fn observation_layout_and_reward_terms() {
     // Driving forward: progress towards the waypoint is positive, R_t = -0.1 applies.
     let r = w.step(Twist::new(0.5, 0.0)).unwrap();
     assert!(r.progress > 0.05, "{}", r.progress);
-    let expected = -0.1 + r.progress + (r.clearance - 0.5).min(0.0) + if r.stuck { -2.0 } else { 0.0 };
+    let expected =
+        -0.1 + r.progress + (r.clearance - 0.5).min(0.0) + if r.stuck { -2.0 } else { 0.0 };
     assert!((r.reward - expected).abs() < 1e-12);
     assert!(!r.done && !r.truncated);
     // The scans shift: the newest scan is last.
@@ -111,7 +124,10 @@ fn timeout_is_a_truncation_and_goal_is_terminal() {
     let r = last.unwrap();
     assert_eq!(r.outcome, Outcome::Timeout);
     assert!(r.truncated && !r.done);
-    assert!(matches!(w.step(Twist::ZERO), Err(SimError::Ended(Outcome::Timeout))));
+    assert!(matches!(
+        w.step(Twist::ZERO),
+        Err(SimError::Ended(Outcome::Timeout))
+    ));
 
     // Start one metre from the goal: the first step forward reaches it.
     let mut spec = EpisodeSpec::scenario(&map, "corridor_person", 1).unwrap();
@@ -152,12 +168,21 @@ fn bad_input_is_an_error_not_a_panic() {
     assert!(e.to_string().contains("26.00"), "{e}");
     let mut spec = EpisodeSpec::scenario(&map, "corridor_person", 1).unwrap();
     spec.goal = v2(10.0, 11.15); // the trash can
-    assert!(matches!(w.reset(&spec), Err(SimError::GoalInObstacle { .. })));
+    assert!(matches!(
+        w.reset(&spec),
+        Err(SimError::GoalInObstacle { .. })
+    ));
     spec.goal = v2(-5.0, 3.0); // off the map
-    assert!(matches!(w.reset(&spec), Err(SimError::GoalInObstacle { .. })));
+    assert!(matches!(
+        w.reset(&spec),
+        Err(SimError::GoalInObstacle { .. })
+    ));
     let mut spec = EpisodeSpec::scenario(&map, "corridor_person", 1).unwrap();
     spec.start.theta = f64::NAN;
-    assert!(matches!(w.reset(&spec), Err(SimError::StartInObstacle { .. })));
+    assert!(matches!(
+        w.reset(&spec),
+        Err(SimError::StartInObstacle { .. })
+    ));
 
     let spec = EpisodeSpec::scenario(&map, "corridor_person", 1).unwrap();
     w.reset(&spec).unwrap();
@@ -167,7 +192,12 @@ fn bad_input_is_an_error_not_a_panic() {
     // The world is unharmed: a valid command still works.
     assert!(w.step(Twist::new(0.3, 0.0)).is_ok());
 
-    assert!(EpisodeSpec::scenario(&map, "no_such_scenario", 1).unwrap_err().to_string().contains("corridor_person"));
+    assert!(
+        EpisodeSpec::scenario(&map, "no_such_scenario", 1)
+            .unwrap_err()
+            .to_string()
+            .contains("corridor_person")
+    );
     let mut cfg = WorldConfig::default();
     cfg.episode.physics_dt = 0.0;
     assert!(matches!(World::new(map, cfg), Err(SimError::Config(_))));
@@ -189,7 +219,11 @@ fn pedestrians_keep_apart_and_out_of_walls() {
             break;
         }
         for (i, a) in w.peds.iter().enumerate() {
-            assert!(map.fine.distance_at(a.pos) > a.radius - 0.08, "pedestrian {i} in a wall at {:?}", a.pos);
+            assert!(
+                map.fine.distance_at(a.pos) > a.radius - 0.08,
+                "pedestrian {i} in a wall at {:?}",
+                a.pos
+            );
             for b in &w.peds[i + 1..] {
                 min_gap = min_gap.min((a.pos - b.pos).length() - a.radius - b.radius);
             }
@@ -197,7 +231,13 @@ fn pedestrians_keep_apart_and_out_of_walls() {
     }
     assert!(min_gap > -0.05, "bodies overlap by {min_gap}");
     // They walk: the crowd has moved well away from where it started.
-    let moved: f64 = w.peds.iter().zip(&start).map(|(p, s)| (p.pos - *s).length()).sum::<f64>() / 14.0;
+    let moved: f64 = w
+        .peds
+        .iter()
+        .zip(&start)
+        .map(|(p, s)| (p.pos - *s).length())
+        .sum::<f64>()
+        / 14.0;
     assert!(moved > 3.0, "mean displacement {moved}");
 }
 
@@ -211,8 +251,20 @@ fn pedestrian_passes_a_doorway_and_gives_way_to_another() {
     spec.goal = v2(7.0, 12.0);
     spec.max_steps = Some(200);
     spec.crowd = Crowd::Scripted(vec![
-        ScriptedPed { start: v2(30.5, 17.0), goal: v2(33.0, 12.0), kind: PedKind::Walker, speed: Some(1.0), delay: 0.0 },
-        ScriptedPed { start: v2(28.0, 11.8), goal: v2(30.5, 17.5), kind: PedKind::Wheelchair, speed: Some(0.6), delay: 0.0 },
+        ScriptedPed {
+            start: v2(30.5, 17.0),
+            goal: v2(33.0, 12.0),
+            kind: PedKind::Walker,
+            speed: Some(1.0),
+            delay: 0.0,
+        },
+        ScriptedPed {
+            start: v2(28.0, 11.8),
+            goal: v2(30.5, 17.5),
+            kind: PedKind::Wheelchair,
+            speed: Some(0.6),
+            delay: 0.0,
+        },
     ]);
     let mut cfg = WorldConfig::default();
     cfg.episode.trapped_window = 1000;
@@ -224,8 +276,16 @@ fn pedestrian_passes_a_doorway_and_gives_way_to_another() {
         let (a, b) = (&w.peds[0], &w.peds[1]);
         min_gap = min_gap.min((a.pos - b.pos).length() - a.radius - b.radius);
     }
-    assert!((w.peds[0].pos - v2(33.0, 12.0)).length() < 1.0, "walker at {:?}", w.peds[0].pos);
-    assert!((w.peds[1].pos - v2(30.5, 17.5)).length() < 1.0, "wheelchair at {:?}", w.peds[1].pos);
+    assert!(
+        (w.peds[0].pos - v2(33.0, 12.0)).length() < 1.0,
+        "walker at {:?}",
+        w.peds[0].pos
+    );
+    assert!(
+        (w.peds[1].pos - v2(30.5, 17.5)).length() < 1.0,
+        "wheelchair at {:?}",
+        w.peds[1].pos
+    );
     assert!(min_gap > -0.05, "{min_gap}");
 }
 
@@ -235,7 +295,13 @@ fn pedestrians_react_to_the_robot() {
     let map = hospital();
     let mut spec = EpisodeSpec::scenario(&map, "hallway_trash_can_person", 1).unwrap();
     spec.start = Pose2::new(8.0, 12.0, 0.0);
-    spec.crowd = Crowd::Scripted(vec![ScriptedPed { start: v2(14.0, 12.0), goal: v2(3.0, 12.0), kind: PedKind::Walker, speed: Some(1.0), delay: 0.0 }]);
+    spec.crowd = Crowd::Scripted(vec![ScriptedPed {
+        start: v2(14.0, 12.0),
+        goal: v2(3.0, 12.0),
+        kind: PedKind::Walker,
+        speed: Some(1.0),
+        delay: 0.0,
+    }]);
     let mut cfg = WorldConfig::default();
     cfg.episode.trapped_window = 1000;
     let mut w = World::new(map.clone(), cfg).unwrap();
@@ -245,7 +311,11 @@ fn pedestrians_react_to_the_robot() {
         w.step(Twist::ZERO).unwrap();
         closest = closest.min((w.peds[0].pos - v2(8.0, 12.0)).length());
     }
-    assert!(w.peds[0].pos.x < 6.0, "the person got past the robot: {:?}", w.peds[0].pos);
+    assert!(
+        w.peds[0].pos.x < 6.0,
+        "the person got past the robot: {:?}",
+        w.peds[0].pos
+    );
     assert!(closest > 0.22 + 0.25 - 0.02, "{closest}");
     assert_eq!(w.collisions, 0);
 }
@@ -261,7 +331,8 @@ fn paired_evaluation_runs_every_method_on_the_same_episodes() {
         world: WorldConfig::default(),
         keep_signals: true,
     };
-    let make = || -> Box<dyn eval::Controller> { Box::new(PlannerController::new(PlannerKind::Dwa)) };
+    let make =
+        || -> Box<dyn eval::Controller> { Box::new(PlannerController::new(PlannerKind::Dwa)) };
     let run = eval::evaluate(&map, &cfg, &make, &|| {}).unwrap();
     assert_eq!(run.episodes.len(), 2);
     assert_eq!(run.episodes[0].seed, 11);
@@ -270,6 +341,9 @@ fn paired_evaluation_runs_every_method_on_the_same_episodes() {
     assert!(run.episodes.iter().all(|e| e.rmse == 0.0));
     let steps: usize = run.episodes.iter().map(|e| e.steps).sum();
     assert_eq!(run.signals.len(), steps);
-    assert!(run.signals.windows(2).all(|s| s[0].episode < s[1].episode || s[1].step == s[0].step + 1));
+    assert!(
+        run.signals
+            .windows(2)
+            .all(|s| s[0].episode < s[1].episode || s[1].step == s[0].step + 1)
+    );
 }
-

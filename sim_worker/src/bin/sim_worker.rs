@@ -12,7 +12,11 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 #[derive(Parser)]
-#[command(name = "sim_worker", version, about = "Tether's hospital simulator and classical planners")]
+#[command(
+    name = "sim_worker",
+    version,
+    about = "Tether's hospital simulator and classical planners"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -45,8 +49,11 @@ impl WorldArgs {
         };
         let mut cfg: WorldConfig = match &self.config {
             Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-                toml::from_str(&text).with_context(|| format!("config {} is not a valid world configuration", p.display()))?
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                toml::from_str(&text).with_context(|| {
+                    format!("config {} is not a valid world configuration", p.display())
+                })?
             }
             None => WorldConfig::default(),
         };
@@ -123,9 +130,7 @@ enum Cmd {
         out: PathBuf,
     },
     /// Load a map, validate it and print what it holds.
-    CheckMap {
-        map: PathBuf,
-    },
+    CheckMap { map: PathBuf },
 }
 
 fn main() {
@@ -157,7 +162,10 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--episodes must be at least 1");
             }
             if let Some(t) = threads {
-                rayon::ThreadPoolBuilder::new().num_threads(t).build_global().ok();
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build_global()
+                    .ok();
             }
             let (map, cfg) = world.load()?;
             let baseline = baseline.unwrap_or(planner[0]);
@@ -168,12 +176,18 @@ fn run(cli: Cli) -> Result<()> {
                         bail!(
                             "unknown scenario {name:?}; {} has: {}",
                             map.name,
-                            map.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                            map.scenarios
+                                .iter()
+                                .map(|s| s.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
                         );
                     }
                     EpisodeSource::Scenario(name)
                 }
-                None => EpisodeSource::Random { pedestrians: cfg.crowd.count },
+                None => EpisodeSource::Random {
+                    pedestrians: cfg.crowd.count,
+                },
             };
             let ecfg = EvalConfig {
                 episodes,
@@ -189,23 +203,41 @@ fn run(cli: Cli) -> Result<()> {
             }
             let bar = ProgressBar::new((episodes * order.len()) as u64);
             bar.set_style(
-                ProgressStyle::with_template("{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}")
-                    .unwrap()
-                    .progress_chars("=> "),
+                ProgressStyle::with_template(
+                    "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
+                )
+                .unwrap()
+                .progress_chars("=> "),
             );
             let mut runs = Vec::new();
             for kind in &order {
                 bar.set_message(kind.name());
                 let params = ecfg.world.planners.clone();
-                let make = move || -> Box<dyn eval::Controller> { Box::new(PlannerController::with_params(*kind, &params)) };
-                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1)).map_err(anyhow::Error::msg)?;
+                let make = move || -> Box<dyn eval::Controller> {
+                    Box::new(PlannerController::with_params(*kind, &params))
+                };
+                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
+                    .map_err(anyhow::Error::msg)?;
                 runs.push((*kind, run));
             }
             bar.finish_and_clear();
-            let base_eps = runs.iter().find(|(k, _)| *k == baseline).map(|(_, r)| r.episodes.clone()).unwrap_or_default();
+            let base_eps = runs
+                .iter()
+                .find(|(k, _)| *k == baseline)
+                .map(|(_, r)| r.episodes.clone())
+                .unwrap_or_default();
             let rows: Vec<MethodSummary> = runs
                 .iter()
-                .map(|(k, r)| eval::summarize_method(&r.episodes, if *k == baseline { None } else { Some(&base_eps) }))
+                .map(|(k, r)| {
+                    eval::summarize_method(
+                        &r.episodes,
+                        if *k == baseline {
+                            None
+                        } else {
+                            Some(&base_eps)
+                        },
+                    )
+                })
                 .collect();
             println!(
                 "Table I — {} episodes, seeds {}..{}, map {}, baseline {}, similarity to {}",
@@ -217,15 +249,35 @@ fn run(cli: Cli) -> Result<()> {
                 reference
             );
             print!("{}", eval::format_table(&rows, reference));
-            println!("Steps over episodes that reached the goal; proximity = % of steps with clearance < 0.5 m; p: Welch's t-test.");
+            println!(
+                "Steps over episodes that reached the goal; proximity = % of steps with clearance < 0.5 m; p: Welch's t-test."
+            );
             if let Some(dir) = out {
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-                let ext = if format == Format::Csv { "csv" } else { "jsonl" };
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+                let ext = if format == Format::Csv {
+                    "csv"
+                } else {
+                    "jsonl"
+                };
                 let all_eps: Vec<_> = runs.iter().flat_map(|(_, r)| r.episodes.clone()).collect();
                 let all_sig: Vec<_> = runs.iter().flat_map(|(_, r)| r.signals.clone()).collect();
-                eval::write_records(&dir.join(format!("episodes.{ext}")), &all_eps, format == Format::Csv)?;
-                eval::write_records(&dir.join(format!("signals.{ext}")), &all_sig, format == Format::Csv)?;
-                eprintln!("wrote {} episodes and {} step signals to {}", all_eps.len(), all_sig.len(), dir.display());
+                eval::write_records(
+                    &dir.join(format!("episodes.{ext}")),
+                    &all_eps,
+                    format == Format::Csv,
+                )?;
+                eval::write_records(
+                    &dir.join(format!("signals.{ext}")),
+                    &all_sig,
+                    format == Format::Csv,
+                )?;
+                eprintln!(
+                    "wrote {} episodes and {} step signals to {}",
+                    all_eps.len(),
+                    all_sig.len(),
+                    dir.display()
+                );
             }
             if let Some(p) = summary_json {
                 let doc = serde_json::json!({
@@ -236,7 +288,8 @@ fn run(cli: Cli) -> Result<()> {
                     "reference": reference.name(),
                     "methods": rows,
                 });
-                std::fs::write(&p, serde_json::to_string_pretty(&doc)?).with_context(|| format!("writing {}", p.display()))?;
+                std::fs::write(&p, serde_json::to_string_pretty(&doc)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
             }
             Ok(())
         }
@@ -248,9 +301,16 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let (map, cfg) = world.load()?;
-            let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed).map_err(anyhow::Error::msg)?;
-            println!("control steps/s (1 core, {} pedestrians, {} beams, DWA every step): {:.0}", r.pedestrians, r.beams, r.control_steps_per_s);
-            println!("  world step (physics, pedestrians, LiDAR, global planner): {:.1} µs", r.world_step_us);
+            let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed)
+                .map_err(anyhow::Error::msg)?;
+            println!(
+                "control steps/s (1 core, {} pedestrians, {} beams, DWA every step): {:.0}",
+                r.pedestrians, r.beams, r.control_steps_per_s
+            );
+            println!(
+                "  world step (physics, pedestrians, LiDAR, global planner): {:.1} µs",
+                r.world_step_us
+            );
             println!("  DWA call: {:.1} µs", r.dwa_us);
             println!(
                 "  per episode ({} episodes): sampling start/goal {:.2} ms, reset {:.2} ms",
@@ -261,7 +321,8 @@ fn run(cli: Cli) -> Result<()> {
                 r.teb_calls, r.teb_mean_ms, r.teb_p50_ms, r.teb_p99_ms, r.teb_max_ms
             );
             if let Some(p) = json {
-                std::fs::write(&p, serde_json::to_string_pretty(&r)?).with_context(|| format!("writing {}", p.display()))?;
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
             }
             Ok(())
         }
@@ -276,18 +337,36 @@ fn run(cli: Cli) -> Result<()> {
             let (map, cfg) = world.load()?;
             let spec = match &scenario {
                 Some(name) => sim_worker::EpisodeSpec::scenario(&map, name, seed)?,
-                None => sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius)?,
+                None => {
+                    sim_worker::EpisodeSpec::random(&map, seed, cfg.crowd.count, cfg.robot.radius)?
+                }
             };
             let params = cfg.planners.clone();
             let mut w = sim_worker::World::new(map.clone(), cfg)?;
             let mut ctrl = PlannerController::with_params(planner, &params);
             let mut reference = planner.build_with(&params);
             let mut trace = sim_worker::render::Trace::default();
-            let m = eval::run_episode(&mut w, &spec, 0, &mut ctrl, reference.as_mut(), planner, &mut Vec::new(), Some(&mut trace))?;
+            let m = eval::run_episode(
+                &mut w,
+                &spec,
+                0,
+                &mut ctrl,
+                reference.as_mut(),
+                planner,
+                &mut Vec::new(),
+                Some(&mut trace),
+            )?;
             sim_worker::render::render_trace(&map, &trace, px).write_png(&out)?;
             println!(
                 "{} seed {}: {:?} after {} steps, proximity {:.1}%, {} collisions, {} replans -> {}",
-                spec.name, seed, m.outcome, m.steps, m.proximity_pct, m.collisions, m.replans, out.display()
+                spec.name,
+                seed,
+                m.outcome,
+                m.steps,
+                m.proximity_pct,
+                m.collisions,
+                m.replans,
+                out.display()
             );
             Ok(())
         }
@@ -301,7 +380,11 @@ fn run(cli: Cli) -> Result<()> {
                 m.scene.shapes.len(),
                 m.rooms.len(),
                 m.pedestrian_goals.len(),
-                m.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                m.scenarios
+                    .iter()
+                    .map(|s| s.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
             Ok(())
         }

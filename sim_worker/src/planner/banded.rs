@@ -39,7 +39,11 @@ impl BandedSpd {
 
     pub fn get(&self, i: usize, j: usize) -> f64 {
         let (hi, lo) = if i >= j { (i, j) } else { (j, i) };
-        if hi - lo > self.b { 0.0 } else { self.data[self.idx(i, j)] }
+        if hi - lo > self.b {
+            0.0
+        } else {
+            self.data[self.idx(i, j)]
+        }
     }
 
     /// Add `v` to entry (i, j) (and, by symmetry, (j, i)). Call once per unordered pair.
@@ -63,7 +67,7 @@ impl BandedSpd {
                 let l = self.data[j * w + (j - k)];
                 d -= l * l;
             }
-            if !(d > 0.0) || !d.is_finite() {
+            if d.is_nan() || d <= 0.0 || !d.is_finite() {
                 return None;
             }
             let d = d.sqrt();
@@ -124,7 +128,9 @@ mod tests {
         // A = B^T B + I with B banded: SPD and banded with bandwidth b.
         let mut seed = 12345u64;
         let mut rnd = || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((seed >> 33) as f64 / (1u64 << 31) as f64) - 0.5
         };
         let mut bm = DMatrix::<f64>::zeros(n, n);

@@ -122,12 +122,16 @@ impl Dwa {
     fn update_oscillation(&mut self, pos: V2, chosen: Twist) {
         let reset = self.params.oscillation_reset_dist;
         let o = &mut self.oscillation;
-        if let Some(a) = o.anchor {
-            if (pos - a).length() > reset {
-                *o = Oscillation::default();
-            }
+        if let Some(a) = o.anchor
+            && (pos - a).length() > reset
+        {
+            *o = Oscillation::default();
         }
-        if chosen.v.abs() < self.params.min_trans_vel && chosen.w != 0.0 && !o.rot_pos_only && !o.rot_neg_only {
+        if chosen.v.abs() < self.params.min_trans_vel
+            && chosen.w != 0.0
+            && !o.rot_pos_only
+            && !o.rot_neg_only
+        {
             o.rot_pos_only = chosen.w > 0.0;
             o.rot_neg_only = chosen.w < 0.0;
             o.anchor = Some(pos);
@@ -158,9 +162,12 @@ impl Dwa {
         let grids = MapGrids::build(input, plan, p.local_window);
         let (v_lo, v_hi, w_lo, w_hi) = self.window(input.vel, input.control_period);
         let reach = v_hi.abs().max(v_lo.abs()) * p.sim_time + 0.1;
-        let window = input
-            .costmap
-            .distance_window(input.static_map, input.pose.pos(), reach, inflation.inflation_radius + 0.05);
+        let window = input.costmap.distance_window(
+            input.static_map,
+            input.pose.pos(),
+            reach,
+            inflation.inflation_radius + 0.05,
+        );
         // Already inside the inscribed radius (a person walked into the robot, or it
         // was pushed against a wall): every ROS rollout would be refused and
         // move_base would fall back on its recovery behaviours. Stand in for them:
@@ -168,7 +175,11 @@ impl Dwa {
         let here = window.distance(input.pose.pos()).unwrap_or(f64::INFINITY);
         let escape_from = (p.escape_when_inscribed && here <= input.robot.radius).then_some(here);
         let lin = |lo: f64, hi: f64, n: usize, i: usize| {
-            if n <= 1 { hi } else { lo + (hi - lo) * i as f64 / (n - 1) as f64 }
+            if n <= 1 {
+                hi
+            } else {
+                lo + (hi - lo) * i as f64 / (n - 1) as f64
+            }
         };
         let mut out = Vec::with_capacity(p.vx_samples * p.vth_samples);
         for i in 0..p.vx_samples.max(1) {
@@ -181,7 +192,15 @@ impl Dwa {
                 if !self.oscillation_allows(Twist::new(v, w)) {
                     continue;
                 }
-                if let Some(s) = self.score_rollout(input, &window, &grids, plan, &inflation, escape_from, Twist::new(v, w)) {
+                if let Some(s) = self.score_rollout(
+                    input,
+                    &window,
+                    &grids,
+                    plan,
+                    &inflation,
+                    escape_from,
+                    Twist::new(v, w),
+                ) {
                     out.push(s);
                 }
             }
@@ -203,7 +222,10 @@ impl Dwa {
         let p = &self.params;
         let dist = cmd.v.abs() * p.sim_time;
         let ang = cmd.w.abs() * p.sim_time;
-        let steps = ((dist / p.sim_granularity).ceil().max((ang / p.angular_sim_granularity).ceil()) as usize).max(1);
+        let steps = ((dist / p.sim_granularity)
+            .ceil()
+            .max((ang / p.angular_sim_granularity).ceil()) as usize)
+            .max(1);
         let dt = p.sim_time / steps as f64;
         let (mut x, mut y, mut th) = (input.pose.x, input.pose.y, input.pose.theta);
         let mut worst = 0.0f64;
@@ -217,9 +239,13 @@ impl Dwa {
             th += cmd.w * dt;
             (s, c) = (s * dc + c * ds, c * dc - s * ds);
             let q = v2(x, y);
-            let d = window
-                .distance(q)
-                .unwrap_or_else(|| input.costmap.obstacle_distance(input.static_map, q, inflation.inflation_radius + 0.01));
+            let d = window.distance(q).unwrap_or_else(|| {
+                input.costmap.obstacle_distance(
+                    input.static_map,
+                    q,
+                    inflation.inflation_radius + 0.01,
+                )
+            });
             let cost = inflation.cost(d);
             match escape_from {
                 None if cost >= INSCRIBED => return None,
@@ -256,7 +282,8 @@ impl Dwa {
         };
         let path = 0.5 * (pe + pf);
         let goal = 0.5 * (ge + gf);
-        let total = p.path_distance_bias * path + p.goal_distance_bias * goal + p.occdist_scale * worst;
+        let total =
+            p.path_distance_bias * path + p.goal_distance_bias * goal + p.occdist_scale * worst;
         Some(RolloutScore {
             cmd,
             path,
@@ -302,7 +329,11 @@ impl MapGrids {
             let gy = oy + y as i64 * step + step / 2;
             for x in 0..n {
                 let gx = ox + x as i64 * step + step / 2;
-                blocked[y * n + x] = gx < 0 || gy < 0 || gx >= sw || gy >= sh || (sm.distance[(gy * sw + gx) as usize] as f64) < r;
+                blocked[y * n + x] = gx < 0
+                    || gy < 0
+                    || gx >= sw
+                    || gy >= sh
+                    || (sm.distance[(gy * sw + gx) as usize] as f64) < r;
             }
         }
         let k = (r / res).ceil() as i64;
@@ -341,7 +372,8 @@ impl MapGrids {
         let cell = |p: V2| -> Option<usize> {
             let x = ((p.x - origin.x) / res).floor();
             let y = ((p.y - origin.y) / res).floor();
-            (x >= 0.0 && y >= 0.0 && x < n as f64 && y < n as f64).then(|| y as usize * n + x as usize)
+            (x >= 0.0 && y >= 0.0 && x < n as f64 && y < n as f64)
+                .then(|| y as usize * n + x as usize)
         };
         let mut path_seeds = Vec::new();
         for s in plan.windows(2) {
@@ -372,7 +404,7 @@ impl MapGrids {
             return None;
         }
         let d = grid[y as usize * self.n + x as usize];
-        (d != u32::MAX).then(|| d as f64 * self.res)
+        (d != u32::MAX).then_some(d as f64 * self.res)
     }
 
     pub fn path_distance(&self, p: V2) -> Option<f64> {
@@ -452,9 +484,15 @@ impl LocalPlanner for Dwa {
         match best {
             Some(s) => {
                 self.update_oscillation(input.pose.pos(), s.cmd);
-                PlanOutput { cmd: s.cmd, ok: true }
+                PlanOutput {
+                    cmd: s.cmd,
+                    ok: true,
+                }
             }
-            None => PlanOutput { cmd: Twist::ZERO, ok: false },
+            None => PlanOutput {
+                cmd: Twist::ZERO,
+                ok: false,
+            },
         }
     }
 

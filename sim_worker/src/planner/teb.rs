@@ -8,10 +8,10 @@
 //! teb's outer loop (resize band, re-associate obstacles) around the inner
 //! iterations. The command is taken from the first band segment.
 
+use super::banded::BandedSpd;
 use super::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
 use crate::robot::Twist;
-use super::banded::BandedSpd;
 use serde::{Deserialize, Serialize};
 
 /// teb_local_planner parameters (ROS names and defaults from TebLocalPlannerReconfigure.cfg),
@@ -171,7 +171,11 @@ impl Problem<'_> {
     /// Variable layout, interleaved so the normal matrix is banded:
     /// [dt_0, x_1, y_1, th_1, dt_1, x_2, ..., th_{m-1}, dt_{m-1}].
     fn pose_vars(&self, i: usize) -> Option<usize> {
-        if i == 0 || i >= self.m { None } else { Some(4 * (i - 1) + 1) }
+        if i == 0 || i >= self.m {
+            None
+        } else {
+            Some(4 * (i - 1) + 1)
+        }
     }
     fn dt_var(&self, k: usize) -> usize {
         4 * k
@@ -234,8 +238,10 @@ impl Problem<'_> {
         match *e {
             Edge::Velocity(k) => {
                 let (v, w) = self.seg_vel(x, k);
-                r[0] = p.weight_max_vel_x.sqrt() * penalty_interval(v, -p.max_vel_x_backwards, p.max_vel_x, p.penalty_epsilon);
-                r[1] = p.weight_max_vel_theta.sqrt() * penalty_interval(w, -p.max_vel_theta, p.max_vel_theta, p.penalty_epsilon);
+                r[0] = p.weight_max_vel_x.sqrt()
+                    * penalty_interval(v, -p.max_vel_x_backwards, p.max_vel_x, p.penalty_epsilon);
+                r[1] = p.weight_max_vel_theta.sqrt()
+                    * penalty_interval(w, -p.max_vel_theta, p.max_vel_theta, p.penalty_epsilon);
                 2
             }
             Edge::Acceleration(k) => {
@@ -244,8 +250,10 @@ impl Problem<'_> {
                 let t = self.dt(x, k) + self.dt(x, k + 1);
                 let acc = 2.0 * (v2 - v1) / t;
                 let alpha = 2.0 * (w2 - w1) / t;
-                r[0] = p.weight_acc_lim_x.sqrt() * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
-                r[1] = p.weight_acc_lim_theta.sqrt() * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
+                r[0] = p.weight_acc_lim_x.sqrt()
+                    * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
+                r[1] = p.weight_acc_lim_theta.sqrt()
+                    * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
                 2
             }
             Edge::AccelerationStart => {
@@ -253,8 +261,10 @@ impl Problem<'_> {
                 let t = self.dt(x, 0);
                 let acc = (v1 - self.v0.v) / t;
                 let alpha = (w1 - self.v0.w) / t;
-                r[0] = p.weight_acc_lim_x.sqrt() * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
-                r[1] = p.weight_acc_lim_theta.sqrt() * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
+                r[0] = p.weight_acc_lim_x.sqrt()
+                    * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
+                r[1] = p.weight_acc_lim_theta.sqrt()
+                    * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
                 2
             }
             Edge::TimeOptimal(k) => {
@@ -267,14 +277,17 @@ impl Problem<'_> {
                 let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
                 // Equal angles to the chord at both ends (a circular arc), signed so LM
                 // sees a smooth residual; teb takes its absolute value, same chi^2.
-                r[0] = p.weight_kinematics_nh.sqrt() * ((a[2].cos() + b[2].cos()) * dy - (a[2].sin() + b[2].sin()) * dx);
-                r[1] = p.weight_kinematics_forward_drive.sqrt() * penalty_below(dx * a[2].cos() + dy * a[2].sin(), 0.0, 0.0);
+                r[0] = p.weight_kinematics_nh.sqrt()
+                    * ((a[2].cos() + b[2].cos()) * dy - (a[2].sin() + b[2].sin()) * dx);
+                r[1] = p.weight_kinematics_forward_drive.sqrt()
+                    * penalty_below(dx * a[2].cos() + dy * a[2].sin(), 0.0, 0.0);
                 2
             }
             Edge::Obstacle { pose, point } => {
                 let q = self.pose(x, pose);
                 let d = (v2(q[0], q[1]) - point).length() - p.footprint_radius;
-                r[0] = p.weight_obstacle.sqrt() * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
+                r[0] = p.weight_obstacle.sqrt()
+                    * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
                 r[1] = p.weight_inflation.sqrt() * penalty_below(d, p.inflation_dist, 0.0);
                 2
             }
@@ -324,19 +337,20 @@ impl Problem<'_> {
                 }
             }
             for (a, &va) in vars.iter().enumerate() {
-                let mut ga = 0.0;
-                for k in 0..nr {
-                    ga += jac[a][k] * r0[k];
-                }
-                g[va] += ga;
+                g[va] += jac[a][..nr]
+                    .iter()
+                    .zip(&r0[..nr])
+                    .map(|(j, r)| j * r)
+                    .sum::<f64>();
                 for (b, &vb) in vars.iter().enumerate() {
                     if vb > va {
                         continue; // lower triangle only; the matrix is symmetric
                     }
-                    let mut s = 0.0;
-                    for k in 0..nr {
-                        s += jac[a][k] * jac[b][k];
-                    }
+                    let s: f64 = jac[a][..nr]
+                        .iter()
+                        .zip(&jac[b][..nr])
+                        .map(|(x, y)| x * y)
+                        .sum();
                     h.add(va, vb, s);
                 }
             }
@@ -358,7 +372,9 @@ impl Teb {
     fn estimate_dt(&self, a: &[f64; 3], b: &[f64; 3]) -> f64 {
         let d = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
         let ang = wrap_angle(b[2] - a[2]).abs();
-        (d / self.params.max_vel_x).max(ang / self.params.max_vel_theta).max(0.05)
+        (d / self.params.max_vel_x)
+            .max(ang / self.params.max_vel_theta)
+            .max(0.05)
     }
 
     /// The global plan up to the lookahead distance, the local goal with its
@@ -422,10 +438,17 @@ impl Teb {
         while poses.len() < self.params.min_samples {
             let a = poses[poses.len() - 2];
             let b = poses[poses.len() - 1];
-            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, a[2] + wrap_angle(b[2] - a[2]) / 2.0];
+            let mid = [
+                (a[0] + b[0]) / 2.0,
+                (a[1] + b[1]) / 2.0,
+                a[2] + wrap_angle(b[2] - a[2]) / 2.0,
+            ];
             poses.insert(poses.len() - 1, mid);
         }
-        let dts = poses.windows(2).map(|w| self.estimate_dt(&w[0], &w[1])).collect();
+        let dts = poses
+            .windows(2)
+            .map(|w| self.estimate_dt(&w[0], &w[1]))
+            .collect();
         self.band = Band { poses, dts };
     }
 
@@ -468,13 +491,20 @@ impl Teb {
             let n = band.poses.len();
             if band.dts[k] > p.dt_ref + p.dt_hysteresis && n < p.max_samples {
                 let (a, b) = (band.poses[k], band.poses[k + 1]);
-                let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0, a[2] + wrap_angle(b[2] - a[2]) / 2.0];
+                let mid = [
+                    (a[0] + b[0]) / 2.0,
+                    (a[1] + b[1]) / 2.0,
+                    a[2] + wrap_angle(b[2] - a[2]) / 2.0,
+                ];
                 let half = band.dts[k] / 2.0;
                 band.poses.insert(k + 1, mid);
                 band.dts[k] = half;
                 band.dts.insert(k + 1, half);
                 k += 2;
-            } else if band.dts[k] < p.dt_ref - p.dt_hysteresis && n > p.min_samples && k + 1 < band.dts.len() {
+            } else if band.dts[k] < p.dt_ref - p.dt_hysteresis
+                && n > p.min_samples
+                && k + 1 < band.dts.len()
+            {
                 // Remove pose k+1, merging its two intervals.
                 let merged = band.dts[k] + band.dts[k + 1];
                 band.poses.remove(k + 1);
@@ -500,20 +530,27 @@ impl Teb {
             }
         }
         edges.push(Edge::AccelerationStart);
-        let cutoff = p.footprint_radius + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
+        let cutoff =
+            p.footprint_radius + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
         for i in 1..m {
             let q = self.band.poses[i];
             let pos = v2(q[0], q[1]);
             // teb associates each pose with the closest obstacle on its left and on its
             // right, so a band in a corridor is held between both walls (or a person
             // and a wall) instead of being pushed from one side only.
-            let (left, right) = input.costmap.nearest_left_right(pos, v2(q[2].cos(), q[2].sin()), cutoff);
+            let (left, right) =
+                input
+                    .costmap
+                    .nearest_left_right(pos, v2(q[2].cos(), q[2].sin()), cutoff);
             for pt in [left, right].into_iter().flatten() {
                 edges.push(Edge::Obstacle { pose: i, point: pt });
             }
             // The static map covers what the scan cannot see (behind people).
             if let Some((_, pt)) = input.scene.nearest(pos, cutoff) {
-                let seen = [left, right].into_iter().flatten().any(|s| (s - pt).length() < 0.15);
+                let seen = [left, right]
+                    .into_iter()
+                    .flatten()
+                    .any(|s| (s - pt).length() < 0.15);
                 if !seen {
                     edges.push(Edge::Obstacle { pose: i, point: pt });
                 }
@@ -529,7 +566,10 @@ impl Teb {
                 }
             }
             if best.1 > 0 {
-                edges.push(Edge::ViaPoint { pose: best.1, point: *via });
+                edges.push(Edge::ViaPoint {
+                    pose: best.1,
+                    point: *via,
+                });
             }
         }
         edges
@@ -619,7 +659,12 @@ impl Teb {
             .iter()
             .take(self.params.feasibility_check_no_poses)
             .skip(1)
-            .all(|q| input.costmap.obstacle_distance(input.static_map, v2(q[0], q[1]), r + 0.01) > r)
+            .all(|q| {
+                input
+                    .costmap
+                    .obstacle_distance(input.static_map, v2(q[0], q[1]), r + 0.01)
+                    > r
+            })
     }
 
     /// teb's getVelocityCommand from the first segment, saturated to the limits.
@@ -631,7 +676,11 @@ impl Teb {
         let dt = self.band.dts[..k].iter().sum::<f64>().max(1e-3);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let dist = (dx * dx + dy * dy).sqrt();
-        let sign = if dx * a[2].cos() + dy * a[2].sin() >= 0.0 { 1.0 } else { -1.0 };
+        let sign = if dx * a[2].cos() + dy * a[2].sin() >= 0.0 {
+            1.0
+        } else {
+            -1.0
+        };
         let v = (sign * dist / dt).clamp(-p.max_vel_x_backwards, p.max_vel_x);
         let w = (wrap_angle(b[2] - a[2]) / dt).clamp(-p.max_vel_theta, p.max_vel_theta);
         Twist::new(v, w)
@@ -647,9 +696,9 @@ impl LocalPlanner for Teb {
         let start = [input.pose.x, input.pose.y, input.pose.theta];
         let (plan, goal, vias) = self.local_goal(input);
         let reinit = self.band.poses.len() < 2
-            || self
-                .last_goal
-                .is_none_or(|g| (g - v2(goal[0], goal[1])).length() > self.params.force_reinit_new_goal_dist)
+            || self.last_goal.is_none_or(|g| {
+                (g - v2(goal[0], goal[1])).length() > self.params.force_reinit_new_goal_dist
+            })
             || {
                 let q = self.band.poses[0];
                 (v2(q[0], q[1]) - input.pose.pos()).length() > 1.0
@@ -666,12 +715,18 @@ impl LocalPlanner for Teb {
         }
         if !self.feasible(input) || self.band.poses.len() < 2 {
             self.reset();
-            return PlanOutput { cmd: Twist::ZERO, ok: false };
+            return PlanOutput {
+                cmd: Twist::ZERO,
+                ok: false,
+            };
         }
         let cmd = self.command();
         if !cmd.is_finite() {
             self.reset();
-            return PlanOutput { cmd: Twist::ZERO, ok: false };
+            return PlanOutput {
+                cmd: Twist::ZERO,
+                ok: false,
+            };
         }
         PlanOutput { cmd, ok: true }
     }
