@@ -336,26 +336,24 @@ pub fn summarize_method(
     let rmse_v: Vec<f64> = run.iter().map(|e| e.rmse).collect();
     let total_steps: usize = run.iter().map(|e| e.steps).sum();
     let stuck: usize = run.iter().map(|e| e.stuck_steps).sum();
-    let (mut sd, mut sp, mut pd, mut pp) = (None, None, None, None);
-    if let Some(b) = baseline {
-        let (bs, bp) = (reached_steps(b), prox(b));
-        if let (Ok(t), Ok(x), Ok(y)) = (
-            welch_t_test(&steps_v, &bs),
-            summarize95(&steps_v),
-            summarize95(&bs),
+    // Delta % of the means and Welch p-value against the baseline's sample.
+    let versus = |ours: &[f64], theirs: &[f64]| -> (Option<f64>, Option<f64>) {
+        match (
+            welch_t_test(ours, theirs),
+            summarize95(ours),
+            summarize95(theirs),
         ) {
-            sp = Some(t.p);
-            sd = Some(stats::delta_percent(x.mean, y.mean));
+            (Ok(t), Ok(x), Ok(y)) => (Some(stats::delta_percent(x.mean, y.mean)), Some(t.p)),
+            _ => (None, None),
         }
-        if let (Ok(t), Ok(x), Ok(y)) = (
-            welch_t_test(&prox_v, &bp),
-            summarize95(&prox_v),
-            summarize95(&bp),
-        ) {
-            pp = Some(t.p);
-            pd = Some(stats::delta_percent(x.mean, y.mean));
-        }
-    }
+    };
+    let ((sd, sp), (pd, pp)) = match baseline {
+        Some(b) => (
+            versus(&steps_v, &reached_steps(b)),
+            versus(&prox_v, &prox(b)),
+        ),
+        None => ((None, None), (None, None)),
+    };
     MethodSummary {
         method: run.first().map(|e| e.method.clone()).unwrap_or_default(),
         episodes: run.len(),

@@ -69,6 +69,8 @@ pub struct EpisodeConfig {
     /// other rooms; the local planner waits or squeezes by. Infinity makes scanned
     /// obstacles lethal, as in a move_base global costmap with an obstacle layer.
     pub scan_obstacle_cost: f64,
+    /// Scan obstacles closer than this to the robot are lethal for the global planner.
+    pub scan_lethal_radius: f64,
     /// Global costmap inflation for A*.
     pub global_inflation_radius: f64,
     pub global_cost_scaling: f64,
@@ -89,6 +91,7 @@ impl Default for EpisodeConfig {
             replan_deviation: 1.0,
             replan_interval: 4,
             scan_obstacle_cost: 50.0,
+            scan_lethal_radius: 1.0,
             history: 4,
             global_inflation_radius: 1.0,
             global_cost_scaling: 3.0,
@@ -642,13 +645,23 @@ impl World {
             self.scan_cost[i] = 0.0;
         }
         self.scan_cells.clear();
-        let mark = self.cfg.episode.scan_obstacle_cost as f32;
+        let far = self.cfg.episode.scan_obstacle_cost as f32;
+        let lethal_within = self.cfg.episode.scan_lethal_radius;
         let cells = (r / grid.resolution).ceil() as i64;
         let start = self.robot.pose.pos();
         for q in &self.costmap.points {
-            if (*q - start).length() < r + 0.15 {
+            let d = (*q - start).length();
+            if d < r + 0.15 {
                 continue; // what the robot touches now must not wall it in
             }
+            // Obstacles right around the robot are lethal: boxed in by people or
+            // furniture, the global planner finds no plan (the paper's aborts);
+            // further away they only cost, so a person in a doorway is waited for.
+            let mark = if d <= lethal_within {
+                f32::INFINITY
+            } else {
+                far
+            };
             if let Some((cx, cy)) = grid.cell_of(*q) {
                 for dy in -cells..=cells {
                     for dx in -cells..=cells {
