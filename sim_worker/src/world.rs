@@ -707,13 +707,10 @@ impl World {
                 &mut self.astar,
             ) {
                 seg.extend_from_slice(&self.path[target + 1..]);
-                self.path = seg;
-                self.path_index = 0;
-                self.replans += 1;
+                self.adopt(seg);
                 return true;
             }
         }
-        self.replans += 1;
         match grid.astar_with(
             &self.plan_cost,
             start,
@@ -724,11 +721,45 @@ impl World {
             &mut self.astar,
         ) {
             Some(path) => {
-                self.path = path;
-                self.path_index = 0;
+                self.adopt(path);
                 true
             }
             None => false,
+        }
+    }
+
+    /// Cost of a path under the current global costmap (static + scan layers),
+    /// summed over the planning cells it crosses; infinite if it crosses a lethal one.
+    fn path_cost(&self, path: &[V2]) -> f64 {
+        let grid = &self.map.plan;
+        let mut total = 0.0;
+        for s in path.windows(2) {
+            let len = (s[1] - s[0]).length();
+            let n = (len / grid.resolution).ceil().max(1.0) as usize;
+            for k in 1..=n {
+                let p = s[0] + (s[1] - s[0]) * (k as f64 / n as f64);
+                let Some((x, y)) = grid.cell_of(p) else {
+                    return f64::INFINITY;
+                };
+                let i = y * grid.width + x;
+                let c = self.plan_cost[i].max(1.0) as f64 + self.scan_cost[i] as f64;
+                total += c * len / n as f64;
+            }
+        }
+        total
+    }
+
+    /// Switch to `candidate` only when it is clearly better than what is left of the
+    /// current plan (or the current plan is blocked): without this hysteresis the
+    /// plan flips between two routes around a person every few steps.
+    fn adopt(&mut self, candidate: Vec<V2>) {
+        self.replans += 1;
+        let mut current = vec![self.robot.pose.pos()];
+        current.extend_from_slice(&self.path[self.path_index..]);
+        let (old, new) = (self.path_cost(&current), self.path_cost(&candidate));
+        if !old.is_finite() || new < 0.85 * old {
+            self.path = candidate;
+            self.path_index = 0;
         }
     }
 
