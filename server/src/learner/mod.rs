@@ -1,0 +1,11 @@
+//! The learner: TD3+OE and (later) its baselines on candle, CPU.
+//!
+//! - [`nets`]: encoder, actor, twin critics, with the critic's differentiable
+//!   action-gradient;
+//! - [`td3oe`]: the paper's equations, one function each.
+
+pub mod nets;
+pub mod td3oe;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,323 @@
+//! The networks of the paper's "Implementation" section, on candle (CPU):
+//! a LiDAR encoder (each 720-beam scan min-pooled into sectors, a 1D CNN per scan,
+//! a GRU over the scan window, giving h_t), small embeddings of the velocity and of
+//! the waypoint, an actor MLP with a tanh output scaled to the action box, and twin
+//! critic heads over [h_t, embeddings, action] sharing one encoder.
+//!
+//! Shapes are written as comments: B = batch, H = scans in the window (4),
+//! S = sectors per scan, A = action dimension (2).
+
+use candle_core::{D, DType, Module, Result, Tensor};
+use candle_nn::rnn::{GRUConfig, RNN};
+use candle_nn::{Conv1d, Conv1dConfig, GRU, Linear, VarBuilder, conv1d, gru, linear};
+use serde::{Deserialize, Serialize};
+
+/// Sizes of every network; the defaults are chosen for the 2-core training budget.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    pub beams: usize,
+    pub history: usize,
+    pub max_range: f32,
+    /// Each scan is min-pooled into this many sectors (beams must divide evenly).
+    pub sectors: usize,
+    pub conv_channels: [usize; 2],
+    pub scan_features: usize,
+    pub gru_hidden: usize,
+    pub embed: usize,
+    pub hidden: [usize; 2],
+    pub action_low: [f32; 2],
+    pub action_high: [f32; 2],
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        NetConfig {
+            beams: 720,
+            history: 4,
+            max_range: 3.5,
+            sectors: 60,
+            conv_channels: [8, 16],
+            scan_features: 64,
+            gru_hidden: 64,
+            embed: 16,
+            hidden: [256, 256],
+            action_low: [-0.2, -1.5],
+            action_high: [1.0, 1.5],
+        }
+    }
+}
+
+impl NetConfig {
+    /// Length of the flat observation: scans, then v, w, sin, cos, distance.
+    pub fn obs_dim(&self) -> usize {
+        self.history * self.beams + 5
+    }
+
+    /// Width of [h_t, velocity embedding, waypoint embedding].
+    pub fn feature_dim(&self) -> usize {
+        self.gru_hidden + 2 * self.embed
+    }
+
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.sectors == 0 || !self.beams.is_multiple_of(self.sectors) {
+            return Err(format!(
+                "sectors ({}) must divide beams ({})",
+                self.sectors, self.beams
+            ));
+        }
+        if self.history == 0 || self.max_range <= 0.0 {
+            return Err("history must be >= 1 and max_range > 0".into());
+        }
+        if self.conv_out_len() == 0 {
+            return Err(format!(
+                "{} sectors are too few for the convolutions",
+                self.sectors
+            ));
+        }
+        if (0..2).any(|i| self.action_high[i] <= self.action_low[i]) {
+            return Err(format!(
+                "action box {:?}..{:?} is empty",
+                self.action_low, self.action_high
+            ));
+        }
+        Ok(())
+    }
+
+    /// Sectors left after conv1 (k=5, stride 2) and conv2 (k=3, stride 2).
+    fn conv_out_len(&self) -> usize {
+        let l1 = (self.sectors.saturating_sub(5)) / 2 + 1;
+        if self.sectors < 5 || l1 < 3 {
+            return 0;
+        }
+        (l1 - 3) / 2 + 1
+    }
+}
+
+/// The observation split into its parts.
+pub struct ObsParts {
+    /// [B, H*beams]
+    pub scans: Tensor,
+    /// [B, 2]
+    pub velocity: Tensor,
+    /// [B, 3]
+    pub waypoint: Tensor,
+}
+
+pub fn split_obs(cfg: &NetConfig, obs: &Tensor) -> Result<ObsParts> {
+    let n = cfg.history * cfg.beams;
+    Ok(ObsParts {
+        scans: obs.narrow(1, 0, n)?,
+        velocity: obs.narrow(1, n, 2)?,
+        waypoint: obs.narrow(1, n + 2, 3)?,
+    })
+}
+
+/// Scans -> h_t, plus the two embeddings: the state features both networks use.
+#[derive(Debug, Clone)]
+pub struct Encoder {
+    cfg: NetConfig,
+    conv1: Conv1d,
+    conv2: Conv1d,
+    proj: Linear,
+    gru: GRU,
+    vel: Linear,
+    wp: Linear,
+}
+
+impl Encoder {
+    pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        let c = Conv1dConfig {
+            stride: 2,
+            ..Default::default()
+        };
+        let [c1, c2] = cfg.conv_channels;
+        Ok(Encoder {
+            cfg: cfg.clone(),
+            conv1: conv1d(1, c1, 5, c, vb.pp("conv1"))?,
+            conv2: conv1d(c1, c2, 3, c, vb.pp("conv2"))?,
+            proj: linear(c2 * cfg.conv_out_len(), cfg.scan_features, vb.pp("proj"))?,
+            gru: gru(
+                cfg.scan_features,
+                cfg.gru_hidden,
+                GRUConfig::default(),
+                vb.pp("gru"),
+            )?,
+            vel: linear(2, cfg.embed, vb.pp("vel"))?,
+            wp: linear(3, cfg.embed, vb.pp("wp"))?,
+        })
+    }
+
+    /// Min-pool each scan into sectors (nearest return per sector), scaled to [0, 1].
+    pub fn pool(&self, scans: &Tensor) -> Result<Tensor> {
+        let c = &self.cfg;
+        let b = scans.dim(0)?;
+        // [B, H*beams] -> [B*H, S, beams/S] -> min -> [B*H, S]
+        scans
+            .reshape((b * c.history, c.sectors, c.beams / c.sectors))?
+            .min(D::Minus1)?
+            .affine(1.0 / c.max_range as f64, 0.0)
+    }
+
+    /// obs [B, obs_dim] -> features [B, gru_hidden + 2*embed]
+    pub fn forward(&self, obs: &Tensor) -> Result<Tensor> {
+        let c = &self.cfg;
+        let parts = split_obs(c, obs)?;
+        let b = obs.dim(0)?;
+        let pooled = self.pool(&parts.scans)?.unsqueeze(1)?; // [B*H, 1, S]
+        let x = self.conv1.forward(&pooled)?.relu()?; // [B*H, c1, L1]
+        let x = self.conv2.forward(&x)?.relu()?; // [B*H, c2, L2]
+        let x = x.flatten_from(1)?; // [B*H, c2*L2]
+        let x = self.proj.forward(&x)?.relu()?; // [B*H, F]
+        let x = x.reshape((b, c.history, c.scan_features))?; // [B, H, F]
+        let states = self.gru.seq(&x)?;
+        let h = states.last().expect("history >= 1").h().clone(); // [B, gru_hidden]
+        let v = self.vel.forward(&parts.velocity)?.relu()?; // [B, E]
+        let w = self.wp.forward(&parts.waypoint)?.relu()?; // [B, E]
+        Tensor::cat(&[&h, &v, &w], 1)
+    }
+}
+
+/// Two ReLU layers and a linear output, with its pre-activations kept so the
+/// input-gradient can be written as explicit tensor ops.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub l3: Linear,
+}
+
+/// Forward pass with the pre-activations.
+pub struct MlpTrace {
+    pub z1: Tensor,
+    pub z2: Tensor,
+    pub out: Tensor,
+}
+
+impl Mlp {
+    pub fn new(input: usize, hidden: [usize; 2], output: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Mlp {
+            l1: linear(input, hidden[0], vb.pp("l1"))?,
+            l2: linear(hidden[0], hidden[1], vb.pp("l2"))?,
+            l3: linear(hidden[1], output, vb.pp("l3"))?,
+        })
+    }
+
+    /// x [B, in] -> out [B, out]
+    pub fn trace(&self, x: &Tensor) -> Result<MlpTrace> {
+        let z1 = self.l1.forward(x)?; // [B, H1]
+        let z2 = self.l2.forward(&z1.relu()?)?; // [B, H2]
+        let out = self.l3.forward(&z2.relu()?)?; // [B, out]
+        Ok(MlpTrace { z1, z2, out })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(self.trace(x)?.out)
+    }
+
+    /// d out / d x[.., cols] for a scalar-output MLP, as a differentiable tensor of
+    /// the weights: W3 (m2 .) W2 (m1 .) W1[:, cols]. The ReLU masks are constants
+    /// (their derivative is zero almost everywhere), so candle's first-order
+    /// autograd differentiates this exactly with respect to the weights — the
+    /// double backward candle lacks is not needed. Shape [B, len].
+    pub fn input_gradient(&self, trace: &MlpTrace, start: usize, len: usize) -> Result<Tensor> {
+        let m1 = trace.z1.detach().gt(0f64)?.to_dtype(DType::F32)?; // [B, H1]
+        let m2 = trace.z2.detach().gt(0f64)?.to_dtype(DType::F32)?; // [B, H2]
+        let g2 = m2.broadcast_mul(self.l3.weight())?; // [B, H2] (W3 is [1, H2])
+        let g1 = g2.matmul(self.l2.weight())?.mul(&m1)?; // [B, H1]
+        g1.matmul(&self.l1.weight().narrow(1, start, len)?) // [B, len]
+    }
+}
+
+/// pi(s): features -> tanh -> scaled to [action_low, action_high].
+#[derive(Debug, Clone)]
+pub struct Actor {
+    pub encoder: Encoder,
+    pub head: Mlp,
+    low: Tensor,
+    span: Tensor,
+}
+
+impl Actor {
+    pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        let dev = vb.device().clone();
+        let low = Tensor::new(&cfg.action_low, &dev)?.unsqueeze(0)?; // [1, A]
+        let high = Tensor::new(&cfg.action_high, &dev)?.unsqueeze(0)?;
+        Ok(Actor {
+            encoder: Encoder::new(cfg, vb.pp("encoder"))?,
+            head: Mlp::new(cfg.feature_dim(), cfg.hidden, 2, vb.pp("head"))?,
+            span: (high - &low)?,
+            low,
+        })
+    }
+
+    /// obs [B, obs_dim] -> action [B, A]
+    pub fn forward(&self, obs: &Tensor) -> Result<Tensor> {
+        let f = self.encoder.forward(obs)?;
+        let t = self.head.forward(&f)?.tanh()?; // [B, A] in (-1, 1)
+        // low + (t + 1)/2 * span
+        ((t + 1.0)? * 0.5)?
+            .broadcast_mul(&self.span)?
+            .broadcast_add(&self.low)
+    }
+}
+
+/// Twin Q heads over one shared encoder.
+#[derive(Debug, Clone)]
+pub struct TwinCritic {
+    pub encoder: Encoder,
+    pub q1: Mlp,
+    pub q2: Mlp,
+    feature_dim: usize,
+}
+
+/// Both heads' values and action-gradients at (s, a).
+pub struct CriticEval {
+    /// [B, 1] each
+    pub q1: Tensor,
+    pub q2: Tensor,
+    /// [B, A] each: grad_a Q_i(s, a)
+    pub grad1: Tensor,
+    pub grad2: Tensor,
+}
+
+impl TwinCritic {
+    pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        let input = cfg.feature_dim() + 2;
+        Ok(TwinCritic {
+            encoder: Encoder::new(cfg, vb.pp("encoder"))?,
+            q1: Mlp::new(input, cfg.hidden, 1, vb.pp("q1"))?,
+            q2: Mlp::new(input, cfg.hidden, 1, vb.pp("q2"))?,
+            feature_dim: cfg.feature_dim(),
+        })
+    }
+
+    pub fn features(&self, obs: &Tensor) -> Result<Tensor> {
+        self.encoder.forward(obs)
+    }
+
+    /// (Q1, Q2) at precomputed features [B, F] and actions [B, A].
+    pub fn q(&self, features: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        let x = Tensor::cat(&[features, action], 1)?;
+        Ok((self.q1.forward(&x)?, self.q2.forward(&x)?))
+    }
+
+    /// Q1 only (the actor's objective).
+    pub fn q1(&self, features: &Tensor, action: &Tensor) -> Result<Tensor> {
+        self.q1.forward(&Tensor::cat(&[features, action], 1)?)
+    }
+
+    /// Values and differentiable action-gradients of both heads.
+    pub fn eval_with_gradients(&self, features: &Tensor, action: &Tensor) -> Result<CriticEval> {
+        let x = Tensor::cat(&[features, action], 1)?;
+        let a_dim = action.dim(1)?;
+        let t1 = self.q1.trace(&x)?;
+        let t2 = self.q2.trace(&x)?;
+        Ok(CriticEval {
+            grad1: self.q1.input_gradient(&t1, self.feature_dim, a_dim)?,
+            grad2: self.q2.input_gradient(&t2, self.feature_dim, a_dim)?,
+            q1: t1.out,
+            q2: t2.out,
+        })
+    }
+}
