@@ -4,7 +4,10 @@
 //!   action-gradient;
 //! - [`td3oe`]: the paper's equations, one function each.
 
+pub mod adam;
+pub mod agent;
 pub mod nets;
+pub mod replay;
 pub mod td3oe;
 
 #[cfg(test)]

@@ -54,6 +54,11 @@ impl NetConfig {
         self.history * self.beams + 5
     }
 
+    /// Length of a pooled observation: sectors of every scan, then the 5 scalars.
+    pub fn pooled_dim(&self) -> usize {
+        self.history * self.sectors + 5
+    }
+
     /// Width of [h_t, velocity embedding, waypoint embedding].
     pub fn feature_dim(&self) -> usize {
         self.gru_hidden + 2 * self.embed
@@ -92,6 +97,21 @@ impl NetConfig {
         }
         (l1 - 3) / 2 + 1
     }
+}
+
+/// Min-pool a flat observation on the CPU exactly as [`Encoder::pool`] does:
+/// [H*beams + 5] -> [H*S + 5]. The replay buffer stores observations this way
+/// (2885 -> 245 floats with the defaults).
+pub fn pool_observation(cfg: &NetConfig, obs: &[f32]) -> Vec<f32> {
+    let per = cfg.beams / cfg.sectors;
+    let n = cfg.history * cfg.beams;
+    let mut out = Vec::with_capacity(cfg.pooled_dim());
+    for sector in obs[..n].chunks(per) {
+        let m = sector.iter().copied().fold(f32::INFINITY, f32::min);
+        out.push(m * (1.0 / cfg.max_range));
+    }
+    out.extend_from_slice(&obs[n..n + 5]);
+    out
 }
 
 /// The observation split into its parts.
@@ -161,10 +181,25 @@ impl Encoder {
 
     /// obs [B, obs_dim] -> features [B, gru_hidden + 2*embed]
     pub fn forward(&self, obs: &Tensor) -> Result<Tensor> {
-        let c = &self.cfg;
-        let parts = split_obs(c, obs)?;
+        let parts = split_obs(&self.cfg, obs)?;
         let b = obs.dim(0)?;
-        let pooled = self.pool(&parts.scans)?.unsqueeze(1)?; // [B*H, 1, S]
+        let pooled = self.pool(&parts.scans)?.reshape((b, ()))?; // [B, H*S]
+        let rest = Tensor::cat(&[&parts.velocity, &parts.waypoint], 1)?;
+        self.forward_pooled(&Tensor::cat(&[&pooled, &rest], 1)?)
+    }
+
+    /// The same from a pooled observation [B, H*S + 5] (what the replay buffer
+    /// stores: pooling is the encoder's first, parameter-free step).
+    pub fn forward_pooled(&self, pooled_obs: &Tensor) -> Result<Tensor> {
+        let c = &self.cfg;
+        let b = pooled_obs.dim(0)?;
+        let n = c.history * c.sectors;
+        let parts = ObsParts {
+            scans: pooled_obs.narrow(1, 0, n)?,
+            velocity: pooled_obs.narrow(1, n, 2)?,
+            waypoint: pooled_obs.narrow(1, n + 2, 3)?,
+        };
+        let pooled = parts.scans.reshape((b * c.history, 1, c.sectors))?; // [B*H, 1, S]
         let x = self.conv1.forward(&pooled)?.relu()?; // [B*H, c1, L1]
         let x = self.conv2.forward(&x)?.relu()?; // [B*H, c2, L2]
         let x = x.flatten_from(1)?; // [B*H, c2*L2]
@@ -253,8 +288,16 @@ impl Actor {
 
     /// obs [B, obs_dim] -> action [B, A]
     pub fn forward(&self, obs: &Tensor) -> Result<Tensor> {
-        let f = self.encoder.forward(obs)?;
-        let t = self.head.forward(&f)?.tanh()?; // [B, A] in (-1, 1)
+        self.act_from_features(&self.encoder.forward(obs)?)
+    }
+
+    /// pooled obs [B, pooled_dim] -> action [B, A]
+    pub fn forward_pooled(&self, pooled: &Tensor) -> Result<Tensor> {
+        self.act_from_features(&self.encoder.forward_pooled(pooled)?)
+    }
+
+    fn act_from_features(&self, f: &Tensor) -> Result<Tensor> {
+        let t = self.head.forward(f)?.tanh()?; // [B, A] in (-1, 1)
         // low + (t + 1)/2 * span
         ((t + 1.0)? * 0.5)?
             .broadcast_mul(&self.span)?
@@ -294,6 +337,10 @@ impl TwinCritic {
 
     pub fn features(&self, obs: &Tensor) -> Result<Tensor> {
         self.encoder.forward(obs)
+    }
+
+    pub fn features_pooled(&self, pooled: &Tensor) -> Result<Tensor> {
+        self.encoder.forward_pooled(pooled)
     }
 
     /// (Q1, Q2) at precomputed features [B, F] and actions [B, A].

@@ -19,10 +19,24 @@ fn small_cfg() -> NetConfig {
     }
 }
 
+/// Seeded uniform values in [lo, hi): tests never use candle's unseeded RNG.
+fn seeded(shape: (usize, usize), lo: f32, hi: f32, seed: u64, dev: &Device) -> Tensor {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let v: Vec<f32> = (0..shape.0 * shape.1)
+        .map(|_| rng.random_range(lo..hi))
+        .collect();
+    Tensor::from_vec(v, shape, dev).unwrap()
+}
+
 fn random_obs(cfg: &NetConfig, b: usize, dev: &Device) -> Tensor {
-    let scans = (Tensor::rand(0f32, 3.5, (b, cfg.history * cfg.beams), dev).unwrap()).clone();
-    let rest = Tensor::randn(0f32, 1.0, (b, 5), dev).unwrap();
+    let scans = seeded((b, cfg.history * cfg.beams), 0.0, 3.5, 41, dev);
+    let rest = seeded((b, 5), -1.0, 1.0, 42, dev);
     Tensor::cat(&[&scans, &rest], 1).unwrap()
+}
+
+fn varmap_init(vm: &VarMap, seed: u64) {
+    crate::learner::agent::seeded_init(vm, seed).unwrap();
 }
 
 #[test]
@@ -31,7 +45,8 @@ fn mlp_input_gradient_matches_finite_differences_and_autograd() {
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
     let mlp = Mlp::new(6, [32, 32], 1, vb).unwrap();
-    let x = Tensor::randn(0f32, 1.0, (5, 6), &dev).unwrap();
+    varmap_init(&vm, 3);
+    let x = seeded((5, 6), -1.0, 1.0, 4, &dev);
     let trace = mlp.trace(&x).unwrap();
     let analytic = mlp
         .input_gradient(&trace, 4, 2)
@@ -50,7 +65,7 @@ fn mlp_input_gradient_matches_finite_differences_and_autograd() {
     let autograd = grads.get(xv.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
     // Central differences on the last two inputs (the "action").
     let xs = x.to_vec2::<f32>().unwrap();
-    let eps = 1e-2f32;
+    let eps = 1e-3f32;
     for b in 0..5 {
         for (k, col) in [4usize, 5].iter().enumerate() {
             assert_eq!(
@@ -85,8 +100,9 @@ fn gradient_penalty_backpropagates_into_the_weights() {
     let cfg = small_cfg();
     let vm = VarMap::new();
     let critic = TwinCritic::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+    varmap_init(&vm, 5);
     let obs = random_obs(&cfg, 8, &dev);
-    let act = Tensor::randn(0f32, 1.0, (8, 2), &dev).unwrap();
+    let act = seeded((8, 2), -1.0, 1.0, 6, &dev);
     let feats = critic.features(&obs).unwrap().detach();
     let g_max = 0.0; // every sample active, so the hinge never hides the gradient
     let penalty = |c: &TwinCritic| {
@@ -207,6 +223,7 @@ fn networks_have_the_documented_shapes() {
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
     let actor = Actor::new(&cfg, vb.pp("actor")).unwrap();
     let critic = TwinCritic::new(&cfg, vb.pp("critic")).unwrap();
+    varmap_init(&vm, 8);
     let obs = random_obs(&cfg, 3, &dev);
     assert_eq!(obs.dims(), &[3, cfg.obs_dim()]);
     let a = actor.forward(&obs).unwrap();
@@ -228,4 +245,217 @@ fn networks_have_the_documented_shapes() {
         .validate()
         .is_err()
     );
+}
+
+mod agent {
+    use super::*;
+    use crate::learner::agent::{Td3Oe, Td3OeConfig};
+    use crate::learner::nets::pool_observation;
+    use crate::learner::replay::{ReplayBuffer, ReplayError, Transition};
+    use rand::SeedableRng;
+
+    fn filled_buffer(cfg: &NetConfig, n: usize, seed: u64) -> ReplayBuffer {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut buf = ReplayBuffer::new(cfg.pooled_dim(), 1000);
+        for _ in 0..n {
+            let obs: Vec<f32> = (0..cfg.obs_dim())
+                .map(|_| rng.random_range(0.0..3.5))
+                .collect();
+            let next: Vec<f32> = (0..cfg.obs_dim())
+                .map(|_| rng.random_range(0.0..3.5))
+                .collect();
+            let (po, pn) = (pool_observation(cfg, &obs), pool_observation(cfg, &next));
+            let t = Transition {
+                obs: &po,
+                action: [rng.random_range(-0.2..1.0), rng.random_range(-1.5..1.5)],
+                expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
+                reward: rng.random_range(-1.0..0.5),
+                next_obs: &pn,
+                done: rng.random_bool(0.05),
+            };
+            buf.push(&t).unwrap();
+        }
+        buf
+    }
+
+    #[test]
+    fn pooled_path_equals_full_observation_path() {
+        let dev = Device::Cpu;
+        let cfg = small_cfg();
+        let vm = VarMap::new();
+        let actor = Actor::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+        varmap_init(&vm, 9);
+        let obs = random_obs(&cfg, 4, &dev);
+        let full = actor.forward(&obs).unwrap().to_vec2::<f32>().unwrap();
+        let rows: Vec<Vec<f32>> = obs.to_vec2::<f32>().unwrap();
+        let pooled: Vec<f32> = rows
+            .iter()
+            .flat_map(|r| pool_observation(&cfg, r))
+            .collect();
+        let pooled = Tensor::from_vec(pooled, (4, cfg.pooled_dim()), &dev).unwrap();
+        let via_pool = actor
+            .forward_pooled(&pooled)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        for (a, b) in full.iter().flatten().zip(via_pool.iter().flatten()) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn replay_buffer_rejects_bad_transitions_and_wraps() {
+        let mut buf = ReplayBuffer::new(3, 2);
+        let ok = [0.0f32, 1.0, 2.0];
+        let t = |obs: &'static [f32], reward: f32| Transition {
+            obs,
+            action: [0.0, 0.0],
+            expert: [0.0, 0.0],
+            reward,
+            next_obs: &[0.0, 0.0, 0.0],
+            done: false,
+        };
+        assert_eq!(
+            buf.push(&t(&[0.0, 1.0], 0.0)),
+            Err(ReplayError::WrongSize {
+                expected: 3,
+                got: 2
+            })
+        );
+        assert_eq!(
+            buf.push(&t(&[0.0, f32::NAN, 1.0], 0.0)),
+            Err(ReplayError::NonFinite { field: "obs" })
+        );
+        assert_eq!(
+            buf.push(&t(&[0.0, 0.0, 1.0], f32::INFINITY)),
+            Err(ReplayError::NonFinite { field: "reward" })
+        );
+        assert!(buf.is_empty());
+        let _ = ok;
+        for r in [1.0, 2.0, 3.0] {
+            buf.push(&t(&[0.0, 0.0, 0.0], r)).unwrap();
+        }
+        assert_eq!(buf.len(), 2);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let b = buf.sample(&mut rng, 64, &Device::Cpu).unwrap().unwrap();
+        let rewards = b.reward.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(
+            rewards.iter().all(|r| *r == 2.0 || *r == 3.0),
+            "the oldest was overwritten"
+        );
+        assert!(
+            ReplayBuffer::new(3, 2)
+                .sample(&mut rng, 1, &Device::Cpu)
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn bad_config_is_a_clear_error() {
+        for cfg in [
+            Td3OeConfig {
+                eps_max: 0.0,
+                ..Default::default()
+            },
+            Td3OeConfig {
+                g_max: -1.0,
+                ..Default::default()
+            },
+            Td3OeConfig {
+                eps_max: f64::NAN,
+                ..Default::default()
+            },
+        ] {
+            let e = Td3Oe::new(cfg, small_cfg(), 1).err().expect("rejected");
+            assert!(e.to_string().contains("must be > 0"), "{e}");
+        }
+    }
+
+    #[test]
+    fn update_follows_algorithm_one() {
+        let cfg = small_cfg();
+        let buf = filled_buffer(&cfg, 300, 3);
+        let tcfg = Td3OeConfig {
+            batch: 32,
+            ..Default::default()
+        };
+        let mut agent = Td3Oe::new(tcfg.clone(), cfg.clone(), 7).unwrap();
+        let snapshot = |vm: &VarMap, name: &str| {
+            vm.data().lock().unwrap()[name]
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let a0 = snapshot(&agent.vars, "actor.head.l3.weight");
+        let c0 = snapshot(&agent.vars, "critic.q1.l3.weight");
+        let t0 = snapshot(&agent.target_vars, "critic.q1.l3.weight");
+        assert_eq!(c0, t0, "targets start as copies");
+        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let b = buf.sample(&mut brng, 32, agent.device()).unwrap().unwrap();
+        let s1 = agent.update(&b).unwrap();
+        assert!(
+            s1.actor.is_none(),
+            "policy delay 2: no actor update on the first step"
+        );
+        assert_eq!(snapshot(&agent.vars, "actor.head.l3.weight"), a0);
+        assert_ne!(snapshot(&agent.vars, "critic.q1.l3.weight"), c0);
+        assert_eq!(
+            snapshot(&agent.target_vars, "critic.q1.l3.weight"),
+            t0,
+            "targets move with the actor"
+        );
+        let s2 = agent.update(&b).unwrap();
+        let a = s2.actor.expect("actor update on the second step");
+        assert!(a.lambda_tilde <= tcfg.lambda0() + 1e-12);
+        assert_eq!(a.lambda_tilde, a.lambda.min(tcfg.lambda0()));
+        assert!(a.deviation_max >= a.deviation_mean && a.deviation_mean > 0.0);
+        assert_ne!(snapshot(&agent.vars, "actor.head.l3.weight"), a0);
+        // Soft update: target moved by tau towards the online weights.
+        let c2 = snapshot(&agent.vars, "critic.q1.l3.weight");
+        let t2 = snapshot(&agent.target_vars, "critic.q1.l3.weight");
+        for ((t_new, t_old), c) in t2.iter().zip(&t0).zip(&c2) {
+            let expect = tcfg.tau as f32 * c + (1.0 - tcfg.tau as f32) * t_old;
+            assert!((t_new - expect).abs() < 1e-6);
+        }
+        for v in [
+            s2.critic_loss,
+            s2.td_loss,
+            s2.gradient_penalty,
+            s2.action_grad_mean,
+            a.actor_loss,
+        ] {
+            assert!(v.is_finite());
+        }
+        // Same seed, same batch: the same numbers.
+        let mut again = Td3Oe::new(tcfg, cfg, 7).unwrap();
+        let r1 = again.update(&b).unwrap();
+        assert_eq!(r1.critic_loss, s1.critic_loss);
+    }
+
+    #[test]
+    fn critic_fits_a_fixed_batch() {
+        let cfg = small_cfg();
+        let buf = filled_buffer(&cfg, 64, 5);
+        let mut agent = Td3Oe::new(
+            Td3OeConfig {
+                batch: 64,
+                critic_lr: 1e-3,
+                ..Default::default()
+            },
+            cfg,
+            2,
+        )
+        .unwrap();
+        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let b = buf.sample(&mut brng, 64, agent.device()).unwrap().unwrap();
+        let first = agent.update(&b).unwrap().td_loss;
+        let mut last = first;
+        for _ in 0..150 {
+            last = agent.update(&b).unwrap().td_loss;
+        }
+        assert!(last < 0.5 * first, "TD loss {first} -> {last}");
+    }
 }

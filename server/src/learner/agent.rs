@@ -1,0 +1,314 @@
+//! The TD3+OE learner (Algorithm 1) and plain TD3 (the RL baseline: no expert
+//! term), over the networks of [`super::nets`].
+
+use super::adam::Adam;
+use super::nets::{Actor, NetConfig, TwinCritic};
+use super::replay::Batch;
+use super::td3oe::*;
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+/// Defaults from the authors' code (DESIGN.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Td3OeConfig {
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub batch: usize,
+    pub gamma: f64,
+    pub tau: f64,
+    /// Target smoothing noise and its clip, as fractions of a_max (half the action range).
+    pub policy_noise: f64,
+    pub noise_clip: f64,
+    pub policy_delay: usize,
+    pub alpha: f64,
+    pub eps_max: f64,
+    pub g_max: f64,
+    pub beta_gp: f64,
+    pub grad_clip: f64,
+    /// false: plain TD3 (no expert term, no cap), the paper's "RL" baseline.
+    pub expert_term: bool,
+}
+
+impl Default for Td3OeConfig {
+    fn default() -> Self {
+        Td3OeConfig {
+            actor_lr: 1e-4,
+            critic_lr: 3e-4,
+            batch: 256,
+            gamma: 0.95,
+            tau: 0.005,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
+            policy_delay: 2,
+            alpha: 2.5,
+            eps_max: 0.5,
+            g_max: 10.0,
+            beta_gp: 1e-2,
+            grad_clip: 10.0,
+            expert_term: true,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error("invalid learner configuration: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+impl Td3OeConfig {
+    pub fn validate(&self) -> std::result::Result<(), LearnerError> {
+        let bad = |m: String| Err(LearnerError::Config(m));
+        if !(self.eps_max.is_finite() && self.eps_max > 0.0) {
+            return bad(format!("eps_max must be > 0, got {}", self.eps_max));
+        }
+        if !(self.g_max.is_finite() && self.g_max > 0.0) {
+            return bad(format!("g_max must be > 0, got {}", self.g_max));
+        }
+        if self.batch == 0 || self.policy_delay == 0 {
+            return bad("batch and policy_delay must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
+            return bad(format!(
+                "gamma {} must be in [0, 1) and tau {} in [0, 1]",
+                self.gamma, self.tau
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn lambda0(&self) -> f64 {
+        lambda0(self.eps_max, self.g_max)
+    }
+}
+
+/// What one update measured (the certificate monitoring of issue 3).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub td_loss: f64,
+    pub gradient_penalty: f64,
+    /// Batch mean and max of 0.5 (||grad_a Q1|| + ||grad_a Q2||), to compare with g_max.
+    pub action_grad_mean: f64,
+    pub action_grad_max: f64,
+    pub critic_grad_norm: f64,
+    /// Set on the delayed actor updates only.
+    pub actor: Option<ActorStats>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ActorStats {
+    pub actor_loss: f64,
+    pub lambda: f64,
+    pub lambda_tilde: f64,
+    /// ||pi(s) - a_e(s)|| over the batch.
+    pub deviation_mean: f64,
+    pub deviation_max: f64,
+    pub fraction_above_eps_max: f64,
+    pub actor_grad_norm: f64,
+}
+
+pub struct Td3Oe {
+    pub cfg: Td3OeConfig,
+    pub net: NetConfig,
+    pub vars: VarMap,
+    pub target_vars: VarMap,
+    pub actor: Actor,
+    pub critic: TwinCritic,
+    pub actor_target: Actor,
+    pub critic_target: TwinCritic,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    pub updates: usize,
+    pub rng: ChaCha8Rng,
+    dev: Device,
+    low: Tensor,
+    high: Tensor,
+    noise_clip: Tensor,
+    a_max: [f64; 2],
+}
+
+impl Td3Oe {
+    pub fn new(
+        cfg: Td3OeConfig,
+        net: NetConfig,
+        seed: u64,
+    ) -> std::result::Result<Self, LearnerError> {
+        cfg.validate()?;
+        net.validate().map_err(LearnerError::Config)?;
+        let dev = Device::Cpu;
+        let vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vars, DType::F32, &dev);
+        let actor = Actor::new(&net, vb.pp("actor"))?;
+        let critic = TwinCritic::new(&net, vb.pp("critic"))?;
+        let target_vars = VarMap::new();
+        let tb = VarBuilder::from_varmap(&target_vars, DType::F32, &dev);
+        let actor_target = Actor::new(&net, tb.pp("actor"))?;
+        let critic_target = TwinCritic::new(&net, tb.pp("critic"))?;
+        // candle's CPU initialisers use an unseedable thread RNG: draw the initial
+        // weights again from the run's seed so that a run is repeatable.
+        seeded_init(&vars, seed)?;
+        // Algorithm 1 line 2: targets start as copies.
+        copy_vars(&vars, &target_vars, 1.0)?;
+        let actor_opt = Adam::new(&vars, "actor.", cfg.actor_lr)?;
+        let critic_opt = Adam::new(&vars, "critic.", cfg.critic_lr)?;
+        let a_max = [
+            ((net.action_high[0] - net.action_low[0]) / 2.0) as f64,
+            ((net.action_high[1] - net.action_low[1]) / 2.0) as f64,
+        ];
+        let row = |v: [f64; 2]| Tensor::new(&[[v[0] as f32, v[1] as f32]], &dev);
+        Ok(Td3Oe {
+            low: row([net.action_low[0] as f64, net.action_low[1] as f64])?,
+            high: row([net.action_high[0] as f64, net.action_high[1] as f64])?,
+            noise_clip: row([cfg.noise_clip * a_max[0], cfg.noise_clip * a_max[1]])?,
+            a_max,
+            cfg,
+            net,
+            vars,
+            target_vars,
+            actor,
+            critic,
+            actor_target,
+            critic_target,
+            actor_opt,
+            critic_opt,
+            updates: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0007_d30e),
+            dev,
+        })
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.dev
+    }
+
+    /// Gaussian noise [B, 2] with per-dimension std `frac * a_max`, from the seeded RNG.
+    pub fn noise(&mut self, rows: usize, frac: f64) -> Result<Tensor> {
+        let mut v = Vec::with_capacity(rows * 2);
+        for _ in 0..rows {
+            for d in 0..2 {
+                let n = Normal::new(0.0, (frac * self.a_max[d]).max(1e-12)).expect("std > 0");
+                v.push(n.sample(&mut self.rng) as f32);
+            }
+        }
+        Tensor::from_vec(v, (rows, 2), &self.dev)
+    }
+
+    /// One TD3+OE update (Algorithm 1, lines 7–12) on a minibatch of pooled transitions.
+    pub fn update(&mut self, b: &Batch) -> Result<UpdateStats> {
+        let n = b.obs.dim(0)?;
+        // Lines 7-8: smoothed target action and TD target, no gradients.
+        let noise = self.noise(n, self.cfg.policy_noise)?;
+        let pi_next = self.actor_target.forward_pooled(&b.next_obs)?;
+        let a_next =
+            smoothed_target_action(&pi_next, &noise, &self.noise_clip, &self.low, &self.high)?;
+        let f_next = self.critic_target.features_pooled(&b.next_obs)?;
+        let (q1n, q2n) = self.critic_target.q(&f_next, &a_next)?;
+        let y = td_target(&b.reward, &b.done, &q1n, &q2n, self.cfg.gamma)?.detach();
+
+        // Line 9: critic update with the gradient penalty at the buffer actions.
+        let f = self.critic.features_pooled(&b.obs)?;
+        let e = self.critic.eval_with_gradients(&f, &b.action)?;
+        let td = td_loss(&e.q1, &e.q2, &y)?;
+        let (gp, norms) = gradient_penalty(&e.grad1, &e.grad2, self.cfg.g_max, self.cfg.beta_gp)?;
+        let loss = critic_loss(&td, &gp)?;
+        let grads = loss.backward()?;
+        let critic_grad_norm = self.critic_opt.step(&grads, self.cfg.grad_clip)?;
+        let norms_v = norms.to_vec1::<f32>()?;
+        let mut stats = UpdateStats {
+            critic_loss: loss.to_scalar::<f32>()? as f64,
+            td_loss: td.to_scalar::<f32>()? as f64,
+            gradient_penalty: gp.to_scalar::<f32>()? as f64,
+            action_grad_mean: norms_v.iter().map(|v| *v as f64).sum::<f64>() / n as f64,
+            action_grad_max: norms_v.iter().fold(0.0f64, |a, v| a.max(*v as f64)),
+            critic_grad_norm,
+            actor: None,
+        };
+        self.updates += 1;
+
+        // Lines 10-12: delayed actor update and soft target update.
+        if self.updates.is_multiple_of(self.cfg.policy_delay) {
+            let pi = self.actor.forward_pooled(&b.obs)?;
+            let f_c = self.critic.features_pooled(&b.obs)?.detach();
+            let q_pi = self.critic.q1(&f_c, &pi)?;
+            let (lambda, lambda_tilde, loss) = if self.cfg.expert_term {
+                let (l, lt) = capped_lambda(&q_pi, self.cfg.alpha, self.cfg.lambda0())?;
+                (l, lt, actor_loss(&q_pi, &pi, &b.expert, lt)?.0)
+            } else {
+                (1.0, 1.0, q_pi.mean_all()?.neg()?)
+            };
+            let grads = loss.backward()?;
+            let actor_grad_norm = self.actor_opt.step(&grads, self.cfg.grad_clip)?;
+            let dev: Vec<f32> = (pi.detach() - &b.expert)?
+                .sqr()?
+                .sum(1)?
+                .sqrt()?
+                .to_vec1()?;
+            let eps = self.cfg.eps_max as f32;
+            stats.actor = Some(ActorStats {
+                actor_loss: loss.to_scalar::<f32>()? as f64,
+                lambda,
+                lambda_tilde,
+                deviation_mean: dev.iter().map(|v| *v as f64).sum::<f64>() / n as f64,
+                deviation_max: dev.iter().fold(0.0f64, |a, v| a.max(*v as f64)),
+                fraction_above_eps_max: dev.iter().filter(|v| **v > eps).count() as f64 / n as f64,
+                actor_grad_norm,
+            });
+            copy_vars(&self.vars, &self.target_vars, self.cfg.tau)?;
+        }
+        Ok(stats)
+    }
+}
+
+/// PyTorch's default initialisation, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), for every
+/// variable (biases use their weight's fan-in), drawn in name order from `seed`.
+pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
+    use rand::Rng;
+    let data = vm.data().lock().expect("varmap lock");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for name in names {
+        let var = &data[name];
+        let dims = var.dims().to_vec();
+        let fan_in = if dims.len() >= 2 {
+            dims[1..].iter().product::<usize>()
+        } else {
+            let weight = name.replace("bias", "weight");
+            data.get(&weight)
+                .map(|w| w.dims()[1..].iter().product::<usize>())
+                .unwrap_or(dims[0])
+        };
+        let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
+        let n: usize = dims.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..bound)).collect();
+        var.set(&Tensor::from_vec(v, dims.as_slice(), var.device())?)?;
+    }
+    Ok(())
+}
+
+/// theta' <- tau theta + (1 - tau) theta', matched by name (Algorithm 1 line 12).
+pub fn copy_vars(online: &VarMap, target: &VarMap, tau: f64) -> Result<()> {
+    let src = online.data().lock().expect("varmap lock");
+    let dst = target.data().lock().expect("varmap lock");
+    let mut names: Vec<&String> = src.keys().collect();
+    names.sort();
+    for name in names {
+        let s = &src[name];
+        let d = dst.get(name).expect("target has the same layout");
+        let next = if tau >= 1.0 {
+            s.as_tensor().copy()?
+        } else {
+            ((s.as_tensor() * tau)? + (d.as_tensor() * (1.0 - tau))?)?
+        };
+        d.set(&next)?;
+    }
+    Ok(())
+}
