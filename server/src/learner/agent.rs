@@ -146,12 +146,16 @@ impl Td3Oe {
         let dev = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &dev);
-        let actor = Actor::new(&net, vb.pp("actor"))?;
+        // One scan encoder, trained by the critic loss only; the actor reads its
+        // features detached (as in SAC-AE/DrQ). This halves the encoder work per
+        // update, the dominant cost on two CPU cores.
         let critic = TwinCritic::new(&net, vb.pp("critic"))?;
+        let actor = Actor::with_encoder(&net, critic.encoder.clone(), vb.pp("actor"))?;
         let target_vars = VarMap::new();
         let tb = VarBuilder::from_varmap(&target_vars, DType::F32, &dev);
-        let actor_target = Actor::new(&net, tb.pp("actor"))?;
         let critic_target = TwinCritic::new(&net, tb.pp("critic"))?;
+        let actor_target =
+            Actor::with_encoder(&net, critic_target.encoder.clone(), tb.pp("actor"))?;
         // candle's CPU initialisers use an unseedable thread RNG: draw the initial
         // weights again from the run's seed so that a run is repeatable.
         seeded_init(&vars, seed)?;
@@ -235,8 +239,10 @@ impl Td3Oe {
 
         // Lines 10-12: delayed actor update and soft target update.
         if self.updates.is_multiple_of(self.cfg.policy_delay) {
-            let pi = self.actor.forward_pooled(&b.obs)?;
-            let f_c = self.critic.features_pooled(&b.obs)?.detach();
+            // The features of this batch from the critic step (before its update),
+            // detached: the actor loss trains the actor head only.
+            let f_c = f.detach();
+            let pi = self.actor.act_from_features(&f_c)?;
             let q_pi = self.critic.q1(&f_c, &pi)?;
             let (lambda, lambda_tilde, loss) = if self.cfg.expert_term {
                 let (l, lt) = capped_lambda(&q_pi, self.cfg.alpha, self.cfg.lambda0())?;

@@ -9,7 +9,7 @@
 
 use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::rnn::{GRUConfig, RNN};
-use candle_nn::{Conv1d, Conv1dConfig, GRU, Linear, VarBuilder, conv1d, gru, linear};
+use candle_nn::{GRU, Linear, VarBuilder, gru, linear};
 use serde::{Deserialize, Serialize};
 
 /// Sizes of every network; the defaults are chosen for the 2-core training budget.
@@ -137,8 +137,15 @@ pub fn split_obs(cfg: &NetConfig, obs: &Tensor) -> Result<ObsParts> {
 #[derive(Debug, Clone)]
 pub struct Encoder {
     cfg: NetConfig,
-    conv1: Conv1d,
-    conv2: Conv1d,
+    /// The 1D convolutions as unfold + shared linear map: kernel 5 then 3, stride 2
+    /// (weights [c_out, k * c_in], taps outer). Written this way because candle's
+    /// conv1d backward was the largest single cost of an update: encoder
+    /// forward + backward at batch 256 went from 46 ms to 33 ms on one thread.
+    conv1: Linear,
+    conv2: Linear,
+    /// Window indices for each unfold (positions x kernel taps).
+    unfold1: Tensor,
+    unfold2: Tensor,
     proj: Linear,
     gru: GRU,
     vel: Linear,
@@ -147,15 +154,21 @@ pub struct Encoder {
 
 impl Encoder {
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
-        let c = Conv1dConfig {
-            stride: 2,
-            ..Default::default()
-        };
         let [c1, c2] = cfg.conv_channels;
+        let l1 = (cfg.sectors - 5) / 2 + 1;
+        let l2 = cfg.conv_out_len();
+        let windows = |len: usize, k: usize| -> Vec<u32> {
+            (0..len)
+                .flat_map(|p| (0..k).map(move |j| (2 * p + j) as u32))
+                .collect()
+        };
+        let dev = vb.device().clone();
         Ok(Encoder {
             cfg: cfg.clone(),
-            conv1: conv1d(1, c1, 5, c, vb.pp("conv1"))?,
-            conv2: conv1d(c1, c2, 3, c, vb.pp("conv2"))?,
+            conv1: linear(5, c1, vb.pp("conv1"))?,
+            conv2: linear(3 * c1, c2, vb.pp("conv2"))?,
+            unfold1: Tensor::new(windows(l1, 5), &dev)?,
+            unfold2: Tensor::new(windows(l2, 3), &dev)?,
             proj: linear(c2 * cfg.conv_out_len(), cfg.scan_features, vb.pp("proj"))?,
             gru: gru(
                 cfg.scan_features,
@@ -199,10 +212,21 @@ impl Encoder {
             velocity: pooled_obs.narrow(1, n, 2)?,
             waypoint: pooled_obs.narrow(1, n + 2, 3)?,
         };
-        let pooled = parts.scans.reshape((b * c.history, 1, c.sectors))?; // [B*H, 1, S]
-        let x = self.conv1.forward(&pooled)?.relu()?; // [B*H, c1, L1]
-        let x = self.conv2.forward(&x)?.relu()?; // [B*H, c2, L2]
-        let x = x.flatten_from(1)?; // [B*H, c2*L2]
+        let [c1, c2] = c.conv_channels;
+        let m = b * c.history;
+        let l1 = self.unfold1.dim(0)? / 5;
+        let l2 = self.unfold2.dim(0)? / 3;
+        let pooled = parts.scans.reshape((m, c.sectors))?; // [B*H, S]
+        // conv1: windows of 5 sectors every 2 -> [B*H*L1, 5] -> [B*H, L1, c1]
+        let x = pooled
+            .index_select(&self.unfold1, 1)?
+            .reshape((m * l1, 5))?;
+        let x = self.conv1.forward(&x)?.relu()?.reshape((m, l1, c1))?;
+        // conv2: windows of 3 positions every 2 -> [B*H*L2, 3*c1] -> [B*H, L2*c2]
+        let x = x
+            .index_select(&self.unfold2, 1)?
+            .reshape((m * l2, 3 * c1))?;
+        let x = self.conv2.forward(&x)?.relu()?.reshape((m, l2 * c2))?;
         let x = self.proj.forward(&x)?.relu()?; // [B*H, F]
         let x = x.reshape((b, c.history, c.scan_features))?; // [B, H, F]
         let states = self.gru.seq(&x)?;
@@ -274,12 +298,20 @@ pub struct Actor {
 }
 
 impl Actor {
+    /// An actor with an encoder of its own.
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
+        let encoder = Encoder::new(cfg, vb.pp("encoder"))?;
+        Self::with_encoder(cfg, encoder, vb)
+    }
+
+    /// An actor reading another network's encoder (the critic's, in training:
+    /// candle tensors share storage, so it sees every update of those weights).
+    pub fn with_encoder(cfg: &NetConfig, encoder: Encoder, vb: VarBuilder) -> Result<Self> {
         let dev = vb.device().clone();
         let low = Tensor::new(&cfg.action_low, &dev)?.unsqueeze(0)?; // [1, A]
         let high = Tensor::new(&cfg.action_high, &dev)?.unsqueeze(0)?;
         Ok(Actor {
-            encoder: Encoder::new(cfg, vb.pp("encoder"))?,
+            encoder,
             head: Mlp::new(cfg.feature_dim(), cfg.hidden, 2, vb.pp("head"))?,
             span: (high - &low)?,
             low,
@@ -296,7 +328,8 @@ impl Actor {
         self.act_from_features(&self.encoder.forward_pooled(pooled)?)
     }
 
-    fn act_from_features(&self, f: &Tensor) -> Result<Tensor> {
+    /// features [B, F] -> action [B, A]
+    pub fn act_from_features(&self, f: &Tensor) -> Result<Tensor> {
         let t = self.head.forward(f)?.tanh()?; // [B, A] in (-1, 1)
         // low + (t + 1)/2 * span
         ((t + 1.0)? * 0.5)?
