@@ -247,14 +247,13 @@ fn networks_have_the_documented_shapes() {
     );
 }
 
-mod agent {
+mod agent_support {
     use super::*;
-    use crate::learner::agent::{Td3Oe, Td3OeConfig};
     use crate::learner::nets::pool_observation;
-    use crate::learner::replay::{ReplayBuffer, ReplayError, Transition};
+    use crate::learner::replay::{ReplayBuffer, Transition};
     use rand::SeedableRng;
 
-    fn filled_buffer(cfg: &NetConfig, n: usize, seed: u64) -> ReplayBuffer {
+    pub fn filled_buffer(cfg: &NetConfig, n: usize, seed: u64) -> ReplayBuffer {
         use rand::Rng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut buf = ReplayBuffer::new(cfg.pooled_dim(), 1000);
@@ -278,6 +277,15 @@ mod agent {
         }
         buf
     }
+}
+
+mod agent {
+    use super::agent_support::filled_buffer;
+    use super::*;
+    use crate::learner::agent::{Td3Oe, Td3OeConfig};
+    use crate::learner::nets::pool_observation;
+    use crate::learner::replay::{ReplayBuffer, ReplayError, Transition};
+    use rand::SeedableRng;
 
     #[test]
     fn pooled_path_equals_full_observation_path() {
@@ -457,5 +465,108 @@ mod agent {
             last = agent.update(&b).unwrap().td_loss;
         }
         assert!(last < 0.5 * first, "TD loss {first} -> {last}");
+    }
+}
+
+mod checkpoints {
+    use super::agent_support::*;
+    use crate::learner::agent::{Td3Oe, Td3OeConfig};
+    use crate::learner::checkpoint::CheckpointError;
+    use rand::SeedableRng;
+
+    fn tmp(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("tether-ckpt-{}-{name}", std::process::id()));
+        std::fs::remove_dir_all(&d).ok();
+        d
+    }
+
+    #[test]
+    fn a_resumed_run_continues_exactly() {
+        let cfg = super::small_cfg();
+        let buf = filled_buffer(&cfg, 200, 4);
+        let tcfg = Td3OeConfig {
+            batch: 16,
+            ..Default::default()
+        };
+        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let batches: Vec<_> = (0..8)
+            .map(|_| {
+                buf.sample(&mut brng, 16, &candle_core::Device::Cpu)
+                    .unwrap()
+                    .unwrap()
+            })
+            .collect();
+        // Uninterrupted: 8 updates.
+        let mut straight = Td3Oe::new(tcfg.clone(), cfg.clone(), 5).unwrap();
+        let mut expected = Vec::new();
+        for b in &batches {
+            expected.push(straight.update(b).unwrap().critic_loss);
+        }
+        // Interrupted after 3 (an odd count: the next update is an actor step).
+        let dir = tmp("resume");
+        let mut first = Td3Oe::new(tcfg, cfg.clone(), 5).unwrap();
+        for b in &batches[..3] {
+            first.update(b).unwrap();
+        }
+        first
+            .save_checkpoint(&dir, serde_json::json!({"env_steps": 1234}))
+            .unwrap();
+        drop(first);
+        let (mut resumed, extra) = Td3Oe::load_checkpoint(&dir, Some(&cfg)).unwrap();
+        assert_eq!(extra["env_steps"], 1234);
+        assert_eq!(resumed.updates, 3);
+        let got: Vec<f64> = batches[3..]
+            .iter()
+            .map(|b| resumed.update(b).unwrap().critic_loss)
+            .collect();
+        assert_eq!(got, expected[3..].to_vec());
+        // A second save replaces the first in place.
+        resumed
+            .save_checkpoint(&dir, serde_json::Value::Null)
+            .unwrap();
+        assert_eq!(Td3Oe::load_checkpoint(&dir, None).unwrap().0.updates, 8);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn another_layout_or_a_broken_checkpoint_is_refused() {
+        let cfg = super::small_cfg();
+        let dir = tmp("layout");
+        Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 1)
+            .unwrap()
+            .save_checkpoint(&dir, serde_json::Value::Null)
+            .unwrap();
+        let other = crate::learner::nets::NetConfig {
+            gru_hidden: 16,
+            ..cfg.clone()
+        };
+        let e = Td3Oe::load_checkpoint(&dir, Some(&other)).err().unwrap();
+        assert!(matches!(e, CheckpointError::Layout { .. }), "{e}");
+        // Weights of another shape behind a matching meta.json.
+        let dir2 = tmp("layout2");
+        Td3Oe::new(Td3OeConfig::default(), other, 1)
+            .unwrap()
+            .save_checkpoint(&dir2, serde_json::Value::Null)
+            .unwrap();
+        std::fs::copy(dir.join("meta.json"), dir2.join("meta.json")).unwrap();
+        let e = Td3Oe::load_checkpoint(&dir2, None).err().unwrap();
+        assert!(e.to_string().contains("expected"), "{e}");
+        // Corrupt metadata and a wrong format version.
+        std::fs::write(dir.join("meta.json"), "{ not json").unwrap();
+        assert!(matches!(
+            Td3Oe::load_checkpoint(&dir, None),
+            Err(CheckpointError::Meta { .. })
+        ));
+        std::fs::write(dir.join("meta.json"), "{\"format\": 99}").unwrap();
+        assert!(matches!(
+            Td3Oe::load_checkpoint(&dir, None),
+            Err(CheckpointError::Version { found: 99, .. })
+        ));
+        assert!(matches!(
+            Td3Oe::load_checkpoint(&tmp("nothing"), None),
+            Err(CheckpointError::Io { .. })
+        ));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::remove_dir_all(&dir2).ok();
     }
 }

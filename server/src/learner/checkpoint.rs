@@ -1,0 +1,239 @@
+//! Checkpoints: online and target weights, both optimisers' moments and step
+//! counts, the update counter and the learner's RNG state, so that a resumed run
+//! continues exactly where it stopped. Written to a temporary directory and
+//! renamed into place, so a process killed mid-write leaves the previous
+//! checkpoint intact.
+
+use super::adam::Adam;
+use super::agent::{Td3Oe, Td3OeConfig};
+use super::nets::NetConfig;
+use candle_core::Tensor;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path}: metadata is not valid: {message}")]
+    Meta { path: PathBuf, message: String },
+    #[error("checkpoint {path} was written by format {found}, this build reads {FORMAT_VERSION}")]
+    Version { path: PathBuf, found: u32 },
+    #[error("checkpoint {path} is from another network layout: {message}")]
+    Layout { path: PathBuf, message: String },
+    #[error(transparent)]
+    Learner(#[from] super::agent::LearnerError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Meta {
+    format: u32,
+    net: NetConfig,
+    cfg: Td3OeConfig,
+    updates: usize,
+    actor_opt_t: usize,
+    critic_opt_t: usize,
+    rng_seed: [u8; 32],
+    rng_stream: u64,
+    /// u128 as a decimal string (JSON numbers cannot hold it).
+    rng_word_pos: String,
+    /// Caller's own state (training step, episode counters...).
+    extra: serde_json::Value,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn moments(opt: &Adam) -> HashMap<String, Tensor> {
+    let mut h = HashMap::new();
+    for (k, (name, _)) in opt.vars.iter().enumerate() {
+        h.insert(format!("m/{name}"), opt.m[k].clone());
+        h.insert(format!("v/{name}"), opt.v[k].clone());
+    }
+    h
+}
+
+fn restore_moments(
+    opt: &mut Adam,
+    saved: &HashMap<String, Tensor>,
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    for (k, (name, var)) in opt.vars.iter().enumerate() {
+        for (slot, prefix) in [(0, "m"), (1, "v")] {
+            let key = format!("{prefix}/{name}");
+            let t = saved.get(&key).ok_or_else(|| CheckpointError::Layout {
+                path: path.to_path_buf(),
+                message: format!("optimiser state {key} is missing"),
+            })?;
+            if t.dims() != var.dims() {
+                return Err(CheckpointError::Layout {
+                    path: path.to_path_buf(),
+                    message: format!("{key}: expected {:?}, found {:?}", var.dims(), t.dims()),
+                });
+            }
+            if slot == 0 {
+                opt.m[k] = t.clone();
+            } else {
+                opt.v[k] = t.clone();
+            }
+        }
+    }
+    Ok(())
+}
+
+fn load_vars(vm: &candle_nn::VarMap, file: &Path) -> Result<(), CheckpointError> {
+    let saved = candle_core::safetensors::load(file, &candle_core::Device::Cpu)?;
+    let data = vm.data().lock().expect("varmap lock");
+    for (name, var) in data.iter() {
+        let t = saved.get(name).ok_or_else(|| CheckpointError::Layout {
+            path: file.to_path_buf(),
+            message: format!("weight {name} is missing"),
+        })?;
+        if t.dims() != var.dims() {
+            return Err(CheckpointError::Layout {
+                path: file.to_path_buf(),
+                message: format!("{name}: expected {:?}, found {:?}", var.dims(), t.dims()),
+            });
+        }
+        var.set(t)?;
+    }
+    if let Some(extra) = saved.keys().find(|k| !data.contains_key(*k)) {
+        return Err(CheckpointError::Layout {
+            path: file.to_path_buf(),
+            message: format!("unexpected weight {extra}"),
+        });
+    }
+    Ok(())
+}
+
+impl Td3Oe {
+    /// Write a checkpoint to `dir` (replacing any previous one atomically).
+    pub fn save_checkpoint(
+        &self,
+        dir: &Path,
+        extra: serde_json::Value,
+    ) -> Result<(), CheckpointError> {
+        let tmp = dir.with_extension("partial");
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+        }
+        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        self.vars.save(tmp.join("weights.safetensors"))?;
+        self.target_vars.save(tmp.join("targets.safetensors"))?;
+        candle_core::safetensors::save(
+            &moments(&self.actor_opt),
+            tmp.join("actor_adam.safetensors"),
+        )?;
+        candle_core::safetensors::save(
+            &moments(&self.critic_opt),
+            tmp.join("critic_adam.safetensors"),
+        )?;
+        let meta = Meta {
+            format: FORMAT_VERSION,
+            net: self.net.clone(),
+            cfg: self.cfg.clone(),
+            updates: self.updates,
+            actor_opt_t: self.actor_opt.t,
+            critic_opt_t: self.critic_opt.t,
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos().to_string(),
+            extra,
+        };
+        let text = serde_json::to_string_pretty(&meta).expect("metadata serialises");
+        std::fs::write(tmp.join("meta.json"), text).map_err(io(&tmp))?;
+        if dir.exists() {
+            let old = dir.with_extension("old");
+            if old.exists() {
+                std::fs::remove_dir_all(&old).map_err(io(&old))?;
+            }
+            std::fs::rename(dir, &old).map_err(io(dir))?;
+            std::fs::rename(&tmp, dir).map_err(io(dir))?;
+            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        } else {
+            std::fs::rename(&tmp, dir).map_err(io(dir))?;
+        }
+        Ok(())
+    }
+
+    /// Rebuild a learner from a checkpoint. `expect` (if given) is the network
+    /// layout the caller wants; a checkpoint of another layout is refused.
+    pub fn load_checkpoint(
+        dir: &Path,
+        expect: Option<&NetConfig>,
+    ) -> Result<(Td3Oe, serde_json::Value), CheckpointError> {
+        let meta_path = dir.join("meta.json");
+        let text = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
+        let probe: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| CheckpointError::Meta {
+                path: meta_path.clone(),
+                message: e.to_string(),
+            })?;
+        let found = probe.get("format").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
+        if found != FORMAT_VERSION {
+            return Err(CheckpointError::Version {
+                path: dir.to_path_buf(),
+                found,
+            });
+        }
+        let meta: Meta = serde_json::from_value(probe).map_err(|e| CheckpointError::Meta {
+            path: meta_path.clone(),
+            message: e.to_string(),
+        })?;
+        if let Some(want) = expect {
+            if want != &meta.net {
+                return Err(CheckpointError::Layout {
+                    path: dir.to_path_buf(),
+                    message: format!("checkpoint networks {:?}, requested {:?}", meta.net, want),
+                });
+            }
+        }
+        let mut agent = Td3Oe::new(meta.cfg.clone(), meta.net.clone(), 0)?;
+        load_vars(&agent.vars, &dir.join("weights.safetensors"))?;
+        load_vars(&agent.target_vars, &dir.join("targets.safetensors"))?;
+        let dev = candle_core::Device::Cpu;
+        for (opt, file, t) in [
+            (
+                &mut agent.actor_opt,
+                "actor_adam.safetensors",
+                meta.actor_opt_t,
+            ),
+            (
+                &mut agent.critic_opt,
+                "critic_adam.safetensors",
+                meta.critic_opt_t,
+            ),
+        ] {
+            let path = dir.join(file);
+            let saved = candle_core::safetensors::load(&path, &dev)?;
+            restore_moments(opt, &saved, &path)?;
+            opt.t = t;
+        }
+        agent.updates = meta.updates;
+        let word_pos: u128 = meta
+            .rng_word_pos
+            .parse()
+            .map_err(|_| CheckpointError::Meta {
+                path: meta_path.clone(),
+                message: format!("rng_word_pos {:?} is not a number", meta.rng_word_pos),
+            })?;
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::from_seed(meta.rng_seed);
+        rng.set_stream(meta.rng_stream);
+        rng.set_word_pos(word_pos);
+        agent.rng = rng;
+        Ok((agent, meta.extra))
+    }
+}
