@@ -193,13 +193,13 @@ impl Td3Oe {
             path: meta_path.clone(),
             message: e.to_string(),
         })?;
-        if let Some(want) = expect {
-            if want != &meta.net {
-                return Err(CheckpointError::Layout {
-                    path: dir.to_path_buf(),
-                    message: format!("checkpoint networks {:?}, requested {:?}", meta.net, want),
-                });
-            }
+        if let Some(want) = expect
+            && want != &meta.net
+        {
+            return Err(CheckpointError::Layout {
+                path: dir.to_path_buf(),
+                message: format!("checkpoint networks {:?}, requested {:?}", meta.net, want),
+            });
         }
         let mut agent = Td3Oe::new(meta.cfg.clone(), meta.net.clone(), 0)?;
         load_vars(&agent.vars, &dir.join("weights.safetensors"))?;
