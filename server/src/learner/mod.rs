@@ -7,6 +7,7 @@
 pub mod adam;
 pub mod agent;
 pub mod checkpoint;
+pub mod export;
 pub mod nets;
 pub mod replay;
 pub mod td3oe;

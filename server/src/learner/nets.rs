@@ -148,6 +148,8 @@ pub struct Encoder {
     unfold2: Tensor,
     proj: Linear,
     gru: GRU,
+    /// The GRU's parameters (shared storage with `gru`), for export.
+    gru_params: [Tensor; 4],
     vel: Linear,
     wp: Linear,
 }
@@ -176,9 +178,51 @@ impl Encoder {
                 GRUConfig::default(),
                 vb.pp("gru"),
             )?,
+            gru_params: {
+                let (g, f) = (cfg.gru_hidden, cfg.scan_features);
+                let v = vb.pp("gru");
+                [
+                    v.get((3 * g, f), "weight_ih_l0")?,
+                    v.get((3 * g, g), "weight_hh_l0")?,
+                    v.get(3 * g, "bias_ih_l0")?,
+                    v.get(3 * g, "bias_hh_l0")?,
+                ]
+            },
             vel: linear(2, cfg.embed, vb.pp("vel"))?,
             wp: linear(3, cfg.embed, vb.pp("wp"))?,
         })
+    }
+
+    /// Window indices of unfold `k` (0: conv1, 1: conv2) and its output length.
+    pub fn unfold_indices(&self, k: usize) -> Result<(Vec<i64>, usize)> {
+        let (t, taps) = if k == 0 {
+            (&self.unfold1, 5)
+        } else {
+            (&self.unfold2, 3)
+        };
+        let v: Vec<i64> = t.to_vec1::<u32>()?.into_iter().map(|i| i as i64).collect();
+        let len = v.len() / taps;
+        Ok((v, len))
+    }
+    pub fn conv1(&self) -> &Linear {
+        &self.conv1
+    }
+    pub fn conv2(&self) -> &Linear {
+        &self.conv2
+    }
+    pub fn proj(&self) -> &Linear {
+        &self.proj
+    }
+    pub fn vel(&self) -> &Linear {
+        &self.vel
+    }
+    pub fn wp(&self) -> &Linear {
+        &self.wp
+    }
+    /// (W_ih [3G, F], W_hh [3G, G], b_ih [3G], b_hh [3G]), gate order r, z, n.
+    pub fn gru_weights(&self) -> Result<(Tensor, Tensor, Tensor, Tensor)> {
+        let [a, b, c, d] = &self.gru_params;
+        Ok((a.clone(), b.clone(), c.clone(), d.clone()))
     }
 
     /// Min-pool each scan into sectors (nearest return per sector), scaled to [0, 1].

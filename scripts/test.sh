@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Run Tether's tests, setting up first what they need beyond Rust:
+# a project-local Python venv (.venv) with the onnxruntime wheel, whose
+# libonnxruntime.so the ONNX parity tests load through `ort` (load-dynamic),
+# and onnx for onnx.checker. Nothing is downloaded at build or test time
+# except these PyPI packages, installed once.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if [ -z "${ORT_DYLIB_PATH:-}" ]; then
+  lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n 1 || true)
+  if [ -z "$lib" ]; then
+    python3 -m venv .venv
+    .venv/bin/pip install --quiet --disable-pip-version-check onnxruntime==1.31.1 onnx==1.23.2
+    lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* | head -n 1)
+  fi
+  export ORT_DYLIB_PATH="$PWD/$lib"
+fi
+export TETHER_PYTHON="${TETHER_PYTHON:-$PWD/.venv/bin/python}"
+cargo test --workspace "$@"

@@ -1,0 +1,355 @@
+//! ONNX export of a trained actor, written from Rust with standard ONNX ops only
+//! (opset 17): observation [N, H*beams + 5] in, action [N, 2] out. The sector
+//! min-pool, the unfolded convolutions, the GRU (unrolled over the window), the
+//! embeddings and the tanh-scaled head are spelled out node by node, so the file
+//! runs in onnxruntime from Rust (`ort`) or Python unchanged.
+//!
+//! The protobuf messages come from the `onnx-protobuf` crate (generated code, no
+//! `protoc` needed at build time).
+
+use super::nets::{Actor, NetConfig};
+use candle_core::Tensor;
+use onnx_protobuf::{
+    AttributeProto, GraphProto, Message, ModelProto, NodeProto, OperatorSetIdProto,
+    StringStringEntryProto, TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+    attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
+};
+
+pub const OPSET: i64 = 17;
+pub const INPUT: &str = "obs";
+pub const OUTPUT: &str = "action";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error("cannot encode the ONNX model: {0}")]
+    Encode(String),
+}
+
+/// Builder of one graph: nodes, initializers, fresh names.
+struct Graph {
+    nodes: Vec<NodeProto>,
+    inits: Vec<TensorProto>,
+    next: usize,
+}
+
+fn attr_int(name: &str, v: i64) -> AttributeProto {
+    let mut a = AttributeProto::new();
+    a.name = name.into();
+    a.type_ = AttributeType::INT.into();
+    a.i = v;
+    a
+}
+
+fn attr_ints(name: &str, v: &[i64]) -> AttributeProto {
+    let mut a = AttributeProto::new();
+    a.name = name.into();
+    a.type_ = AttributeType::INTS.into();
+    a.ints = v.to_vec();
+    a
+}
+
+impl Graph {
+    fn fresh(&mut self, hint: &str) -> String {
+        self.next += 1;
+        format!("{hint}_{}", self.next)
+    }
+
+    fn node(
+        &mut self,
+        op: &str,
+        inputs: &[&str],
+        attrs: Vec<AttributeProto>,
+        hint: &str,
+    ) -> String {
+        let out = self.fresh(hint);
+        let mut n = NodeProto::new();
+        n.op_type = op.into();
+        n.name = format!("{op}_{}", self.next);
+        n.input = inputs.iter().map(|s| s.to_string()).collect();
+        n.output = vec![out.clone()];
+        n.attribute = attrs;
+        self.nodes.push(n);
+        out
+    }
+
+    fn f32_init(&mut self, hint: &str, dims: &[usize], data: &[f32]) -> String {
+        let name = self.fresh(hint);
+        let mut t = TensorProto::new();
+        t.name = name.clone();
+        t.data_type = DataType::FLOAT as i32;
+        t.dims = dims.iter().map(|d| *d as i64).collect();
+        t.raw_data = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.inits.push(t);
+        name
+    }
+
+    fn i64_init(&mut self, hint: &str, data: &[i64]) -> String {
+        let name = self.fresh(hint);
+        let mut t = TensorProto::new();
+        t.name = name.clone();
+        t.data_type = DataType::INT64 as i32;
+        t.dims = vec![data.len() as i64];
+        t.raw_data = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.inits.push(t);
+        name
+    }
+
+    fn scalar_i64(&mut self, hint: &str, v: i64) -> String {
+        let name = self.fresh(hint);
+        let mut t = TensorProto::new();
+        t.name = name.clone();
+        t.data_type = DataType::INT64 as i32;
+        t.raw_data = v.to_le_bytes().to_vec();
+        self.inits.push(t);
+        name
+    }
+
+    fn tensor_init(&mut self, hint: &str, t: &Tensor) -> Result<String, ExportError> {
+        let dims = t.dims().to_vec();
+        let data = t.flatten_all()?.to_vec1::<f32>()?;
+        Ok(self.f32_init(hint, &dims, &data))
+    }
+
+    /// Slice x[:, start..end] along axis 1.
+    fn slice1(&mut self, x: &str, start: usize, end: usize) -> String {
+        let s = self.i64_init("start", &[start as i64]);
+        let e = self.i64_init("end", &[end as i64]);
+        let a = self.i64_init("axis", &[1]);
+        self.node("Slice", &[x, &s, &e, &a], vec![], "slice")
+    }
+
+    fn reshape(&mut self, x: &str, shape: &[i64]) -> String {
+        let s = self.i64_init("shape", shape);
+        self.node("Reshape", &[x, &s], vec![], "reshape")
+    }
+
+    /// y = x W^T + b, as torch/candle's Linear (Gemm with transB = 1).
+    fn linear(
+        &mut self,
+        x: &str,
+        l: &candle_nn::Linear,
+        hint: &str,
+    ) -> Result<String, ExportError> {
+        let w = self.tensor_init(&format!("{hint}_w"), l.weight())?;
+        let b = l.bias().expect("Tether's linear layers have biases");
+        let b = self.tensor_init(&format!("{hint}_b"), b)?;
+        Ok(self.node("Gemm", &[x, &w, &b], vec![attr_int("transB", 1)], hint))
+    }
+
+    fn relu(&mut self, x: &str) -> String {
+        self.node("Relu", &[x], vec![], "relu")
+    }
+}
+
+fn value_info(name: &str, dims: &[Option<i64>], batch: &str) -> ValueInfoProto {
+    let mut shape = TensorShapeProto::new();
+    for d in dims {
+        let mut dim = tensor_shape_proto::Dimension::new();
+        dim.value = Some(match d {
+            Some(v) => tensor_shape_proto::dimension::Value::DimValue(*v),
+            None => tensor_shape_proto::dimension::Value::DimParam(batch.into()),
+        });
+        shape.dim.push(dim);
+    }
+    let mut tt = type_proto::Tensor::new();
+    tt.elem_type = DataType::FLOAT as i32;
+    tt.shape = Some(shape).into();
+    let mut tp = TypeProto::new();
+    tp.value = Some(type_proto::Value::TensorType(tt));
+    let mut vi = ValueInfoProto::new();
+    vi.name = name.into();
+    vi.type_ = Some(tp).into();
+    vi
+}
+
+/// Export `actor` as an ONNX model; `metadata` become the model's metadata_props.
+pub fn export_actor(
+    actor: &Actor,
+    cfg: &NetConfig,
+    metadata: &[(String, String)],
+) -> Result<Vec<u8>, ExportError> {
+    let mut g = Graph {
+        nodes: Vec::new(),
+        inits: Vec::new(),
+        next: 0,
+    };
+    let h = cfg.history as i64;
+    let n_scan = cfg.history * cfg.beams;
+    let enc = &actor.encoder;
+    let [c1, c2] = cfg.conv_channels;
+
+    // Split the observation.
+    let scans = g.slice1(INPUT, 0, n_scan); // [N, H*beams]
+    let vel = g.slice1(INPUT, n_scan, n_scan + 2); // [N, 2]
+    let wp = g.slice1(INPUT, n_scan + 2, n_scan + 5); // [N, 3]
+
+    // Sector min-pool, scaled to [0, 1]: [N*H, S].
+    let x = g.reshape(
+        &scans,
+        &[-1, cfg.sectors as i64, (cfg.beams / cfg.sectors) as i64],
+    );
+    let x = g.node(
+        "ReduceMin",
+        &[&x],
+        vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
+        "pool",
+    );
+    let scale = g.f32_init("inv_range", &[1], &[1.0 / cfg.max_range]);
+    let pooled = g.node("Mul", &[&x, &scale], vec![], "pooled");
+
+    // conv1: Gather windows, Gemm, Relu -> [N*H, L1, c1].
+    let (idx1, l1) = enc.unfold_indices(0)?;
+    let i1 = g.i64_init("unfold1", &idx1);
+    let x = g.node("Gather", &[&pooled, &i1], vec![attr_int("axis", 1)], "win1");
+    let x = g.reshape(&x, &[-1, 5]);
+    let x = g.linear(&x, enc.conv1(), "conv1")?;
+    let x = g.relu(&x);
+    let x = g.reshape(&x, &[-1, l1 as i64, c1 as i64]);
+    // conv2 -> [N*H, L2*c2].
+    let (idx2, l2) = enc.unfold_indices(1)?;
+    let i2 = g.i64_init("unfold2", &idx2);
+    let x = g.node("Gather", &[&x, &i2], vec![attr_int("axis", 1)], "win2");
+    let x = g.reshape(&x, &[-1, 3 * c1 as i64]);
+    let x = g.linear(&x, enc.conv2(), "conv2")?;
+    let x = g.relu(&x);
+    let x = g.reshape(&x, &[-1, (l2 * c2) as i64]);
+    let x = g.linear(&x, enc.proj(), "proj")?;
+    let x = g.relu(&x);
+    let seq = g.reshape(&x, &[-1, h, cfg.scan_features as i64]); // [N, H, F]
+
+    // GRU unrolled over the window, candle's gate order (r, z, n) and
+    // n = tanh(W_in x + b_in + r * (W_hn h + b_hn)).
+    let gru = enc.gru_weights()?;
+    let hid = cfg.gru_hidden;
+    let w_ih = g.tensor_init("gru_w_ih", &gru.0)?;
+    let w_hh = g.tensor_init("gru_w_hh", &gru.1)?;
+    let b_ih = g.tensor_init("gru_b_ih", &gru.2)?;
+    let b_hh = g.tensor_init("gru_b_hh", &gru.3)?;
+    let one = g.f32_init("one", &[1], &[1.0]);
+    let mut state: Option<String> = None;
+    for t in 0..cfg.history {
+        let ti = g.scalar_i64("t", t as i64);
+        let xt = g.node("Gather", &[&seq, &ti], vec![attr_int("axis", 1)], "x_t"); // [N, F]
+        let gi = g.node(
+            "Gemm",
+            &[&xt, &w_ih, &b_ih],
+            vec![attr_int("transB", 1)],
+            "gi",
+        ); // [N, 3G]
+        let gh = match &state {
+            Some(hp) => g.node(
+                "Gemm",
+                &[hp, &w_hh, &b_hh],
+                vec![attr_int("transB", 1)],
+                "gh",
+            ),
+            None => b_hh.clone(), // h_0 = 0: W_hh h_0 + b_hh = b_hh (broadcast)
+        };
+        let part = |g: &mut Graph, x: &str, k: usize| {
+            if state.is_none() && x == b_hh {
+                // b_hh is 1-D: slice along axis 0.
+                let s = g.i64_init("start", &[(k * hid) as i64]);
+                let e = g.i64_init("end", &[((k + 1) * hid) as i64]);
+                let a = g.i64_init("axis", &[0]);
+                g.node("Slice", &[x, &s, &e, &a], vec![], "gate")
+            } else {
+                g.slice1(x, k * hid, (k + 1) * hid)
+            }
+        };
+        let (ir, iz, inn) = (
+            part(&mut g, &gi, 0),
+            part(&mut g, &gi, 1),
+            part(&mut g, &gi, 2),
+        );
+        let (hr, hz, hn) = (
+            part(&mut g, &gh, 0),
+            part(&mut g, &gh, 1),
+            part(&mut g, &gh, 2),
+        );
+        let r = g.node("Add", &[&ir, &hr], vec![], "r_in");
+        let r = g.node("Sigmoid", &[&r], vec![], "r");
+        let z = g.node("Add", &[&iz, &hz], vec![], "z_in");
+        let z = g.node("Sigmoid", &[&z], vec![], "z");
+        let rh = g.node("Mul", &[&r, &hn], vec![], "r_hn");
+        let nn = g.node("Add", &[&inn, &rh], vec![], "n_in");
+        let nn = g.node("Tanh", &[&nn], vec![], "n");
+        // h' = z h + (1 - z) n
+        let omz = g.node("Sub", &[&one, &z], vec![], "one_minus_z");
+        let keep = g.node("Mul", &[&omz, &nn], vec![], "new_part");
+        let next = match &state {
+            Some(hp) => {
+                let zh = g.node("Mul", &[&z, hp], vec![], "z_h");
+                g.node("Add", &[&zh, &keep], vec![], "h")
+            }
+            None => keep,
+        };
+        state = Some(next);
+    }
+    let h_t = state.expect("history >= 1");
+
+    // Embeddings and the head.
+    let v = g.linear(&vel, enc.vel(), "vel")?;
+    let v = g.relu(&v);
+    let w = g.linear(&wp, enc.wp(), "wp")?;
+    let w = g.relu(&w);
+    let f = g.node(
+        "Concat",
+        &[&h_t, &v, &w],
+        vec![attr_int("axis", 1)],
+        "features",
+    );
+    let x = g.linear(&f, &actor.head.l1, "head1")?;
+    let x = g.relu(&x);
+    let x = g.linear(&x, &actor.head.l2, "head2")?;
+    let x = g.relu(&x);
+    let x = g.linear(&x, &actor.head.l3, "head3")?;
+    let t = g.node("Tanh", &[&x], vec![], "tanh");
+    // low + (t + 1)/2 * span
+    let span: Vec<f32> = (0..2)
+        .map(|i| (cfg.action_high[i] - cfg.action_low[i]) / 2.0)
+        .collect();
+    let half_span = g.f32_init("half_span", &[1, 2], &span);
+    let mid: Vec<f32> = (0..2).map(|i| cfg.action_low[i] + span[i]).collect();
+    let mid = g.f32_init("mid", &[1, 2], &mid);
+    let scaled = g.node("Mul", &[&t, &half_span], vec![], "scaled");
+    let mut last = NodeProto::new();
+    last.op_type = "Add".into();
+    last.name = "action_out".into();
+    last.input = vec![scaled, mid];
+    last.output = vec![OUTPUT.into()];
+    g.nodes.push(last);
+
+    let mut graph = GraphProto::new();
+    graph.name = "tether_actor".into();
+    graph.node = g.nodes;
+    graph.initializer = g.inits;
+    graph.input = vec![value_info(
+        INPUT,
+        &[None, Some(cfg.obs_dim() as i64)],
+        "batch",
+    )];
+    graph.output = vec![value_info(OUTPUT, &[None, Some(2)], "batch")];
+    let mut model = ModelProto::new();
+    model.ir_version = 8;
+    model.producer_name = "tether".into();
+    model.producer_version = env!("CARGO_PKG_VERSION").into();
+    let mut opset = OperatorSetIdProto::new();
+    opset.domain = String::new();
+    opset.version = OPSET;
+    model.opset_import = vec![opset];
+    model.graph = Some(graph).into();
+    model.metadata_props = metadata
+        .iter()
+        .map(|(k, v)| {
+            let mut e = StringStringEntryProto::new();
+            e.key = k.clone();
+            e.value = v.clone();
+            e
+        })
+        .collect();
+    model
+        .write_to_bytes()
+        .map_err(|e| ExportError::Encode(e.to_string()))
+}

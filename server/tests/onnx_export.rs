@@ -1,0 +1,140 @@
+//! The exported actor runs in onnxruntime (through `ort`, and from Python) and
+//! matches candle's forward pass; the graph passes onnx.checker.
+//!
+//! Needs libonnxruntime: `ORT_DYLIB_PATH`, as `scripts/test.sh` sets it from the
+//! project's venv (pip package onnxruntime==1.31.1).
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use ort::session::Session;
+use rand::{Rng, SeedableRng};
+use server::learner::agent::seeded_init;
+use server::learner::export::{INPUT, OUTPUT, export_actor};
+use server::learner::nets::{Actor, NetConfig};
+use std::path::PathBuf;
+
+fn onnxruntime_library() -> PathBuf {
+    let path = std::env::var("ORT_DYLIB_PATH").unwrap_or_default();
+    assert!(
+        !path.is_empty() && std::path::Path::new(&path).exists(),
+        "ORT_DYLIB_PATH must name libonnxruntime.so (run the tests with `bash scripts/test.sh`, which installs the \
+         onnxruntime wheel into .venv); got {path:?}"
+    );
+    PathBuf::from(path)
+}
+
+fn trained_like_actor(cfg: &NetConfig, seed: u64) -> Actor {
+    let vm = VarMap::new();
+    let actor = Actor::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    seeded_init(&vm, seed).unwrap();
+    actor
+}
+
+fn observations(cfg: &NetConfig, n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .flat_map(|_| {
+            let mut row: Vec<f32> = (0..cfg.history * cfg.beams)
+                .map(|_| rng.random_range(0.05..3.5))
+                .collect();
+            row.extend((0..5).map(|_| rng.random_range(-1.0..1.0f32)));
+            row
+        })
+        .collect()
+}
+
+#[test]
+fn exported_actor_matches_candle_in_onnxruntime() {
+    let cfg = NetConfig::default();
+    let actor = trained_like_actor(&cfg, 21);
+    let meta = vec![
+        ("method".to_string(), "td3oe".to_string()),
+        ("eps_max".to_string(), "0.5".to_string()),
+    ];
+    let bytes = export_actor(&actor, &cfg, &meta).unwrap();
+
+    let n = 16;
+    let obs = observations(&cfg, n, 5);
+    let expected = actor
+        .forward(&Tensor::from_vec(obs.clone(), (n, cfg.obs_dim()), &Device::Cpu).unwrap())
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
+
+    let env = ort::init_from(onnxruntime_library())
+        .unwrap()
+        .build()
+        .unwrap();
+    let mut session = Session::builder(&env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    let input = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs.clone())).unwrap();
+    let outputs = session.run(ort::inputs![INPUT => input]).unwrap();
+    let (shape, got) = outputs[OUTPUT].try_extract_tensor::<f32>().unwrap();
+    assert_eq!(
+        shape.iter().copied().collect::<Vec<i64>>(),
+        vec![n as i64, 2]
+    );
+    let mut max_diff = 0f32;
+    for (i, row) in expected.iter().enumerate() {
+        for j in 0..2 {
+            max_diff = max_diff.max((row[j] - got[i * 2 + j]).abs());
+        }
+    }
+    eprintln!("max abs difference candle vs onnxruntime over {n} observations: {max_diff:e}");
+    assert!(max_diff <= 1e-5, "max |candle - onnxruntime| = {max_diff}");
+
+    // The same file through Python's onnx.checker and onnxruntime.
+    let dir = std::env::temp_dir().join(format!("tether-onnx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = dir.join("actor.onnx");
+    std::fs::write(&model, &bytes).unwrap();
+    let input_file = dir.join("obs.f32");
+    std::fs::write(
+        &input_file,
+        obs.iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    let python = std::env::var("TETHER_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = format!(
+        "import onnx, onnxruntime as ort, numpy as np\n\
+         m = onnx.load('{m}'); onnx.checker.check_model(m, full_check=True)\n\
+         props = {{p.key: p.value for p in m.metadata_props}}; assert props['method'] == 'td3oe', props\n\
+         x = np.fromfile('{x}', dtype=np.float32).reshape({n}, {d})\n\
+         y = ort.InferenceSession('{m}').run(['{out}'], {{'{inp}': x}})[0]\n\
+         np.save('{y}', y)\n",
+        m = model.display(),
+        x = input_file.display(),
+        n = n,
+        d = cfg.obs_dim(),
+        out = OUTPUT,
+        inp = INPUT,
+        y = dir.join("y.npy").display()
+    );
+    let out = std::process::Command::new(&python)
+        .args(["-c", &script])
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "python onnx check failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // .npy: a header then little-endian f32s; compare the tail.
+    let npy = std::fs::read(dir.join("y.npy")).unwrap();
+    let data: Vec<f32> = npy[npy.len() - n * 2 * 4..]
+        .chunks(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    for (a, b) in data.iter().zip(got.iter()) {
+        assert_eq!(
+            a.to_bits(),
+            b.to_bits(),
+            "Rust and Python onnxruntime agree bit for bit"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
