@@ -138,3 +138,35 @@ fn exported_actor_matches_candle_in_onnxruntime() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn learner_export_carries_the_certificate_metadata() {
+    use server::learner::agent::{Td3Oe, Td3OeConfig};
+    let cfg = NetConfig::default();
+    let agent = Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 3).unwrap();
+    let bytes = agent.export_onnx("td3oe", "dwa", 12345).unwrap();
+    let env = ort::init_from(onnxruntime_library())
+        .unwrap()
+        .build()
+        .unwrap();
+    let session = Session::builder(&env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    let meta = session.metadata().unwrap();
+    let get = |k: &str| {
+        meta.custom(k)
+            .unwrap_or_else(|| panic!("metadata {k} missing"))
+    };
+    assert_eq!(get("method"), "td3oe");
+    assert_eq!(get("expert"), "dwa");
+    assert_eq!(get("eps_max"), "0.5");
+    assert_eq!(get("g_max"), "10");
+    assert_eq!(get("lambda0"), "0.1");
+    assert_eq!(get("training_steps"), "12345");
+    assert_eq!(get("observation_dim"), cfg.obs_dim().to_string());
+    assert!(get("observation_layout").contains("720 beams"));
+    assert_eq!(get("action_low"), "-0.2,-1.5");
+    assert_eq!(session.inputs()[0].name(), INPUT);
+    assert_eq!(session.outputs()[0].name(), OUTPUT);
+}

@@ -353,3 +353,52 @@ pub fn export_actor(
         .write_to_bytes()
         .map_err(|e| ExportError::Encode(e.to_string()))
 }
+
+/// The observation layout string stored in every exported model.
+pub fn observation_layout(cfg: &NetConfig) -> String {
+    format!(
+        "float32[N, {}]: {} scans x {} beams (oldest first, range m, no return = {} m), then v (m/s), w (rad/s), sin(bearing), cos(bearing), distance (m) of the waypoint",
+        cfg.obs_dim(),
+        cfg.history,
+        cfg.beams,
+        cfg.max_range
+    )
+}
+
+impl super::agent::Td3Oe {
+    /// Export the current actor with the metadata the server checks at load:
+    /// method, expert, eps_max, g_max, lambda0, observation layout, action limits
+    /// and training steps.
+    pub fn export_onnx(
+        &self,
+        method: &str,
+        expert: &str,
+        training_steps: u64,
+    ) -> Result<Vec<u8>, ExportError> {
+        let c = &self.cfg;
+        let n = &self.net;
+        let meta: Vec<(String, String)> = [
+            ("method", method.to_string()),
+            ("expert", expert.to_string()),
+            ("eps_max", c.eps_max.to_string()),
+            ("g_max", c.g_max.to_string()),
+            ("lambda0", c.lambda0().to_string()),
+            ("observation_layout", observation_layout(n)),
+            ("observation_dim", n.obs_dim().to_string()),
+            (
+                "action_low",
+                format!("{},{}", n.action_low[0], n.action_low[1]),
+            ),
+            (
+                "action_high",
+                format!("{},{}", n.action_high[0], n.action_high[1]),
+            ),
+            ("training_steps", training_steps.to_string()),
+            ("updates", self.updates.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        export_actor(&self.actor, n, &meta)
+    }
+}
