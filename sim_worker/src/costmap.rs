@@ -67,56 +67,52 @@ impl LocalCostmap {
         }
     }
 
-    /// Nearest scan point within `radius` of `p`: (distance, point).
-    pub fn nearest_point(&self, p: V2, radius: f64) -> Option<(f64, V2)> {
+    /// Visit every scan point in the buckets that cover the disc of `radius` around `p`.
+    fn for_each_point_near(&self, p: V2, radius: f64, mut f: impl FnMut(V2)) {
         let rel = p - self.origin;
         let r = (radius / self.cell).ceil() as i64;
         let cx = (rel.x / self.cell).floor() as i64;
         let cy = (rel.y / self.cell).floor() as i64;
-        let mut best: Option<(f64, V2)> = None;
-        let mut best_d2 = radius * radius;
         for y in (cy - r).max(0)..=(cy + r).min(self.n as i64 - 1) {
             for x in (cx - r).max(0)..=(cx + r).min(self.n as i64 - 1) {
                 let b = y as usize * self.n + x as usize;
                 for &k in &self.items[self.starts[b] as usize..self.starts[b + 1] as usize] {
-                    let q = self.points[k as usize];
-                    let d2 = (q - p).length_squared();
-                    if d2 <= best_d2 {
-                        best_d2 = d2;
-                        best = Some((d2.sqrt(), q));
-                    }
+                    f(self.points[k as usize]);
                 }
             }
         }
+    }
+
+    /// Nearest scan point within `radius` of `p`: (distance, point).
+    pub fn nearest_point(&self, p: V2, radius: f64) -> Option<(f64, V2)> {
+        let mut best: Option<(f64, V2)> = None;
+        let mut best_d2 = radius * radius;
+        self.for_each_point_near(p, radius, |q| {
+            let d2 = (q - p).length_squared();
+            if d2 <= best_d2 {
+                best_d2 = d2;
+                best = Some((d2.sqrt(), q));
+            }
+        });
         best
     }
 
     /// The nearest scan point within `radius` on each side of the line through `p`
     /// along `dir` (left, right), as teb_local_planner associates obstacles with a pose.
     pub fn nearest_left_right(&self, p: V2, dir: V2, radius: f64) -> (Option<V2>, Option<V2>) {
-        let rel = p - self.origin;
-        let r = (radius / self.cell).ceil() as i64;
-        let cx = (rel.x / self.cell).floor() as i64;
-        let cy = (rel.y / self.cell).floor() as i64;
         let (mut left, mut right) = ((radius * radius, None), (radius * radius, None));
-        for y in (cy - r).max(0)..=(cy + r).min(self.n as i64 - 1) {
-            for x in (cx - r).max(0)..=(cx + r).min(self.n as i64 - 1) {
-                let b = y as usize * self.n + x as usize;
-                for &k in &self.items[self.starts[b] as usize..self.starts[b + 1] as usize] {
-                    let q = self.points[k as usize];
-                    let d = q - p;
-                    let d2 = d.length_squared();
-                    let side = if dir.x * d.y - dir.y * d.x >= 0.0 {
-                        &mut left
-                    } else {
-                        &mut right
-                    };
-                    if d2 < side.0 {
-                        *side = (d2, Some(q));
-                    }
-                }
+        self.for_each_point_near(p, radius, |q| {
+            let d = q - p;
+            let d2 = d.length_squared();
+            let side = if dir.x * d.y - dir.y * d.x >= 0.0 {
+                &mut left
+            } else {
+                &mut right
+            };
+            if d2 < side.0 {
+                *side = (d2, Some(q));
             }
-        }
+        });
         (left.1, right.1)
     }
 

@@ -134,7 +134,7 @@ pub fn run_episode(
     let method = controller.name();
     let same = controller.planner_kind() == Some(reference_kind);
     let (mut close, mut stuck, mut ret, mut path_len) = (0usize, 0usize, 0.0, 0.0);
-    let mut sq = 0.0;
+    let (mut cmds, mut experts) = (Vec::new(), Vec::new());
     let start_len = signals.len();
     loop {
         let expert = if same {
@@ -159,7 +159,8 @@ pub fn run_episode(
             stuck += 1;
         }
         ret += r.reward;
-        sq += (cmd.v - expert.v).powi(2) + (cmd.w - expert.w).powi(2);
+        cmds.push(cmd.as_array());
+        experts.push(expert.as_array());
         signals.push(StepSignal {
             method: method.clone(),
             episode,
@@ -197,7 +198,7 @@ pub fn run_episode(
         proximity_pct: 100.0 * close as f64 / n,
         stuck_steps: stuck,
         stuck_pct: 100.0 * stuck as f64 / n,
-        rmse: (sq / n).sqrt(),
+        rmse: stats::rmse(&cmds, &experts).unwrap_or(0.0),
         collisions: world.collisions,
         replans: world.replans,
         episode_return: ret,
@@ -435,45 +436,25 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
     out
 }
 
-/// Write rows as JSON lines or CSV (header from the first row's fields).
+/// Write rows as JSON lines or CSV (one column per field, in field order).
 pub fn write_records<T: Serialize>(
     path: &std::path::Path,
     rows: &[T],
     csv: bool,
 ) -> std::io::Result<()> {
-    let file = std::fs::File::create(path)?;
-    let mut w = std::io::BufWriter::new(file);
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
     if csv {
-        let mut header_done = false;
+        let mut w = csv::Writer::from_writer(file);
         for r in rows {
-            let v = serde_json::to_value(r).map_err(std::io::Error::other)?;
-            let obj = v
-                .as_object()
-                .ok_or_else(|| std::io::Error::other("record is not an object"))?;
-            if !header_done {
-                writeln!(w, "{}", obj.keys().cloned().collect::<Vec<_>>().join(","))?;
-                header_done = true;
-            }
-            let cells: Vec<String> = obj
-                .values()
-                .map(|v| match v {
-                    serde_json::Value::String(s) => {
-                        if s.contains(',') || s.contains('"') {
-                            format!("\"{}\"", s.replace('"', "\"\""))
-                        } else {
-                            s.clone()
-                        }
-                    }
-                    other => other.to_string(),
-                })
-                .collect();
-            writeln!(w, "{}", cells.join(","))?;
+            w.serialize(r).map_err(std::io::Error::other)?;
         }
+        w.flush()
     } else {
+        let mut w = file;
         for r in rows {
             serde_json::to_writer(&mut w, r).map_err(std::io::Error::other)?;
             w.write_all(b"\n")?;
         }
+        w.flush()
     }
-    w.flush()
 }

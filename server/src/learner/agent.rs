@@ -195,11 +195,13 @@ impl Td3Oe {
 
     /// Gaussian noise [B, 2] with per-dimension std `frac * a_max`, from the seeded RNG.
     pub fn noise(&mut self, rows: usize, frac: f64) -> Result<Tensor> {
+        let dists = self
+            .a_max
+            .map(|a| Normal::new(0.0, (frac * a).max(1e-12)).expect("std > 0"));
         let mut v = Vec::with_capacity(rows * 2);
         for _ in 0..rows {
-            for d in 0..2 {
-                let n = Normal::new(0.0, (frac * self.a_max[d]).max(1e-12)).expect("std > 0");
-                v.push(n.sample(&mut self.rng) as f32);
+            for d in &dists {
+                v.push(d.sample(&mut self.rng) as f32);
             }
         }
         Tensor::from_vec(v, (rows, 2), &self.dev)

@@ -36,8 +36,9 @@ pub struct TebParams {
     pub acc_lim_theta: f64,
     pub min_obstacle_dist: f64,
     pub inflation_dist: f64,
-    /// Radius of teb's circular footprint model (0 = the point model).
-    pub footprint_radius: f64,
+    /// Radius of teb's circular footprint model; None = the robot's own radius
+    /// (0 would be teb's point model).
+    pub footprint_radius: Option<f64>,
     pub penalty_epsilon: f64,
     pub obstacle_association_cutoff_factor: f64,
     pub weight_max_vel_x: f64,
@@ -73,7 +74,7 @@ impl Default for TebParams {
             acc_lim_theta: 0.5,
             min_obstacle_dist: 0.2,
             inflation_dist: 0.6,
-            footprint_radius: 0.22,
+            footprint_radius: None,
             penalty_epsilon: 0.1,
             obstacle_association_cutoff_factor: 5.0,
             weight_max_vel_x: 2.0,
@@ -149,6 +150,7 @@ struct Problem<'a> {
     /// Number of segments (band poses - 1).
     m: usize,
     v0: Twist,
+    footprint: f64,
     edges: Vec<Edge>,
 }
 
@@ -285,7 +287,7 @@ impl Problem<'_> {
             }
             Edge::Obstacle { pose, point } => {
                 let q = self.pose(x, pose);
-                let d = (v2(q[0], q[1]) - point).length() - p.footprint_radius;
+                let d = (v2(q[0], q[1]) - point).length() - self.footprint;
                 r[0] = p.weight_obstacle.sqrt()
                     * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
                 r[1] = p.weight_inflation.sqrt() * penalty_below(d, p.inflation_dist, 0.0);
@@ -517,6 +519,10 @@ impl Teb {
         }
     }
 
+    fn footprint(&self, input: &PlannerInput) -> f64 {
+        self.params.footprint_radius.unwrap_or(input.robot.radius)
+    }
+
     fn build_edges(&self, input: &PlannerInput, vias: &[V2]) -> Vec<Edge> {
         let p = &self.params;
         let m = self.band.dts.len();
@@ -531,7 +537,7 @@ impl Teb {
         }
         edges.push(Edge::AccelerationStart);
         let cutoff =
-            p.footprint_radius + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
+            self.footprint(input) + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
         for i in 1..m {
             let q = self.band.poses[i];
             let pos = v2(q[0], q[1]);
@@ -588,6 +594,7 @@ impl Teb {
             goal: self.band.poses[m],
             m,
             v0: input.vel,
+            footprint: self.footprint(input),
             edges,
         };
         let n = prob.n_vars();
