@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use ort::session::Session;
 use rand::{Rng, SeedableRng};
-use server::learner::agent::seeded_init;
+use server::learner::agent::{Td3Oe, Td3OeConfig, seeded_init};
 use server::learner::export::{INPUT, OUTPUT, export_actor};
 use server::learner::nets::{Actor, NetConfig};
 use std::path::PathBuf;
@@ -21,6 +21,13 @@ fn onnxruntime_library() -> PathBuf {
          onnxruntime wheel into .venv); got {path:?}"
     );
     PathBuf::from(path)
+}
+
+/// One onnxruntime environment per process (onnxruntime allows no more), shared
+/// with sim_worker's policy runtime.
+fn environment() -> &'static ort::environment::Environment {
+    onnxruntime_library();
+    sim_worker::policy::environment().unwrap()
 }
 
 fn trained_like_actor(cfg: &NetConfig, seed: u64) -> Actor {
@@ -61,11 +68,8 @@ fn exported_actor_matches_candle_in_onnxruntime() {
         .to_vec2::<f32>()
         .unwrap();
 
-    let env = ort::init_from(onnxruntime_library())
-        .unwrap()
-        .build()
-        .unwrap();
-    let mut session = Session::builder(&env)
+    let env = environment();
+    let mut session = Session::builder(env)
         .unwrap()
         .commit_from_memory(&bytes)
         .unwrap();
@@ -145,11 +149,8 @@ fn learner_export_carries_the_certificate_metadata() {
     let cfg = NetConfig::default();
     let agent = Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 3).unwrap();
     let bytes = agent.export_onnx("td3oe", "dwa", 12345).unwrap();
-    let env = ort::init_from(onnxruntime_library())
-        .unwrap()
-        .build()
-        .unwrap();
-    let session = Session::builder(&env)
+    let env = environment();
+    let session = Session::builder(env)
         .unwrap()
         .commit_from_memory(&bytes)
         .unwrap();
@@ -169,4 +170,164 @@ fn learner_export_carries_the_certificate_metadata() {
     assert_eq!(get("action_low"), "-0.2,-1.5");
     assert_eq!(session.inputs()[0].name(), INPUT);
     assert_eq!(session.outputs()[0].name(), OUTPUT);
+}
+
+#[test]
+fn residual_and_applr_exports_match_candle() {
+    use server::learner::residual::{ResidualConfig, ResidualSac};
+    let cfg = NetConfig::default();
+    let env = environment();
+    let n = 8;
+    let obs = observations(&cfg, n, 9);
+    let pooled: Vec<Vec<f32>> = obs
+        .chunks(cfg.obs_dim())
+        .map(|o| server::learner::nets::pool_observation(&cfg, o))
+        .collect();
+
+    // Residual: a trained-like (non-zero) mean, inputs obs and expert.
+    let sac = ResidualSac::new(
+        Td3OeConfig::default(),
+        ResidualConfig::default(),
+        cfg.clone(),
+        11,
+    )
+    .unwrap();
+    seeded_init(&sac.vars, 12).unwrap();
+    let experts: Vec<[f32; 2]> = (0..n)
+        .map(|i| [0.1 * i as f32, 0.3 - 0.1 * i as f32])
+        .collect();
+    let bytes = sac.export_onnx("dwa", 77).unwrap();
+    let mut s = Session::builder(env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    assert_eq!(
+        s.metadata().unwrap().custom("method").as_deref(),
+        Some("residual")
+    );
+    let x = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs.clone())).unwrap();
+    let e = ort::value::Tensor::from_array((
+        [n, 2usize],
+        experts.iter().flatten().copied().collect::<Vec<f32>>(),
+    ))
+    .unwrap();
+    let out = s.run(ort::inputs![INPUT => x, "expert" => e]).unwrap();
+    let (_, got) = out[OUTPUT].try_extract_tensor::<f32>().unwrap();
+    let mut max_diff = 0f32;
+    for i in 0..n {
+        let want = sac.act_pooled(&pooled[i], experts[i], None).unwrap();
+        for j in 0..2 {
+            max_diff = max_diff.max((want[j] - got[2 * i + j]).abs());
+            assert!((got[2 * i + j] - experts[i][j]).abs() <= 0.5 + 1e-6);
+        }
+    }
+    assert!(max_diff <= 1e-5, "residual max diff {max_diff}");
+
+    // APPLR: 8 parameters out, within APPLR's ranges.
+    let mut net8 = cfg.clone();
+    net8.action_low = sim_worker::planner::applr::applr_low();
+    net8.action_high = sim_worker::planner::applr::applr_high();
+    let cfg8 = Td3OeConfig {
+        expert_term: false,
+        ..Default::default()
+    };
+    let agent = Td3Oe::new(cfg8, net8.clone(), 13).unwrap();
+    let bytes = agent.export_onnx("applr", "dwa", 5).unwrap();
+    let mut s = Session::builder(env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    assert_eq!(
+        s.metadata().unwrap().custom("output").as_deref(),
+        Some("dwa_parameters")
+    );
+    let x = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs)).unwrap();
+    let out = s.run(ort::inputs![INPUT => x]).unwrap();
+    let (shape, got) = out[OUTPUT].try_extract_tensor::<f32>().unwrap();
+    assert_eq!(
+        shape.iter().copied().collect::<Vec<i64>>(),
+        vec![n as i64, 8]
+    );
+    for i in 0..n {
+        let want = agent.act_pooled(&pooled[i]).unwrap();
+        for j in 0..8 {
+            assert!((want[j] - got[8 * i + j]).abs() <= 1e-5 * want[j].abs().max(1.0));
+            assert!(
+                got[8 * i + j] >= net8.action_low[j] - 1e-6
+                    && got[8 * i + j] <= net8.action_high[j] + 1e-6
+            );
+        }
+    }
+    // An 8-output actor cannot carry the expert term (it compares commands).
+    assert!(Td3Oe::new(Td3OeConfig::default(), net8, 1).is_err());
+}
+
+#[test]
+fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
+    use sim_worker::eval::{Controller, run_episode};
+    use sim_worker::planner::PlannerKind;
+    use sim_worker::policy::{OnnxPolicy, PolicyController};
+    use sim_worker::world::{World, WorldConfig};
+    // ORT_DYLIB_PATH is what sim_worker's runtime reads too.
+    onnxruntime_library();
+    let cfg = NetConfig::default();
+    let agent = Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 3).unwrap();
+    let dir = std::env::temp_dir().join(format!("tether-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.onnx");
+    std::fs::write(&path, agent.export_onnx("td3oe", "dwa", 1).unwrap()).unwrap();
+    let wc = WorldConfig::default();
+    let policy = OnnxPolicy::load("rl_oe", &path, wc.observation_dim()).unwrap();
+    assert_eq!(policy.method, "td3oe");
+    let map = std::sync::Arc::new(sim_worker::map::Map::hospital());
+    let spec = sim_worker::scenario::EpisodeSpec::random(&map, 3, 4, wc.robot.radius).unwrap();
+    let mut world = World::new(map.clone(), wc.clone()).unwrap();
+    let mut c = PolicyController::new(&policy, &wc.planners, PlannerKind::Dwa).unwrap();
+    let mut reference = PlannerKind::Dwa.build();
+    let mut signals = Vec::new();
+    let m = run_episode(
+        &mut world,
+        &spec,
+        0,
+        &mut c as &mut dyn Controller,
+        reference.as_mut(),
+        PlannerKind::Dwa,
+        &mut signals,
+        None,
+    )
+    .unwrap();
+    assert_eq!(m.method, "rl_oe");
+    assert!(m.steps > 0 && !signals.is_empty());
+    // The commands executed are the model's (candle gives the same for the first step).
+    let first = &signals[0];
+    let obs0 = {
+        let mut w = World::new(map, wc.clone()).unwrap();
+        w.reset(&spec).unwrap().to_vec()
+    };
+    let pooled = server::learner::nets::pool_observation(&cfg, &obs0);
+    let want = agent.act_pooled(&pooled).unwrap();
+    assert!(
+        (first.cmd_v - want[0] as f64).abs() < 1e-4 && (first.cmd_w - want[1] as f64).abs() < 1e-4,
+        "{first:?} vs {want:?}"
+    );
+
+    // A model for another observation size is refused at load, with the reason.
+    let small = NetConfig {
+        beams: 72,
+        sectors: 12,
+        ..NetConfig::default()
+    };
+    let other = Td3Oe::new(Td3OeConfig::default(), small, 1).unwrap();
+    let p2 = dir.join("small.onnx");
+    std::fs::write(&p2, other.export_onnx("td3oe", "dwa", 1).unwrap()).unwrap();
+    let err = OnnxPolicy::load("x", &p2, wc.observation_dim())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("expects observations of 293 values"), "{err}");
+    // Not an ONNX file at all.
+    let p3 = dir.join("junk.onnx");
+    std::fs::write(&p3, b"not a model").unwrap();
+    assert!(OnnxPolicy::load("x", &p3, wc.observation_dim()).is_err());
+    let _ = std::fs::remove_dir_all(dir);
 }

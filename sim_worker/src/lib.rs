@@ -6,6 +6,7 @@
 //! - [`world`]: episodes with the paper's observation, reward and termination;
 //! - [`planner`]: DWA and TEB behind [`planner::LocalPlanner`];
 //! - [`eval`]: paired evaluation and the paper's Table I metrics;
+//! - [`policy`]: learned policies (ONNX through onnxruntime) as controllers;
 //! - [`bench`]: throughput figures.
 
 pub mod bench;
@@ -16,6 +17,7 @@ pub mod grid;
 pub mod map;
 pub mod pedestrians;
 pub mod planner;
+pub mod policy;
 pub mod render;
 pub mod robot;
 pub mod scenario;

@@ -113,6 +113,11 @@ pub struct WorldConfig {
 }
 
 impl WorldConfig {
+    /// Length of [`Observation::to_vec`]: history x beams + v, w, sin, cos, distance.
+    pub fn observation_dim(&self) -> usize {
+        self.episode.history * self.lidar.beams + 5
+    }
+
     pub fn validate(&self) -> Result<(), SimError> {
         let e = &self.episode;
         let bad = |m: String| Err(SimError::Config(m));

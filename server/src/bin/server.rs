@@ -1,12 +1,17 @@
 //! `server`: so far, the learner's update benchmark. Training, serving and the
 //! portal arrive with later issues.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use server::learner::agent::{Td3Oe, Td3OeConfig};
 use server::learner::nets::NetConfig;
 use server::learner::replay::{ReplayBuffer, Transition};
+use server::learner::train::{Method, TrainConfig, TrainRequest, train};
+use sim_worker::map::Map;
+use sim_worker::planner::PlannerKind;
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -22,6 +27,43 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Train a policy in the simulator (collector and learner on separate threads).
+    Train {
+        #[arg(long, value_enum, default_value = "td3oe")]
+        method: Method,
+        /// The online expert (and, for Residual, the base policy; APPLR needs dwa).
+        #[arg(long, value_enum, default_value = "dwa")]
+        expert: PlannerKind,
+        /// Environment steps (one learner update per step after the warm-up).
+        #[arg(long, default_value_t = 100_000)]
+        steps: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Run directory (config.toml, metrics.jsonl, episodes.jsonl, checkpoint/, model.onnx).
+        #[arg(long)]
+        out: PathBuf,
+        /// Training configuration (TOML: warmup_steps, ..., [td3], [residual], [net], [world]).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override the warm-up length (DESIGN default 5000).
+        #[arg(long)]
+        warmup: Option<u64>,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// End-to-end training throughput: a short TD3+OE run (simulator and learner
+    /// threads) into a temporary directory; prints steps/s and updates/s.
+    BenchTrain {
+        #[arg(long, value_enum, default_value = "dwa")]
+        expert: PlannerKind,
+        #[arg(long, default_value_t = 3000)]
+        steps: u64,
+        #[arg(long, default_value_t = 1000)]
+        warmup: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Time TD3+OE updates (default networks) on a replay buffer of random transitions.
     BenchUpdate {
         #[arg(long, default_value_t = 256)]
@@ -30,10 +72,23 @@ enum Cmd {
         iters: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Override the network sizes (default: NetConfig::default()).
+        #[arg(long)]
+        sectors: Option<usize>,
+        #[arg(long, value_delimiter = ',')]
+        hidden: Option<Vec<usize>>,
+        #[arg(long)]
+        gru_hidden: Option<usize>,
     },
 }
 
 fn main() {
+    // candle's CPU kernels use RAYON_NUM_THREADS threads: the learner gets one
+    // core, the simulator thread the other (set before any thread starts).
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -42,15 +97,144 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::BenchUpdate { batch, iters, seed } => {
-            let net = NetConfig::default();
+        Cmd::Train {
+            method,
+            expert,
+            steps,
+            seed,
+            out,
+            config,
+            warmup,
+            resume,
+        } => {
+            let mut cfg: TrainConfig = match &config {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)
+                        .with_context(|| format!("reading {}", p.display()))?;
+                    toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+                }
+                None => TrainConfig::default(),
+            };
+            if let Some(w) = warmup {
+                cfg.warmup_steps = w;
+            }
+            let bar = ProgressBar::new(steps);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{prefix} [{bar:25}] {pos}/{len} steps {elapsed_precise} eta {eta} {msg}",
+                )
+                .unwrap()
+                .progress_chars("=> "),
+            );
+            bar.set_prefix(format!("{}/{}", method.name(), expert.name()));
+            let summary = train(
+                TrainRequest {
+                    method,
+                    expert,
+                    steps,
+                    seed,
+                    out,
+                    resume,
+                    cfg,
+                    map: std::sync::Arc::new(Map::hospital()),
+                },
+                &mut |pos, msg| {
+                    bar.set_position(pos);
+                    if !msg.is_empty() {
+                        bar.set_message(msg.to_string());
+                    }
+                },
+            )?;
+            bar.finish_and_clear();
+            println!(
+                "{} with {}: {} steps, {} updates, {} episodes in {:.1} s ({:.1} steps/s, {:.1} updates/s); model {}",
+                summary.method.name(),
+                summary.expert,
+                summary.env_steps,
+                summary.updates,
+                summary.episodes,
+                summary.wall_s,
+                summary.steps_per_s,
+                summary.updates_per_s,
+                summary.model.display()
+            );
+            Ok(())
+        }
+        Cmd::BenchTrain {
+            expert,
+            steps,
+            warmup,
+            seed,
+        } => {
+            anyhow::ensure!(steps > warmup, "--steps must exceed --warmup");
+            let out =
+                std::env::temp_dir().join(format!("tether-bench-train-{}", std::process::id()));
+            let cfg = TrainConfig {
+                warmup_steps: warmup,
+                checkpoint_every: 0,
+                ..TrainConfig::default()
+            };
+            let t0 = std::time::Instant::now();
+            let mut warm_done: Option<f64> = None;
+            let s = train(
+                TrainRequest {
+                    method: Method::Td3oe,
+                    expert,
+                    steps,
+                    seed,
+                    out: out.clone(),
+                    resume: false,
+                    cfg,
+                    map: std::sync::Arc::new(Map::hospital()),
+                },
+                &mut |pos, _| {
+                    if pos == warmup && warm_done.is_none() {
+                        warm_done = Some(t0.elapsed().as_secs_f64());
+                    }
+                },
+            )?;
+            let _ = std::fs::remove_dir_all(&out);
+            let warm = warm_done.unwrap_or(0.0);
+            let learn = s.wall_s - warm;
+            println!(
+                "TD3+OE training with {expert}, default networks, learner {} thread(s): warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
+                std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+                warmup as f64 / warm.max(1e-9),
+                steps - warmup,
+                s.updates,
+                (steps - warmup) as f64 / learn,
+                s.updates as f64 / learn,
+                1e3 * learn / (steps - warmup) as f64,
+                1e5 * learn / (steps - warmup) as f64 / 60.0,
+            );
+            Ok(())
+        }
+        Cmd::BenchUpdate {
+            batch,
+            iters,
+            seed,
+            sectors,
+            hidden,
+            gru_hidden,
+        } => {
+            let mut net = NetConfig::default();
+            if let Some(s) = sectors {
+                net.sectors = s;
+            }
+            if let Some(h) = hidden {
+                anyhow::ensure!(h.len() == 2, "--hidden takes two sizes, e.g. 256,256");
+                net.hidden = [h[0], h[1]];
+            }
+            if let Some(g) = gru_hidden {
+                net.gru_hidden = g;
+            }
             let cfg = Td3OeConfig {
                 batch,
                 ..Default::default()
             };
             let mut agent = Td3Oe::new(cfg, net.clone(), seed)?;
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut buf = ReplayBuffer::new(net.pooled_dim(), 4096);
+            let mut buf = ReplayBuffer::new(net.pooled_dim(), 2, 4096);
             for _ in 0..4096 {
                 let o: Vec<f32> = (0..net.pooled_dim())
                     .map(|_| rng.random_range(0.0..1.0))
@@ -60,8 +244,9 @@ fn run(cli: Cli) -> Result<()> {
                     .collect();
                 buf.push(&Transition {
                     obs: &o,
-                    action: [rng.random_range(0.0..1.0), rng.random_range(-1.0..1.0)],
+                    action: &[rng.random_range(0.0..1.0), rng.random_range(-1.0..1.0)],
                     expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
+                    next_expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
                     reward: rng.random_range(-1.0..0.0),
                     next_obs: &n,
                     done: false,

@@ -132,7 +132,7 @@ pub struct Td3Oe {
     low: Tensor,
     high: Tensor,
     noise_clip: Tensor,
-    a_max: [f64; 2],
+    a_max: Vec<f64>,
 }
 
 impl Td3Oe {
@@ -143,6 +143,12 @@ impl Td3Oe {
     ) -> std::result::Result<Self, LearnerError> {
         cfg.validate()?;
         net.validate().map_err(LearnerError::Config)?;
+        if cfg.expert_term && net.action_dim() != 2 {
+            return Err(LearnerError::Config(format!(
+                "the expert term compares (v, w) commands, but the actor has {} outputs",
+                net.action_dim()
+            )));
+        }
         let dev = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &dev);
@@ -163,15 +169,12 @@ impl Td3Oe {
         copy_vars(&vars, &target_vars, 1.0)?;
         let actor_opt = Adam::new(&vars, "actor.", cfg.actor_lr)?;
         let critic_opt = Adam::new(&vars, "critic.", cfg.critic_lr)?;
-        let a_max = [
-            ((net.action_high[0] - net.action_low[0]) / 2.0) as f64,
-            ((net.action_high[1] - net.action_low[1]) / 2.0) as f64,
-        ];
-        let row = |v: [f64; 2]| Tensor::new(&[[v[0] as f32, v[1] as f32]], &dev);
+        let a_max = net.action_half_span();
+        let row = |v: Vec<f32>| Tensor::new(v.as_slice(), &dev)?.unsqueeze(0);
         Ok(Td3Oe {
-            low: row([net.action_low[0] as f64, net.action_low[1] as f64])?,
-            high: row([net.action_high[0] as f64, net.action_high[1] as f64])?,
-            noise_clip: row([cfg.noise_clip * a_max[0], cfg.noise_clip * a_max[1]])?,
+            low: row(net.action_low.clone())?,
+            high: row(net.action_high.clone())?,
+            noise_clip: row(a_max.iter().map(|a| (cfg.noise_clip * a) as f32).collect())?,
             a_max,
             cfg,
             net,
@@ -193,18 +196,26 @@ impl Td3Oe {
         &self.dev
     }
 
-    /// Gaussian noise [B, 2] with per-dimension std `frac * a_max`, from the seeded RNG.
+    /// Gaussian noise [B, A] with per-dimension std `frac * a_max`, from the seeded RNG.
     pub fn noise(&mut self, rows: usize, frac: f64) -> Result<Tensor> {
-        let dists = self
+        let dists: Vec<Normal<f64>> = self
             .a_max
-            .map(|a| Normal::new(0.0, (frac * a).max(1e-12)).expect("std > 0"));
-        let mut v = Vec::with_capacity(rows * 2);
+            .iter()
+            .map(|a| Normal::new(0.0, (frac * a).max(1e-12)).expect("std > 0"))
+            .collect();
+        let mut v = Vec::with_capacity(rows * dists.len());
         for _ in 0..rows {
             for d in &dists {
                 v.push(d.sample(&mut self.rng) as f32);
             }
         }
-        Tensor::from_vec(v, (rows, 2), &self.dev)
+        Tensor::from_vec(v, (rows, dists.len()), &self.dev)
+    }
+
+    /// The actor's action for one pooled observation (no noise).
+    pub fn act_pooled(&self, pooled: &[f32]) -> Result<Vec<f32>> {
+        let x = Tensor::from_vec(pooled.to_vec(), (1, pooled.len()), &self.dev)?;
+        self.actor.forward_pooled(&x)?.squeeze(0)?.to_vec1()
     }
 
     /// One TD3+OE update (Algorithm 1, lines 7–12) on a minibatch of pooled transitions.
@@ -254,11 +265,16 @@ impl Td3Oe {
             };
             let grads = loss.backward()?;
             let actor_grad_norm = self.actor_opt.step(&grads, self.cfg.grad_clip)?;
-            let dev: Vec<f32> = (pi.detach() - &b.expert)?
-                .sqr()?
-                .sum(1)?
-                .sqrt()?
-                .to_vec1()?;
+            // APPLR's actions are planner parameters: no distance to the expert's command.
+            let dev: Vec<f32> = if self.net.action_dim() == 2 {
+                (pi.detach() - &b.expert)?
+                    .sqr()?
+                    .sum(1)?
+                    .sqrt()?
+                    .to_vec1()?
+            } else {
+                vec![f32::NAN; n]
+            };
             let eps = self.cfg.eps_max as f32;
             stats.actor = Some(ActorStats {
                 actor_loss: loss.to_scalar::<f32>()? as f64,
@@ -303,6 +319,8 @@ pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
 }
 
 /// theta' <- tau theta + (1 - tau) theta', matched by name (Algorithm 1 line 12).
+/// The target may hold a subset of the online variables (Residual keeps target
+/// critics only); online variables without a target are skipped.
 pub fn copy_vars(online: &VarMap, target: &VarMap, tau: f64) -> Result<()> {
     let src = online.data().lock().expect("varmap lock");
     let dst = target.data().lock().expect("varmap lock");
@@ -310,7 +328,9 @@ pub fn copy_vars(online: &VarMap, target: &VarMap, tau: f64) -> Result<()> {
     names.sort();
     for name in names {
         let s = &src[name];
-        let d = dst.get(name).expect("target has the same layout");
+        let Some(d) = dst.get(name) else {
+            continue;
+        };
         let next = if tau >= 1.0 {
             s.as_tensor().copy()?
         } else {

@@ -7,7 +7,7 @@
 //! The protobuf messages come from the `onnx-protobuf` crate (generated code, no
 //! `protoc` needed at build time).
 
-use super::nets::{Actor, NetConfig};
+use super::nets::{Actor, Encoder, NetConfig};
 use candle_core::Tensor;
 use onnx_protobuf::{
     AttributeProto, GraphProto, Message, ModelProto, NodeProto, OperatorSetIdProto,
@@ -18,6 +18,8 @@ use onnx_protobuf::{
 pub const OPSET: i64 = 17;
 pub const INPUT: &str = "obs";
 pub const OUTPUT: &str = "action";
+/// Second input of Residual models: the expert's command a_e [N, 2].
+pub const EXPERT_INPUT: &str = "expert";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
@@ -164,20 +166,11 @@ fn value_info(name: &str, dims: &[Option<i64>], batch: &str) -> ValueInfoProto {
     vi
 }
 
-/// Export `actor` as an ONNX model; `metadata` become the model's metadata_props.
-pub fn export_actor(
-    actor: &Actor,
-    cfg: &NetConfig,
-    metadata: &[(String, String)],
-) -> Result<Vec<u8>, ExportError> {
-    let mut g = Graph {
-        nodes: Vec::new(),
-        inits: Vec::new(),
-        next: 0,
-    };
+/// The encoder's graph from the observation input to [h_t, embeddings]; returns
+/// the name of the features value [N, F].
+fn encoder_graph(g: &mut Graph, enc: &Encoder, cfg: &NetConfig) -> Result<String, ExportError> {
     let h = cfg.history as i64;
     let n_scan = cfg.history * cfg.beams;
-    let enc = &actor.encoder;
     let [c1, c2] = cfg.conv_channels;
 
     // Split the observation.
@@ -258,16 +251,8 @@ pub fn export_actor(
                 g.slice1(x, k * hid, (k + 1) * hid)
             }
         };
-        let (ir, iz, inn) = (
-            part(&mut g, &gi, 0),
-            part(&mut g, &gi, 1),
-            part(&mut g, &gi, 2),
-        );
-        let (hr, hz, hn) = (
-            part(&mut g, &gh, 0),
-            part(&mut g, &gh, 1),
-            part(&mut g, &gh, 2),
-        );
+        let (ir, iz, inn) = (part(g, &gi, 0), part(g, &gi, 1), part(g, &gi, 2));
+        let (hr, hz, hn) = (part(g, &gh, 0), part(g, &gh, 1), part(g, &gh, 2));
         let r = g.node("Add", &[&ir, &hr], vec![], "r_in");
         let r = g.node("Sigmoid", &[&r], vec![], "r");
         let z = g.node("Add", &[&iz, &hz], vec![], "z_in");
@@ -294,12 +279,26 @@ pub fn export_actor(
     let v = g.relu(&v);
     let w = g.linear(&wp, enc.wp(), "wp")?;
     let w = g.relu(&w);
-    let f = g.node(
+    Ok(g.node(
         "Concat",
         &[&h_t, &v, &w],
         vec![attr_int("axis", 1)],
         "features",
-    );
+    ))
+}
+
+/// Export `actor` as an ONNX model; `metadata` become the model's metadata_props.
+pub fn export_actor(
+    actor: &Actor,
+    cfg: &NetConfig,
+    metadata: &[(String, String)],
+) -> Result<Vec<u8>, ExportError> {
+    let mut g = Graph {
+        nodes: Vec::new(),
+        inits: Vec::new(),
+        next: 0,
+    };
+    let f = encoder_graph(&mut g, &actor.encoder, cfg)?;
     let x = g.linear(&f, &actor.head.l1, "head1")?;
     let x = g.relu(&x);
     let x = g.linear(&x, &actor.head.l2, "head2")?;
@@ -307,12 +306,13 @@ pub fn export_actor(
     let x = g.linear(&x, &actor.head.l3, "head3")?;
     let t = g.node("Tanh", &[&x], vec![], "tanh");
     // low + (t + 1)/2 * span
-    let span: Vec<f32> = (0..2)
+    let a_dim = cfg.action_dim();
+    let span: Vec<f32> = (0..a_dim)
         .map(|i| (cfg.action_high[i] - cfg.action_low[i]) / 2.0)
         .collect();
-    let half_span = g.f32_init("half_span", &[1, 2], &span);
-    let mid: Vec<f32> = (0..2).map(|i| cfg.action_low[i] + span[i]).collect();
-    let mid = g.f32_init("mid", &[1, 2], &mid);
+    let half_span = g.f32_init("half_span", &[1, a_dim], &span);
+    let mid: Vec<f32> = (0..a_dim).map(|i| cfg.action_low[i] + span[i]).collect();
+    let mid = g.f32_init("mid", &[1, a_dim], &mid);
     let scaled = g.node("Mul", &[&t, &half_span], vec![], "scaled");
     let mut last = NodeProto::new();
     last.op_type = "Add".into();
@@ -321,16 +321,77 @@ pub fn export_actor(
     last.output = vec![OUTPUT.into()];
     g.nodes.push(last);
 
-    let mut graph = GraphProto::new();
-    graph.name = "tether_actor".into();
-    graph.node = g.nodes;
-    graph.initializer = g.inits;
-    graph.input = vec![value_info(
+    let inputs = vec![value_info(
         INPUT,
         &[None, Some(cfg.obs_dim() as i64)],
         "batch",
     )];
-    graph.output = vec![value_info(OUTPUT, &[None, Some(2)], "batch")];
+    finish_model(g, inputs, cfg.action_dim(), metadata)
+}
+
+/// Export the Residual policy's deterministic action clip(a_e + rho tanh(mu(s, a_e)))
+/// (paper Eq. 7, 9 at the mean): inputs `observation` and `expert` [N, 2].
+pub fn export_residual(
+    encoder: &Encoder,
+    head: &super::nets::Mlp,
+    rho: f64,
+    cfg: &NetConfig,
+    metadata: &[(String, String)],
+) -> Result<Vec<u8>, ExportError> {
+    let mut g = Graph {
+        nodes: Vec::new(),
+        inits: Vec::new(),
+        next: 0,
+    };
+    let f = encoder_graph(&mut g, encoder, cfg)?;
+    let x = g.node(
+        "Concat",
+        &[&f, EXPERT_INPUT],
+        vec![attr_int("axis", 1)],
+        "with_expert",
+    );
+    let x = g.linear(&x, &head.l1, "head1")?;
+    let x = g.relu(&x);
+    let x = g.linear(&x, &head.l2, "head2")?;
+    let x = g.relu(&x);
+    let x = g.linear(&x, &head.l3, "head3")?;
+    let mu = g.slice1(&x, 0, 2);
+    let t = g.node("Tanh", &[&mu], vec![], "tanh");
+    let rho_c = g.f32_init("rho", &[1], &[rho as f32]);
+    let r = g.node("Mul", &[&t, &rho_c], vec![], "residual");
+    let a = g.node("Add", &[EXPERT_INPUT, &r], vec![], "composed");
+    let low = g.f32_init("low", &[1, 2], &cfg.action_low);
+    let high = g.f32_init("high", &[1, 2], &cfg.action_high);
+    let a = g.node("Max", &[&a, &low], vec![], "clip_low");
+    let mut last = NodeProto::new();
+    last.op_type = "Min".into();
+    last.name = "action_out".into();
+    last.input = vec![a, high];
+    last.output = vec![OUTPUT.into()];
+    g.nodes.push(last);
+    let inputs = vec![
+        value_info(INPUT, &[None, Some(cfg.obs_dim() as i64)], "batch"),
+        value_info(EXPERT_INPUT, &[None, Some(2)], "batch"),
+    ];
+    finish_model(g, inputs, 2, metadata)
+}
+
+fn finish_model(
+    g: Graph,
+    inputs: Vec<ValueInfoProto>,
+    action_dim: usize,
+    metadata: &[(String, String)],
+) -> Result<Vec<u8>, ExportError> {
+    let mut graph = GraphProto::new();
+    graph.name = "tether_actor".into();
+    graph.node = g.nodes;
+    graph.initializer = g.inits;
+    graph.input = inputs;
+    graph.output = vec![value_info(
+        OUTPUT,
+        &[None, Some(action_dim as i64)],
+        "batch",
+    )];
     let mut model = ModelProto::new();
     model.ir_version = 8;
     model.producer_name = "tether".into();
@@ -352,6 +413,13 @@ pub fn export_actor(
     model
         .write_to_bytes()
         .map_err(|e| ExportError::Encode(e.to_string()))
+}
+
+fn join(v: &[f32]) -> String {
+    v.iter()
+        .map(|x| x.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 /// The observation layout string stored in every exported model.
@@ -385,20 +453,49 @@ impl super::agent::Td3Oe {
             ("lambda0", c.lambda0().to_string()),
             ("observation_layout", observation_layout(n)),
             ("observation_dim", n.obs_dim().to_string()),
-            (
-                "action_low",
-                format!("{},{}", n.action_low[0], n.action_low[1]),
-            ),
-            (
-                "action_high",
-                format!("{},{}", n.action_high[0], n.action_high[1]),
-            ),
+            ("action_low", join(&n.action_low)),
+            ("action_high", join(&n.action_high)),
             ("training_steps", training_steps.to_string()),
             ("updates", self.updates.to_string()),
+            ("inputs", INPUT.to_string()),
+            (
+                "output",
+                if n.action_dim() == 2 {
+                    "command".to_string()
+                } else {
+                    "dwa_parameters".to_string()
+                },
+            ),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         export_actor(&self.actor, n, &meta)
+    }
+}
+
+impl super::residual::ResidualSac {
+    /// Export the deterministic Residual policy (inputs: observation and a_e).
+    pub fn export_onnx(&self, expert: &str, training_steps: u64) -> Result<Vec<u8>, ExportError> {
+        let c = &self.cfg;
+        let n = &self.net;
+        let meta: Vec<(String, String)> = [
+            ("method", "residual".to_string()),
+            ("expert", expert.to_string()),
+            ("eps_max", c.eps_max.to_string()),
+            ("rho", self.rho().to_string()),
+            ("observation_layout", observation_layout(n)),
+            ("observation_dim", n.obs_dim().to_string()),
+            ("action_low", join(&n.action_low)),
+            ("action_high", join(&n.action_high)),
+            ("training_steps", training_steps.to_string()),
+            ("updates", self.updates.to_string()),
+            ("inputs", format!("{INPUT},{EXPERT_INPUT}")),
+            ("output", "command".to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        export_residual(&self.critic.encoder, &self.actor.head, self.rho(), n, &meta)
     }
 }

@@ -10,7 +10,9 @@ pub mod checkpoint;
 pub mod export;
 pub mod nets;
 pub mod replay;
+pub mod residual;
 pub mod td3oe;
+pub mod train;
 
 #[cfg(test)]
 mod tests;

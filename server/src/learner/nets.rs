@@ -26,8 +26,10 @@ pub struct NetConfig {
     pub gru_hidden: usize,
     pub embed: usize,
     pub hidden: [usize; 2],
-    pub action_low: [f32; 2],
-    pub action_high: [f32; 2],
+    /// Box of the actor's output: (v, w) for the command policies, the DWA
+    /// parameter vector for APPLR. Its length is the action dimension.
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
 }
 
 impl Default for NetConfig {
@@ -36,14 +38,16 @@ impl Default for NetConfig {
             beams: 720,
             history: 4,
             max_range: 3.5,
-            sectors: 60,
+            // Sized for the 2-core budget (server bench-update): 60 sectors, GRU 64
+            // and 256-256 heads cost 78 ms per update, these 36 ms.
+            sectors: 36,
             conv_channels: [8, 16],
             scan_features: 64,
-            gru_hidden: 64,
+            gru_hidden: 32,
             embed: 16,
-            hidden: [256, 256],
-            action_low: [-0.2, -1.5],
-            action_high: [1.0, 1.5],
+            hidden: [128, 128],
+            action_low: vec![-0.2, -1.5],
+            action_high: vec![1.0, 1.5],
         }
     }
 }
@@ -57,6 +61,20 @@ impl NetConfig {
     /// Length of a pooled observation: sectors of every scan, then the 5 scalars.
     pub fn pooled_dim(&self) -> usize {
         self.history * self.sectors + 5
+    }
+
+    /// Length of the actor's output.
+    pub fn action_dim(&self) -> usize {
+        self.action_low.len()
+    }
+
+    /// Half the width of the action box per dimension (TD3's a_max).
+    pub fn action_half_span(&self) -> Vec<f64> {
+        self.action_low
+            .iter()
+            .zip(&self.action_high)
+            .map(|(l, h)| (*h as f64 - *l as f64) / 2.0)
+            .collect()
     }
 
     /// Width of [h_t, velocity embedding, waypoint embedding].
@@ -80,7 +98,17 @@ impl NetConfig {
                 self.sectors
             ));
         }
-        if (0..2).any(|i| self.action_high[i] <= self.action_low[i]) {
+        if self.action_low.is_empty() || self.action_low.len() != self.action_high.len() {
+            return Err(format!(
+                "action bounds need equal, non-zero lengths, got {} and {}",
+                self.action_low.len(),
+                self.action_high.len()
+            ));
+        }
+        if (0..self.action_dim()).any(|i| {
+            self.action_high[i].partial_cmp(&self.action_low[i])
+                != Some(std::cmp::Ordering::Greater)
+        }) {
             return Err(format!(
                 "action box {:?}..{:?} is empty",
                 self.action_low, self.action_high
@@ -352,11 +380,16 @@ impl Actor {
     /// candle tensors share storage, so it sees every update of those weights).
     pub fn with_encoder(cfg: &NetConfig, encoder: Encoder, vb: VarBuilder) -> Result<Self> {
         let dev = vb.device().clone();
-        let low = Tensor::new(&cfg.action_low, &dev)?.unsqueeze(0)?; // [1, A]
-        let high = Tensor::new(&cfg.action_high, &dev)?.unsqueeze(0)?;
+        let low = Tensor::new(cfg.action_low.as_slice(), &dev)?.unsqueeze(0)?; // [1, A]
+        let high = Tensor::new(cfg.action_high.as_slice(), &dev)?.unsqueeze(0)?;
         Ok(Actor {
             encoder,
-            head: Mlp::new(cfg.feature_dim(), cfg.hidden, 2, vb.pp("head"))?,
+            head: Mlp::new(
+                cfg.feature_dim(),
+                cfg.hidden,
+                cfg.action_dim(),
+                vb.pp("head"),
+            )?,
             span: (high - &low)?,
             low,
         })
@@ -403,7 +436,7 @@ pub struct CriticEval {
 
 impl TwinCritic {
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
-        let input = cfg.feature_dim() + 2;
+        let input = cfg.feature_dim() + cfg.action_dim();
         Ok(TwinCritic {
             encoder: Encoder::new(cfg, vb.pp("encoder"))?,
             q1: Mlp::new(input, cfg.hidden, 1, vb.pp("q1"))?,

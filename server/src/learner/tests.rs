@@ -256,7 +256,7 @@ mod agent_support {
     pub fn filled_buffer(cfg: &NetConfig, n: usize, seed: u64) -> ReplayBuffer {
         use rand::Rng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut buf = ReplayBuffer::new(cfg.pooled_dim(), 1000);
+        let mut buf = ReplayBuffer::new(cfg.pooled_dim(), 2, 1000);
         for _ in 0..n {
             let obs: Vec<f32> = (0..cfg.obs_dim())
                 .map(|_| rng.random_range(0.0..3.5))
@@ -267,8 +267,9 @@ mod agent_support {
             let (po, pn) = (pool_observation(cfg, &obs), pool_observation(cfg, &next));
             let t = Transition {
                 obs: &po,
-                action: [rng.random_range(-0.2..1.0), rng.random_range(-1.5..1.5)],
+                action: &[rng.random_range(-0.2..1.0), rng.random_range(-1.5..1.5)],
                 expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
+                next_expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
                 reward: rng.random_range(-1.0..0.5),
                 next_obs: &pn,
                 done: rng.random_bool(0.05),
@@ -314,12 +315,13 @@ mod agent {
 
     #[test]
     fn replay_buffer_rejects_bad_transitions_and_wraps() {
-        let mut buf = ReplayBuffer::new(3, 2);
+        let mut buf = ReplayBuffer::new(3, 2, 2);
         let ok = [0.0f32, 1.0, 2.0];
         let t = |obs: &'static [f32], reward: f32| Transition {
             obs,
-            action: [0.0, 0.0],
+            action: &[0.0, 0.0],
             expert: [0.0, 0.0],
+            next_expert: [0.0, 0.0],
             reward,
             next_obs: &[0.0, 0.0, 0.0],
             done: false,
@@ -353,7 +355,7 @@ mod agent {
             "the oldest was overwritten"
         );
         assert!(
-            ReplayBuffer::new(3, 2)
+            ReplayBuffer::new(3, 2, 2)
                 .sample(&mut rng, 1, &Device::Cpu)
                 .is_err()
         );
@@ -568,5 +570,106 @@ mod checkpoints {
         ));
         std::fs::remove_dir_all(&dir).ok();
         std::fs::remove_dir_all(&dir2).ok();
+    }
+}
+
+mod residual {
+    use super::*;
+    use crate::learner::agent::Td3OeConfig;
+    use crate::learner::residual::*;
+
+    #[test]
+    fn residual_stays_within_rho_eq10_and_log_prob_matches_the_density() {
+        let dev = Device::Cpu;
+        let rho = 0.5;
+        let mu = seeded((64, 2), -4.0, 4.0, 1, &dev);
+        let log_std = seeded((64, 2), -2.0, 1.5, 2, &dev);
+        let xi = seeded((64, 2), -3.0, 3.0, 3, &dev);
+        let expert = seeded((64, 2), -0.2, 1.0, 4, &dev);
+        let low = Tensor::new(&[[-0.2f32, -1.5]], &dev).unwrap();
+        let high = Tensor::new(&[[1.0f32, 1.5]], &dev).unwrap();
+        let (u, r) = squashed_residual(&mu, &log_std, &xi, rho).unwrap();
+        let a = composed_action(&expert, &r, &low, &high).unwrap();
+        // Eq. (10): ||a - pi_E||_inf <= ||pi_R||_inf <= rho.
+        let d = (a - &expert).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(d.to_scalar::<f32>().unwrap() <= rho as f32 + 1e-6);
+        let rmax = r
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(rmax <= rho as f32);
+        // log-density against a direct f64 evaluation of the change of variables.
+        let lp = residual_log_prob(&u, &log_std, &xi, rho)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let (uu, ls, xx) = (
+            u.to_vec2::<f32>().unwrap(),
+            log_std.to_vec2::<f32>().unwrap(),
+            xi.to_vec2::<f32>().unwrap(),
+        );
+        for i in 0..64 {
+            let mut want = 0.0f64;
+            for j in 0..2 {
+                let (u, s, x) = (uu[i][j] as f64, (ls[i][j] as f64).exp(), xx[i][j] as f64);
+                let gauss = -0.5 * x * x - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+                // log(rho (1 - tanh^2 u)) = log rho + log(4) - 2|u| - 2 log(1 + e^{-2|u|}), in f64.
+                let log_jac =
+                    rho.ln() + 4f64.ln() - 2.0 * u.abs() - 2.0 * (-2.0 * u.abs()).exp().ln_1p();
+                want += gauss - log_jac;
+            }
+            assert!(
+                (lp[i][0] as f64 - want).abs() < 1e-3 * want.abs().max(1.0),
+                "{} vs {want}",
+                lp[i][0]
+            );
+        }
+    }
+
+    #[test]
+    fn residual_mean_starts_at_zero_and_an_update_runs() {
+        let cfg = small_cfg();
+        let sac = ResidualSac::new(
+            Td3OeConfig::default(),
+            ResidualConfig::default(),
+            cfg.clone(),
+            4,
+        )
+        .unwrap();
+        let buf = super::agent_support::filled_buffer(&cfg, 64, 5);
+        let obs: Vec<f32> = (0..cfg.pooled_dim())
+            .map(|i| (i % 7) as f32 / 7.0)
+            .collect();
+        // Zero-initialised mean: the deterministic action is the expert's.
+        let a = sac.act_pooled(&obs, [0.3, -0.2], None).unwrap();
+        assert!(
+            (a[0] - 0.3).abs() < 1e-6 && (a[1] + 0.2).abs() < 1e-6,
+            "{a:?}"
+        );
+        let mut sac = sac;
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(6);
+        let t0 = sac.temperature().unwrap();
+        for _ in 0..5 {
+            let b = buf.sample(&mut rng, 32, &Device::Cpu).unwrap().unwrap();
+            let s = sac.update(&b).unwrap();
+            assert!(s.critic_loss.is_finite() && s.actor_loss.is_finite());
+            assert!(s.deviation_inf_max <= 0.5 + 1e-6);
+        }
+        assert_ne!(sac.temperature().unwrap(), t0, "the temperature is learned");
+        assert!(
+            ResidualSac::new(
+                Td3OeConfig {
+                    eps_max: -1.0,
+                    ..Default::default()
+                },
+                ResidualConfig::default(),
+                cfg,
+                1
+            )
+            .is_err()
+        );
     }
 }

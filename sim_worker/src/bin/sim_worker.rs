@@ -7,6 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sim_worker::Map;
 use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSummary, PlannerController};
 use sim_worker::planner::PlannerKind;
+use sim_worker::policy::{OnnxPolicy, PolicyController};
 use sim_worker::world::WorldConfig;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -72,6 +73,10 @@ enum Cmd {
         /// Planners to evaluate, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "dwa,teb")]
         planner: Vec<PlannerKind>,
+        /// Learned policies to evaluate on the same episodes, as NAME=PATH to an
+        /// ONNX model from `server train` (repeatable; needs ORT_DYLIB_PATH).
+        #[arg(long = "policy", value_parser = parse_policy)]
+        policies: Vec<(String, PathBuf)>,
         #[arg(long, default_value_t = 50)]
         episodes: usize,
         #[arg(long, default_value_t = 1)]
@@ -144,6 +149,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Eval {
             planner,
+            policies,
             episodes,
             seed,
             baseline,
@@ -201,7 +207,7 @@ fn run(cli: Cli) -> Result<()> {
             if !order.contains(&baseline) {
                 order.insert(0, baseline);
             }
-            let bar = ProgressBar::new((episodes * order.len()) as u64);
+            let bar = ProgressBar::new((episodes * (order.len() + policies.len())) as u64);
             bar.set_style(
                 ProgressStyle::with_template(
                     "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
@@ -218,12 +224,28 @@ fn run(cli: Cli) -> Result<()> {
                 };
                 let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
                     .map_err(anyhow::Error::msg)?;
-                runs.push((*kind, run));
+                runs.push((Some(*kind), run));
+            }
+            for (name, path) in &policies {
+                let policy = OnnxPolicy::load(name, path, ecfg.world.observation_dim())?;
+                bar.set_message(name.clone());
+                let planners = ecfg.world.planners.clone();
+                // Every episode gets its own session; a model that loaded once
+                // loads again from the same bytes.
+                let make = move || -> Box<dyn eval::Controller> {
+                    Box::new(
+                        PolicyController::new(&policy, &planners, reference)
+                            .expect("the model loaded and was checked above"),
+                    )
+                };
+                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
+                    .map_err(anyhow::Error::msg)?;
+                runs.push((None, run));
             }
             bar.finish_and_clear();
             let base_eps = runs
                 .iter()
-                .find(|(k, _)| *k == baseline)
+                .find(|(k, _)| *k == Some(baseline))
                 .map(|(_, r)| r.episodes.clone())
                 .unwrap_or_default();
             let rows: Vec<MethodSummary> = runs
@@ -231,7 +253,7 @@ fn run(cli: Cli) -> Result<()> {
                 .map(|(k, r)| {
                     eval::summarize_method(
                         &r.episodes,
-                        if *k == baseline {
+                        if *k == Some(baseline) {
                             None
                         } else {
                             Some(&base_eps)
@@ -389,4 +411,14 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn parse_policy(s: &str) -> std::result::Result<(String, PathBuf), String> {
+    let (name, path) = s
+        .split_once('=')
+        .ok_or_else(|| format!("expected NAME=PATH, got {s:?}"))?;
+    if name.is_empty() || path.is_empty() {
+        return Err(format!("expected NAME=PATH, got {s:?}"));
+    }
+    Ok((name.to_string(), PathBuf::from(path)))
 }

@@ -12,6 +12,7 @@ use crate::geometry::{StaticScene, V2};
 use crate::grid::Grid;
 use crate::robot::{Pose2, RobotConfig, Twist};
 
+pub mod applr;
 pub use dwa::{Dwa, DwaParams};
 pub use teb::{Teb, TebParams};
 

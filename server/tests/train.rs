@@ -1,0 +1,325 @@
+//! Short seeded training runs on a small world and small networks: the
+//! collector/learner loop is repeatable, truncation is not termination, the
+//! warm-up and exploration noise are applied, a resumed run continues, and bad
+//! configurations are refused.
+
+use rand::SeedableRng;
+use server::learner::replay::ReplayBuffer;
+use server::learner::train::{Method, TrainConfig, TrainError, TrainRequest, noisy, train};
+use sim_worker::map::Map;
+use sim_worker::planner::PlannerKind;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+fn map() -> Arc<Map> {
+    static MAP: OnceLock<Arc<Map>> = OnceLock::new();
+    MAP.get_or_init(|| Arc::new(Map::hospital())).clone()
+}
+
+fn tiny() -> TrainConfig {
+    let mut c = TrainConfig {
+        warmup_steps: 100,
+        buffer: 2000,
+        sync_every: 10,
+        policy_lag: 10,
+        log_every: 20,
+        checkpoint_every: 0,
+        ..Default::default()
+    };
+    c.td3.batch = 32;
+    c.net.beams = 72;
+    c.net.sectors = 12;
+    c.net.conv_channels = [4, 4];
+    c.net.scan_features = 8;
+    c.net.gru_hidden = 8;
+    c.net.embed = 4;
+    c.net.hidden = [16, 16];
+    c.world.lidar.beams = 72;
+    c.world.crowd.count = 4;
+    // Short episodes: most of them end in a timeout (a truncation).
+    c.world.episode.max_steps = 40;
+    c
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tether-train-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run(
+    method: Method,
+    expert: PlannerKind,
+    steps: u64,
+    out: &Path,
+    cfg: TrainConfig,
+    resume: bool,
+) -> Result<server::learner::train::TrainSummary, TrainError> {
+    train(
+        TrainRequest {
+            method,
+            expert,
+            steps,
+            seed: 7,
+            out: out.to_path_buf(),
+            resume,
+            cfg,
+            map: map(),
+        },
+        &mut |_, _| {},
+    )
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap()
+}
+
+/// metrics.jsonl without the wall-clock fields.
+fn metrics_without_timing(p: &Path) -> Vec<serde_json::Value> {
+    read(p)
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let m = v.as_object_mut().unwrap();
+            for k in ["elapsed_s", "steps_per_s", "updates_per_s"] {
+                m.remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_is_repeatable_and_monitors_the_certificate() {
+    let (a, b) = (dir("rep-a"), dir("rep-b"));
+    let sa = run(Method::Td3oe, PlannerKind::Dwa, 260, &a, tiny(), false).unwrap();
+    let sb = run(Method::Td3oe, PlannerKind::Dwa, 260, &b, tiny(), false).unwrap();
+    assert_eq!(sa.env_steps, 260);
+    assert_eq!(sa.updates, 160, "one update per step after the warm-up");
+    assert_eq!(sb.updates, 160);
+    assert_eq!(
+        read(&a.join("episodes.jsonl")),
+        read(&b.join("episodes.jsonl"))
+    );
+    let (ma, mb) = (
+        metrics_without_timing(&a.join("metrics.jsonl")),
+        metrics_without_timing(&b.join("metrics.jsonl")),
+    );
+    assert_eq!(ma, mb);
+    assert_eq!(ma.len(), 8, "one record every 20 updates");
+    assert_eq!(
+        std::fs::read(a.join("model.onnx")).unwrap(),
+        std::fs::read(b.join("model.onnx")).unwrap()
+    );
+    // The monitoring record carries the certificate's quantities.
+    let last = ma.last().unwrap();
+    for k in [
+        "lambda",
+        "lambda_tilde",
+        "lambda0",
+        "deviation_mean",
+        "deviation_max",
+        "fraction_above_eps_max",
+        "action_grad_mean",
+        "action_grad_max",
+        "g_max",
+        "eps_max",
+        "critic_loss",
+        "actor_loss",
+        "gradient_penalty",
+    ] {
+        assert!(
+            last.get(k).and_then(|v| v.as_f64()).is_some(),
+            "metrics lack {k}: {last}"
+        );
+    }
+    assert!(last["lambda_tilde"].as_f64().unwrap() <= last["lambda0"].as_f64().unwrap() + 1e-12);
+    // Another seed gives another run.
+    let c = dir("rep-c");
+    train(
+        TrainRequest {
+            method: Method::Td3oe,
+            expert: PlannerKind::Dwa,
+            steps: 260,
+            seed: 8,
+            out: c.clone(),
+            resume: false,
+            cfg: tiny(),
+            map: map(),
+        },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_ne!(
+        read(&a.join("episodes.jsonl")),
+        read(&c.join("episodes.jsonl"))
+    );
+    for d in [a, b, c] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn truncation_is_stored_as_bootstrap_and_warmup_noise_is_applied() {
+    let out = dir("trunc");
+    let mut cfg = tiny();
+    cfg.warmup_steps = 300;
+    run(
+        Method::Td3oe,
+        PlannerKind::Dwa,
+        300,
+        &out,
+        cfg.clone(),
+        false,
+    )
+    .unwrap();
+    let buf = ReplayBuffer::load(&out.join("replay.bin"), cfg.net.pooled_dim(), 2).unwrap();
+    assert_eq!(buf.len(), 300);
+    let episodes: Vec<serde_json::Value> = read(&out.join("episodes.jsonl"))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let timeouts = episodes
+        .iter()
+        .filter(|e| e["outcome"] == "timeout")
+        .count();
+    let terminal = episodes.len() - timeouts;
+    assert!(
+        timeouts >= 3,
+        "the 40-step cap should end several episodes: {episodes:?}"
+    );
+    let dones = (0..buf.len()).filter(|&i| buf.get(i).unwrap().3).count();
+    assert_eq!(
+        dones, terminal,
+        "only goal/abort transitions are terminal; timeouts bootstrap"
+    );
+    // Warm-up actions are the expert's plus noise: (almost) never equal to it.
+    let differ = (0..buf.len())
+        .filter(|&i| {
+            let (a, e, _, _) = buf.get(i).unwrap();
+            (a[0] - e[0]).abs() > 1e-6 || (a[1] - e[1]).abs() > 1e-6
+        })
+        .count();
+    assert!(
+        differ > 290,
+        "only {differ} of 300 warm-up actions were perturbed"
+    );
+
+    // With the noise switched off they are exactly the expert's.
+    let quiet = dir("quiet");
+    let mut cfg0 = cfg.clone();
+    cfg0.warmup_noise = 0.0;
+    run(Method::Td3oe, PlannerKind::Dwa, 120, &quiet, cfg0, false).unwrap();
+    let buf = ReplayBuffer::load(&quiet.join("replay.bin"), cfg.net.pooled_dim(), 2).unwrap();
+    for i in 0..buf.len() {
+        let (a, e, _, _) = buf.get(i).unwrap();
+        assert_eq!([a[0], a[1]], e);
+    }
+    let _ = std::fs::remove_dir_all(out);
+    let _ = std::fs::remove_dir_all(quiet);
+}
+
+#[test]
+fn exploration_noise_has_the_configured_spread() {
+    let cfg = tiny();
+    let net = cfg.net_for(Method::Td3oe);
+    let half = net.action_half_span();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let base = [0.4f32, 0.0];
+    let n = 20000;
+    let draws: Vec<Vec<f32>> = (0..n)
+        .map(|_| noisy(&base, 0.1, &half, &net, &mut rng))
+        .collect();
+    for d in 0..2 {
+        let mean = draws.iter().map(|v| v[d] as f64).sum::<f64>() / n as f64;
+        let var = draws
+            .iter()
+            .map(|v| (v[d] as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n as f64;
+        assert!((mean - base[d] as f64).abs() < 0.01, "dim {d}: mean {mean}");
+        assert!(
+            (var.sqrt() - 0.1 * half[d]).abs() < 0.01 * half[d] + 1e-3,
+            "dim {d}: std {} vs {}",
+            var.sqrt(),
+            0.1 * half[d]
+        );
+    }
+    // Clipped to the box.
+    let edge = noisy(&[1.0, 1.5], 1.0, &half, &net, &mut rng);
+    assert!(edge[0] <= 1.0 && edge[1] <= 1.5);
+}
+
+#[test]
+fn a_resumed_run_continues_where_it_stopped() {
+    let out = dir("resume");
+    let first = run(Method::Td3oe, PlannerKind::Dwa, 180, &out, tiny(), false).unwrap();
+    assert_eq!(first.updates, 80);
+    let second = run(Method::Td3oe, PlannerKind::Dwa, 300, &out, tiny(), true).unwrap();
+    assert_eq!(second.env_steps, 300);
+    assert_eq!(
+        second.updates, 200,
+        "updates continue from the checkpoint's count"
+    );
+    let buf = ReplayBuffer::load(&out.join("replay.bin"), tiny().net.pooled_dim(), 2).unwrap();
+    assert_eq!(
+        buf.len(),
+        300,
+        "the replay buffer was restored, not refilled"
+    );
+    let steps: Vec<u64> = read(&out.join("episodes.jsonl"))
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["env_step"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert!(
+        steps.windows(2).all(|w| w[0] < w[1]),
+        "episode log continues: {steps:?}"
+    );
+    assert!(*steps.last().unwrap() > 180);
+    let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn every_baseline_trains_and_exports() {
+    for (method, expert) in [
+        (Method::Td3, PlannerKind::Dwa),
+        (Method::Residual, PlannerKind::Dwa),
+        (Method::Applr, PlannerKind::Dwa),
+        (Method::Td3oe, PlannerKind::Teb),
+    ] {
+        let out = dir(&format!("{}-{}", method.name(), expert.name()));
+        let s = run(method, expert, 160, &out, tiny(), false)
+            .unwrap_or_else(|e| panic!("{method:?}: {e}"));
+        assert_eq!(s.updates, 60);
+        assert!(out.join("model.onnx").exists());
+        let _ = std::fs::remove_dir_all(out);
+    }
+}
+
+#[test]
+fn bad_configurations_are_refused() {
+    let out = dir("bad");
+    let mut c = tiny();
+    c.td3.eps_max = 0.0;
+    let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
+    assert!(e.to_string().contains("eps_max must be > 0"), "{e}");
+    let mut c = tiny();
+    c.td3.g_max = -1.0;
+    assert!(
+        run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false)
+            .unwrap_err()
+            .to_string()
+            .contains("g_max")
+    );
+    let e = run(Method::Applr, PlannerKind::Teb, 10, &out, tiny(), false).unwrap_err();
+    assert!(e.to_string().contains("APPLR tunes DWA"), "{e}");
+    let mut c = tiny();
+    c.net.beams = 720; // the world's LiDAR has 72
+    let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
+    assert!(e.to_string().contains("beams"), "{e}");
+    let _ = std::fs::remove_dir_all(out);
+}

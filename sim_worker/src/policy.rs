@@ -1,0 +1,261 @@
+//! Learned policies exported to ONNX, run through onnxruntime (`ort`,
+//! load-dynamic: the library named by `ORT_DYLIB_PATH`), as evaluation
+//! controllers beside the classical planners, so every row of Table I comes
+//! from the same episode loop.
+//!
+//! Three kinds of model, told apart by their metadata (`server train` writes it):
+//! - `output = command`, input `obs`: the actor's (v, w) (TD3+OE, TD3);
+//! - `output = command`, inputs `obs,expert`: Residual, which needs a_e;
+//! - `output = dwa_parameters`: APPLR, whose 8 parameters drive a DWA.
+
+use crate::eval::Controller;
+use crate::planner::applr::{APPLR_PARAMETERS, dwa_params_from};
+use crate::planner::{Dwa, DwaParams, LocalPlanner};
+use crate::robot::Twist;
+use crate::world::{Observation, World};
+use ort::session::Session;
+use std::path::Path;
+use std::sync::{Arc, OnceLock};
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error(
+        "ORT_DYLIB_PATH must name libonnxruntime.so (bash scripts/test.sh installs the onnxruntime wheel into .venv: \
+         .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.*); {0}"
+    )]
+    Runtime(String),
+    #[error("model {path}: {message}")]
+    Model { path: String, message: String },
+}
+
+static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+
+/// The process-wide onnxruntime environment.
+pub fn environment() -> Result<&'static ort::environment::Environment, PolicyError> {
+    ENVIRONMENT
+        .get_or_init(|| {
+            let path = std::env::var("ORT_DYLIB_PATH")
+                .map_err(|_| "ORT_DYLIB_PATH is not set".to_string())?;
+            if !Path::new(&path).exists() {
+                return Err(format!("{path} does not exist"));
+            }
+            ort::init_from(&path)
+                .map_err(|e| e.to_string())?
+                .build()
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|e| PolicyError::Runtime(e.clone()))
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyOutput {
+    Command,
+    DwaParameters,
+}
+
+/// A loaded, validated model file; cheap to clone, one session per controller.
+#[derive(Clone)]
+pub struct OnnxPolicy {
+    pub name: String,
+    pub path: String,
+    bytes: Arc<Vec<u8>>,
+    pub method: String,
+    pub wants_expert: bool,
+    /// The planner the model was trained against (metadata `expert`).
+    pub expert: Option<crate::planner::PlannerKind>,
+    pub output: PolicyOutput,
+    pub obs_dim: usize,
+}
+
+impl OnnxPolicy {
+    /// Load `path`, check its metadata and that one inference on a zero
+    /// observation of `obs_dim` gives an output of the declared size.
+    pub fn load(name: &str, path: &Path, obs_dim: usize) -> Result<OnnxPolicy, PolicyError> {
+        let p = path.display().to_string();
+        let bad = |m: String| PolicyError::Model {
+            path: p.clone(),
+            message: m,
+        };
+        let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+        let session = new_session(&bytes).map_err(&bad)?;
+        let meta = session.metadata().map_err(|e| bad(e.to_string()))?;
+        let method = meta.custom("method").unwrap_or_else(|| "unknown".into());
+        let output = match meta.custom("output").as_deref() {
+            Some("dwa_parameters") => PolicyOutput::DwaParameters,
+            Some("command") | None => PolicyOutput::Command,
+            Some(other) => return Err(bad(format!("unknown output kind {other:?}"))),
+        };
+        if let Some(d) = meta.custom("observation_dim") {
+            let d: usize = d
+                .parse()
+                .map_err(|_| bad(format!("observation_dim {d:?} is not a number")))?;
+            if d != obs_dim {
+                return Err(bad(format!(
+                    "expects observations of {d} values, this world produces {obs_dim}"
+                )));
+            }
+        }
+        let names: Vec<String> = session
+            .inputs()
+            .iter()
+            .map(|i| i.name().to_string())
+            .collect();
+        let wants_expert = match names.as_slice() {
+            [a] if a == "obs" => false,
+            [a, b] if a == "obs" && b == "expert" => true,
+            other => return Err(bad(format!("unexpected inputs {other:?}"))),
+        };
+        let expert = match meta.custom("expert").as_deref() {
+            Some("dwa") => Some(crate::planner::PlannerKind::Dwa),
+            Some("teb") => Some(crate::planner::PlannerKind::Teb),
+            _ => None,
+        };
+        drop(meta);
+        let policy = OnnxPolicy {
+            name: name.to_string(),
+            path: p.clone(),
+            bytes: Arc::new(bytes),
+            method,
+            wants_expert,
+            expert,
+            output,
+            obs_dim,
+        };
+        let mut s = PolicySession {
+            policy: policy.clone(),
+            session,
+        };
+        let out = s.infer(&vec![0.0; obs_dim], [0.0, 0.0]).map_err(&bad)?;
+        let want = match output {
+            PolicyOutput::Command => 2,
+            PolicyOutput::DwaParameters => APPLR_PARAMETERS.len(),
+        };
+        if out.len() != want {
+            return Err(bad(format!(
+                "outputs {} values per observation, a {output:?} model must give {want}",
+                out.len()
+            )));
+        }
+        Ok(policy)
+    }
+
+    pub fn session(&self) -> Result<PolicySession, PolicyError> {
+        let session = new_session(&self.bytes).map_err(|m| PolicyError::Model {
+            path: self.path.clone(),
+            message: m,
+        })?;
+        Ok(PolicySession {
+            policy: self.clone(),
+            session,
+        })
+    }
+}
+
+fn new_session(bytes: &[u8]) -> Result<Session, String> {
+    let env = environment().map_err(|e| e.to_string())?;
+    Session::builder(env)
+        .map_err(|e| e.to_string())?
+        // Episodes already run in parallel: one thread per session.
+        .with_intra_threads(1)
+        .map_err(|e| e.to_string())?
+        .commit_from_memory(bytes)
+        .map_err(|e| e.to_string())
+}
+
+pub struct PolicySession {
+    pub policy: OnnxPolicy,
+    session: Session,
+}
+
+impl PolicySession {
+    /// One observation (flat, [`Observation::to_vec`] layout) -> the model's output.
+    pub fn infer(&mut self, obs: &[f32], expert: [f32; 2]) -> Result<Vec<f32>, String> {
+        if obs.len() != self.policy.obs_dim {
+            return Err(format!(
+                "observation has {} values, the model takes {}",
+                obs.len(),
+                self.policy.obs_dim
+            ));
+        }
+        let x = ort::value::Tensor::from_array(([1usize, obs.len()], obs.to_vec()))
+            .map_err(|e| e.to_string())?;
+        let outputs = if self.policy.wants_expert {
+            let e = ort::value::Tensor::from_array(([1usize, 2], expert.to_vec()))
+                .map_err(|e| e.to_string())?;
+            self.session.run(ort::inputs!["obs" => x, "expert" => e])
+        } else {
+            self.session.run(ort::inputs!["obs" => x])
+        }
+        .map_err(|e| e.to_string())?;
+        let (_, v) = outputs["action"]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| e.to_string())?;
+        Ok(v.to_vec())
+    }
+}
+
+/// A learned policy driving the robot in evaluation.
+pub struct PolicyController {
+    session: PolicySession,
+    dwa: Dwa,
+    base_dwa: DwaParams,
+    /// For a Residual model built on another planner than the evaluation's
+    /// reference: that planner, run here for the model's a_e input.
+    own_expert: Option<Box<dyn LocalPlanner>>,
+}
+
+impl PolicyController {
+    pub fn new(
+        policy: &OnnxPolicy,
+        planners: &crate::planner::PlannerParams,
+        reference: crate::planner::PlannerKind,
+    ) -> Result<Self, PolicyError> {
+        let own_expert = match policy.expert {
+            Some(k) if policy.wants_expert && k != reference => Some(k.build_with(planners)),
+            _ => None,
+        };
+        Ok(PolicyController {
+            session: policy.session()?,
+            dwa: Dwa::new(planners.dwa.clone()),
+            base_dwa: planners.dwa.clone(),
+            own_expert,
+        })
+    }
+}
+
+impl Controller for PolicyController {
+    fn name(&self) -> String {
+        self.session.policy.name.clone()
+    }
+
+    fn reset(&mut self) {
+        self.dwa.reset();
+        if let Some(e) = self.own_expert.as_mut() {
+            e.reset();
+        }
+    }
+
+    fn act(&mut self, world: &World, obs: &Observation, expert: Twist) -> Twist {
+        let expert = match self.own_expert.as_mut() {
+            Some(e) => e.plan(&world.planner_input()).cmd,
+            None => expert,
+        };
+        let out = match self
+            .session
+            .infer(&obs.to_vec(), [expert.v as f32, expert.w as f32])
+        {
+            Ok(v) if v.iter().all(|x| x.is_finite()) => v,
+            // A failed or non-finite inference falls back to the expert, as the
+            // server does; evaluation records the command it executed.
+            _ => return expert,
+        };
+        match self.session.policy.output {
+            PolicyOutput::Command => Twist::new(out[0] as f64, out[1] as f64),
+            PolicyOutput::DwaParameters => {
+                self.dwa.params = dwa_params_from(&out, &self.base_dwa);
+                self.dwa.plan(&world.planner_input()).cmd
+            }
+        }
+    }
+}
