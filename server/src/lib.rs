@@ -1,1 +1,2 @@
 pub mod learner;
+pub mod trust_region;

@@ -70,9 +70,12 @@ impl Adam {
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
         for (k, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var) else { continue };
-            let g = (g * scale)?;
-            self.m[k] = ((&self.m[k] * self.beta1)? + (&g * (1.0 - self.beta1))?)?;
-            self.v[k] = ((&self.v[k] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            // Detached: a gradient may carry an op graph (the penalty's path), and
+            // moments built on it would chain every step's graph to the next one
+            // (a leak of the whole history: ~3 MB per update with default networks).
+            let g = (g.detach() * scale)?;
+            self.m[k] = ((&self.m[k] * self.beta1)? + (&g * (1.0 - self.beta1))?)?.detach();
+            self.v[k] = ((&self.v[k] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
             let m_hat = (&self.m[k] / bc1)?;
             let v_hat = (&self.v[k] / bc2)?;
             let step = (m_hat / (v_hat.sqrt()? + self.eps)?)?;

@@ -418,6 +418,11 @@ mod agent {
             "targets move with the actor"
         );
         let s2 = agent.update(&b).unwrap();
+        // The optimiser state holds values, not graphs: moments that tracked ops
+        // chained every update's graph to the next (a leak found in a long run).
+        for opt in [&agent.actor_opt, &agent.critic_opt] {
+            assert!(opt.m.iter().chain(&opt.v).all(|t| !t.track_op()));
+        }
         let a = s2.actor.expect("actor update on the second step");
         assert!(a.lambda_tilde <= tcfg.lambda0() + 1e-12);
         assert_eq!(a.lambda_tilde, a.lambda.min(tcfg.lambda0()));

@@ -1,0 +1,42 @@
+//! Key expressions, all under one prefix.
+
+pub const PREFIX: &str = "tether";
+
+/// Queryable of a hosted model: get with an `ActRequest`, reply `ActReply` or `ErrorReply`.
+pub fn act(model: &str) -> String {
+    format!("{PREFIX}/policy/{model}/act")
+}
+
+/// Sim workers publish `TransitionBatch`es here.
+pub fn transitions(run: &str) -> String {
+    format!("{PREFIX}/train/{run}/transitions")
+}
+
+/// The learner publishes `ActorVersion`s here.
+pub fn actor(run: &str) -> String {
+    format!("{PREFIX}/train/{run}/actor")
+}
+
+/// Evaluation and training episodes (`EpisodeRecord`).
+pub fn episodes(run: &str) -> String {
+    format!("{PREFIX}/eval/{run}/episodes")
+}
+
+/// Liveliness tokens: role is `server`, `worker` or `robot`.
+pub fn alive(role: &str, id: &str) -> String {
+    format!("{PREFIX}/alive/{role}/{id}")
+}
+
+/// Everything alive, for a liveliness subscriber.
+pub fn alive_all() -> String {
+    format!("{PREFIX}/alive/**")
+}
+
+/// A model, run or worker name usable inside a key expression: 1–64 characters
+/// of [A-Za-z0-9_.-].
+pub fn valid_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 64
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+}

@@ -1,0 +1,376 @@
+//! Tether's wire contract (see `protocol/README.md` for the byte layout).
+//!
+//! Every message is `header | body`, little-endian throughout:
+//! `magic "TTHR" (4 bytes) | version u16 | kind u8 | flags u8 (0)`. Decoders
+//! reject a wrong magic, version or kind, a length that does not match what the
+//! body declares, sizes beyond the limits below, trailing bytes, invalid UTF-8
+//! and non-finite numbers, each with its own [`DecodeError`].
+
+pub mod keys;
+mod wire;
+
+pub use wire::{DecodeError, Reader, Writer};
+
+/// Protocol version carried by every message.
+pub const VERSION: u16 = 1;
+pub const MAGIC: [u8; 4] = *b"TTHR";
+/// Largest observation a message may carry (floats).
+pub const MAX_OBS: usize = 65_536;
+/// Largest number of transitions in one batch.
+pub const MAX_BATCH: usize = 4096;
+/// Largest string (bytes) and model blob (bytes).
+pub const MAX_STRING: usize = 4096;
+pub const MAX_BLOB: usize = 64 << 20;
+
+/// Message kinds (the header's `kind` byte).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Kind {
+    ActRequest = 1,
+    ActReply = 2,
+    TransitionBatch = 3,
+    ActorVersion = 4,
+    EpisodeRecord = 5,
+    ErrorReply = 6,
+}
+
+impl Kind {
+    fn from_u8(b: u8) -> Option<Kind> {
+        Some(match b {
+            1 => Kind::ActRequest,
+            2 => Kind::ActReply,
+            3 => Kind::TransitionBatch,
+            4 => Kind::ActorVersion,
+            5 => Kind::EpisodeRecord,
+            6 => Kind::ErrorReply,
+            _ => return None,
+        })
+    }
+}
+
+/// A robot's (or worker's) request for an action.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActRequest {
+    pub request_id: u64,
+    /// The flat observation (scans, v, w, sin, cos, distance).
+    pub observation: Vec<f32>,
+    /// The expert's command in this state (v, w): the trust region's centre.
+    pub expert: [f32; 2],
+    /// The robot's current velocity (v, w).
+    pub velocity: [f32; 2],
+}
+
+/// Why the certified action is what it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ActStatus {
+    /// The policy's action, inside the trust region as it was.
+    Policy = 0,
+    /// The policy's action projected onto the trust region.
+    Projected = 1,
+    /// The expert's action (non-finite policy output, failed solve, no model...).
+    Expert = 2,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActReply {
+    pub request_id: u64,
+    pub status: ActStatus,
+    /// Empty unless `status` is `Expert`.
+    pub reason: String,
+    pub model: String,
+    pub model_version: u32,
+    /// What the robot must execute: ||certified - expert|| <= eps_max.
+    pub certified: [f64; 2],
+    /// The policy's own output (NaN when there was none).
+    pub raw: [f64; 2],
+    /// ||certified - expert||.
+    pub deviation: f64,
+    pub eps_max: f64,
+}
+
+/// One transition as a sim worker publishes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WireTransition {
+    pub observation: Vec<f32>,
+    pub action: Vec<f32>,
+    pub expert: [f32; 2],
+    pub next_expert: [f32; 2],
+    pub reward: f32,
+    pub next_observation: Vec<f32>,
+    pub done: bool,
+    pub truncated: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransitionBatch {
+    pub worker: String,
+    /// The actor version that produced these actions.
+    pub actor_version: u32,
+    pub transitions: Vec<WireTransition>,
+}
+
+impl TransitionBatch {
+    fn check_sizes(&self) -> Result<(), DecodeError> {
+        if self.transitions.len() > MAX_BATCH {
+            return Err(DecodeError::TooLarge {
+                field: "transitions",
+                len: self.transitions.len(),
+                max: MAX_BATCH,
+            });
+        }
+        let Some(first) = self.transitions.first() else {
+            return Ok(());
+        };
+        let (od, ad) = (first.observation.len(), first.action.len());
+        for t in &self.transitions {
+            if t.observation.len() != od || t.next_observation.len() != od || t.action.len() != ad {
+                return Err(DecodeError::Invalid(format!(
+                    "transitions of one batch must share sizes: observation {od} and action {ad}, got {}/{}/{}",
+                    t.observation.len(),
+                    t.next_observation.len(),
+                    t.action.len()
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A new actor for the workers: the ONNX model bytes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorVersion {
+    pub run: String,
+    pub version: u32,
+    pub updates: u64,
+    pub onnx: Vec<u8>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeRecord {
+    pub run: String,
+    pub worker: String,
+    pub episode: u64,
+    pub seed: u64,
+    /// 0 running, 1 reached goal, 2 aborted (no plan), 3 aborted (trapped), 4 timeout.
+    pub outcome: u8,
+    pub steps: u32,
+    pub episode_return: f64,
+    pub proximity_pct: f64,
+    pub stuck_pct: f64,
+    pub collisions: u32,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ErrorReply {
+    pub request_id: u64,
+    /// 400 malformed, 404 unknown model, 409 wrong size, 503 not ready.
+    pub code: u16,
+    pub message: String,
+}
+
+/// Any message.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Message {
+    ActRequest(ActRequest),
+    ActReply(ActReply),
+    TransitionBatch(TransitionBatch),
+    ActorVersion(ActorVersion),
+    EpisodeRecord(EpisodeRecord),
+    ErrorReply(ErrorReply),
+}
+
+impl Message {
+    pub fn kind(&self) -> Kind {
+        match self {
+            Message::ActRequest(_) => Kind::ActRequest,
+            Message::ActReply(_) => Kind::ActReply,
+            Message::TransitionBatch(_) => Kind::TransitionBatch,
+            Message::ActorVersion(_) => Kind::ActorVersion,
+            Message::EpisodeRecord(_) => Kind::EpisodeRecord,
+            Message::ErrorReply(_) => Kind::ErrorReply,
+        }
+    }
+
+    /// Encode; fails only for a batch whose transitions differ in size or one
+    /// beyond the limits (which no decoder would accept).
+    pub fn encode(&self) -> Result<Vec<u8>, DecodeError> {
+        if let Message::TransitionBatch(b) = self {
+            b.check_sizes()?;
+        }
+        let mut w = Writer::new(self.kind());
+        match self {
+            Message::ActRequest(m) => {
+                w.u64(m.request_id);
+                w.f32s(&m.observation);
+                w.f32x2(m.expert);
+                w.f32x2(m.velocity);
+            }
+            Message::ActReply(m) => {
+                w.u64(m.request_id);
+                w.u8(m.status as u8);
+                w.string(&m.reason);
+                w.string(&m.model);
+                w.u32(m.model_version);
+                w.f64(m.certified[0]);
+                w.f64(m.certified[1]);
+                w.f64(m.raw[0]);
+                w.f64(m.raw[1]);
+                w.f64(m.deviation);
+                w.f64(m.eps_max);
+            }
+            Message::TransitionBatch(m) => {
+                w.string(&m.worker);
+                w.u32(m.actor_version);
+                let (od, ad) = m
+                    .transitions
+                    .first()
+                    .map(|t| (t.observation.len(), t.action.len()))
+                    .unwrap_or((0, 0));
+                w.u32(m.transitions.len() as u32);
+                w.u32(od as u32);
+                w.u32(ad as u32);
+                for t in &m.transitions {
+                    w.raw_f32s(&t.observation);
+                    w.raw_f32s(&t.action);
+                    w.f32x2(t.expert);
+                    w.f32x2(t.next_expert);
+                    w.f32(t.reward);
+                    w.raw_f32s(&t.next_observation);
+                    w.u8(t.done as u8 | (t.truncated as u8) << 1);
+                }
+            }
+            Message::ActorVersion(m) => {
+                w.string(&m.run);
+                w.u32(m.version);
+                w.u64(m.updates);
+                w.blob(&m.onnx);
+            }
+            Message::EpisodeRecord(m) => {
+                w.string(&m.run);
+                w.string(&m.worker);
+                w.u64(m.episode);
+                w.u64(m.seed);
+                w.u8(m.outcome);
+                w.u32(m.steps);
+                w.f64(m.episode_return);
+                w.f64(m.proximity_pct);
+                w.f64(m.stuck_pct);
+                w.u32(m.collisions);
+            }
+            Message::ErrorReply(m) => {
+                w.u64(m.request_id);
+                w.u16(m.code);
+                w.string(&m.message);
+            }
+        }
+        Ok(w.finish())
+    }
+
+    pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
+        let (kind, mut r) = Reader::open(bytes)?;
+        let m = match kind {
+            Kind::ActRequest => Message::ActRequest(ActRequest {
+                request_id: r.u64()?,
+                observation: r.f32s("observation", MAX_OBS)?,
+                expert: r.f32x2("expert")?,
+                velocity: r.f32x2("velocity")?,
+            }),
+            Kind::ActReply => {
+                let request_id = r.u64()?;
+                let status = match r.u8()? {
+                    0 => ActStatus::Policy,
+                    1 => ActStatus::Projected,
+                    2 => ActStatus::Expert,
+                    s => return Err(DecodeError::Invalid(format!("act status {s}"))),
+                };
+                let reason = r.string("reason")?;
+                let model = r.string("model")?;
+                let model_version = r.u32()?;
+                let certified = [r.f64_finite("certified")?, r.f64_finite("certified")?];
+                // raw is NaN when the policy gave nothing: the one non-finite field allowed.
+                let raw = [r.f64()?, r.f64()?];
+                Message::ActReply(ActReply {
+                    request_id,
+                    status,
+                    reason,
+                    model,
+                    model_version,
+                    certified,
+                    raw,
+                    deviation: r.f64_finite("deviation")?,
+                    eps_max: r.f64_finite("eps_max")?,
+                })
+            }
+            Kind::TransitionBatch => {
+                let worker = r.string("worker")?;
+                let actor_version = r.u32()?;
+                let n = r.len_u32("transitions", MAX_BATCH)?;
+                let od = r.len_u32("observation", MAX_OBS)?;
+                let ad = r.len_u32("action", 64)?;
+                // Check the declared sizes against the bytes before allocating.
+                let per = 4 * (2 * od + ad + 5) + 1;
+                r.expect_remaining(n * per)?;
+                let mut transitions = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let observation = r.raw_f32s("observation", od)?;
+                    let action = r.raw_f32s("action", ad)?;
+                    let expert = r.f32x2("expert")?;
+                    let next_expert = r.f32x2("next_expert")?;
+                    let reward = r.f32_finite("reward")?;
+                    let next_observation = r.raw_f32s("next_observation", od)?;
+                    let flags = r.u8()?;
+                    if flags > 3 {
+                        return Err(DecodeError::Invalid(format!("transition flags {flags}")));
+                    }
+                    transitions.push(WireTransition {
+                        observation,
+                        action,
+                        expert,
+                        next_expert,
+                        reward,
+                        next_observation,
+                        done: flags & 1 != 0,
+                        truncated: flags & 2 != 0,
+                    });
+                }
+                Message::TransitionBatch(TransitionBatch {
+                    worker,
+                    actor_version,
+                    transitions,
+                })
+            }
+            Kind::ActorVersion => Message::ActorVersion(ActorVersion {
+                run: r.string("run")?,
+                version: r.u32()?,
+                updates: r.u64()?,
+                onnx: r.blob("onnx")?,
+            }),
+            Kind::EpisodeRecord => Message::EpisodeRecord(EpisodeRecord {
+                run: r.string("run")?,
+                worker: r.string("worker")?,
+                episode: r.u64()?,
+                seed: r.u64()?,
+                outcome: {
+                    let o = r.u8()?;
+                    if o > 4 {
+                        return Err(DecodeError::Invalid(format!("episode outcome {o}")));
+                    }
+                    o
+                },
+                steps: r.u32()?,
+                episode_return: r.f64_finite("episode_return")?,
+                proximity_pct: r.f64_finite("proximity_pct")?,
+                stuck_pct: r.f64_finite("stuck_pct")?,
+                collisions: r.u32()?,
+            }),
+            Kind::ErrorReply => Message::ErrorReply(ErrorReply {
+                request_id: r.u64()?,
+                code: r.u16()?,
+                message: r.string("message")?,
+            }),
+        };
+        r.finish()?;
+        Ok(m)
+    }
+}

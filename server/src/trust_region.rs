@@ -1,0 +1,271 @@
+//! The certified trust region enforced at inference (Theorem 1 made hard):
+//! the served action is the Euclidean projection of the policy's action onto
+//! `{a : ||a - a_e||_2 <= eps_max} ∩ [low, high]`.
+//!
+//! The projection onto the ball alone, `a_e + (a - a_e) min(1, eps / ||a - a_e||)`,
+//! is the answer whenever it lies in the box (it is then feasible and no
+//! feasible point of the smaller set can be closer). Otherwise the problem is a
+//! small SOCP, solved with clarabel. Whatever the solver returns is pulled back
+//! into the ball and the box (when a_e is inside the box, clamping never leaves
+//! the ball), so the bound holds exactly, not to solver tolerance.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrustRegion {
+    pub eps_max: f64,
+    pub low: [f64; 2],
+    pub high: [f64; 2],
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum ProjectionKind {
+    /// The policy's action was already inside.
+    Inside,
+    /// Projected onto the ball (the box did not bind).
+    Ball,
+    /// Projected onto ball ∩ box by clarabel.
+    Solver,
+    /// The expert's action, with the reason.
+    Expert(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Projection {
+    pub action: [f64; 2],
+    pub kind: ProjectionKind,
+    /// ||action - a_e||
+    pub deviation: f64,
+}
+
+impl Projection {
+    pub fn active(&self) -> bool {
+        !matches!(self.kind, ProjectionKind::Inside)
+    }
+}
+
+fn norm(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+impl TrustRegion {
+    pub fn new(eps_max: f64, low: [f64; 2], high: [f64; 2]) -> Result<Self, String> {
+        if !(eps_max.is_finite() && eps_max > 0.0) {
+            return Err(format!("eps_max must be > 0, got {eps_max}"));
+        }
+        if (0..2).any(|i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i])) {
+            return Err(format!("empty velocity box {low:?}..{high:?}"));
+        }
+        Ok(TrustRegion { eps_max, low, high })
+    }
+
+    fn in_box(&self, a: [f64; 2]) -> bool {
+        (0..2).all(|i| a[i] >= self.low[i] && a[i] <= self.high[i])
+    }
+
+    fn clamp(&self, a: [f64; 2]) -> [f64; 2] {
+        [
+            a[0].clamp(self.low[0], self.high[0]),
+            a[1].clamp(self.low[1], self.high[1]),
+        ]
+    }
+
+    fn expert(&self, e: [f64; 2], why: &str) -> Projection {
+        Projection {
+            action: e,
+            kind: ProjectionKind::Expert(why.to_string()),
+            deviation: 0.0,
+        }
+    }
+
+    /// The certified action for policy output `raw` and expert action `e`.
+    pub fn project(&self, raw: [f64; 2], e: [f64; 2]) -> Projection {
+        if !(e[0].is_finite() && e[1].is_finite()) {
+            // No certificate without a centre; the caller must not execute this.
+            return Projection {
+                action: [0.0, 0.0],
+                kind: ProjectionKind::Expert("the expert action is not finite: stop".into()),
+                deviation: f64::NAN,
+            };
+        }
+        if !self.in_box(e) {
+            return self.expert(e, "the expert action is outside the velocity limits");
+        }
+        if !(raw[0].is_finite() && raw[1].is_finite()) {
+            return self.expert(e, "the policy output is not finite");
+        }
+        let d = norm(raw, e);
+        if d <= self.eps_max && self.in_box(raw) {
+            return Projection {
+                action: raw,
+                kind: ProjectionKind::Inside,
+                deviation: d,
+            };
+        }
+        let s = if d > self.eps_max {
+            self.eps_max / d
+        } else {
+            1.0
+        };
+        let ball = [e[0] + (raw[0] - e[0]) * s, e[1] + (raw[1] - e[1]) * s];
+        if self.in_box(ball) {
+            return Projection {
+                action: ball,
+                deviation: norm(ball, e),
+                kind: ProjectionKind::Ball,
+            };
+        }
+        match self.solve(raw, e) {
+            Some(x) => {
+                let x = self.certify(x, e);
+                Projection {
+                    action: x,
+                    deviation: norm(x, e),
+                    kind: ProjectionKind::Solver,
+                }
+            }
+            None => self.expert(e, "the projection solver did not converge"),
+        }
+    }
+
+    /// Pull a near-feasible point into the ball, then into the box (e is in the box).
+    fn certify(&self, x: [f64; 2], e: [f64; 2]) -> [f64; 2] {
+        let d = norm(x, e);
+        let x = if d > self.eps_max {
+            let s = self.eps_max / d * (1.0 - 1e-12);
+            [e[0] + (x[0] - e[0]) * s, e[1] + (x[1] - e[1]) * s]
+        } else {
+            x
+        };
+        self.clamp(x)
+    }
+
+    /// min ||x - p||^2 s.t. ||x - e|| <= eps, low <= x <= high, with clarabel:
+    /// P = 2I, q = -2p; rows [I; -I] x <= [high; -low] (nonnegative cone of 4) and
+    /// (eps, x - e) in the second-order cone of 3 (s = b - A x).
+    pub fn solve(&self, p: [f64; 2], e: [f64; 2]) -> Option<[f64; 2]> {
+        let pm = CscMatrix::new(2, 2, vec![0, 1, 2], vec![0, 1], vec![2.0, 2.0]);
+        let q = [-2.0 * p[0], -2.0 * p[1]];
+        // A (7 x 2), column-major: column 0 has rows 0 (1), 2 (-1), 5 (-1);
+        // column 1 has rows 1 (1), 3 (-1), 6 (-1).
+        let a = CscMatrix::new(
+            7,
+            2,
+            vec![0, 3, 6],
+            vec![0, 2, 5, 1, 3, 6],
+            vec![1.0, -1.0, -1.0, 1.0, -1.0, -1.0],
+        );
+        let b = [
+            self.high[0],
+            self.high[1],
+            -self.low[0],
+            -self.low[1],
+            self.eps_max,
+            -e[0],
+            -e[1],
+        ];
+        let cones = [
+            SupportedConeT::NonnegativeConeT(4),
+            SupportedConeT::SecondOrderConeT(3),
+        ];
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .build()
+            .ok()?;
+        let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).ok()?;
+        solver.solve();
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                let x = [solver.solution.x[0], solver.solution.x[1]];
+                (x[0].is_finite() && x[1].is_finite()).then_some(x)
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn region() -> TrustRegion {
+        TrustRegion::new(0.5, [-0.2, -1.5], [1.0, 1.5]).unwrap()
+    }
+
+    #[test]
+    fn closed_form_matches_clarabel_where_the_box_is_inactive() {
+        let tr = region();
+        for (raw, e) in [
+            ([0.9, 1.0], [0.3, 0.0]),
+            ([0.0, -1.4], [0.4, -0.5]),
+            ([-0.1, 0.9], [0.2, 0.2]),
+        ] {
+            let p = tr.project(raw, e);
+            assert_eq!(p.kind, ProjectionKind::Ball, "{raw:?} {e:?}");
+            let s = tr.solve(raw, e).unwrap();
+            assert!(norm(p.action, s) < 1e-4, "{:?} vs clarabel {s:?}", p.action);
+            assert!((p.deviation - 0.5).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_box_binds_and_clarabel_answers() {
+        let tr = region();
+        // Expert near the top speed, policy far beyond it: v is capped at 1.0.
+        let p = tr.project([3.0, 0.2], [0.9, 0.0]);
+        assert_eq!(p.kind, ProjectionKind::Solver);
+        assert!(p.action[0] <= 1.0 && p.deviation <= 0.5);
+        assert!((p.action[0] - 1.0).abs() < 1e-4, "{:?}", p.action);
+        // The true projection onto {v <= 1} ∩ ball: w as close to 0.2 as possible.
+        assert!((p.action[1] - 0.2).abs() < 1e-3, "{:?}", p.action);
+    }
+
+    #[test]
+    fn bad_inputs_fall_back_with_a_reason() {
+        let tr = region();
+        let p = tr.project([f64::NAN, 0.0], [0.3, 0.1]);
+        assert_eq!(p.action, [0.3, 0.1]);
+        assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("not finite")));
+        let p = tr.project([0.3, 0.0], [5.0, 0.0]);
+        assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("outside")));
+        let p = tr.project([0.3, 0.0], [f64::NAN, 0.0]);
+        assert_eq!(p.action, [0.0, 0.0]);
+        assert!(TrustRegion::new(0.0, [-0.2, -1.5], [1.0, 1.5]).is_err());
+        assert!(TrustRegion::new(0.5, [1.0, -1.5], [1.0, 1.5]).is_err());
+    }
+
+    fn value() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            -5.0f64..5.0,
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(f64::NEG_INFINITY),
+            Just(1e300),
+            Just(-1e300),
+            Just(1.0),
+            Just(-0.2),
+        ]
+    }
+
+    proptest! {
+        /// Whatever the policy says, the served action is within eps_max of an
+        /// in-limits expert action, and inside the limits.
+        #[test]
+        fn every_projection_is_certified(
+            raw in (value(), value()),
+            e in (-0.2f64..=1.0, -1.5f64..=1.5),
+            eps in prop_oneof![Just(0.5), 0.01f64..2.0],
+        ) {
+            let tr = TrustRegion::new(eps, [-0.2, -1.5], [1.0, 1.5]).unwrap();
+            let e = [e.0, e.1];
+            let p = tr.project([raw.0, raw.1], e);
+            prop_assert!(norm(p.action, e) <= eps + 1e-9, "{:?} {:?} {:?}", raw, e, p);
+            prop_assert!(tr.in_box(p.action), "{:?}", p);
+            prop_assert!(p.action[0].is_finite() && p.action[1].is_finite());
+        }
+    }
+}
