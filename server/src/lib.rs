@@ -1,2 +1,3 @@
 pub mod learner;
+pub mod serve;
 pub mod trust_region;

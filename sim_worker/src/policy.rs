@@ -66,6 +66,10 @@ pub struct OnnxPolicy {
     pub expert: Option<crate::planner::PlannerKind>,
     pub output: PolicyOutput,
     pub obs_dim: usize,
+    /// Metadata `eps_max`, `action_low`, `action_high` (when present).
+    pub eps_max: Option<f64>,
+    pub action_low: Option<Vec<f64>>,
+    pub action_high: Option<Vec<f64>>,
 }
 
 impl OnnxPolicy {
@@ -111,6 +115,12 @@ impl OnnxPolicy {
             Some("teb") => Some(crate::planner::PlannerKind::Teb),
             _ => None,
         };
+        let parse_list = |k: &str| -> Option<Vec<f64>> {
+            meta.custom(k)
+                .and_then(|v| v.split(',').map(|x| x.trim().parse().ok()).collect())
+        };
+        let eps_max = meta.custom("eps_max").and_then(|v| v.parse().ok());
+        let (action_low, action_high) = (parse_list("action_low"), parse_list("action_high"));
         drop(meta);
         let policy = OnnxPolicy {
             name: name.to_string(),
@@ -121,6 +131,9 @@ impl OnnxPolicy {
             expert,
             output,
             obs_dim,
+            eps_max,
+            action_low,
+            action_high,
         };
         let mut s = PolicySession {
             policy: policy.clone(),
@@ -171,18 +184,25 @@ pub struct PolicySession {
 impl PolicySession {
     /// One observation (flat, [`Observation::to_vec`] layout) -> the model's output.
     pub fn infer(&mut self, obs: &[f32], expert: [f32; 2]) -> Result<Vec<f32>, String> {
-        if obs.len() != self.policy.obs_dim {
+        self.infer_batch(obs, &[expert])
+    }
+
+    /// `n = experts.len()` observations, concatenated, in one run -> n outputs, concatenated.
+    pub fn infer_batch(&mut self, obs: &[f32], experts: &[[f32; 2]]) -> Result<Vec<f32>, String> {
+        let n = experts.len();
+        if n == 0 || obs.len() != n * self.policy.obs_dim {
             return Err(format!(
-                "observation has {} values, the model takes {}",
+                "observation has {} values, the model takes {} per row ({n} rows)",
                 obs.len(),
                 self.policy.obs_dim
             ));
         }
-        let x = ort::value::Tensor::from_array(([1usize, obs.len()], obs.to_vec()))
+        let x = ort::value::Tensor::from_array(([n, self.policy.obs_dim], obs.to_vec()))
             .map_err(|e| e.to_string())?;
         let outputs = if self.policy.wants_expert {
-            let e = ort::value::Tensor::from_array(([1usize, 2], expert.to_vec()))
-                .map_err(|e| e.to_string())?;
+            let flat: Vec<f32> = experts.iter().flatten().copied().collect();
+            let e =
+                ort::value::Tensor::from_array(([n, 2usize], flat)).map_err(|e| e.to_string())?;
             self.session.run(ort::inputs!["obs" => x, "expert" => e])
         } else {
             self.session.run(ort::inputs!["obs" => x])

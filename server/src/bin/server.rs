@@ -27,6 +27,27 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Serve the models of a repository (DIR/NAME/VERSION/model.onnx) over zenoh:
+    /// `tether/policy/{NAME}/act`, every reply inside the certified trust region.
+    Serve {
+        /// zenoh endpoint(s) to listen on.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        listen: Vec<String>,
+        /// zenoh JSON5 configuration (overrides --listen; ZENOH_CONFIG works too).
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+        #[arg(long, default_value = "models")]
+        models: PathBuf,
+        /// Largest batch of concurrent act queries run as one ONNX call.
+        #[arg(long, default_value_t = 32)]
+        max_batch: usize,
+        /// How long a batch waits for more queries (microseconds).
+        #[arg(long, default_value_t = 500)]
+        max_delay_us: u64,
+        /// Stop after this many seconds (tests, benchmarks); default: run until killed.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
     /// Train a policy in the simulator (collector and learner on separate threads).
     Train {
         #[arg(long, value_enum, default_value = "td3oe")]
@@ -97,6 +118,28 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Serve {
+            listen,
+            zenoh_config,
+            models,
+            max_batch,
+            max_delay_us,
+            duration_s,
+        } => {
+            let cfg = server::serve::ServeConfig {
+                listen,
+                zenoh_config,
+                models,
+                max_batch,
+                max_delay: std::time::Duration::from_micros(max_delay_us),
+                ..Default::default()
+            };
+            let t0 = Instant::now();
+            server::serve::serve(cfg, &|| {
+                duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
+            })
+            .map_err(anyhow::Error::msg)
+        }
         Cmd::Train {
             method,
             expert,

@@ -1,0 +1,413 @@
+//! The policy server: a zenoh node answering `tether/policy/{model}/act` queries
+//! with the certified action.
+//!
+//! - Model repository on disk, laid out like Triton's: `DIR/NAME/VERSION/model.onnx`
+//!   (VERSION a positive integer); the highest version of each name is served; a
+//!   scan every `reload_every` picks up new versions, and a version that fails to
+//!   load is logged and skipped (the previous one keeps serving).
+//! - Each model has a batcher thread: concurrent queries are gathered for up to
+//!   `max_delay` or `max_batch` and run as one ONNX call.
+//! - Every reply is projected onto the trust region of the request's expert action
+//!   (`TrustRegion::project`); a failed inference, a non-finite output or a failed
+//!   solve answers with the expert's action and the reason.
+//! - Malformed queries get an `ErrorReply`; nothing a client sends stops the server.
+
+use crate::trust_region::{ProjectionKind, TrustRegion};
+use protocol::{ActReply, ActRequest, ActStatus, ErrorReply, Message, keys};
+use sim_worker::policy::{OnnxPolicy, PolicyOutput, PolicySession};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::query::Query;
+
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    /// zenoh endpoints to listen on (ignored when `zenoh_config` is given).
+    pub listen: Vec<String>,
+    /// A zenoh JSON5 configuration file (real deployments); `ZENOH_CONFIG` too.
+    pub zenoh_config: Option<PathBuf>,
+    pub models: PathBuf,
+    /// Observation length the models must take.
+    pub obs_dim: usize,
+    pub max_batch: usize,
+    pub max_delay: Duration,
+    pub reload_every: Duration,
+    /// Robot velocity limits used when a model carries none.
+    pub default_low: [f64; 2],
+    pub default_high: [f64; 2],
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        ServeConfig {
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            zenoh_config: None,
+            models: PathBuf::from("models"),
+            obs_dim: sim_worker::world::WorldConfig::default().observation_dim(),
+            max_batch: 32,
+            max_delay: Duration::from_micros(500),
+            reload_every: Duration::from_secs(1),
+            default_low: [-0.2, -1.5],
+            default_high: [1.0, 1.5],
+        }
+    }
+}
+
+/// Counters the server keeps (the Prometheus exposition reads these).
+#[derive(Default)]
+pub struct Stats {
+    pub queries: AtomicU64,
+    pub errors: AtomicU64,
+    pub replies: AtomicU64,
+    pub projected: AtomicU64,
+    pub expert_fallbacks: AtomicU64,
+    pub batches: AtomicU64,
+    pub batched_requests: AtomicU64,
+}
+
+/// The zenoh configuration: the file if given (or `ZENOH_CONFIG`), else a peer
+/// listening on `listen` with multicast scouting off.
+pub fn zenoh_config(
+    file: Option<&Path>,
+    listen: &[String],
+    connect: &[String],
+) -> Result<zenoh::Config, String> {
+    let env_file = std::env::var_os("ZENOH_CONFIG").map(PathBuf::from);
+    if let Some(f) = file.map(Path::to_path_buf).or(env_file) {
+        return zenoh::Config::from_file(&f).map_err(|e| format!("{}: {e}", f.display()));
+    }
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| format!("zenoh config {k} = {v}: {e}"))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    let list = |v: &[String]| {
+        format!(
+            "[{}]",
+            v.iter()
+                .map(|s| format!("\"{s}\""))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    };
+    set(&mut c, "listen/endpoints", list(listen))?;
+    set(&mut c, "connect/endpoints", list(connect))?;
+    Ok(c)
+}
+
+/// One pending act query.
+struct Pending {
+    query: Query,
+    request: ActRequest,
+}
+
+struct Served {
+    version: u32,
+    tx: Sender<Pending>,
+}
+
+/// The highest loadable version of every model under `dir`.
+pub fn scan_repository(dir: &Path) -> Vec<(String, u32, PathBuf)> {
+    let mut out = Vec::new();
+    let Ok(names) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for name in names.flatten() {
+        let Some(n) = name.file_name().to_str().map(str::to_string) else {
+            continue;
+        };
+        if !keys::valid_name(&n) {
+            continue;
+        }
+        let Ok(versions) = std::fs::read_dir(name.path()) else {
+            continue;
+        };
+        let best = versions
+            .flatten()
+            .filter_map(|v| {
+                let ver: u32 = v.file_name().to_str()?.parse().ok()?;
+                let f = v.path().join("model.onnx");
+                (ver > 0 && f.is_file()).then_some((ver, f))
+            })
+            .max_by_key(|(v, _)| *v);
+        if let Some((v, f)) = best {
+            out.push((n, v, f));
+        }
+    }
+    out.sort();
+    out
+}
+
+fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, String> {
+    let eps = policy
+        .eps_max
+        .ok_or("the model has no eps_max metadata: it carries no certificate")?;
+    let two = |v: &Option<Vec<f64>>, d: [f64; 2]| match v {
+        Some(v) if v.len() == 2 => [v[0], v[1]],
+        _ => d,
+    };
+    TrustRegion::new(
+        eps,
+        two(&policy.action_low, cfg.default_low),
+        two(&policy.action_high, cfg.default_high),
+    )
+}
+
+fn reply_message(query: &Query, m: &Message) {
+    let bytes = m
+        .encode()
+        .expect("replies are within the protocol's limits");
+    if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+        eprintln!("server: reply failed: {e}");
+    }
+}
+
+fn error_reply(query: &Query, request_id: u64, code: u16, message: String) {
+    reply_message(
+        query,
+        &Message::ErrorReply(ErrorReply {
+            request_id,
+            code,
+            message,
+        }),
+    );
+}
+
+/// The batcher of one model version: gather, run once, project, reply.
+fn batcher(
+    name: String,
+    version: u32,
+    mut session: PolicySession,
+    region: TrustRegion,
+    rx: Receiver<Pending>,
+    max_batch: usize,
+    max_delay: Duration,
+    stats: Arc<Stats>,
+) {
+    let obs_dim = session.policy.obs_dim;
+    while let Ok(first) = rx.recv() {
+        let mut batch = vec![first];
+        let deadline = Instant::now() + max_delay;
+        while batch.len() < max_batch {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(p) => batch.push(p),
+                Err(_) => break,
+            }
+        }
+        stats.batches.fetch_add(1, Ordering::Relaxed);
+        stats
+            .batched_requests
+            .fetch_add(batch.len() as u64, Ordering::Relaxed);
+        let mut obs = Vec::with_capacity(batch.len() * obs_dim);
+        let experts: Vec<[f32; 2]> = batch.iter().map(|p| p.request.expert).collect();
+        for p in &batch {
+            obs.extend_from_slice(&p.request.observation);
+        }
+        let outputs = session.infer_batch(&obs, &experts);
+        for (i, p) in batch.iter().enumerate() {
+            let e = [p.request.expert[0] as f64, p.request.expert[1] as f64];
+            let raw = match &outputs {
+                Ok(v) => [v[2 * i] as f64, v[2 * i + 1] as f64],
+                Err(_) => [f64::NAN, f64::NAN],
+            };
+            let proj = region.project(raw, e);
+            let (status, reason) = match (&proj.kind, &outputs) {
+                (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
+                (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
+                (ProjectionKind::Ball | ProjectionKind::Solver, _) => {
+                    (ActStatus::Projected, String::new())
+                }
+                (ProjectionKind::Expert(r), _) => (ActStatus::Expert, r.clone()),
+            };
+            match status {
+                ActStatus::Projected => stats.projected.fetch_add(1, Ordering::Relaxed),
+                ActStatus::Expert => stats.expert_fallbacks.fetch_add(1, Ordering::Relaxed),
+                ActStatus::Policy => 0,
+            };
+            reply_message(
+                &p.query,
+                &Message::ActReply(ActReply {
+                    request_id: p.request.request_id,
+                    status,
+                    reason,
+                    model: name.clone(),
+                    model_version: version,
+                    certified: proj.action,
+                    raw,
+                    deviation: proj.deviation,
+                    eps_max: region.eps_max,
+                }),
+            );
+            stats.replies.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Load (or reload) the repository's models; returns what changed, for the log.
+fn refresh(
+    models: &Mutex<HashMap<String, Served>>,
+    cfg: &ServeConfig,
+    stats: &Arc<Stats>,
+) -> Vec<String> {
+    let mut log = Vec::new();
+    for (name, version, path) in scan_repository(&cfg.models) {
+        {
+            let m = models.lock().expect("models lock");
+            if m.get(&name).is_some_and(|s| s.version >= version) {
+                continue;
+            }
+        }
+        let loaded = OnnxPolicy::load(&name, &path, cfg.obs_dim)
+            .map_err(|e| e.to_string())
+            .and_then(|p| {
+                if p.output != PolicyOutput::Command {
+                    return Err(
+                        "outputs planner parameters, not a command: not servable by act".into(),
+                    );
+                }
+                let region = region_for(&p, cfg)?;
+                let session = p.session().map_err(|e| e.to_string())?;
+                Ok((p, region, session))
+            });
+        match loaded {
+            Ok((policy, region, session)) => {
+                let (tx, rx) = channel();
+                let (n, r, st) = (name.clone(), region.clone(), stats.clone());
+                let (mb, md) = (cfg.max_batch.max(1), cfg.max_delay);
+                std::thread::Builder::new()
+                    .name(format!("batcher-{name}-{version}"))
+                    .spawn(move || batcher(n, version, session, r, rx, mb, md, st))
+                    .expect("spawn batcher");
+                log.push(format!(
+                    "serving {name} version {version} ({}, eps_max {})",
+                    policy.method, region.eps_max
+                ));
+                models
+                    .lock()
+                    .expect("models lock")
+                    .insert(name, Served { version, tx });
+            }
+            Err(e) => {
+                log.push(format!(
+                    "not loading {name} version {version} ({}): {e}",
+                    path.display()
+                ));
+                // Do not retry a broken version every scan: remember it as seen.
+                let mut m = models.lock().expect("models lock");
+                if let Some(s) = m.get_mut(&name) {
+                    s.version = s.version.max(version);
+                }
+            }
+        }
+    }
+    log
+}
+
+/// Run the server until `stop` returns true (checked every 100 ms).
+pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
+    let zc = zenoh_config(cfg.zenoh_config.as_deref(), &cfg.listen, &[])?;
+    let session = zenoh::open(zc)
+        .wait()
+        .map_err(|e| format!("zenoh open: {e}"))?;
+    let id = format!("{}", session.zid());
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive("server", &id))
+        .wait()
+        .map_err(|e| format!("liveliness: {e}"))?;
+    let stats = Arc::new(Stats::default());
+    let models: Arc<Mutex<HashMap<String, Served>>> = Arc::new(Mutex::new(HashMap::new()));
+    for line in refresh(&models, &cfg, &stats) {
+        eprintln!("server: {line}");
+    }
+    let queryable = session
+        .declare_queryable(format!("{}/policy/*/act", keys::PREFIX))
+        .wait()
+        .map_err(|e| format!("queryable: {e}"))?;
+    eprintln!(
+        "server: listening on {:?}, answering {}/policy/*/act",
+        cfg.listen,
+        keys::PREFIX
+    );
+    let mut last_scan = Instant::now();
+    loop {
+        if stop() {
+            return Ok(());
+        }
+        if last_scan.elapsed() >= cfg.reload_every {
+            for line in refresh(&models, &cfg, &stats) {
+                eprintln!("server: {line}");
+            }
+            last_scan = Instant::now();
+        }
+        let query = match queryable.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(q)) => q,
+            Ok(None) => continue,
+            Err(e) => return Err(format!("queryable closed: {e}")),
+        };
+        stats.queries.fetch_add(1, Ordering::Relaxed);
+        handle_query(query, &models, &cfg, &stats);
+    }
+}
+
+fn handle_query(
+    query: Query,
+    models: &Mutex<HashMap<String, Served>>,
+    cfg: &ServeConfig,
+    stats: &Stats,
+) {
+    let key = query.key_expr().as_str().to_string();
+    let name = key.split('/').nth(2).unwrap_or_default().to_string();
+    let bytes = query
+        .payload()
+        .map(|p| p.to_bytes().to_vec())
+        .unwrap_or_default();
+    let fail = |code: u16, id: u64, msg: String| {
+        stats.errors.fetch_add(1, Ordering::Relaxed);
+        error_reply(&query, id, code, msg);
+    };
+    let request = match Message::decode(&bytes) {
+        Ok(Message::ActRequest(r)) => r,
+        Ok(other) => {
+            return fail(
+                400,
+                0,
+                format!("expected an ActRequest, got {:?}", other.kind()),
+            );
+        }
+        Err(e) => return fail(400, 0, format!("malformed request: {e}")),
+    };
+    if request.observation.len() != cfg.obs_dim {
+        return fail(
+            409,
+            request.request_id,
+            format!(
+                "observation has {} values, the served models take {}",
+                request.observation.len(),
+                cfg.obs_dim
+            ),
+        );
+    }
+    let m = models.lock().expect("models lock");
+    let Some(served) = m.get(&name) else {
+        let known: Vec<&String> = m.keys().collect();
+        let msg = format!("no model {name:?} (serving {known:?})");
+        drop(m);
+        return fail(404, request.request_id, msg);
+    };
+    let pending = Pending { query, request };
+    if let Err(std::sync::mpsc::SendError(p)) = served.tx.send(pending) {
+        drop(m);
+        let id = p.request.request_id;
+        stats.errors.fetch_add(1, Ordering::Relaxed);
+        error_reply(&p.query, id, 503, format!("model {name} is reloading"));
+    }
+}

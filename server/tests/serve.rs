@@ -1,0 +1,217 @@
+//! The policy server as a separate process on loopback: act queries answered
+//! with certified actions, malformed and adversarial requests answered with
+//! errors (never a crash), new model versions picked up, broken ones skipped.
+
+use protocol::{ActRequest, ActStatus, Kind, Message, Writer, keys};
+use rand::{Rng, SeedableRng};
+use server::learner::agent::{Td3Oe, Td3OeConfig};
+use server::learner::nets::NetConfig;
+use std::path::Path;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+struct Server(Child);
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn write_model(dir: &Path, name: &str, version: u32, seed: u64) {
+    let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed).unwrap();
+    let d = dir.join(name).join(version.to_string());
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(
+        d.join("model.onnx"),
+        agent.export_onnx("td3oe", "dwa", 1).unwrap(),
+    )
+    .unwrap();
+}
+
+fn ask(session: &zenoh::Session, model: &str, payload: Vec<u8>) -> Message {
+    let replies = session
+        .get(keys::act(model))
+        .payload(payload)
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().expect("a reply");
+    let sample = reply.result().expect("an ok reply");
+    Message::decode(&sample.payload().to_bytes()).expect("the server's replies decode")
+}
+
+fn request(id: u64, obs: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
+    Message::ActRequest(ActRequest {
+        request_id: id,
+        observation: obs,
+        expert,
+        velocity: [0.0, 0.0],
+    })
+    .encode()
+    .unwrap()
+}
+
+#[test]
+fn the_server_certifies_every_reply_and_survives_bad_input() {
+    let ort = std::env::var("ORT_DYLIB_PATH").unwrap_or_default();
+    assert!(
+        Path::new(&ort).exists(),
+        "ORT_DYLIB_PATH must name libonnxruntime.so (use bash scripts/test.sh)"
+    );
+    let dir = std::env::temp_dir().join(format!("tether-serve-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _server = Server(
+        Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--listen", &endpoint, "--models"])
+            .arg(&dir)
+            .args(["--duration-s", "120"])
+            .spawn()
+            .unwrap(),
+    );
+    let cfg = server::serve::zenoh_config(None, &[], &[endpoint.clone()]).unwrap();
+    let session = zenoh::open(cfg).wait().unwrap();
+    let dim = NetConfig::default().obs_dim();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let obs = |rng: &mut rand_chacha::ChaCha8Rng| -> Vec<f32> {
+        (0..dim).map(|_| rng.random_range(0.1..3.5)).collect()
+    };
+
+    // Wait for the server to come up (bounded).
+    let t0 = Instant::now();
+    loop {
+        let replies = session
+            .get(keys::act("rl_oe"))
+            .payload(request(0, obs(&mut rng), [0.3, 0.0]))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if let Ok(r) = replies.recv()
+            && r.result().is_ok()
+        {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "server did not answer within 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // Random and adversarial requests: every reply is within eps_max of the expert.
+    let mut projected = 0;
+    for i in 0..120u64 {
+        let mut o = obs(&mut rng);
+        if i % 3 == 0 {
+            for x in o.iter_mut().take(50) {
+                *x = 1e30; // huge but finite
+            }
+        }
+        if i % 7 == 0 {
+            o.iter_mut().for_each(|x| *x = 0.0);
+        }
+        let expert = [
+            rng.random_range(-0.2..=1.0f32),
+            rng.random_range(-1.5..=1.5f32),
+        ];
+        let Message::ActReply(r) = ask(&session, "rl_oe", request(i, o, expert)) else {
+            panic!("expected an ActReply")
+        };
+        assert_eq!(r.request_id, i);
+        assert_eq!(r.model_version, 1);
+        let d = ((r.certified[0] - expert[0] as f64).powi(2)
+            + (r.certified[1] - expert[1] as f64).powi(2))
+        .sqrt();
+        assert!(
+            d <= r.eps_max + 1e-9,
+            "reply {i} is {d} from the expert: {r:?}"
+        );
+        assert!((d - r.deviation).abs() < 1e-9);
+        assert!(r.certified[0] >= -0.2 - 1e-12 && r.certified[0] <= 1.0 + 1e-12);
+        projected += (r.status == ActStatus::Projected) as usize;
+    }
+    eprintln!("{projected} of 120 replies were projected");
+
+    // Malformed: NaN in the observation, wrong size, garbage, wrong kind, unknown model.
+    let mut w = Writer::new(Kind::ActRequest);
+    w.u64(7);
+    let mut bad = vec![0.5f32; dim];
+    bad[10] = f32::NAN;
+    w.f32s(&bad);
+    w.f32x2([0.3, 0.0]);
+    w.f32x2([0.0, 0.0]);
+    let cases: Vec<(String, Vec<u8>, u16, &str)> = vec![
+        ("rl_oe".into(), w.finish(), 400, "non-finite"),
+        (
+            "rl_oe".into(),
+            request(8, vec![0.5; 10], [0.3, 0.0]),
+            409,
+            "10 values",
+        ),
+        ("rl_oe".into(), b"hello".to_vec(), 400, "malformed"),
+        (
+            "rl_oe".into(),
+            Message::ErrorReply(protocol::ErrorReply {
+                request_id: 1,
+                code: 1,
+                message: "x".into(),
+            })
+            .encode()
+            .unwrap(),
+            400,
+            "expected an ActRequest",
+        ),
+        (
+            "nope".into(),
+            request(9, obs(&mut rng), [0.3, 0.0]),
+            404,
+            "no model",
+        ),
+    ];
+    for (model, bytes, code, text) in cases {
+        match ask(&session, &model, bytes) {
+            Message::ErrorReply(e) => {
+                assert_eq!(e.code, code, "{e:?}");
+                assert!(e.message.contains(text), "{e:?}");
+            }
+            other => panic!("expected an error reply, got {other:?}"),
+        }
+    }
+
+    // A new version is picked up; a broken newer one is skipped, the last good keeps serving.
+    write_model(&dir, "rl_oe", 2, 2);
+    let t0 = Instant::now();
+    loop {
+        if let Message::ActReply(r) =
+            ask(&session, "rl_oe", request(100, obs(&mut rng), [0.3, 0.0]))
+            && r.model_version == 2
+        {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "version 2 was not loaded"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let broken = dir.join("rl_oe").join("3");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("model.onnx"), b"not onnx").unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    match ask(&session, "rl_oe", request(101, obs(&mut rng), [0.3, 0.0])) {
+        Message::ActReply(r) => assert_eq!(r.model_version, 2),
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
