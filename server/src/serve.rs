@@ -181,16 +181,26 @@ fn error_reply(query: &Query, request_id: u64, code: u16, message: String) {
 }
 
 /// The batcher of one model version: gather, run once, project, reply.
-fn batcher(
+struct Batcher {
     name: String,
     version: u32,
-    mut session: PolicySession,
+    session: PolicySession,
     region: TrustRegion,
-    rx: Receiver<Pending>,
     max_batch: usize,
     max_delay: Duration,
     stats: Arc<Stats>,
-) {
+}
+
+fn batcher(b: Batcher, rx: Receiver<Pending>) {
+    let Batcher {
+        name,
+        version,
+        mut session,
+        region,
+        max_batch,
+        max_delay,
+        stats,
+    } = b;
     let obs_dim = session.policy.obs_dim;
     while let Ok(first) = rx.recv() {
         let mut batch = vec![first];
@@ -280,11 +290,18 @@ fn refresh(
         match loaded {
             Ok((policy, region, session)) => {
                 let (tx, rx) = channel();
-                let (n, r, st) = (name.clone(), region.clone(), stats.clone());
-                let (mb, md) = (cfg.max_batch.max(1), cfg.max_delay);
+                let b = Batcher {
+                    name: name.clone(),
+                    version,
+                    session,
+                    region: region.clone(),
+                    max_batch: cfg.max_batch.max(1),
+                    max_delay: cfg.max_delay,
+                    stats: stats.clone(),
+                };
                 std::thread::Builder::new()
                     .name(format!("batcher-{name}-{version}"))
-                    .spawn(move || batcher(n, version, session, r, rx, mb, md, st))
+                    .spawn(move || batcher(b, rx))
                     .expect("spawn batcher");
                 log.push(format!(
                     "serving {name} version {version} ({}, eps_max {})",

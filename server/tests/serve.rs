@@ -80,7 +80,7 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
             .spawn()
             .unwrap(),
     );
-    let cfg = server::serve::zenoh_config(None, &[], &[endpoint.clone()]).unwrap();
+    let cfg = server::serve::zenoh_config(None, &[], std::slice::from_ref(&endpoint)).unwrap();
     let session = zenoh::open(cfg).wait().unwrap();
     let dim = NetConfig::default().obs_dim();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
