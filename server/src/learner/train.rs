@@ -687,6 +687,7 @@ pub fn train(
         .spawn(move || collector.run(tx, wrx, initial))
         .map_err(io_err(&out))?;
 
+    let start_updates = learner.updates();
     let mut sample_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5a3b_1e00_u64.wrapping_add(start_step));
     let t0 = Instant::now();
     let mut env_steps = start_step;
@@ -821,7 +822,8 @@ pub fn train(
         episodes,
         wall_s: wall,
         steps_per_s: done_steps / wall.max(1e-9),
-        updates_per_s: learner.updates() as f64 / wall.max(1e-9),
+        // This invocation's updates (a resumed run started from `start_updates`).
+        updates_per_s: (learner.updates() - start_updates) as f64 / wall.max(1e-9),
         model,
     };
     let p = out.join("summary.json");
