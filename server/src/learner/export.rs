@@ -287,6 +287,15 @@ fn encoder_graph(g: &mut Graph, enc: &Encoder, cfg: &NetConfig) -> Result<String
     ))
 }
 
+/// A head: Gemm + Relu, Gemm + Relu, Gemm (no output activation).
+fn mlp_graph(g: &mut Graph, x: &str, head: &super::nets::Mlp) -> Result<String, ExportError> {
+    let x = g.linear(x, &head.l1, "head1")?;
+    let x = g.relu(&x);
+    let x = g.linear(&x, &head.l2, "head2")?;
+    let x = g.relu(&x);
+    g.linear(&x, &head.l3, "head3")
+}
+
 /// Export `actor` as an ONNX model; `metadata` become the model's metadata_props.
 pub fn export_actor(
     actor: &Actor,
@@ -299,11 +308,7 @@ pub fn export_actor(
         next: 0,
     };
     let f = encoder_graph(&mut g, &actor.encoder, cfg)?;
-    let x = g.linear(&f, &actor.head.l1, "head1")?;
-    let x = g.relu(&x);
-    let x = g.linear(&x, &actor.head.l2, "head2")?;
-    let x = g.relu(&x);
-    let x = g.linear(&x, &actor.head.l3, "head3")?;
+    let x = mlp_graph(&mut g, &f, &actor.head)?;
     let t = g.node("Tanh", &[&x], vec![], "tanh");
     // low + (t + 1)/2 * span
     let a_dim = cfg.action_dim();
@@ -350,11 +355,7 @@ pub fn export_residual(
         vec![attr_int("axis", 1)],
         "with_expert",
     );
-    let x = g.linear(&x, &head.l1, "head1")?;
-    let x = g.relu(&x);
-    let x = g.linear(&x, &head.l2, "head2")?;
-    let x = g.relu(&x);
-    let x = g.linear(&x, &head.l3, "head3")?;
+    let x = mlp_graph(&mut g, &x, head)?;
     let mu = g.slice1(&x, 0, 2);
     let t = g.node("Tanh", &[&mu], vec![], "tanh");
     let rho_c = g.f32_init("rho", &[1], &[rho as f32]);
