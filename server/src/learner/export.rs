@@ -416,6 +416,32 @@ fn finish_model(
         .map_err(|e| ExportError::Encode(e.to_string()))
 }
 
+fn pairs(kv: &[(&str, String)]) -> Vec<(String, String)> {
+    kv.iter().map(|(k, v)| (k.to_string(), v.clone())).collect()
+}
+
+/// The metadata every exported policy carries (the server checks it at load).
+fn common_metadata(
+    n: &NetConfig,
+    method: &str,
+    expert: &str,
+    eps_max: f64,
+    training_steps: u64,
+    updates: usize,
+) -> Vec<(String, String)> {
+    pairs(&[
+        ("method", method.to_string()),
+        ("expert", expert.to_string()),
+        ("eps_max", eps_max.to_string()),
+        ("observation_layout", observation_layout(n)),
+        ("observation_dim", n.obs_dim().to_string()),
+        ("action_low", join(&n.action_low)),
+        ("action_high", join(&n.action_high)),
+        ("training_steps", training_steps.to_string()),
+        ("updates", updates.to_string()),
+    ])
+}
+
 fn join(v: &[f32]) -> String {
     v.iter()
         .map(|x| x.to_string())
@@ -446,31 +472,18 @@ impl super::agent::Td3Oe {
     ) -> Result<Vec<u8>, ExportError> {
         let c = &self.cfg;
         let n = &self.net;
-        let meta: Vec<(String, String)> = [
-            ("method", method.to_string()),
-            ("expert", expert.to_string()),
-            ("eps_max", c.eps_max.to_string()),
+        let output = if n.action_dim() == 2 {
+            "command"
+        } else {
+            "dwa_parameters"
+        };
+        let mut meta = common_metadata(n, method, expert, c.eps_max, training_steps, self.updates);
+        meta.extend(pairs(&[
             ("g_max", c.g_max.to_string()),
             ("lambda0", c.lambda0().to_string()),
-            ("observation_layout", observation_layout(n)),
-            ("observation_dim", n.obs_dim().to_string()),
-            ("action_low", join(&n.action_low)),
-            ("action_high", join(&n.action_high)),
-            ("training_steps", training_steps.to_string()),
-            ("updates", self.updates.to_string()),
             ("inputs", INPUT.to_string()),
-            (
-                "output",
-                if n.action_dim() == 2 {
-                    "command".to_string()
-                } else {
-                    "dwa_parameters".to_string()
-                },
-            ),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect();
+            ("output", output.to_string()),
+        ]));
         export_actor(&self.actor, n, &meta)
     }
 }
@@ -478,25 +491,20 @@ impl super::agent::Td3Oe {
 impl super::residual::ResidualSac {
     /// Export the deterministic Residual policy (inputs: observation and a_e).
     pub fn export_onnx(&self, expert: &str, training_steps: u64) -> Result<Vec<u8>, ExportError> {
-        let c = &self.cfg;
         let n = &self.net;
-        let meta: Vec<(String, String)> = [
-            ("method", "residual".to_string()),
-            ("expert", expert.to_string()),
-            ("eps_max", c.eps_max.to_string()),
+        let mut meta = common_metadata(
+            n,
+            "residual",
+            expert,
+            self.cfg.eps_max,
+            training_steps,
+            self.updates,
+        );
+        meta.extend(pairs(&[
             ("rho", self.rho().to_string()),
-            ("observation_layout", observation_layout(n)),
-            ("observation_dim", n.obs_dim().to_string()),
-            ("action_low", join(&n.action_low)),
-            ("action_high", join(&n.action_high)),
-            ("training_steps", training_steps.to_string()),
-            ("updates", self.updates.to_string()),
             ("inputs", format!("{INPUT},{EXPERT_INPUT}")),
             ("output", "command".to_string()),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect();
+        ]));
         export_residual(&self.critic.encoder, &self.actor.head, self.rho(), n, &meta)
     }
 }
