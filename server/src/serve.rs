@@ -57,7 +57,8 @@ impl Default for ServeConfig {
     }
 }
 
-/// Counters the server keeps (the Prometheus exposition reads these).
+/// Counters the server keeps; logged when it stops (an HTTP metrics endpoint is
+/// still to come, issue 4).
 #[derive(Default)]
 pub struct Stats {
     pub queries: AtomicU64,
@@ -357,6 +358,17 @@ pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
     let mut last_scan = Instant::now();
     loop {
         if stop() {
+            let n = |c: &AtomicU64| c.load(Ordering::Relaxed);
+            eprintln!(
+                "server: stopping after {} queries: {} replies ({} projected, {} expert), {} errors, {} batches of {} requests",
+                n(&stats.queries),
+                n(&stats.replies),
+                n(&stats.projected),
+                n(&stats.expert_fallbacks),
+                n(&stats.errors),
+                n(&stats.batches),
+                n(&stats.batched_requests)
+            );
             return Ok(());
         }
         if last_scan.elapsed() >= cfg.reload_every {

@@ -53,6 +53,14 @@ fn attr_ints(name: &str, v: &[i64]) -> AttributeProto {
 }
 
 impl Graph {
+    fn new() -> Graph {
+        Graph {
+            nodes: Vec::new(),
+            inits: Vec::new(),
+            next: 0,
+        }
+    }
+
     fn fresh(&mut self, hint: &str) -> String {
         self.next += 1;
         format!("{hint}_{}", self.next)
@@ -302,11 +310,7 @@ pub fn export_actor(
     cfg: &NetConfig,
     metadata: &[(String, String)],
 ) -> Result<Vec<u8>, ExportError> {
-    let mut g = Graph {
-        nodes: Vec::new(),
-        inits: Vec::new(),
-        next: 0,
-    };
+    let mut g = Graph::new();
     let f = encoder_graph(&mut g, &actor.encoder, cfg)?;
     let x = mlp_graph(&mut g, &f, &actor.head)?;
     let t = g.node("Tanh", &[&x], vec![], "tanh");
@@ -343,11 +347,7 @@ pub fn export_residual(
     cfg: &NetConfig,
     metadata: &[(String, String)],
 ) -> Result<Vec<u8>, ExportError> {
-    let mut g = Graph {
-        nodes: Vec::new(),
-        inits: Vec::new(),
-        next: 0,
-    };
+    let mut g = Graph::new();
     let f = encoder_graph(&mut g, encoder, cfg)?;
     let x = g.node(
         "Concat",

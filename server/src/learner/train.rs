@@ -251,6 +251,21 @@ impl Learner {
         })
     }
 
+    /// The policy's action for one pooled observation: the actor's output (TD3
+    /// learners), or the composed action a_e + residual (sampled with the standard
+    /// normal draw `xi`, or at the mean when None).
+    pub fn act(
+        &self,
+        pooled: &[f32],
+        expert: [f32; 2],
+        xi: Option<[f32; 2]>,
+    ) -> Result<Vec<f32>, TrainError> {
+        Ok(match self {
+            Learner::Td3(a) => a.act_pooled(pooled)?,
+            Learner::Residual(r) => r.act_pooled(pooled, expert, xi)?,
+        })
+    }
+
     /// Deep copies of every online variable, for the collector's policy.
     pub fn snapshot(&self) -> Result<Vec<(String, Tensor)>, TrainError> {
         let data = self.vars().data().lock().expect("varmap lock");
@@ -383,7 +398,7 @@ impl Collector {
                         let base = if warm {
                             ae.to_vec()
                         } else {
-                            policy_act(&policy, &pooled, ae)?
+                            policy.act(&pooled, ae, None).map_err(|x| e(&x))?
                         };
                         let noise = if warm {
                             cfg.warmup_noise
@@ -408,12 +423,7 @@ impl Collector {
                                 StandardNormal.sample(&mut rng),
                                 StandardNormal.sample(&mut rng),
                             ];
-                            match &policy {
-                                Learner::Residual(r) => {
-                                    r.act_pooled(&pooled, ae, Some(xi)).map_err(|x| e(&x))?
-                                }
-                                _ => unreachable!("residual method has a residual learner"),
-                            }
+                            policy.act(&pooled, ae, Some(xi)).map_err(|x| e(&x))?
                         };
                         let cmd = Twist::new(a[0] as f64, a[1] as f64);
                         (a, cmd)
@@ -424,7 +434,7 @@ impl Collector {
                                 .map(|i| rng.random_range(net.action_low[i]..net.action_high[i]))
                                 .collect()
                         } else {
-                            let p = policy_act(&policy, &pooled, ae)?;
+                            let p = policy.act(&pooled, ae, None).map_err(|x| e(&x))?;
                             noisy(&p, cfg.exploration_noise, &half_span, &net, &mut rng)
                         };
                         applr_dwa.params = dwa_params_from(&params, &cfg.world.planners.dwa);
@@ -478,13 +488,6 @@ impl Collector {
             }
         }
         Ok(())
-    }
-}
-
-fn policy_act(policy: &Learner, pooled: &[f32], _ae: [f32; 2]) -> Result<Vec<f32>, String> {
-    match policy {
-        Learner::Td3(a) => a.act_pooled(pooled).map_err(|x| x.to_string()),
-        Learner::Residual(_) => Err("the residual policy acts through act_pooled".into()),
     }
 }
 
