@@ -7,12 +7,13 @@ pub fn act(model: &str) -> String {
     format!("{PREFIX}/policy/{model}/act")
 }
 
-/// Sim workers publish `TransitionBatch`es here.
+/// Queryable of the learner: sim workers get with a `TransitionBatch`, the reply
+/// is a `TrainAck` (or `ErrorReply`), so the learner can push back.
 pub fn transitions(run: &str) -> String {
     format!("{PREFIX}/train/{run}/transitions")
 }
 
-/// The learner publishes `ActorVersion`s here.
+/// The learner publishes `ActorVersion`s here, and answers a get with the latest.
 pub fn actor(run: &str) -> String {
     format!("{PREFIX}/train/{run}/actor")
 }
@@ -39,4 +40,10 @@ pub fn valid_name(s: &str) -> bool {
         && s.len() <= 64
         && s.bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
+}
+
+/// A robot's topics: `scan`, `odom`, `waypoint`, `expert_cmd` (the body
+/// publishes), `cmd_vel` (the robot agent publishes).
+pub fn robot(id: &str, topic: &str) -> String {
+    format!("{PREFIX}/robot/{id}/{topic}")
 }

@@ -32,6 +32,11 @@ pub enum Kind {
     ActorVersion = 4,
     EpisodeRecord = 5,
     ErrorReply = 6,
+    TrainAck = 7,
+    Scan = 8,
+    Odometry = 9,
+    Waypoint = 10,
+    Twist = 11,
 }
 
 impl Kind {
@@ -43,6 +48,11 @@ impl Kind {
             4 => Kind::ActorVersion,
             5 => Kind::EpisodeRecord,
             6 => Kind::ErrorReply,
+            7 => Kind::TrainAck,
+            8 => Kind::Scan,
+            9 => Kind::Odometry,
+            10 => Kind::Waypoint,
+            11 => Kind::Twist,
             _ => return None,
         })
     }
@@ -169,6 +179,79 @@ pub struct ErrorReply {
     pub message: String,
 }
 
+/// The learner's answer to a `TransitionBatch` query: how many transitions it
+/// took. `accepted == 0` with `retry_after_ms > 0` is backpressure: the worker
+/// keeps the batch and sends it again later.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainAck {
+    pub accepted: u32,
+    /// Transitions in the replay buffer, and its capacity.
+    pub buffered: u64,
+    pub capacity: u64,
+    pub updates: u64,
+    /// The newest published actor version (0: none yet, act with the noisy expert).
+    pub actor_version: u32,
+    pub retry_after_ms: u32,
+    /// Why nothing was accepted (empty on success).
+    pub reason: String,
+}
+
+/// One LiDAR sweep of a robot: ranges in metres, no return = `range_max`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scan {
+    pub seq: u64,
+    /// Sender's clock, microseconds (informational: receivers judge staleness by
+    /// their own arrival time, so clocks need not agree).
+    pub stamp_us: u64,
+    pub range_max: f32,
+    pub ranges: Vec<f32>,
+}
+
+/// Pose in the map frame (x, y, theta) and velocity (v, w).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Odometry {
+    pub seq: u64,
+    pub stamp_us: u64,
+    pub pose: [f64; 3],
+    pub velocity: [f64; 2],
+}
+
+/// The global path's current waypoint in the robot frame (x forward, y left), metres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Waypoint {
+    pub seq: u64,
+    pub stamp_us: u64,
+    pub relative: [f64; 2],
+}
+
+/// Where a velocity command came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum CommandSource {
+    /// The classical planner's command (the robot's expert input).
+    Planner = 0,
+    /// The server's certified policy action, as the policy gave it.
+    Policy = 1,
+    /// The server's certified action, projected onto the trust region.
+    Projected = 2,
+    /// The expert's command, because the server did not answer in time, failed or
+    /// fell back itself (the reason says which).
+    Fallback = 3,
+    /// Zero velocity: the sensors are stale.
+    Stop = 4,
+}
+
+/// A velocity command (v m/s, w rad/s).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Twist {
+    pub seq: u64,
+    pub stamp_us: u64,
+    pub v: f64,
+    pub w: f64,
+    pub source: CommandSource,
+    pub reason: String,
+}
+
 /// Any message.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
@@ -178,6 +261,11 @@ pub enum Message {
     ActorVersion(ActorVersion),
     EpisodeRecord(EpisodeRecord),
     ErrorReply(ErrorReply),
+    TrainAck(TrainAck),
+    Scan(Scan),
+    Odometry(Odometry),
+    Waypoint(Waypoint),
+    Twist(Twist),
 }
 
 impl Message {
@@ -189,6 +277,11 @@ impl Message {
             Message::ActorVersion(_) => Kind::ActorVersion,
             Message::EpisodeRecord(_) => Kind::EpisodeRecord,
             Message::ErrorReply(_) => Kind::ErrorReply,
+            Message::TrainAck(_) => Kind::TrainAck,
+            Message::Scan(_) => Kind::Scan,
+            Message::Odometry(_) => Kind::Odometry,
+            Message::Waypoint(_) => Kind::Waypoint,
+            Message::Twist(_) => Kind::Twist,
         }
     }
 
@@ -262,6 +355,42 @@ impl Message {
                 w.u64(m.request_id);
                 w.u16(m.code);
                 w.string(&m.message);
+            }
+            Message::TrainAck(m) => {
+                w.u32(m.accepted);
+                w.u64(m.buffered);
+                w.u64(m.capacity);
+                w.u64(m.updates);
+                w.u32(m.actor_version);
+                w.u32(m.retry_after_ms);
+                w.string(&m.reason);
+            }
+            Message::Scan(m) => {
+                w.u64(m.seq);
+                w.u64(m.stamp_us);
+                w.f32(m.range_max);
+                w.f32s(&m.ranges);
+            }
+            Message::Odometry(m) => {
+                w.u64(m.seq);
+                w.u64(m.stamp_us);
+                for x in m.pose.iter().chain(&m.velocity) {
+                    w.f64(*x);
+                }
+            }
+            Message::Waypoint(m) => {
+                w.u64(m.seq);
+                w.u64(m.stamp_us);
+                w.f64(m.relative[0]);
+                w.f64(m.relative[1]);
+            }
+            Message::Twist(m) => {
+                w.u64(m.seq);
+                w.u64(m.stamp_us);
+                w.f64(m.v);
+                w.f64(m.w);
+                w.u8(m.source as u8);
+                w.string(&m.reason);
             }
         }
         Ok(w.finish())
@@ -368,6 +497,65 @@ impl Message {
                 request_id: r.u64()?,
                 code: r.u16()?,
                 message: r.string("message")?,
+            }),
+            Kind::TrainAck => Message::TrainAck(TrainAck {
+                accepted: r.u32()?,
+                buffered: r.u64()?,
+                capacity: r.u64()?,
+                updates: r.u64()?,
+                actor_version: r.u32()?,
+                retry_after_ms: r.u32()?,
+                reason: r.string("reason")?,
+            }),
+            Kind::Scan => {
+                let seq = r.u64()?;
+                let stamp_us = r.u64()?;
+                let range_max = r.f32_finite("range_max")?;
+                if range_max <= 0.0 {
+                    return Err(DecodeError::Invalid(format!(
+                        "scan range_max {range_max} must be positive"
+                    )));
+                }
+                let ranges = r.f32s("ranges", MAX_OBS)?;
+                if let Some(x) = ranges.iter().find(|x| **x < 0.0) {
+                    return Err(DecodeError::Invalid(format!("negative scan range {x}")));
+                }
+                Message::Scan(Scan {
+                    seq,
+                    stamp_us,
+                    range_max,
+                    ranges,
+                })
+            }
+            Kind::Odometry => Message::Odometry(Odometry {
+                seq: r.u64()?,
+                stamp_us: r.u64()?,
+                pose: [
+                    r.f64_finite("pose")?,
+                    r.f64_finite("pose")?,
+                    r.f64_finite("pose")?,
+                ],
+                velocity: [r.f64_finite("velocity")?, r.f64_finite("velocity")?],
+            }),
+            Kind::Waypoint => Message::Waypoint(Waypoint {
+                seq: r.u64()?,
+                stamp_us: r.u64()?,
+                relative: [r.f64_finite("waypoint")?, r.f64_finite("waypoint")?],
+            }),
+            Kind::Twist => Message::Twist(Twist {
+                seq: r.u64()?,
+                stamp_us: r.u64()?,
+                v: r.f64_finite("v")?,
+                w: r.f64_finite("w")?,
+                source: match r.u8()? {
+                    0 => CommandSource::Planner,
+                    1 => CommandSource::Policy,
+                    2 => CommandSource::Projected,
+                    3 => CommandSource::Fallback,
+                    4 => CommandSource::Stop,
+                    s => return Err(DecodeError::Invalid(format!("command source {s}"))),
+                },
+                reason: r.string("reason")?,
             }),
         };
         r.finish()?;

@@ -146,8 +146,66 @@ fn rejections_are_specific() {
     );
 }
 
+/// What a robot's sensors may send wrong: NaN or negative ranges, a zero
+/// range_max, NaN odometry, an unknown command source.
+#[test]
+fn robot_messages_reject_bad_sensor_values() {
+    let scan = |ranges: Vec<f32>, range_max: f32| {
+        Message::Scan(Scan {
+            seq: 1,
+            stamp_us: 0,
+            range_max,
+            ranges,
+        })
+        .encode()
+        .unwrap()
+    };
+    assert_eq!(
+        Message::decode(&scan(vec![1.0, f32::NAN], 3.5)),
+        Err(DecodeError::NonFinite { field: "ranges" })
+    );
+    assert_eq!(
+        Message::decode(&scan(vec![1.0, f32::INFINITY], 3.5)),
+        Err(DecodeError::NonFinite { field: "ranges" })
+    );
+    assert!(matches!(
+        Message::decode(&scan(vec![1.0, -0.5], 3.5)),
+        Err(DecodeError::Invalid(m)) if m.contains("negative scan range")
+    ));
+    assert!(matches!(
+        Message::decode(&scan(vec![1.0], 0.0)),
+        Err(DecodeError::Invalid(m)) if m.contains("range_max")
+    ));
+    let odom = Message::Odometry(Odometry {
+        seq: 1,
+        stamp_us: 0,
+        pose: [0.0, f64::NAN, 0.0],
+        velocity: [0.0; 2],
+    });
+    assert_eq!(
+        Message::decode(&odom.encode().unwrap()),
+        Err(DecodeError::NonFinite { field: "pose" })
+    );
+    let mut twist = Message::Twist(Twist {
+        seq: 1,
+        stamp_us: 0,
+        v: 0.1,
+        w: 0.0,
+        source: CommandSource::Policy,
+        reason: String::new(),
+    })
+    .encode()
+    .unwrap();
+    twist[8 + 32] = 9; // the source byte
+    assert!(matches!(
+        Message::decode(&twist),
+        Err(DecodeError::Invalid(m)) if m.contains("command source 9")
+    ));
+}
+
 #[test]
 fn key_expressions() {
+    assert_eq!(keys::robot("r1", "cmd_vel"), "tether/robot/r1/cmd_vel");
     assert_eq!(keys::act("m1"), "tether/policy/m1/act");
     assert!(keys::valid_name("td3oe-dwa_v1.2"));
     assert!(!keys::valid_name("a/b") && !keys::valid_name("*") && !keys::valid_name(""));
@@ -185,7 +243,12 @@ proptest! {
             Message::TransitionBatch(TransitionBatch { worker: name.clone(), actor_version: version, transitions: vec![t; n] }),
             Message::ActorVersion(ActorVersion { run: name.clone(), version, updates: id, onnx: blob }),
             Message::EpisodeRecord(EpisodeRecord { run: name.clone(), worker: name.clone(), episode: id, seed: id ^ 1, outcome: flags, steps: version, episode_return: e.0 as f64, proximity_pct: 1.0, stuck_pct: 0.0, collisions: 3 }),
-            Message::ErrorReply(ErrorReply { request_id: id, code: 400, message: name }),
+            Message::ErrorReply(ErrorReply { request_id: id, code: 400, message: name.clone() }),
+            Message::TrainAck(TrainAck { accepted: version, buffered: id, capacity: id ^ 7, updates: id / 2, actor_version: version ^ 3, retry_after_ms: 50, reason: name.clone() }),
+            Message::Scan(Scan { seq: id, stamp_us: id ^ 5, range_max: 3.5, ranges: obs.iter().map(|x| x.abs()).collect() }),
+            Message::Odometry(Odometry { seq: id, stamp_us: 1, pose: [e.0 as f64, e.1 as f64, 0.5], velocity: [e.1 as f64, 0.0] }),
+            Message::Waypoint(Waypoint { seq: id, stamp_us: 2, relative: [e.0 as f64, e.1 as f64] }),
+            Message::Twist(Twist { seq: id, stamp_us: 3, v: e.0 as f64, w: e.1 as f64, source: CommandSource::Fallback, reason: name }),
         ];
         for m in msgs {
             let bytes = m.encode().unwrap();
