@@ -7,6 +7,8 @@
 //! and non-finite numbers, each with its own [`DecodeError`].
 
 pub mod keys;
+#[cfg(feature = "zenoh")]
+pub mod net;
 mod wire;
 
 pub use wire::{DecodeError, Reader, Writer};

@@ -12,12 +12,12 @@
 //!   solve answers with the expert's action and the reason.
 //! - Malformed queries get an `ErrorReply`; nothing a client sends stops the server.
 
+use crate::state::{ModelInfo, ServerState};
 use crate::trust_region::{ProjectionKind, TrustRegion};
 use protocol::{ActReply, ActRequest, ActStatus, ErrorReply, Message, keys};
 use sim_worker::policy::{OnnxPolicy, PolicyOutput, PolicySession};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -28,6 +28,8 @@ use zenoh::query::Query;
 pub struct ServeConfig {
     /// zenoh endpoints to listen on (ignored when `zenoh_config` is given).
     pub listen: Vec<String>,
+    /// zenoh endpoints to connect to (other servers, a router).
+    pub connect: Vec<String>,
     /// A zenoh JSON5 configuration file (real deployments); `ZENOH_CONFIG` too.
     pub zenoh_config: Option<PathBuf>,
     pub models: PathBuf,
@@ -36,6 +38,10 @@ pub struct ServeConfig {
     pub max_batch: usize,
     pub max_delay: Duration,
     pub reload_every: Duration,
+    /// HTTP address of /healthz, /readyz, /metrics (None: no HTTP).
+    pub http: Option<std::net::SocketAddr>,
+    /// Host a training run: ingest transitions, train, publish actors.
+    pub training: Option<crate::hub::HubConfig>,
     /// Robot velocity limits used when a model carries none.
     pub default_low: [f64; 2],
     pub default_high: [f64; 2],
@@ -45,68 +51,26 @@ impl Default for ServeConfig {
     fn default() -> Self {
         ServeConfig {
             listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
             zenoh_config: None,
             models: PathBuf::from("models"),
             obs_dim: sim_worker::world::WorldConfig::default().observation_dim(),
             max_batch: 32,
             max_delay: Duration::from_micros(500),
             reload_every: Duration::from_secs(1),
+            http: None,
+            training: None,
             default_low: [-0.2, -1.5],
             default_high: [1.0, 1.5],
         }
     }
 }
 
-/// Counters the server keeps; logged when it stops (an HTTP metrics endpoint is
-/// still to come, issue 4).
-#[derive(Default)]
-pub struct Stats {
-    pub queries: AtomicU64,
-    pub errors: AtomicU64,
-    pub replies: AtomicU64,
-    pub projected: AtomicU64,
-    pub expert_fallbacks: AtomicU64,
-    pub batches: AtomicU64,
-    pub batched_requests: AtomicU64,
-}
-
-/// The zenoh configuration: the file if given (or `ZENOH_CONFIG`), else a peer
-/// listening on `listen` with multicast scouting off.
-pub fn zenoh_config(
-    file: Option<&Path>,
-    listen: &[String],
-    connect: &[String],
-) -> Result<zenoh::Config, String> {
-    let env_file = std::env::var_os("ZENOH_CONFIG").map(PathBuf::from);
-    if let Some(f) = file.map(Path::to_path_buf).or(env_file) {
-        return zenoh::Config::from_file(&f).map_err(|e| format!("{}: {e}", f.display()));
-    }
-    let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| format!("zenoh config {k} = {v}: {e}"))
-    };
-    set(&mut c, "mode", "\"peer\"".into())?;
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "scouting/gossip/enabled", "false".into())?;
-    let list = |v: &[String]| {
-        format!(
-            "[{}]",
-            v.iter()
-                .map(|s| format!("\"{s}\""))
-                .collect::<Vec<_>>()
-                .join(",")
-        )
-    };
-    set(&mut c, "listen/endpoints", list(listen))?;
-    set(&mut c, "connect/endpoints", list(connect))?;
-    Ok(c)
-}
-
 /// One pending act query.
 struct Pending {
     query: Query,
     request: ActRequest,
+    received: Instant,
 }
 
 struct Served {
@@ -189,7 +153,7 @@ struct Batcher {
     region: TrustRegion,
     max_batch: usize,
     max_delay: Duration,
-    stats: Arc<Stats>,
+    state: Arc<ServerState>,
 }
 
 fn batcher(b: Batcher, rx: Receiver<Pending>) {
@@ -200,8 +164,9 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
         region,
         max_batch,
         max_delay,
-        stats,
+        state,
     } = b;
+    let metrics = &state.metrics;
     let obs_dim = session.policy.obs_dim;
     while let Ok(first) = rx.recv() {
         let mut batch = vec![first];
@@ -213,10 +178,7 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                 Err(_) => break,
             }
         }
-        stats.batches.fetch_add(1, Ordering::Relaxed);
-        stats
-            .batched_requests
-            .fetch_add(batch.len() as u64, Ordering::Relaxed);
+        metrics.batch_size.observe(batch.len() as f64);
         let mut obs = Vec::with_capacity(batch.len() * obs_dim);
         let experts: Vec<[f32; 2]> = batch.iter().map(|p| p.request.expert).collect();
         for p in &batch {
@@ -238,11 +200,11 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                 }
                 (ProjectionKind::Expert(r), _) => (ActStatus::Expert, r.clone()),
             };
-            match status {
-                ActStatus::Projected => stats.projected.fetch_add(1, Ordering::Relaxed),
-                ActStatus::Expert => stats.expert_fallbacks.fetch_add(1, Ordering::Relaxed),
-                ActStatus::Policy => 0,
-            };
+            metrics.reply(match status {
+                ActStatus::Policy => "policy",
+                ActStatus::Projected => "projected",
+                ActStatus::Expert => "expert",
+            });
             reply_message(
                 &p.query,
                 &Message::ActReply(ActReply {
@@ -257,7 +219,9 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                     eps_max: region.eps_max,
                 }),
             );
-            stats.replies.fetch_add(1, Ordering::Relaxed);
+            metrics
+                .act_latency
+                .observe(p.received.elapsed().as_secs_f64());
         }
     }
 }
@@ -266,7 +230,7 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
 fn refresh(
     models: &Mutex<HashMap<String, Served>>,
     cfg: &ServeConfig,
-    stats: &Arc<Stats>,
+    state: &Arc<ServerState>,
 ) -> Vec<String> {
     let mut log = Vec::new();
     for (name, version, path) in scan_repository(&cfg.models) {
@@ -298,7 +262,7 @@ fn refresh(
                     region: region.clone(),
                     max_batch: cfg.max_batch.max(1),
                     max_delay: cfg.max_delay,
-                    stats: stats.clone(),
+                    state: state.clone(),
                 };
                 std::thread::Builder::new()
                     .name(format!("batcher-{name}-{version}"))
@@ -308,6 +272,17 @@ fn refresh(
                     "serving {name} version {version} ({}, eps_max {})",
                     policy.method, region.eps_max
                 ));
+                let mut infos = state.models.lock().expect("models lock");
+                infos.insert(
+                    name.clone(),
+                    ModelInfo {
+                        version,
+                        method: policy.method.clone(),
+                        eps_max: region.eps_max,
+                        path: path.display().to_string(),
+                    },
+                );
+                state.metrics.models_loaded.set(infos.len() as i64);
                 models
                     .lock()
                     .expect("models lock")
@@ -329,9 +304,17 @@ fn refresh(
     log
 }
 
-/// Run the server until `stop` returns true (checked every 100 ms).
+/// How long a server whose training run has finished keeps answering.
+const FINISHED_LINGER: Duration = Duration::from_secs(3);
+
+/// Run the server until `stop` returns true (checked every 100 ms) or, with a
+/// training run, until the run has finished.
 pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
-    let zc = zenoh_config(cfg.zenoh_config.as_deref(), &cfg.listen, &[])?;
+    let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
+        config_file: cfg.zenoh_config.clone(),
+        listen: cfg.listen.clone(),
+        connect: cfg.connect.clone(),
+    })?;
     let session = zenoh::open(zc)
         .wait()
         .map_err(|e| format!("zenoh open: {e}"))?;
@@ -341,11 +324,29 @@ pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
         .declare_token(keys::alive("server", &id))
         .wait()
         .map_err(|e| format!("liveliness: {e}"))?;
-    let stats = Arc::new(Stats::default());
+    let state = Arc::new(ServerState::default());
+    let _alive = watch_liveliness(&session, state.clone())?;
+    let _http = match cfg.http {
+        Some(addr) => {
+            let h = crate::http::spawn(addr, crate::http::router(state.clone()))?;
+            eprintln!("server: http on http://{}", h.addr);
+            Some(h)
+        }
+        None => None,
+    };
     let models: Arc<Mutex<HashMap<String, Served>>> = Arc::new(Mutex::new(HashMap::new()));
-    for line in refresh(&models, &cfg, &stats) {
+    for line in refresh(&models, &cfg, &state) {
         eprintln!("server: {line}");
     }
+    let hub = match &cfg.training {
+        Some(t) => Some(crate::hub::Hub::start(
+            &session,
+            t.clone(),
+            &cfg.models,
+            state.clone(),
+        )?),
+        None => None,
+    };
     let queryable = session
         .declare_queryable(format!("{}/policy/*/act", keys::PREFIX))
         .wait()
@@ -356,23 +357,34 @@ pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
         keys::PREFIX
     );
     let mut last_scan = Instant::now();
+    let mut finished_at: Option<Instant> = None;
     loop {
-        if stop() {
-            let n = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        if finished_at.is_none() && hub.as_ref().is_some_and(|h| h.finished()) {
+            finished_at = Some(Instant::now());
+        }
+        // Once a run is over, keep answering a little while, so that every
+        // worker hears "finished" instead of a silence it would wait out.
+        let lingered = finished_at.is_some_and(|t| t.elapsed() >= FINISHED_LINGER);
+        if stop() || lingered {
+            let m = &state.metrics;
             eprintln!(
-                "server: stopping after {} queries: {} replies ({} projected, {} expert), {} errors, {} batches of {} requests",
-                n(&stats.queries),
-                n(&stats.replies),
-                n(&stats.projected),
-                n(&stats.expert_fallbacks),
-                n(&stats.errors),
-                n(&stats.batches),
-                n(&stats.batched_requests)
+                "server: stopping after {} act queries: {} inside, {} projected, {} expert; errors 400 {} 404 {} 409 {} 503 {}",
+                m.act_queries.get(),
+                m.replies("policy"),
+                m.replies("projected"),
+                m.replies("expert"),
+                m.errors(400),
+                m.errors(404),
+                m.errors(409),
+                m.errors(503),
             );
-            return Ok(());
+            return match hub {
+                Some(h) => h.stop(),
+                None => Ok(()),
+            };
         }
         if last_scan.elapsed() >= cfg.reload_every {
-            for line in refresh(&models, &cfg, &stats) {
+            for line in refresh(&models, &cfg, &state) {
                 eprintln!("server: {line}");
             }
             last_scan = Instant::now();
@@ -382,16 +394,37 @@ pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
             Ok(None) => continue,
             Err(e) => return Err(format!("queryable closed: {e}")),
         };
-        stats.queries.fetch_add(1, Ordering::Relaxed);
-        handle_query(query, &models, &cfg, &stats);
+        state.metrics.act_queries.inc();
+        handle_query(query, &models, &cfg, &state);
     }
+}
+
+/// Keep `state.alive` in step with the liveliness tokens on the network.
+fn watch_liveliness(
+    session: &zenoh::Session,
+    state: Arc<ServerState>,
+) -> Result<zenoh::pubsub::Subscriber<()>, String> {
+    session
+        .liveliness()
+        .declare_subscriber(keys::alive_all())
+        .history(true)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let mut parts = key.split('/').skip(2);
+            if let (Some(role), Some(id)) = (parts.next(), parts.next()) {
+                let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+                state.set_alive(role, id, alive);
+            }
+        })
+        .wait()
+        .map_err(|e| format!("liveliness subscriber: {e}"))
 }
 
 fn handle_query(
     query: Query,
     models: &Mutex<HashMap<String, Served>>,
     cfg: &ServeConfig,
-    stats: &Stats,
+    state: &ServerState,
 ) {
     let key = query.key_expr().as_str().to_string();
     let name = key.split('/').nth(2).unwrap_or_default().to_string();
@@ -399,8 +432,9 @@ fn handle_query(
         .payload()
         .map(|p| p.to_bytes().to_vec())
         .unwrap_or_default();
+    let received = Instant::now();
     let fail = |code: u16, id: u64, msg: String| {
-        stats.errors.fetch_add(1, Ordering::Relaxed);
+        state.metrics.error(code);
         error_reply(&query, id, code, msg);
     };
     let request = match Message::decode(&bytes) {
@@ -432,11 +466,15 @@ fn handle_query(
         drop(m);
         return fail(404, request.request_id, msg);
     };
-    let pending = Pending { query, request };
+    let pending = Pending {
+        query,
+        request,
+        received,
+    };
     if let Err(std::sync::mpsc::SendError(p)) = served.tx.send(pending) {
         drop(m);
         let id = p.request.request_id;
-        stats.errors.fetch_add(1, Ordering::Relaxed);
+        state.metrics.error(503);
         error_reply(&p.query, id, 503, format!("model {name} is reloading"));
     }
 }

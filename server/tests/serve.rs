@@ -76,11 +76,15 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
         Command::new(env!("CARGO_BIN_EXE_server"))
             .args(["serve", "--listen", &endpoint, "--models"])
             .arg(&dir)
-            .args(["--duration-s", "120"])
+            .args(["--duration-s", "120", "--http", "off"])
             .spawn()
             .unwrap(),
     );
-    let cfg = server::serve::zenoh_config(None, &[], std::slice::from_ref(&endpoint)).unwrap();
+    let cfg = protocol::net::zenoh_config(&protocol::net::Endpoints {
+        connect: vec![endpoint.clone()],
+        ..Default::default()
+    })
+    .unwrap();
     let session = zenoh::open(cfg).wait().unwrap();
     let dim = NetConfig::default().obs_dim();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);

@@ -7,6 +7,7 @@
 //! - [`planner`]: DWA and TEB behind [`planner::LocalPlanner`];
 //! - [`eval`]: paired evaluation and the paper's Table I metrics;
 //! - [`policy`]: learned policies (ONNX through onnxruntime) as controllers;
+//! - [`remote`]: the simulator on the zenoh network (remote eval, training worker, body);
 //! - [`bench`]: throughput figures.
 
 pub mod bench;
@@ -18,6 +19,7 @@ pub mod map;
 pub mod pedestrians;
 pub mod planner;
 pub mod policy;
+pub mod remote;
 pub mod render;
 pub mod robot;
 pub mod scenario;

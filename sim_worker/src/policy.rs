@@ -77,11 +77,26 @@ impl OnnxPolicy {
     /// observation of `obs_dim` gives an output of the declared size.
     pub fn load(name: &str, path: &Path, obs_dim: usize) -> Result<OnnxPolicy, PolicyError> {
         let p = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|e| PolicyError::Model {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        Self::from_bytes(name, &p, bytes, obs_dim)
+    }
+
+    /// As [`OnnxPolicy::load`], for model bytes that arrived over the network;
+    /// `origin` names them in errors.
+    pub fn from_bytes(
+        name: &str,
+        origin: &str,
+        bytes: Vec<u8>,
+        obs_dim: usize,
+    ) -> Result<OnnxPolicy, PolicyError> {
+        let p = origin.to_string();
         let bad = |m: String| PolicyError::Model {
             path: p.clone(),
             message: m,
         };
-        let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
         let session = new_session(&bytes).map_err(&bad)?;
         let meta = session.metadata().map_err(|e| bad(e.to_string()))?;
         let method = meta.custom("method").unwrap_or_else(|| "unknown".into());

@@ -1,5 +1,5 @@
-//! `server`: so far, the learner's update benchmark. Training, serving and the
-//! portal arrive with later issues.
+//! `server`: the zenoh policy server (with an optional distributed training run),
+//! local training, and the learner's benchmarks. The portal arrives with issues 5, 6.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -18,7 +18,7 @@ use std::time::Instant;
 #[command(
     name = "server",
     version,
-    about = "Tether's server (learner benchmark for now)"
+    about = "Tether's server: certified policy serving, training, benchmarks"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -47,6 +47,39 @@ enum Cmd {
         /// Stop after this many seconds (tests, benchmarks); default: run until killed.
         #[arg(long)]
         duration_s: Option<f64>,
+        /// zenoh endpoint(s) to connect to (another server, a router).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// HTTP address of /healthz, /readyz and /metrics ("off" for none).
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        http: String,
+        /// Host a training run of this name: sim workers (`sim_worker train --run
+        /// NAME`) send it transitions, it trains and publishes actor versions.
+        #[arg(long)]
+        train: Option<String>,
+        #[arg(long, value_enum, default_value = "td3oe")]
+        method: Method,
+        #[arg(long, value_enum, default_value = "dwa")]
+        expert: PlannerKind,
+        /// Learner updates of the training run (it stops the server when done).
+        #[arg(long, default_value_t = 100_000)]
+        updates: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Training run directory (default runs/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Training configuration (TOML, as for `train`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        warmup: Option<u64>,
+        /// Updates between published actor versions.
+        #[arg(long, default_value_t = 250)]
+        publish_every: u64,
+        /// Transition batches queued for the learner before workers are told to wait.
+        #[arg(long, default_value_t = 8)]
+        queue_batches: usize,
     },
     /// Train a policy in the simulator (collector and learner on separate threads).
     Train {
@@ -85,6 +118,23 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Act round trips through a server on loopback (in this process): a bare
+    /// zenoh get/reply for reference, sequential act queries, concurrent clients.
+    BenchAct {
+        #[arg(long, default_value_t = 2000)]
+        queries: usize,
+        #[arg(long, default_value_t = 8)]
+        clients: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Time the trust-region projection (inside / closed form / clarabel).
+    BenchProjection {
+        #[arg(long, default_value_t = 200_000)]
+        calls: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Time TD3+OE updates (default networks) on a replay buffer of random transitions.
     BenchUpdate {
         #[arg(long, default_value_t = 256)]
@@ -116,6 +166,17 @@ fn main() {
     }
 }
 
+fn load_config(path: Option<&std::path::Path>) -> Result<TrainConfig> {
+    Ok(match path {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+        }
+        None => TrainConfig::default(),
+    })
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Serve {
@@ -125,13 +186,52 @@ fn run(cli: Cli) -> Result<()> {
             max_batch,
             max_delay_us,
             duration_s,
+            connect,
+            http,
+            train,
+            method,
+            expert,
+            updates,
+            seed,
+            out,
+            config,
+            warmup,
+            publish_every,
+            queue_batches,
         } => {
+            let http = match http.as_str() {
+                "off" => None,
+                a => Some(
+                    a.parse()
+                        .with_context(|| format!("--http {a}: expected IP:PORT or off"))?,
+                ),
+            };
+            let training = match train {
+                Some(run) => {
+                    let mut cfg = load_config(config.as_deref())?;
+                    if let Some(w) = warmup {
+                        cfg.warmup_steps = w;
+                    }
+                    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run));
+                    let mut h = server::hub::HubConfig::new(&run, method, expert, out);
+                    h.updates = updates;
+                    h.seed = seed;
+                    h.publish_every = publish_every;
+                    h.queue_batches = queue_batches;
+                    h.train = cfg;
+                    Some(h)
+                }
+                None => None,
+            };
             let cfg = server::serve::ServeConfig {
                 listen,
+                connect,
                 zenoh_config,
                 models,
                 max_batch,
                 max_delay: std::time::Duration::from_micros(max_delay_us),
+                http,
+                training,
                 ..Default::default()
             };
             let t0 = Instant::now();
@@ -150,14 +250,7 @@ fn run(cli: Cli) -> Result<()> {
             warmup,
             resume,
         } => {
-            let mut cfg: TrainConfig = match &config {
-                Some(p) => {
-                    let text = std::fs::read_to_string(p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
-                }
-                None => TrainConfig::default(),
-            };
+            let mut cfg = load_config(config.as_deref())?;
             if let Some(w) = warmup {
                 cfg.warmup_steps = w;
             }
@@ -249,6 +342,33 @@ fn run(cli: Cli) -> Result<()> {
                 s.updates as f64 / learn,
                 1e3 * learn / (steps - warmup) as f64,
                 1e5 * learn / (steps - warmup) as f64 / 60.0,
+            );
+            Ok(())
+        }
+        Cmd::BenchAct {
+            queries,
+            clients,
+            seed,
+        } => {
+            let b = server::bench::bench_act(queries, clients, seed).map_err(anyhow::Error::msg)?;
+            let row = |name: &str, l: &server::bench::Latency| {
+                println!(
+                    "{name:<28} n {:>6}  p50 {:>8.1} us  p90 {:>8.1} us  p99 {:>8.1} us  max {:>9.1} us  {:>8.0}/s",
+                    l.n, l.p50_us, l.p90_us, l.p99_us, l.max_us, l.per_s
+                )
+            };
+            row("bare zenoh get (1.5 KB)", &b.bare_get);
+            row("act, sequential", &b.act_sequential);
+            row(&format!("act, {} clients", b.clients), &b.act_concurrent);
+            println!("projected share {:.3}", b.projected_share);
+            println!("{}", serde_json::to_string(&b)?);
+            Ok(())
+        }
+        Cmd::BenchProjection { calls, seed } => {
+            let b = server::bench::bench_projection(calls, seed);
+            println!(
+                "TrustRegion::project: inside {:.0} ns ({} calls), closed-form ball {:.0} ns ({}), clarabel SOCP {:.0} ns ({})",
+                b.inside_ns, b.calls[0], b.ball_ns, b.calls[1], b.solver_ns, b.calls[2]
             );
             Ok(())
         }

@@ -528,7 +528,7 @@ pub struct TrainRequest {
 
 /// Running means over one monitoring window.
 #[derive(Default)]
-struct Window {
+pub(crate) struct Window {
     n: f64,
     sums: std::collections::BTreeMap<&'static str, f64>,
     maxes: std::collections::BTreeMap<&'static str, f64>,
@@ -548,7 +548,7 @@ impl Window {
             *e = e.max(v);
         }
     }
-    fn record(&mut self, u: &Update) {
+    pub(crate) fn record(&mut self, u: &Update) {
         self.n += 1.0;
         match u {
             Update::Td3(s) => {
@@ -584,7 +584,7 @@ impl Window {
         let c = *self.counts.get(k)?;
         (c > 0.0).then(|| self.sums[k] / c)
     }
-    fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
+    pub(crate) fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
         let mut m = serde_json::Map::new();
         for k in self.sums.keys() {
             if let Some(v) = self.mean(k) {
@@ -838,7 +838,7 @@ pub fn train(
     Ok(summary)
 }
 
-fn save(
+pub(crate) fn save(
     learner: &Learner,
     buf: &ReplayBuffer,
     ckpt: &Path,

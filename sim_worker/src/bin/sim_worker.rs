@@ -77,6 +77,15 @@ enum Cmd {
         /// ONNX model from `server train` (repeatable; needs ORT_DYLIB_PATH).
         #[arg(long = "policy", value_parser = parse_policy)]
         policies: Vec<(String, PathBuf)>,
+        /// Models served by a Tether server to evaluate through the network (the
+        /// production path: every command certified by the server), repeatable.
+        #[arg(long = "remote")]
+        remotes: Vec<String>,
+        #[command(flatten)]
+        net: NetArgs,
+        /// How long to wait for each remote action before executing the expert's.
+        #[arg(long, default_value_t = 200)]
+        deadline_ms: u64,
         #[arg(long, default_value_t = 50)]
         episodes: usize,
         #[arg(long, default_value_t = 1)]
@@ -136,6 +145,92 @@ enum Cmd {
     },
     /// Load a map, validate it and print what it holds.
     CheckMap { map: PathBuf },
+    /// Be a worker of a server-hosted training run (`server serve --train RUN`):
+    /// run episodes with the newest actor (the noisy expert before the first),
+    /// send the transitions, wait when the learner says it is busy.
+    Train {
+        #[arg(long)]
+        run: String,
+        /// This worker's name (liveliness token tether/alive/worker/NAME).
+        #[arg(long)]
+        worker: String,
+        #[arg(long, value_enum, default_value = "dwa")]
+        expert: PlannerKind,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Stop after this many environment steps (default: until the run finishes).
+        #[arg(long)]
+        max_steps: Option<u64>,
+        #[command(flatten)]
+        net: NetArgs,
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Write what the worker did as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Be a simulated robot: publish scan, odometry, waypoint and the expert's
+    /// command under tether/robot/ROBOT/, execute the cmd_vel that comes back
+    /// (zero when none comes within the period).
+    Body {
+        #[arg(long, default_value = "sim1")]
+        robot: String,
+        #[arg(long, value_enum, default_value = "dwa")]
+        expert: PlannerKind,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        episodes: u64,
+        /// Stop after this many control steps.
+        #[arg(long)]
+        max_steps: Option<u64>,
+        /// Wall-clock control period (the simulated step stays the world's 0.5 s).
+        #[arg(long, default_value_t = 500)]
+        period_ms: u64,
+        #[command(flatten)]
+        net: NetArgs,
+        #[command(flatten)]
+        world: WorldArgs,
+        /// Write the executed commands and totals as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+struct NetArgs {
+    /// zenoh endpoint(s) to connect to (the server: tcp/127.0.0.1:7447).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// zenoh endpoint(s) to listen on (e.g. for a robot agent to reach a body).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// zenoh JSON5 configuration (overrides --connect/--listen; ZENOH_CONFIG too).
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+}
+
+impl NetArgs {
+    fn endpoints(&self) -> protocol::net::Endpoints {
+        protocol::net::Endpoints {
+            config_file: self.zenoh_config.clone(),
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+        }
+    }
+}
+
+fn write_json<T: serde::Serialize>(path: &Option<PathBuf>, v: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(v)?;
+    match path {
+        Some(p) => std::fs::write(p, text).with_context(|| format!("writing {}", p.display())),
+        None => {
+            println!("{text}");
+            Ok(())
+        }
+    }
 }
 
 fn main() {
@@ -147,9 +242,71 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Train {
+            run,
+            worker,
+            expert,
+            seed,
+            batch,
+            max_steps,
+            net,
+            world,
+            report,
+        } => {
+            let (map, cfg) = world.load()?;
+            let mut c = sim_worker::remote::TrainWorkerConfig::new(&run, &worker, net.endpoints());
+            c.expert = expert;
+            c.seed = seed;
+            c.batch = batch;
+            c.max_steps = max_steps;
+            c.world = cfg;
+            let w = sim_worker::remote::TrainWorker::new(c, map).map_err(anyhow::Error::msg)?;
+            let r = w.run(&|| false).map_err(anyhow::Error::msg)?;
+            eprintln!(
+                "worker {worker}: {} steps, {} episodes, {} transitions acknowledged, {} deferred, actor v{}",
+                r.env_steps, r.episodes, r.transitions_acked, r.deferred, r.last_actor_version
+            );
+            write_json(&report, &r)
+        }
+        Cmd::Body {
+            robot,
+            expert,
+            seed,
+            episodes,
+            max_steps,
+            period_ms,
+            net,
+            world,
+            report,
+        } => {
+            let (map, cfg) = world.load()?;
+            let b = sim_worker::remote::Body::new(
+                sim_worker::remote::BodyConfig {
+                    robot,
+                    endpoints: net.endpoints(),
+                    expert,
+                    world: cfg,
+                    seed,
+                    episodes,
+                    period: std::time::Duration::from_millis(period_ms),
+                    max_steps,
+                },
+                map,
+            )
+            .map_err(anyhow::Error::msg)?;
+            let r = b.run(&|| false).map_err(anyhow::Error::msg)?;
+            eprintln!(
+                "body: {} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
+                r.steps, r.episodes, r.reached, r.policy, r.projected, r.fallback, r.stop, r.none
+            );
+            write_json(&report, &r)
+        }
         Cmd::Eval {
             planner,
             policies,
+            remotes,
+            net,
+            deadline_ms,
             episodes,
             seed,
             baseline,
@@ -207,7 +364,9 @@ fn run(cli: Cli) -> Result<()> {
             if !order.contains(&baseline) {
                 order.insert(0, baseline);
             }
-            let bar = ProgressBar::new((episodes * (order.len() + policies.len())) as u64);
+            let bar = ProgressBar::new(
+                (episodes * (order.len() + policies.len() + remotes.len())) as u64,
+            );
             bar.set_style(
                 ProgressStyle::with_template(
                     "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
@@ -241,6 +400,43 @@ fn run(cli: Cli) -> Result<()> {
                 let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
                     .map_err(anyhow::Error::msg)?;
                 runs.push((None, run));
+            }
+            if !remotes.is_empty() {
+                let session =
+                    sim_worker::remote::open(&net.endpoints()).map_err(anyhow::Error::msg)?;
+                for name in &remotes {
+                    bar.set_message(name.clone());
+                    let stats = Arc::new(sim_worker::remote::RemoteStats::default());
+                    let (s, st, n) = (session.clone(), stats.clone(), name.clone());
+                    let deadline = std::time::Duration::from_millis(deadline_ms);
+                    let make = move || -> Box<dyn eval::Controller> {
+                        Box::new(sim_worker::remote::RemotePolicy::new(
+                            &n,
+                            s.clone(),
+                            deadline,
+                            st.clone(),
+                        ))
+                    };
+                    let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
+                        .map_err(anyhow::Error::msg)?;
+                    let n = |c: &std::sync::atomic::AtomicU64| {
+                        c.load(std::sync::atomic::Ordering::Relaxed)
+                    };
+                    eprintln!(
+                        "remote {name}: {} inside, {} projected, {} server fallbacks, {} no answer (expert executed)",
+                        n(&stats.policy),
+                        n(&stats.projected),
+                        n(&stats.server_expert),
+                        n(&stats.fallback)
+                    );
+                    if n(&stats.policy) + n(&stats.projected) + n(&stats.server_expert) == 0 {
+                        bail!(
+                            "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
+                            net.connect
+                        );
+                    }
+                    runs.push((None, run));
+                }
             }
             bar.finish_and_clear();
             let base_eps = runs

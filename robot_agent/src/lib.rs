@@ -1,0 +1,486 @@
+//! The robot agent's decisions, free of I/O so they can be tested with a mock
+//! clock: what it knows of the sensors, when they are stale, the observation it
+//! sends, and which command it publishes for a reply (or its absence).
+//!
+//! The rules (issue 4):
+//! - every expert command starts a control step; the agent asks the server for
+//!   the certified action of that state;
+//! - the server's certified action is published when it arrives within the
+//!   deadline, is well-formed, answers this request and lies within eps_max of
+//!   this expert command (checked again here: defence in depth);
+//! - otherwise the expert's command is published (always inside the trust
+//!   region), with the reason, until the server answers again;
+//! - a scan, odometry or waypoint older than `stale_after` (or never received)
+//!   publishes zero velocity instead.
+
+use protocol::{ActReply, ActRequest, ActStatus, CommandSource, Message, Odometry, Scan, Twist};
+use std::collections::VecDeque;
+use std::time::Duration;
+
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    pub robot: String,
+    pub model: String,
+    /// How long to wait for the server's answer (well inside the control period).
+    pub deadline: Duration,
+    /// Sensors older than this stop the robot.
+    pub stale_after: Duration,
+    /// The observation's layout: scans in the window, beams per scan, no-return range.
+    pub history: usize,
+    pub beams: usize,
+    pub range_max: f32,
+    /// A pose jump larger than this (m) between odometry messages is a new
+    /// episode (or a relocalisation): the scan window restarts.
+    pub reset_jump: f64,
+    /// Refuse a certified action farther than this from the expert, whatever
+    /// eps_max the server claims (None: trust the reply's eps_max).
+    pub max_deviation: Option<f64>,
+}
+
+impl AgentConfig {
+    pub fn new(robot: &str, model: &str) -> Self {
+        AgentConfig {
+            robot: robot.into(),
+            model: model.into(),
+            deadline: Duration::from_millis(100),
+            stale_after: Duration::from_millis(1500),
+            history: 4,
+            beams: 720,
+            range_max: 3.5,
+            reset_jump: 1.0,
+            max_deviation: None,
+        }
+    }
+
+    pub fn observation_dim(&self) -> usize {
+        self.history * self.beams + 5
+    }
+}
+
+/// What the agent is doing, for the log: a change is logged with its reason.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Mode {
+    Starting,
+    Policy,
+    Fallback(String),
+    Stop(String),
+}
+
+#[derive(Debug, Default, Clone)]
+pub struct Counts {
+    pub policy: u64,
+    pub projected: u64,
+    pub fallback: u64,
+    pub stop: u64,
+    pub bad_sensor_messages: u64,
+}
+
+pub struct Agent {
+    pub cfg: AgentConfig,
+    scans: VecDeque<Vec<f32>>,
+    scan_at: Option<Duration>,
+    odom: Option<(Odometry, Duration)>,
+    waypoint: Option<([f64; 2], Duration)>,
+    pub mode: Mode,
+    pub counts: Counts,
+    next_request: u64,
+}
+
+impl Agent {
+    pub fn new(cfg: AgentConfig) -> Self {
+        Agent {
+            cfg,
+            scans: VecDeque::new(),
+            scan_at: None,
+            odom: None,
+            waypoint: None,
+            mode: Mode::Starting,
+            counts: Counts::default(),
+            next_request: 0,
+        }
+    }
+
+    /// A scan arrived at `now`; Err when it cannot be used (it is then ignored,
+    /// and the scan goes stale if no good one follows).
+    pub fn on_scan(&mut self, s: Scan, now: Duration) -> Result<(), String> {
+        if s.ranges.len() != self.cfg.beams {
+            self.counts.bad_sensor_messages += 1;
+            return Err(format!(
+                "scan {} has {} beams, the policy takes {}",
+                s.seq,
+                s.ranges.len(),
+                self.cfg.beams
+            ));
+        }
+        let max = self.cfg.range_max;
+        self.scans
+            .push_back(s.ranges.iter().map(|r| r.min(max)).collect());
+        while self.scans.len() > self.cfg.history {
+            self.scans.pop_front();
+        }
+        self.scan_at = Some(now);
+        Ok(())
+    }
+
+    pub fn on_odometry(&mut self, o: Odometry, now: Duration) {
+        if let Some((prev, _)) = &self.odom {
+            let jump = (o.pose[0] - prev.pose[0]).hypot(o.pose[1] - prev.pose[1]);
+            if jump > self.cfg.reset_jump {
+                // A new episode: the window must not mix two of them.
+                while self.scans.len() > 1 {
+                    self.scans.pop_front();
+                }
+            }
+        }
+        self.odom = Some((o, now));
+    }
+
+    pub fn on_waypoint(&mut self, relative: [f64; 2], now: Duration) {
+        self.waypoint = Some((relative, now));
+    }
+
+    /// Why the sensors cannot be used at `now`, if they cannot.
+    pub fn stale(&self, now: Duration) -> Option<String> {
+        let limit = self.cfg.stale_after;
+        let check = |name: &str, at: Option<Duration>| match at {
+            None => Some(format!("no {name} received yet")),
+            Some(t) if now.saturating_sub(t) > limit => Some(format!(
+                "{name} is {} ms old (limit {} ms)",
+                now.saturating_sub(t).as_millis(),
+                limit.as_millis()
+            )),
+            _ => None,
+        };
+        check("scan", self.scan_at)
+            .or_else(|| check("odometry", self.odom.as_ref().map(|o| o.1)))
+            .or_else(|| check("waypoint", self.waypoint.as_ref().map(|w| w.1)))
+    }
+
+    /// The observation in the protocol's layout: the last `history` scans
+    /// (oldest first, the oldest repeated while the window fills, as the
+    /// simulator does at a reset), v, w, sin and cos of the waypoint's bearing,
+    /// its distance.
+    pub fn observation(&self) -> Option<Vec<f32>> {
+        let (odom, _) = self.odom.as_ref()?;
+        let (wp, _) = self.waypoint.as_ref()?;
+        let oldest = self.scans.front()?;
+        let mut v = Vec::with_capacity(self.cfg.observation_dim());
+        for _ in self.scans.len()..self.cfg.history {
+            v.extend_from_slice(oldest);
+        }
+        for s in &self.scans {
+            v.extend_from_slice(s);
+        }
+        let bearing = wp[1].atan2(wp[0]);
+        v.extend_from_slice(&[
+            odom.velocity[0] as f32,
+            odom.velocity[1] as f32,
+            bearing.sin() as f32,
+            bearing.cos() as f32,
+            wp[0].hypot(wp[1]) as f32,
+        ]);
+        Some(v)
+    }
+
+    /// The request for this control step, or the stop command when the
+    /// sensors are stale.
+    pub fn begin_step(&mut self, expert: &Twist, now: Duration) -> Result<ActRequest, Twist> {
+        if let Some(reason) = self.stale(now) {
+            return Err(self.stop(expert.seq, reason));
+        }
+        let Some(observation) = self.observation() else {
+            return Err(self.stop(expert.seq, "no observation yet".into()));
+        };
+        self.next_request += 1;
+        Ok(ActRequest {
+            request_id: self.next_request,
+            observation,
+            expert: [expert.v as f32, expert.w as f32],
+            velocity: self
+                .odom
+                .as_ref()
+                .map(|(o, _)| [o.velocity[0] as f32, o.velocity[1] as f32])
+                .unwrap_or([0.0; 2]),
+        })
+    }
+
+    fn stop(&mut self, seq: u64, reason: String) -> Twist {
+        self.counts.stop += 1;
+        self.mode = Mode::Stop(reason.clone());
+        Twist {
+            seq,
+            stamp_us: 0,
+            v: 0.0,
+            w: 0.0,
+            source: CommandSource::Stop,
+            reason,
+        }
+    }
+
+    fn fallback(&mut self, expert: &Twist, reason: String) -> Twist {
+        self.counts.fallback += 1;
+        self.mode = Mode::Fallback(reason.clone());
+        Twist {
+            seq: expert.seq,
+            stamp_us: 0,
+            v: expert.v,
+            w: expert.w,
+            source: CommandSource::Fallback,
+            reason,
+        }
+    }
+
+    /// The command for `request` given what the server answered (`Err`: no
+    /// answer in time, or a transport error).
+    pub fn finish_step(
+        &mut self,
+        expert: &Twist,
+        request: &ActRequest,
+        answer: Result<Vec<u8>, String>,
+    ) -> Twist {
+        let bytes = match answer {
+            Ok(b) => b,
+            Err(e) => return self.fallback(expert, format!("server: {e}")),
+        };
+        let r: ActReply = match Message::decode(&bytes) {
+            Ok(Message::ActReply(r)) => r,
+            Ok(Message::ErrorReply(e)) => {
+                return self.fallback(expert, format!("server error {}: {}", e.code, e.message));
+            }
+            Ok(other) => {
+                return self.fallback(expert, format!("unexpected {:?} reply", other.kind()));
+            }
+            Err(e) => return self.fallback(expert, format!("malformed reply: {e}")),
+        };
+        if r.request_id != request.request_id {
+            return self.fallback(
+                expert,
+                format!(
+                    "reply to request {} while waiting for {}",
+                    r.request_id, request.request_id
+                ),
+            );
+        }
+        let d = (r.certified[0] - expert.v).hypot(r.certified[1] - expert.w);
+        let bound = self
+            .cfg
+            .max_deviation
+            .map_or(r.eps_max, |m| m.min(r.eps_max));
+        // f32 transport of the expert: allow its rounding. NaN fails too.
+        let within = d.partial_cmp(&(bound + 1e-6)).is_some_and(|o| o.is_le());
+        if !within {
+            return self.fallback(
+                expert,
+                format!("certified action {d:.4} from the expert, beyond {bound}"),
+            );
+        }
+        if r.status == ActStatus::Expert {
+            return self.fallback(expert, format!("server fell back: {}", r.reason));
+        }
+        let source = if r.status == ActStatus::Projected {
+            self.counts.projected += 1;
+            CommandSource::Projected
+        } else {
+            self.counts.policy += 1;
+            CommandSource::Policy
+        };
+        self.mode = Mode::Policy;
+        Twist {
+            seq: expert.seq,
+            stamp_us: 0,
+            v: r.certified[0],
+            w: r.certified[1],
+            source,
+            reason: String::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    fn cfg() -> AgentConfig {
+        let mut c = AgentConfig::new("r1", "m");
+        c.beams = 4;
+        c.history = 3;
+        c.stale_after = ms(300);
+        c
+    }
+
+    fn scan(seq: u64, r: f32) -> Scan {
+        Scan {
+            seq,
+            stamp_us: 0,
+            range_max: 3.5,
+            ranges: vec![r, r, 9.0, r],
+        }
+    }
+
+    fn odom(x: f64) -> Odometry {
+        Odometry {
+            seq: 1,
+            stamp_us: 0,
+            pose: [x, 0.0, 0.0],
+            velocity: [0.5, 0.1],
+        }
+    }
+
+    fn expert(seq: u64) -> Twist {
+        Twist {
+            seq,
+            stamp_us: 0,
+            v: 0.6,
+            w: 0.0,
+            source: CommandSource::Planner,
+            reason: String::new(),
+        }
+    }
+
+    fn reply(id: u64, certified: [f64; 2], status: ActStatus) -> Vec<u8> {
+        Message::ActReply(ActReply {
+            request_id: id,
+            status,
+            reason: if status == ActStatus::Expert {
+                "non-finite output".into()
+            } else {
+                String::new()
+            },
+            model: "m".into(),
+            model_version: 1,
+            certified,
+            raw: certified,
+            deviation: 0.0,
+            eps_max: 0.5,
+        })
+        .encode()
+        .unwrap()
+    }
+
+    fn ready(a: &mut Agent, now: Duration) {
+        a.on_scan(scan(1, 1.0), now).unwrap();
+        a.on_odometry(odom(0.0), now);
+        a.on_waypoint([3.0, 4.0], now);
+    }
+
+    #[test]
+    fn observation_layout_pads_the_window_and_clips_ranges() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        a.on_scan(scan(2, 2.0), ms(10)).unwrap();
+        let o = a.observation().unwrap();
+        assert_eq!(o.len(), 3 * 4 + 5);
+        // oldest repeated, then the two scans; 9.0 clipped to 3.5.
+        assert_eq!(&o[..4], &[1.0, 1.0, 3.5, 1.0]);
+        assert_eq!(&o[4..8], &[1.0, 1.0, 3.5, 1.0]);
+        assert_eq!(&o[8..12], &[2.0, 2.0, 3.5, 2.0]);
+        let b = 4f64.atan2(3.0);
+        assert_eq!(&o[12..], &[0.5, 0.1, b.sin() as f32, b.cos() as f32, 5.0]);
+    }
+
+    #[test]
+    fn a_pose_jump_restarts_the_window() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        a.on_scan(scan(2, 2.0), ms(10)).unwrap();
+        a.on_scan(scan(3, 3.0), ms(20)).unwrap();
+        a.on_odometry(odom(5.0), ms(20));
+        let o = a.observation().unwrap();
+        assert!(o[..12].chunks(4).all(|s| s[0] == 3.0), "{o:?}");
+    }
+
+    #[test]
+    fn stale_or_missing_sensors_stop_the_robot() {
+        let mut a = Agent::new(cfg());
+        let e = expert(7);
+        let t = a.begin_step(&e, ms(0)).unwrap_err();
+        assert_eq!(
+            (t.v, t.w, t.source, t.seq),
+            (0.0, 0.0, CommandSource::Stop, 7)
+        );
+        assert!(t.reason.contains("no scan"), "{}", t.reason);
+        ready(&mut a, ms(0));
+        assert!(a.begin_step(&e, ms(300)).is_ok());
+        let t = a.begin_step(&e, ms(301)).unwrap_err();
+        assert!(t.reason.contains("scan is 301 ms old"), "{}", t.reason);
+        assert_eq!(a.counts.stop, 2);
+    }
+
+    #[test]
+    fn a_scan_of_the_wrong_size_is_refused() {
+        let mut a = Agent::new(cfg());
+        let mut s = scan(1, 1.0);
+        s.ranges.push(1.0);
+        assert!(a.on_scan(s, ms(0)).unwrap_err().contains("5 beams"));
+        assert_eq!(a.counts.bad_sensor_messages, 1);
+    }
+
+    #[test]
+    fn replies_are_checked_and_anything_wrong_falls_back_to_the_expert() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        let e = expert(3);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let id = req.request_id;
+        // A good projected reply goes out as it is.
+        let t = a.finish_step(&e, &req, Ok(reply(id, [0.9, 0.2], ActStatus::Projected)));
+        assert_eq!((t.v, t.w, t.source), (0.9, 0.2, CommandSource::Projected));
+        assert_eq!(a.mode, Mode::Policy);
+        let cases: Vec<(Result<Vec<u8>, String>, &str)> = vec![
+            (Err("no reply within 100 ms".into()), "no reply"),
+            (
+                Ok(reply(id + 1, [0.6, 0.0], ActStatus::Policy)),
+                "reply to request",
+            ),
+            (Ok(reply(id, [1.2, 0.0], ActStatus::Policy)), "beyond 0.5"),
+            (
+                Ok(reply(id, [0.6, 0.0], ActStatus::Expert)),
+                "server fell back",
+            ),
+            (Ok(b"garbage".to_vec()), "malformed"),
+            (
+                Ok(Message::ErrorReply(protocol::ErrorReply {
+                    request_id: id,
+                    code: 404,
+                    message: "no model".into(),
+                })
+                .encode()
+                .unwrap()),
+                "server error 404",
+            ),
+        ];
+        for (answer, why) in cases {
+            let t = a.finish_step(&e, &req, answer);
+            assert_eq!(
+                (t.v, t.w, t.source, t.seq),
+                (0.6, 0.0, CommandSource::Fallback, 3)
+            );
+            assert!(t.reason.contains(why), "{} vs {why}", t.reason);
+            assert!(matches!(a.mode, Mode::Fallback(_)));
+        }
+        // And back to the policy as soon as a good answer comes.
+        let t = a.finish_step(&e, &req, Ok(reply(id, [0.7, 0.1], ActStatus::Policy)));
+        assert_eq!(t.source, CommandSource::Policy);
+        assert_eq!(a.counts.fallback, 6);
+    }
+
+    #[test]
+    fn the_agent_bound_overrides_a_generous_server() {
+        let mut c = cfg();
+        c.max_deviation = Some(0.1);
+        let mut a = Agent::new(c);
+        ready(&mut a, ms(0));
+        let e = expert(1);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok(reply(req.request_id, [0.9, 0.0], ActStatus::Policy)),
+        );
+        assert_eq!(t.source, CommandSource::Fallback);
+    }
+}

@@ -1,0 +1,257 @@
+//! `robot_agent`: a plain loop over events. Sensor messages update the agent;
+//! each expert command is a control step: ask the server (with the deadline),
+//! publish the certified command, or the expert's, or zero velocity, and log
+//! every change of mode with its reason.
+
+use anyhow::{Result, anyhow};
+use clap::Parser;
+use protocol::{Message, keys};
+use robot_agent::{Agent, AgentConfig, Mode};
+use std::path::PathBuf;
+use std::sync::mpsc::{RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+#[derive(Parser)]
+#[command(
+    name = "robot_agent",
+    version,
+    about = "Tether's robot agent: certified commands from the server, the expert's when it cannot answer"
+)]
+struct Cli {
+    /// The robot's name: topics under tether/robot/ROBOT/.
+    #[arg(long, default_value = "sim1")]
+    robot: String,
+    /// The model served by the server (tether/policy/MODEL/act).
+    #[arg(long)]
+    model: String,
+    /// zenoh endpoint(s) to connect to (the server).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// zenoh endpoint(s) to listen on (for the robot's drivers or a simulated body).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// zenoh JSON5 configuration (overrides --connect/--listen; ZENOH_CONFIG too).
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// How long to wait for the server, per control step.
+    #[arg(long, default_value_t = 100)]
+    deadline_ms: u64,
+    /// Sensors older than this publish zero velocity.
+    #[arg(long, default_value_t = 1500)]
+    stale_ms: u64,
+    #[arg(long, default_value_t = 720)]
+    beams: usize,
+    #[arg(long, default_value_t = 4)]
+    history: usize,
+    #[arg(long, default_value_t = 3.5)]
+    range_max: f32,
+    /// Refuse certified actions farther than this from the expert (default: the
+    /// reply's eps_max).
+    #[arg(long)]
+    max_deviation: Option<f64>,
+    /// Stop after this many seconds (tests); default: run until killed.
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+enum Event {
+    Sensor(&'static str, Vec<u8>),
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("robot_agent: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    for n in [&cli.robot, &cli.model] {
+        if !keys::valid_name(n) {
+            return Err(anyhow!(
+                "{n:?}: names are 1-64 characters of [A-Za-z0-9_.-]"
+            ));
+        }
+    }
+    let mut cfg = AgentConfig::new(&cli.robot, &cli.model);
+    cfg.deadline = Duration::from_millis(cli.deadline_ms);
+    cfg.stale_after = Duration::from_millis(cli.stale_ms);
+    cfg.beams = cli.beams;
+    cfg.history = cli.history;
+    cfg.range_max = cli.range_max;
+    cfg.max_deviation = cli.max_deviation;
+    let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
+        config_file: cli.zenoh_config.clone(),
+        listen: cli.listen.clone(),
+        connect: cli.connect.clone(),
+    })
+    .map_err(anyhow::Error::msg)?;
+    let session = zenoh::open(zc)
+        .wait()
+        .map_err(|e| anyhow!("zenoh open: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::alive("robot", &cli.robot))
+        .wait()
+        .map_err(|e| anyhow!("liveliness: {e}"))?;
+    let (tx, rx) = channel::<Event>();
+    let mut subs = Vec::new();
+    for topic in ["scan", "odom", "waypoint", "expert_cmd"] {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys::robot(&cli.robot, topic))
+                .callback(move |s| {
+                    let _ = tx.send(Event::Sensor(topic, s.payload().to_bytes().to_vec()));
+                })
+                .wait()
+                .map_err(|e| anyhow!("subscriber {topic}: {e}"))?,
+        );
+    }
+    let cmd_pub = session
+        .declare_publisher(keys::robot(&cli.robot, "cmd_vel"))
+        .wait()
+        .map_err(|e| anyhow!("publisher: {e}"))?;
+    let act_key = keys::act(&cli.model);
+    eprintln!(
+        "robot_agent: robot {} asking {act_key} (deadline {} ms, sensors stale after {} ms)",
+        cli.robot, cli.deadline_ms, cli.stale_ms
+    );
+    let mut agent = Agent::new(cfg.clone());
+    let start = Instant::now();
+    let mut last_expert = start;
+    let mut last_summary = start;
+    let mut last_mode = Mode::Starting;
+    let publish = |t: protocol::Twist| {
+        let m = Message::Twist(protocol::Twist {
+            stamp_us: start.elapsed().as_micros() as u64,
+            ..t
+        });
+        match m.encode() {
+            Ok(b) => {
+                if let Err(e) = cmd_pub.put(b).wait() {
+                    eprintln!("robot_agent: publishing cmd_vel failed: {e}");
+                }
+            }
+            Err(e) => eprintln!("robot_agent: cmd_vel not encodable: {e}"),
+        }
+    };
+    loop {
+        if cli
+            .duration_s
+            .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+        {
+            break;
+        }
+        let ev = match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(ev) => Some(ev),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let now = start.elapsed();
+        match ev {
+            Some(Event::Sensor(topic, bytes)) => match (topic, Message::decode(&bytes)) {
+                ("scan", Ok(Message::Scan(s))) => {
+                    if let Err(e) = agent.on_scan(s, now) {
+                        eprintln!("robot_agent: ignoring scan: {e}");
+                    }
+                }
+                ("odom", Ok(Message::Odometry(o))) => agent.on_odometry(o, now),
+                ("waypoint", Ok(Message::Waypoint(w))) => agent.on_waypoint(w.relative, now),
+                ("expert_cmd", Ok(Message::Twist(expert))) => {
+                    last_expert = Instant::now();
+                    let cmd = match agent.begin_step(&expert, now) {
+                        Err(stop) => stop,
+                        Ok(req) => {
+                            let answer = ask(&session, &act_key, &req, cfg.deadline);
+                            agent.finish_step(&expert, &req, answer)
+                        }
+                    };
+                    publish(cmd);
+                }
+                (_, Ok(other)) => {
+                    agent.counts.bad_sensor_messages += 1;
+                    eprintln!("robot_agent: ignoring a {:?} on {topic}", other.kind());
+                }
+                (_, Err(e)) => {
+                    agent.counts.bad_sensor_messages += 1;
+                    eprintln!("robot_agent: malformed {topic} message ignored: {e}");
+                }
+            },
+            None => {}
+        }
+        // No expert command for too long: the planner is gone; hold the robot.
+        if last_expert.elapsed() > cfg.stale_after {
+            let reason = format!(
+                "no expert command for {} ms",
+                last_expert.elapsed().as_millis()
+            );
+            agent.mode = Mode::Stop(reason.clone());
+            agent.counts.stop += 1;
+            publish(protocol::Twist {
+                seq: 0,
+                stamp_us: 0,
+                v: 0.0,
+                w: 0.0,
+                source: protocol::CommandSource::Stop,
+                reason,
+            });
+            last_expert = Instant::now();
+        }
+        if agent.mode != last_mode {
+            match &agent.mode {
+                Mode::Policy => eprintln!("robot_agent: using the policy's certified commands"),
+                Mode::Fallback(r) => {
+                    eprintln!("robot_agent: falling back to the expert's command: {r}")
+                }
+                Mode::Stop(r) => eprintln!("robot_agent: zero velocity: {r}"),
+                Mode::Starting => {}
+            }
+            last_mode = agent.mode.clone();
+        }
+        if last_summary.elapsed() > Duration::from_secs(10) {
+            let c = &agent.counts;
+            eprintln!(
+                "robot_agent: so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
+                c.policy, c.projected, c.fallback, c.stop, c.bad_sensor_messages
+            );
+            last_summary = Instant::now();
+        }
+    }
+    let c = &agent.counts;
+    eprintln!(
+        "robot_agent: stopping: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
+        c.policy, c.projected, c.fallback, c.stop, c.bad_sensor_messages
+    );
+    Ok(())
+}
+
+/// One act query with the deadline: the first reply's payload.
+fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    req: &protocol::ActRequest,
+    deadline: Duration,
+) -> Result<Vec<u8>, String> {
+    let payload = Message::ActRequest(req.clone())
+        .encode()
+        .map_err(|e| e.to_string())?;
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(deadline)
+        .wait()
+        .map_err(|e| format!("get: {e}"))?;
+    match replies.recv_timeout(deadline) {
+        Ok(Some(r)) => match r.result() {
+            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+            Err(e) => Err(format!(
+                "error reply {}",
+                e.payload().try_to_string().unwrap_or_default()
+            )),
+        },
+        Ok(None) => Err(format!("no reply within {} ms", deadline.as_millis())),
+        Err(_) => Err("no server answers (query closed without a reply)".into()),
+    }
+}

@@ -1,0 +1,231 @@
+//! What the server knows about itself, shared by the zenoh loop, the batchers,
+//! the training hub and the HTTP endpoints: Prometheus metrics, the models being
+//! served, who is alive on the network, and the training run's progress.
+
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
+use prometheus_client::registry::Registry;
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Mutex;
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct StatusLabel {
+    /// policy, projected or expert.
+    pub status: &'static str,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct RoleLabel {
+    pub role: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct CodeLabel {
+    pub code: u16,
+}
+
+/// The Prometheus metrics (served at `/metrics`).
+pub struct Metrics {
+    registry: Registry,
+    pub act_queries: Counter,
+    /// Replies by status: policy (inside), projected, expert (fallback).
+    pub act_replies: Family<StatusLabel, Counter>,
+    /// Error replies by code (400, 404, 409, 503).
+    pub act_errors: Family<CodeLabel, Counter>,
+    /// Seconds from a query's arrival to its reply being sent.
+    pub act_latency: Histogram,
+    /// Requests per ONNX run.
+    pub batch_size: Histogram,
+    pub transitions_ingested: Counter,
+    /// Transitions a worker had to send again because the learner was busy.
+    pub transitions_deferred: Counter,
+    /// Batches refused as invalid.
+    pub transition_batches_rejected: Counter,
+    pub learner_updates: Gauge,
+    pub replay_size: Gauge,
+    pub actor_version: Gauge,
+    pub models_loaded: Gauge,
+    pub alive: Family<RoleLabel, Gauge>,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let mut registry = Registry::with_prefix("tether");
+        let m = Metrics {
+            act_queries: Counter::default(),
+            act_replies: Family::default(),
+            act_errors: Family::default(),
+            // 20 µs .. ~0.65 s
+            act_latency: Histogram::new(exponential_buckets(20e-6, 2.0, 16)),
+            batch_size: Histogram::new(exponential_buckets(1.0, 2.0, 8)),
+            transitions_ingested: Counter::default(),
+            transitions_deferred: Counter::default(),
+            transition_batches_rejected: Counter::default(),
+            learner_updates: Gauge::default(),
+            replay_size: Gauge::default(),
+            actor_version: Gauge::default(),
+            models_loaded: Gauge::default(),
+            alive: Family::default(),
+            registry: Registry::default(),
+        };
+        registry.register("act_queries", "act queries received", m.act_queries.clone());
+        registry.register(
+            "act_replies",
+            "act replies by status (policy, projected, expert)",
+            m.act_replies.clone(),
+        );
+        registry.register(
+            "act_errors",
+            "act error replies by code",
+            m.act_errors.clone(),
+        );
+        registry.register(
+            "act_latency_seconds",
+            "time from an act query's arrival to its reply",
+            m.act_latency.clone(),
+        );
+        registry.register(
+            "act_batch_size",
+            "act requests per ONNX run",
+            m.batch_size.clone(),
+        );
+        registry.register(
+            "transitions_ingested",
+            "transitions accepted into the replay buffer",
+            m.transitions_ingested.clone(),
+        );
+        registry.register(
+            "transitions_deferred",
+            "transitions pushed back (learner busy): the worker resends them",
+            m.transitions_deferred.clone(),
+        );
+        registry.register(
+            "transition_batches_rejected",
+            "transition batches refused as invalid",
+            m.transition_batches_rejected.clone(),
+        );
+        registry.register(
+            "learner_updates",
+            "learner updates so far",
+            m.learner_updates.clone(),
+        );
+        registry.register(
+            "replay_size",
+            "transitions in the replay buffer",
+            m.replay_size.clone(),
+        );
+        registry.register(
+            "actor_version",
+            "newest published actor version",
+            m.actor_version.clone(),
+        );
+        registry.register(
+            "models_loaded",
+            "models served by act",
+            m.models_loaded.clone(),
+        );
+        registry.register(
+            "alive",
+            "processes alive on the zenoh network, by role",
+            m.alive.clone(),
+        );
+        Metrics { registry, ..m }
+    }
+}
+
+impl Metrics {
+    /// The Prometheus text exposition.
+    pub fn encode(&self) -> String {
+        let mut s = String::new();
+        prometheus_client::encoding::text::encode(&mut s, &self.registry)
+            .expect("writing to a String cannot fail");
+        s
+    }
+
+    pub fn reply(&self, status: &'static str) {
+        self.act_replies
+            .get_or_create(&StatusLabel { status })
+            .inc();
+    }
+
+    pub fn replies(&self, status: &'static str) -> u64 {
+        self.act_replies
+            .get_or_create(&StatusLabel { status })
+            .get()
+    }
+
+    pub fn error(&self, code: u16) {
+        self.act_errors.get_or_create(&CodeLabel { code }).inc();
+    }
+
+    pub fn errors(&self, code: u16) -> u64 {
+        self.act_errors.get_or_create(&CodeLabel { code }).get()
+    }
+}
+
+/// One model as `/readyz` reports it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelInfo {
+    pub version: u32,
+    pub method: String,
+    pub eps_max: f64,
+    pub path: String,
+}
+
+/// The training run as `/readyz` reports it.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrainingInfo {
+    pub run: String,
+    pub method: String,
+    pub expert: String,
+    pub updates: u64,
+    pub target_updates: u64,
+    pub buffered: u64,
+    pub actor_version: u32,
+    pub episodes: u64,
+    pub finished: bool,
+    /// Workers that sent transitions, and how many each.
+    pub transitions_by_worker: BTreeMap<String, u64>,
+}
+
+#[derive(Default)]
+pub struct ServerState {
+    pub metrics: Metrics,
+    pub models: Mutex<BTreeMap<String, ModelInfo>>,
+    /// role -> ids holding a liveliness token.
+    pub alive: Mutex<BTreeMap<String, BTreeSet<String>>>,
+    pub training: Mutex<Option<TrainingInfo>>,
+}
+
+impl ServerState {
+    pub fn set_alive(&self, role: &str, id: &str, alive: bool) {
+        let mut a = self.alive.lock().expect("alive lock");
+        let set = a.entry(role.to_string()).or_default();
+        if alive {
+            set.insert(id.to_string());
+        } else {
+            set.remove(id);
+        }
+        self.metrics
+            .alive
+            .get_or_create(&RoleLabel {
+                role: role.to_string(),
+            })
+            .set(set.len() as i64);
+    }
+
+    /// Ready: something to serve (a model, or a training run taking transitions).
+    pub fn ready(&self) -> bool {
+        !self.models.lock().expect("models lock").is_empty()
+            || self
+                .training
+                .lock()
+                .expect("training lock")
+                .as_ref()
+                .is_some_and(|t| !t.finished)
+    }
+}

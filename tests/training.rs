@@ -1,0 +1,147 @@
+//! Distributed training with real processes on loopback: a server hosting a
+//! TD3+OE run and two sim workers. Both feed the learner; one is killed
+//! (SIGKILL) mid-run and training goes on with the other until the run's
+//! update budget, after which the server saves the run and exits by itself.
+
+use std::process::Command;
+use std::time::Duration;
+use system_tests::*;
+
+fn by_worker(r: &serde_json::Value, w: &str) -> u64 {
+    r["training"]["transitions_by_worker"][w]
+        .as_u64()
+        .unwrap_or(0)
+}
+
+fn updates(r: &serde_json::Value) -> u64 {
+    r["training"]["updates"].as_u64().unwrap_or(0)
+}
+
+fn alive_workers(r: &serde_json::Value) -> Vec<String> {
+    r["alive"]["worker"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn training_goes_on_when_a_worker_dies() {
+    let ort = ort_dylib();
+    let dir = temp_dir("training");
+    // A short run: small warm-up, frequent actor versions and monitoring.
+    std::fs::write(
+        dir.join("train.toml"),
+        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
+    )
+    .unwrap();
+    let zport = free_port();
+    let hport = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{zport}");
+    let total_updates = 240u64;
+    let mut server = Proc::spawn(
+        "server",
+        Command::new(bin("server"))
+            .env("ORT_DYLIB_PATH", &ort)
+            .args(["serve", "--listen", &endpoint])
+            .args(["--http", &format!("127.0.0.1:{hport}")])
+            .arg("--models")
+            .arg(dir.join("models"))
+            .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
+            .args(["--updates", &total_updates.to_string()])
+            .args(["--publish-every", "40", "--queue-batches", "2"])
+            .arg("--config")
+            .arg(dir.join("train.toml"))
+            .arg("--out")
+            .arg(dir.join("run")),
+        &dir,
+    );
+    let worker = |name: &str, seed: &str| {
+        Proc::spawn(
+            name,
+            Command::new(bin("sim_worker"))
+                .env("ORT_DYLIB_PATH", &ort)
+                .args(["train", "--run", "dist", "--worker", name, "--seed", seed])
+                .args(["--batch", "32", "--connect", &endpoint])
+                .arg("--report")
+                .arg(dir.join(format!("{name}.json"))),
+            &dir,
+        )
+    };
+    let mut a = worker("wa", "1");
+    let mut b = worker("wb", "2");
+    let limit = Duration::from_secs(240);
+
+    // Both workers feed the learner, and it trains.
+    let r = wait_for(
+        "both workers' transitions and a first update",
+        limit,
+        || {
+            let r = readyz(hport)?;
+            (by_worker(&r, "wa") > 0 && by_worker(&r, "wb") > 0 && updates(&r) > 0).then_some(r)
+        },
+    );
+    assert_eq!(alive_workers(&r), ["wa", "wb"], "{r}");
+    assert!(updates(&r) < total_updates, "the run ended too early: {r}");
+
+    // Kill one worker mid-run.
+    b.kill();
+    let at_kill = readyz(hport).expect("server up");
+    let (u0, a0, b0) = (
+        updates(&at_kill),
+        by_worker(&at_kill, "wa"),
+        by_worker(&at_kill, "wb"),
+    );
+    eprintln!("killed wb at {u0} updates (wa sent {a0}, wb {b0})");
+    // Its liveliness token goes, training goes on with the other.
+    let r = wait_for("training to progress after the kill", limit, || {
+        let r = readyz(hport)?;
+        (updates(&r) >= u0 + 40 && by_worker(&r, "wa") > a0 && alive_workers(&r) == ["wa"])
+            .then_some(r)
+    });
+    assert_eq!(
+        by_worker(&r, "wb"),
+        b0,
+        "a dead worker sent transitions: {r}"
+    );
+    assert!(r["training"]["actor_version"].as_u64().unwrap() >= 1, "{r}");
+
+    // The run finishes by itself; the server saves it and exits cleanly.
+    let status = server.wait_exit(limit);
+    assert!(status.success(), "server: {status}\n{}", server.log_text());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        summary["updates"].as_u64(),
+        Some(total_updates),
+        "{summary}"
+    );
+    assert!(summary["transitions_by_worker"]["wb"].as_u64().unwrap() > 0);
+    assert!(dir.join("run/model.onnx").exists());
+    let metrics = std::fs::read_to_string(dir.join("run/metrics.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
+    assert!(last["deviation_mean"].as_f64().is_some(), "{last}");
+    // Actor versions went into the model repository (the last few kept).
+    assert!(
+        std::fs::read_dir(dir.join("models/dist"))
+            .unwrap()
+            .flatten()
+            .any(|e| e.path().join("model.onnx").exists())
+    );
+
+    // The surviving worker learns that the run is over and stops by itself.
+    let status = a.wait_exit(Duration::from_secs(60));
+    assert!(status.success(), "wa: {status}\n{}", a.log_text());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("wa.json")).unwrap()).unwrap();
+    assert_eq!(report["finished_by_server"], true, "{report}");
+    assert!(
+        report["actor_versions_seen"].as_u64().unwrap() >= 1,
+        "{report}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
