@@ -10,6 +10,7 @@ import argparse
 import math
 import random
 import struct
+import sys
 
 import zenoh
 
@@ -83,6 +84,7 @@ def main():
     bearing = 0.3
     obs = scans + [0.2, 0.0, math.sin(bearing), math.cos(bearing), 3.0]
     expert = (0.4, 0.1)
+    answered = False
     with zenoh.open(conf) as session:
         replies = session.get(
             f"tether/policy/{args.model}/act",
@@ -98,6 +100,9 @@ def main():
             if "certified" in r:
                 d = math.dist(r["certified"], expert)
                 assert d <= r["eps_max"] + 1e-9, d
+                answered = True
+    if not answered:
+        sys.exit(f"no certified action from tether/policy/{args.model}/act at {args.connect}")
 
 
 if __name__ == "__main__":

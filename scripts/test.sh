@@ -2,17 +2,18 @@
 # Run Tether's tests, setting up first what they need beyond Rust:
 # a project-local Python venv (.venv) with the onnxruntime wheel, whose
 # libonnxruntime.so the ONNX parity tests load through `ort` (load-dynamic),
-# and onnx for onnx.checker. Nothing is downloaded at build or test time
+# onnx for onnx.checker, and eclipse-zenoh for the Python client example the
+# end-to-end tests run. Nothing is downloaded at build or test time
 # except these PyPI packages, installed once.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if ! .venv/bin/python -c "import onnxruntime, onnx, zenoh" 2>/dev/null; then
+  python3 -m venv .venv
+  .venv/bin/pip install --quiet --disable-pip-version-check \
+    onnxruntime==1.31.1 onnx==1.23.2 eclipse-zenoh==1.10.2
+fi
 if [ -z "${ORT_DYLIB_PATH:-}" ]; then
-  lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n 1 || true)
-  if [ -z "$lib" ]; then
-    python3 -m venv .venv
-    .venv/bin/pip install --quiet --disable-pip-version-check onnxruntime==1.31.1 onnx==1.23.2
-    lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* | head -n 1)
-  fi
+  lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* | head -n 1)
   export ORT_DYLIB_PATH="$PWD/$lib"
 fi
 export TETHER_PYTHON="${TETHER_PYTHON:-$PWD/.venv/bin/python}"

@@ -120,7 +120,8 @@ fn training_goes_on_when_a_worker_dies() {
         Some(total_updates),
         "{summary}"
     );
-    assert!(summary["transitions_by_worker"]["wb"].as_u64().unwrap() > 0);
+    let wb = summary["transitions_by_worker"]["wb"].as_u64().unwrap();
+    assert!(wb > 0 && wb <= b0 + 64, "{summary}");
     assert!(dir.join("run/model.onnx").exists());
     let metrics = std::fs::read_to_string(dir.join("run/metrics.jsonl")).unwrap();
     let last: serde_json::Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();

@@ -47,6 +47,7 @@ pub struct ActBench {
     /// `clients` threads querying at once (the batcher's case).
     pub act_concurrent: Latency,
     pub clients: usize,
+    pub max_delay_us: u64,
     pub projected_share: f64,
 }
 
@@ -65,7 +66,12 @@ fn get(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>,
 
 /// Start a server (in this process, its own zenoh session on loopback) with an
 /// untrained default-size actor, then time act queries from client sessions.
-pub fn bench_act(queries: usize, clients: usize, seed: u64) -> Result<ActBench, String> {
+pub fn bench_act(
+    queries: usize,
+    clients: usize,
+    max_delay: Duration,
+    seed: u64,
+) -> Result<ActBench, String> {
     let dir = std::env::temp_dir().join(format!("tether-bench-act-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed)
@@ -91,6 +97,7 @@ pub fn bench_act(queries: usize, clients: usize, seed: u64) -> Result<ActBench, 
     let cfg = ServeConfig {
         listen: vec![server_ep.clone()],
         models: dir.clone(),
+        max_delay,
         ..Default::default()
     };
     let s2 = stop.clone();
@@ -203,6 +210,7 @@ pub fn bench_act(queries: usize, clients: usize, seed: u64) -> Result<ActBench, 
         act_sequential,
         act_concurrent,
         clients,
+        max_delay_us: max_delay.as_micros() as u64,
         projected_share: projected as f64 / queries as f64,
     })
 }

@@ -123,6 +123,10 @@ struct Shared {
     latest_actor: Mutex<Option<Vec<u8>>>,
     stop: AtomicBool,
     finished: AtomicBool,
+    /// False once the learner has stopped taking transitions. Checked and
+    /// acted on under the lock, so no batch is acknowledged after the learner
+    /// has drained the queue for the last time.
+    accepting: Mutex<bool>,
 }
 
 pub struct Hub {
@@ -144,7 +148,10 @@ impl Hub {
         std::fs::create_dir_all(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
         let learner = Learner::new(cfg.method, &cfg.train, cfg.seed).map_err(|e| e.to_string())?;
         let net = cfg.train.net_for(cfg.method);
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(Shared {
+            accepting: Mutex::new(true),
+            ..Default::default()
+        });
         let (tx, rx) = std::sync::mpsc::sync_channel::<Ingest>(cfg.queue_batches);
         let (etx, erx) = std::sync::mpsc::channel::<protocol::EpisodeRecord>();
         *state.training.lock().expect("training lock") = Some(TrainingInfo {
@@ -247,6 +254,13 @@ impl Hub {
     }
 }
 
+fn reply(q: Query, m: Message) {
+    let bytes = m.encode().expect("acks encode");
+    if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
+        eprintln!("hub: ack failed: {e}");
+    }
+}
+
 /// Validation of incoming batches (runs on zenoh's threads).
 struct IngestCheck {
     obs_dim: usize,
@@ -273,7 +287,7 @@ impl IngestCheck {
                 reason,
             })
         };
-        let reply = match self.check(&bytes) {
+        let reply_msg = match self.check(&bytes) {
             Err(msg) => {
                 st.metrics.transition_batches_rejected.inc();
                 eprintln!("hub: rejected a transition batch: {msg}");
@@ -283,12 +297,13 @@ impl IngestCheck {
                     message: msg,
                 })
             }
-            Ok(ingest) if sh.finished.load(Ordering::Acquire) => {
-                let _ = ingest;
-                ack(0, 0, "the run has finished".into())
-            }
             Ok(ingest) => {
                 let n = ingest.transitions.len() as u32;
+                let accepting = sh.accepting.lock().expect("gate lock");
+                if !*accepting {
+                    drop(accepting);
+                    return reply(q, ack(0, 0, "the run has finished".into()));
+                }
                 match tx.try_send(ingest) {
                     Ok(()) => {
                         st.metrics.transitions_ingested.inc_by(n as u64);
@@ -302,10 +317,7 @@ impl IngestCheck {
                 }
             }
         };
-        let bytes = reply.encode().expect("acks encode");
-        if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
-            eprintln!("hub: ack failed: {e}");
-        }
+        reply(q, reply_msg);
     }
 
     fn check(&self, bytes: &[u8]) -> Result<Ingest, String> {
@@ -440,26 +452,8 @@ impl LearnerLoop {
                 };
                 if let Some(batch) = got {
                     let before = env_steps;
-                    for t in &batch.transitions {
-                        self.buffer
-                            .push(&Transition {
-                                obs: &t.obs,
-                                action: &t.action,
-                                expert: t.expert,
-                                next_expert: t.next_expert,
-                                reward: t.reward,
-                                next_obs: &t.next_obs,
-                                done: t.done,
-                            })
-                            .map_err(|x| e(&x))?;
-                    }
-                    env_steps += batch.transitions.len() as u64;
-                    *by_worker.entry(batch.worker).or_default() += batch.transitions.len() as u64;
+                    env_steps += self.push(batch, &mut by_worker)?;
                     owed += env_steps.saturating_sub(before.max(warmup));
-                    self.shared
-                        .buffered
-                        .store(self.buffer.len() as u64, Ordering::Relaxed);
-                    self.state.metrics.replay_size.set(self.buffer.len() as i64);
                 }
             }
             while let Ok(ep) = episodes_rx.try_recv() {
@@ -535,9 +529,16 @@ impl LearnerLoop {
                 t.transitions_by_worker.clone_from(&by_worker);
             }
         }
+        // Close the gate, then keep every batch acknowledged so far: the replay
+        // buffer saved below holds all of them.
+        *self.shared.accepting.lock().expect("gate lock") = false;
+        while let Ok(batch) = rx.try_recv() {
+            env_steps += self.push(batch, &mut by_worker)?;
+        }
         let n = self.learner.updates() as u64;
         if let Some(t) = self.state.training.lock().expect("training lock").as_mut() {
             t.updates = n;
+            t.buffered = self.buffer.len() as u64;
             t.transitions_by_worker.clone_from(&by_worker);
         }
         save(
@@ -571,6 +572,34 @@ impl LearnerLoop {
             by_worker.len()
         );
         Ok(())
+    }
+
+    /// Put a batch into the replay buffer; returns how many transitions it held.
+    fn push(
+        &mut self,
+        batch: Ingest,
+        by_worker: &mut std::collections::BTreeMap<String, u64>,
+    ) -> Result<u64, String> {
+        for t in &batch.transitions {
+            self.buffer
+                .push(&Transition {
+                    obs: &t.obs,
+                    action: &t.action,
+                    expert: t.expert,
+                    next_expert: t.next_expert,
+                    reward: t.reward,
+                    next_obs: &t.next_obs,
+                    done: t.done,
+                })
+                .map_err(|x| x.to_string())?;
+        }
+        let n = batch.transitions.len() as u64;
+        *by_worker.entry(batch.worker).or_default() += n;
+        self.shared
+            .buffered
+            .store(self.buffer.len() as u64, Ordering::Relaxed);
+        self.state.metrics.replay_size.set(self.buffer.len() as i64);
+        Ok(n)
     }
 
     /// Export, publish and store actor `version`.

@@ -56,7 +56,7 @@ impl Default for ServeConfig {
             models: PathBuf::from("models"),
             obs_dim: sim_worker::world::WorldConfig::default().observation_dim(),
             max_batch: 32,
-            max_delay: Duration::from_micros(500),
+            max_delay: Duration::ZERO,
             reload_every: Duration::from_secs(1),
             http: None,
             training: None,

@@ -41,8 +41,11 @@ enum Cmd {
         /// Largest batch of concurrent act queries run as one ONNX call.
         #[arg(long, default_value_t = 32)]
         max_batch: usize,
-        /// How long a batch waits for more queries (microseconds).
-        #[arg(long, default_value_t = 500)]
+        /// How long a batch waits for more queries (microseconds). 0 (greedy):
+        /// run at once with whatever is queued; under load, queries gather while
+        /// the previous batch runs (docs/BENCHMARKS.md: lower latency and higher
+        /// throughput than waiting 500 us).
+        #[arg(long, default_value_t = 0)]
         max_delay_us: u64,
         /// Stop after this many seconds (tests, benchmarks); default: run until killed.
         #[arg(long)]
@@ -125,6 +128,9 @@ enum Cmd {
         queries: usize,
         #[arg(long, default_value_t = 8)]
         clients: usize,
+        /// The batcher's queueing delay (as `serve --max-delay-us`).
+        #[arg(long, default_value_t = 0)]
+        max_delay_us: u64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
@@ -348,9 +354,12 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::BenchAct {
             queries,
             clients,
+            max_delay_us,
             seed,
         } => {
-            let b = server::bench::bench_act(queries, clients, seed).map_err(anyhow::Error::msg)?;
+            let delay = std::time::Duration::from_micros(max_delay_us);
+            let b = server::bench::bench_act(queries, clients, delay, seed)
+                .map_err(anyhow::Error::msg)?;
             let row = |name: &str, l: &server::bench::Latency| {
                 println!(
                     "{name:<28} n {:>6}  p50 {:>8.1} us  p90 {:>8.1} us  p99 {:>8.1} us  max {:>9.1} us  {:>8.0}/s",
@@ -360,7 +369,10 @@ fn run(cli: Cli) -> Result<()> {
             row("bare zenoh get (1.5 KB)", &b.bare_get);
             row("act, sequential", &b.act_sequential);
             row(&format!("act, {} clients", b.clients), &b.act_concurrent);
-            println!("projected share {:.3}", b.projected_share);
+            println!(
+                "batcher delay {} us, projected share {:.3}",
+                b.max_delay_us, b.projected_share
+            );
             println!("{}", serde_json::to_string(&b)?);
             Ok(())
         }
