@@ -26,19 +26,7 @@ fn live() -> &'static Live {
     LIVE.get_or_init(|| {
         let ort = ort_dylib();
         let dir = temp_dir("adversarial");
-        let agent = server::learner::agent::Td3Oe::new(
-            Default::default(),
-            server::learner::nets::NetConfig::default(),
-            9,
-        )
-        .unwrap();
-        let d = dir.join("models/m/1");
-        std::fs::create_dir_all(&d).unwrap();
-        std::fs::write(
-            d.join("model.onnx"),
-            agent.export_onnx("td3oe", "dwa", 1).unwrap(),
-        )
-        .unwrap();
+        write_model(&dir.join("models"), "m", 9);
         let ep = format!("tcp/127.0.0.1:{}", free_port());
         let server = Proc::spawn(
             "server",

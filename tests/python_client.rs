@@ -11,19 +11,7 @@ fn the_python_example_gets_a_certified_action() {
     let ort = ort_dylib();
     let python = std::env::var("TETHER_PYTHON").expect("TETHER_PYTHON (use bash scripts/test.sh)");
     let dir = temp_dir("python");
-    let agent = server::learner::agent::Td3Oe::new(
-        Default::default(),
-        server::learner::nets::NetConfig::default(),
-        4,
-    )
-    .unwrap();
-    let d = dir.join("models/rl_oe/1");
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("model.onnx"),
-        agent.export_onnx("td3oe", "dwa", 1).unwrap(),
-    )
-    .unwrap();
+    write_model(&dir.join("models"), "rl_oe", 4);
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let hport = free_port();
     let _server = Proc::spawn(

@@ -15,24 +15,11 @@ fn unix_ms() -> u64 {
         .as_millis() as u64
 }
 
-fn write_model(models: &std::path::Path) {
-    use server::learner::agent::{Td3Oe, Td3OeConfig};
-    use server::learner::nets::NetConfig;
-    let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), 3).unwrap();
-    let d = models.join("pilot").join("1");
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("model.onnx"),
-        agent.export_onnx("td3oe", "dwa", 1).unwrap(),
-    )
-    .unwrap();
-}
-
 #[test]
 fn the_agent_falls_back_to_the_expert_while_the_server_is_down() {
     let ort = ort_dylib();
     let dir = temp_dir("robot");
-    write_model(&dir.join("models"));
+    write_model(&dir.join("models"), "pilot", 3);
     let server_ep = format!("tcp/127.0.0.1:{}", free_port());
     let agent_ep = format!("tcp/127.0.0.1:{}", free_port());
     let hport = free_port();

@@ -49,3 +49,31 @@ pub fn zenoh_config(e: &Endpoints) -> Result<zenoh::Config, String> {
     )?;
     Ok(c)
 }
+
+/// One query with a deadline: the payload of the first reply. Errors say what
+/// happened (a transport error, an error reply, silence, nobody answering).
+pub fn query(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+    deadline: std::time::Duration,
+) -> Result<Vec<u8>, String> {
+    use zenoh::Wait;
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(deadline)
+        .wait()
+        .map_err(|e| format!("get {key}: {e}"))?;
+    match replies.recv_timeout(deadline) {
+        Ok(Some(r)) => match r.result() {
+            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+            Err(e) => Err(format!(
+                "error reply: {}",
+                e.payload().try_to_string().unwrap_or_default()
+            )),
+        },
+        Ok(None) => Err(format!("no reply within {} ms", deadline.as_millis())),
+        Err(_) => Err("no reply (nobody answers the key)".into()),
+    }
+}

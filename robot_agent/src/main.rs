@@ -237,21 +237,5 @@ fn ask(
     let payload = Message::ActRequest(req.clone())
         .encode()
         .map_err(|e| e.to_string())?;
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(deadline)
-        .wait()
-        .map_err(|e| format!("get: {e}"))?;
-    match replies.recv_timeout(deadline) {
-        Ok(Some(r)) => match r.result() {
-            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
-            Err(e) => Err(format!(
-                "error reply {}",
-                e.payload().try_to_string().unwrap_or_default()
-            )),
-        },
-        Ok(None) => Err(format!("no reply within {} ms", deadline.as_millis())),
-        Err(_) => Err("no server answers (query closed without a reply)".into()),
-    }
+    protocol::net::query(session, key, payload, deadline)
 }

@@ -45,31 +45,7 @@ pub fn outcome_code(o: Outcome) -> u8 {
     }
 }
 
-/// One request/reply on a key, with a deadline: the first reply's payload.
-fn query(
-    session: &zenoh::Session,
-    key: &str,
-    payload: Vec<u8>,
-    deadline: Duration,
-) -> Result<Vec<u8>, String> {
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(deadline)
-        .wait()
-        .map_err(|e| format!("get {key}: {e}"))?;
-    match replies.recv_timeout(deadline) {
-        Ok(Some(r)) => match r.result() {
-            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
-            Err(e) => Err(format!(
-                "error reply: {}",
-                e.payload().try_to_string().unwrap_or_default()
-            )),
-        },
-        Ok(None) => Err(format!("no reply within {} ms", deadline.as_millis())),
-        Err(_) => Err("no reply (nobody answers the key)".into()),
-    }
-}
+use protocol::net::query;
 
 /// Counters of a [`RemotePolicy`] (shared by all its episode controllers).
 #[derive(Debug, Default)]
