@@ -1,7 +1,8 @@
 //! Distributed training with real processes on loopback: a server hosting a
 //! TD3+OE run and two sim workers. Both feed the learner; one is killed
-//! (SIGKILL) mid-run and training goes on with the other until the run's
-//! update budget, after which the server saves the run and exits by itself.
+//! (SIGKILL) mid-run and training goes on with the other; a third joins late,
+//! gets the current actor and contributes; at the run's update budget the
+//! server saves the run and exits by itself.
 
 use std::process::Command;
 use std::time::Duration;
@@ -41,7 +42,7 @@ fn training_goes_on_when_a_worker_dies() {
     let zport = free_port();
     let hport = free_port();
     let endpoint = format!("tcp/127.0.0.1:{zport}");
-    let total_updates = 240u64;
+    let total_updates = 400u64;
     let mut server = Proc::spawn(
         "server",
         Command::new(bin("server"))
@@ -108,6 +109,25 @@ fn training_goes_on_when_a_worker_dies() {
         "a dead worker sent transitions: {r}"
     );
     assert!(r["training"]["actor_version"].as_u64().unwrap() >= 1, "{r}");
+
+    // A worker joining late gets the current actor (a get on the actor key)
+    // and its transitions are taken.
+    let mut c = Proc::spawn(
+        "wc",
+        Command::new(bin("sim_worker"))
+            .env("ORT_DYLIB_PATH", &ort)
+            .args(["train", "--run", "dist", "--worker", "wc", "--seed", "3"])
+            .args(["--batch", "32", "--max-steps", "64", "--connect", &endpoint])
+            .arg("--report")
+            .arg(dir.join("wc.json")),
+        &dir,
+    );
+    let status = c.wait_exit(limit);
+    assert!(status.success(), "wc: {}", c.log_text());
+    let wc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("wc.json")).unwrap()).unwrap();
+    assert!(wc["actor_versions_seen"].as_u64().unwrap() >= 1, "{wc}");
+    assert_eq!(wc["transitions_acked"].as_u64(), Some(64), "{wc}");
 
     // The run finishes by itself; the server saves it and exits cleanly.
     let status = server.wait_exit(limit);

@@ -121,3 +121,86 @@ pub fn spawn(addr: SocketAddr, app: Router) -> Result<HttpServer, String> {
         thread: Some(thread),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::ModelInfo;
+    use axum::body::Body;
+    use axum::http::Request;
+    use tower::ServiceExt;
+
+    async fn get(app: Router, path: &str) -> (StatusCode, String) {
+        let r = app
+            .oneshot(Request::get(path).body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        let status = r.status();
+        let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+        (status, String::from_utf8(bytes.to_vec()).unwrap())
+    }
+
+    fn rt() -> tokio::runtime::Runtime {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+    }
+
+    #[test]
+    fn health_readiness_and_metrics() {
+        rt().block_on(async {
+            let state = AppState::default();
+            let app = router(state.clone());
+            assert_eq!(
+                get(app.clone(), "/healthz").await,
+                (StatusCode::OK, "ok\n".into())
+            );
+            // Nothing to serve yet: not ready.
+            let (code, body) = get(app.clone(), "/readyz").await;
+            assert_eq!(code, StatusCode::SERVICE_UNAVAILABLE);
+            let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+            assert_eq!(v["ready"], false);
+
+            state.models.lock().unwrap().insert(
+                "m".into(),
+                ModelInfo {
+                    version: 3,
+                    method: "td3oe".into(),
+                    eps_max: 0.5,
+                    path: "models/m/3/model.onnx".into(),
+                },
+            );
+            state.set_alive("robot", "r1", true);
+            state.set_alive("worker", "w1", true);
+            state.set_alive("worker", "w1", false);
+            state.metrics.act_queries.inc();
+            state.metrics.reply("projected");
+            state.metrics.error(409);
+            state.metrics.act_latency.observe(0.0004);
+            let (code, body) = get(app.clone(), "/readyz").await;
+            assert_eq!(code, StatusCode::OK);
+            let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+            assert_eq!(v["models"]["m"]["version"], 3);
+            assert_eq!(v["alive"]["robot"][0], "r1");
+            assert_eq!(v["alive"]["worker"].as_array().unwrap().len(), 0);
+
+            let (code, text) = get(app, "/metrics").await;
+            assert_eq!(code, StatusCode::OK);
+            for line in [
+                "tether_act_queries_total 1",
+                "tether_act_replies_total{status=\"projected\"} 1",
+                "tether_act_errors_total{code=\"409\"} 1",
+                "tether_act_latency_seconds_count 1",
+                "tether_act_latency_seconds_bucket{le=\"0.00064\"} 1",
+                "tether_alive{role=\"robot\"} 1",
+                "tether_alive{role=\"worker\"} 0",
+            ] {
+                assert!(
+                    text.lines().any(|l| l == line),
+                    "missing {line:?} in\n{text}"
+                );
+            }
+        });
+    }
+}

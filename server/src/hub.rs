@@ -21,7 +21,7 @@
 
 use crate::learner::nets::pool_observation;
 use crate::learner::replay::{ReplayBuffer, Transition};
-use crate::learner::train::{Learner, Method, TrainConfig, Window, save};
+use crate::learner::train::{Learner, Method, Progress, TrainConfig, Window, save};
 use crate::state::{ServerState, TrainingInfo};
 use protocol::{ActorVersion, ErrorReply, Message, TrainAck, TransitionBatch, keys};
 use rand::SeedableRng;
@@ -484,26 +484,25 @@ impl LearnerLoop {
             }
             if n.is_multiple_of(cfg.train.log_every) {
                 let dt = last_log.elapsed().as_secs_f64().max(1e-9);
-                let mut rec = window.to_json();
-                rec.insert("updates".into(), n.into());
-                rec.insert("env_steps".into(), env_steps.into());
-                rec.insert("episodes".into(), episodes.into());
-                rec.insert("elapsed_s".into(), t0.elapsed().as_secs_f64().into());
                 let sps = (env_steps - steps_at_log) as f64 / dt;
                 let ups = (n - updates_at_log) as f64 / dt;
-                rec.insert("steps_per_s".into(), sps.into());
-                rec.insert("updates_per_s".into(), ups.into());
-                rec.insert("eps_max".into(), cfg.train.td3.eps_max.into());
-                rec.insert("g_max".into(), cfg.train.td3.g_max.into());
+                let episodes_window: Vec<(f64, f64, bool)> = recent
+                    .iter()
+                    .map(|r| (r.episode_return, r.steps as f64, r.outcome == 1))
+                    .collect();
+                let mut rec = window.record_json(
+                    &Progress {
+                        updates: n,
+                        env_steps,
+                        episodes,
+                        elapsed_s: t0.elapsed().as_secs_f64(),
+                        steps_per_s: sps,
+                        updates_per_s: ups,
+                    },
+                    &cfg.train.td3,
+                    &episodes_window,
+                );
                 rec.insert("actor_version".into(), version.into());
-                if !recent.is_empty() {
-                    let k = recent.len() as f64;
-                    let ret = recent.iter().map(|r| r.episode_return).sum::<f64>() / k;
-                    let len = recent.iter().map(|r| r.steps as f64).sum::<f64>() / k;
-                    rec.insert("episode_return".into(), ret.into());
-                    rec.insert("episode_length".into(), len.into());
-                    rec.insert("window_episodes".into(), recent.len().into());
-                }
                 writeln!(metrics, "{}", serde_json::Value::Object(rec.clone()))
                     .map_err(|x| e(&x))?;
                 eprintln!(

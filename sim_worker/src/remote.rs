@@ -288,7 +288,7 @@ impl TrainWorker {
             expert.reset();
             let mut obs = first.to_vec();
             let mut a_e = expert.plan(&world.planner_input()).cmd;
-            let (mut ret, mut len) = (0.0f64, 0u32);
+            let (mut ret, mut len, mut close, mut stuck) = (0.0f64, 0u32, 0u32, 0u32);
             loop {
                 if stop() || cfg.max_steps.is_some_and(|m| report.env_steps >= m) {
                     break 'episodes;
@@ -354,6 +354,8 @@ impl TrainWorker {
                 report.env_steps += 1;
                 len += 1;
                 ret += r.reward;
+                close += (r.clearance < crate::eval::PROXIMITY_THRESHOLD) as u32;
+                stuck += r.stuck as u32;
                 let next = world.observation().to_vec();
                 let next_ae = expert.plan(&world.planner_input()).cmd;
                 pending.push(WireTransition {
@@ -392,8 +394,8 @@ impl TrainWorker {
                         outcome: outcome_code(r.outcome),
                         steps: len,
                         episode_return: ret,
-                        proximity_pct: 0.0,
-                        stuck_pct: 0.0,
+                        proximity_pct: 100.0 * close as f64 / len as f64,
+                        stuck_pct: 100.0 * stuck as f64 / len as f64,
                         collisions: world.collisions as u32,
                     })
                     .encode()

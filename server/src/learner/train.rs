@@ -526,6 +526,16 @@ pub struct TrainRequest {
     pub map: Arc<Map>,
 }
 
+/// Where a run is, for its monitoring record.
+pub(crate) struct Progress {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub elapsed_s: f64,
+    pub steps_per_s: f64,
+    pub updates_per_s: f64,
+}
+
 /// Running means over one monitoring window.
 #[derive(Default)]
 pub(crate) struct Window {
@@ -584,7 +594,38 @@ impl Window {
         let c = *self.counts.get(k)?;
         (c > 0.0).then(|| self.sums[k] / c)
     }
-    pub(crate) fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
+    /// One monitoring record (a metrics.jsonl line): the window's means and
+    /// maxima, the run's progress, the certificate's constants, and the
+    /// episodes that ended in the window as (return, length, reached goal).
+    pub(crate) fn record_json(
+        &self,
+        p: &Progress,
+        td3: &Td3OeConfig,
+        episodes: &[(f64, f64, bool)],
+    ) -> serde_json::Map<String, serde_json::Value> {
+        let mut rec = self.to_json();
+        rec.insert("updates".into(), p.updates.into());
+        rec.insert("env_steps".into(), p.env_steps.into());
+        rec.insert("episodes".into(), p.episodes.into());
+        rec.insert("elapsed_s".into(), p.elapsed_s.into());
+        rec.insert("steps_per_s".into(), p.steps_per_s.into());
+        rec.insert("updates_per_s".into(), p.updates_per_s.into());
+        rec.insert("eps_max".into(), td3.eps_max.into());
+        rec.insert("g_max".into(), td3.g_max.into());
+        rec.insert("lambda0".into(), td3.lambda0().into());
+        if !episodes.is_empty() {
+            let k = episodes.len() as f64;
+            let mean =
+                |f: &dyn Fn(&(f64, f64, bool)) -> f64| episodes.iter().map(f).sum::<f64>() / k;
+            rec.insert("episode_return".into(), mean(&|e| e.0).into());
+            rec.insert("episode_length".into(), mean(&|e| e.1).into());
+            rec.insert("reached".into(), mean(&|e| e.2 as u8 as f64).into());
+            rec.insert("window_episodes".into(), episodes.len().into());
+        }
+        rec
+    }
+
+    fn to_json(&self) -> serde_json::Map<String, serde_json::Value> {
         let mut m = serde_json::Map::new();
         for k in self.sums.keys() {
             if let Some(v) = self.mean(k) {
@@ -730,43 +771,28 @@ pub fn train(
             }
             if n.is_multiple_of(cfg.log_every) {
                 let dt = last_log.elapsed().as_secs_f64().max(1e-9);
-                let mut rec = window.to_json();
-                rec.insert("updates".into(), n.into());
-                rec.insert("env_steps".into(), env_steps.into());
-                rec.insert("episodes".into(), episodes.into());
-                rec.insert("elapsed_s".into(), t0.elapsed().as_secs_f64().into());
-                rec.insert(
-                    "steps_per_s".into(),
-                    ((env_steps - steps_at_log) as f64 / dt).into(),
+                let episodes_window: Vec<(f64, f64, bool)> = recent
+                    .iter()
+                    .map(|e| {
+                        (
+                            e.episode_return,
+                            e.steps as f64,
+                            e.outcome == Outcome::ReachedGoal,
+                        )
+                    })
+                    .collect();
+                let rec = window.record_json(
+                    &Progress {
+                        updates: n,
+                        env_steps,
+                        episodes,
+                        elapsed_s: t0.elapsed().as_secs_f64(),
+                        steps_per_s: (env_steps - steps_at_log) as f64 / dt,
+                        updates_per_s: (n - updates_at_log as u64) as f64 / dt,
+                    },
+                    &cfg.td3,
+                    &episodes_window,
                 );
-                rec.insert(
-                    "updates_per_s".into(),
-                    ((n - updates_at_log as u64) as f64 / dt).into(),
-                );
-                rec.insert("eps_max".into(), cfg.td3.eps_max.into());
-                rec.insert("g_max".into(), cfg.td3.g_max.into());
-                rec.insert("lambda0".into(), cfg.td3.lambda0().into());
-                if !recent.is_empty() {
-                    let k = recent.len() as f64;
-                    rec.insert(
-                        "episode_return".into(),
-                        (recent.iter().map(|e| e.episode_return).sum::<f64>() / k).into(),
-                    );
-                    rec.insert(
-                        "episode_length".into(),
-                        (recent.iter().map(|e| e.steps as f64).sum::<f64>() / k).into(),
-                    );
-                    rec.insert(
-                        "reached".into(),
-                        (recent
-                            .iter()
-                            .filter(|e| e.outcome == Outcome::ReachedGoal)
-                            .count() as f64
-                            / k)
-                            .into(),
-                    );
-                    rec.insert("window_episodes".into(), recent.len().into());
-                }
                 let fmt = |k: &str| {
                     rec.get(k)
                         .and_then(|v| v.as_f64())

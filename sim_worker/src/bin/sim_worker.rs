@@ -160,6 +160,12 @@ enum Cmd {
         seed: u64,
         #[arg(long, default_value_t = 64)]
         batch: usize,
+        /// Exploration noise around the actor, and around the expert before the
+        /// first actor (std as a fraction of the half action span; DESIGN: 0.1).
+        #[arg(long, default_value_t = 0.1)]
+        exploration_noise: f64,
+        #[arg(long, default_value_t = 0.1)]
+        warmup_noise: f64,
         /// Stop after this many environment steps (default: until the run finishes).
         #[arg(long)]
         max_steps: Option<u64>,
@@ -248,6 +254,8 @@ fn run(cli: Cli) -> Result<()> {
             expert,
             seed,
             batch,
+            exploration_noise,
+            warmup_noise,
             max_steps,
             net,
             world,
@@ -255,6 +263,8 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let (map, cfg) = world.load()?;
             let mut c = sim_worker::remote::TrainWorkerConfig::new(&run, &worker, net.endpoints());
+            c.exploration_noise = exploration_noise;
+            c.warmup_noise = warmup_noise;
             c.expert = expert;
             c.seed = seed;
             c.batch = batch;
