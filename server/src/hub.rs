@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use sim_worker::planner::PlannerKind;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -72,7 +72,7 @@ impl HubConfig {
             publish_every: 250,
             queue_batches: 8,
             max_owed: 256,
-            retry_after: Duration::from_millis(50),
+            retry_after: Duration::from_millis(100),
             train: TrainConfig::default(),
         }
     }
@@ -123,6 +123,8 @@ struct Shared {
     latest_actor: Mutex<Option<Vec<u8>>>,
     stop: AtomicBool,
     finished: AtomicBool,
+    /// Batches waiting for the learner (the queue's length).
+    queued: AtomicUsize,
     /// False once the learner has stopped taking transitions. Checked and
     /// acted on under the lock, so no batch is acknowledged after the learner
     /// has drained the queue for the last time.
@@ -167,6 +169,7 @@ impl Hub {
             action_dim: net.action_dim(),
             capacity: cfg.train.buffer as u64,
             retry_ms: cfg.retry_after.as_millis() as u32,
+            queue_batches: cfg.queue_batches,
             net: net.clone(),
         };
         let (sh, st) = (shared.clone(), state.clone());
@@ -267,15 +270,12 @@ struct IngestCheck {
     action_dim: usize,
     capacity: u64,
     retry_ms: u32,
+    queue_batches: usize,
     net: crate::learner::nets::NetConfig,
 }
 
 impl IngestCheck {
     fn handle(&self, q: Query, tx: &SyncSender<Ingest>, sh: &Shared, st: &ServerState) {
-        let bytes = q
-            .payload()
-            .map(|p| p.to_bytes().to_vec())
-            .unwrap_or_default();
         let ack = |accepted: u32, retry_after_ms: u32, reason: String| {
             Message::TrainAck(TrainAck {
                 accepted,
@@ -287,6 +287,19 @@ impl IngestCheck {
                 reason,
             })
         };
+        let busy = || {
+            st.metrics.transition_batches_deferred.inc();
+            ack(0, self.retry_ms, "learner busy: send again".into())
+        };
+        // A full queue answers before decoding: a waiting worker's resends
+        // must not take CPU from the learner.
+        if sh.queued.load(Ordering::Acquire) >= self.queue_batches {
+            return reply(q, busy());
+        }
+        let bytes = q
+            .payload()
+            .map(|p| p.to_bytes().to_vec())
+            .unwrap_or_default();
         let reply_msg = match self.check(&bytes) {
             Err(msg) => {
                 st.metrics.transition_batches_rejected.inc();
@@ -306,13 +319,11 @@ impl IngestCheck {
                 }
                 match tx.try_send(ingest) {
                     Ok(()) => {
+                        sh.queued.fetch_add(1, Ordering::AcqRel);
                         st.metrics.transitions_ingested.inc_by(n as u64);
                         ack(n, 0, String::new())
                     }
-                    Err(TrySendError::Full(_)) => {
-                        st.metrics.transitions_deferred.inc_by(n as u64);
-                        ack(0, self.retry_ms, "learner busy: send again".into())
-                    }
+                    Err(TrySendError::Full(_)) => busy(),
                     Err(TrySendError::Disconnected(_)) => ack(0, 0, "the run has stopped".into()),
                 }
             }
@@ -451,6 +462,7 @@ impl LearnerLoop {
                     rx.try_recv().ok()
                 };
                 if let Some(batch) = got {
+                    self.shared.queued.fetch_sub(1, Ordering::AcqRel);
                     let before = env_steps;
                     env_steps += self.push(batch, &mut by_worker)?;
                     owed += env_steps.saturating_sub(before.max(warmup));
@@ -532,6 +544,7 @@ impl LearnerLoop {
         // buffer saved below holds all of them.
         *self.shared.accepting.lock().expect("gate lock") = false;
         while let Ok(batch) = rx.try_recv() {
+            self.shared.queued.fetch_sub(1, Ordering::AcqRel);
             env_steps += self.push(batch, &mut by_worker)?;
         }
         let n = self.learner.updates() as u64;

@@ -41,8 +41,8 @@ pub struct Metrics {
     /// Requests per ONNX run.
     pub batch_size: Histogram,
     pub transitions_ingested: Counter,
-    /// Transitions a worker had to send again because the learner was busy.
-    pub transitions_deferred: Counter,
+    /// Batches a worker had to send again because the learner was busy.
+    pub transition_batches_deferred: Counter,
     /// Batches refused as invalid.
     pub transition_batches_rejected: Counter,
     pub learner_updates: Gauge,
@@ -63,7 +63,7 @@ impl Default for Metrics {
             act_latency: Histogram::new(exponential_buckets(20e-6, 2.0, 16)),
             batch_size: Histogram::new(exponential_buckets(1.0, 2.0, 8)),
             transitions_ingested: Counter::default(),
-            transitions_deferred: Counter::default(),
+            transition_batches_deferred: Counter::default(),
             transition_batches_rejected: Counter::default(),
             learner_updates: Gauge::default(),
             replay_size: Gauge::default(),
@@ -99,9 +99,9 @@ impl Default for Metrics {
             m.transitions_ingested.clone(),
         );
         registry.register(
-            "transitions_deferred",
-            "transitions pushed back (learner busy): the worker resends them",
-            m.transitions_deferred.clone(),
+            "transition_batches_deferred",
+            "transition batches pushed back (learner busy): the worker sends them again",
+            m.transition_batches_deferred.clone(),
         );
         registry.register(
             "transition_batches_rejected",
