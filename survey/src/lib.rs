@@ -1,0 +1,10 @@
+//! The user study's domain (issue 5), free of storage and HTTP:
+//! - [`questionnaire`]: the paper's six items on a labelled 5-point scale;
+//! - [`design`]: counterbalanced video orders (Williams Latin squares) and
+//!   blinded method labels (Robot A, B, ...);
+//! - [`results`]: MOS per method and item with Student-t 95% CIs (the paper's
+//!   Table II) and paired Wilcoxon signed-rank tests against a baseline.
+
+pub mod design;
+pub mod questionnaire;
+pub mod results;
