@@ -103,9 +103,10 @@ fn training_goes_on_when_a_worker_dies() {
         (updates(&r) >= u0 + 40 && by_worker(&r, "wa") > a0 && alive_workers(&r) == ["wa"])
             .then_some(r)
     });
-    assert_eq!(
-        by_worker(&r, "wb"),
-        b0,
+    // Only what wb had sent before it died (at most the queue: 2 batches of
+    // 32) can still reach the learner.
+    assert!(
+        by_worker(&r, "wb") <= b0 + 64,
         "a dead worker sent transitions: {r}"
     );
     assert!(r["training"]["actor_version"].as_u64().unwrap() >= 1, "{r}");
