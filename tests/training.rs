@@ -165,5 +165,11 @@ fn training_goes_on_when_a_worker_dies() {
         report["actor_versions_seen"].as_u64().unwrap() >= 1,
         "{report}"
     );
+    // Every transition the learner acknowledged is in the run (and its replay buffer).
+    assert_eq!(
+        report["transitions_acked"].as_u64(),
+        summary["transitions_by_worker"]["wa"].as_u64(),
+        "{report} vs {summary}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
