@@ -42,7 +42,7 @@ fn training_goes_on_when_a_worker_dies() {
     let zport = free_port();
     let hport = free_port();
     let endpoint = format!("tcp/127.0.0.1:{zport}");
-    let total_updates = 400u64;
+    let total_updates = 600u64;
     let mut server = Proc::spawn(
         "server",
         Command::new(bin("server"))
@@ -103,10 +103,10 @@ fn training_goes_on_when_a_worker_dies() {
         (updates(&r) >= u0 + 40 && by_worker(&r, "wa") > a0 && alive_workers(&r) == ["wa"])
             .then_some(r)
     });
-    // Only what wb had sent before it died (at most the queue: 2 batches of
-    // 32) can still reach the learner.
+    // Only what wb had sent before it died (at most the queue, 2 batches of
+    // 32, and one query in flight) can still reach the learner.
     assert!(
-        by_worker(&r, "wb") <= b0 + 64,
+        by_worker(&r, "wb") <= b0 + 96,
         "a dead worker sent transitions: {r}"
     );
     assert!(r["training"]["actor_version"].as_u64().unwrap() >= 1, "{r}");
@@ -142,7 +142,7 @@ fn training_goes_on_when_a_worker_dies() {
         "{summary}"
     );
     let wb = summary["transitions_by_worker"]["wb"].as_u64().unwrap();
-    assert!(wb > 0 && wb <= b0 + 64, "{summary}");
+    assert!(wb > 0 && wb <= b0 + 96, "{summary}");
     assert!(dir.join("run/model.onnx").exists());
     let metrics = std::fs::read_to_string(dir.join("run/metrics.jsonl")).unwrap();
     let last: serde_json::Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();

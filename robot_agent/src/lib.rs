@@ -33,8 +33,12 @@ pub struct AgentConfig {
     /// episode (or a relocalisation): the scan window restarts.
     pub reset_jump: f64,
     /// Refuse a certified action farther than this from the expert, whatever
-    /// eps_max the server claims (None: trust the reply's eps_max).
-    pub max_deviation: Option<f64>,
+    /// eps_max the server claims (the smaller of the two binds). Default 0.5,
+    /// DESIGN's eps_max: a peer answering the act key cannot widen it.
+    pub max_deviation: f64,
+    /// The robot's velocity limits: (v, w) outside them is refused too.
+    pub low: [f64; 2],
+    pub high: [f64; 2],
 }
 
 impl AgentConfig {
@@ -48,7 +52,9 @@ impl AgentConfig {
             beams: 720,
             range_max: 3.5,
             reset_jump: 1.0,
-            max_deviation: None,
+            max_deviation: 0.5,
+            low: [-0.2, -1.5],
+            high: [1.0, 1.5],
         }
     }
 
@@ -262,16 +268,25 @@ impl Agent {
             );
         }
         let d = (r.certified[0] - expert.v).hypot(r.certified[1] - expert.w);
-        let bound = self
-            .cfg
-            .max_deviation
-            .map_or(r.eps_max, |m| m.min(r.eps_max));
+        let bound = self.cfg.max_deviation.min(r.eps_max);
         // f32 transport of the expert: allow its rounding. NaN fails too.
         let within = d.partial_cmp(&(bound + 1e-6)).is_some_and(|o| o.is_le());
         if !within {
             return self.fallback(
                 expert,
                 format!("certified action {d:.4} from the expert, beyond {bound}"),
+            );
+        }
+        let (lo, hi) = (self.cfg.low, self.cfg.high);
+        let in_box =
+            (0..2).all(|i| r.certified[i] >= lo[i] - 1e-9 && r.certified[i] <= hi[i] + 1e-9);
+        if !in_box {
+            return self.fallback(
+                expert,
+                format!(
+                    "certified action ({:.3}, {:.3}) is outside the velocity limits",
+                    r.certified[0], r.certified[1]
+                ),
             );
         }
         if r.status == ActStatus::Expert {
@@ -469,9 +484,26 @@ mod tests {
     }
 
     #[test]
+    fn commands_outside_the_velocity_limits_are_refused() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        let mut e = expert(1);
+        e.v = 0.9;
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        // Within eps_max of the expert, but faster than the robot may go.
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok(reply(req.request_id, [1.2, 0.0], ActStatus::Policy)),
+        );
+        assert_eq!(t.source, CommandSource::Fallback);
+        assert!(t.reason.contains("velocity limits"), "{}", t.reason);
+    }
+
+    #[test]
     fn the_agent_bound_overrides_a_generous_server() {
         let mut c = cfg();
-        c.max_deviation = Some(0.1);
+        c.max_deviation = 0.1;
         let mut a = Agent::new(c);
         ready(&mut a, ms(0));
         let e = expert(1);

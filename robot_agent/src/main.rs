@@ -46,17 +46,25 @@ struct Cli {
     history: usize,
     #[arg(long, default_value_t = 3.5)]
     range_max: f32,
-    /// Refuse certified actions farther than this from the expert (default: the
-    /// reply's eps_max).
-    #[arg(long)]
-    max_deviation: Option<f64>,
+    /// Refuse certified actions farther than this from the expert, whatever
+    /// eps_max the server's reply claims (the smaller binds).
+    #[arg(long, default_value_t = 0.5)]
+    max_deviation: f64,
+    /// The robot's velocity limits, v_min,w_min and v_max,w_max: commands
+    /// outside them are refused.
+    #[arg(long, value_delimiter = ',', default_value = "-0.2,-1.5")]
+    low: Vec<f64>,
+    #[arg(long, value_delimiter = ',', default_value = "1.0,1.5")]
+    high: Vec<f64>,
     /// Stop after this many seconds (tests); default: run until killed.
     #[arg(long)]
     duration_s: Option<f64>,
 }
 
 enum Event {
-    Sensor(&'static str, Vec<u8>),
+    /// Topic, payload, and when it arrived (staleness is judged by arrival,
+    /// not by when the loop gets to it).
+    Sensor(&'static str, Vec<u8>, Instant),
 }
 
 fn main() {
@@ -80,7 +88,21 @@ fn run(cli: Cli) -> Result<()> {
     cfg.beams = cli.beams;
     cfg.history = cli.history;
     cfg.range_max = cli.range_max;
+    if !(cli.max_deviation.is_finite() && cli.max_deviation > 0.0) {
+        return Err(anyhow!("--max-deviation must be positive"));
+    }
     cfg.max_deviation = cli.max_deviation;
+    let pair = |v: &[f64], name: &str| -> Result<[f64; 2]> {
+        match v {
+            [a, b] if a.is_finite() && b.is_finite() => Ok([*a, *b]),
+            _ => Err(anyhow!("--{name} takes two finite numbers: v,w")),
+        }
+    };
+    cfg.low = pair(&cli.low, "low")?;
+    cfg.high = pair(&cli.high, "high")?;
+    if !(cfg.low[0] < cfg.high[0] && cfg.low[1] < cfg.high[1]) {
+        return Err(anyhow!("--low must be below --high"));
+    }
     let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
         config_file: cli.zenoh_config.clone(),
         listen: cli.listen.clone(),
@@ -103,7 +125,11 @@ fn run(cli: Cli) -> Result<()> {
             session
                 .declare_subscriber(keys::robot(&cli.robot, topic))
                 .callback(move |s| {
-                    let _ = tx.send(Event::Sensor(topic, s.payload().to_bytes().to_vec()));
+                    let _ = tx.send(Event::Sensor(
+                        topic,
+                        s.payload().to_bytes().to_vec(),
+                        Instant::now(),
+                    ));
                 })
                 .wait()
                 .map_err(|e| anyhow!("subscriber {topic}: {e}"))?,
@@ -149,36 +175,39 @@ fn run(cli: Cli) -> Result<()> {
             Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => break,
         };
-        let now = start.elapsed();
         match ev {
-            Some(Event::Sensor(topic, bytes)) => match (topic, Message::decode(&bytes)) {
-                ("scan", Ok(Message::Scan(s))) => {
-                    if let Err(e) = agent.on_scan(s, now) {
-                        eprintln!("robot_agent: ignoring scan: {e}");
+            Some(Event::Sensor(topic, bytes, arrived)) => {
+                let now = arrived.saturating_duration_since(start);
+                match (topic, Message::decode(&bytes)) {
+                    ("scan", Ok(Message::Scan(s))) => {
+                        if let Err(e) = agent.on_scan(s, now) {
+                            eprintln!("robot_agent: ignoring scan: {e}");
+                        }
+                    }
+                    ("odom", Ok(Message::Odometry(o))) => agent.on_odometry(o, now),
+                    ("waypoint", Ok(Message::Waypoint(w))) => agent.on_waypoint(w.relative, now),
+                    ("expert_cmd", Ok(Message::Twist(expert))) => {
+                        last_expert = Instant::now();
+                        // Sensor ages are judged now, when the decision is made.
+                        let cmd = match agent.begin_step(&expert, start.elapsed()) {
+                            Err(stop) => stop,
+                            Ok(req) => {
+                                let answer = ask(&session, &act_key, &req, cfg.deadline);
+                                agent.finish_step(&expert, &req, answer)
+                            }
+                        };
+                        publish(cmd);
+                    }
+                    (_, Ok(other)) => {
+                        agent.counts.bad_sensor_messages += 1;
+                        eprintln!("robot_agent: ignoring a {:?} on {topic}", other.kind());
+                    }
+                    (_, Err(e)) => {
+                        agent.counts.bad_sensor_messages += 1;
+                        eprintln!("robot_agent: malformed {topic} message ignored: {e}");
                     }
                 }
-                ("odom", Ok(Message::Odometry(o))) => agent.on_odometry(o, now),
-                ("waypoint", Ok(Message::Waypoint(w))) => agent.on_waypoint(w.relative, now),
-                ("expert_cmd", Ok(Message::Twist(expert))) => {
-                    last_expert = Instant::now();
-                    let cmd = match agent.begin_step(&expert, now) {
-                        Err(stop) => stop,
-                        Ok(req) => {
-                            let answer = ask(&session, &act_key, &req, cfg.deadline);
-                            agent.finish_step(&expert, &req, answer)
-                        }
-                    };
-                    publish(cmd);
-                }
-                (_, Ok(other)) => {
-                    agent.counts.bad_sensor_messages += 1;
-                    eprintln!("robot_agent: ignoring a {:?} on {topic}", other.kind());
-                }
-                (_, Err(e)) => {
-                    agent.counts.bad_sensor_messages += 1;
-                    eprintln!("robot_agent: malformed {topic} message ignored: {e}");
-                }
-            },
+            }
             None => {}
         }
         // No expert command for too long: the planner is gone; hold the robot.

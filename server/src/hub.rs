@@ -93,6 +93,13 @@ impl HubConfig {
         if self.publish_every == 0 || self.queue_batches == 0 || self.max_owed == 0 {
             return Err("publish_every, queue_batches and max_owed must be positive".into());
         }
+        // Updates are owed from the warm-up's end on; they need a full batch.
+        if (self.train.warmup_steps as usize) < self.train.td3.batch {
+            return Err(format!(
+                "warmup_steps ({}) must be at least the batch size ({})",
+                self.train.warmup_steps, self.train.td3.batch
+            ));
+        }
         self.train.validate().map_err(|e| e.to_string())
     }
 }
@@ -317,14 +324,21 @@ impl IngestCheck {
                     drop(accepting);
                     return reply(q, ack(0, 0, "the run has finished".into()));
                 }
+                // Count first: the learner may take the batch before try_send returns.
+                sh.queued.fetch_add(1, Ordering::AcqRel);
                 match tx.try_send(ingest) {
                     Ok(()) => {
-                        sh.queued.fetch_add(1, Ordering::AcqRel);
                         st.metrics.transitions_ingested.inc_by(n as u64);
                         ack(n, 0, String::new())
                     }
-                    Err(TrySendError::Full(_)) => busy(),
-                    Err(TrySendError::Disconnected(_)) => ack(0, 0, "the run has stopped".into()),
+                    Err(TrySendError::Full(_)) => {
+                        sh.queued.fetch_sub(1, Ordering::AcqRel);
+                        busy()
+                    }
+                    Err(TrySendError::Disconnected(_)) => {
+                        sh.queued.fetch_sub(1, Ordering::AcqRel);
+                        ack(0, 0, "the run has stopped".into())
+                    }
                 }
             }
         };
@@ -406,7 +420,8 @@ impl LearnerLoop {
         episodes: Receiver<protocol::EpisodeRecord>,
     ) -> Result<(), String> {
         let r = self.train(&rx, &episodes);
-        // Whatever happened, stop taking transitions.
+        // Whatever happened (an error too), stop taking transitions.
+        *self.shared.accepting.lock().expect("gate lock") = false;
         self.shared.finished.store(true, Ordering::Release);
         if let Some(t) = self.state.training.lock().expect("training lock").as_mut() {
             t.finished = true;
@@ -659,4 +674,35 @@ pub fn store_version(models: &Path, run: &str, version: u32, onnx: &[u8]) -> Res
         let _ = std::fs::remove_dir_all(dir.join((version - KEEP_VERSIONS).to_string()));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_hub_configs_are_refused_with_the_reason() {
+        let ok = HubConfig::new("run1", Method::Td3oe, PlannerKind::Dwa, "out".into());
+        assert!(ok.validate().is_ok());
+        let mut c = ok.clone();
+        c.train.warmup_steps = 10;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("at least the batch size")
+        );
+        let mut c = ok.clone();
+        c.method = Method::Residual;
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("distributed training runs td3oe and td3")
+        );
+        let mut c = ok.clone();
+        c.run = "a/b".into();
+        assert!(c.validate().unwrap_err().contains("run name"));
+        let mut c = ok;
+        c.queue_batches = 0;
+        assert!(c.validate().is_err());
+    }
 }

@@ -184,7 +184,18 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
         for p in &batch {
             obs.extend_from_slice(&p.request.observation);
         }
-        let outputs = session.infer_batch(&obs, &experts);
+        let outputs = session.infer_batch(&obs, &experts).and_then(|v| {
+            // A model that answers with the wrong size is a failed inference, not a panic.
+            if v.len() == 2 * batch.len() {
+                Ok(v)
+            } else {
+                Err(format!(
+                    "the model gave {} values for {} requests",
+                    v.len(),
+                    batch.len()
+                ))
+            }
+        });
         for (i, p) in batch.iter().enumerate() {
             let e = [p.request.expert[0] as f64, p.request.expert[1] as f64];
             let raw = match &outputs {
