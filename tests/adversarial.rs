@@ -34,7 +34,7 @@ fn live() -> &'static Live {
                 .env("ORT_DYLIB_PATH", &ort)
                 .args(["serve", "--listen", &ep, "--http", "off", "--models"])
                 .arg(dir.join("models"))
-                .args(["--duration-s", "600"]),
+                .args(["--duration-s", "120"]),
             &dir,
         );
         let session = zenoh::open(
@@ -205,6 +205,8 @@ fn every_reply_is_certified_or_an_error() {
         if act { &acts } else { &errors }.fetch_add(1, Ordering::Relaxed);
         Ok(())
     });
+    // The server lives in a static (no Drop at exit): stop it here, pass or fail.
+    live()._server.lock().unwrap().kill();
     if let Err(e) = result {
         panic!("{e}");
     }
