@@ -81,15 +81,9 @@ fn encode(id: u64, observation: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
 }
 
 fn try_ask(session: &zenoh::Session, payload: Vec<u8>) -> Option<Message> {
-    let replies = session
-        .get(keys::act("m"))
-        .payload(payload)
-        .timeout(Duration::from_secs(10))
-        .wait()
-        .ok()?;
-    let reply = replies.recv().ok()?;
-    let sample = reply.result().ok()?;
-    Some(Message::decode(&sample.payload().to_bytes()).expect("server replies decode"))
+    let bytes =
+        protocol::net::query(session, &keys::act("m"), payload, Duration::from_secs(10)).ok()?;
+    Some(Message::decode(&bytes).expect("server replies decode"))
 }
 
 fn value() -> impl Strategy<Value = f32> {

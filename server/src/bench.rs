@@ -52,16 +52,7 @@ pub struct ActBench {
 }
 
 fn get(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>, String> {
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(Duration::from_secs(5))
-        .wait()
-        .map_err(|e| e.to_string())?;
-    let r = replies.recv().map_err(|_| format!("no reply on {key}"))?;
-    r.result()
-        .map(|s| s.payload().to_bytes().to_vec())
-        .map_err(|_| "error reply".to_string())
+    protocol::net::query(session, key, payload, Duration::from_secs(5))
 }
 
 /// Start a server (in this process, its own zenoh session on loopback) with an

@@ -129,7 +129,6 @@ struct Shared {
     /// The latest `ActorVersion`, encoded.
     latest_actor: Mutex<Option<Vec<u8>>>,
     stop: AtomicBool,
-    finished: AtomicBool,
     /// Batches waiting for the learner (the queue's length).
     queued: AtomicUsize,
     /// False once the learner has stopped taking transitions. Checked and
@@ -249,8 +248,9 @@ impl Hub {
         })
     }
 
+    /// The learner has stopped taking transitions (done, or failed).
     pub fn finished(&self) -> bool {
-        self.shared.finished.load(Ordering::Acquire)
+        !*self.shared.accepting.lock().expect("gate lock")
     }
 
     /// Stop the learner (if it has not finished) and wait for it to save.
@@ -422,7 +422,6 @@ impl LearnerLoop {
         let r = self.train(&rx, &episodes);
         // Whatever happened (an error too), stop taking transitions.
         *self.shared.accepting.lock().expect("gate lock") = false;
-        self.shared.finished.store(true, Ordering::Release);
         if let Some(t) = self.state.training.lock().expect("training lock").as_mut() {
             t.finished = true;
         }
