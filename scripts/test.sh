@@ -3,8 +3,9 @@
 # a project-local Python venv (.venv) with the onnxruntime wheel, whose
 # libonnxruntime.so the ONNX parity tests load through `ort` (load-dynamic),
 # onnx for onnx.checker, and eclipse-zenoh for the Python client example the
-# end-to-end tests run. Nothing is downloaded at build or test time
-# except these PyPI packages, installed once.
+# end-to-end tests run; then scripts/services.sh installs (Debian) and starts
+# PostgreSQL, Chromium and ffmpeg for the portal's tests. Nothing is downloaded at build or test time
+# except these PyPI and Debian packages, installed once.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! .venv/bin/python -c "import onnxruntime, onnx, zenoh" 2>/dev/null; then
@@ -17,4 +18,6 @@ if [ -z "${ORT_DYLIB_PATH:-}" ]; then
   export ORT_DYLIB_PATH="$PWD/$lib"
 fi
 export TETHER_PYTHON="${TETHER_PYTHON:-$PWD/.venv/bin/python}"
+# PostgreSQL, Chromium + chromedriver, ffmpeg (the portal's tests).
+source scripts/services.sh
 cargo test --workspace "$@"

@@ -1,0 +1,593 @@
+//! The study's storage: an SQLite file by default, PostgreSQL when the URL is a
+//! `postgres://` one. One set of portable SQL statements serves both (`$N`
+//! parameters, which SQLite binds by number too); [`Store`] holds either pool
+//! and runs the same code on it through `on_pool!`.
+//!
+//! Durability: every write is one transaction, committed before the caller
+//! acknowledges it. SQLite runs in WAL mode with `synchronous = FULL` by
+//! default, so an acknowledged rating survives a killed process and a power
+//! cut; `synchronous = NORMAL` (faster) survives a killed process only.
+
+use crate::design::participant_order;
+use crate::questionnaire::Item;
+use crate::results::Rating;
+use serde::Serialize;
+use sqlx::postgres::{PgPool, PgPoolOptions};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use std::str::FromStr;
+use std::time::Duration;
+
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database: {0}")]
+    Db(#[from] sqlx::Error),
+    #[error("migrating the database: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("unsupported database URL {0:?}: use sqlite://PATH or postgres://...")]
+    Url(String),
+    #[error("{0}")]
+    Invalid(String),
+    #[error("not found: {0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+}
+
+#[derive(Clone, Debug)]
+pub enum Pool {
+    Sqlite(SqlitePool),
+    Postgres(PgPool),
+}
+
+/// Runs `$body` with `$p` bound to the SQLite or the PostgreSQL pool: the same
+/// statements, compiled once per backend.
+macro_rules! on_pool {
+    ($pool:expr, $p:ident => $body:expr) => {
+        match $pool {
+            Pool::Sqlite($p) => $body,
+            Pool::Postgres($p) => $body,
+        }
+    };
+}
+
+#[derive(Clone, Debug)]
+pub struct Store {
+    pool: Pool,
+}
+
+/// SQLite's durability/speed trade-off (see the module doc).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SqliteSync {
+    Full,
+    Normal,
+}
+
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// A random token of `bytes` bytes, hex-encoded (ThreadRng is a CSPRNG).
+pub fn random_token(bytes: usize) -> String {
+    use rand::RngCore;
+    let mut b = vec![0u8; bytes];
+    rand::rng().fill_bytes(&mut b);
+    hex::encode(b)
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Video {
+    pub sha256: String,
+    pub media_type: String,
+    pub bytes: i64,
+    pub original_name: String,
+    pub uploaded_ms: i64,
+}
+
+impl Video {
+    pub fn extension(&self) -> &'static str {
+        if self.media_type == "video/webm" {
+            "webm"
+        } else {
+            "mp4"
+        }
+    }
+    pub fn file_name(&self) -> String {
+        format!("{}.{}", self.sha256, self.extension())
+    }
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Study {
+    pub id: String,
+    pub name: String,
+    pub seed: i64,
+    pub baseline: String,
+    pub attention_check: bool,
+    pub created_ms: i64,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Condition {
+    pub id: String,
+    pub study_id: String,
+    pub position: i64,
+    pub method: String,
+    pub scenario: String,
+    pub video_sha256: String,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Participant {
+    pub token: String,
+    pub study_id: String,
+    pub number: i64,
+    pub csrf: String,
+    pub order_json: String,
+    pub created_ms: i64,
+    pub consented_ms: Option<i64>,
+    pub completed_ms: Option<i64>,
+}
+
+impl Participant {
+    /// The condition ids in presentation order.
+    pub fn order(&self) -> Vec<String> {
+        serde_json::from_str(&self.order_json).unwrap_or_default()
+    }
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Session {
+    pub token_sha256: String,
+    pub csrf: String,
+    pub created_ms: i64,
+    pub expires_ms: i64,
+}
+
+/// A stored rating with everything the CSV export lists.
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct ExportRow {
+    pub participant: String,
+    pub participant_number: i64,
+    pub video_sha256: String,
+    pub condition_id: String,
+    pub method: String,
+    pub scenario: String,
+    pub item: String,
+    pub rating: i64,
+    pub order_position: i64,
+    pub first_ms: i64,
+    pub updated_ms: i64,
+    pub revisions: i64,
+}
+
+/// The key of the optional attention-check item (stored with the ratings,
+/// left out of the MOS).
+pub const ATTENTION_ITEM: &str = "attention_check";
+/// The answer the attention check asks for ("Agree").
+pub const ATTENTION_EXPECTED: i64 = 4;
+
+/// A new study: its conditions are (method, scenario, video sha256).
+#[derive(Debug, Clone)]
+pub struct NewStudy {
+    pub name: String,
+    pub seed: u64,
+    pub baseline: String,
+    pub attention_check: bool,
+    pub conditions: Vec<(String, String, String)>,
+}
+
+/// What a submission did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Submitted {
+    pub inserted: usize,
+    pub updated: usize,
+}
+
+impl Store {
+    /// Opens (creating an SQLite file if needed) and migrates.
+    pub async fn connect(url: &str, sync: SqliteSync) -> Result<Store, StoreError> {
+        let pool = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            Pool::Postgres(
+                PgPoolOptions::new()
+                    .max_connections(16)
+                    .acquire_timeout(Duration::from_secs(10))
+                    .connect(url)
+                    .await?,
+            )
+        } else if url.starts_with("sqlite:") {
+            let opts = SqliteConnectOptions::from_str(url)?
+                .create_if_missing(true)
+                .journal_mode(SqliteJournalMode::Wal)
+                .synchronous(match sync {
+                    SqliteSync::Full => SqliteSynchronous::Full,
+                    SqliteSync::Normal => SqliteSynchronous::Normal,
+                })
+                .foreign_keys(true)
+                .busy_timeout(Duration::from_secs(10));
+            Pool::Sqlite(
+                SqlitePoolOptions::new()
+                    .max_connections(4)
+                    .acquire_timeout(Duration::from_secs(10))
+                    .connect_with(opts)
+                    .await?,
+            )
+        } else {
+            return Err(StoreError::Url(url.into()));
+        };
+        let store = Store { pool };
+        store.migrate().await?;
+        Ok(store)
+    }
+
+    /// Wraps an existing pool (tests get theirs from `#[sqlx::test]`).
+    pub fn from_pool(pool: Pool) -> Store {
+        Store { pool }
+    }
+
+    pub async fn migrate(&self) -> Result<(), StoreError> {
+        on_pool!(&self.pool, p => MIGRATOR.run(p).await?);
+        Ok(())
+    }
+
+    pub fn backend(&self) -> &'static str {
+        match self.pool {
+            Pool::Sqlite(_) => "sqlite",
+            Pool::Postgres(_) => "postgres",
+        }
+    }
+
+    pub async fn close(&self) {
+        on_pool!(&self.pool, p => p.close().await)
+    }
+
+    // ---- admin and sessions ----
+
+    pub async fn admin_password_hash(&self) -> Result<Option<String>, StoreError> {
+        let q = "SELECT password_hash FROM admin WHERE id = 1";
+        Ok(on_pool!(&self.pool, p => sqlx::query_scalar(q).fetch_optional(p).await?))
+    }
+
+    /// Sets the admin password hash (replacing any previous one).
+    pub async fn set_admin_password_hash(&self, hash: &str) -> Result<(), StoreError> {
+        let q = "INSERT INTO admin (id, password_hash, created_ms) VALUES (1, $1, $2)
+                 ON CONFLICT (id) DO UPDATE SET password_hash = excluded.password_hash";
+        on_pool!(&self.pool, p => { sqlx::query(q).bind(hash).bind(now_ms()).execute(p).await?; });
+        Ok(())
+    }
+
+    pub async fn create_session(&self, s: &Session) -> Result<(), StoreError> {
+        let q = "INSERT INTO sessions (token_sha256, csrf, created_ms, expires_ms) VALUES ($1, $2, $3, $4)";
+        on_pool!(&self.pool, p => { sqlx::query(q)
+            .bind(&s.token_sha256).bind(&s.csrf).bind(s.created_ms).bind(s.expires_ms)
+            .execute(p).await?; });
+        Ok(())
+    }
+
+    /// The session if it exists and has not expired.
+    pub async fn session(&self, token_sha256: &str) -> Result<Option<Session>, StoreError> {
+        let q = "SELECT * FROM sessions WHERE token_sha256 = $1 AND expires_ms > $2";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as::<_, Session>(q)
+            .bind(token_sha256).bind(now_ms()).fetch_optional(p).await?))
+    }
+
+    pub async fn delete_session(&self, token_sha256: &str) -> Result<(), StoreError> {
+        let q = "DELETE FROM sessions WHERE token_sha256 = $1 OR expires_ms <= $2";
+        on_pool!(&self.pool, p => { sqlx::query(q).bind(token_sha256).bind(now_ms()).execute(p).await?; });
+        Ok(())
+    }
+
+    // ---- videos ----
+
+    /// Records a video; the same content uploaded twice is one row.
+    pub async fn insert_video(&self, v: &Video) -> Result<(), StoreError> {
+        let q = "INSERT INTO videos (sha256, media_type, bytes, original_name, uploaded_ms)
+                 VALUES ($1, $2, $3, $4, $5) ON CONFLICT (sha256) DO NOTHING";
+        on_pool!(&self.pool, p => { sqlx::query(q)
+            .bind(&v.sha256).bind(&v.media_type).bind(v.bytes).bind(&v.original_name).bind(v.uploaded_ms)
+            .execute(p).await?; });
+        Ok(())
+    }
+
+    pub async fn video(&self, sha256: &str) -> Result<Option<Video>, StoreError> {
+        let q = "SELECT * FROM videos WHERE sha256 = $1";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, Video>(q).bind(sha256).fetch_optional(p).await?),
+        )
+    }
+
+    pub async fn videos(&self) -> Result<Vec<Video>, StoreError> {
+        let q = "SELECT * FROM videos ORDER BY uploaded_ms, sha256";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as::<_, Video>(q).fetch_all(p).await?))
+    }
+
+    // ---- studies ----
+
+    /// Creates a study and its conditions in one transaction. Every video must
+    /// exist; (method, scenario) pairs must be distinct; the baseline must be
+    /// one of the methods.
+    pub async fn create_study(&self, s: &NewStudy) -> Result<Study, StoreError> {
+        if s.name.trim().is_empty() {
+            return Err(StoreError::Invalid("the study needs a name".into()));
+        }
+        if s.conditions.is_empty() {
+            return Err(StoreError::Invalid(
+                "the study needs at least one video".into(),
+            ));
+        }
+        if !s.conditions.iter().any(|(m, _, _)| *m == s.baseline) {
+            return Err(StoreError::Invalid(format!(
+                "the baseline {:?} is not one of the study's methods",
+                s.baseline
+            )));
+        }
+        for (i, (m, sc, _)) in s.conditions.iter().enumerate() {
+            if m.trim().is_empty() || sc.trim().is_empty() {
+                return Err(StoreError::Invalid(format!(
+                    "video {}: empty method or scenario",
+                    i + 1
+                )));
+            }
+            if s.conditions[..i]
+                .iter()
+                .any(|(m2, sc2, _)| m2 == m && sc2 == sc)
+            {
+                return Err(StoreError::Invalid(format!(
+                    "method {m:?} on scenario {sc:?} is listed twice"
+                )));
+            }
+        }
+        for (_, _, sha) in &s.conditions {
+            if self.video(sha).await?.is_none() {
+                return Err(StoreError::Invalid(format!("unknown video {sha:?}")));
+            }
+        }
+        let study = Study {
+            id: random_token(6),
+            name: s.name.trim().to_string(),
+            // Stored as i64 (BIGINT); the bits are what matter.
+            seed: s.seed as i64,
+            baseline: s.baseline.clone(),
+            attention_check: s.attention_check,
+            created_ms: now_ms(),
+        };
+        on_pool!(&self.pool, p => {
+            let mut tx = p.begin().await?;
+            sqlx::query("INSERT INTO studies (id, name, seed, baseline, attention_check, created_ms) VALUES ($1, $2, $3, $4, $5, $6)")
+                .bind(&study.id).bind(&study.name).bind(study.seed).bind(&study.baseline)
+                .bind(study.attention_check).bind(study.created_ms)
+                .execute(&mut *tx).await?;
+            for (i, (m, sc, sha)) in s.conditions.iter().enumerate() {
+                sqlx::query("INSERT INTO conditions (id, study_id, position, method, scenario, video_sha256) VALUES ($1, $2, $3, $4, $5, $6)")
+                    .bind(format!("{}-{i}", study.id)).bind(&study.id).bind(i as i64)
+                    .bind(m.trim()).bind(sc.trim()).bind(sha)
+                    .execute(&mut *tx).await?;
+            }
+            tx.commit().await?;
+        });
+        Ok(study)
+    }
+
+    pub async fn studies(&self) -> Result<Vec<Study>, StoreError> {
+        let q = "SELECT * FROM studies ORDER BY created_ms, id";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as::<_, Study>(q).fetch_all(p).await?))
+    }
+
+    pub async fn study(&self, id: &str) -> Result<Option<Study>, StoreError> {
+        let q = "SELECT * FROM studies WHERE id = $1";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, Study>(q).bind(id).fetch_optional(p).await?),
+        )
+    }
+
+    pub async fn conditions(&self, study_id: &str) -> Result<Vec<Condition>, StoreError> {
+        let q = "SELECT * FROM conditions WHERE study_id = $1 ORDER BY position";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, Condition>(q).bind(study_id).fetch_all(p).await?),
+        )
+    }
+
+    /// The study's methods in a fixed order (sorted), which the blinded labels index.
+    pub async fn methods(&self, study_id: &str) -> Result<Vec<String>, StoreError> {
+        let mut m: Vec<String> = self
+            .conditions(study_id)
+            .await?
+            .into_iter()
+            .map(|c| c.method)
+            .collect();
+        m.sort();
+        m.dedup();
+        Ok(m)
+    }
+
+    // ---- participants ----
+
+    /// Adds `count` participants (links). Participant k gets row k of the
+    /// study's counterbalancing design; the order is recorded with them.
+    pub async fn add_participants(
+        &self,
+        study_id: &str,
+        count: usize,
+    ) -> Result<Vec<Participant>, StoreError> {
+        if count == 0 || count > 10_000 {
+            return Err(StoreError::Invalid(format!(
+                "participants to add: {count}; allowed 1 to 10000"
+            )));
+        }
+        let study = self
+            .study(study_id)
+            .await?
+            .ok_or_else(|| StoreError::NotFound(format!("study {study_id:?}")))?;
+        let conds = self.conditions(study_id).await?;
+        let mut out = Vec::with_capacity(count);
+        on_pool!(&self.pool, p => {
+            let mut tx = p.begin().await?;
+            let next: Option<i64> = sqlx::query_scalar("SELECT MAX(number) FROM participants WHERE study_id = $1")
+                .bind(study_id).fetch_one(&mut *tx).await?;
+            let first = next.map_or(0, |n| n + 1);
+            for k in 0..count as i64 {
+                let number = first + k;
+                let order: Vec<&str> = participant_order(conds.len(), number as usize, study.seed as u64)
+                    .into_iter().map(|i| conds[i].id.as_str()).collect();
+                let part = Participant {
+                    token: random_token(24),
+                    study_id: study_id.to_string(),
+                    number,
+                    csrf: random_token(16),
+                    order_json: serde_json::to_string(&order).expect("strings serialise"),
+                    created_ms: now_ms(),
+                    consented_ms: None,
+                    completed_ms: None,
+                };
+                sqlx::query("INSERT INTO participants (token, study_id, number, csrf, order_json, created_ms) VALUES ($1, $2, $3, $4, $5, $6)")
+                    .bind(&part.token).bind(&part.study_id).bind(part.number).bind(&part.csrf)
+                    .bind(&part.order_json).bind(part.created_ms)
+                    .execute(&mut *tx).await?;
+                out.push(part);
+            }
+            tx.commit().await?;
+        });
+        Ok(out)
+    }
+
+    pub async fn participant(&self, token: &str) -> Result<Option<Participant>, StoreError> {
+        let q = "SELECT * FROM participants WHERE token = $1";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, Participant>(q).bind(token).fetch_optional(p).await?),
+        )
+    }
+
+    pub async fn participants(&self, study_id: &str) -> Result<Vec<Participant>, StoreError> {
+        let q = "SELECT * FROM participants WHERE study_id = $1 ORDER BY number";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, Participant>(q).bind(study_id).fetch_all(p).await?),
+        )
+    }
+
+    /// Records consent (the first time only).
+    pub async fn consent(&self, token: &str) -> Result<(), StoreError> {
+        let q =
+            "UPDATE participants SET consented_ms = $1 WHERE token = $2 AND consented_ms IS NULL";
+        on_pool!(&self.pool, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
+        Ok(())
+    }
+
+    /// Marks the participant done once every video has all its items rated.
+    pub async fn complete(&self, token: &str) -> Result<(), StoreError> {
+        let q =
+            "UPDATE participants SET completed_ms = $1 WHERE token = $2 AND completed_ms IS NULL";
+        on_pool!(&self.pool, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
+        Ok(())
+    }
+
+    /// Stores one video's ratings for a participant in one transaction: new
+    /// (video, item) pairs are inserted, existing ones updated (updated_ms,
+    /// revisions + 1) — the primary key makes a duplicate impossible. Refused
+    /// once the participant has completed the study.
+    pub async fn submit_ratings(
+        &self,
+        token: &str,
+        condition_id: &str,
+        order_position: usize,
+        ratings: &[(String, u8)],
+    ) -> Result<Submitted, StoreError> {
+        for (item, r) in ratings {
+            if !(1..=5).contains(r) {
+                return Err(StoreError::Invalid(format!(
+                    "rating {r} for {item} is outside 1-5"
+                )));
+            }
+        }
+        let now = now_ms();
+        let mut done = Submitted {
+            inserted: 0,
+            updated: 0,
+        };
+        on_pool!(&self.pool, p => {
+            let mut tx = p.begin().await?;
+            let completed: Option<Option<i64>> = sqlx::query_scalar("SELECT completed_ms FROM participants WHERE token = $1")
+                .bind(token).fetch_optional(&mut *tx).await?;
+            match completed {
+                None => return Err(StoreError::NotFound("participant".into())),
+                Some(Some(_)) => return Err(StoreError::Conflict(
+                    "this participant has completed the study; ratings can no longer be changed".into())),
+                Some(None) => {}
+            }
+            for (item, r) in ratings {
+                let revisions: Option<i64> = sqlx::query_scalar(
+                    "INSERT INTO ratings (participant_token, condition_id, item, rating, order_position, first_ms, updated_ms, revisions)
+                     VALUES ($1, $2, $3, $4, $5, $6, $6, 0)
+                     ON CONFLICT (participant_token, condition_id, item) DO UPDATE
+                     SET rating = excluded.rating, updated_ms = excluded.updated_ms, revisions = ratings.revisions + 1
+                     RETURNING revisions")
+                    .bind(token).bind(condition_id).bind(item.as_str()).bind(*r as i64)
+                    .bind(order_position as i64).bind(now)
+                    .fetch_optional(&mut *tx).await?;
+                match revisions {
+                    Some(0) => done.inserted += 1,
+                    _ => done.updated += 1,
+                }
+            }
+            tx.commit().await?;
+        });
+        Ok(done)
+    }
+
+    /// The participant's ratings: (condition id, item, rating).
+    pub async fn ratings_of(&self, token: &str) -> Result<Vec<(String, String, i64)>, StoreError> {
+        let q = "SELECT condition_id, item, rating FROM ratings WHERE participant_token = $1";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, (String, String, i64)>(q).bind(token).fetch_all(p).await?),
+        )
+    }
+
+    /// Every rating of the study, for the CSV export and the results.
+    pub async fn export(&self, study_id: &str) -> Result<Vec<ExportRow>, StoreError> {
+        let q = "SELECT r.participant_token AS participant, p.number AS participant_number,
+                        c.video_sha256, c.id AS condition_id, c.method, c.scenario, r.item, r.rating,
+                        r.order_position, r.first_ms, r.updated_ms, r.revisions
+                 FROM ratings r
+                 JOIN participants p ON p.token = r.participant_token
+                 JOIN conditions c ON c.id = r.condition_id
+                 WHERE p.study_id = $1
+                 ORDER BY p.number, r.order_position, r.item";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, ExportRow>(q).bind(study_id).fetch_all(p).await?),
+        )
+    }
+
+    /// The ratings that enter Table II: the six items of participants who did
+    /// not fail the attention check (if the study has one). Returns the ratings
+    /// and the number of participants excluded.
+    pub async fn ratings_for_results(
+        &self,
+        study: &Study,
+    ) -> Result<(Vec<Rating>, usize), StoreError> {
+        let rows = self.export(&study.id).await?;
+        let failed: std::collections::BTreeSet<&str> = rows
+            .iter()
+            .filter(|r| r.item == ATTENTION_ITEM && r.rating != ATTENTION_EXPECTED)
+            .map(|r| r.participant.as_str())
+            .collect();
+        let ratings = rows
+            .iter()
+            .filter(|r| !failed.contains(r.participant.as_str()))
+            .filter_map(|r| {
+                Some(Rating {
+                    participant: r.participant.clone(),
+                    method: r.method.clone(),
+                    scenario: r.scenario.clone(),
+                    item: Item::from_key(&r.item)?,
+                    rating: r.rating as u8,
+                })
+            })
+            .collect();
+        Ok((ratings, failed.len()))
+    }
+}
