@@ -2,6 +2,8 @@ pub mod bench;
 pub mod http;
 pub mod hub;
 pub mod learner;
+pub mod portal;
+pub mod portal_load;
 pub mod serve;
 pub mod state;
 pub mod trust_region;

@@ -56,7 +56,15 @@ macro_rules! on_pool {
 
 #[derive(Clone, Debug)]
 pub struct Store {
+    /// Reads.
     pool: Pool,
+    /// Writes. On SQLite a separate pool of one connection: SQLite has one
+    /// writer at a time anyway, and queueing writers on the pool (fair, async)
+    /// instead of on SQLite's lock (busy-wait with sleeps, and SQLITE_BUSY
+    /// when a read transaction must upgrade) keeps latency flat under load.
+    write: Pool,
+    /// SQLite only: the group-commit writer of rating submissions.
+    writer: Option<tokio::sync::mpsc::Sender<(SubmitJob, SubmitReply)>>,
 }
 
 /// SQLite's durability/speed trade-off (see the module doc).
@@ -190,6 +198,125 @@ pub struct Submitted {
     pub updated: usize,
 }
 
+/// One participant's form for one video, on its way to the database.
+#[derive(Debug, Clone)]
+struct SubmitJob {
+    token: String,
+    condition_id: String,
+    order_position: usize,
+    ratings: Vec<(String, u8)>,
+}
+
+type SubmitReply = tokio::sync::oneshot::Sender<Result<Submitted, StoreError>>;
+
+/// The body of a submission on an open transaction `$conn`: refuse unknown or
+/// completed participants, then one multi-row upsert for the whole form.
+/// Evaluates to `Result<Submitted, StoreError>`; the caller commits.
+macro_rules! submit_core {
+    ($conn:expr, $job:expr, $now:expr) => {
+        async {
+            let job: &SubmitJob = $job;
+            let now: i64 = $now;
+            let completed: Option<Option<i64>> =
+                sqlx::query_scalar("SELECT completed_ms FROM participants WHERE token = $1")
+                    .bind(&job.token)
+                    .fetch_optional(&mut *$conn)
+                    .await?;
+            match completed {
+                None => return Err(StoreError::NotFound("participant".into())),
+                Some(Some(_)) => {
+                    return Err(StoreError::Conflict(
+                        "this participant has completed the study; ratings can no longer be changed"
+                            .into(),
+                    ));
+                }
+                Some(None) => {}
+            }
+            let mut qb = sqlx::QueryBuilder::new(
+                "INSERT INTO ratings (participant_token, condition_id, item, rating, order_position, first_ms, updated_ms, revisions) ",
+            );
+            qb.push_values(&job.ratings, |mut b, (item, r)| {
+                b.push_bind(&job.token)
+                    .push_bind(&job.condition_id)
+                    .push_bind(item.as_str())
+                    .push_bind(*r as i64)
+                    .push_bind(job.order_position as i64)
+                    .push_bind(now)
+                    .push_bind(now)
+                    .push_bind(0i64);
+            });
+            qb.push(
+                " ON CONFLICT (participant_token, condition_id, item) DO UPDATE \
+                 SET rating = excluded.rating, updated_ms = excluded.updated_ms, \
+                 revisions = ratings.revisions + 1 RETURNING revisions",
+            );
+            let revisions: Vec<i64> = qb.build_query_scalar().fetch_all(&mut *$conn).await?;
+            let inserted = revisions.iter().filter(|&&r| r == 0).count();
+            Ok::<Submitted, StoreError>(Submitted {
+                inserted,
+                updated: revisions.len() - inserted,
+            })
+        }
+        .await
+    };
+}
+
+/// Most submissions one group commit takes.
+const GROUP_COMMIT_MAX: usize = 256;
+
+/// SQLite's writer: group commit. It takes every submission waiting (up to
+/// [`GROUP_COMMIT_MAX`]), runs each in its own savepoint (a refused one is
+/// rolled back alone), commits once — one fsync for the group — and only then
+/// answers each caller. Under load the groups grow, so throughput rises with
+/// the load instead of queueing behind one fsync per form.
+async fn sqlite_writer(
+    pool: SqlitePool,
+    mut rx: tokio::sync::mpsc::Receiver<(SubmitJob, SubmitReply)>,
+) {
+    let mut group = Vec::with_capacity(GROUP_COMMIT_MAX);
+    while rx.recv_many(&mut group, GROUP_COMMIT_MAX).await > 0 {
+        let results = sqlite_group_commit(&pool, &group).await;
+        match results {
+            Ok(results) => {
+                for ((_, reply), r) in group.drain(..).zip(results) {
+                    let _ = reply.send(r);
+                }
+            }
+            Err(e) => {
+                let msg = e.to_string();
+                for (_, reply) in group.drain(..) {
+                    let _ = reply.send(Err(StoreError::Invalid(format!(
+                        "the ratings were not saved: {msg}"
+                    ))));
+                }
+            }
+        }
+    }
+}
+
+async fn sqlite_group_commit(
+    pool: &SqlitePool,
+    group: &[(SubmitJob, SubmitReply)],
+) -> Result<Vec<Result<Submitted, StoreError>>, sqlx::Error> {
+    use sqlx::Acquire;
+    let mut conn = pool.acquire().await?;
+    let mut tx = conn.begin().await?;
+    let now = now_ms();
+    let mut results = Vec::with_capacity(group.len());
+    for (job, _) in group {
+        let mut sp = tx.begin().await?;
+        let r = submit_core!(&mut *sp, job, now);
+        if r.is_ok() {
+            sp.commit().await?;
+        } else {
+            sp.rollback().await?;
+        }
+        results.push(r);
+    }
+    tx.commit().await?;
+    Ok(results)
+}
+
 impl Store {
     /// Opens (creating an SQLite file if needed) and migrates.
     pub async fn connect(url: &str, sync: SqliteSync) -> Result<Store, StoreError> {
@@ -211,28 +338,49 @@ impl Store {
                 })
                 .foreign_keys(true)
                 .busy_timeout(Duration::from_secs(10));
-            Pool::Sqlite(
-                SqlitePoolOptions::new()
-                    .max_connections(4)
-                    .acquire_timeout(Duration::from_secs(10))
-                    .connect_with(opts)
-                    .await?,
-            )
+            let write = SqlitePoolOptions::new()
+                .max_connections(1)
+                .acquire_timeout(Duration::from_secs(30))
+                .connect_with(opts.clone())
+                .await?;
+            // Migrate (creating the file) before the readers open it.
+            MIGRATOR.run(&write).await?;
+            let read = SqlitePoolOptions::new()
+                .max_connections(4)
+                .acquire_timeout(Duration::from_secs(10))
+                .connect_with(opts.read_only(true))
+                .await?;
+            let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
+            tokio::spawn(sqlite_writer(write.clone(), rx));
+            return Ok(Store {
+                pool: Pool::Sqlite(read),
+                write: Pool::Sqlite(write),
+                writer: Some(tx),
+            });
         } else {
             return Err(StoreError::Url(url.into()));
         };
-        let store = Store { pool };
+        let store = Store {
+            write: pool.clone(),
+            pool,
+            writer: None,
+        };
         store.migrate().await?;
         Ok(store)
     }
 
     /// Wraps an existing pool (tests get theirs from `#[sqlx::test]`).
+    /// Submissions run one transaction each here (no group-commit writer).
     pub fn from_pool(pool: Pool) -> Store {
-        Store { pool }
+        Store {
+            write: pool.clone(),
+            pool,
+            writer: None,
+        }
     }
 
     pub async fn migrate(&self) -> Result<(), StoreError> {
-        on_pool!(&self.pool, p => MIGRATOR.run(p).await?);
+        on_pool!(&self.write, p => MIGRATOR.run(p).await?);
         Ok(())
     }
 
@@ -244,7 +392,8 @@ impl Store {
     }
 
     pub async fn close(&self) {
-        on_pool!(&self.pool, p => p.close().await)
+        on_pool!(&self.pool, p => p.close().await);
+        on_pool!(&self.write, p => p.close().await);
     }
 
     // ---- admin and sessions ----
@@ -258,13 +407,13 @@ impl Store {
     pub async fn set_admin_password_hash(&self, hash: &str) -> Result<(), StoreError> {
         let q = "INSERT INTO admin (id, password_hash, created_ms) VALUES (1, $1, $2)
                  ON CONFLICT (id) DO UPDATE SET password_hash = excluded.password_hash";
-        on_pool!(&self.pool, p => { sqlx::query(q).bind(hash).bind(now_ms()).execute(p).await?; });
+        on_pool!(&self.write, p => { sqlx::query(q).bind(hash).bind(now_ms()).execute(p).await?; });
         Ok(())
     }
 
     pub async fn create_session(&self, s: &Session) -> Result<(), StoreError> {
         let q = "INSERT INTO sessions (token_sha256, csrf, created_ms, expires_ms) VALUES ($1, $2, $3, $4)";
-        on_pool!(&self.pool, p => { sqlx::query(q)
+        on_pool!(&self.write, p => { sqlx::query(q)
             .bind(&s.token_sha256).bind(&s.csrf).bind(s.created_ms).bind(s.expires_ms)
             .execute(p).await?; });
         Ok(())
@@ -279,7 +428,7 @@ impl Store {
 
     pub async fn delete_session(&self, token_sha256: &str) -> Result<(), StoreError> {
         let q = "DELETE FROM sessions WHERE token_sha256 = $1 OR expires_ms <= $2";
-        on_pool!(&self.pool, p => { sqlx::query(q).bind(token_sha256).bind(now_ms()).execute(p).await?; });
+        on_pool!(&self.write, p => { sqlx::query(q).bind(token_sha256).bind(now_ms()).execute(p).await?; });
         Ok(())
     }
 
@@ -289,7 +438,7 @@ impl Store {
     pub async fn insert_video(&self, v: &Video) -> Result<(), StoreError> {
         let q = "INSERT INTO videos (sha256, media_type, bytes, original_name, uploaded_ms)
                  VALUES ($1, $2, $3, $4, $5) ON CONFLICT (sha256) DO NOTHING";
-        on_pool!(&self.pool, p => { sqlx::query(q)
+        on_pool!(&self.write, p => { sqlx::query(q)
             .bind(&v.sha256).bind(&v.media_type).bind(v.bytes).bind(&v.original_name).bind(v.uploaded_ms)
             .execute(p).await?; });
         Ok(())
@@ -357,7 +506,7 @@ impl Store {
             attention_check: s.attention_check,
             created_ms: now_ms(),
         };
-        on_pool!(&self.pool, p => {
+        on_pool!(&self.write, p => {
             let mut tx = p.begin().await?;
             sqlx::query("INSERT INTO studies (id, name, seed, baseline, attention_check, created_ms) VALUES ($1, $2, $3, $4, $5, $6)")
                 .bind(&study.id).bind(&study.name).bind(study.seed).bind(&study.baseline)
@@ -426,7 +575,7 @@ impl Store {
             .ok_or_else(|| StoreError::NotFound(format!("study {study_id:?}")))?;
         let conds = self.conditions(study_id).await?;
         let mut out = Vec::with_capacity(count);
-        on_pool!(&self.pool, p => {
+        on_pool!(&self.write, p => {
             let mut tx = p.begin().await?;
             let next: Option<i64> = sqlx::query_scalar("SELECT MAX(number) FROM participants WHERE study_id = $1")
                 .bind(study_id).fetch_one(&mut *tx).await?;
@@ -474,7 +623,7 @@ impl Store {
     pub async fn consent(&self, token: &str) -> Result<(), StoreError> {
         let q =
             "UPDATE participants SET consented_ms = $1 WHERE token = $2 AND consented_ms IS NULL";
-        on_pool!(&self.pool, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
+        on_pool!(&self.write, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
         Ok(())
     }
 
@@ -482,7 +631,7 @@ impl Store {
     pub async fn complete(&self, token: &str) -> Result<(), StoreError> {
         let q =
             "UPDATE participants SET completed_ms = $1 WHERE token = $2 AND completed_ms IS NULL";
-        on_pool!(&self.pool, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
+        on_pool!(&self.write, p => { sqlx::query(q).bind(now_ms()).bind(token).execute(p).await?; });
         Ok(())
     }
 
@@ -497,6 +646,12 @@ impl Store {
         order_position: usize,
         ratings: &[(String, u8)],
     ) -> Result<Submitted, StoreError> {
+        if ratings.is_empty() {
+            return Ok(Submitted {
+                inserted: 0,
+                updated: 0,
+            });
+        }
         for (item, r) in ratings {
             if !(1..=5).contains(r) {
                 return Err(StoreError::Invalid(format!(
@@ -504,39 +659,30 @@ impl Store {
                 )));
             }
         }
-        let now = now_ms();
-        let mut done = Submitted {
-            inserted: 0,
-            updated: 0,
+        let job = SubmitJob {
+            token: token.to_string(),
+            condition_id: condition_id.to_string(),
+            order_position,
+            ratings: ratings.to_vec(),
         };
-        on_pool!(&self.pool, p => {
+        if let Some(writer) = &self.writer {
+            let (reply, rx) = tokio::sync::oneshot::channel();
+            writer
+                .send((job, reply))
+                .await
+                .map_err(|_| StoreError::Invalid("the database writer has stopped".into()))?;
+            return rx
+                .await
+                .map_err(|_| StoreError::Invalid("the database writer has stopped".into()))?;
+        }
+        on_pool!(&self.write, p => {
             let mut tx = p.begin().await?;
-            let completed: Option<Option<i64>> = sqlx::query_scalar("SELECT completed_ms FROM participants WHERE token = $1")
-                .bind(token).fetch_optional(&mut *tx).await?;
-            match completed {
-                None => return Err(StoreError::NotFound("participant".into())),
-                Some(Some(_)) => return Err(StoreError::Conflict(
-                    "this participant has completed the study; ratings can no longer be changed".into())),
-                Some(None) => {}
+            let done = submit_core!(&mut *tx, &job, now_ms());
+            if done.is_ok() {
+                tx.commit().await?;
             }
-            for (item, r) in ratings {
-                let revisions: Option<i64> = sqlx::query_scalar(
-                    "INSERT INTO ratings (participant_token, condition_id, item, rating, order_position, first_ms, updated_ms, revisions)
-                     VALUES ($1, $2, $3, $4, $5, $6, $6, 0)
-                     ON CONFLICT (participant_token, condition_id, item) DO UPDATE
-                     SET rating = excluded.rating, updated_ms = excluded.updated_ms, revisions = ratings.revisions + 1
-                     RETURNING revisions")
-                    .bind(token).bind(condition_id).bind(item.as_str()).bind(*r as i64)
-                    .bind(order_position as i64).bind(now)
-                    .fetch_optional(&mut *tx).await?;
-                match revisions {
-                    Some(0) => done.inserted += 1,
-                    _ => done.updated += 1,
-                }
-            }
-            tx.commit().await?;
-        });
-        Ok(done)
+            done
+        })
     }
 
     /// The participant's ratings: (condition id, item, rating).
@@ -544,6 +690,14 @@ impl Store {
         let q = "SELECT condition_id, item, rating FROM ratings WHERE participant_token = $1";
         Ok(
             on_pool!(&self.pool, p => sqlx::query_as::<_, (String, String, i64)>(q).bind(token).fetch_all(p).await?),
+        )
+    }
+
+    /// How many items the participant has answered per condition.
+    pub async fn answered_counts(&self, token: &str) -> Result<Vec<(String, i64)>, StoreError> {
+        let q = "SELECT condition_id, COUNT(*) FROM ratings WHERE participant_token = $1 GROUP BY condition_id";
+        Ok(
+            on_pool!(&self.pool, p => sqlx::query_as::<_, (String, i64)>(q).bind(token).fetch_all(p).await?),
         )
     }
 

@@ -1,5 +1,5 @@
 //! `server`: the zenoh policy server (with an optional distributed training run),
-//! local training, and the learner's benchmarks. The portal arrives with issues 5, 6.
+//! local training, the web portal, and the benchmarks.
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -121,6 +121,56 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// The web portal: the user study (videos, consent, the six-item Likert
+    /// questionnaire, MOS with 95% CIs, CSV export) behind an admin login.
+    Portal {
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: std::net::SocketAddr,
+        /// sqlite://PATH (created on first start) or postgres://USER@HOST/DB.
+        #[arg(
+            long,
+            env = "DATABASE_URL",
+            default_value = "sqlite://portal/portal.db"
+        )]
+        database: String,
+        /// Directory of the video files (content-addressed).
+        #[arg(long, default_value = "portal/media")]
+        media: PathBuf,
+        /// SQLite durability: full (survives power loss) or normal (survives a killed process).
+        #[arg(long, default_value = "full")]
+        sqlite_sync: String,
+        #[arg(long, default_value_t = 200)]
+        max_upload_mib: usize,
+        /// Do not mark the session cookie Secure (only for plain-HTTP clients
+        /// that refuse Secure cookies on loopback; browsers do not need this).
+        #[arg(long)]
+        insecure_cookies: bool,
+        /// Video files (MP4/WebM) to add to the library at start.
+        #[arg(long, num_args = 1..)]
+        import: Vec<PathBuf>,
+    },
+    /// Rating submissions through the portal on loopback: N participants at
+    /// once, each posting its videos' six-item forms; then every rating is read
+    /// back (lost / wrong / extra must be 0).
+    BenchSubmissions {
+        #[arg(long, default_value_t = 200)]
+        participants: usize,
+        #[arg(long, default_value_t = 30)]
+        videos: usize,
+        /// sqlite://PATH or postgres://... (default: a fresh SQLite file).
+        #[arg(long)]
+        database: Option<String>,
+        #[arg(long, default_value = "full")]
+        sqlite_sync: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Open loop: forms per second on a fixed schedule (default: closed
+        /// loop, every participant as fast as answered).
+        #[arg(long)]
+        rate: Option<f64>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Act round trips through a server on loopback (in this process): a bare
     /// zenoh get/reply for reference, sequential act queries, concurrent clients.
     BenchAct {
@@ -185,6 +235,70 @@ fn load_config(path: Option<&std::path::Path>) -> Result<TrainConfig> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Portal {
+            listen,
+            database,
+            media,
+            sqlite_sync,
+            max_upload_mib,
+            insecure_cookies,
+            import,
+        } => server::portal::run(server::portal::PortalOptions {
+            listen,
+            database,
+            media,
+            sqlite_sync: server::portal::parse_sqlite_sync(&sqlite_sync)?,
+            max_upload_bytes: max_upload_mib * 1024 * 1024,
+            secure_cookies: !insecure_cookies,
+            import,
+            admin_password: std::env::var("TETHER_ADMIN_PASSWORD").ok(),
+        }),
+        Cmd::BenchSubmissions {
+            participants,
+            videos,
+            database,
+            sqlite_sync,
+            seed,
+            rate,
+            json,
+        } => {
+            let r = server::portal_load::run_load(&server::portal_load::LoadOptions {
+                participants,
+                videos,
+                resubmit_first: false,
+                database,
+                sqlite_sync: server::portal::parse_sqlite_sync(&sqlite_sync)?,
+                seed,
+                rate,
+            })?;
+            println!(
+                "{}, {} ({} sync): {} participants x {} videos = {} submissions ({} ratings) in {:.2} s",
+                r.mode,
+                r.backend,
+                sqlite_sync,
+                r.participants,
+                r.videos_per_participant,
+                r.submissions,
+                r.ratings_sent,
+                r.wall_s
+            );
+            println!(
+                "  {:.0} submissions/s ({:.0} ratings/s); latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+                r.submissions_per_s, r.ratings_per_s, r.p50_ms, r.p99_ms, r.max_ms
+            );
+            println!(
+                "  read back: lost {}, wrong {}, extra {}",
+                r.lost, r.wrong, r.extra
+            );
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&r)?)?;
+            }
+            anyhow::ensure!(
+                r.lost == 0 && r.wrong == 0 && r.extra == 0,
+                "ratings were lost or altered"
+            );
+            Ok(())
+        }
         Cmd::Serve {
             listen,
             zenoh_config,

@@ -137,11 +137,25 @@ enum Cmd {
         scenario: Option<String>,
         #[command(flatten)]
         world: WorldArgs,
+        /// Drive with a trained actor (ONNX, run through ort, the planner as its
+        /// expert) instead of the planner alone.
+        #[arg(long)]
+        policy: Option<PathBuf>,
         /// Metres per pixel.
         #[arg(long, default_value_t = 0.05)]
         px: f64,
+        /// The whole episode in one PNG.
         #[arg(long)]
-        out: PathBuf,
+        out: Option<PathBuf>,
+        /// The episode as a top-down video (.webm VP9 or .mp4 H.264, via ffmpeg).
+        #[arg(long)]
+        video: Option<PathBuf>,
+        /// Video frames per second of simulated time (positions interpolated).
+        #[arg(long, default_value_t = 10)]
+        fps: u32,
+        /// Metres per pixel of the video (it shows the episode's surroundings only).
+        #[arg(long, default_value_t = 0.025)]
+        video_px: f64,
     },
     /// Load a map, validate it and print what it holds.
     CheckMap { map: PathBuf },
@@ -559,9 +573,17 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             scenario,
             world,
+            policy,
             px,
             out,
+            video,
+            fps,
+            video_px,
         } => {
+            anyhow::ensure!(
+                out.is_some() || video.is_some(),
+                "give --out PNG and/or --video FILE.webm|mp4"
+            );
             let (map, cfg) = world.load()?;
             let spec = match &scenario {
                 Some(name) => sim_worker::EpisodeSpec::scenario(&map, name, seed)?,
@@ -570,21 +592,43 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             let params = cfg.planners.clone();
+            let step_s = cfg.episode.control_period;
+            let obs_dim = cfg.observation_dim();
             let mut w = sim_worker::World::new(map.clone(), cfg)?;
-            let mut ctrl = PlannerController::with_params(planner, &params);
             let mut reference = planner.build_with(&params);
+            let loaded = match &policy {
+                Some(path) => Some(OnnxPolicy::load(
+                    &path.display().to_string(),
+                    path,
+                    obs_dim,
+                )?),
+                None => None,
+            };
+            let mut ctrl: Box<dyn eval::Controller> = match &loaded {
+                Some(p) => Box::new(PolicyController::new(p, &params, planner)?),
+                None => Box::new(PlannerController::with_params(planner, &params)),
+            };
             let mut trace = sim_worker::render::Trace::default();
             let m = eval::run_episode(
                 &mut w,
                 &spec,
                 0,
-                &mut ctrl,
+                ctrl.as_mut(),
                 reference.as_mut(),
                 planner,
                 &mut Vec::new(),
                 Some(&mut trace),
             )?;
-            sim_worker::render::render_trace(&map, &trace, px).write_png(&out)?;
+            let mut wrote = Vec::new();
+            if let Some(out) = &out {
+                sim_worker::render::render_trace(&map, &trace, px).write_png(out)?;
+                wrote.push(out.display().to_string());
+            }
+            if let Some(v) = &video {
+                let frames =
+                    sim_worker::render::write_video(&map, &trace, video_px, step_s, fps, v)?;
+                wrote.push(format!("{} ({frames} frames)", v.display()));
+            }
             println!(
                 "{} seed {}: {:?} after {} steps, proximity {:.1}%, {} collisions, {} replans -> {}",
                 spec.name,
@@ -594,7 +638,7 @@ fn run(cli: Cli) -> Result<()> {
                 m.proximity_pct,
                 m.collisions,
                 m.replans,
-                out.display()
+                wrote.join(", ")
             );
             Ok(())
         }

@@ -1,0 +1,122 @@
+//! `server portal`: the web portal (issue 5) on its own tokio runtime — the
+//! study's storage (an SQLite file created on first start, or PostgreSQL by
+//! URL), the admin password settled at start, optional video imports, then
+//! the axum server until Ctrl-C / SIGTERM.
+
+use anyhow::{Context, Result, bail};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use survey::store::{SqliteSync, Store};
+use web::auth::{AdminPassword, ensure_admin_password};
+use web::{AppState, PortalConfig};
+
+#[derive(Debug, Clone)]
+pub struct PortalOptions {
+    pub listen: SocketAddr,
+    /// `sqlite://PATH` (created if missing) or `postgres://...`.
+    pub database: String,
+    pub media: PathBuf,
+    pub sqlite_sync: SqliteSync,
+    pub max_upload_bytes: usize,
+    pub secure_cookies: bool,
+    /// Video files to add to the library at start (printed with their SHA-256).
+    pub import: Vec<PathBuf>,
+    /// TETHER_ADMIN_PASSWORD, if set.
+    pub admin_password: Option<String>,
+}
+
+/// Opens the store (creating the SQLite file's directory) and the state.
+pub async fn open(opts: &PortalOptions) -> Result<AppState> {
+    if let Some(path) = opts.database.strip_prefix("sqlite://")
+        && let Some(dir) = std::path::Path::new(path.split('?').next().unwrap_or(path)).parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let store = Store::connect(&opts.database, opts.sqlite_sync)
+        .await
+        .with_context(|| format!("opening the database {}", opts.database))?;
+    let mut cfg = PortalConfig::new(opts.media.clone());
+    cfg.max_upload_bytes = opts.max_upload_bytes;
+    cfg.secure_cookies = opts.secure_cookies;
+    AppState::new(store, cfg).with_context(|| format!("creating {}", opts.media.display()))
+}
+
+pub fn run(opts: PortalOptions) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    rt.block_on(async move {
+        let state = open(&opts).await?;
+        match ensure_admin_password(&state.store, opts.admin_password.as_deref())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+        {
+            AdminPassword::Generated(p) => eprintln!(
+                "portal: no admin password was set; generated one (shown once, change it by \
+                 restarting with TETHER_ADMIN_PASSWORD): {p}"
+            ),
+            AdminPassword::FromEnvironment => {
+                eprintln!("portal: admin password set from TETHER_ADMIN_PASSWORD")
+            }
+            AdminPassword::Existing => {}
+        }
+        for path in &opts.import {
+            let v = web::media::import_file(&state, path)
+                .await
+                .map_err(|e| anyhow::anyhow!("importing {}: {e}", path.display()))?;
+            println!(
+                "imported {} as {} ({})",
+                path.display(),
+                v.sha256,
+                v.media_type
+            );
+        }
+        if !opts.listen.ip().is_loopback() {
+            eprintln!(
+                "portal: warning: listening on {}, not loopback; put TLS in front of it",
+                opts.listen
+            );
+        }
+        let listener = tokio::net::TcpListener::bind(opts.listen)
+            .await
+            .with_context(|| format!("binding {}", opts.listen))?;
+        println!(
+            "portal: http://{}/admin ({} database {})",
+            listener.local_addr()?,
+            state.store.backend(),
+            opts.database
+        );
+        web::serve(listener, state.clone(), shutdown_signal()).await?;
+        state.store.close().await;
+        Ok(())
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}
+
+/// `--sqlite-sync full|normal`.
+pub fn parse_sqlite_sync(s: &str) -> Result<SqliteSync> {
+    match s {
+        "full" => Ok(SqliteSync::Full),
+        "normal" => Ok(SqliteSync::Normal),
+        other => bail!("--sqlite-sync {other:?}: expected full or normal"),
+    }
+}

@@ -1,0 +1,292 @@
+//! A loopback load generator for the portal's rating submissions: N
+//! participants at once, each posting its videos' forms (six items each) as
+//! fast as the server answers, through real HTTP on 127.0.0.1. Used by
+//! `server bench-submissions` and by the concurrency test, which both then
+//! read every rating back and compare it with what was sent (none lost, none
+//! duplicated, each the last value sent).
+
+use anyhow::{Context, Result, bail, ensure};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+use survey::questionnaire::Item;
+use survey::store::{NewStudy, SqliteSync, Video, now_ms};
+
+#[derive(Debug, Clone)]
+pub struct LoadOptions {
+    pub participants: usize,
+    pub videos: usize,
+    /// Each participant submits its first video twice (different values):
+    /// the second must update, not duplicate.
+    pub resubmit_first: bool,
+    /// None: a fresh SQLite file in a temporary directory.
+    pub database: Option<String>,
+    pub sqlite_sync: SqliteSync,
+    pub seed: u64,
+    /// None: closed loop (each participant posts its next form as soon as the
+    /// last is answered: measures capacity). Some(r): open loop, r forms per
+    /// second on a fixed schedule whatever the latency (measures latency at
+    /// that rate, without coordinated omission).
+    pub rate: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadReport {
+    pub backend: String,
+    /// "closed loop" or "open loop at R/s".
+    pub mode: String,
+    pub participants: usize,
+    pub videos_per_participant: usize,
+    pub submissions: usize,
+    pub ratings_sent: usize,
+    pub wall_s: f64,
+    pub submissions_per_s: f64,
+    pub ratings_per_s: f64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    /// Expected (participant, video, item) rows missing from the database.
+    pub lost: usize,
+    /// Rows whose value is not the last one acknowledged.
+    pub wrong: usize,
+    /// Rows beyond the expected set (the primary key should make this 0).
+    pub extra: usize,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+pub fn run_load(opts: &LoadOptions) -> Result<LoadReport> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(run_load_async(opts))
+}
+
+pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
+    ensure!(
+        opts.participants > 0 && opts.videos > 0,
+        "need participants and videos"
+    );
+    let dir = std::env::temp_dir().join(format!(
+        "tether-load-{}-{}",
+        std::process::id(),
+        survey::store::random_token(4)
+    ));
+    std::fs::create_dir_all(&dir)?;
+    let database = opts
+        .database
+        .clone()
+        .unwrap_or_else(|| format!("sqlite://{}", dir.join("portal.db").display()));
+    let state = crate::portal::open(&crate::portal::PortalOptions {
+        listen: "127.0.0.1:0".parse().expect("address"),
+        database,
+        media: dir.join("media"),
+        sqlite_sync: opts.sqlite_sync,
+        max_upload_bytes: 1 << 20,
+        secure_cookies: true,
+        import: vec![],
+        admin_password: None,
+    })
+    .await?;
+    let store = state.store.clone();
+    // A study of `videos` conditions over two methods (the files are not
+    // needed to submit ratings).
+    let mut conditions = Vec::new();
+    for i in 0..opts.videos {
+        let sha = format!("{:056x}{:08x}", opts.seed, i);
+        store
+            .insert_video(&Video {
+                sha256: sha.clone(),
+                media_type: "video/webm".into(),
+                bytes: 1,
+                original_name: format!("load-{i}.webm"),
+                uploaded_ms: now_ms(),
+            })
+            .await?;
+        let method = if i % 2 == 0 { "dwa" } else { "td3oe" };
+        conditions.push((method.to_string(), format!("scenario{}", i / 2), sha));
+    }
+    let study = store
+        .create_study(&NewStudy {
+            name: "load".into(),
+            seed: opts.seed,
+            baseline: "dwa".into(),
+            attention_check: false,
+            conditions,
+        })
+        .await?;
+    let parts = store.add_participants(&study.id, opts.participants).await?;
+    for p in &parts {
+        store.consent(&p.token).await?;
+    }
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(web::serve(listener, state.clone(), async move {
+        let _ = stop_rx.await;
+    }));
+
+    let client = reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .pool_max_idle_per_host(opts.participants)
+        .timeout(Duration::from_secs(30))
+        .build()?;
+    let t0 = Instant::now();
+    let mut tasks = tokio::task::JoinSet::new();
+    if let Some(rate) = opts.rate {
+        ensure!(rate > 0.0, "--rate must be positive");
+        // Form i goes to participant i % P, video i / P, sent at t0 + i / rate.
+        let total = opts.participants * opts.videos;
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        for i in 0..total {
+            let (k, pos) = (i % opts.participants, i / opts.participants);
+            let p = &parts[k];
+            let values: Vec<(&'static str, u8)> = Item::ALL
+                .iter()
+                .map(|it| (it.key(), rng.random_range(1..=5u8)))
+                .collect();
+            let mut form: Vec<(String, String)> = vec![("csrf".into(), p.csrf.clone())];
+            form.extend(values.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+            let (client, token) = (client.clone(), p.token.clone());
+            let at = tokio::time::Instant::from_std(t0) + Duration::from_secs_f64(i as f64 / rate);
+            tasks.spawn(async move {
+                tokio::time::sleep_until(at).await;
+                // Latency from the scheduled time: a late start counts.
+                let res = client
+                    .post(format!("http://{addr}/s/{token}/v/{pos}"))
+                    .form(&form)
+                    .send()
+                    .await
+                    .with_context(|| format!("participant {k} video {pos}"))?;
+                let ms = at.elapsed().as_secs_f64() * 1e3;
+
+                if res.status() != reqwest::StatusCode::SEE_OTHER {
+                    let s = res.status();
+                    bail!(
+                        "participant {k} video {pos}: {s}: {}",
+                        res.text().await.unwrap_or_default()
+                    );
+                }
+                let acked: BTreeMap<(usize, &'static str), u8> =
+                    values.into_iter().map(|(it, v)| ((pos, it), v)).collect();
+                Ok::<_, anyhow::Error>((token, vec![ms], acked))
+            });
+        }
+    }
+    for (k, p) in parts.iter().enumerate().filter(|_| opts.rate.is_none()) {
+        let client = client.clone();
+        let (token, csrf) = (p.token.clone(), p.csrf.clone());
+        let (videos, resubmit) = (opts.videos, opts.resubmit_first);
+        let seed = opts.seed ^ (k as u64).wrapping_mul(0x9E37_79B9);
+        tasks.spawn(async move {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut latencies = Vec::new();
+            // (position, item) -> last acknowledged value
+            let mut acked: BTreeMap<(usize, &'static str), u8> = BTreeMap::new();
+            let mut plan: Vec<usize> = (0..videos).collect();
+            if resubmit {
+                plan.insert(1, 0);
+            }
+            for pos in plan {
+                let values: Vec<(&'static str, u8)> = Item::ALL
+                    .iter()
+                    .map(|i| (i.key(), rng.random_range(1..=5u8)))
+                    .collect();
+                let mut form: Vec<(String, String)> = vec![("csrf".into(), csrf.clone())];
+                form.extend(values.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+                let t = Instant::now();
+                let res = client
+                    .post(format!("http://{addr}/s/{token}/v/{pos}"))
+                    .form(&form)
+                    .send()
+                    .await
+                    .with_context(|| format!("participant {k} video {pos}"))?;
+                latencies.push(t.elapsed().as_secs_f64() * 1e3);
+                if res.status() != reqwest::StatusCode::SEE_OTHER {
+                    let s = res.status();
+                    bail!(
+                        "participant {k} video {pos}: {s}: {}",
+                        res.text().await.unwrap_or_default()
+                    );
+                }
+                for (item, v) in values {
+                    acked.insert((pos, item), v);
+                }
+            }
+            Ok::<_, anyhow::Error>((token, latencies, acked))
+        });
+    }
+    let mut latencies = Vec::new();
+    let mut expected: BTreeMap<(String, usize, &'static str), u8> = BTreeMap::new();
+    while let Some(r) = tasks.join_next().await {
+        let (token, lat, acked) = r??;
+        latencies.extend(lat);
+        for ((pos, item), v) in acked {
+            expected.insert((token.clone(), pos, item), v);
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let _ = stop_tx.send(());
+    server.await??;
+
+    let rows = store.export(&study.id).await?;
+    let mut found: BTreeMap<(String, usize, String), i64> = BTreeMap::new();
+    let mut extra = 0;
+    for r in &rows {
+        if found
+            .insert(
+                (
+                    r.participant.clone(),
+                    r.order_position as usize,
+                    r.item.clone(),
+                ),
+                r.rating,
+            )
+            .is_some()
+        {
+            extra += 1;
+        }
+    }
+    let (mut lost, mut wrong) = (0, 0);
+    for ((token, pos, item), v) in &expected {
+        match found.get(&(token.clone(), *pos, item.to_string())) {
+            None => lost += 1,
+            Some(&got) if got != *v as i64 => wrong += 1,
+            Some(_) => {}
+        }
+    }
+    extra += found.len().saturating_sub(expected.len() - lost);
+    store.close().await;
+    if opts.database.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    latencies.sort_by(f64::total_cmp);
+    let submissions = latencies.len();
+    Ok(LoadReport {
+        backend: store.backend().into(),
+        mode: match opts.rate {
+            None => "closed loop".into(),
+            Some(r) => format!("open loop at {r}/s"),
+        },
+        participants: opts.participants,
+        videos_per_participant: opts.videos,
+        submissions,
+        ratings_sent: submissions * Item::ALL.len(),
+        wall_s: wall,
+        submissions_per_s: submissions as f64 / wall,
+        ratings_per_s: (submissions * Item::ALL.len()) as f64 / wall,
+        p50_ms: quantile(&latencies, 0.5),
+        p99_ms: quantile(&latencies, 0.99),
+        max_ms: latencies.last().copied().unwrap_or(f64::NAN),
+        lost,
+        wrong,
+        extra,
+    })
+}

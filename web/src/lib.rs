@@ -1,0 +1,134 @@
+//! Tether's web portal (issue 5): the user study's participant pages, the
+//! admin pages (login, videos, studies, participants, results, CSV export) and
+//! the video files, as one axum [`Router`] over one [`AppState`].
+//!
+//! Layout follows the axum examples: one state, one error enum
+//! ([`AppError`]), one router per module merged in [`router`], askama
+//! templates in `web/templates/` (HTML-escaped by default).
+
+pub mod admin;
+pub mod auth;
+pub mod error;
+pub mod media;
+pub mod participant;
+pub mod results;
+
+pub use error::AppError;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use std::path::PathBuf;
+use std::sync::Arc;
+use survey::store::Store;
+
+/// Form posts are small: 64 KiB is far above a page of ratings.
+pub const FORM_BODY_LIMIT: usize = 64 * 1024;
+
+#[derive(Debug, Clone)]
+pub struct PortalConfig {
+    /// Where uploaded and rendered videos live (`<sha256>.<ext>`).
+    pub media_dir: PathBuf,
+    /// Largest accepted video upload.
+    pub max_upload_bytes: usize,
+    /// Mark the session cookie `Secure` (browsers treat 127.0.0.1 and
+    /// localhost as secure origins, so this works on loopback too).
+    pub secure_cookies: bool,
+    pub session_hours: i64,
+}
+
+impl PortalConfig {
+    pub fn new(media_dir: PathBuf) -> PortalConfig {
+        PortalConfig {
+            media_dir,
+            max_upload_bytes: 200 * 1024 * 1024,
+            secure_cookies: true,
+            session_hours: 12,
+        }
+    }
+}
+
+#[derive(Clone)]
+pub struct AppState(Arc<Inner>);
+
+pub struct Inner {
+    pub store: Store,
+    pub config: PortalConfig,
+    /// Studies and their conditions never change once created: participant
+    /// pages read them from here instead of the database on every request.
+    studies: std::sync::RwLock<std::collections::HashMap<String, Arc<StudyInfo>>>,
+}
+
+/// A study with its conditions (by position) and its sorted method names.
+pub struct StudyInfo {
+    pub study: survey::store::Study,
+    pub conditions: Vec<survey::store::Condition>,
+    pub methods: Vec<String>,
+}
+
+impl Inner {
+    /// The study, from the cache or the database.
+    pub async fn study_info(&self, id: &str) -> Result<Option<Arc<StudyInfo>>, AppError> {
+        if let Some(s) = self.studies.read().expect("not poisoned").get(id) {
+            return Ok(Some(s.clone()));
+        }
+        let Some(study) = self.store.study(id).await? else {
+            return Ok(None);
+        };
+        let conditions = self.store.conditions(id).await?;
+        let methods = self.store.methods(id).await?;
+        let info = Arc::new(StudyInfo {
+            study,
+            conditions,
+            methods,
+        });
+        self.studies
+            .write()
+            .expect("not poisoned")
+            .insert(id.to_string(), info.clone());
+        Ok(Some(info))
+    }
+}
+
+impl std::ops::Deref for AppState {
+    type Target = Inner;
+    fn deref(&self) -> &Inner {
+        &self.0
+    }
+}
+
+impl AppState {
+    pub fn new(store: Store, config: PortalConfig) -> std::io::Result<AppState> {
+        std::fs::create_dir_all(&config.media_dir)?;
+        Ok(AppState(Arc::new(Inner {
+            store,
+            config,
+            studies: Default::default(),
+        })))
+    }
+}
+
+/// The whole portal. Every route's body is limited to [`FORM_BODY_LIMIT`]
+/// except the video upload, which has its own limit.
+pub fn router(state: AppState) -> Router {
+    Router::new()
+        .merge(participant::routes())
+        .merge(admin::routes(&state))
+        .merge(media::routes())
+        .route(
+            "/",
+            axum::routing::get(|| async { axum::response::Redirect::to("/admin") }),
+        )
+        .layer(DefaultBodyLimit::max(FORM_BODY_LIMIT))
+        .with_state(state)
+}
+
+/// Serves the portal on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown)
+        .await
+}

@@ -1,0 +1,410 @@
+//! The participant's pages. A participant is a link `/s/{token}` (192 random
+//! bits): consent, then each video in their recorded counterbalanced order
+//! under a blinded label, the six items on a labelled 5-point scale (enabled
+//! once the video has played to its end; rewatching allowed), a progress
+//! indicator, and a thank-you page. Coming back to the link resumes at the
+//! first video not yet fully rated; earlier videos can be revisited and their
+//! ratings changed until the last one is submitted.
+
+use crate::{AppError, AppState};
+use askama::Template;
+use axum::Router;
+use axum::extract::{Form, Path, State};
+use axum::response::{Html, IntoResponse, Redirect, Response};
+use axum::routing::get;
+use std::collections::BTreeMap;
+use survey::design::blinded_labels;
+use survey::questionnaire::{Item, SCALE};
+use survey::store::{ATTENTION_ITEM, Condition, Participant, Study};
+
+pub fn routes() -> Router<AppState> {
+    Router::new()
+        .route("/s/{token}", get(entry))
+        .route("/s/{token}/consent", get(entry).post(consent))
+        .route("/s/{token}/v/{pos}", get(video_page).post(submit))
+        .route("/s/{token}/done", get(done))
+}
+
+/// Everything a participant page needs, loaded once per request.
+pub struct Visit {
+    pub participant: Participant,
+    pub study: Study,
+    /// The study's methods, sorted (the blinded labels index them).
+    pub methods: Vec<String>,
+    /// Conditions in this participant's presentation order.
+    pub order: Vec<Condition>,
+    /// (condition id, item) -> rating.
+    /// condition id -> items answered (every stored item is a valid one).
+    pub answered: BTreeMap<String, usize>,
+}
+
+impl Visit {
+    pub async fn load(state: &AppState, token: &str) -> Result<Visit, AppError> {
+        let not_found = || AppError::NotFound("this study link is not valid".into());
+        if token.len() != 48 || !token.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(not_found());
+        }
+        let participant = state
+            .store
+            .participant(token)
+            .await?
+            .ok_or_else(not_found)?;
+        let info = state
+            .study_info(&participant.study_id)
+            .await?
+            .ok_or_else(not_found)?;
+        let order = participant
+            .order()
+            .iter()
+            .filter_map(|id| info.conditions.iter().find(|c| &c.id == id).cloned())
+            .collect();
+        let answered = state
+            .store
+            .answered_counts(token)
+            .await?
+            .into_iter()
+            .map(|(c, n)| (c, n as usize))
+            .collect();
+        Ok(Visit {
+            participant,
+            study: info.study.clone(),
+            methods: info.methods.clone(),
+            order,
+            answered,
+        })
+    }
+
+    /// The attention check sits on the middle video, if the study has one.
+    pub fn attention_position(&self) -> Option<usize> {
+        self.study.attention_check.then_some(self.order.len() / 2)
+    }
+
+    /// The item keys the video at `pos` asks for.
+    pub fn items_at(&self, pos: usize) -> Vec<&'static str> {
+        let mut keys: Vec<&'static str> = Item::ALL.iter().map(|i| i.key()).collect();
+        if self.attention_position() == Some(pos) {
+            keys.push(ATTENTION_ITEM);
+        }
+        keys
+    }
+
+    pub fn is_rated(&self, pos: usize) -> bool {
+        let answered = self.answered.get(&self.order[pos].id).copied();
+        answered.unwrap_or(0) >= self.items_at(pos).len()
+    }
+
+    /// The first video not fully rated, or None when all are.
+    pub fn next_position(&self) -> Option<usize> {
+        (0..self.order.len()).find(|&p| !self.is_rated(p))
+    }
+
+    pub fn label_of(&self, methods: &[String], method: &str) -> String {
+        let labels = blinded_labels(methods.len(), self.study.seed as u64);
+        methods
+            .iter()
+            .position(|m| m == method)
+            .map(|i| labels[i].clone())
+            .unwrap_or_else(|| "Robot".into())
+    }
+
+    fn check_csrf(&self, sent: Option<&String>) -> Result<(), AppError> {
+        match sent {
+            Some(s) if crate::auth::same_secret(s, &self.participant.csrf) => Ok(()),
+            _ => Err(AppError::Forbidden(
+                "the form's security token is missing or wrong; reload the page".into(),
+            )),
+        }
+    }
+}
+
+#[derive(Template)]
+#[template(path = "consent.html")]
+struct ConsentPage<'a> {
+    study: &'a str,
+    token: &'a str,
+    csrf: &'a str,
+    videos: usize,
+}
+
+#[derive(Template)]
+#[template(path = "done.html")]
+struct DonePage<'a> {
+    study: &'a str,
+    videos: usize,
+}
+
+pub struct QuestionRow {
+    pub key: &'static str,
+    pub title: &'static str,
+    pub statement: &'static str,
+    pub selected: i64,
+}
+
+#[derive(Template)]
+#[template(path = "video.html")]
+struct VideoPage<'a> {
+    study: &'a str,
+    token: &'a str,
+    csrf: &'a str,
+    label: String,
+    video_url: String,
+    media_type: &'a str,
+    position: usize,
+    /// 1-based, for people.
+    number: usize,
+    total: usize,
+    rated: bool,
+    questions: Vec<QuestionRow>,
+    scale: Vec<ScaleOption>,
+}
+
+pub struct ScaleOption {
+    pub value: i64,
+    pub text: &'static str,
+}
+
+async fn entry(
+    State(state): State<AppState>,
+    Path(token): Path<String>,
+) -> Result<Response, AppError> {
+    let v = Visit::load(&state, &token).await?;
+    if v.participant.completed_ms.is_some() {
+        return Ok(Redirect::to(&format!("/s/{token}/done")).into_response());
+    }
+    if v.participant.consented_ms.is_none() {
+        let page = ConsentPage {
+            study: &v.study.name,
+            token: &token,
+            csrf: &v.participant.csrf,
+            videos: v.order.len(),
+        };
+        return Ok(Html(page.render()?).into_response());
+    }
+    let pos = v.next_position().unwrap_or(v.order.len().saturating_sub(1));
+    Ok(Redirect::to(&format!("/s/{token}/v/{pos}")).into_response())
+}
+
+async fn consent(
+    State(state): State<AppState>,
+    Path(token): Path<String>,
+    Form(form): Form<BTreeMap<String, String>>,
+) -> Result<Response, AppError> {
+    let v = Visit::load(&state, &token).await?;
+    v.check_csrf(form.get("csrf"))?;
+    if form.get("consent").map(String::as_str) != Some("yes") {
+        return Err(AppError::BadRequest(
+            "please tick the consent box to take part".into(),
+        ));
+    }
+    state.store.consent(&token).await?;
+    Ok(Redirect::to(&format!("/s/{token}/v/0")).into_response())
+}
+
+async fn video_page(
+    State(state): State<AppState>,
+    Path((token, pos)): Path<(String, usize)>,
+) -> Result<Response, AppError> {
+    let v = Visit::load(&state, &token).await?;
+    if v.participant.completed_ms.is_some() {
+        return Ok(Redirect::to(&format!("/s/{token}/done")).into_response());
+    }
+    if v.participant.consented_ms.is_none() {
+        return Ok(Redirect::to(&format!("/s/{token}")).into_response());
+    }
+    if pos >= v.order.len() {
+        return Err(AppError::NotFound(format!(
+            "there is no video {} in this study (it has {})",
+            pos + 1,
+            v.order.len()
+        )));
+    }
+    // Videos are taken in order: one cannot skip ahead of the first unrated.
+    if let Some(next) = v.next_position()
+        && pos > next
+    {
+        return Ok(Redirect::to(&format!("/s/{token}/v/{next}")).into_response());
+    }
+    let cond = &v.order[pos];
+    let video = state
+        .store
+        .video(&cond.video_sha256)
+        .await?
+        .ok_or_else(|| AppError::Internal("a study video is missing".into()))?;
+    let previous: BTreeMap<(String, String), i64> = state
+        .store
+        .ratings_of(&token)
+        .await?
+        .into_iter()
+        .map(|(c, i, r)| ((c, i), r))
+        .collect();
+    let questions = v
+        .items_at(pos)
+        .into_iter()
+        .map(|key| {
+            let (title, statement) = match Item::from_key(key) {
+                Some(i) => (i.title(), i.statement()),
+                None => (
+                    "Attention check",
+                    "To show that you are reading the statements, please select \"Agree\" here.",
+                ),
+            };
+            let selected = previous
+                .get(&(cond.id.clone(), key.to_string()))
+                .copied()
+                .unwrap_or(0);
+            QuestionRow {
+                key,
+                title,
+                statement,
+                selected,
+            }
+        })
+        .collect();
+    let page = VideoPage {
+        study: &v.study.name,
+        token: &token,
+        csrf: &v.participant.csrf,
+        label: v.label_of(&v.methods, &cond.method),
+        video_url: format!("/media/{}", video.file_name()),
+        media_type: &video.media_type,
+        position: pos,
+        number: pos + 1,
+        total: v.order.len(),
+        rated: v.is_rated(pos),
+        questions,
+        scale: SCALE
+            .iter()
+            .map(|&(value, text)| ScaleOption {
+                value: value as i64,
+                text,
+            })
+            .collect(),
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+/// Parses and checks one video's form: the CSRF token, every expected item
+/// present exactly once with a rating 1..5, nothing else.
+pub fn parse_ratings(
+    form: &[(String, String)],
+    expected: &[&'static str],
+) -> Result<Vec<(String, u8)>, String> {
+    let mut out: BTreeMap<&str, u8> = BTreeMap::new();
+    for (k, val) in form {
+        if k == "csrf" {
+            continue;
+        }
+        let Some(key) = expected.iter().find(|e| **e == k) else {
+            return Err(format!("unknown question {k:?}"));
+        };
+        let r = survey::questionnaire::parse_rating(val).map_err(|e| format!("{k}: {e}"))?;
+        if out.insert(key, r).is_some() {
+            return Err(format!("question {k:?} answered twice"));
+        }
+    }
+    let missing: Vec<&str> = expected
+        .iter()
+        .filter(|e| !out.contains_key(*e))
+        .copied()
+        .collect();
+    if !missing.is_empty() {
+        return Err(format!(
+            "please answer every question (missing: {})",
+            missing.join(", ")
+        ));
+    }
+    Ok(out.into_iter().map(|(k, r)| (k.to_string(), r)).collect())
+}
+
+async fn submit(
+    State(state): State<AppState>,
+    Path((token, pos)): Path<(String, usize)>,
+    Form(form): Form<Vec<(String, String)>>,
+) -> Result<Response, AppError> {
+    let v = Visit::load(&state, &token).await?;
+    let csrf = form
+        .iter()
+        .find(|(k, _)| k == "csrf")
+        .map(|(_, v)| v.clone());
+    v.check_csrf(csrf.as_ref())?;
+    if v.participant.consented_ms.is_none() {
+        return Err(AppError::Conflict("please give consent first".into()));
+    }
+    if pos >= v.order.len() {
+        return Err(AppError::NotFound(format!("there is no video {}", pos + 1)));
+    }
+    let ratings = parse_ratings(&form, &v.items_at(pos)).map_err(AppError::BadRequest)?;
+    // Acknowledged (the redirect) only after the transaction has committed.
+    state
+        .store
+        .submit_ratings(&token, &v.order[pos].id, pos, &ratings)
+        .await?;
+    // The next video: this one now has all its items (the form had them all).
+    let mut v = v;
+    let answered = ratings.len();
+    v.answered.insert(v.order[pos].id.clone(), answered);
+    match v.next_position() {
+        Some(next) => Ok(Redirect::to(&format!("/s/{token}/v/{next}")).into_response()),
+        None => {
+            state.store.complete(&token).await?;
+            Ok(Redirect::to(&format!("/s/{token}/done")).into_response())
+        }
+    }
+}
+
+async fn done(
+    State(state): State<AppState>,
+    Path(token): Path<String>,
+) -> Result<Response, AppError> {
+    let v = Visit::load(&state, &token).await?;
+    if v.participant.completed_ms.is_none() {
+        return Ok(Redirect::to(&format!("/s/{token}")).into_response());
+    }
+    let page = DonePage {
+        study: &v.study.name,
+        videos: v.order.len(),
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+        pairs
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn forms_must_answer_every_item_once_on_the_scale() {
+        let exp = ["comfort", "predictability"];
+        let ok = parse_ratings(
+            &f(&[("csrf", "x"), ("comfort", "1"), ("predictability", "5")]),
+            &exp,
+        );
+        assert_eq!(ok.unwrap().len(), 2);
+        for (form, why) in [
+            (f(&[("comfort", "6"), ("predictability", "5")]), "outside"),
+            (f(&[("comfort", "0"), ("predictability", "5")]), "outside"),
+            (
+                f(&[("comfort", "x"), ("predictability", "5")]),
+                "whole number",
+            ),
+            (f(&[("comfort", "3")]), "missing: predictability"),
+            (
+                f(&[("comfort", "3"), ("comfort", "4"), ("predictability", "5")]),
+                "twice",
+            ),
+            (
+                f(&[("comfort", "3"), ("predictability", "5"), ("bogus", "1")]),
+                "unknown",
+            ),
+        ] {
+            let e = parse_ratings(&form, &exp).unwrap_err();
+            assert!(e.contains(why), "{e}");
+        }
+    }
+}
