@@ -3,10 +3,13 @@
 //! parameters, which SQLite binds by number too); [`Store`] holds either pool
 //! and runs the same code on it through `on_pool!`.
 //!
-//! Durability: every write is one transaction, committed before the caller
-//! acknowledges it. SQLite runs in WAL mode with `synchronous = FULL` by
-//! default, so an acknowledged rating survives a killed process and a power
-//! cut; `synchronous = NORMAL` (faster) survives a killed process only.
+//! Durability: every write is committed before the caller acknowledges it.
+//! On SQLite, rating submissions go through one writer task that commits
+//! whatever is waiting as one transaction (group commit, each form in its own
+//! savepoint); other writes are one transaction each. SQLite runs in WAL mode
+//! with `synchronous = FULL` by default, so an acknowledged rating survives a
+//! killed process and a power cut; `synchronous = NORMAL` survives a killed
+//! process only. PostgreSQL: one transaction per form.
 
 use crate::design::participant_order;
 use crate::questionnaire::Item;

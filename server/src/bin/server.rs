@@ -124,7 +124,8 @@ enum Cmd {
     /// The web portal: the user study (videos, consent, the six-item Likert
     /// questionnaire, MOS with 95% CIs, CSV export) behind an admin login.
     Portal {
-        #[arg(long, default_value = "127.0.0.1:8080")]
+        /// HTTP address (8090: `serve --http` uses 8080).
+        #[arg(long, default_value = "127.0.0.1:8090")]
         listen: std::net::SocketAddr,
         /// sqlite://PATH (created on first start) or postgres://USER@HOST/DB.
         #[arg(

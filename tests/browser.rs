@@ -1,0 +1,303 @@
+//! The study end to end in a real browser: Debian's headless Chromium driven
+//! through chromedriver (WebDriver, via fantoccini). Two episodes are rendered
+//! to WebM by `sim_worker render --video` (DWA and TEB on the corridor
+//! scenario) and imported by `server portal --import`; the admin logs in,
+//! creates the study and a participant link in the browser; the participant
+//! consents, watches each video to its end (the questions stay disabled
+//! until then), answers the six items with chosen values and finishes; the
+//! admin's results page then shows MOS computed from exactly those ratings.
+
+use fantoccini::{ClientBuilder, Locator};
+use std::process::Command;
+use std::time::Duration;
+use survey::questionnaire::Item;
+use system_tests::{Proc, bin, free_port, http_get, temp_dir, wait_for};
+
+const PASSWORD: &str = "browser-test-password";
+
+fn render(dir: &std::path::Path, planner: &str) -> std::path::PathBuf {
+    let out = dir.join(format!("{planner}_corridor_person.webm"));
+    let st = Command::new(bin("sim_worker"))
+        .args([
+            "render",
+            "--scenario",
+            "corridor_person",
+            "--planner",
+            planner,
+        ])
+        .arg("--video")
+        .arg(&out)
+        .args(["--fps", "4"])
+        .status()
+        .unwrap();
+    assert!(st.success(), "rendering the {planner} episode");
+    out
+}
+
+#[test]
+fn a_participant_completes_a_study_in_headless_chromium() {
+    let chromedriver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "chromedriver".into());
+    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    let dir = temp_dir("browser");
+    let videos = [render(&dir, "dwa"), render(&dir, "teb")];
+
+    let port = free_port();
+    let out = Command::new(bin("server"))
+        .args(["portal", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--database")
+        .arg(format!("sqlite://{}", dir.join("portal.db").display()))
+        .arg("--media")
+        .arg(dir.join("media"))
+        .arg("--import")
+        .args(&videos)
+        .env("TETHER_ADMIN_PASSWORD", PASSWORD)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let mut portal = Proc {
+        name: "portal".into(),
+        child: out,
+        log: dir.join("portal.log"),
+    };
+    // "imported PATH as SHA (type)" lines, then the server runs.
+    let stdout = portal.child.stdout.take().unwrap();
+    let mut shas = Vec::new();
+    {
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        while shas.len() < 2 {
+            let line = lines.next().expect("portal output").unwrap();
+            if let Some(rest) = line.split(" as ").nth(1) {
+                shas.push(rest.split_whitespace().next().unwrap().to_string());
+            }
+        }
+        std::thread::spawn(move || for _ in lines {});
+    }
+    wait_for("the portal", Duration::from_secs(30), || {
+        http_get(port, "/admin/login").filter(|(s, _)| *s == 200)
+    });
+
+    let driver_port = free_port();
+    let mut driver = Proc::spawn(
+        "chromedriver",
+        Command::new(&chromedriver).arg(format!("--port={driver_port}")),
+        &dir,
+    );
+    // chromedriver keeps connections alive (so no one-shot GET): wait for its port.
+    wait_for("chromedriver", Duration::from_secs(30), || {
+        std::net::TcpStream::connect(("127.0.0.1", driver_port)).ok()
+    });
+
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let profile = dir.join("chromium-profile");
+    let result = rt.block_on(async {
+        let mut caps = serde_json::Map::new();
+        caps.insert(
+            "goog:chromeOptions".into(),
+            serde_json::json!({
+                "binary": chromium,
+                "args": [
+                    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                    "--no-first-run", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync",
+                    "--autoplay-policy=no-user-gesture-required",
+                    "--window-size=412,915",
+                    format!("--user-data-dir={}", profile.display()),
+                ]
+            }),
+        );
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        let c = ClientBuilder::new(connector)
+            .capabilities(caps)
+            .connect(&format!("http://127.0.0.1:{driver_port}"))
+            .await
+            .expect("a chromium session");
+        let r = study(&c, port, &shas).await;
+        let _ = c.close().await;
+        r
+    });
+    driver.kill();
+    portal.kill();
+    if let Err(e) = result {
+        panic!("{e}\nportal log:\n{}", portal.log_text());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+type R<T> = Result<T, Box<dyn std::error::Error>>;
+
+async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    // Admin: log in, create the study, add one participant link.
+    c.goto(&format!("{base}/admin")).await?;
+    c.find(Locator::Css("input[name=password]"))
+        .await?
+        .send_keys(PASSWORD)
+        .await?;
+    c.find(Locator::Css("button[type=submit]"))
+        .await?
+        .click()
+        .await?;
+    c.wait()
+        .for_element(Locator::Css("textarea[name=videos]"))
+        .await?;
+    c.find(Locator::Css("input[name=name]"))
+        .await?
+        .send_keys("Browser study")
+        .await?;
+    let lines = format!(
+        "dwa, corridor_person, {}\nteb, corridor_person, {}",
+        shas[0], shas[1]
+    );
+    c.find(Locator::Css("textarea[name=videos]"))
+        .await?
+        .send_keys(&lines)
+        .await?;
+    c.find(Locator::Css("input[name=baseline]"))
+        .await?
+        .send_keys("dwa")
+        .await?;
+    c.find(Locator::Css("input[name=seed]"))
+        .await?
+        .send_keys("4")
+        .await?;
+    c.find(Locator::Css("form[action='/admin/studies'] button"))
+        .await?
+        .click()
+        .await?;
+    let count = c
+        .wait()
+        .for_element(Locator::Css("input[name=count]"))
+        .await?;
+    count.clear().await?;
+    count.send_keys("1").await?;
+    c.find(Locator::Css("form[action$='/participants'] button"))
+        .await?
+        .click()
+        .await?;
+    let link = c
+        .wait()
+        .for_element(Locator::Css("a.participant-link"))
+        .await?
+        .attr("href")
+        .await?
+        .ok_or("no participant link")?;
+    let study_url = c.current_url().await?.to_string();
+
+    // The participant.
+    c.goto(&format!("{base}{link}")).await?;
+    c.find(Locator::Css("input[name=consent]"))
+        .await?
+        .click()
+        .await?;
+    c.find(Locator::Css("button[type=submit]"))
+        .await?
+        .click()
+        .await?;
+    let items = Item::ALL.map(|i| i.key());
+    // (label shown) -> the values this participant gave, by item.
+    let mut given: Vec<(String, Vec<u8>)> = Vec::new();
+    for n in 0..2 {
+        c.wait().for_element(Locator::Css("video#video")).await?;
+        let progress = c.find(Locator::Id("progress-text")).await?.text().await?;
+        assert_eq!(progress, format!("Video {} of 2", n + 1));
+        let label = c.find(Locator::Css("h1")).await?.text().await?;
+        assert!(label.starts_with("Robot "), "{label}");
+        let disabled = c
+            .execute(
+                "return document.getElementById('questions').disabled",
+                vec![],
+            )
+            .await?;
+        assert_eq!(
+            disabled,
+            serde_json::json!(true),
+            "questions before the video ended"
+        );
+        // Watch to the end (jump near it and play, muted so autoplay is allowed).
+        c.execute(
+            "const v = document.getElementById('video'); v.muted = true;
+             const go = () => { v.currentTime = Math.max(0, v.duration - 0.3); v.play(); };
+             if (v.readyState >= 1) go(); else v.addEventListener('loadedmetadata', go);",
+            vec![],
+        )
+        .await?;
+        let t0 = std::time::Instant::now();
+        loop {
+            let d = c
+                .execute(
+                    "return document.getElementById('questions').disabled",
+                    vec![],
+                )
+                .await?;
+            if d == serde_json::json!(false) {
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(30) {
+                let state = c
+                    .execute(
+                        "const v = document.getElementById('video'); \
+                         return [v.readyState, v.duration, v.currentTime, v.error && v.error.code];",
+                        vec![],
+                    )
+                    .await?;
+                return Err(format!("the video never ended: {state}").into());
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let values: Vec<u8> = (0..6).map(|j| ((n * 2 + j) % 5 + 1) as u8).collect();
+        for (item, v) in items.iter().zip(&values) {
+            c.find(Locator::Css(&format!("input[name={item}][value='{v}']")))
+                .await?
+                .click()
+                .await?;
+        }
+        given.push((label, values));
+        c.find(Locator::Id("next")).await?.click().await?;
+    }
+    let done = c
+        .wait()
+        .for_element(Locator::Id("done"))
+        .await?
+        .text()
+        .await?;
+    assert!(done.contains("You rated all 2 videos"), "{done}");
+
+    // The results page: with one participant, each MOS is that rating.
+    c.goto(&format!("{study_url}/results")).await?;
+    let table = c.wait().for_element(Locator::Id("mos")).await?;
+    let rows = table.find_all(Locator::Css("tr")).await?;
+    let mut shown: Vec<(String, Vec<String>)> = Vec::new();
+    for row in rows.iter().skip(1) {
+        let method = row.find(Locator::Css("th")).await?.text().await?;
+        let mut cells = Vec::new();
+        for td in row.find_all(Locator::Css("td")).await? {
+            cells.push(td.text().await?);
+        }
+        shown.push((method, cells));
+    }
+    assert_eq!(shown.len(), 2, "{shown:?}");
+    // Which label was which method: the study page lists it.
+    c.goto(&study_url).await?;
+    let page = c.source().await?;
+    for (label, values) in &given {
+        let method = ["dwa", "teb"]
+            .into_iter()
+            .find(|m| page.contains(&format!("<td>{m}</td><td>{label}</td>")))
+            .ok_or_else(|| format!("no method shown as {label}"))?;
+        let (_, cells) = shown.iter().find(|(m, _)| m == method).unwrap();
+        for (cell, v) in cells.iter().zip(values) {
+            let want = format!("{v}.00 [{v}.00, {v}.00]");
+            assert!(
+                cell.starts_with(&want),
+                "{method}: {cell:?} should be {want}"
+            );
+            assert!(cell.contains("n = 1"), "{cell}");
+        }
+    }
+    Ok(())
+}

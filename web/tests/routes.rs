@@ -1,0 +1,570 @@
+//! Route tests: the whole portal router driven with `tower::ServiceExt::oneshot`
+//! on a fresh database per test from `#[sqlx::test]` (SQLite and PostgreSQL):
+//! login, CSRF, uploads (type, size), Range serving, path traversal, study
+//! creation, the participant flow, bad ratings, resubmission, results and CSV.
+
+use axum::body::Body;
+use axum::http::{HeaderMap, Request, StatusCode, header};
+use http_body_util::BodyExt;
+use sqlx::{PgPool, SqlitePool};
+use survey::store::{Pool, Store};
+use tower::ServiceExt;
+use web::{AppState, PortalConfig, router};
+
+const PASSWORD: &str = "correct horse battery";
+
+struct Portal {
+    state: AppState,
+    _media: TempDir,
+}
+
+struct TempDir(std::path::PathBuf);
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+struct Res {
+    status: StatusCode,
+    headers: HeaderMap,
+    body: String,
+    bytes: Vec<u8>,
+}
+
+impl Res {
+    fn location(&self) -> &str {
+        self.headers
+            .get(header::LOCATION)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+    }
+    /// The value of `name=` from Set-Cookie headers.
+    fn cookie(&self, name: &str) -> Option<(String, String)> {
+        self.headers
+            .get_all(header::SET_COOKIE)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .find(|c| c.starts_with(&format!("{name}=")))
+            .map(|c| {
+                let v = c[name.len() + 1..].split(';').next().unwrap().to_string();
+                (v, c.to_string())
+            })
+    }
+    /// The first hidden csrf field's value in the page.
+    fn csrf(&self) -> String {
+        let at = self
+            .body
+            .find("name=\"csrf\" value=\"")
+            .expect("a csrf field");
+        let rest = &self.body[at + 19..];
+        rest[..rest.find('"').unwrap()].to_string()
+    }
+}
+
+impl Portal {
+    async fn new(store: Store) -> Portal {
+        let dir =
+            std::env::temp_dir().join(format!("tether-routes-{}", survey::store::random_token(6)));
+        let mut cfg = PortalConfig::new(dir.join("media"));
+        cfg.max_upload_bytes = 4096;
+        web::auth::ensure_admin_password(&store, Some(PASSWORD))
+            .await
+            .unwrap();
+        Portal {
+            state: AppState::new(store, cfg).unwrap(),
+            _media: TempDir(dir),
+        }
+    }
+
+    async fn send(&self, req: Request<Body>) -> Res {
+        let res = router(self.state.clone()).oneshot(req).await.unwrap();
+        let (parts, body) = res.into_parts();
+        let bytes = body.collect().await.unwrap().to_bytes().to_vec();
+        Res {
+            status: parts.status,
+            headers: parts.headers,
+            body: String::from_utf8_lossy(&bytes).into_owned(),
+            bytes,
+        }
+    }
+
+    async fn get(&self, uri: &str, cookie: &str) -> Res {
+        let req = Request::get(uri).header(header::COOKIE, cookie);
+        self.send(req.body(Body::empty()).unwrap()).await
+    }
+
+    async fn post_form(&self, uri: &str, cookie: &str, form: &[(&str, &str)]) -> Res {
+        let body = form
+            .iter()
+            .map(|(k, v)| format!("{}={}", enc(k), enc(v)))
+            .collect::<Vec<_>>()
+            .join("&");
+        let req = Request::post(uri)
+            .header(header::COOKIE, cookie)
+            .header(header::CONTENT_TYPE, "application/x-www-form-urlencoded");
+        self.send(req.body(Body::from(body)).unwrap()).await
+    }
+
+    async fn upload(&self, cookie: &str, csrf: Option<&str>, name: &str, data: &[u8]) -> Res {
+        let b = "XBOUNDARYX";
+        let mut body = Vec::new();
+        if let Some(c) = csrf {
+            body.extend_from_slice(
+                format!("--{b}\r\nContent-Disposition: form-data; name=\"csrf\"\r\n\r\n{c}\r\n")
+                    .as_bytes(),
+            );
+        }
+        body.extend_from_slice(
+            format!(
+                "--{b}\r\nContent-Disposition: form-data; name=\"video\"; filename=\"{name}\"\r\n\
+                 Content-Type: video/webm\r\n\r\n"
+            )
+            .as_bytes(),
+        );
+        body.extend_from_slice(data);
+        body.extend_from_slice(format!("\r\n--{b}--\r\n").as_bytes());
+        let req = Request::post("/admin/videos")
+            .header(header::COOKIE, cookie)
+            .header(
+                header::CONTENT_TYPE,
+                format!("multipart/form-data; boundary={b}"),
+            );
+        self.send(req.body(Body::from(body)).unwrap()).await
+    }
+
+    /// Logs in; returns the Cookie header value and the session's CSRF token.
+    async fn login(&self) -> (String, String) {
+        let page = self.get("/admin/login", "").await;
+        let (login_csrf, _) = page.cookie("tether_login_csrf").unwrap();
+        let cookie = format!("tether_login_csrf={login_csrf}");
+        let res = self
+            .post_form(
+                "/admin/login",
+                &cookie,
+                &[("csrf", &page.csrf()), ("password", PASSWORD)],
+            )
+            .await;
+        assert_eq!(res.status, StatusCode::SEE_OTHER, "{}", res.body);
+        let (session, _) = res.cookie("tether_session").unwrap();
+        let cookie = format!("tether_session={session}");
+        let home = self.get("/admin", &cookie).await;
+        assert_eq!(home.status, StatusCode::OK);
+        (cookie, home.csrf())
+    }
+}
+
+fn enc(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' => (b as char).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+/// The first bytes of a WebM file (EBML header, doctype "webm") and a body.
+fn webm(tag: u8) -> Vec<u8> {
+    let mut v = vec![0x1A, 0x45, 0xDF, 0xA3, 0x9F, 0x42, 0x86, 0x81, 0x01];
+    v.extend_from_slice(b"\x42\x82\x84webm");
+    v.extend(std::iter::repeat_n(tag, 100));
+    v
+}
+
+async fn login_and_csrf_are_enforced(p: Portal) {
+    // Admin pages redirect to the login form without a session.
+    let res = p.get("/admin", "").await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER);
+    assert_eq!(res.location(), "/admin/login");
+    assert_eq!(
+        p.get("/admin", "tether_session=forged").await.status,
+        StatusCode::SEE_OTHER
+    );
+
+    let page = p.get("/admin/login", "").await;
+    let (login_csrf, _) = page.cookie("tether_login_csrf").unwrap();
+    let cookie = format!("tether_login_csrf={login_csrf}");
+    // No CSRF token, a wrong one, a wrong password.
+    let res = p
+        .post_form("/admin/login", &cookie, &[("password", PASSWORD)])
+        .await;
+    assert_eq!(res.status, StatusCode::FORBIDDEN);
+    let res = p
+        .post_form(
+            "/admin/login",
+            &cookie,
+            &[("csrf", "0000"), ("password", PASSWORD)],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::FORBIDDEN);
+    let res = p
+        .post_form(
+            "/admin/login",
+            &cookie,
+            &[("csrf", &page.csrf()), ("password", "wrong password")],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::UNAUTHORIZED);
+    assert!(res.body.contains("wrong password"));
+    assert!(res.cookie("tether_session").is_none());
+
+    let res = p
+        .post_form(
+            "/admin/login",
+            &cookie,
+            &[("csrf", &page.csrf()), ("password", PASSWORD)],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER);
+    let (_, raw) = res.cookie("tether_session").unwrap();
+    for attr in ["HttpOnly", "Secure", "SameSite=Strict", "Path=/"] {
+        assert!(raw.contains(attr), "{raw}");
+    }
+
+    // Admin POSTs need the session's CSRF token.
+    let (cookie, csrf) = p.login().await;
+    let res = p
+        .post_form(
+            "/admin/studies",
+            &cookie,
+            &[("name", "x"), ("videos", ""), ("baseline", "dwa")],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::FORBIDDEN);
+    let res = p
+        .post_form("/admin/logout", &cookie, &[("csrf", &csrf)])
+        .await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER);
+    assert_eq!(
+        p.get("/admin", &cookie).await.status,
+        StatusCode::SEE_OTHER,
+        "logged out"
+    );
+}
+
+async fn uploads_media_and_the_study_flow(p: Portal) {
+    let (cookie, csrf) = p.login().await;
+
+    // Uploads: checked by content and size, CSRF first.
+    let res = p.upload(&cookie, None, "a.webm", &webm(1)).await;
+    assert_eq!(res.status, StatusCode::FORBIDDEN);
+    let res = p
+        .upload(
+            &cookie,
+            Some(&csrf),
+            "evil.webm",
+            b"<html><script>alert(1)</script>",
+        )
+        .await;
+    assert_eq!(
+        res.status,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "{}",
+        res.body
+    );
+    let res = p
+        .upload(&cookie, Some(&csrf), "big.webm", &vec![0x1A; 5000])
+        .await;
+    assert_eq!(res.status, StatusCode::PAYLOAD_TOO_LARGE, "{}", res.body);
+    for tag in [1u8, 2] {
+        let res = p
+            .upload(
+                &cookie,
+                Some(&csrf),
+                &format!("../../v{tag}.webm"),
+                &webm(tag),
+            )
+            .await;
+        assert_eq!(res.status, StatusCode::SEE_OTHER, "{}", res.body);
+    }
+    let videos = p.state.store.videos().await.unwrap();
+    assert_eq!(videos.len(), 2);
+    assert!(videos.iter().all(|v| !v.original_name.contains('/')));
+    let files: Vec<String> = std::fs::read_dir(&p.state.config.media_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(files.len(), 2, "no temporary files left: {files:?}");
+
+    // Serving: whole, ranges, bad names.
+    let name = videos[0].file_name();
+    let res = p.get(&format!("/media/{name}"), "").await;
+    assert_eq!(res.status, StatusCode::OK);
+    assert_eq!(res.bytes.len(), videos[0].bytes as usize);
+    assert_eq!(res.headers[header::CONTENT_TYPE], "video/webm");
+    let req = Request::get(format!("/media/{name}"))
+        .header(header::RANGE, "bytes=4-13")
+        .body(Body::empty())
+        .unwrap();
+    let res = p.send(req).await;
+    assert_eq!(res.status, StatusCode::PARTIAL_CONTENT);
+    assert_eq!(res.bytes.len(), 10);
+    assert_eq!(
+        res.headers[header::CONTENT_RANGE],
+        format!("bytes 4-13/{}", videos[0].bytes)
+    );
+    for (uri, code) in [
+        ("/media/..%2F..%2Fetc%2Fpasswd", StatusCode::BAD_REQUEST),
+        ("/media/portal.db", StatusCode::BAD_REQUEST),
+        (
+            &format!("/media/{}.webm", "0".repeat(64)) as &str,
+            StatusCode::NOT_FOUND,
+        ),
+        (
+            &format!("/media/{}.mp4", videos[0].sha256),
+            StatusCode::NOT_FOUND,
+        ),
+    ] {
+        assert_eq!(p.get(uri, "").await.status, code, "{uri}");
+    }
+
+    // A study whose name would be markup if not escaped.
+    let lines = format!(
+        "dwa, corridor, {}\ntd3oe, corridor, {}",
+        &videos[0].sha256[..10],
+        &videos[1].sha256[..10]
+    );
+    let res = p
+        .post_form(
+            "/admin/studies",
+            &cookie,
+            &[
+                ("csrf", &csrf),
+                ("name", "<script>alert(1)</script>"),
+                ("videos", &lines),
+                ("baseline", "dwa"),
+                ("seed", "3"),
+            ],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER, "{}", res.body);
+    let study_url = res.location().to_string();
+    let study_id = study_url.rsplit('/').next().unwrap().to_string();
+    let res = p
+        .post_form(
+            "/admin/studies",
+            &cookie,
+            &[
+                ("csrf", &csrf),
+                ("name", "bad"),
+                ("videos", "dwa, corridor"),
+                ("baseline", "dwa"),
+            ],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::BAD_REQUEST);
+    assert!(res.body.contains("expected `method, scenario, video`"));
+
+    let add = format!("{study_url}/participants");
+    let res = p
+        .post_form(&add, &cookie, &[("csrf", &csrf), ("count", "lots")])
+        .await;
+    assert_eq!(res.status, StatusCode::BAD_REQUEST);
+    let res = p
+        .post_form(&add, &cookie, &[("csrf", &csrf), ("count", "2")])
+        .await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER);
+    let page = p.get(&study_url, &cookie).await;
+    assert!(
+        page.body.contains("&#60;script&#62;alert(1)"),
+        "{}",
+        page.body
+    );
+    assert!(!page.body.contains("<script>alert(1)"));
+    let parts = p.state.store.participants(&study_id).await.unwrap();
+    assert_eq!(parts.len(), 2);
+
+    // Participants: bad and missing tokens.
+    assert_eq!(p.get("/s/nope", "").await.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        p.get(&format!("/s/{}", "a".repeat(48)), "").await.status,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(p.get("/s/", "").await.status, StatusCode::NOT_FOUND);
+
+    // Two participants rate both videos; the first resubmits one form.
+    let ratings = [
+        [[4, 4, 5, 3, 4, 5], [2, 3, 2, 2, 3, 2]],
+        [[5, 4, 4, 4, 5, 5], [3, 3, 2, 1, 2, 3]],
+    ];
+    let items = survey::questionnaire::Item::ALL.map(|i| i.key());
+    for (k, part) in parts.iter().enumerate() {
+        let t = &part.token;
+        let consent = p.get(&format!("/s/{t}"), "").await;
+        assert_eq!(consent.status, StatusCode::OK);
+        assert!(consent.body.contains("&#60;script&#62;"));
+        let c = consent.csrf();
+        assert_eq!(
+            p.post_form(&format!("/s/{t}/consent"), "", &[("consent", "yes")])
+                .await
+                .status,
+            StatusCode::FORBIDDEN
+        );
+        let res = p
+            .post_form(
+                &format!("/s/{t}/consent"),
+                "",
+                &[("csrf", &c), ("consent", "yes")],
+            )
+            .await;
+        assert_eq!(res.location(), format!("/s/{t}/v/0"));
+        // Skipping ahead is redirected back.
+        assert_eq!(
+            p.get(&format!("/s/{t}/v/1"), "").await.location(),
+            format!("/s/{t}/v/0")
+        );
+        let order = part.order();
+        for (pos, condition) in order.iter().enumerate() {
+            let page = p.get(&format!("/s/{t}/v/{pos}"), "").await;
+            assert_eq!(page.status, StatusCode::OK);
+            assert!(page.body.contains("Robot "), "blinded label");
+            assert!(!page.body.contains("td3oe") && !page.body.contains(">dwa<"));
+            assert!(page.body.contains(&format!("Video {} of 2", pos + 1)));
+            assert!(page.body.contains("id=\"questions\" disabled"));
+            let method = &p
+                .state
+                .store
+                .conditions(&study_id)
+                .await
+                .unwrap()
+                .into_iter()
+                .find(|c| &c.id == condition)
+                .unwrap()
+                .method;
+            let values = ratings[k][usize::from(method == "td3oe")];
+            let mut form: Vec<(&str, String)> = vec![("csrf", c.clone())];
+            form.extend(items.iter().zip(values).map(|(i, v)| (*i, v.to_string())));
+            // A 6, a missing item: 400, nothing stored.
+            let mut bad = form.clone();
+            bad[1].1 = "6".into();
+            let bad: Vec<(&str, &str)> = bad.iter().map(|(a, b)| (*a, b.as_str())).collect();
+            let res = p.post_form(&format!("/s/{t}/v/{pos}"), "", &bad).await;
+            assert_eq!(res.status, StatusCode::BAD_REQUEST);
+            assert!(res.body.contains("outside the 1-5 scale"), "{}", res.body);
+            let short: Vec<(&str, &str)> =
+                form[..4].iter().map(|(a, b)| (*a, b.as_str())).collect();
+            let res = p.post_form(&format!("/s/{t}/v/{pos}"), "", &short).await;
+            assert_eq!(res.status, StatusCode::BAD_REQUEST);
+            if k == 0 && pos == 0 {
+                // A first answer, changed before moving on: updated, not duplicated.
+                let mut first = form.clone();
+                first[1].1 = "1".into();
+                let first: Vec<(&str, &str)> =
+                    first.iter().map(|(a, b)| (*a, b.as_str())).collect();
+                let res = p.post_form(&format!("/s/{t}/v/{pos}"), "", &first).await;
+                assert_eq!(res.status, StatusCode::SEE_OTHER);
+                // Resuming: the link now leads to the next video.
+                assert_eq!(
+                    p.get(&format!("/s/{t}"), "").await.location(),
+                    format!("/s/{t}/v/1")
+                );
+            }
+            let good: Vec<(&str, &str)> = form.iter().map(|(a, b)| (*a, b.as_str())).collect();
+            let res = p.post_form(&format!("/s/{t}/v/{pos}"), "", &good).await;
+            assert_eq!(res.status, StatusCode::SEE_OTHER, "{}", res.body);
+            let next = if pos == 0 {
+                format!("/s/{t}/v/1")
+            } else {
+                format!("/s/{t}/done")
+            };
+            assert_eq!(res.location(), next);
+        }
+        assert_eq!(
+            p.get(&format!("/s/{t}/done"), "").await.status,
+            StatusCode::OK
+        );
+        // Completed: changes are refused clearly.
+        let form: Vec<(&str, &str)> = vec![("csrf", &c), ("comfort", "3")];
+        let res = p.post_form(&format!("/s/{t}/v/0"), "", &form).await;
+        assert!(res.status == StatusCode::BAD_REQUEST || res.status == StatusCode::CONFLICT);
+    }
+
+    // Results: MOS of exactly these ratings; CSV has every rating once.
+    let res = p.get(&format!("{study_url}/results.json"), &cookie).await;
+    assert_eq!(res.status, StatusCode::OK, "{}", res.body);
+    let json: serde_json::Value = serde_json::from_str(&res.body).unwrap();
+    let mos = |method: &str, item: &str| {
+        json["mos"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["method"] == method && c["item"] == item)
+            .map(|c| c["cell"]["mos"].as_f64().unwrap())
+            .unwrap()
+    };
+    for (j, item) in items.iter().enumerate() {
+        let dwa = (ratings[0][0][j] + ratings[1][0][j]) as f64 / 2.0;
+        let td3oe = (ratings[0][1][j] + ratings[1][1][j]) as f64 / 2.0;
+        assert!((mos("dwa", item) - dwa).abs() < 1e-12, "{item}");
+        assert!((mos("td3oe", item) - td3oe).abs() < 1e-12, "{item}");
+    }
+    assert_eq!(json["participants_in_results"], 2);
+    let page = p.get(&format!("{study_url}/results"), &cookie).await;
+    assert_eq!(page.status, StatusCode::OK);
+    assert!(page.body.contains("4.50 ["), "dwa perceived safety 4.5");
+    assert_eq!(
+        p.get(&format!("{study_url}/results?baseline=nope"), &cookie)
+            .await
+            .status,
+        StatusCode::BAD_REQUEST
+    );
+    let csv = p.get(&format!("{study_url}/ratings.csv"), &cookie).await;
+    assert_eq!(csv.status, StatusCode::OK);
+    let lines: Vec<&str> = csv.body.lines().collect();
+    assert_eq!(lines.len(), 1 + 2 * 2 * 6, "header + every rating once");
+    assert!(lines[0].starts_with("participant,participant_number,video_sha256"));
+    let revised = lines.iter().filter(|l| l.ends_with(",1")).count();
+    assert_eq!(
+        revised, 6,
+        "the resubmitted form's six ratings have one revision"
+    );
+    assert_eq!(
+        p.get(&format!("{study_url}/ratings.csv"), "").await.status,
+        StatusCode::SEE_OTHER
+    );
+}
+
+async fn oversized_forms_are_refused(p: Portal) {
+    let (cookie, csrf) = p.login().await;
+    let big = "x".repeat(web::FORM_BODY_LIMIT + 10);
+    let res = p
+        .post_form(
+            "/admin/studies",
+            &cookie,
+            &[
+                ("csrf", &csrf),
+                ("name", &big),
+                ("videos", ""),
+                ("baseline", "dwa"),
+            ],
+        )
+        .await;
+    assert_eq!(res.status, StatusCode::PAYLOAD_TOO_LARGE);
+}
+
+fn sqlite(pool: SqlitePool) -> Store {
+    Store::from_pool(Pool::Sqlite(pool))
+}
+fn postgres(pool: PgPool) -> Store {
+    Store::from_pool(Pool::Postgres(pool))
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_login_and_csrf_are_enforced(pool: SqlitePool) {
+    login_and_csrf_are_enforced(Portal::new(sqlite(pool)).await).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_uploads_media_and_the_study_flow(pool: SqlitePool) {
+    uploads_media_and_the_study_flow(Portal::new(sqlite(pool)).await).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn postgres_uploads_media_and_the_study_flow(pool: PgPool) {
+    uploads_media_and_the_study_flow(Portal::new(postgres(pool)).await).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_oversized_forms_are_refused(pool: SqlitePool) {
+    oversized_forms_are_refused(Portal::new(sqlite(pool)).await).await
+}
