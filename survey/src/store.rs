@@ -297,6 +297,29 @@ async fn sqlite_writer(
     }
 }
 
+/// Checkpoints the WAL into the database every 250 ms (PASSIVE: never waits
+/// for, nor blocks, the writer or readers) until the store is closed.
+async fn sqlite_checkpointer(pool: SqlitePool, writer: SqlitePool) {
+    let mut tick = tokio::time::interval(Duration::from_millis(250));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        if writer.is_closed() {
+            pool.close().await;
+            return;
+        }
+        if let Err(e) = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)")
+            .execute(&pool)
+            .await
+        {
+            if pool.is_closed() {
+                return;
+            }
+            eprintln!("store: WAL checkpoint failed (retrying): {e}");
+        }
+    }
+}
+
 async fn sqlite_group_commit(
     pool: &SqlitePool,
     group: &[(SubmitJob, SubmitReply)],
@@ -341,18 +364,26 @@ impl Store {
                 })
                 .foreign_keys(true)
                 .busy_timeout(Duration::from_secs(10));
+            // The writer never checkpoints (a checkpoint on the commit path
+            // copies pages and fsyncs the database file: a latency spike for
+            // every caller waiting); a background task does, every 250 ms.
             let write = SqlitePoolOptions::new()
                 .max_connections(1)
                 .acquire_timeout(Duration::from_secs(30))
-                .connect_with(opts.clone())
+                .connect_with(opts.clone().pragma("wal_autocheckpoint", "0"))
                 .await?;
             // Migrate (creating the file) before the readers open it.
             MIGRATOR.run(&write).await?;
             let read = SqlitePoolOptions::new()
                 .max_connections(4)
                 .acquire_timeout(Duration::from_secs(10))
-                .connect_with(opts.read_only(true))
+                .connect_with(opts.clone().read_only(true))
                 .await?;
+            let checkpointer = SqlitePoolOptions::new()
+                .max_connections(1)
+                .connect_with(opts.clone())
+                .await?;
+            tokio::spawn(sqlite_checkpointer(checkpointer, write.clone()));
             let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
             tokio::spawn(sqlite_writer(write.clone(), rx));
             return Ok(Store {
