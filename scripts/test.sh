@@ -4,8 +4,8 @@
 # libonnxruntime.so the ONNX parity tests load through `ort` (load-dynamic),
 # onnx for onnx.checker, and eclipse-zenoh for the Python client example the
 # end-to-end tests run; then scripts/services.sh installs (Debian) and starts
-# PostgreSQL, Chromium and ffmpeg for the portal's tests. Nothing is downloaded at build or test time
-# except these PyPI and Debian packages, installed once.
+# PostgreSQL, Chromium and ffmpeg for the portal's tests. Nothing is downloaded
+# at build or test time except these PyPI and Debian packages, installed once.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! .venv/bin/python -c "import onnxruntime, onnx, zenoh" 2>/dev/null; then

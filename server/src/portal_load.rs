@@ -62,6 +62,41 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
+/// Six random ratings, one per item.
+fn random_form(rng: &mut ChaCha8Rng) -> Vec<(&'static str, u8)> {
+    Item::ALL
+        .iter()
+        .map(|i| (i.key(), rng.random_range(1..=5u8)))
+        .collect()
+}
+
+/// Posts one video's form as a browser does; Ok once the 303 (the
+/// acknowledgement) arrives.
+async fn post_form(
+    client: &reqwest::Client,
+    addr: std::net::SocketAddr,
+    (k, token, csrf): (usize, &str, &str),
+    pos: usize,
+    values: &[(&'static str, u8)],
+) -> Result<()> {
+    let mut form: Vec<(String, String)> = vec![("csrf".into(), csrf.to_string())];
+    form.extend(values.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+    let res = client
+        .post(format!("http://{addr}/s/{token}/v/{pos}"))
+        .form(&form)
+        .send()
+        .await
+        .with_context(|| format!("participant {k} video {pos}"))?;
+    if res.status() != reqwest::StatusCode::SEE_OTHER {
+        let s = res.status();
+        bail!(
+            "participant {k} video {pos}: {s}: {}",
+            res.text().await.unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
 pub fn run_load(opts: &LoadOptions) -> Result<LoadReport> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -148,32 +183,14 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         for i in 0..total {
             let (k, pos) = (i % opts.participants, i / opts.participants);
             let p = &parts[k];
-            let values: Vec<(&'static str, u8)> = Item::ALL
-                .iter()
-                .map(|it| (it.key(), rng.random_range(1..=5u8)))
-                .collect();
-            let mut form: Vec<(String, String)> = vec![("csrf".into(), p.csrf.clone())];
-            form.extend(values.iter().map(|(k, v)| (k.to_string(), v.to_string())));
-            let (client, token) = (client.clone(), p.token.clone());
+            let values = random_form(&mut rng);
+            let (client, token, csrf) = (client.clone(), p.token.clone(), p.csrf.clone());
             let at = tokio::time::Instant::from_std(t0) + Duration::from_secs_f64(i as f64 / rate);
             tasks.spawn(async move {
                 tokio::time::sleep_until(at).await;
+                post_form(&client, addr, (k, &token, &csrf), pos, &values).await?;
                 // Latency from the scheduled time: a late start counts.
-                let res = client
-                    .post(format!("http://{addr}/s/{token}/v/{pos}"))
-                    .form(&form)
-                    .send()
-                    .await
-                    .with_context(|| format!("participant {k} video {pos}"))?;
                 let ms = at.elapsed().as_secs_f64() * 1e3;
-
-                if res.status() != reqwest::StatusCode::SEE_OTHER {
-                    let s = res.status();
-                    bail!(
-                        "participant {k} video {pos}: {s}: {}",
-                        res.text().await.unwrap_or_default()
-                    );
-                }
                 let acked: BTreeMap<(usize, &'static str), u8> =
                     values.into_iter().map(|(it, v)| ((pos, it), v)).collect();
                 Ok::<_, anyhow::Error>((token, vec![ms], acked))
@@ -195,27 +212,10 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
                 plan.insert(1, 0);
             }
             for pos in plan {
-                let values: Vec<(&'static str, u8)> = Item::ALL
-                    .iter()
-                    .map(|i| (i.key(), rng.random_range(1..=5u8)))
-                    .collect();
-                let mut form: Vec<(String, String)> = vec![("csrf".into(), csrf.clone())];
-                form.extend(values.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+                let values = random_form(&mut rng);
                 let t = Instant::now();
-                let res = client
-                    .post(format!("http://{addr}/s/{token}/v/{pos}"))
-                    .form(&form)
-                    .send()
-                    .await
-                    .with_context(|| format!("participant {k} video {pos}"))?;
+                post_form(&client, addr, (k, &token, &csrf), pos, &values).await?;
                 latencies.push(t.elapsed().as_secs_f64() * 1e3);
-                if res.status() != reqwest::StatusCode::SEE_OTHER {
-                    let s = res.status();
-                    bail!(
-                        "participant {k} video {pos}: {s}: {}",
-                        res.text().await.unwrap_or_default()
-                    );
-                }
                 for (item, v) in values {
                     acked.insert((pos, item), v);
                 }

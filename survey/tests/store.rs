@@ -106,6 +106,36 @@ async fn study_orders_ratings_and_export(store: Store) {
     assert_eq!((ratings.len(), excluded), (2, 0));
 }
 
+/// A participant who fails the attention check is left out of the results.
+async fn failed_attention_checks_are_excluded(store: Store) {
+    let v = video(&store, 9).await;
+    let study = store
+        .create_study(&NewStudy {
+            name: "attention".into(),
+            seed: 2,
+            baseline: "dwa".into(),
+            attention_check: true,
+            conditions: vec![("dwa".into(), "corridor".into(), v)],
+        })
+        .await
+        .unwrap();
+    let parts = store.add_participants(&study.id, 2).await.unwrap();
+    let c = &parts[0].order()[0];
+    for (p, attention) in parts.iter().zip([4u8, 2]) {
+        let mut form = vec![("comfort".to_string(), 5u8)];
+        form.push((survey::store::ATTENTION_ITEM.to_string(), attention));
+        store.submit_ratings(&p.token, c, 0, &form).await.unwrap();
+    }
+    let (ratings, excluded) = store.ratings_for_results(&study).await.unwrap();
+    assert_eq!(excluded, 1);
+    assert_eq!(
+        ratings.len(),
+        1,
+        "the passing participant's comfort rating only"
+    );
+    assert_eq!(ratings[0].participant, parts[0].token);
+}
+
 async fn bad_studies_are_refused(store: Store) {
     let v = video(&store, 1).await;
     let mk = |baseline: &str, conds: Vec<(String, String, String)>| NewStudy {
@@ -213,4 +243,14 @@ async fn postgres_schema_refuses_duplicates_and_bad_ratings(pool: PgPool) {
             .is_ok()
     })
     .await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_failed_attention_checks_are_excluded(pool: SqlitePool) {
+    failed_attention_checks_are_excluded(Store::from_pool(Pool::Sqlite(pool))).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn postgres_failed_attention_checks_are_excluded(pool: PgPool) {
+    failed_attention_checks_are_excluded(Store::from_pool(Pool::Postgres(pool))).await
 }

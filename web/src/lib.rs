@@ -99,6 +99,13 @@ impl std::ops::Deref for AppState {
 impl AppState {
     pub fn new(store: Store, config: PortalConfig) -> std::io::Result<AppState> {
         std::fs::create_dir_all(&config.media_dir)?;
+        // Uploads cut short by a killed process: never under a real name, so
+        // nothing refers to them.
+        for entry in std::fs::read_dir(&config.media_dir)?.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(".upload-") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
         Ok(AppState(Arc::new(Inner {
             store,
             config,
