@@ -130,6 +130,25 @@ fn a_participant_completes_a_study_in_headless_chromium() {
 
 type R<T> = Result<T, Box<dyn std::error::Error>>;
 
+/// Polls until the element with `id` has exactly `text` (errors from a page
+/// still loading are retried), at most 30 s.
+async fn wait_for_text(c: &fantoccini::Client, id: &str, text: &str) -> R<()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let got = match c.find(Locator::Id(id)).await {
+            Ok(e) => e.text().await.unwrap_or_default(),
+            Err(_) => String::new(),
+        };
+        if got == text {
+            return Ok(());
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            return Err(format!("#{id} shows {got:?}, not {text:?}").into());
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
     let base = format!("http://127.0.0.1:{port}");
     // Admin: log in, create the study, add one participant link.
@@ -202,9 +221,9 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
     // (label shown) -> the values this participant gave, by item.
     let mut given: Vec<(String, Vec<u8>)> = Vec::new();
     for n in 0..2 {
-        c.wait().for_element(Locator::Css("video#video")).await?;
-        let progress = c.find(Locator::Id("progress-text")).await?.text().await?;
-        assert_eq!(progress, format!("Video {} of 2", n + 1));
+        // Both video pages have the same elements: wait for this one's text
+        // (an element of the page being left goes stale under us).
+        wait_for_text(c, "progress-text", &format!("Video {} of 2", n + 1)).await?;
         let label = c.find(Locator::Css("h1")).await?.text().await?;
         assert!(label.starts_with("Robot "), "{label}");
         let disabled = c

@@ -333,6 +333,14 @@ async fn submit(
     if pos >= v.order.len() {
         return Err(AppError::NotFound(format!("there is no video {}", pos + 1)));
     }
+    if let Some(next) = v.next_position()
+        && pos > next
+    {
+        return Err(AppError::Conflict(format!(
+            "please rate the videos in order: video {} comes next",
+            next + 1
+        )));
+    }
     let ratings = parse_ratings(&form, &v.items_at(pos)).map_err(AppError::BadRequest)?;
     // Acknowledged (the redirect) only after the transaction has committed.
     state

@@ -408,11 +408,16 @@ async fn uploads_media_and_the_study_flow(p: Portal) {
             )
             .await;
         assert_eq!(res.location(), format!("/s/{t}/v/0"));
-        // Skipping ahead is redirected back.
+        // Skipping ahead is redirected back, and refused by POST.
         assert_eq!(
             p.get(&format!("/s/{t}/v/1"), "").await.location(),
             format!("/s/{t}/v/0")
         );
+        let mut ahead: Vec<(&str, &str)> = vec![("csrf", &c)];
+        ahead.extend(items.iter().map(|i| (*i, "3")));
+        let res = p.post_form(&format!("/s/{t}/v/1"), "", &ahead).await;
+        assert_eq!(res.status, StatusCode::CONFLICT);
+        assert!(res.body.contains("in order"));
         let order = part.order();
         for (pos, condition) in order.iter().enumerate() {
             let page = p.get(&format!("/s/{t}/v/{pos}"), "").await;
@@ -474,9 +479,9 @@ async fn uploads_media_and_the_study_flow(p: Portal) {
             StatusCode::OK
         );
         // Completed: changes are refused clearly.
-        let form: Vec<(&str, &str)> = vec![("csrf", &c), ("comfort", "3")];
-        let res = p.post_form(&format!("/s/{t}/v/0"), "", &form).await;
-        assert!(res.status == StatusCode::BAD_REQUEST || res.status == StatusCode::CONFLICT);
+        let res = p.post_form(&format!("/s/{t}/v/0"), "", &ahead).await;
+        assert_eq!(res.status, StatusCode::CONFLICT);
+        assert!(res.body.contains("completed the study"), "{}", res.body);
     }
 
     // Results: MOS of exactly these ratings; CSV has every rating once.
