@@ -177,31 +177,24 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
     let mut tasks = tokio::task::JoinSet::new();
     if let Some(rate) = opts.rate {
         ensure!(rate > 0.0, "--rate must be positive");
-        // Form i goes to participant i % P, video i / P, sent at t0 + i / rate.
-        let total = opts.participants * opts.videos;
-        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        for i in 0..total {
-            let (k, pos) = (i % opts.participants, i / opts.participants);
-            let p = &parts[k];
-            let values = random_form(&mut rng);
-            let (client, token, csrf) = (client.clone(), p.token.clone(), p.csrf.clone());
-            let at = tokio::time::Instant::from_std(t0) + Duration::from_secs_f64(i as f64 / rate);
-            tasks.spawn(async move {
-                tokio::time::sleep_until(at).await;
-                post_form(&client, addr, (k, &token, &csrf), pos, &values).await?;
-                // Latency from the scheduled time: a late start counts.
-                let ms = at.elapsed().as_secs_f64() * 1e3;
-                let acked: BTreeMap<(usize, &'static str), u8> =
-                    values.into_iter().map(|(it, v)| ((pos, it), v)).collect();
-                Ok::<_, anyhow::Error>((token, vec![ms], acked))
-            });
-        }
     }
-    for (k, p) in parts.iter().enumerate().filter(|_| opts.rate.is_none()) {
+    // Open loop: form i (participant i % P, video i / P) is due at t0 + i / rate.
+    // A participant still sends its videos in order (the portal refuses a
+    // video before the next one), so a late answer delays its next form:
+    // that delay counts, since latency is measured from when the form was due.
+    let due = |k: usize, pos: usize| {
+        opts.rate.map(|r| {
+            tokio::time::Instant::from_std(t0)
+                + Duration::from_secs_f64((pos * opts.participants + k) as f64 / r)
+        })
+    };
+    for (k, p) in parts.iter().enumerate() {
         let client = client.clone();
         let (token, csrf) = (p.token.clone(), p.csrf.clone());
         let (videos, resubmit) = (opts.videos, opts.resubmit_first);
         let seed = opts.seed ^ (k as u64).wrapping_mul(0x9E37_79B9);
+        let forms = videos + usize::from(resubmit);
+        let schedule: Vec<Option<tokio::time::Instant>> = (0..forms).map(|n| due(k, n)).collect();
         tasks.spawn(async move {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut latencies = Vec::new();
@@ -211,9 +204,16 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
             if resubmit {
                 plan.insert(1, 0);
             }
-            for pos in plan {
+
+            for (n, pos) in plan.into_iter().enumerate() {
                 let values = random_form(&mut rng);
-                let t = Instant::now();
+                let t = match schedule.get(n).copied().flatten() {
+                    Some(at) => {
+                        tokio::time::sleep_until(at).await;
+                        at
+                    }
+                    None => tokio::time::Instant::now(),
+                };
                 post_form(&client, addr, (k, &token, &csrf), pos, &values).await?;
                 latencies.push(t.elapsed().as_secs_f64() * 1e3);
                 for (item, v) in values {

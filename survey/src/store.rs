@@ -4,12 +4,12 @@
 //! and runs the same code on it through `on_pool!`.
 //!
 //! Durability: every write is committed before the caller acknowledges it.
-//! On SQLite, rating submissions go through one writer task that commits
+//! Rating submissions go through one writer task that commits
 //! whatever is waiting as one transaction (group commit, each form in its own
 //! savepoint); other writes are one transaction each. SQLite runs in WAL mode
 //! with `synchronous = FULL` by default, so an acknowledged rating survives a
 //! killed process and a power cut; `synchronous = NORMAL` survives a killed
-//! process only. PostgreSQL: one transaction per form.
+//! process only. PostgreSQL gets the same group-commit writer.
 
 use crate::design::participant_order;
 use crate::questionnaire::Item;
@@ -66,7 +66,8 @@ pub struct Store {
     /// instead of on SQLite's lock (busy-wait with sleeps, and SQLITE_BUSY
     /// when a read transaction must upgrade) keeps latency flat under load.
     write: Pool,
-    /// SQLite only: the group-commit writer of rating submissions.
+    /// The group-commit writer of rating submissions (None for a pool from
+    /// `from_pool`: one transaction per form).
     writer: Option<tokio::sync::mpsc::Sender<(SubmitJob, SubmitReply)>>,
 }
 
@@ -267,18 +268,15 @@ macro_rules! submit_core {
 /// Most submissions one group commit takes.
 const GROUP_COMMIT_MAX: usize = 256;
 
-/// SQLite's writer: group commit. It takes every submission waiting (up to
+/// The writer of rating submissions (SQLite and PostgreSQL): group commit. It takes every submission waiting (up to
 /// [`GROUP_COMMIT_MAX`]), runs each in its own savepoint (a refused one is
 /// rolled back alone), commits once — one fsync for the group — and only then
 /// answers each caller. Under load the groups grow, so throughput rises with
 /// the load instead of queueing behind one fsync per form.
-async fn sqlite_writer(
-    pool: SqlitePool,
-    mut rx: tokio::sync::mpsc::Receiver<(SubmitJob, SubmitReply)>,
-) {
+async fn group_writer(pool: Pool, mut rx: tokio::sync::mpsc::Receiver<(SubmitJob, SubmitReply)>) {
     let mut group = Vec::with_capacity(GROUP_COMMIT_MAX);
     while rx.recv_many(&mut group, GROUP_COMMIT_MAX).await > 0 {
-        let results = sqlite_group_commit(&pool, &group).await;
+        let results = group_commit(&pool, &group).await;
         match results {
             Ok(results) => {
                 for ((_, reply), r) in group.drain(..).zip(results) {
@@ -320,40 +318,55 @@ async fn sqlite_checkpointer(pool: SqlitePool, writer: SqlitePool) {
     }
 }
 
-async fn sqlite_group_commit(
-    pool: &SqlitePool,
+async fn group_commit(
+    pool: &Pool,
     group: &[(SubmitJob, SubmitReply)],
 ) -> Result<Vec<Result<Submitted, StoreError>>, sqlx::Error> {
     use sqlx::Acquire;
-    let mut conn = pool.acquire().await?;
-    let mut tx = conn.begin().await?;
-    let now = now_ms();
-    let mut results = Vec::with_capacity(group.len());
-    for (job, _) in group {
-        let mut sp = tx.begin().await?;
-        let r = submit_core!(&mut *sp, job, now);
-        if r.is_ok() {
-            sp.commit().await?;
-        } else {
-            sp.rollback().await?;
+    on_pool!(pool, p => {
+        let mut conn = p.acquire().await?;
+        let mut tx = conn.begin().await?;
+        let now = now_ms();
+        let mut results = Vec::with_capacity(group.len());
+        for (job, _) in group {
+            let mut sp = tx.begin().await?;
+            let r = submit_core!(&mut *sp, job, now);
+            if r.is_ok() {
+                sp.commit().await?;
+            } else {
+                sp.rollback().await?;
+            }
+            results.push(r);
         }
-        results.push(r);
-    }
-    tx.commit().await?;
-    Ok(results)
+        tx.commit().await?;
+        Ok(results)
+    })
 }
 
 impl Store {
     /// Opens (creating an SQLite file if needed) and migrates.
     pub async fn connect(url: &str, sync: SqliteSync) -> Result<Store, StoreError> {
-        let pool = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
-            Pool::Postgres(
-                PgPoolOptions::new()
-                    .max_connections(16)
-                    .acquire_timeout(Duration::from_secs(10))
-                    .connect(url)
-                    .await?,
-            )
+        if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            let pool = PgPoolOptions::new()
+                .max_connections(16)
+                .acquire_timeout(Duration::from_secs(10))
+                .connect(url)
+                .await?;
+            MIGRATOR.run(&pool).await?;
+            // Rating submissions: group commit on one connection, as on SQLite
+            // (one WAL flush per group instead of one per form).
+            let writer_pool = PgPoolOptions::new()
+                .max_connections(1)
+                .acquire_timeout(Duration::from_secs(30))
+                .connect(url)
+                .await?;
+            let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
+            tokio::spawn(group_writer(Pool::Postgres(writer_pool), rx));
+            return Ok(Store {
+                write: Pool::Postgres(pool.clone()),
+                pool: Pool::Postgres(pool),
+                writer: Some(tx),
+            });
         } else if url.starts_with("sqlite:") {
             let opts = SqliteConnectOptions::from_str(url)?
                 .create_if_missing(true)
@@ -385,22 +398,14 @@ impl Store {
                 .await?;
             tokio::spawn(sqlite_checkpointer(checkpointer, write.clone()));
             let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
-            tokio::spawn(sqlite_writer(write.clone(), rx));
+            tokio::spawn(group_writer(Pool::Sqlite(write.clone()), rx));
             return Ok(Store {
                 pool: Pool::Sqlite(read),
                 write: Pool::Sqlite(write),
                 writer: Some(tx),
             });
-        } else {
-            return Err(StoreError::Url(url.into()));
-        };
-        let store = Store {
-            write: pool.clone(),
-            pool,
-            writer: None,
-        };
-        store.migrate().await?;
-        Ok(store)
+        }
+        Err(StoreError::Url(url.into()))
     }
 
     /// Wraps an existing pool (tests get theirs from `#[sqlx::test]`).
