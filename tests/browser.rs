@@ -4,10 +4,11 @@
 //! scenario) and imported by `server portal --import`; the admin logs in,
 //! creates the study and a participant link in the browser; the participant
 //! consents, watches each video to its end (the questions stay disabled
-//! until then), answers the six items with chosen values and finishes; the
+//! until then), answers the six items with chosen values (the first video
+//! with the mouse, the second with the keyboard only) and finishes; the
 //! admin's results page then shows MOS computed from exactly those ratings.
 
-use fantoccini::{ClientBuilder, Locator};
+use fantoccini::{ClientBuilder, Locator, key::Key};
 use std::process::Command;
 use std::time::Duration;
 use survey::questionnaire::Item;
@@ -269,14 +270,32 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
         let values: Vec<u8> = (0..6).map(|j| ((n * 2 + j) % 5 + 1) as u8).collect();
-        for (item, v) in items.iter().zip(&values) {
-            c.find(Locator::Css(&format!("input[name={item}][value='{v}']")))
-                .await?
-                .click()
-                .await?;
+        if n == 0 {
+            // With the mouse (a tap on a phone).
+            for (item, v) in items.iter().zip(&values) {
+                c.find(Locator::Css(&format!("input[name={item}][value='{v}']")))
+                    .await?
+                    .click()
+                    .await?;
+            }
+            c.find(Locator::Id("next")).await?.click().await?;
+        } else {
+            // With the keyboard only: the page moved focus to the first item
+            // when the video ended; Space picks 1, Right arrows move up the
+            // scale, Tab goes to the next item and finally to the button.
+            for v in &values {
+                let mut keys = Key::Space.to_string();
+                for _ in 1..*v {
+                    keys.push_str(&Key::Right);
+                }
+                keys.push_str(&Key::Tab);
+                c.active_element().await?.send_keys(&keys).await?;
+            }
+            let focused = c.active_element().await?.attr("id").await?;
+            assert_eq!(focused.as_deref(), Some("next"), "Tab ends on the button");
+            c.active_element().await?.send_keys(&Key::Enter).await?;
         }
         given.push((label, values));
-        c.find(Locator::Id("next")).await?.click().await?;
     }
     let done = c
         .wait()
