@@ -219,30 +219,29 @@ async fn postgres_bad_studies_are_refused(pool: PgPool) {
     bad_studies_are_refused(Store::from_pool(Pool::Postgres(pool))).await
 }
 
+/// Runs a statement straight on the pool (past the store's checks).
+async fn raw_ok(pool: &Pool, q: &str) -> bool {
+    let q = sqlx::AssertSqlSafe(q.to_string());
+    match pool {
+        Pool::Sqlite(p) => sqlx::query(q).execute(p).await.is_ok(),
+        Pool::Postgres(p) => sqlx::query(q).execute(p).await.is_ok(),
+    }
+}
+
 #[sqlx::test(migrator = "survey::store::MIGRATOR")]
 async fn sqlite_schema_refuses_duplicates_and_bad_ratings(pool: SqlitePool) {
-    let raw = pool.clone();
-    let store = Store::from_pool(Pool::Sqlite(pool));
-    the_schema_refuses_duplicates_and_bad_ratings(store, async |q: &str| {
-        sqlx::query(sqlx::AssertSqlSafe(q.to_string()))
-            .execute(&raw)
-            .await
-            .is_ok()
-    })
-    .await
+    let pool = Pool::Sqlite(pool);
+    let store = Store::from_pool(pool.clone());
+    the_schema_refuses_duplicates_and_bad_ratings(store, async |q: &str| raw_ok(&pool, q).await)
+        .await
 }
 
 #[sqlx::test(migrator = "survey::store::MIGRATOR")]
 async fn postgres_schema_refuses_duplicates_and_bad_ratings(pool: PgPool) {
-    let raw = pool.clone();
-    let store = Store::from_pool(Pool::Postgres(pool));
-    the_schema_refuses_duplicates_and_bad_ratings(store, async |q: &str| {
-        sqlx::query(sqlx::AssertSqlSafe(q.to_string()))
-            .execute(&raw)
-            .await
-            .is_ok()
-    })
-    .await
+    let pool = Pool::Postgres(pool);
+    let store = Store::from_pool(pool.clone());
+    the_schema_refuses_duplicates_and_bad_ratings(store, async |q: &str| raw_ok(&pool, q).await)
+        .await
 }
 
 #[sqlx::test(migrator = "survey::store::MIGRATOR")]

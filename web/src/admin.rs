@@ -88,7 +88,7 @@ async fn logout(
     jar: CookieJar,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
-    admin.check_csrf(form.get("csrf").map(String::as_str).unwrap_or(""))?;
+    admin.check_form(&form)?;
     state
         .store
         .delete_session(&admin.session.token_sha256)
@@ -239,7 +239,7 @@ async fn create_study(
     admin: Admin,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
-    admin.check_csrf(form.get("csrf").map(String::as_str).unwrap_or(""))?;
+    admin.check_form(&form)?;
     let get = |k: &str| {
         form.get(k)
             .map(|s| s.trim().to_string())
@@ -352,7 +352,7 @@ async fn add_participants(
     Path(id): Path<String>,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
-    admin.check_csrf(form.get("csrf").map(String::as_str).unwrap_or(""))?;
+    admin.check_form(&form)?;
     let count = form.get("count").map(String::as_str).unwrap_or("");
     let count: usize = count
         .trim()

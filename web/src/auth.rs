@@ -119,6 +119,14 @@ pub struct Admin {
 }
 
 impl Admin {
+    /// Checks the `csrf` field of a submitted form.
+    pub fn check_form(
+        &self,
+        form: &std::collections::BTreeMap<String, String>,
+    ) -> Result<(), AppError> {
+        self.check_csrf(form.get("csrf").map(String::as_str).unwrap_or(""))
+    }
+
     /// Checks a form's CSRF token against the session's.
     pub fn check_csrf(&self, sent: &str) -> Result<(), AppError> {
         if same_secret(&self.session.csrf, sent) {
