@@ -26,7 +26,7 @@ pub struct Latency {
 
 fn latency(mut v: Vec<f64>, wall: f64) -> Latency {
     v.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    let q = |p: f64| stats::quantile_sorted(&v, p);
     Latency {
         n: v.len(),
         p50_us: q(0.5),

@@ -55,13 +55,6 @@ pub struct LoadReport {
     pub extra: usize,
 }
 
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
 /// Six random ratings, one per item.
 fn random_form(rng: &mut ChaCha8Rng) -> Vec<(&'static str, u8)> {
     Item::ALL
@@ -282,8 +275,8 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         wall_s: wall,
         submissions_per_s: submissions as f64 / wall,
         ratings_per_s: (submissions * Item::ALL.len()) as f64 / wall,
-        p50_ms: quantile(&latencies, 0.5),
-        p99_ms: quantile(&latencies, 0.99),
+        p50_ms: stats::quantile_sorted(&latencies, 0.5),
+        p99_ms: stats::quantile_sorted(&latencies, 0.99),
         max_ms: latencies.last().copied().unwrap_or(f64::NAN),
         lost,
         wrong,

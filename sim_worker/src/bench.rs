@@ -30,14 +30,6 @@ pub struct BenchReport {
     pub teb_max_ms: f64,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i]
-}
-
 /// Run `steps` control steps of random episodes driven by DWA on this thread, then
 /// `teb_calls` TEB calls on the states of TEB-driven episodes.
 pub fn run(
@@ -117,8 +109,8 @@ pub fn run(
         episode_reset_ms: t_reset / dwa_episodes as f64 * 1e3,
         teb_calls,
         teb_mean_ms: mean,
-        teb_p50_ms: percentile(&times, 0.5),
-        teb_p99_ms: percentile(&times, 0.99),
+        teb_p50_ms: stats::quantile_sorted(&times, 0.5),
+        teb_p99_ms: stats::quantile_sorted(&times, 0.99),
         teb_max_ms: times.last().copied().unwrap_or(f64::NAN),
     })
 }

@@ -286,6 +286,15 @@ pub fn wilcoxon_signed_rank(a: &[f64], b: &[f64]) -> Result<Wilcoxon, StatsError
     Ok(Wilcoxon { statistic, n, p })
 }
 
+/// The `q` quantile (0..=1) of an ascending slice, nearest rank (the
+/// benchmarks' p50/p99); NaN for an empty slice.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+}
+
 /// Percentage change of `value` relative to `baseline` (the paper's Δ column).
 pub fn delta_percent(value: f64, baseline: f64) -> f64 {
     if baseline == 0.0 {

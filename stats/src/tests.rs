@@ -101,3 +101,14 @@ fn rmse_of_known_vectors() {
     close(rmse(&a, &b).unwrap(), 1.0, 1e-15);
     assert!(rmse(&a, &b[..1]).is_err());
 }
+
+#[test]
+fn quantiles_are_nearest_rank() {
+    let xs = [1.0, 2.0, 3.0, 4.0, 5.0];
+    assert_eq!(quantile_sorted(&xs, 0.0), 1.0);
+    assert_eq!(quantile_sorted(&xs, 0.5), 3.0);
+    assert_eq!(quantile_sorted(&xs, 0.99), 5.0);
+    assert_eq!(quantile_sorted(&xs, 0.6), 3.0);
+    assert_eq!(quantile_sorted(&xs, 2.0), 5.0, "clamped");
+    assert!(quantile_sorted(&[], 0.5).is_nan());
+}
