@@ -296,34 +296,27 @@ async fn study_page(
     admin: Admin,
     Path(id): Path<String>,
 ) -> Result<Response, AppError> {
-    let study = state
-        .store
-        .study(&id)
-        .await?
-        .ok_or_else(|| AppError::NotFound(format!("no study {id:?}")))?;
-    let methods = state.store.methods(&id).await?;
-    let labels = survey::design::blinded_labels(methods.len(), study.seed as u64);
+    let info = state.study_or_404(&id).await?;
     let mut conditions = Vec::new();
-    for c in state.store.conditions(&id).await? {
+    for c in &info.conditions {
         let video = state.store.video(&c.video_sha256).await?;
         conditions.push(ConditionRow {
-            label: methods
-                .iter()
-                .position(|m| *m == c.method)
-                .map(|i| labels[i].clone())
-                .unwrap_or_default(),
+            label: info.label_of(&c.method),
             video_url: video
                 .map(|v| format!("/media/{}", v.file_name()))
                 .unwrap_or_default(),
-            id: c.id,
-            method: c.method,
-            scenario: c.scenario,
+            id: c.id.clone(),
+            method: c.method.clone(),
+            scenario: c.scenario.clone(),
         });
     }
-    let rows = state.store.export(&id).await?;
+    let mut rated_by: std::collections::HashMap<String, usize> = Default::default();
+    for r in state.store.export(&id).await? {
+        *rated_by.entry(r.participant).or_default() += 1;
+    }
     let mut participants = Vec::new();
     for p in state.store.participants(&id).await? {
-        let rated = rows.iter().filter(|r| r.participant == p.token).count();
+        let rated = rated_by.get(&p.token).copied().unwrap_or(0);
         participants.push(ParticipantRow {
             number: p.number,
             link: format!("/s/{}", p.token),
@@ -339,7 +332,7 @@ async fn study_page(
     }
     let page = StudyPage {
         csrf: admin.session.csrf,
-        study,
+        study: info.study.clone(),
         conditions,
         participants,
     };

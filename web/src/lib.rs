@@ -58,14 +58,35 @@ pub struct Inner {
     studies: std::sync::RwLock<std::collections::HashMap<String, Arc<StudyInfo>>>,
 }
 
-/// A study with its conditions (by position) and its sorted method names.
+/// A study with its conditions (by position), its sorted method names and
+/// their blinded labels.
 pub struct StudyInfo {
     pub study: survey::store::Study,
     pub conditions: Vec<survey::store::Condition>,
     pub methods: Vec<String>,
+    /// `labels[i]` is how `methods[i]` is shown to participants.
+    pub labels: Vec<String>,
+}
+
+impl StudyInfo {
+    /// The blinded label participants see for `method` ("Robot A", ...).
+    pub fn label_of(&self, method: &str) -> String {
+        self.methods
+            .iter()
+            .position(|m| m == method)
+            .map(|i| self.labels[i].clone())
+            .unwrap_or_else(|| "Robot".into())
+    }
 }
 
 impl Inner {
+    /// The study, or a 404 naming it.
+    pub async fn study_or_404(&self, id: &str) -> Result<Arc<StudyInfo>, AppError> {
+        self.study_info(id)
+            .await?
+            .ok_or_else(|| AppError::NotFound(format!("no study {id:?}")))
+    }
+
     /// The study, from the cache or the database.
     pub async fn study_info(&self, id: &str) -> Result<Option<Arc<StudyInfo>>, AppError> {
         if let Some(s) = self.studies.read().expect("not poisoned").get(id) {
@@ -75,11 +96,15 @@ impl Inner {
             return Ok(None);
         };
         let conditions = self.store.conditions(id).await?;
-        let methods = self.store.methods(id).await?;
+        let mut methods: Vec<String> = conditions.iter().map(|c| c.method.clone()).collect();
+        methods.sort();
+        methods.dedup();
+        let labels = survey::design::blinded_labels(methods.len(), study.seed as u64);
         let info = Arc::new(StudyInfo {
             study,
             conditions,
             methods,
+            labels,
         });
         self.studies
             .write()

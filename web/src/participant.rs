@@ -13,9 +13,8 @@ use axum::extract::{Form, Path, State};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use axum::routing::get;
 use std::collections::BTreeMap;
-use survey::design::blinded_labels;
 use survey::questionnaire::{Item, SCALE};
-use survey::store::{ATTENTION_ITEM, Condition, Participant, Study};
+use survey::store::{ATTENTION_ITEM, Condition, Participant};
 
 pub fn routes() -> Router<AppState> {
     Router::new()
@@ -28,9 +27,7 @@ pub fn routes() -> Router<AppState> {
 /// Everything a participant page needs, loaded once per request.
 pub struct Visit {
     pub participant: Participant,
-    pub study: Study,
-    /// The study's methods, sorted (the blinded labels index them).
-    pub methods: Vec<String>,
+    pub info: std::sync::Arc<crate::StudyInfo>,
     /// Conditions in this participant's presentation order.
     pub order: Vec<Condition>,
     /// (condition id, item) -> rating.
@@ -67,8 +64,7 @@ impl Visit {
             .collect();
         Ok(Visit {
             participant,
-            study: info.study.clone(),
-            methods: info.methods.clone(),
+            info,
             order,
             answered,
         })
@@ -76,7 +72,10 @@ impl Visit {
 
     /// The attention check sits on the middle video, if the study has one.
     pub fn attention_position(&self) -> Option<usize> {
-        self.study.attention_check.then_some(self.order.len() / 2)
+        self.info
+            .study
+            .attention_check
+            .then_some(self.order.len() / 2)
     }
 
     /// The item keys the video at `pos` asks for.
@@ -96,15 +95,6 @@ impl Visit {
     /// The first video not fully rated, or None when all are.
     pub fn next_position(&self) -> Option<usize> {
         (0..self.order.len()).find(|&p| !self.is_rated(p))
-    }
-
-    pub fn label_of(&self, methods: &[String], method: &str) -> String {
-        let labels = blinded_labels(methods.len(), self.study.seed as u64);
-        methods
-            .iter()
-            .position(|m| m == method)
-            .map(|i| labels[i].clone())
-            .unwrap_or_else(|| "Robot".into())
     }
 
     fn check_csrf(&self, sent: Option<&String>) -> Result<(), AppError> {
@@ -173,7 +163,7 @@ async fn entry(
     }
     if v.participant.consented_ms.is_none() {
         let page = ConsentPage {
-            study: &v.study.name,
+            study: &v.info.study.name,
             token: &token,
             csrf: &v.participant.csrf,
             videos: v.order.len(),
@@ -261,10 +251,10 @@ async fn video_page(
         })
         .collect();
     let page = VideoPage {
-        study: &v.study.name,
+        study: &v.info.study.name,
         token: &token,
         csrf: &v.participant.csrf,
-        label: v.label_of(&v.methods, &cond.method),
+        label: v.info.label_of(&cond.method),
         video_url: format!("/media/{}", video.file_name()),
         media_type: &video.media_type,
         position: pos,
@@ -369,7 +359,7 @@ async fn done(
         return Ok(Redirect::to(&format!("/s/{token}")).into_response());
     }
     let page = DonePage {
-        study: &v.study.name,
+        study: &v.info.study.name,
         videos: v.order.len(),
     };
     Ok(Html(page.render()?).into_response())

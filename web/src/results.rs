@@ -45,12 +45,8 @@ pub async fn compute(
     id: &str,
     baseline: Option<String>,
 ) -> Result<StudyResults, AppError> {
-    let study = state
-        .store
-        .study(id)
-        .await?
-        .ok_or_else(|| AppError::NotFound(format!("no study {id:?}")))?;
-    let methods = state.store.methods(id).await?;
+    let info = state.study_or_404(id).await?;
+    let (study, methods) = (info.study.clone(), info.methods.clone());
     let baseline = baseline.unwrap_or_else(|| study.baseline.clone());
     if !methods.contains(&baseline) {
         return Err(AppError::BadRequest(format!(
@@ -182,9 +178,7 @@ async fn ratings_csv(
     _admin: Admin,
     Path(id): Path<String>,
 ) -> Result<Response, AppError> {
-    if state.store.study(&id).await?.is_none() {
-        return Err(AppError::NotFound(format!("no study {id:?}")));
-    }
+    state.study_or_404(&id).await?;
     let rows = state.store.export(&id).await?;
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
