@@ -12,7 +12,7 @@ use fantoccini::{ClientBuilder, Locator, key::Key};
 use std::process::Command;
 use std::time::Duration;
 use survey::questionnaire::Item;
-use system_tests::{Proc, bin, free_port, http_get, temp_dir, wait_for};
+use system_tests::{Proc, bin, free_port, portal_command, temp_dir, wait_for, wait_for_portal};
 
 const PASSWORD: &str = "browser-test-password";
 
@@ -43,15 +43,9 @@ fn a_participant_completes_a_study_in_headless_chromium() {
     let videos = [render(&dir, "dwa"), render(&dir, "teb")];
 
     let port = free_port();
-    let out = Command::new(bin("server"))
-        .args(["portal", "--listen", &format!("127.0.0.1:{port}")])
-        .arg("--database")
-        .arg(format!("sqlite://{}", dir.join("portal.db").display()))
-        .arg("--media")
-        .arg(dir.join("media"))
+    let out = portal_command(&dir, port, PASSWORD)
         .arg("--import")
         .args(&videos)
-        .env("TETHER_ADMIN_PASSWORD", PASSWORD)
         .stdout(std::process::Stdio::piped())
         .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
         .spawn()
@@ -75,9 +69,7 @@ fn a_participant_completes_a_study_in_headless_chromium() {
         }
         std::thread::spawn(move || for _ in lines {});
     }
-    wait_for("the portal", Duration::from_secs(30), || {
-        http_get(port, "/admin/login").filter(|(s, _)| *s == 200)
-    });
+    wait_for_portal(port);
 
     let driver_port = free_port();
     let mut driver = Proc::spawn(

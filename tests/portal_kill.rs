@@ -3,12 +3,11 @@
 //! is there with the acknowledged value.
 
 use std::collections::BTreeMap;
-use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use survey::questionnaire::Item;
 use survey::store::{NewStudy, SqliteSync, Store, Video, now_ms};
-use system_tests::{Proc, bin, free_port, http_get, temp_dir, wait_for};
+use system_tests::{Proc, free_port, portal_command, temp_dir, wait_for_portal};
 
 /// (participant token, video position) -> the six values acknowledged.
 type Acked = BTreeMap<(String, usize), Vec<u8>>;
@@ -17,17 +16,12 @@ const PARTICIPANTS: usize = 40;
 const VIDEOS: usize = 12;
 
 fn portal(dir: &std::path::Path, port: u16, tag: &str) -> Proc {
-    let db = format!("sqlite://{}", dir.join("portal.db").display());
-    let mut cmd = Command::new(bin("server"));
-    cmd.args(["portal", "--listen", &format!("127.0.0.1:{port}")])
-        .args(["--database", &db])
-        .arg("--media")
-        .arg(dir.join("media"))
-        .env("TETHER_ADMIN_PASSWORD", "kill-test-password");
-    let p = Proc::spawn(tag, &mut cmd, dir);
-    wait_for("the portal", Duration::from_secs(30), || {
-        http_get(port, "/admin/login").filter(|(s, _)| *s == 200)
-    });
+    let p = Proc::spawn(
+        tag,
+        &mut portal_command(dir, port, "kill-test-password"),
+        dir,
+    );
+    wait_for_portal(port);
     p
 }
 

@@ -202,6 +202,15 @@ pub struct Submitted {
     pub updated: usize,
 }
 
+/// The methods of a study's conditions, sorted and distinct: the order the
+/// blinded labels index.
+pub fn methods_of(conditions: &[Condition]) -> Vec<String> {
+    let mut m: Vec<String> = conditions.iter().map(|c| c.method.clone()).collect();
+    m.sort();
+    m.dedup();
+    m
+}
+
 /// One participant's form for one video, on its way to the database.
 #[derive(Debug, Clone)]
 struct SubmitJob {
@@ -418,11 +427,6 @@ impl Store {
         }
     }
 
-    pub async fn migrate(&self) -> Result<(), StoreError> {
-        on_pool!(&self.write, p => MIGRATOR.run(p).await?);
-        Ok(())
-    }
-
     pub fn backend(&self) -> &'static str {
         match self.pool {
             Pool::Sqlite(_) => "sqlite",
@@ -583,15 +587,7 @@ impl Store {
 
     /// The study's methods in a fixed order (sorted), which the blinded labels index.
     pub async fn methods(&self, study_id: &str) -> Result<Vec<String>, StoreError> {
-        let mut m: Vec<String> = self
-            .conditions(study_id)
-            .await?
-            .into_iter()
-            .map(|c| c.method)
-            .collect();
-        m.sort();
-        m.dedup();
-        Ok(m)
+        Ok(methods_of(&self.conditions(study_id).await?))
     }
 
     // ---- participants ----

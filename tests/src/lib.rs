@@ -149,6 +149,26 @@ pub fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
     Some((status, body))
 }
 
+/// `server portal` on 127.0.0.1:`port` with its SQLite file and videos in `dir`
+/// and the given admin password (add arguments, then spawn).
+pub fn portal_command(dir: &std::path::Path, port: u16, password: &str) -> Command {
+    let mut cmd = Command::new(bin("server"));
+    cmd.args(["portal", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--database")
+        .arg(format!("sqlite://{}", dir.join("portal.db").display()))
+        .arg("--media")
+        .arg(dir.join("media"))
+        .env("TETHER_ADMIN_PASSWORD", password);
+    cmd
+}
+
+/// Waits until the portal on `port` serves its login page.
+pub fn wait_for_portal(port: u16) {
+    wait_for("the portal", Duration::from_secs(30), || {
+        http_get(port, "/admin/login").filter(|(s, _)| *s == 200)
+    });
+}
+
 /// /readyz as JSON (any status), None while the server is not up.
 pub fn readyz(port: u16) -> Option<serde_json::Value> {
     let (_, body) = http_get(port, "/readyz")?;

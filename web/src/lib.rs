@@ -96,9 +96,7 @@ impl Inner {
             return Ok(None);
         };
         let conditions = self.store.conditions(id).await?;
-        let mut methods: Vec<String> = conditions.iter().map(|c| c.method.clone()).collect();
-        methods.sort();
-        methods.dedup();
+        let methods = survey::store::methods_of(&conditions);
         let labels = survey::design::blinded_labels(methods.len(), study.seed as u64);
         let info = Arc::new(StudyInfo {
             study,

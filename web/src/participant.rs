@@ -33,10 +33,15 @@ pub struct Visit {
     /// (condition id, item) -> rating.
     /// condition id -> items answered (every stored item is a valid one).
     pub answered: BTreeMap<String, usize>,
+    /// (condition id, item) -> rating; loaded only `with_values`.
+    pub values: BTreeMap<(String, String), i64>,
 }
 
 impl Visit {
-    pub async fn load(state: &AppState, token: &str) -> Result<Visit, AppError> {
+    /// The participant's state; `with_values` also reads the ratings
+    /// themselves (the video page shows them), otherwise only how many items
+    /// each video has (all a submission needs, and cheaper).
+    pub async fn load(state: &AppState, token: &str, with_values: bool) -> Result<Visit, AppError> {
         let not_found = || AppError::NotFound("this study link is not valid".into());
         if token.len() != 48 || !token.bytes().all(|b| b.is_ascii_hexdigit()) {
             return Err(not_found());
@@ -55,18 +60,24 @@ impl Visit {
             .iter()
             .filter_map(|id| info.conditions.iter().find(|c| &c.id == id).cloned())
             .collect();
-        let answered = state
-            .store
-            .answered_counts(token)
-            .await?
-            .into_iter()
-            .map(|(c, n)| (c, n as usize))
-            .collect();
+        let mut answered = BTreeMap::new();
+        let mut values = BTreeMap::new();
+        if with_values {
+            for (c, item, r) in state.store.ratings_of(token).await? {
+                *answered.entry(c.clone()).or_default() += 1;
+                values.insert((c, item), r);
+            }
+        } else {
+            for (c, n) in state.store.answered_counts(token).await? {
+                answered.insert(c, n as usize);
+            }
+        }
         Ok(Visit {
             participant,
             info,
             order,
             answered,
+            values,
         })
     }
 
@@ -157,7 +168,7 @@ async fn entry(
     State(state): State<AppState>,
     Path(token): Path<String>,
 ) -> Result<Response, AppError> {
-    let v = Visit::load(&state, &token).await?;
+    let v = Visit::load(&state, &token, false).await?;
     if v.participant.completed_ms.is_some() {
         return Ok(Redirect::to(&format!("/s/{token}/done")).into_response());
     }
@@ -179,7 +190,7 @@ async fn consent(
     Path(token): Path<String>,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
-    let v = Visit::load(&state, &token).await?;
+    let v = Visit::load(&state, &token, false).await?;
     v.check_csrf(form.get("csrf"))?;
     if form.get("consent").map(String::as_str) != Some("yes") {
         return Err(AppError::BadRequest(
@@ -194,7 +205,7 @@ async fn video_page(
     State(state): State<AppState>,
     Path((token, pos)): Path<(String, usize)>,
 ) -> Result<Response, AppError> {
-    let v = Visit::load(&state, &token).await?;
+    let v = Visit::load(&state, &token, true).await?;
     if v.participant.completed_ms.is_some() {
         return Ok(Redirect::to(&format!("/s/{token}/done")).into_response());
     }
@@ -220,13 +231,6 @@ async fn video_page(
         .video(&cond.video_sha256)
         .await?
         .ok_or_else(|| AppError::Internal("a study video is missing".into()))?;
-    let previous: BTreeMap<(String, String), i64> = state
-        .store
-        .ratings_of(&token)
-        .await?
-        .into_iter()
-        .map(|(c, i, r)| ((c, i), r))
-        .collect();
     let questions = v
         .items_at(pos)
         .into_iter()
@@ -238,7 +242,8 @@ async fn video_page(
                     "To show that you are reading the statements, please select \"Agree\" here.",
                 ),
             };
-            let selected = previous
+            let selected = v
+                .values
                 .get(&(cond.id.clone(), key.to_string()))
                 .copied()
                 .unwrap_or(0);
@@ -311,7 +316,7 @@ async fn submit(
     Path((token, pos)): Path<(String, usize)>,
     Form(form): Form<Vec<(String, String)>>,
 ) -> Result<Response, AppError> {
-    let v = Visit::load(&state, &token).await?;
+    let v = Visit::load(&state, &token, false).await?;
     let csrf = form
         .iter()
         .find(|(k, _)| k == "csrf")
@@ -354,7 +359,7 @@ async fn done(
     State(state): State<AppState>,
     Path(token): Path<String>,
 ) -> Result<Response, AppError> {
-    let v = Visit::load(&state, &token).await?;
+    let v = Visit::load(&state, &token, false).await?;
     if v.participant.completed_ms.is_none() {
         return Ok(Redirect::to(&format!("/s/{token}")).into_response());
     }

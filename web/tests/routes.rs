@@ -95,11 +95,7 @@ impl Portal {
     }
 
     async fn post_form(&self, uri: &str, cookie: &str, form: &[(&str, &str)]) -> Res {
-        let body = form
-            .iter()
-            .map(|(k, v)| format!("{}={}", enc(k), enc(v)))
-            .collect::<Vec<_>>()
-            .join("&");
+        let body = serde_urlencoded::to_string(form).unwrap();
         let req = Request::post(uri)
             .header(header::COOKIE, cookie)
             .header(header::CONTENT_TYPE, "application/x-www-form-urlencoded");
@@ -152,15 +148,6 @@ impl Portal {
         assert_eq!(home.status, StatusCode::OK);
         (cookie, home.csrf())
     }
-}
-
-fn enc(s: &str) -> String {
-    s.bytes()
-        .map(|b| match b {
-            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' => (b as char).to_string(),
-            _ => format!("%{b:02X}"),
-        })
-        .collect()
 }
 
 /// The first bytes of a WebM file (EBML header, doctype "webm") and a body.
