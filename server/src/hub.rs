@@ -448,6 +448,16 @@ impl LearnerLoop {
             toml::to_string(&cfg.train).map_err(|x| e(&x))?,
         )
         .map_err(|x| e(&x))?;
+        crate::runs::RunManifest {
+            method: cfg.method.name().into(),
+            expert: cfg.expert.name().into(),
+            seed: cfg.seed,
+            target: cfg.updates,
+            source: "zenoh".into(),
+            created_ms: crate::runs::now_ms(),
+        }
+        .write(out)
+        .map_err(|x| e(&x))?;
         let mut metrics = open("metrics.jsonl")?;
         let mut episodes_log = open("episodes.jsonl")?;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x4855_4200);

@@ -1,9 +1,11 @@
 pub mod bench;
+pub mod dashboard;
 pub mod http;
 pub mod hub;
 pub mod learner;
 pub mod portal;
 pub mod portal_load;
+pub mod runs;
 pub mod serve;
 pub mod state;
 pub mod trust_region;

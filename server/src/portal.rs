@@ -3,9 +3,13 @@
 //! URL), the admin password settled at start, optional video imports, then
 //! the axum server until Ctrl-C / SIGTERM.
 
+use crate::dashboard::DashboardSource;
+use crate::runs::RunStore;
+use crate::state::ServerState;
 use anyhow::{Context, Result, bail};
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
 use survey::store::{SqliteSync, Store};
 use web::auth::{AdminPassword, ensure_admin_password};
 use web::{AppState, PortalConfig};
@@ -23,6 +27,59 @@ pub struct PortalOptions {
     pub import: Vec<PathBuf>,
     /// TETHER_ADMIN_PASSWORD, if set.
     pub admin_password: Option<String>,
+    /// Run directories to index for the dashboard (None: no dashboard).
+    pub runs: Option<PathBuf>,
+    /// The model repository whose versions the dashboard lists.
+    pub models: Option<PathBuf>,
+}
+
+impl PortalOptions {
+    /// The defaults of `server portal` (tests and the quick start start here).
+    pub fn new(listen: SocketAddr, database: String, media: PathBuf) -> PortalOptions {
+        PortalOptions {
+            listen,
+            database,
+            media,
+            sqlite_sync: SqliteSync::Full,
+            max_upload_bytes: 200 * 1024 * 1024,
+            secure_cookies: true,
+            import: Vec::new(),
+            admin_password: None,
+            runs: None,
+            models: None,
+        }
+    }
+}
+
+/// How often the run directories are indexed.
+pub const INDEX_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Opens the study store, and with `opts.runs` the run store and its
+/// indexer (first pass done before this returns), then the state.
+/// `server`: the zenoh server's state when the portal runs in its process.
+pub async fn open_with(
+    opts: &PortalOptions,
+    server: Option<Arc<ServerState>>,
+) -> Result<(AppState, Option<tokio::task::JoinHandle<()>>)> {
+    let state = open(opts).await?;
+    let Some(root) = &opts.runs else {
+        return Ok((state, None));
+    };
+    let runs = RunStore::connect(&opts.database)
+        .await
+        .with_context(|| format!("opening the run store in {}", opts.database))?;
+    let first = crate::runs::index_root(&runs, root, opts.models.as_deref())
+        .await
+        .with_context(|| format!("indexing {}", root.display()))?;
+    for p in &first.problems {
+        eprintln!("run store: {p}");
+    }
+    let indexer =
+        crate::runs::spawn_indexer(runs.clone(), root.clone(), opts.models.clone(), INDEX_EVERY);
+    let source = Arc::new(DashboardSource::new(runs, server));
+    let state = AppState::with_runs(state.store.clone(), state.config.clone(), Some(source))
+        .with_context(|| format!("creating {}", opts.media.display()))?;
+    Ok((state, Some(indexer)))
 }
 
 /// Opens the store (creating the SQLite file's directory) and the state.
@@ -43,12 +100,21 @@ pub async fn open(opts: &PortalOptions) -> Result<AppState> {
 }
 
 pub fn run(opts: PortalOptions) -> Result<()> {
+    run_with(opts, None, shutdown_signal())
+}
+
+/// The portal until `shutdown` resolves; `server` as for [`open_with`].
+pub fn run_with(
+    opts: PortalOptions,
+    server: Option<Arc<ServerState>>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
     rt.block_on(async move {
-        let state = open(&opts).await?;
+        let (state, indexer) = open_with(&opts, server).await?;
         match ensure_admin_password(&state.store, opts.admin_password.as_deref())
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?
@@ -83,18 +149,25 @@ pub fn run(opts: PortalOptions) -> Result<()> {
             .await
             .with_context(|| format!("binding {}", opts.listen))?;
         println!(
-            "portal: http://{}/admin ({} database {})",
+            "portal: http://{}/admin ({} database {}){}",
             listener.local_addr()?,
             state.store.backend(),
-            opts.database
+            opts.database,
+            match &opts.runs {
+                Some(r) => format!("; dashboard /ops over {}", r.display()),
+                None => String::new(),
+            }
         );
-        web::serve(listener, state.clone(), shutdown_signal()).await?;
+        web::serve(listener, state.clone(), shutdown).await?;
+        if let Some(i) = indexer {
+            i.abort();
+        }
         state.store.close().await;
         Ok(())
     })
 }
 
-async fn shutdown_signal() {
+pub async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };

@@ -121,6 +121,8 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         secure_cookies: true,
         import: vec![],
         admin_password: None,
+        runs: None,
+        models: None,
     })
     .await?;
     let store = state.store.clone();

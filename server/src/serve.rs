@@ -230,9 +230,7 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                     eps_max: region.eps_max,
                 }),
             );
-            metrics
-                .act_latency
-                .observe(p.received.elapsed().as_secs_f64());
+            metrics.observe_act_latency(p.received.elapsed().as_secs_f64());
         }
     }
 }
@@ -321,6 +319,15 @@ const FINISHED_LINGER: Duration = Duration::from_secs(3);
 /// Run the server until `stop` returns true (checked every 100 ms) or, with a
 /// training run, until the run has finished.
 pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
+    serve_with_state(cfg, Arc::new(ServerState::default()), stop)
+}
+
+/// [`serve`] updating `state` (shared with a portal in the same process).
+pub fn serve_with_state(
+    cfg: ServeConfig,
+    state: Arc<ServerState>,
+    stop: &dyn Fn() -> bool,
+) -> Result<(), String> {
     let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
         config_file: cfg.zenoh_config.clone(),
         listen: cfg.listen.clone(),
@@ -335,7 +342,6 @@ pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
         .declare_token(keys::alive("server", &id))
         .wait()
         .map_err(|e| format!("liveliness: {e}"))?;
-    let state = Arc::new(ServerState::default());
     let _alive = watch_liveliness(&session, state.clone())?;
     let _http = match cfg.http {
         Some(addr) => {

@@ -38,6 +38,10 @@ pub struct Metrics {
     pub act_errors: Family<CodeLabel, Counter>,
     /// Seconds from a query's arrival to its reply being sent.
     pub act_latency: Histogram,
+    /// The same latencies summed (µs) and counted, for the live view's mean
+    /// (the histogram does not expose its sum outside tests).
+    pub act_latency_sum_us: Counter,
+    pub act_latency_n: Counter,
     /// Requests per ONNX run.
     pub batch_size: Histogram,
     pub transitions_ingested: Counter,
@@ -61,6 +65,8 @@ impl Default for Metrics {
             act_errors: Family::default(),
             // 20 µs .. ~0.65 s
             act_latency: Histogram::new(exponential_buckets(20e-6, 2.0, 16)),
+            act_latency_sum_us: Counter::default(),
+            act_latency_n: Counter::default(),
             batch_size: Histogram::new(exponential_buckets(1.0, 2.0, 8)),
             transitions_ingested: Counter::default(),
             transition_batches_deferred: Counter::default(),
@@ -144,6 +150,13 @@ impl Metrics {
         prometheus_client::encoding::text::encode(&mut s, &self.registry)
             .expect("writing to a String cannot fail");
         s
+    }
+
+    /// One act query answered `secs` after it arrived.
+    pub fn observe_act_latency(&self, secs: f64) {
+        self.act_latency.observe(secs);
+        self.act_latency_sum_us.inc_by((secs * 1e6).round() as u64);
+        self.act_latency_n.inc();
     }
 
     pub fn reply(&self, status: &'static str) {

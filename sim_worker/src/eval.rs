@@ -458,3 +458,60 @@ pub fn write_records<T: Serialize>(
         w.flush()
     }
 }
+
+/// How one method of an evaluation was driven.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalMethod {
+    pub name: String,
+    /// `planner`, `onnx` (a local model through onnxruntime) or `remote` (a
+    /// model served over zenoh).
+    pub driver: String,
+    /// The model file of an `onnx` method.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+}
+
+/// `eval.json`: what an evaluation directory holds, so a run store can index it
+/// (beside `episodes.jsonl` and `signals.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalManifest {
+    pub map: String,
+    pub episodes: usize,
+    pub seed: u64,
+    /// `random` or the scenario's name.
+    pub source: String,
+    pub baseline: String,
+    pub reference: String,
+    pub methods: Vec<EvalMethod>,
+    /// Milliseconds since the Unix epoch.
+    pub created_ms: i64,
+}
+
+/// The manifest's file name.
+pub const EVAL_MANIFEST: &str = "eval.json";
+
+/// Writes an evaluation directory: `episodes.jsonl`, `signals.jsonl`, then
+/// `eval.json` last (each through a temporary file and a rename), so a reader
+/// that sees the manifest sees complete records.
+pub fn write_eval_dir(
+    dir: &std::path::Path,
+    manifest: &EvalManifest,
+    runs: &[MethodRun],
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let eps: Vec<&EpisodeMetrics> = runs.iter().flat_map(|r| &r.episodes).collect();
+    let sig: Vec<&StepSignal> = runs.iter().flat_map(|r| &r.signals).collect();
+    let write = |name: &str, f: &dyn Fn(&std::path::Path) -> std::io::Result<()>| {
+        let tmp = dir.join(format!(".{name}.tmp"));
+        f(&tmp)?;
+        std::fs::rename(&tmp, dir.join(name))
+    };
+    write("episodes.jsonl", &|p| write_records(p, &eps, false))?;
+    write("signals.jsonl", &|p| write_records(p, &sig, false))?;
+    write(EVAL_MANIFEST, &|p| {
+        std::fs::write(
+            p,
+            serde_json::to_vec_pretty(manifest).map_err(std::io::Error::other)?,
+        )
+    })
+}

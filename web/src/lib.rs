@@ -8,7 +8,9 @@
 
 pub mod admin;
 pub mod auth;
+pub mod dashboard;
 pub mod error;
+pub mod figures;
 pub mod media;
 pub mod participant;
 pub mod results;
@@ -56,6 +58,8 @@ pub struct Inner {
     /// Studies and their conditions never change once created: participant
     /// pages read them from here instead of the database on every request.
     studies: std::sync::RwLock<std::collections::HashMap<String, Arc<StudyInfo>>>,
+    /// The runs the operator dashboard shows (None: a study-only portal).
+    pub runs: Option<Arc<dyn dashboard::RunSource>>,
 }
 
 /// A study with its conditions (by position), its sorted method names and
@@ -121,6 +125,15 @@ impl std::ops::Deref for AppState {
 
 impl AppState {
     pub fn new(store: Store, config: PortalConfig) -> std::io::Result<AppState> {
+        Self::with_runs(store, config, None)
+    }
+
+    /// A portal whose dashboard reads `runs`.
+    pub fn with_runs(
+        store: Store,
+        config: PortalConfig,
+        runs: Option<Arc<dyn dashboard::RunSource>>,
+    ) -> std::io::Result<AppState> {
         std::fs::create_dir_all(&config.media_dir)?;
         // Uploads cut short by a killed process: never under a real name, so
         // nothing refers to them.
@@ -133,6 +146,7 @@ impl AppState {
             store,
             config,
             studies: Default::default(),
+            runs,
         })))
     }
 }
@@ -144,6 +158,7 @@ pub fn router(state: AppState) -> Router {
         .merge(participant::routes())
         .merge(admin::routes(&state))
         .merge(media::routes())
+        .merge(dashboard::routes())
         .route(
             "/",
             axum::routing::get(|| async { axum::response::Redirect::to("/admin") }),

@@ -25,6 +25,40 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// Where the portal keeps its data.
+#[derive(clap::Args, Clone)]
+struct PortalDbArgs {
+    /// sqlite://PATH (created on first start) or postgres://USER@HOST/DB.
+    #[arg(
+        long,
+        env = "DATABASE_URL",
+        default_value = "sqlite://portal/portal.db"
+    )]
+    database: String,
+    /// Directory of the video files (content-addressed).
+    #[arg(long, default_value = "portal/media")]
+    media: PathBuf,
+    /// Run directories the dashboard indexes (training and evaluation runs).
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    /// The model repository whose published versions the dashboard lists.
+    #[arg(long = "models-dir", default_value = "models")]
+    models_dir: PathBuf,
+}
+
+impl PortalDbArgs {
+    fn options(&self, listen: std::net::SocketAddr) -> server::portal::PortalOptions {
+        let mut o =
+            server::portal::PortalOptions::new(listen, self.database.clone(), self.media.clone());
+        o.runs = Some(self.runs.clone());
+        o.models = Some(self.models_dir.clone());
+        o.admin_password = std::env::var("TETHER_ADMIN_PASSWORD").ok();
+        o
+    }
+}
+
+// Parsed once per process: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Cmd {
     /// Serve the models of a repository (DIR/NAME/VERSION/model.onnx) over zenoh:
@@ -83,6 +117,12 @@ enum Cmd {
         /// Transition batches queued for the learner before workers are told to wait.
         #[arg(long, default_value_t = 8)]
         queue_batches: usize,
+        /// Also serve the web portal (studies and the operator dashboard, whose
+        /// live view then shows this server) at this address, e.g. 127.0.0.1:8090.
+        #[arg(long)]
+        portal: Option<std::net::SocketAddr>,
+        #[command(flatten)]
+        portal_db: PortalDbArgs,
     },
     /// Train a policy in the simulator (collector and learner on separate threads).
     Train {
@@ -127,16 +167,6 @@ enum Cmd {
         /// HTTP address (8090: `serve --http` uses 8080).
         #[arg(long, default_value = "127.0.0.1:8090")]
         listen: std::net::SocketAddr,
-        /// sqlite://PATH (created on first start) or postgres://USER@HOST/DB.
-        #[arg(
-            long,
-            env = "DATABASE_URL",
-            default_value = "sqlite://portal/portal.db"
-        )]
-        database: String,
-        /// Directory of the video files (content-addressed).
-        #[arg(long, default_value = "portal/media")]
-        media: PathBuf,
         /// SQLite durability: full (survives power loss) or normal (survives a killed process).
         #[arg(long, default_value = "full")]
         sqlite_sync: String,
@@ -149,6 +179,8 @@ enum Cmd {
         /// Video files (MP4/WebM) to add to the library at start.
         #[arg(long, num_args = 1..)]
         import: Vec<PathBuf>,
+        #[command(flatten)]
+        portal_db: PortalDbArgs,
     },
     /// Rating submissions through the portal on loopback: N participants at
     /// once, each posting its videos' six-item forms; then every rating is read
@@ -238,22 +270,19 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Portal {
             listen,
-            database,
-            media,
             sqlite_sync,
             max_upload_mib,
             insecure_cookies,
             import,
-        } => server::portal::run(server::portal::PortalOptions {
-            listen,
-            database,
-            media,
-            sqlite_sync: server::portal::parse_sqlite_sync(&sqlite_sync)?,
-            max_upload_bytes: max_upload_mib * 1024 * 1024,
-            secure_cookies: !insecure_cookies,
-            import,
-            admin_password: std::env::var("TETHER_ADMIN_PASSWORD").ok(),
-        }),
+            portal_db,
+        } => {
+            let mut o = portal_db.options(listen);
+            o.sqlite_sync = server::portal::parse_sqlite_sync(&sqlite_sync)?;
+            o.max_upload_bytes = max_upload_mib * 1024 * 1024;
+            o.secure_cookies = !insecure_cookies;
+            o.import = import;
+            server::portal::run(o)
+        }
         Cmd::BenchSubmissions {
             participants,
             videos,
@@ -319,6 +348,8 @@ fn run(cli: Cli) -> Result<()> {
             warmup,
             publish_every,
             queue_batches,
+            portal,
+            portal_db,
         } => {
             let http = match http.as_str() {
                 "off" => None,
@@ -355,8 +386,20 @@ fn run(cli: Cli) -> Result<()> {
                 training,
                 ..Default::default()
             };
+            let state = std::sync::Arc::new(server::state::ServerState::default());
+            if let Some(addr) = portal {
+                let (opts, st) = (portal_db.options(addr), state.clone());
+                // The portal stops with the process.
+                std::thread::spawn(move || {
+                    if let Err(e) =
+                        server::portal::run_with(opts, Some(st), server::portal::shutdown_signal())
+                    {
+                        eprintln!("portal: {e:#}");
+                    }
+                });
+            }
             let t0 = Instant::now();
-            server::serve::serve(cfg, &|| {
+            server::serve::serve_with_state(cfg, state, &|| {
                 duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
             })
             .map_err(anyhow::Error::msg)

@@ -702,6 +702,18 @@ pub fn train(
     };
     let text = toml::to_string(&cfg).map_err(|e| TrainError::Config(e.to_string()))?;
     std::fs::write(out.join("config.toml"), text).map_err(io_err(&out))?;
+    if !(resume && out.join(crate::runs::RUN_MANIFEST).exists()) {
+        crate::runs::RunManifest {
+            method: method.name().into(),
+            expert: expert.name().into(),
+            seed,
+            target: steps,
+            source: "in-process".into(),
+            created_ms: crate::runs::now_ms(),
+        }
+        .write(&out)
+        .map_err(io_err(&out))?;
+    }
     let open_append = |name: &str| -> Result<std::fs::File, TrainError> {
         let p = out.join(name);
         std::fs::OpenOptions::new()

@@ -504,16 +504,46 @@ fn run(cli: Cli) -> Result<()> {
                 };
                 let all_eps: Vec<_> = runs.iter().flat_map(|(_, r)| r.episodes.clone()).collect();
                 let all_sig: Vec<_> = runs.iter().flat_map(|(_, r)| r.signals.clone()).collect();
-                eval::write_records(
-                    &dir.join(format!("episodes.{ext}")),
-                    &all_eps,
-                    format == Format::Csv,
-                )?;
-                eval::write_records(
-                    &dir.join(format!("signals.{ext}")),
-                    &all_sig,
-                    format == Format::Csv,
-                )?;
+                let mut methods: Vec<eval::EvalMethod> = order
+                    .iter()
+                    .map(|k| eval::EvalMethod {
+                        name: k.name().to_string(),
+                        driver: "planner".into(),
+                        model: None,
+                    })
+                    .collect();
+                methods.extend(policies.iter().map(|(name, path)| eval::EvalMethod {
+                    name: name.clone(),
+                    driver: "onnx".into(),
+                    model: Some(path.display().to_string()),
+                }));
+                methods.extend(remotes.iter().map(|name| eval::EvalMethod {
+                    name: name.clone(),
+                    driver: "remote".into(),
+                    model: None,
+                }));
+                let manifest = eval::EvalManifest {
+                    map: map.name.clone(),
+                    episodes,
+                    seed,
+                    source: match &ecfg.source {
+                        EpisodeSource::Random { .. } => "random".into(),
+                        EpisodeSource::Scenario(s) => s.clone(),
+                    },
+                    baseline: baseline.name().to_string(),
+                    reference: reference.name().to_string(),
+                    methods,
+                    created_ms: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_millis() as i64),
+                };
+                if format == Format::Csv {
+                    eval::write_records(&dir.join(format!("episodes.{ext}")), &all_eps, true)?;
+                    eval::write_records(&dir.join(format!("signals.{ext}")), &all_sig, true)?;
+                } else {
+                    let runs: Vec<_> = runs.into_iter().map(|(_, r)| r).collect();
+                    eval::write_eval_dir(&dir, &manifest, &runs)?;
+                }
                 eprintln!(
                     "wrote {} episodes and {} step signals to {}",
                     all_eps.len(),

@@ -1,0 +1,307 @@
+//! The dashboard's data ([`web::dashboard::RunSource`]) from the run store
+//! and, when the portal runs inside the zenoh server, from the server's state.
+//!
+//! Table I rows come from `sim_worker::eval::summarize_method`, the same
+//! function `sim_worker eval` prints its table with, so the dashboard and the
+//! command line cannot disagree.
+
+use crate::runs::{RunRow, RunStore};
+use crate::state::ServerState;
+use sim_worker::eval::{MethodSummary, summarize_method};
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use web::dashboard::{
+    Ci, CompareError, CompareRow, LiveModel, LiveTraining, LiveView, ModelView, RowRef, RunSource,
+    RunSummary, TrainingView,
+};
+
+/// Rates on the live view are measured over about this long.
+const RATE_WINDOW: Duration = Duration::from_secs(5);
+
+#[derive(Clone, Copy)]
+struct Sample {
+    at: Instant,
+    queries: u64,
+    latency_sum: f64,
+    latency_count: u64,
+}
+
+pub struct DashboardSource {
+    store: RunStore,
+    server: Option<Arc<ServerState>>,
+    samples: Mutex<VecDeque<Sample>>,
+}
+
+impl DashboardSource {
+    /// `server`: the zenoh server's state when the portal runs in its process.
+    pub fn new(store: RunStore, server: Option<Arc<ServerState>>) -> DashboardSource {
+        DashboardSource {
+            store,
+            server,
+            samples: Mutex::new(VecDeque::new()),
+        }
+    }
+}
+
+fn ci(s: &Option<stats::Summary>) -> Option<Ci> {
+    s.as_ref().map(|s| Ci {
+        mean: s.mean,
+        low: s.ci_low,
+        high: s.ci_high,
+        n: s.n,
+    })
+}
+
+async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, String> {
+    let (env_steps, updates, models) = if r.kind == "train" {
+        let m = store.metrics(&r.name).await.map_err(|e| e.to_string())?;
+        let last = m.last();
+        let get = |k: &str| last.and_then(|l| l.get(k)).and_then(|v| v.as_i64());
+        (
+            get("env_steps"),
+            get("updates"),
+            store
+                .models(&r.name)
+                .await
+                .map_err(|e| e.to_string())?
+                .len(),
+        )
+    } else {
+        (None, None, 0)
+    };
+    Ok(RunSummary {
+        methods: r.method.split(',').map(str::to_string).collect(),
+        name: r.name,
+        kind: r.kind,
+        expert: r.expert,
+        source: r.source,
+        finished: r.finished != 0,
+        created_ms: r.created_ms,
+        env_steps,
+        updates,
+        models,
+    })
+}
+
+fn compare_row(
+    key: &RowRef,
+    label: String,
+    s: MethodSummary,
+    reference: &str,
+    is_baseline: bool,
+    rmse_values: Vec<f64>,
+    min_ranges: Vec<f64>,
+) -> CompareRow {
+    CompareRow {
+        key: key.clone(),
+        label,
+        episodes: s.episodes,
+        reached: s.reached,
+        aborted: s.aborted,
+        timeouts: s.timeouts,
+        steps: ci(&s.steps),
+        proximity: ci(&s.proximity_pct),
+        stuck_pct: s.stuck_pct,
+        rmse: ci(&s.rmse),
+        rmse_reference: reference.into(),
+        collisions: s.collisions,
+        steps_delta_pct: s.steps_delta_pct,
+        steps_p: s.steps_p,
+        proximity_delta_pct: s.proximity_delta_pct,
+        proximity_p: s.proximity_p,
+        is_baseline,
+        rmse_values,
+        min_ranges,
+    }
+}
+
+#[async_trait::async_trait]
+impl RunSource for DashboardSource {
+    async fn runs(&self) -> Result<Vec<RunSummary>, String> {
+        let rows = self.store.runs().await.map_err(|e| e.to_string())?;
+        let mut out = Vec::with_capacity(rows.len());
+        for r in rows {
+            out.push(summary_of(&self.store, r).await?);
+        }
+        Ok(out)
+    }
+
+    async fn training(&self, run: &str) -> Result<Option<TrainingView>, String> {
+        let Some(r) = self.store.run(run).await.map_err(|e| e.to_string())? else {
+            return Ok(None);
+        };
+        if r.kind != "train" {
+            return Ok(None);
+        }
+        let config = r.config.clone();
+        let records = self.store.metrics(run).await.map_err(|e| e.to_string())?;
+        let models = self
+            .store
+            .models(run)
+            .await
+            .map_err(|e| e.to_string())?
+            .into_iter()
+            .map(|m| ModelView {
+                label: m.label,
+                sha256: m.sha256,
+                bytes: m.bytes,
+                modified_ms: m.modified_ms,
+            })
+            .collect();
+        Ok(Some(TrainingView {
+            run: summary_of(&self.store, r).await?,
+            config,
+            records,
+            models,
+        }))
+    }
+
+    async fn compare(
+        &self,
+        rows: &[RowRef],
+        baseline: &RowRef,
+    ) -> Result<Vec<CompareRow>, CompareError> {
+        let internal = |e: crate::runs::RunStoreError| CompareError::Internal(e.to_string());
+        let mut loaded = Vec::with_capacity(rows.len());
+        for key in rows {
+            let run = self
+                .store
+                .run(&key.run)
+                .await
+                .map_err(internal)?
+                .filter(|r| r.kind == "eval")
+                .ok_or_else(|| CompareError::Unknown(format!("no evaluation run {:?}", key.run)))?;
+            let eps = self
+                .store
+                .episodes(&key.run, &key.method)
+                .await
+                .map_err(internal)?;
+            if eps.is_empty() {
+                return Err(CompareError::Unknown(format!(
+                    "evaluation {:?} has no method {:?}",
+                    key.run, key.method
+                )));
+            }
+            loaded.push((key, run.expert, eps));
+        }
+        let base = loaded
+            .iter()
+            .find(|(k, _, _)| *k == baseline)
+            .map(|(_, _, e)| e.clone())
+            .ok_or_else(|| CompareError::Unknown("the baseline is not among the rows".into()))?;
+        let one_run = rows.iter().all(|r| r.run == rows[0].run);
+        let mut out = Vec::with_capacity(loaded.len());
+        for (key, reference, eps) in loaded {
+            let is_baseline = key == baseline;
+            let summary = summarize_method(&eps, (!is_baseline).then_some(base.as_slice()));
+            let label = if one_run {
+                key.method.clone()
+            } else {
+                format!("{} ({})", key.method, key.run)
+            };
+            let min_ranges = self
+                .store
+                .min_ranges(&key.run, &key.method)
+                .await
+                .map_err(internal)?;
+            out.push(compare_row(
+                key,
+                label,
+                summary,
+                &reference,
+                is_baseline,
+                eps.iter().map(|e| e.rmse).collect(),
+                min_ranges,
+            ));
+        }
+        Ok(out)
+    }
+
+    async fn live(&self) -> LiveView {
+        let Some(s) = &self.server else {
+            return LiveView::default();
+        };
+        let m = &s.metrics;
+        let now = Sample {
+            at: Instant::now(),
+            queries: m.act_queries.get(),
+            latency_sum: m.act_latency_sum_us.get() as f64 * 1e-6,
+            latency_count: m.act_latency_n.get(),
+        };
+        let (rate, latency) = {
+            let mut q = self.samples.lock().expect("samples lock");
+            while q.len() > 1 && q[1].at.elapsed() >= RATE_WINDOW {
+                q.pop_front();
+            }
+            let rates = q.front().copied().and_then(|old| {
+                let dt = now.at.duration_since(old.at).as_secs_f64();
+                (dt > 0.2).then(|| {
+                    let n = now.latency_count.saturating_sub(old.latency_count);
+                    (
+                        now.queries.saturating_sub(old.queries) as f64 / dt,
+                        (n > 0).then(|| 1e3 * (now.latency_sum - old.latency_sum) / n as f64),
+                    )
+                })
+            });
+            if q.back()
+                .is_none_or(|b| b.at.elapsed() >= Duration::from_millis(500))
+            {
+                q.push_back(now);
+            }
+            rates.unwrap_or((0.0, None))
+        };
+        let (inside, projected, expert) = (
+            m.replies("policy"),
+            m.replies("projected"),
+            m.replies("expert"),
+        );
+        LiveView {
+            connected: true,
+            alive: s
+                .alive
+                .lock()
+                .expect("alive lock")
+                .iter()
+                .filter(|(_, ids)| !ids.is_empty())
+                .map(|(role, ids)| (role.clone(), ids.iter().cloned().collect()))
+                .collect(),
+            models: s
+                .models
+                .lock()
+                .expect("models lock")
+                .iter()
+                .map(|(name, m)| LiveModel {
+                    name: name.clone(),
+                    version: m.version,
+                    method: m.method.clone(),
+                    eps_max: m.eps_max,
+                })
+                .collect(),
+            act_rate_hz: rate,
+            act_latency_ms: latency,
+            replies_inside: inside,
+            replies_projected: projected,
+            replies_expert: expert,
+            projection_share: (inside + projected > 0)
+                .then(|| projected as f64 / (inside + projected) as f64),
+            training: s
+                .training
+                .lock()
+                .expect("training lock")
+                .as_ref()
+                .map(|t| LiveTraining {
+                    run: t.run.clone(),
+                    updates: t.updates,
+                    target_updates: t.target_updates,
+                    actor_version: t.actor_version,
+                    episodes: t.episodes,
+                    transitions_by_worker: t
+                        .transitions_by_worker
+                        .iter()
+                        .map(|(k, v)| (k.clone(), *v))
+                        .collect(),
+                }),
+        }
+    }
+}

@@ -1,0 +1,641 @@
+//! The operator dashboard on fixture runs: run directories written to a
+//! temporary root, indexed into a fresh database per test (`#[sqlx::test]`,
+//! SQLite and PostgreSQL), then the routes driven with `oneshot`. Table I's
+//! numbers are checked against values computed here from the fixture with
+//! statrs directly (not through the `stats` crate the server uses).
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use http_body_util::BodyExt;
+use rand::{Rng, SeedableRng};
+use server::dashboard::DashboardSource;
+use server::runs::{RunPool, RunStore, index_root};
+use sim_worker::eval::{
+    EpisodeMetrics, EvalManifest, EvalMethod, MethodRun, StepSignal, write_eval_dir,
+};
+use sim_worker::world::Outcome;
+use sqlx::{PgPool, SqlitePool};
+use statrs::distribution::{ContinuousCDF, StudentsT};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use survey::store::{Pool, Store};
+use tower::ServiceExt;
+use web::{AppState, PortalConfig, router};
+
+struct TempDir(PathBuf);
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn temp_dir(tag: &str) -> TempDir {
+    let d = std::env::temp_dir().join(format!(
+        "tether-dash-{tag}-{}",
+        survey::store::random_token(6)
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    TempDir(d)
+}
+
+const METHODS: [&str; 3] = ["dwa", "rl_oe", "applr"];
+const EPISODES: usize = 14;
+
+/// A seeded fixture: per method, episodes with outcomes, steps, proximity,
+/// stuck steps and RMSE drawn from method-specific ranges, and a few signals each.
+fn fixture_runs(seed: u64) -> Vec<MethodRun> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    METHODS
+        .iter()
+        .enumerate()
+        .map(|(m, name)| {
+            let mut episodes = Vec::new();
+            let mut signals = Vec::new();
+            for e in 0..EPISODES {
+                let outcome = match rng.random_range(0..10) {
+                    0 => Outcome::AbortedTrapped,
+                    1 if m == 2 => Outcome::AbortedNoPlan,
+                    2 if m == 1 => Outcome::Timeout,
+                    _ => Outcome::ReachedGoal,
+                };
+                let steps = rng.random_range(80..140) + 15 * m;
+                let stuck = rng.random_range(0..4);
+                episodes.push(EpisodeMetrics {
+                    method: name.to_string(),
+                    episode: e,
+                    seed: seed + e as u64,
+                    name: "random".into(),
+                    outcome,
+                    steps,
+                    proximity_pct: rng.random_range(20.0..60.0) - 5.0 * m as f64,
+                    stuck_steps: stuck,
+                    stuck_pct: 100.0 * stuck as f64 / steps as f64,
+                    rmse: if m == 0 {
+                        0.0
+                    } else {
+                        rng.random_range(0.2..0.9)
+                    },
+                    collisions: 0,
+                    replans: 1,
+                    episode_return: rng.random_range(-5.0..10.0),
+                    path_length: 20.0,
+                });
+                for step in 0..5 {
+                    let d: f64 = rng.random_range(0.2..3.4);
+                    signals.push(StepSignal {
+                        method: name.to_string(),
+                        episode: e,
+                        seed: seed + e as u64,
+                        step,
+                        t: step as f64 * 0.5,
+                        x: 0.0,
+                        y: 0.0,
+                        theta: 0.0,
+                        v: 0.3,
+                        w: 0.0,
+                        cmd_v: 0.3,
+                        cmd_w: 0.0,
+                        expert_v: 0.3,
+                        expert_w: 0.0,
+                        min_range: d,
+                        clearance: d - 0.3,
+                        reward: 0.0,
+                        stuck: false,
+                        collision: false,
+                    });
+                }
+            }
+            MethodRun {
+                method: name.to_string(),
+                episodes,
+                signals,
+            }
+        })
+        .collect()
+}
+
+fn write_fixture_eval(root: &Path, name: &str, runs: &[MethodRun]) {
+    let manifest = EvalManifest {
+        map: "hospital".into(),
+        episodes: EPISODES,
+        seed: 1,
+        source: "random".into(),
+        baseline: "dwa".into(),
+        reference: "dwa".into(),
+        methods: runs
+            .iter()
+            .map(|r| EvalMethod {
+                name: r.method.clone(),
+                driver: if r.method == "dwa" { "planner" } else { "onnx" }.into(),
+                model: None,
+            })
+            .collect(),
+        created_ms: 1_765_000_000_000,
+    };
+    write_eval_dir(&root.join(name), &manifest, runs).unwrap();
+}
+
+/// A training run directory with `n` complete monitoring records.
+fn write_fixture_training(root: &Path, name: &str, n: usize) -> PathBuf {
+    let dir = root.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    server::runs::RunManifest {
+        method: "td3oe".into(),
+        expert: "dwa".into(),
+        seed: 1,
+        target: 10_000,
+        source: "in-process".into(),
+        created_ms: 1_765_000_000_000,
+    }
+    .write(&dir)
+    .unwrap();
+    std::fs::write(dir.join("config.toml"), "warmup_steps = 500\n").unwrap();
+    let mut text = String::new();
+    for i in 1..=n {
+        text.push_str(&record_line(i));
+    }
+    std::fs::write(dir.join("metrics.jsonl"), text).unwrap();
+    std::fs::write(dir.join("model.onnx"), b"not really a model").unwrap();
+    dir
+}
+
+fn record_line(i: usize) -> String {
+    format!(
+        "{{\"updates\":{u},\"env_steps\":{s},\"episode_return\":{r},\"episode_length\":{l},\
+         \"lambda\":{lam},\"lambda_tilde\":0.1,\"deviation_mean\":{d},\"deviation_max\":{dm},\
+         \"eps_max\":0.5,\"action_grad_mean\":{g},\"action_grad_max\":{gm},\"g_max\":10.0}}\n",
+        u = 500 * i,
+        s = 500 * i + 500,
+        r = i as f64 * 0.7 - 2.0,
+        l = 150.0 - i as f64,
+        lam = 3.0 / i as f64,
+        d = 0.4 / i as f64,
+        dm = 1.2 / i as f64,
+        g = 0.5 + 0.1 * i as f64,
+        gm = 4.0 + i as f64,
+    )
+}
+
+struct Dash {
+    state: AppState,
+    runs: RunStore,
+    cookie: String,
+    _media: TempDir,
+}
+
+async fn dash_for(study_pool: Pool, runs: RunStore) -> Dash {
+    let media = temp_dir("media");
+    let store = Store::from_pool(study_pool);
+    let source = Arc::new(DashboardSource::new(runs.clone(), None));
+    let state = AppState::with_runs(
+        store,
+        PortalConfig::new(media.0.join("media")),
+        Some(source),
+    )
+    .unwrap();
+    let c = web::auth::start_session(&state).await.unwrap();
+    Dash {
+        cookie: format!("{}={}", c.name(), c.value()),
+        state,
+        runs,
+        _media: media,
+    }
+}
+
+async fn sqlite_dash(pool: SqlitePool) -> Dash {
+    survey::store::MIGRATOR.run(&pool).await.unwrap();
+    let runs = RunStore::from_pool(RunPool::Sqlite(pool.clone()))
+        .await
+        .unwrap();
+    dash_for(Pool::Sqlite(pool), runs).await
+}
+
+async fn pg_dash(pool: PgPool) -> Dash {
+    survey::store::MIGRATOR.run(&pool).await.unwrap();
+    let runs = RunStore::from_pool(RunPool::Postgres(pool.clone()))
+        .await
+        .unwrap();
+    dash_for(Pool::Postgres(pool), runs).await
+}
+
+struct Res {
+    status: StatusCode,
+    content_type: String,
+    body: String,
+}
+
+impl Dash {
+    async fn get_as(&self, uri: &str, cookie: &str) -> Res {
+        let req = Request::get(uri)
+            .header(header::COOKIE, cookie)
+            .body(Body::empty())
+            .unwrap();
+        let res = router(self.state.clone()).oneshot(req).await.unwrap();
+        let (parts, body) = res.into_parts();
+        let bytes = body.collect().await.unwrap().to_bytes().to_vec();
+        Res {
+            status: parts.status,
+            content_type: parts
+                .headers
+                .get(header::CONTENT_TYPE)
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or("")
+                .to_string(),
+            body: String::from_utf8_lossy(&bytes).into_owned(),
+        }
+    }
+    async fn get(&self, uri: &str) -> Res {
+        self.get_as(uri, &self.cookie).await
+    }
+}
+
+// ---- independent reference computations (statrs only) ----
+
+fn mean(x: &[f64]) -> f64 {
+    x.iter().sum::<f64>() / x.len() as f64
+}
+
+fn var(x: &[f64]) -> f64 {
+    let m = mean(x);
+    x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() as f64 - 1.0)
+}
+
+/// Mean and the Student-t 95% interval.
+fn ci95(x: &[f64]) -> (f64, f64, f64) {
+    let m = mean(x);
+    let t = StudentsT::new(0.0, 1.0, x.len() as f64 - 1.0)
+        .unwrap()
+        .inverse_cdf(0.975);
+    let h = t * (var(x) / x.len() as f64).sqrt();
+    (m, m - h, m + h)
+}
+
+/// Welch's two-sided p-value.
+fn welch_p(a: &[f64], b: &[f64]) -> f64 {
+    let (va, vb) = (var(a) / a.len() as f64, var(b) / b.len() as f64);
+    let t = (mean(a) - mean(b)) / (va + vb).sqrt();
+    let df =
+        (va + vb).powi(2) / (va * va / (a.len() as f64 - 1.0) + vb * vb / (b.len() as f64 - 1.0));
+    2.0 * (1.0 - StudentsT::new(0.0, 1.0, df).unwrap().cdf(t.abs()))
+}
+
+fn close(a: f64, b: f64, what: &str) {
+    assert!(
+        (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+        "{what}: dashboard {a} vs reference {b}"
+    );
+}
+
+fn field(rec: &csv::StringRecord, headers: &csv::StringRecord, name: &str) -> f64 {
+    let i = headers.iter().position(|h| h == name).unwrap();
+    rec[i]
+        .parse()
+        .unwrap_or_else(|_| panic!("{name}: {:?}", &rec[i]))
+}
+
+async fn check_compare_against_reference(d: &Dash) {
+    let root = temp_dir("runs");
+    let runs = fixture_runs(7);
+    write_fixture_eval(&root.0, "evalA", &runs);
+    let report = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!(report.evals_indexed, 1, "{report:?}");
+    assert!(report.problems.is_empty(), "{report:?}");
+    // Indexing again changes nothing (the manifest is the same).
+    assert_eq!(
+        index_root(&d.runs, &root.0, None)
+            .await
+            .unwrap()
+            .evals_indexed,
+        0
+    );
+
+    let q = "rows=evalA/dwa,evalA/rl_oe,evalA/applr&baseline=evalA/dwa";
+    let res = d.get(&format!("/ops/compare.csv?{q}")).await;
+    assert_eq!(res.status, StatusCode::OK, "{}", res.body);
+    assert!(res.content_type.starts_with("text/csv"));
+    let mut rdr = csv::Reader::from_reader(res.body.as_bytes());
+    let headers = rdr.headers().unwrap().clone();
+    let recs: Vec<csv::StringRecord> = rdr.records().map(Result::unwrap).collect();
+    assert_eq!(recs.len(), 3);
+
+    let reached = |r: &MethodRun| -> Vec<f64> {
+        r.episodes
+            .iter()
+            .filter(|e| e.outcome == Outcome::ReachedGoal)
+            .map(|e| e.steps as f64)
+            .collect()
+    };
+    let prox = |r: &MethodRun| -> Vec<f64> { r.episodes.iter().map(|e| e.proximity_pct).collect() };
+    let base = &runs[0];
+    for (rec, run) in recs.iter().zip(&runs) {
+        assert_eq!(&rec[1], run.method.as_str());
+        let f = |n: &str| field(rec, &headers, n);
+        let steps = reached(run);
+        let (m, lo, hi) = ci95(&steps);
+        close(f("steps_mean"), m, "steps mean");
+        close(f("steps_ci_low"), lo, "steps CI low");
+        close(f("steps_ci_high"), hi, "steps CI high");
+        assert_eq!(f("steps_n") as usize, steps.len());
+        assert_eq!(f("reached") as usize, steps.len());
+        let (pm, plo, phi) = ci95(&prox(run));
+        close(f("proximity_pct_mean"), pm, "proximity mean");
+        close(f("proximity_ci_low"), plo, "proximity CI low");
+        close(f("proximity_ci_high"), phi, "proximity CI high");
+        let aborted = run
+            .episodes
+            .iter()
+            .filter(|e| matches!(e.outcome, Outcome::AbortedNoPlan | Outcome::AbortedTrapped))
+            .count();
+        assert_eq!(f("aborted") as usize, aborted);
+        let stuck: usize = run.episodes.iter().map(|e| e.stuck_steps).sum();
+        let total: usize = run.episodes.iter().map(|e| e.steps).sum();
+        close(
+            f("stuck_pct"),
+            100.0 * stuck as f64 / total as f64,
+            "stuck %",
+        );
+        let rmse: Vec<f64> = run.episodes.iter().map(|e| e.rmse).collect();
+        close(f("rmse_mean"), mean(&rmse), "rmse mean");
+        if run.method == "dwa" {
+            assert_eq!(&rec[2], "1", "dwa is the baseline");
+            assert_eq!(
+                &rec[headers.iter().position(|h| h == "steps_welch_p").unwrap()],
+                ""
+            );
+        } else {
+            let (rm, rlo, rhi) = ci95(&rmse);
+            close(f("rmse_mean"), rm, "rmse mean");
+            close(f("rmse_ci_low"), rlo, "rmse CI low");
+            close(f("rmse_ci_high"), rhi, "rmse CI high");
+            let bs = reached(base);
+            close(
+                f("steps_delta_pct"),
+                100.0 * (mean(&steps) - mean(&bs)) / mean(&bs),
+                "steps delta %",
+            );
+            close(f("steps_welch_p"), welch_p(&steps, &bs), "steps Welch p");
+            let bp = prox(base);
+            close(
+                f("proximity_delta_pct"),
+                100.0 * (pm - mean(&bp)) / mean(&bp),
+                "proximity delta %",
+            );
+            close(
+                f("proximity_welch_p"),
+                welch_p(&prox(run), &bp),
+                "proximity Welch p",
+            );
+        }
+    }
+
+    // The HTML table: sorted by steps, ascending then descending.
+    let means: Vec<(String, f64)> = runs
+        .iter()
+        .map(|r| (format!("evalA/{}", r.method), mean(&reached(r))))
+        .collect();
+    let order = |body: &str| -> Vec<String> {
+        body.split("data-row=\"")
+            .skip(1)
+            .map(|s| s[..s.find('"').unwrap()].to_string())
+            .collect()
+    };
+    let mut asc = means.clone();
+    asc.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let asc: Vec<String> = asc.into_iter().map(|x| x.0).collect();
+    let page = d.get(&format!("/ops/compare?{q}&sort=steps")).await;
+    assert_eq!(page.status, StatusCode::OK, "{}", page.body);
+    assert_eq!(order(&page.body), asc);
+    let page = d.get(&format!("/ops/compare?{q}&sort=steps&desc=1")).await;
+    let mut desc = asc.clone();
+    desc.reverse();
+    assert_eq!(order(&page.body), desc);
+    // The baseline's mean with its CI, as the table prints it.
+    let (m, lo, hi) = ci95(&reached(base));
+    assert!(
+        page.body.contains(&format!("{m:.2} [{lo:.2}, {hi:.2}]")),
+        "the page shows the baseline's steps"
+    );
+    // The sorted CSV follows the table.
+    let sorted = d
+        .get(&format!("/ops/compare.csv?{q}&sort=steps&desc=1"))
+        .await;
+    let methods: Vec<String> = csv::Reader::from_reader(sorted.body.as_bytes())
+        .records()
+        .map(|r| format!("evalA/{}", &r.unwrap()[1]))
+        .collect();
+    assert_eq!(methods, desc);
+}
+
+#[sqlx::test(migrations = false)]
+async fn compare_view_matches_an_independent_computation_sqlite(pool: SqlitePool) {
+    check_compare_against_reference(&sqlite_dash(pool).await).await;
+}
+
+#[sqlx::test(migrations = false)]
+async fn compare_view_matches_an_independent_computation_postgres(pool: PgPool) {
+    check_compare_against_reference(&pg_dash(pool).await).await;
+}
+
+#[sqlx::test(migrations = false)]
+async fn compare_refuses_bad_selections_and_needs_a_login(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs");
+    write_fixture_eval(&root.0, "evalA", &fixture_runs(3));
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    let ok = "/ops/compare?rows=evalA/dwa,evalA/rl_oe";
+    assert_eq!(d.get(ok).await.status, StatusCode::OK);
+    let anonymous = d.get_as(ok, "").await;
+    assert_eq!(anonymous.status, StatusCode::SEE_OTHER);
+    for (uri, code) in [
+        ("/ops/compare", StatusCode::BAD_REQUEST),
+        ("/ops/compare?rows=nomethod", StatusCode::BAD_REQUEST),
+        (
+            "/ops/compare?rows=evalA/dwa&sort=colour",
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            "/ops/compare?rows=evalA/dwa&bogus=1",
+            StatusCode::BAD_REQUEST,
+        ),
+        ("/ops/compare?rows=evalA/teb", StatusCode::NOT_FOUND),
+        ("/ops/compare?rows=evalZ/dwa", StatusCode::NOT_FOUND),
+        (
+            "/ops/compare/fig9.svg?rows=evalA/dwa",
+            StatusCode::NOT_FOUND,
+        ),
+        ("/ops/runs/evalA", StatusCode::NOT_FOUND),
+        ("/ops/runs/nope/curves/return.svg", StatusCode::NOT_FOUND),
+    ] {
+        let r = d.get(uri).await;
+        assert_eq!(r.status, code, "{uri}: {}", r.body);
+    }
+    // Eleven rows: more than the figures have colours for.
+    let many: Vec<String> = (0..11).map(|i| format!("run{i}/m")).collect();
+    let r = d
+        .get(&format!("/ops/compare?rows={}", many.join(",")))
+        .await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST);
+}
+
+/// Every element's fill/stroke colours and every text of an SVG document.
+fn svg_parts(svg: &str) -> (Vec<String>, Vec<String>) {
+    let doc = roxmltree::Document::parse(svg).expect("the figure is well-formed XML");
+    assert_eq!(doc.root_element().tag_name().name(), "svg");
+    let mut colours = Vec::new();
+    let mut texts = Vec::new();
+    for n in doc.descendants() {
+        for a in ["fill", "stroke"] {
+            if let Some(v) = n.attribute(a) {
+                colours.push(v.to_ascii_uppercase());
+            }
+        }
+        if n.tag_name().name() == "text"
+            && let Some(t) = n.text()
+        {
+            texts.push(t.trim().to_string());
+        }
+    }
+    (colours, texts)
+}
+
+#[sqlx::test(migrations = false)]
+async fn figures_are_svg_with_one_series_per_method(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs");
+    write_fixture_eval(&root.0, "evalA", &fixture_runs(11));
+    write_fixture_training(&root.0, "trainA", 6);
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    let q = "rows=evalA/dwa,evalA/rl_oe,evalA/applr&baseline=evalA/dwa";
+    let palette: Vec<String> = (0..10).map(web::figures::method_color_hex).collect();
+    for fig in ["fig4", "fig5", "fig6", "fig7"] {
+        let r = d.get(&format!("/ops/compare/{fig}.svg?{q}")).await;
+        assert_eq!(r.status, StatusCode::OK, "{fig}: {}", r.body);
+        assert_eq!(r.content_type, "image/svg+xml");
+        let (colours, texts) = svg_parts(&r.body);
+        for (i, m) in METHODS.iter().enumerate() {
+            assert!(
+                texts.iter().any(|t| t == m),
+                "{fig}: a legend entry for {m} (texts: {texts:?})"
+            );
+            assert!(
+                colours.contains(&palette[i]),
+                "{fig}: {m}'s colour {} is drawn",
+                palette[i]
+            );
+        }
+        // No fourth method colour: one series per method, no more.
+        assert!(
+            !colours.contains(&palette[3]),
+            "{fig}: a colour beyond the three methods"
+        );
+    }
+    // Training curves: the deviation plot has its two series and eps_max.
+    let r = d.get("/ops/runs/trainA/curves/deviation.svg").await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.body);
+    let (colours, texts) = svg_parts(&r.body);
+    for (i, label) in ["mean deviation", "max deviation", "eps_max"]
+        .iter()
+        .enumerate()
+    {
+        assert!(texts.iter().any(|t| t == label), "{label} in {texts:?}");
+        assert!(colours.contains(&palette[i]));
+    }
+    for (metric, _) in web::figures::CURVES {
+        let r = d
+            .get(&format!("/ops/runs/trainA/curves/{metric}.svg"))
+            .await;
+        assert_eq!(r.status, StatusCode::OK, "{metric}");
+        svg_parts(&r.body);
+    }
+    assert_eq!(
+        d.get("/ops/runs/trainA/curves/colour.svg").await.status,
+        StatusCode::NOT_FOUND
+    );
+}
+
+#[sqlx::test(migrations = false)]
+async fn training_runs_are_indexed_as_they_grow(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs");
+    let dir = write_fixture_training(&root.0, "trainA", 4);
+    // A record being written (no newline yet) is not read.
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(dir.join("metrics.jsonl"))
+        .unwrap();
+    use std::io::Write;
+    let line5 = record_line(5);
+    f.write_all(&line5.as_bytes()[..20]).unwrap();
+    let r = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!(
+        (r.training_runs, r.metrics_added, r.models_added),
+        (1, 4, 1)
+    );
+    assert_eq!(d.runs.metrics("trainA").await.unwrap().len(), 4);
+    // The rest of the line, a malformed line, and one more good record.
+    f.write_all(&line5.as_bytes()[20..]).unwrap();
+    f.write_all(b"{not json\n").unwrap();
+    f.write_all(record_line(6).as_bytes()).unwrap();
+    let r = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!(r.metrics_added, 2, "{r:?}");
+    assert_eq!(r.problems.len(), 1, "{r:?}");
+    assert!(r.problems[0].contains("metrics.jsonl"), "{r:?}");
+    let recs = d.runs.metrics("trainA").await.unwrap();
+    let updates: Vec<i64> = recs
+        .iter()
+        .map(|r| r["updates"].as_i64().unwrap())
+        .collect();
+    assert_eq!(updates, vec![500, 1000, 1500, 2000, 2500, 3000]);
+    // Nothing new: nothing added, the model not hashed again.
+    let r = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!((r.metrics_added, r.models_added), (0, 0));
+
+    let page = d.get("/ops").await;
+    assert_eq!(page.status, StatusCode::OK);
+    assert!(page.body.contains("href=\"/ops/runs/trainA\""));
+    let page = d.get("/ops/runs/trainA").await;
+    assert_eq!(page.status, StatusCode::OK, "{}", page.body);
+    assert!(page.body.contains("<span id=\"record-count\">6</span>"));
+    assert!(
+        page.body.contains("training"),
+        "no summary.json: still training"
+    );
+    let json = d.get("/ops/runs/trainA/metrics.json").await;
+    let v: serde_json::Value = serde_json::from_str(&json.body).unwrap();
+    assert_eq!(v["records"].as_array().unwrap().len(), 6);
+    assert_eq!(v["models"][0]["label"], "model");
+    // Finished once summary.json appears.
+    std::fs::write(dir.join("summary.json"), "{}").unwrap();
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!(d.runs.run("trainA").await.unwrap().unwrap().finished, 1);
+}
+
+#[sqlx::test(migrations = false)]
+async fn a_malformed_evaluation_is_reported_and_keeps_what_was_indexed(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs");
+    let runs = fixture_runs(5);
+    write_fixture_eval(&root.0, "evalA", &runs);
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    // A new manifest whose episodes file is cut mid-line.
+    let mut m: EvalManifest =
+        serde_json::from_str(&std::fs::read_to_string(root.0.join("evalA/eval.json")).unwrap())
+            .unwrap();
+    m.created_ms += 1;
+    std::fs::write(
+        root.0.join("evalA/eval.json"),
+        serde_json::to_vec(&m).unwrap(),
+    )
+    .unwrap();
+    let eps = std::fs::read_to_string(root.0.join("evalA/episodes.jsonl")).unwrap();
+    std::fs::write(root.0.join("evalA/episodes.jsonl"), &eps[..eps.len() / 2]).unwrap();
+    let r = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert_eq!(r.evals_indexed, 0);
+    assert_eq!(r.problems.len(), 1, "{r:?}");
+    assert!(r.problems[0].contains("episodes.jsonl line"), "{r:?}");
+    // The earlier index is intact.
+    assert_eq!(
+        d.runs.episodes("evalA", "rl_oe").await.unwrap().len(),
+        EPISODES
+    );
+}

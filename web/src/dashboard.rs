@@ -1,0 +1,708 @@
+//! The operator dashboard (issue 6): runs, the compare view (the paper's
+//! Table I for any runs against any baseline, sortable, as CSV), the paper's
+//! Figures 4–7 and the training curves as SVG, and the live view of the zenoh
+//! network. Behind the admin login.
+//!
+//! The web crate does not know where runs are stored: the server's run store
+//! implements [`RunSource`] (the arrow points from `server` to `web`).
+
+use crate::auth::Admin;
+use crate::{AppError, AppState, figures};
+use askama::Template;
+use axum::Router;
+use axum::extract::{Path, RawQuery, State};
+use axum::http::header;
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::get;
+use serde::Serialize;
+
+/// A mean with its 95% CI (Student t) over `n` values.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Ci {
+    pub mean: f64,
+    pub low: f64,
+    pub high: f64,
+    pub n: usize,
+}
+
+/// One run as listed.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub name: String,
+    /// `train` or `eval`.
+    pub kind: String,
+    /// Training: the method; evaluation: its methods.
+    pub methods: Vec<String>,
+    /// Training: the expert; evaluation: the reference planner.
+    pub expert: String,
+    /// `in-process`, `zenoh` or `files`.
+    pub source: String,
+    pub finished: bool,
+    pub created_ms: i64,
+    /// Training: the last record's environment steps and updates.
+    pub env_steps: Option<i64>,
+    pub updates: Option<i64>,
+    pub models: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelView {
+    pub label: String,
+    pub sha256: String,
+    pub bytes: i64,
+    pub modified_ms: i64,
+}
+
+/// A training run: its records (metrics.jsonl lines) and exported models.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainingView {
+    pub run: RunSummary,
+    pub config: String,
+    pub records: Vec<serde_json::Value>,
+    pub models: Vec<ModelView>,
+}
+
+/// One (evaluation run, method): a row of the compare view.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize)]
+pub struct RowRef {
+    pub run: String,
+    pub method: String,
+}
+
+impl RowRef {
+    /// `run/method`.
+    pub fn parse(s: &str) -> Result<RowRef, AppError> {
+        match s.split_once('/') {
+            Some((run, method)) if !run.is_empty() && !method.is_empty() => Ok(RowRef {
+                run: run.into(),
+                method: method.into(),
+            }),
+            _ => Err(AppError::BadRequest(format!(
+                "{s:?} is not a run/method pair"
+            ))),
+        }
+    }
+    pub fn key(&self) -> String {
+        format!("{}/{}", self.run, self.method)
+    }
+}
+
+/// One row of Table I, with the per-episode values the figures draw.
+#[derive(Debug, Clone, Serialize)]
+pub struct CompareRow {
+    pub key: RowRef,
+    /// How the row is named in tables and legends.
+    pub label: String,
+    pub episodes: usize,
+    pub reached: usize,
+    pub aborted: usize,
+    pub timeouts: usize,
+    /// Steps over the episodes that reached the goal.
+    pub steps: Option<Ci>,
+    pub proximity: Option<Ci>,
+    /// Stuck steps as a % of all steps (pooled).
+    pub stuck_pct: f64,
+    pub rmse: Option<Ci>,
+    /// The planner the RMSE is measured against (the evaluation's reference).
+    pub rmse_reference: String,
+    pub collisions: usize,
+    /// Against the baseline row: delta % of the means and Welch's p.
+    pub steps_delta_pct: Option<f64>,
+    pub steps_p: Option<f64>,
+    pub proximity_delta_pct: Option<f64>,
+    pub proximity_p: Option<f64>,
+    pub is_baseline: bool,
+    #[serde(skip)]
+    pub rmse_values: Vec<f64>,
+    /// Every step's distance from the LiDAR to the nearest return (Fig. 6).
+    #[serde(skip)]
+    pub min_ranges: Vec<f64>,
+}
+
+/// What is alive on the zenoh network and how serving goes.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LiveView {
+    /// False when this process hosts no zenoh node (the portal alone).
+    pub connected: bool,
+    /// role -> ids holding a liveliness token.
+    pub alive: Vec<(String, Vec<String>)>,
+    pub models: Vec<LiveModel>,
+    /// Act queries per second over the last seconds.
+    pub act_rate_hz: f64,
+    /// Mean act latency (arrival to reply) over the same window, ms.
+    pub act_latency_ms: Option<f64>,
+    pub replies_inside: u64,
+    pub replies_projected: u64,
+    pub replies_expert: u64,
+    /// Projected / (inside + projected) over all replies so far.
+    pub projection_share: Option<f64>,
+    pub training: Option<LiveTraining>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveModel {
+    pub name: String,
+    pub version: u32,
+    pub method: String,
+    pub eps_max: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveTraining {
+    pub run: String,
+    pub updates: u64,
+    pub target_updates: u64,
+    pub actor_version: u32,
+    pub episodes: u64,
+    pub transitions_by_worker: Vec<(String, u64)>,
+}
+
+/// Where the dashboard's runs come from (the server's run store).
+#[async_trait::async_trait]
+pub trait RunSource: Send + Sync + 'static {
+    /// Every run, newest first.
+    async fn runs(&self) -> Result<Vec<RunSummary>, String>;
+    /// A training run (None if there is no training run of that name).
+    async fn training(&self, run: &str) -> Result<Option<TrainingView>, String>;
+    /// Table I rows for `rows`, with deltas and p-values against `baseline`
+    /// (which is one of `rows`). An unknown row is an error naming it.
+    async fn compare(
+        &self,
+        rows: &[RowRef],
+        baseline: &RowRef,
+    ) -> Result<Vec<CompareRow>, CompareError>;
+    /// The zenoh network as this process sees it.
+    async fn live(&self) -> LiveView;
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error("{0}")]
+    Unknown(String),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl From<CompareError> for AppError {
+    fn from(e: CompareError) -> AppError {
+        match e {
+            CompareError::Unknown(m) => AppError::NotFound(m),
+            CompareError::Internal(m) => AppError::Internal(m),
+        }
+    }
+}
+
+pub fn routes() -> Router<AppState> {
+    Router::new()
+        .route("/ops", get(dashboard))
+        .route("/ops/runs/{name}", get(training_page))
+        .route("/ops/runs/{name}/curves/{file}", get(training_curve))
+        .route("/ops/runs/{name}/metrics.json", get(training_json))
+        .route("/ops/compare", get(compare_page))
+        .route("/ops/compare.csv", get(compare_csv))
+        .route("/ops/compare/{file}", get(compare_figure))
+        .route("/ops/live", get(live_page))
+        .route("/ops/live.json", get(live_json))
+}
+
+fn source(state: &AppState) -> Result<&dyn RunSource, AppError> {
+    state
+        .runs
+        .as_deref()
+        .ok_or_else(|| AppError::NotFound("this portal has no run store".into()))
+}
+
+fn internal(e: String) -> AppError {
+    AppError::Internal(e)
+}
+
+fn ms_to_utc(ms: &i64) -> String {
+    let secs = ms.div_euclid(1000);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + (m <= 2) as i64;
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02} UTC",
+        rem / 3600,
+        rem % 3600 / 60
+    )
+}
+
+#[derive(Template)]
+#[template(path = "ops_dashboard.html")]
+struct DashboardPage {
+    csrf: String,
+    training: Vec<RunSummary>,
+    evals: Vec<RunSummary>,
+    live: LiveView,
+}
+
+impl DashboardPage {
+    fn when(&self, ms: &i64) -> String {
+        ms_to_utc(ms)
+    }
+}
+
+async fn dashboard(State(state): State<AppState>, admin: Admin) -> Result<Response, AppError> {
+    let src = source(&state)?;
+    let runs = src.runs().await.map_err(internal)?;
+    let (training, evals) = runs.into_iter().partition(|r| r.kind == "train");
+    let page = DashboardPage {
+        csrf: admin.session.csrf,
+        training,
+        evals,
+        live: src.live().await,
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+#[derive(Template)]
+#[template(path = "ops_training.html")]
+struct TrainingPage {
+    view: TrainingView,
+    curves: Vec<(&'static str, &'static str)>,
+    last: Vec<(String, String)>,
+}
+
+impl TrainingPage {
+    fn when(&self, ms: &i64) -> String {
+        ms_to_utc(ms)
+    }
+}
+
+async fn load_training(state: &AppState, name: &str) -> Result<TrainingView, AppError> {
+    source(state)?
+        .training(name)
+        .await
+        .map_err(internal)?
+        .ok_or_else(|| AppError::NotFound(format!("no training run {name:?}")))
+}
+
+async fn training_page(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path(name): Path<String>,
+) -> Result<Response, AppError> {
+    let view = load_training(&state, &name).await?;
+    let last = view
+        .records
+        .last()
+        .and_then(|r| r.as_object())
+        .map(|o| {
+            o.iter()
+                .map(|(k, v)| {
+                    let text = match v.as_f64() {
+                        Some(x) if x.fract() != 0.0 => format!("{x:.4}"),
+                        _ => v.to_string(),
+                    };
+                    (k.clone(), text)
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let page = TrainingPage {
+        view,
+        curves: figures::CURVES.to_vec(),
+        last,
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+fn svg(body: String) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "image/svg+xml"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+async fn training_curve(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path((name, file)): Path<(String, String)>,
+) -> Result<Response, AppError> {
+    let metric = file
+        .strip_suffix(".svg")
+        .ok_or_else(|| AppError::NotFound(format!("no figure {file:?}")))?;
+    let view = load_training(&state, &name).await?;
+    let drawn = figures::training_curve(&view, metric)
+        .ok_or_else(|| AppError::NotFound(format!("no training curve {metric:?}")))?;
+    Ok(svg(drawn.map_err(internal)?))
+}
+
+async fn training_json(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path(name): Path<String>,
+) -> Result<Response, AppError> {
+    let view = load_training(&state, &name).await?;
+    Ok(axum::Json(view).into_response())
+}
+
+/// The compare view's query: `rows` (repeated or comma-separated
+/// `run/method`), `baseline`, `sort`, `desc`.
+#[derive(Debug, Clone)]
+pub struct CompareQuery {
+    pub rows: Vec<RowRef>,
+    pub baseline: RowRef,
+    pub sort: SortKey,
+    pub desc: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SortKey {
+    None,
+    Method,
+    Steps,
+    Proximity,
+    Stuck,
+    Aborted,
+    Rmse,
+    Reached,
+}
+
+impl SortKey {
+    fn parse(s: &str) -> Result<SortKey, AppError> {
+        Ok(match s {
+            "" => SortKey::None,
+            "method" => SortKey::Method,
+            "steps" => SortKey::Steps,
+            "proximity" => SortKey::Proximity,
+            "stuck" => SortKey::Stuck,
+            "aborted" => SortKey::Aborted,
+            "rmse" => SortKey::Rmse,
+            "reached" => SortKey::Reached,
+            other => {
+                return Err(AppError::BadRequest(format!(
+                    "cannot sort by {other:?}: method, steps, proximity, stuck, aborted, rmse or reached"
+                )));
+            }
+        })
+    }
+    fn name(self) -> &'static str {
+        match self {
+            SortKey::None => "",
+            SortKey::Method => "method",
+            SortKey::Steps => "steps",
+            SortKey::Proximity => "proximity",
+            SortKey::Stuck => "stuck",
+            SortKey::Aborted => "aborted",
+            SortKey::Rmse => "rmse",
+            SortKey::Reached => "reached",
+        }
+    }
+}
+
+/// At most this many rows in one comparison (the palette has 10 colours).
+pub const MAX_COMPARE_ROWS: usize = 10;
+
+impl CompareQuery {
+    pub fn parse(raw: Option<&str>) -> Result<CompareQuery, AppError> {
+        let pairs: Vec<(String, String)> = serde_urlencoded::from_str(raw.unwrap_or(""))
+            .map_err(|e| AppError::BadRequest(format!("bad query string: {e}")))?;
+        let mut rows: Vec<RowRef> = Vec::new();
+        let (mut baseline, mut sort, mut desc) = (None, SortKey::None, false);
+        for (k, v) in &pairs {
+            match k.as_str() {
+                "rows" => {
+                    for part in v.split(',').filter(|p| !p.is_empty()) {
+                        let r = RowRef::parse(part)?;
+                        if !rows.contains(&r) {
+                            rows.push(r);
+                        }
+                    }
+                }
+                "baseline" => baseline = Some(RowRef::parse(v)?),
+                "sort" => sort = SortKey::parse(v)?,
+                "desc" => desc = v == "1" || v == "true",
+                "csrf" => {}
+                other => {
+                    return Err(AppError::BadRequest(format!("unknown parameter {other:?}")));
+                }
+            }
+        }
+        if rows.is_empty() {
+            return Err(AppError::BadRequest(
+                "pick at least one run/method to compare".into(),
+            ));
+        }
+        let baseline = baseline.unwrap_or_else(|| rows[0].clone());
+        if !rows.contains(&baseline) {
+            rows.insert(0, baseline.clone());
+        }
+        if rows.len() > MAX_COMPARE_ROWS {
+            return Err(AppError::BadRequest(format!(
+                "at most {MAX_COMPARE_ROWS} rows in one comparison ({} asked)",
+                rows.len()
+            )));
+        }
+        Ok(CompareQuery {
+            rows,
+            baseline,
+            sort,
+            desc,
+        })
+    }
+
+    /// The query string for the same selection with another sort.
+    pub fn with_sort(&self, sort: &str, desc: bool) -> String {
+        let rows = self
+            .rows
+            .iter()
+            .map(RowRef::key)
+            .collect::<Vec<_>>()
+            .join(",");
+        let mut pairs = vec![("rows", rows), ("baseline", self.baseline.key())];
+        if !sort.is_empty() {
+            pairs.push(("sort", sort.to_string()));
+            if desc {
+                pairs.push(("desc", "1".into()));
+            }
+        }
+        serde_urlencoded::to_string(pairs).unwrap_or_default()
+    }
+}
+
+fn ci_key(c: &Option<Ci>) -> f64 {
+    c.map_or(f64::INFINITY, |c| c.mean)
+}
+
+/// Rows in the asked order; ties keep the selection's order.
+pub fn sort_rows(rows: &mut [CompareRow], key: SortKey, desc: bool) {
+    use std::cmp::Ordering;
+    let cmp = |a: &CompareRow, b: &CompareRow| -> Ordering {
+        match key {
+            SortKey::None => Ordering::Equal,
+            SortKey::Method => a.label.cmp(&b.label),
+            SortKey::Steps => ci_key(&a.steps).total_cmp(&ci_key(&b.steps)),
+            SortKey::Proximity => ci_key(&a.proximity).total_cmp(&ci_key(&b.proximity)),
+            SortKey::Stuck => a.stuck_pct.total_cmp(&b.stuck_pct),
+            SortKey::Aborted => a.aborted.cmp(&b.aborted),
+            SortKey::Rmse => ci_key(&a.rmse).total_cmp(&ci_key(&b.rmse)),
+            SortKey::Reached => a.reached.cmp(&b.reached),
+        }
+    };
+    rows.sort_by(|a, b| if desc { cmp(b, a) } else { cmp(a, b) });
+}
+
+/// Rows in selection order (colours follow it), then a sorted copy for the table.
+async fn compared(
+    state: &AppState,
+    q: &CompareQuery,
+) -> Result<(Vec<CompareRow>, Vec<CompareRow>), AppError> {
+    let rows = source(state)?.compare(&q.rows, &q.baseline).await?;
+    let mut sorted = rows.clone();
+    sort_rows(&mut sorted, q.sort, q.desc);
+    Ok((rows, sorted))
+}
+
+pub fn fmt_ci(c: &Option<Ci>) -> String {
+    match c {
+        Some(c) if c.n > 1 => format!("{:.2} [{:.2}, {:.2}]", c.mean, c.low, c.high),
+        Some(c) => format!("{:.2} (n = 1)", c.mean),
+        None => "—".into(),
+    }
+}
+
+pub fn fmt_delta(d: &Option<f64>, p: &Option<f64>) -> String {
+    match (d, p) {
+        (Some(d), Some(p)) if *p < 0.001 => format!("{d:+.1}% (p < 0.001)"),
+        (Some(d), Some(p)) => format!("{d:+.1}% (p = {p:.3})"),
+        _ => "—".into(),
+    }
+}
+
+#[derive(Template)]
+#[template(path = "ops_compare.html")]
+struct ComparePage {
+    query: CompareQuery,
+    rows: Vec<CompareRow>,
+    colors: Vec<(String, String)>,
+    figure_query: String,
+    csv_query: String,
+}
+
+impl ComparePage {
+    fn ci(&self, c: &Option<Ci>) -> String {
+        fmt_ci(c)
+    }
+    fn delta(&self, d: &Option<f64>, p: &Option<f64>) -> String {
+        fmt_delta(d, p)
+    }
+    /// The header link sorting by `key` (toggling the direction if it is the current key).
+    fn sort_link(&self, key: &str) -> String {
+        let desc = self.query.sort.name() == key && !self.query.desc;
+        format!("/ops/compare?{}", self.query.with_sort(key, desc))
+    }
+    fn arrow(&self, key: &str) -> &'static str {
+        match (self.query.sort.name() == key, self.query.desc) {
+            (true, false) => " ▲",
+            (true, true) => " ▼",
+            _ => "",
+        }
+    }
+}
+
+async fn compare_page(
+    State(state): State<AppState>,
+    _admin: Admin,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, AppError> {
+    let q = CompareQuery::parse(raw.as_deref())?;
+    let (in_order, sorted) = compared(&state, &q).await?;
+    let colors = in_order
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.label.clone(), figures::method_color_hex(i)))
+        .collect();
+    let figure_query = q.with_sort("", false);
+    let page = ComparePage {
+        csv_query: q.with_sort(q.sort.name(), q.desc),
+        query: q,
+        rows: sorted,
+        colors,
+        figure_query,
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x}")).unwrap_or_default()
+}
+
+/// Table I as CSV, one row per compared run/method, in the table's order.
+pub fn compare_csv_text(rows: &[CompareRow]) -> Result<String, AppError> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let header = [
+        "run",
+        "method",
+        "baseline",
+        "episodes",
+        "reached",
+        "aborted",
+        "timeouts",
+        "steps_mean",
+        "steps_ci_low",
+        "steps_ci_high",
+        "steps_n",
+        "steps_delta_pct",
+        "steps_welch_p",
+        "proximity_pct_mean",
+        "proximity_ci_low",
+        "proximity_ci_high",
+        "proximity_delta_pct",
+        "proximity_welch_p",
+        "stuck_pct",
+        "rmse_mean",
+        "rmse_ci_low",
+        "rmse_ci_high",
+        "rmse_reference",
+        "collisions",
+    ];
+    let internal = |e: csv::Error| AppError::Internal(e.to_string());
+    w.write_record(header).map_err(internal)?;
+    for r in rows {
+        let c = |x: &Option<Ci>, f: fn(&Ci) -> f64| opt(x.as_ref().map(f));
+        w.write_record([
+            r.key.run.clone(),
+            r.key.method.clone(),
+            (r.is_baseline as u8).to_string(),
+            r.episodes.to_string(),
+            r.reached.to_string(),
+            r.aborted.to_string(),
+            r.timeouts.to_string(),
+            c(&r.steps, |c| c.mean),
+            c(&r.steps, |c| c.low),
+            c(&r.steps, |c| c.high),
+            r.steps.map_or(0, |c| c.n).to_string(),
+            opt(r.steps_delta_pct),
+            opt(r.steps_p),
+            c(&r.proximity, |c| c.mean),
+            c(&r.proximity, |c| c.low),
+            c(&r.proximity, |c| c.high),
+            opt(r.proximity_delta_pct),
+            opt(r.proximity_p),
+            format!("{}", r.stuck_pct),
+            c(&r.rmse, |c| c.mean),
+            c(&r.rmse, |c| c.low),
+            c(&r.rmse, |c| c.high),
+            r.rmse_reference.clone(),
+            r.collisions.to_string(),
+        ])
+        .map_err(internal)?;
+    }
+    let bytes = w
+        .into_inner()
+        .map_err(|e| AppError::Internal(e.to_string()))?;
+    String::from_utf8(bytes).map_err(|e| AppError::Internal(e.to_string()))
+}
+
+async fn compare_csv(
+    State(state): State<AppState>,
+    _admin: Admin,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, AppError> {
+    let q = CompareQuery::parse(raw.as_deref())?;
+    let (_, sorted) = compared(&state, &q).await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8"),
+            (
+                header::CONTENT_DISPOSITION,
+                "attachment; filename=\"table1.csv\"",
+            ),
+        ],
+        compare_csv_text(&sorted)?,
+    )
+        .into_response())
+}
+
+async fn compare_figure(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path(file): Path<String>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, AppError> {
+    let draw: fn(&[CompareRow]) -> Result<String, String> = match file.as_str() {
+        "fig4.svg" => figures::fig4_steps_proximity,
+        "fig5.svg" => figures::fig5_rmse,
+        "fig6.svg" => figures::fig6_obstacle_distance,
+        "fig7.svg" => figures::fig7_stuck_aborted,
+        other => return Err(AppError::NotFound(format!("no figure {other:?}"))),
+    };
+    let q = CompareQuery::parse(raw.as_deref())?;
+    let (in_order, _) = compared(&state, &q).await?;
+    Ok(svg(draw(&in_order).map_err(internal)?))
+}
+
+#[derive(Template)]
+#[template(path = "ops_live.html")]
+struct LivePage {
+    live: LiveView,
+}
+
+impl LivePage {
+    fn pct(&self, x: &f64) -> String {
+        format!("{:.1}%", 100.0 * x)
+    }
+}
+
+async fn live_page(State(state): State<AppState>, _admin: Admin) -> Result<Response, AppError> {
+    let live = source(&state)?.live().await;
+    Ok(Html(LivePage { live }.render()?).into_response())
+}
+
+async fn live_json(State(state): State<AppState>, _admin: Admin) -> Result<Response, AppError> {
+    Ok(axum::Json(source(&state)?.live().await).into_response())
+}
