@@ -5,23 +5,18 @@
 #   auth for the local `tether` superuser, data in ${TETHER_PG_DIR:-/tmp/tether-pg};
 #   DATABASE_URL points at it (the #[sqlx::test] PostgreSQL tests need it);
 # - headless Chromium and its chromedriver (the browser end-to-end test);
-# - ffmpeg (rendering episodes to video).
+# - ffmpeg (rendering episodes to video);
+# - fonts-dejavu-core (the dashboard's SVG figures measure their labels with it).
 # Starting twice is harmless: a running cluster is reused.
 
 need=()
 command -v chromium > /dev/null || need+=(chromium)
 command -v chromedriver > /dev/null || need+=(chromium-driver)
 command -v ffmpeg > /dev/null || need+=(ffmpeg)
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${TETHER_FONT:-}" ] || need+=(fonts-dejavu-core)
 ls -d /usr/lib/postgresql/*/bin > /dev/null 2>&1 || need+=(postgresql)
-if [ ${#need[@]} -gt 0 ]; then
-  if [ "$(id -u)" -ne 0 ]; then
-    echo "scripts/services.sh: missing ${need[*]}; run as root or: sudo apt-get install ${need[*]}" >&2
-    exit 1
-  fi
-  echo "installing ${need[*]} (Debian packages)" >&2
-  DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends "${need[@]}" > /tmp/tether-apt.log 2>&1 \
-    || { apt-get update > /dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends "${need[@]}"; }
-fi
+source scripts/apt.sh
+ensure_debian_packages ${need[@]+"${need[@]}"}
 
 pg_bin=$(ls -d /usr/lib/postgresql/*/bin | sort -V | tail -n 1)
 pg_dir=${TETHER_PG_DIR:-/tmp/tether-pg}

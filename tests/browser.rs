@@ -37,8 +37,6 @@ fn render(dir: &std::path::Path, planner: &str) -> std::path::PathBuf {
 
 #[test]
 fn a_participant_completes_a_study_in_headless_chromium() {
-    let chromedriver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "chromedriver".into());
-    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
     let dir = temp_dir("browser");
     let videos = [render(&dir, "dwa"), render(&dir, "teb")];
 
@@ -71,54 +69,82 @@ fn a_participant_completes_a_study_in_headless_chromium() {
     }
     wait_for_portal(port);
 
-    let driver_port = free_port();
-    let mut driver = Proc::spawn(
-        "chromedriver",
-        Command::new(&chromedriver).arg(format!("--port={driver_port}")),
-        &dir,
-    );
-    // chromedriver keeps connections alive (so no one-shot GET): wait for its port.
-    wait_for("chromedriver", Duration::from_secs(30), || {
-        std::net::TcpStream::connect(("127.0.0.1", driver_port)).ok()
-    });
-
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let profile = dir.join("chromium-profile");
-    let result = rt.block_on(async {
-        let mut caps = serde_json::Map::new();
-        caps.insert(
-            "goog:chromeOptions".into(),
-            serde_json::json!({
-                "binary": chromium,
-                "args": [
-                    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                    "--no-first-run", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync",
-                    "--autoplay-policy=no-user-gesture-required",
-                    "--window-size=412,915",
-                    format!("--user-data-dir={}", profile.display()),
-                ]
-            }),
-        );
-        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-        let c = ClientBuilder::new(connector)
-            .capabilities(caps)
-            .connect(&format!("http://127.0.0.1:{driver_port}"))
-            .await
-            .expect("a chromium session");
-        let r = study(&c, port, &shas).await;
-        let _ = c.close().await;
-        r
-    });
-    driver.kill();
+    let result = Browser::start(&dir, "412,915").run(async |c| study(c, port, &shas).await);
     portal.kill();
     if let Err(e) = result {
         panic!("{e}\nportal log:\n{}", portal.log_text());
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// chromedriver and a headless Chromium session (window `w,h`), with the
+/// runtime its client runs on.
+struct Browser {
+    driver: Proc,
+    rt: tokio::runtime::Runtime,
+    client: fantoccini::Client,
+}
+
+impl Browser {
+    fn start(dir: &std::path::Path, window: &str) -> Browser {
+        let chromedriver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "chromedriver".into());
+        let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+        let driver_port = free_port();
+        let driver = Proc::spawn(
+            "chromedriver",
+            Command::new(&chromedriver).arg(format!("--port={driver_port}")),
+            dir,
+        );
+        // chromedriver keeps connections alive (so no one-shot GET): wait for its port.
+        wait_for("chromedriver", Duration::from_secs(30), || {
+            std::net::TcpStream::connect(("127.0.0.1", driver_port)).ok()
+        });
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let profile = dir.join("chromium-profile");
+        let client = rt.block_on(async {
+            let mut caps = serde_json::Map::new();
+            caps.insert(
+                "goog:chromeOptions".into(),
+                serde_json::json!({
+                    "binary": chromium,
+                    "args": [
+                        "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        "--autoplay-policy=no-user-gesture-required",
+                        format!("--window-size={window}"),
+                        format!("--user-data-dir={}", profile.display()),
+                    ]
+                }),
+            );
+            let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+            ClientBuilder::new(connector)
+                .capabilities(caps)
+                .connect(&format!("http://127.0.0.1:{driver_port}"))
+                .await
+                .expect("a chromium session")
+        });
+        Browser { driver, rt, client }
+    }
+
+    /// Runs `f` with the session, then closes it and stops chromedriver.
+    fn run<T>(self, f: impl AsyncFnOnce(&fantoccini::Client) -> R<T>) -> R<T> {
+        let Browser {
+            mut driver,
+            rt,
+            client,
+        } = self;
+        let r = rt.block_on(async {
+            let r = f(&client).await;
+            let _ = client.clone().close().await;
+            r
+        });
+        driver.kill();
+        r
+    }
 }
 
 type R<T> = Result<T, Box<dyn std::error::Error>>;
@@ -328,6 +354,184 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
             );
             assert!(cell.contains("n = 1"), "{cell}");
         }
+    }
+    Ok(())
+}
+
+/// The quick start end to end with a tiny budget (400 steps, 3 episodes):
+/// it trains, evaluates, renders, creates the demo study and serves; then
+/// Chromium logs in, opens the dashboard, compares the quick start's two
+/// methods (table, sorting, the four figures load), opens the training
+/// curves and sees the demo robot on the live view; the demo study's
+/// participant link opens.
+#[test]
+fn the_quick_start_serves_a_dashboard_chromium_can_use() {
+    let dir = temp_dir("quickstart");
+    let (port, zenoh_port) = (free_port(), free_port());
+    let out_path = dir.join("quickstart.out");
+    let log = dir.join("quickstart.log");
+    let child = Command::new(bin("server"))
+        .arg("quickstart")
+        .arg("--dir")
+        .arg(dir.join("demo"))
+        .args(["--steps", "400", "--warmup", "300", "--episodes", "3"])
+        .args(["--listen", &format!("127.0.0.1:{port}")])
+        .args(["--zenoh-port", &zenoh_port.to_string()])
+        .env("TETHER_ADMIN_PASSWORD", PASSWORD)
+        .env("ORT_DYLIB_PATH", system_tests::ort_dylib())
+        .stdout(std::fs::File::create(&out_path).unwrap())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut qs = Proc {
+        name: "quickstart".into(),
+        child,
+        log,
+    };
+    wait_for("the quick start's portal", Duration::from_secs(600), || {
+        assert!(
+            qs.alive(),
+            "the quick start exited:\n{}\n{}",
+            std::fs::read_to_string(&out_path).unwrap_or_default(),
+            qs.log_text()
+        );
+        system_tests::http_get(port, "/admin/login").filter(|(s, _)| *s == 200)
+    });
+    let printed = std::fs::read_to_string(&out_path).unwrap();
+    assert!(printed.contains("Table I"), "{printed}");
+    let link = printed
+        .lines()
+        .find_map(|l| l.strip_prefix("Demo study link:"))
+        .expect("the study link is printed")
+        .trim()
+        .to_string();
+    let result = Browser::start(&dir, "1280,1000").run(async |c| dashboard(c, port, &link).await);
+    qs.kill();
+    if let Err(e) = result {
+        panic!(
+            "{e}\nquick start output:\n{}\nlog:\n{}",
+            std::fs::read_to_string(&out_path).unwrap_or_default(),
+            qs.log_text()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Polls until every image of the page has loaded with a non-zero width.
+async fn images_loaded(c: &fantoccini::Client, at_least: usize) -> R<()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let v = c
+            .execute(
+                "return Array.from(document.images).map(i => i.complete && i.naturalWidth > 0);",
+                vec![],
+            )
+            .await?;
+        let flags: Vec<bool> = serde_json::from_value(v)?;
+        if flags.len() >= at_least && flags.iter().all(|f| *f) {
+            return Ok(());
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            return Err(format!("images loaded: {flags:?} (want {at_least})").into());
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    c.goto(&format!("{base}/ops")).await?;
+    c.wait()
+        .for_element(Locator::Css("input[name=password]"))
+        .await?
+        .send_keys(PASSWORD)
+        .await?;
+    c.find(Locator::Css("button[type=submit]"))
+        .await?
+        .click()
+        .await?;
+    c.wait()
+        .for_element(Locator::Css("textarea[name=videos]"))
+        .await?;
+    // The dashboard: the training run, the evaluation's rows.
+    c.goto(&format!("{base}/ops")).await?;
+    let runs = c
+        .wait()
+        .for_element(Locator::Id("training-runs"))
+        .await?
+        .text()
+        .await?;
+    if !runs.contains("td3oe_dwa_quick") || !runs.contains("td3oe") {
+        return Err(format!("the training run is not listed: {runs}").into());
+    }
+    for sel in [
+        "input[name=rows][value='eval_quick/dwa']",
+        "input[name=rows][value='eval_quick/td3oe']",
+        "input[name=baseline][value='eval_quick/dwa']",
+        "#compare-form button[type=submit]",
+    ] {
+        c.find(Locator::Css(sel)).await?.click().await?;
+    }
+    // The compare view: two rows, DWA the baseline, the figures drawn.
+    let table = c
+        .wait()
+        .for_element(Locator::Id("table1"))
+        .await?
+        .text()
+        .await?;
+    let rows = c.find_all(Locator::Css("#table1 tr[data-row]")).await?;
+    if rows.len() != 2 || !table.contains("(baseline)") || !table.contains("td3oe") {
+        return Err(format!("the compare table: {table}").into());
+    }
+    images_loaded(c, 4).await?;
+    // Sorting by steps (a header link) keeps both rows.
+    c.find(Locator::Css("th a[href*='sort=steps']"))
+        .await?
+        .click()
+        .await?;
+    c.wait()
+        .for_element(Locator::Css("th a[href*='desc=1']"))
+        .await?;
+    if !c.current_url().await?.as_str().contains("sort=steps") {
+        return Err("sorting did not change the URL".into());
+    }
+    if c.find_all(Locator::Css("#table1 tr[data-row]"))
+        .await?
+        .len()
+        != 2
+    {
+        return Err("rows lost by sorting".into());
+    }
+    // Training curves.
+    c.goto(&format!("{base}/ops/runs/td3oe_dwa_quick")).await?;
+    wait_for_text(c, "run-state", "finished").await?;
+    images_loaded(c, 5).await?;
+    // Live: the demo robot holds a liveliness token and is being served.
+    let t0 = std::time::Instant::now();
+    loop {
+        c.goto(&format!("{base}/ops/live")).await?;
+        let alive = match c.find(Locator::Id("alive")).await {
+            Ok(e) => e.text().await.unwrap_or_default(),
+            Err(_) => String::new(),
+        };
+        let served = match c.find(Locator::Id("serving")).await {
+            Ok(e) => e.text().await.unwrap_or_default(),
+            Err(_) => String::new(),
+        };
+        if alive.contains("robot") && !served.contains(" 0 / 0 / 0") {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            return Err(format!("live view: alive {alive:?}, serving {served:?}").into());
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    // The demo study opens for a participant.
+    c.goto(link).await?;
+    c.wait().for_element(Locator::Css("form")).await?;
+    let body = c.find(Locator::Css("body")).await?.text().await?;
+    if !body.contains("Tether demo: TD3+OE against DWA") || !body.contains("agree to take part") {
+        return Err(format!("the study link shows: {body}").into());
     }
     Ok(())
 }

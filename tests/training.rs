@@ -154,6 +154,30 @@ fn training_goes_on_when_a_worker_dies() {
             .flatten()
             .any(|e| e.path().join("model.onnx").exists())
     );
+    // The run store indexes the hub's run as one fed over zenoh, with every
+    // monitoring record and its model.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let url = format!("sqlite://{}", dir.join("runs.db").display());
+        let store = server::runs::RunStore::connect(&url).await.unwrap();
+        let r = server::runs::index_root(&store, &dir, None).await.unwrap();
+        assert!(r.problems.is_empty(), "{r:?}");
+        let run = store.run("run").await.unwrap().expect("the run is indexed");
+        assert_eq!(
+            (run.kind.as_str(), run.source.as_str(), run.method.as_str()),
+            ("train", "zenoh", "td3oe")
+        );
+        assert_eq!(run.finished, 1);
+        assert_eq!(
+            store.metrics("run").await.unwrap().len(),
+            metrics.lines().count()
+        );
+        assert_eq!(store.models("run").await.unwrap().len(), 1);
+        store.close().await;
+    });
 
     // The surviving worker learns that the run is over and stops by itself.
     let status = a.wait_exit(Duration::from_secs(60));

@@ -5,6 +5,7 @@ pub mod hub;
 pub mod learner;
 pub mod portal;
 pub mod portal_load;
+pub mod quickstart;
 pub mod runs;
 pub mod serve;
 pub mod state;

@@ -158,6 +158,10 @@ pub fn portal_command(dir: &std::path::Path, port: u16, password: &str) -> Comma
         .arg(format!("sqlite://{}", dir.join("portal.db").display()))
         .arg("--media")
         .arg(dir.join("media"))
+        .arg("--runs")
+        .arg(dir.join("runs"))
+        .arg("--models-dir")
+        .arg(dir.join("models"))
         .env("TETHER_ADMIN_PASSWORD", password);
     cmd
 }

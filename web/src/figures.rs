@@ -254,7 +254,6 @@ fn histogram_lines(
     hi: f64,
     bins: usize,
 ) -> Result<String, String> {
-    ensure_font()?;
     let hists: Vec<Vec<f64>> = series
         .iter()
         .map(|(_, v)| histogram_fractions(v, lo, hi, bins))
@@ -262,6 +261,31 @@ fn histogram_lines(
     let top = hists.iter().flatten().fold(0.0f64, |a, b| a.max(*b));
     let top = if top > 0.0 { top * 1.1 } else { 1.0 };
     let width = (hi - lo) / bins as f64;
+    let lines: Vec<(String, Vec<(f64, f64)>)> = series
+        .iter()
+        .zip(&hists)
+        .map(|((label, _), h)| {
+            let pts = h
+                .iter()
+                .enumerate()
+                .map(|(b, f)| (lo + (b as f64 + 0.5) * width, *f))
+                .collect();
+            (label.clone(), pts)
+        })
+        .collect();
+    line_chart(title, x_desc, "fraction", (lo, hi), (0.0, top), &lines)
+}
+
+/// Lines (one labelled series each, in the method colours) on one chart.
+fn line_chart(
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<String, String> {
+    ensure_font()?;
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
@@ -270,24 +294,19 @@ fn histogram_lines(
             .caption(title, ("sans-serif", 16))
             .margin(10)
             .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(lo..hi, 0f64..top)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err)?;
         chart
             .configure_mesh()
             .x_desc(x_desc)
-            .y_desc("fraction")
+            .y_desc(y_desc)
             .draw()
             .map_err(err)?;
-        for (i, ((label, _), h)) in series.iter().zip(&hists).enumerate() {
+        for (i, (label, pts)) in series.iter().enumerate() {
             let c = method_color(i);
             chart
-                .draw_series(LineSeries::new(
-                    h.iter()
-                        .enumerate()
-                        .map(|(b, f)| (lo + (b as f64 + 0.5) * width, *f)),
-                    c.stroke_width(2),
-                ))
+                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
                 .map_err(err)?
                 .label(label.clone())
                 .legend(move |(x, y)| {
@@ -383,7 +402,6 @@ pub fn training_curve(view: &TrainingView, metric: &str) -> Option<Result<String
 }
 
 fn draw_curve(view: &TrainingView, title: &str, fields: &[(&str, &str)]) -> Result<String, String> {
-    ensure_font()?;
     let series: Vec<(String, Vec<(f64, f64)>)> = fields
         .iter()
         .map(|(label, key)| {
@@ -420,39 +438,5 @@ fn draw_curve(view: &TrainingView, title: &str, fields: &[(&str, &str)]) -> Resu
     } else {
         (0.0, 1.0)
     };
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 16))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("environment steps")
-            .draw()
-            .map_err(err)?;
-        for (i, (label, pts)) in series.iter().enumerate() {
-            let c = method_color(i);
-            chart
-                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-                .map_err(err)?
-                .label(label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .draw()
-            .map_err(err)?;
-        root.present().map_err(err)?;
-    }
-    Ok(svg)
+    line_chart(title, "environment steps", "", (x0, x1), (y0, y1), &series)
 }

@@ -182,6 +182,11 @@ enum Cmd {
         #[command(flatten)]
         portal_db: PortalDbArgs,
     },
+    /// The whole system from one command: train TD3+OE against DWA for a short
+    /// budget, evaluate both on the same seeded episodes, render the study's
+    /// videos, create a demo study, then serve the zenoh server (with a demo
+    /// robot) and the portal with its dashboard until Ctrl-C.
+    Quickstart(server::quickstart::QuickstartOptions),
     /// Rating submissions through the portal on loopback: N participants at
     /// once, each posting its videos' six-item forms; then every rating is read
     /// back (lost / wrong / extra must be 0).
@@ -268,6 +273,11 @@ fn load_config(path: Option<&std::path::Path>) -> Result<TrainConfig> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Quickstart(mut opts) => {
+            opts.admin_password = std::env::var("TETHER_ADMIN_PASSWORD").ok();
+            server::quickstart::run(opts)?;
+            Ok(())
+        }
         Cmd::Portal {
             listen,
             sqlite_sync,

@@ -1,0 +1,544 @@
+//! `server quickstart`: the whole system from one command, on embedded
+//! defaults (an SQLite file, zenoh on loopback, in-process workers).
+//!
+//! Stages, each with its own progress bar:
+//! 1. train TD3+OE with DWA as the online expert for a short budget (the
+//!    learner and the simulator on separate threads, as `server train`);
+//! 2. evaluate it and DWA over the same seeded episodes (`eval.json` +
+//!    episodes + signals, as `sim_worker eval --out`);
+//! 3. render the study's three scenarios for both to WebM (ffmpeg);
+//! 4. open the portal database, index the runs, import the videos, create a
+//!    demo study with one participant link;
+//! 5. serve: the zenoh policy server with the trained model, a demo robot
+//!    driving the hospital through it over zenoh (so the live view has
+//!    something to show), and the portal with the dashboard, until Ctrl-C.
+//!
+//! Everything lands in one directory (default `demo/`), marked as the quick
+//! start's so that a second run may replace it and nothing else is touched.
+
+use crate::learner::train::{Method, TrainConfig, TrainRequest, train};
+use crate::portal::{PortalOptions, open_with, shutdown_signal};
+use crate::state::ServerState;
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_worker::eval::{
+    self, Controller, EpisodeSource, EvalConfig, EvalManifest, EvalMethod, PlannerController,
+};
+use sim_worker::map::Map;
+use sim_worker::planner::PlannerKind;
+use sim_worker::policy::{OnnxPolicy, PolicyController};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The study's scenarios (the paper's three recorded situations).
+pub const SCENARIOS: [&str; 3] = [
+    "hallway_trash_can_person",
+    "corridor_person",
+    "doorway_crossing",
+];
+
+/// The run names the quick start writes.
+pub const TRAIN_RUN: &str = "td3oe_dwa_quick";
+pub const EVAL_RUN: &str = "eval_quick";
+/// The served model's name (`tether/policy/td3oe_quick/act`).
+pub const MODEL: &str = "td3oe_quick";
+const MARKER: &str = ".tether-quickstart";
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct QuickstartOptions {
+    /// Where everything goes (replaced if it is a previous quick start's).
+    #[arg(long, default_value = "demo")]
+    pub dir: PathBuf,
+    /// Environment steps of training (one update per step after the warm-up).
+    #[arg(long, default_value_t = 6000)]
+    pub steps: u64,
+    /// Noisy-expert warm-up steps (no updates).
+    #[arg(long, default_value_t = 2000)]
+    pub warmup: u64,
+    /// Paired evaluation episodes per method.
+    #[arg(long, default_value_t = 30)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The portal's address.
+    #[arg(long, default_value = "127.0.0.1:8090")]
+    pub listen: SocketAddr,
+    /// The zenoh server's TCP port on 127.0.0.1.
+    #[arg(long, default_value_t = 7447)]
+    pub zenoh_port: u16,
+    /// Stop once everything is set up instead of serving until Ctrl-C.
+    #[arg(long)]
+    pub exit: bool,
+    /// From TETHER_ADMIN_PASSWORD (never a command-line argument).
+    #[arg(skip)]
+    pub admin_password: Option<String>,
+}
+
+/// What the quick start made (printed at the end; tests read it).
+#[derive(Debug, Clone)]
+pub struct QuickstartReport {
+    pub model: PathBuf,
+    pub table: String,
+    pub videos: Vec<PathBuf>,
+    pub study_id: String,
+    pub participant_url: String,
+    pub dashboard_url: String,
+    pub admin_password: Option<String>,
+    pub stage_seconds: Vec<(&'static str, f64)>,
+}
+
+fn bar(len: u64, prefix: &str, unit: &str) -> ProgressBar {
+    let b = ProgressBar::new(len);
+    b.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{prefix:>9}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{elapsed_precise}} {{msg}}"
+        ))
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    b.set_prefix(prefix.to_string());
+    b
+}
+
+/// Empties `dir` if it is a previous quick start's (or new); refuses otherwise.
+fn prepare_dir(dir: &Path) -> Result<()> {
+    if dir.exists() {
+        let empty = std::fs::read_dir(dir)?.next().is_none();
+        if !empty && !dir.join(MARKER).exists() {
+            bail!(
+                "{} exists and is not a quick start's directory; give another --dir",
+                dir.display()
+            );
+        }
+        std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir.join("runs"))?;
+    std::fs::write(
+        dir.join(MARKER),
+        b"made by `server quickstart`; it may replace it\n",
+    )?;
+    Ok(())
+}
+
+pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
+    if opts.steps <= opts.warmup {
+        bail!(
+            "--steps ({}) must exceed --warmup ({}): the updates happen after the warm-up",
+            opts.steps,
+            opts.warmup
+        );
+    }
+    if opts.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    sim_worker::policy::environment().map_err(|e| {
+        anyhow::anyhow!(
+            "{e}\n(the quick start runs the ONNX actor through onnxruntime: `bash scripts/quickstart.sh` \
+             sets ORT_DYLIB_PATH to the PyPI wheel's libonnxruntime.so)"
+        )
+    })?;
+    let dir = opts.dir.clone();
+    prepare_dir(&dir)?;
+    let runs_dir = dir.join("runs");
+    let mut stages = Vec::new();
+    let map = Arc::new(Map::hospital());
+
+    // 1. Train.
+    let t = Instant::now();
+    let cfg = TrainConfig {
+        warmup_steps: opts.warmup,
+        log_every: (opts.steps / 40).clamp(50, 500),
+        checkpoint_every: opts.steps,
+        ..Default::default()
+    };
+    let world = cfg.world.clone();
+    let b = bar(opts.steps, "train", "steps");
+    let summary = train(
+        TrainRequest {
+            method: Method::Td3oe,
+            expert: PlannerKind::Dwa,
+            steps: opts.steps,
+            seed: opts.seed,
+            out: runs_dir.join(TRAIN_RUN),
+            resume: false,
+            cfg,
+            map: map.clone(),
+        },
+        &mut |pos, msg| {
+            b.set_position(pos);
+            if !msg.is_empty() {
+                b.set_message(msg.to_string());
+            }
+        },
+    )?;
+    b.finish_with_message(format!(
+        "{} updates, {} episodes, {:.1} updates/s",
+        summary.updates, summary.episodes, summary.updates_per_s
+    ));
+    stages.push(("train", t.elapsed().as_secs_f64()));
+    let model = summary.model.clone();
+    let served = dir.join("models").join(MODEL).join("1");
+    std::fs::create_dir_all(&served)?;
+    std::fs::copy(&model, served.join("model.onnx"))?;
+
+    // 2. Evaluate TD3+OE and DWA over the same seeded episodes.
+    let t = Instant::now();
+    let ecfg = EvalConfig {
+        episodes: opts.episodes,
+        seed: opts.seed,
+        source: EpisodeSource::Random {
+            pedestrians: world.crowd.count,
+        },
+        reference: PlannerKind::Dwa,
+        world: world.clone(),
+        keep_signals: true,
+    };
+    let policy = OnnxPolicy::load("td3oe", &model, world.observation_dim())?;
+    let b = bar(2 * opts.episodes as u64, "evaluate", "episodes");
+    let params = world.planners.clone();
+    let make_dwa = {
+        let params = params.clone();
+        move || -> Box<dyn Controller> {
+            Box::new(PlannerController::with_params(PlannerKind::Dwa, &params))
+        }
+    };
+    let dwa = eval::evaluate(&map, &ecfg, &make_dwa, &|| b.inc(1)).map_err(anyhow::Error::msg)?;
+    let make_policy = {
+        let (policy, params) = (policy.clone(), params.clone());
+        move || -> Box<dyn Controller> {
+            Box::new(
+                PolicyController::new(&policy, &params, PlannerKind::Dwa)
+                    .expect("the model loaded above"),
+            )
+        }
+    };
+    let learned =
+        eval::evaluate(&map, &ecfg, &make_policy, &|| b.inc(1)).map_err(anyhow::Error::msg)?;
+    b.finish_with_message("done");
+    let rows = vec![
+        eval::summarize_method(&dwa.episodes, None),
+        eval::summarize_method(&learned.episodes, Some(&dwa.episodes)),
+    ];
+    let table = eval::format_table(&rows, PlannerKind::Dwa);
+    let manifest = EvalManifest {
+        map: map.name.clone(),
+        episodes: opts.episodes,
+        seed: opts.seed,
+        source: "random".into(),
+        baseline: "dwa".into(),
+        reference: "dwa".into(),
+        methods: vec![
+            EvalMethod {
+                name: "dwa".into(),
+                driver: "planner".into(),
+                model: None,
+            },
+            EvalMethod {
+                name: "td3oe".into(),
+                driver: "onnx".into(),
+                model: Some(model.display().to_string()),
+            },
+        ],
+        created_ms: crate::runs::now_ms(),
+    };
+    eval::write_eval_dir(&runs_dir.join(EVAL_RUN), &manifest, &[dwa, learned])?;
+    stages.push(("evaluate", t.elapsed().as_secs_f64()));
+
+    // 3. Render the three scenarios for both.
+    let t = Instant::now();
+    let video_dir = dir.join("videos");
+    std::fs::create_dir_all(&video_dir)?;
+    let b = bar(2 * SCENARIOS.len() as u64, "render", "videos");
+    let mut videos = Vec::new();
+    let mut conditions = Vec::new();
+    for scenario in SCENARIOS {
+        for method in ["dwa", "td3oe"] {
+            b.set_message(format!("{method} {scenario}"));
+            let spec = sim_worker::EpisodeSpec::scenario(&map, scenario, opts.seed)?;
+            let mut w = sim_worker::World::new(map.clone(), world.clone())?;
+            let mut reference = PlannerKind::Dwa.build_with(&params);
+            let mut ctrl: Box<dyn Controller> = if method == "dwa" {
+                Box::new(PlannerController::with_params(PlannerKind::Dwa, &params))
+            } else {
+                Box::new(PolicyController::new(&policy, &params, PlannerKind::Dwa)?)
+            };
+            let mut trace = sim_worker::render::Trace::default();
+            eval::run_episode(
+                &mut w,
+                &spec,
+                0,
+                ctrl.as_mut(),
+                reference.as_mut(),
+                PlannerKind::Dwa,
+                &mut Vec::new(),
+                Some(&mut trace),
+            )?;
+            let path = video_dir.join(format!("{method}_{scenario}.webm"));
+            sim_worker::render::write_video(
+                &map,
+                &trace,
+                0.025,
+                world.episode.control_period,
+                10,
+                &path,
+            )
+            .with_context(|| format!("rendering {}", path.display()))?;
+            conditions.push((method.to_string(), scenario.to_string(), path.clone()));
+            videos.push(path);
+            b.inc(1);
+        }
+    }
+    b.finish_with_message("done");
+    stages.push(("render", t.elapsed().as_secs_f64()));
+
+    // 4 and 5 on one tokio runtime.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    let report = rt.block_on(portal_and_serve(
+        opts.clone(),
+        conditions,
+        QuickstartReport {
+            model,
+            table,
+            videos,
+            study_id: String::new(),
+            participant_url: String::new(),
+            dashboard_url: String::new(),
+            admin_password: None,
+            stage_seconds: stages,
+        },
+    ))?;
+    Ok(report)
+}
+
+async fn portal_and_serve(
+    opts: QuickstartOptions,
+    conditions: Vec<(String, String, PathBuf)>,
+    mut report: QuickstartReport,
+) -> Result<QuickstartReport> {
+    let t = Instant::now();
+    let dir = &opts.dir;
+    let b = bar(4, "portal", "steps");
+    let mut popts = PortalOptions::new(
+        opts.listen,
+        format!("sqlite://{}", dir.join("portal/portal.db").display()),
+        dir.join("portal/media"),
+    );
+    popts.runs = Some(dir.join("runs"));
+    popts.models = Some(dir.join("models"));
+    popts.admin_password = opts.admin_password.clone();
+    let server_state = Arc::new(ServerState::default());
+    b.set_message("database and run index");
+    let (state, indexer) = open_with(&popts, Some(server_state.clone())).await?;
+    b.inc(1);
+    report.admin_password =
+        match web::auth::ensure_admin_password(&state.store, opts.admin_password.as_deref())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+        {
+            web::auth::AdminPassword::Generated(p) => Some(p),
+            _ => None,
+        };
+    b.set_message("videos");
+    let mut study_conditions = Vec::new();
+    for (method, scenario, path) in &conditions {
+        let v = web::media::import_file(&state, path)
+            .await
+            .map_err(|e| anyhow::anyhow!("importing {}: {e}", path.display()))?;
+        study_conditions.push((method.clone(), scenario.clone(), v.sha256));
+    }
+    b.inc(1);
+    b.set_message("demo study");
+    let study = state
+        .store
+        .create_study(&survey::store::NewStudy {
+            name: "Tether demo: TD3+OE against DWA".into(),
+            seed: opts.seed,
+            baseline: "dwa".into(),
+            attention_check: false,
+            conditions: study_conditions,
+        })
+        .await?;
+    let participant = state
+        .store
+        .add_participants(&study.id, 1)
+        .await?
+        .pop()
+        .context("a participant link")?;
+    b.inc(1);
+    let listener = tokio::net::TcpListener::bind(opts.listen)
+        .await
+        .with_context(|| format!("binding {}", opts.listen))?;
+    let addr = listener.local_addr()?;
+    report.study_id = study.id.clone();
+    report.participant_url = format!("http://{addr}/s/{}", participant.token);
+    report.dashboard_url = format!("http://{addr}/ops");
+    b.inc(1);
+    b.finish_with_message("done");
+    report
+        .stage_seconds
+        .push(("portal", t.elapsed().as_secs_f64()));
+    print_report(&report, &opts);
+    if opts.exit {
+        if let Some(i) = indexer {
+            i.abort();
+        }
+        state.store.close().await;
+        return Ok(report);
+    }
+
+    // 5. Serve: zenoh policy server, a demo robot, the portal.
+    let stop = Arc::new(AtomicBool::new(false));
+    let endpoint = format!("tcp/127.0.0.1:{}", opts.zenoh_port);
+    let server = {
+        let (stop, state, endpoint) = (stop.clone(), server_state.clone(), endpoint.clone());
+        let cfg = crate::serve::ServeConfig {
+            listen: vec![endpoint],
+            models: dir.join("models"),
+            ..Default::default()
+        };
+        std::thread::spawn(move || {
+            if let Err(e) =
+                crate::serve::serve_with_state(cfg, state, &|| stop.load(Ordering::Relaxed))
+            {
+                eprintln!("quickstart: zenoh server: {e}");
+            }
+        })
+    };
+    let robot = {
+        let (stop, seed) = (stop.clone(), opts.seed);
+        std::thread::spawn(move || {
+            if let Err(e) = demo_robot(&endpoint, seed, &stop) {
+                eprintln!("quickstart: demo robot: {e}");
+            }
+        })
+    };
+    println!("serving until Ctrl-C");
+    web::serve(listener, state.clone(), shutdown_signal()).await?;
+    stop.store(true, Ordering::Relaxed);
+    let _ = server.join();
+    // The robot may be mid-episode; it holds nothing that needs closing.
+    drop(robot);
+    if let Some(i) = indexer {
+        i.abort();
+    }
+    state.store.close().await;
+    Ok(report)
+}
+
+fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {
+    println!();
+    println!(
+        "Table I (quick start: {} training steps, {} paired episodes, seed {}):",
+        opts.steps, opts.episodes, opts.seed
+    );
+    print!("{}", r.table);
+    println!();
+    for (stage, s) in &r.stage_seconds {
+        println!("  {stage:<9} {s:>7.1} s");
+    }
+    println!();
+    println!("Dashboard:        {}", r.dashboard_url);
+    println!(
+        "Compare:          {}/compare?rows={EVAL_RUN}/dwa,{EVAL_RUN}/td3oe&baseline={EVAL_RUN}/dwa",
+        r.dashboard_url
+    );
+    println!("Training curves:  {}/runs/{TRAIN_RUN}", r.dashboard_url);
+    println!("Demo study link:  {}", r.participant_url);
+    match &r.admin_password {
+        Some(p) => println!(
+            "Admin password:   {p}  (generated, shown once; TETHER_ADMIN_PASSWORD sets it)"
+        ),
+        None => println!("Admin password:   as set before (TETHER_ADMIN_PASSWORD)"),
+    }
+    if opts.exit {
+        println!(
+            "Serve it again:   server serve --listen tcp/127.0.0.1:{} --models {} --portal {} \
+             --database sqlite://{} --media {} --runs {} --models-dir {}",
+            opts.zenoh_port,
+            opts.dir.join("models").display(),
+            opts.listen,
+            opts.dir.join("portal/portal.db").display(),
+            opts.dir.join("portal/media").display(),
+            opts.dir.join("runs").display(),
+            opts.dir.join("models").display(),
+        );
+    }
+}
+
+/// A controller that asks the server over zenoh and keeps to a real-time-ish
+/// pace, like a robot would (not as fast as the simulator can go).
+struct Paced(sim_worker::remote::RemotePolicy);
+
+impl Controller for Paced {
+    fn name(&self) -> String {
+        self.0.name()
+    }
+    fn reset(&mut self) {
+        self.0.reset()
+    }
+    fn act(
+        &mut self,
+        world: &sim_worker::World,
+        obs: &sim_worker::world::Observation,
+        expert: sim_worker::robot::Twist,
+    ) -> sim_worker::robot::Twist {
+        std::thread::sleep(Duration::from_millis(50));
+        self.0.act(world, obs, expert)
+    }
+}
+
+/// Drives seeded hospital episodes through the served model until `stop`.
+fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<(), String> {
+    use zenoh::Wait;
+    let session = sim_worker::remote::open(&protocol::net::Endpoints {
+        config_file: None,
+        listen: Vec::new(),
+        connect: vec![endpoint.to_string()],
+    })?;
+    let _token = session
+        .liveliness()
+        .declare_token(protocol::keys::alive("robot", "demo-robot"))
+        .wait()
+        .map_err(|e| format!("liveliness: {e}"))?;
+    let map = Arc::new(Map::hospital());
+    let world_cfg = sim_worker::world::WorldConfig::default();
+    let stats = Arc::new(sim_worker::remote::RemoteStats::default());
+    let mut episode = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let spec = sim_worker::EpisodeSpec::random(
+            &map,
+            seed.wrapping_add(1000 + episode),
+            world_cfg.crowd.count,
+            world_cfg.robot.radius,
+        )
+        .map_err(|e| e.to_string())?;
+        let mut w =
+            sim_worker::World::new(map.clone(), world_cfg.clone()).map_err(|e| e.to_string())?;
+        let mut reference = PlannerKind::Dwa.build_with(&world_cfg.planners);
+        let mut ctrl = Paced(sim_worker::remote::RemotePolicy::new(
+            MODEL,
+            session.clone(),
+            Duration::from_millis(200),
+            stats.clone(),
+        ));
+        eval::run_episode(
+            &mut w,
+            &spec,
+            episode as usize,
+            &mut ctrl,
+            reference.as_mut(),
+            PlannerKind::Dwa,
+            &mut Vec::new(),
+            None,
+        )
+        .map_err(|e| e.to_string())?;
+        episode += 1;
+    }
+    Ok(())
+}
