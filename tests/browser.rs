@@ -16,6 +16,14 @@ use system_tests::{Proc, bin, free_port, portal_command, temp_dir, wait_for, wai
 
 const PASSWORD: &str = "browser-test-password";
 
+/// The browser tests run one at a time: a Chromium session next to the quick
+/// start's training on two cores made page loads slow enough to race.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn render(dir: &std::path::Path, planner: &str) -> std::path::PathBuf {
     let out = dir.join(format!("{planner}_corridor_person.webm"));
     let st = Command::new(bin("sim_worker"))
@@ -37,6 +45,7 @@ fn render(dir: &std::path::Path, planner: &str) -> std::path::PathBuf {
 
 #[test]
 fn a_participant_completes_a_study_in_headless_chromium() {
+    let _serial = one_at_a_time();
     let dir = temp_dir("browser");
     let videos = [render(&dir, "dwa"), render(&dir, "teb")];
 
@@ -339,12 +348,19 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
     assert_eq!(shown.len(), 2, "{shown:?}");
     // Which label was which method: the study page lists it.
     c.goto(&study_url).await?;
-    let page = c.source().await?;
+    let t0 = std::time::Instant::now();
+    let page = loop {
+        let page = c.source().await?;
+        if page.contains("<td>Robot A</td>") || t0.elapsed() > Duration::from_secs(30) {
+            break page;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
     for (label, values) in &given {
         let method = ["dwa", "teb"]
             .into_iter()
             .find(|m| page.contains(&format!("<td>{m}</td><td>{label}</td>")))
-            .ok_or_else(|| format!("no method shown as {label}"))?;
+            .ok_or_else(|| format!("no method shown as {label} on the study page:\n{page}"))?;
         let (_, cells) = shown.iter().find(|(m, _)| m == method).unwrap();
         for (cell, v) in cells.iter().zip(values) {
             let want = format!("{v}.00 [{v}.00, {v}.00]");
@@ -366,6 +382,7 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
 /// participant link opens.
 #[test]
 fn the_quick_start_serves_a_dashboard_chromium_can_use() {
+    let _serial = one_at_a_time();
     let dir = temp_dir("quickstart");
     let (port, zenoh_port) = (free_port(), free_port());
     let out_path = dir.join("quickstart.out");

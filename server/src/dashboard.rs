@@ -55,9 +55,15 @@ fn ci(s: &Option<stats::Summary>) -> Option<Ci> {
 
 async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, String> {
     let (env_steps, updates, models) = if r.kind == "train" {
-        let m = store.metrics(&r.name).await.map_err(|e| e.to_string())?;
-        let last = m.last();
-        let get = |k: &str| last.and_then(|l| l.get(k)).and_then(|v| v.as_i64());
+        let last = store
+            .last_metrics(&r.name)
+            .await
+            .map_err(|e| e.to_string())?;
+        let get = |k: &str| {
+            last.as_ref()
+                .and_then(|l| l.get(k))
+                .and_then(|v| v.as_i64())
+        };
         (
             get("env_steps"),
             get("updates"),

@@ -286,6 +286,19 @@ impl RunStore {
             .collect()
     }
 
+    /// A training run's newest monitoring record.
+    pub async fn last_metrics(
+        &self,
+        run: &str,
+    ) -> Result<Option<serde_json::Value>, RunStoreError> {
+        let q = "SELECT record FROM train_metrics WHERE run = $1 ORDER BY updates DESC LIMIT 1";
+        let last: Option<(String,)> =
+            on_pool!(&self.pool, p => sqlx::query_as(q).bind(run).fetch_optional(p).await?);
+        last.map(|(r,)| serde_json::from_str(&r))
+            .transpose()
+            .map_err(|e| RunStoreError::Invalid(format!("stored record of {run}: {e}")))
+    }
+
     pub async fn upsert_model(&self, m: &ModelRow) -> Result<(), RunStoreError> {
         let q = "INSERT INTO model_versions (run, label, path, sha256, bytes, modified_ms) \
                  VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (run, label) DO UPDATE SET \
