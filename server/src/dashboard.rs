@@ -302,10 +302,13 @@ impl RunSource for DashboardSource {
                     target_updates: t.target_updates,
                     actor_version: t.actor_version,
                     episodes: t.episodes,
-                    transitions_by_worker: t
+                    workers: t
                         .transitions_by_worker
                         .iter()
-                        .map(|(k, v)| (k.clone(), *v))
+                        .map(|(k, v)| {
+                            let version = t.actor_version_by_worker.get(k).copied().unwrap_or(0);
+                            (k.clone(), *v, version)
+                        })
                         .collect(),
                 }),
         }

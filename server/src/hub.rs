@@ -117,6 +117,8 @@ struct Pooled {
 
 struct Ingest {
     worker: String,
+    /// The actor version the worker acted with.
+    actor_version: u32,
     transitions: Vec<Pooled>,
 }
 
@@ -398,6 +400,7 @@ impl IngestCheck {
         }
         Ok(Ingest {
             worker: batch.worker,
+            actor_version: batch.actor_version,
             transitions,
         })
     }
@@ -630,6 +633,10 @@ impl LearnerLoop {
                 .map_err(|x| x.to_string())?;
         }
         let n = batch.transitions.len() as u64;
+        if let Some(t) = self.state.training.lock().expect("training lock").as_mut() {
+            t.actor_version_by_worker
+                .insert(batch.worker.clone(), batch.actor_version);
+        }
         *by_worker.entry(batch.worker).or_default() += n;
         self.shared
             .buffered

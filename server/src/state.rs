@@ -203,6 +203,8 @@ pub struct TrainingInfo {
     pub finished: bool,
     /// Workers that sent transitions, and how many each.
     pub transitions_by_worker: BTreeMap<String, u64>,
+    /// The actor version each worker's latest batch was made with.
+    pub actor_version_by_worker: BTreeMap<String, u32>,
 }
 
 #[derive(Default)]

@@ -639,3 +639,105 @@ async fn a_malformed_evaluation_is_reported_and_keeps_what_was_indexed(pool: Sql
         EPISODES
     );
 }
+
+#[sqlx::test(migrations = false)]
+async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
+    use server::state::{ModelInfo, ServerState, TrainingInfo};
+    survey::store::MIGRATOR.run(&pool).await.unwrap();
+    let runs = RunStore::from_pool(RunPool::Sqlite(pool.clone()))
+        .await
+        .unwrap();
+    let st = Arc::new(ServerState::default());
+    st.set_alive("worker", "w1", true);
+    st.set_alive("robot", "r1", true);
+    st.set_alive("robot", "r2", true);
+    st.set_alive("robot", "r2", false);
+    st.models.lock().unwrap().insert(
+        "m".into(),
+        ModelInfo {
+            version: 7,
+            method: "td3oe".into(),
+            eps_max: 0.5,
+            path: "models/m/7/model.onnx".into(),
+        },
+    );
+    *st.training.lock().unwrap() = Some(TrainingInfo {
+        run: "dist".into(),
+        updates: 40,
+        target_updates: 100,
+        actor_version: 3,
+        transitions_by_worker: [("w1".to_string(), 640u64)].into(),
+        actor_version_by_worker: [("w1".to_string(), 2u32)].into(),
+        ..Default::default()
+    });
+    let source = DashboardSource::new(runs, Some(st.clone()));
+    use web::dashboard::RunSource;
+    let first = source.live().await;
+    assert!(first.connected);
+    assert_eq!(first.act_rate_hz, 0.0, "no window yet");
+    // 10 queries answered in 2 ms each: 3 inside, 1 projected, 6 expert.
+    for _ in 0..10 {
+        st.metrics.act_queries.inc();
+        st.metrics.observe_act_latency(0.002);
+    }
+    for (status, n) in [("policy", 3), ("projected", 1), ("expert", 6)] {
+        for _ in 0..n {
+            st.metrics.reply(status);
+        }
+    }
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let live = source.live().await;
+    assert_eq!(
+        live.alive,
+        vec![
+            ("robot".to_string(), vec!["r1".to_string()]),
+            ("worker".to_string(), vec!["w1".to_string()])
+        ]
+    );
+    assert_eq!(live.models.len(), 1);
+    assert_eq!(
+        (live.models[0].name.as_str(), live.models[0].version),
+        ("m", 7)
+    );
+    // Ten queries over at least 0.3 s and (on any machine) well under 10 s.
+    assert!(
+        live.act_rate_hz > 1.0 && live.act_rate_hz <= 10.0 / 0.3,
+        "{}",
+        live.act_rate_hz
+    );
+    assert!((live.act_latency_ms.unwrap() - 2.0).abs() < 1e-9);
+    assert_eq!(
+        (
+            live.replies_inside,
+            live.replies_projected,
+            live.replies_expert
+        ),
+        (3, 1, 6)
+    );
+    assert_eq!(live.projection_share, Some(0.25));
+    let t = live.training.unwrap();
+    assert_eq!(t.workers, vec![("w1".to_string(), 640, 2)]);
+
+    // The page shows it (behind the login).
+    let media = temp_dir("media");
+    let state = AppState::with_runs(
+        Store::from_pool(Pool::Sqlite(pool)),
+        PortalConfig::new(media.0.join("media")),
+        Some(Arc::new(source)),
+    )
+    .unwrap();
+    let c = web::auth::start_session(&state).await.unwrap();
+    let req = Request::get("/ops/live")
+        .header(header::COOKIE, format!("{}={}", c.name(), c.value()))
+        .body(Body::empty())
+        .unwrap();
+    let res = router(state).oneshot(req).await.unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+    let body =
+        String::from_utf8(res.into_body().collect().await.unwrap().to_bytes().to_vec()).unwrap();
+    assert!(
+        body.contains("<code>w1</code></td><td class=\"num\">640</td><td class=\"num\">2</td>"),
+        "{body}"
+    );
+    assert!(body.contains("25.0%"), "the projection share");
+}

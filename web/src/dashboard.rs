@@ -154,7 +154,8 @@ pub struct LiveTraining {
     pub target_updates: u64,
     pub actor_version: u32,
     pub episodes: u64,
-    pub transitions_by_worker: Vec<(String, u64)>,
+    /// (worker, transitions sent, actor version of its latest batch).
+    pub workers: Vec<(String, u64, u32)>,
 }
 
 /// Where the dashboard's runs come from (the server's run store).
