@@ -15,5 +15,5 @@ command -v ffmpeg > /dev/null || need+=(ffmpeg)
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${TETHER_FONT:-}" ] || need+=(fonts-dejavu-core)
 source scripts/apt.sh
 ensure_debian_packages ${need[@]+"${need[@]}"}
-cargo build --release -p server
-exec target/release/server quickstart "$@"
+# cargo run: the binary is found wherever CARGO_TARGET_DIR puts it.
+exec cargo run --release -p server -- quickstart "$@"
