@@ -177,11 +177,11 @@ async fn wait_for_text(c: &fantoccini::Client, id: &str, text: &str) -> R<()> {
     }
 }
 
-async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
-    let base = format!("http://127.0.0.1:{port}");
-    // Admin: log in, create the study, add one participant link.
-    c.goto(&format!("{base}/admin")).await?;
-    c.find(Locator::Css("input[name=password]"))
+/// Opens `url` (a page behind the login), logs in, waits for the admin home.
+async fn log_in(c: &fantoccini::Client, url: &str) -> R<()> {
+    c.goto(url).await?;
+    c.wait()
+        .for_element(Locator::Css("input[name=password]"))
         .await?
         .send_keys(PASSWORD)
         .await?;
@@ -192,6 +192,13 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
     c.wait()
         .for_element(Locator::Css("textarea[name=videos]"))
         .await?;
+    Ok(())
+}
+
+async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    // Admin: log in, create the study, add one participant link.
+    log_in(c, &format!("{base}/admin")).await?;
     c.find(Locator::Css("input[name=name]"))
         .await?
         .send_keys("Browser study")
@@ -457,19 +464,7 @@ async fn images_loaded(c: &fantoccini::Client, at_least: usize) -> R<()> {
 
 async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     let base = format!("http://127.0.0.1:{port}");
-    c.goto(&format!("{base}/ops")).await?;
-    c.wait()
-        .for_element(Locator::Css("input[name=password]"))
-        .await?
-        .send_keys(PASSWORD)
-        .await?;
-    c.find(Locator::Css("button[type=submit]"))
-        .await?
-        .click()
-        .await?;
-    c.wait()
-        .for_element(Locator::Css("textarea[name=videos]"))
-        .await?;
+    log_in(c, &format!("{base}/ops")).await?;
     // The dashboard: the training run, the evaluation's rows.
     c.goto(&format!("{base}/ops")).await?;
     let runs = c

@@ -188,27 +188,21 @@ fn two_panels(
 
 /// Fig. 4: steps to the goal and proximity risk per method, mean and 95% CI.
 pub fn fig4_steps_proximity(rows: &[CompareRow]) -> Result<String, String> {
-    let steps = rows
-        .iter()
-        .map(|r| {
-            let (m, ci) = ci_of(&r.steps);
-            (r.label.clone(), m, ci)
-        })
-        .collect();
-    let prox = rows
-        .iter()
-        .map(|r| {
-            let (m, ci) = ci_of(&r.proximity);
-            (r.label.clone(), m, ci)
-        })
-        .collect();
+    let bars = |f: fn(&CompareRow) -> &Option<crate::dashboard::Ci>| -> Vec<Bar> {
+        rows.iter()
+            .map(|r| {
+                let (m, ci) = ci_of(f(r));
+                (r.label.clone(), m, ci)
+            })
+            .collect()
+    };
     two_panels(
         "Steps to the goal (reached episodes)",
         "steps",
-        steps,
+        bars(|r| &r.steps),
         "Proximity risk",
         "% of steps with clearance < 0.5 m",
-        prox,
+        bars(|r| &r.proximity),
     )
 }
 
