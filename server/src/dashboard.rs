@@ -167,6 +167,7 @@ impl RunSource for DashboardSource {
         &self,
         rows: &[RowRef],
         baseline: &RowRef,
+        with_min_ranges: bool,
     ) -> Result<Vec<CompareRow>, CompareError> {
         let internal = |e: crate::runs::RunStoreError| CompareError::Internal(e.to_string());
         let mut loaded = Vec::with_capacity(rows.len());
@@ -206,11 +207,14 @@ impl RunSource for DashboardSource {
             } else {
                 format!("{} ({})", key.method, key.run)
             };
-            let min_ranges = self
-                .store
-                .min_ranges(&key.run, &key.method)
-                .await
-                .map_err(internal)?;
+            let min_ranges = if with_min_ranges {
+                self.store
+                    .min_ranges(&key.run, &key.method)
+                    .await
+                    .map_err(internal)?
+            } else {
+                Vec::new()
+            };
             out.push(compare_row(
                 key,
                 label,

@@ -61,10 +61,11 @@ pub async fn open_with(
     opts: &PortalOptions,
     server: Option<Arc<ServerState>>,
 ) -> Result<(AppState, Option<tokio::task::JoinHandle<()>>)> {
-    let state = open(opts).await?;
     let Some(root) = &opts.runs else {
-        return Ok((state, None));
+        return Ok((open(opts).await?, None));
     };
+    // The study store first: it creates the SQLite file's directory.
+    let (store, cfg) = open_store(opts).await?;
     let runs = RunStore::connect(&opts.database)
         .await
         .with_context(|| format!("opening the run store in {}", opts.database))?;
@@ -77,13 +78,19 @@ pub async fn open_with(
     let indexer =
         crate::runs::spawn_indexer(runs.clone(), root.clone(), opts.models.clone(), INDEX_EVERY);
     let source = Arc::new(DashboardSource::new(runs, server));
-    let state = AppState::with_runs(state.store.clone(), state.config.clone(), Some(source))
+    let state = AppState::with_runs(store, cfg, Some(source))
         .with_context(|| format!("creating {}", opts.media.display()))?;
     Ok((state, Some(indexer)))
 }
 
 /// Opens the store (creating the SQLite file's directory) and the state.
 pub async fn open(opts: &PortalOptions) -> Result<AppState> {
+    let (store, cfg) = open_store(opts).await?;
+    AppState::new(store, cfg).with_context(|| format!("creating {}", opts.media.display()))
+}
+
+/// The study store (creating the SQLite file's directory) and the portal's configuration.
+async fn open_store(opts: &PortalOptions) -> Result<(Store, PortalConfig)> {
     if let Some(path) = opts.database.strip_prefix("sqlite://")
         && let Some(dir) = std::path::Path::new(path.split('?').next().unwrap_or(path)).parent()
         && !dir.as_os_str().is_empty()
@@ -96,7 +103,7 @@ pub async fn open(opts: &PortalOptions) -> Result<AppState> {
     let mut cfg = PortalConfig::new(opts.media.clone());
     cfg.max_upload_bytes = opts.max_upload_bytes;
     cfg.secure_cookies = opts.secure_cookies;
-    AppState::new(store, cfg).with_context(|| format!("creating {}", opts.media.display()))
+    Ok((store, cfg))
 }
 
 pub fn run(opts: PortalOptions) -> Result<()> {

@@ -57,11 +57,8 @@ impl RunManifest {
     }
 }
 
-pub fn now_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
-}
+/// Milliseconds since the Unix epoch (the study store's clock).
+pub use survey::store::now_ms;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunStoreError {
@@ -471,6 +468,10 @@ pub async fn index_root(
         .filter(|p| p.is_dir())
         .collect();
     dirs.sort();
+    // The hub's published versions, read once for every run of this pass.
+    let versions = models
+        .map(crate::serve::scan_repository)
+        .unwrap_or_default();
     for dir in dirs {
         let Some(name) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
             continue;
@@ -481,7 +482,7 @@ pub async fn index_root(
         let r = if dir.join(EVAL_MANIFEST).exists() {
             index_eval(store, &name, &dir, &mut report).await
         } else if dir.join("metrics.jsonl").exists() || dir.join(RUN_MANIFEST).exists() {
-            index_training(store, &name, &dir, models, &mut report).await
+            index_training(store, &name, &dir, &versions, &mut report).await
         } else {
             continue;
         };
@@ -569,11 +570,27 @@ fn modified_ms(meta: &std::fs::Metadata) -> i64 {
         .map_or(0, |d| d.as_millis() as i64)
 }
 
+/// The bytes of `path` after `offset` (all of it if the file is now shorter:
+/// rewritten from scratch), and where they start. Only the new part is read.
+fn read_from(path: &Path, offset: u64) -> std::io::Result<(u64, Vec<u8>)> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = std::fs::File::open(path)?;
+    let start = if offset <= f.metadata()?.len() {
+        offset
+    } else {
+        0
+    };
+    f.seek(SeekFrom::Start(start))?;
+    let mut tail = Vec::new();
+    f.read_to_end(&mut tail)?;
+    Ok((start, tail))
+}
+
 async fn index_training(
     store: &RunStore,
     name: &str,
     dir: &Path,
-    models: Option<&Path>,
+    versions: &[(String, u32, PathBuf)],
     report: &mut IndexReport,
 ) -> Result<(), String> {
     report.training_runs += 1;
@@ -638,14 +655,8 @@ async fn index_training(
         .await
         .map_err(|e| e.to_string())?
         .map_or(0, |(o, _)| o);
-    if let Ok(bytes) = std::fs::read(&mpath) {
-        // A file shorter than what was read: rewritten from scratch.
-        let start = if (offset as usize) <= bytes.len() {
-            offset as usize
-        } else {
-            0
-        };
-        let tail = &bytes[start..];
+    if let Ok((start, tail)) = read_from(&mpath, offset as u64) {
+        let tail = &tail[..];
         if let Some(end) = tail.iter().rposition(|&b| b == b'\n') {
             let mut records = Vec::new();
             for (i, line) in tail[..end].split(|&b| b == b'\n').enumerate() {
@@ -676,7 +687,7 @@ async fn index_training(
                 .map_err(|e| e.to_string())?;
             report.metrics_added += records.len();
             store
-                .set_offset(&key, (start + end + 1) as i64, 0)
+                .set_offset(&key, (start as usize + end + 1) as i64, 0)
                 .await
                 .map_err(|e| e.to_string())?;
         }
@@ -691,13 +702,8 @@ async fn index_training(
             }
         }
     }
-    if let Some(m) = models {
-        for (_, version, path) in crate::serve::scan_repository(m)
-            .into_iter()
-            .filter(|(run, _, _)| run == name)
-        {
-            files.push((format!("v{version}"), path));
-        }
+    for (_, version, path) in versions.iter().filter(|(run, _, _)| run == name) {
+        files.push((format!("v{version}"), path.clone()));
     }
     if !files.is_empty() {
         let known = store.models(name).await.map_err(|e| e.to_string())?;

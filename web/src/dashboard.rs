@@ -114,7 +114,8 @@ pub struct CompareRow {
     pub is_baseline: bool,
     #[serde(skip)]
     pub rmse_values: Vec<f64>,
-    /// Every step's distance from the LiDAR to the nearest return (Fig. 6).
+    /// Every step's distance from the LiDAR to the nearest return (Fig. 6;
+    /// filled only when asked for).
     #[serde(skip)]
     pub min_ranges: Vec<f64>,
 }
@@ -167,10 +168,13 @@ pub trait RunSource: Send + Sync + 'static {
     async fn training(&self, run: &str) -> Result<Option<TrainingView>, String>;
     /// Table I rows for `rows`, with deltas and p-values against `baseline`
     /// (which is one of `rows`). An unknown row is an error naming it.
+    /// `min_ranges` fills [`CompareRow::min_ranges`] from every step's signals
+    /// (only Fig. 6 needs them; empty otherwise).
     async fn compare(
         &self,
         rows: &[RowRef],
         baseline: &RowRef,
+        min_ranges: bool,
     ) -> Result<Vec<CompareRow>, CompareError>;
     /// The zenoh network as this process sees it.
     async fn live(&self) -> LiveView;
@@ -501,8 +505,11 @@ pub fn sort_rows(rows: &mut [CompareRow], key: SortKey, desc: bool) {
 async fn compared(
     state: &AppState,
     q: &CompareQuery,
+    min_ranges: bool,
 ) -> Result<(Vec<CompareRow>, Vec<CompareRow>), AppError> {
-    let rows = source(state)?.compare(&q.rows, &q.baseline).await?;
+    let rows = source(state)?
+        .compare(&q.rows, &q.baseline, min_ranges)
+        .await?;
     let mut sorted = rows.clone();
     sort_rows(&mut sorted, q.sort, q.desc);
     Ok((rows, sorted))
@@ -561,7 +568,7 @@ async fn compare_page(
     RawQuery(raw): RawQuery,
 ) -> Result<Response, AppError> {
     let q = CompareQuery::parse(raw.as_deref())?;
-    let (in_order, sorted) = compared(&state, &q).await?;
+    let (in_order, sorted) = compared(&state, &q, false).await?;
     let colors = in_order
         .iter()
         .enumerate()
@@ -655,7 +662,7 @@ async fn compare_csv(
     RawQuery(raw): RawQuery,
 ) -> Result<Response, AppError> {
     let q = CompareQuery::parse(raw.as_deref())?;
-    let (_, sorted) = compared(&state, &q).await?;
+    let (_, sorted) = compared(&state, &q, false).await?;
     Ok((
         [
             (header::CONTENT_TYPE, "text/csv; charset=utf-8"),
@@ -683,7 +690,7 @@ async fn compare_figure(
         other => return Err(AppError::NotFound(format!("no figure {other:?}"))),
     };
     let q = CompareQuery::parse(raw.as_deref())?;
-    let (in_order, _) = compared(&state, &q).await?;
+    let (in_order, _) = compared(&state, &q, file == "fig6.svg").await?;
     Ok(svg(draw(&in_order).map_err(internal)?))
 }
 
