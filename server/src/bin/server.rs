@@ -248,8 +248,10 @@ enum Cmd {
 }
 
 fn main() {
-    // candle's CPU kernels use RAYON_NUM_THREADS threads: the learner gets one
-    // core, the simulator thread the other (set before any thread starts).
+    // candle's CPU kernels use RAYON_NUM_THREADS threads. One: the learner's
+    // parallelism is coarse instead (the critic step on two batch halves in two
+    // threads, beside the light simulator thread), which beats candle's per-op
+    // threading on tensors this small (set before any thread starts).
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
@@ -507,7 +509,7 @@ fn run(cli: Cli) -> Result<()> {
             let warm = warm_done.unwrap_or(0.0);
             let learn = s.wall_s - warm;
             println!(
-                "TD3+OE training with {expert}, default networks, learner {} thread(s): warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
+                "TD3+OE training with {expert}, default networks, learner: critic step on two batch halves in two threads, candle kernels on {} thread(s) each: warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
                 std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
                 warmup as f64 / warm.max(1e-9),
                 steps - warmup,
@@ -607,7 +609,7 @@ fn run(cli: Cli) -> Result<()> {
             let mean = times.iter().sum::<f64>() / times.len() as f64;
             times.sort_by(f64::total_cmp);
             println!(
-                "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), threads {}: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates (half of them with the delayed actor step)",
+                "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates (half of them with the delayed actor step)",
                 net.sectors,
                 net.gru_hidden,
                 net.hidden,

@@ -5,6 +5,7 @@ use super::adam::Adam;
 use super::nets::{Actor, NetConfig, TwinCritic};
 use super::replay::Batch;
 use super::td3oe::*;
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use rand::SeedableRng;
@@ -218,43 +219,117 @@ impl Td3Oe {
         self.actor.forward_pooled(&x)?.squeeze(0)?.to_vec1()
     }
 
-    /// One TD3+OE update (Algorithm 1, lines 7–12) on a minibatch of pooled transitions.
-    pub fn update(&mut self, b: &Batch) -> Result<UpdateStats> {
-        let n = b.obs.dim(0)?;
-        // Lines 7-8: smoothed target action and TD target, no gradients.
-        let noise = self.noise(n, self.cfg.policy_noise)?;
-        let pi_next = self.actor_target.forward_pooled(&b.next_obs)?;
-        let a_next =
-            smoothed_target_action(&pi_next, &noise, &self.noise_clip, &self.low, &self.high)?;
-        let f_next = self.critic_target.features_pooled(&b.next_obs)?;
+    /// Algorithm 1 lines 7–9 on rows `start..start + len` of the batch: the
+    /// smoothed target action, the TD target, the critic loss with the gradient
+    /// penalty, and its gradients. `noise` [B, A] is the whole batch's target
+    /// smoothing noise. Every term is a mean over the rows, so the batch's loss and
+    /// gradients are the row-weighted sums of its shards' ([`Td3Oe::update`]).
+    pub(crate) fn critic_shard(
+        &self,
+        b: &Batch,
+        noise: &Tensor,
+        start: usize,
+        len: usize,
+    ) -> Result<(GradStore, CriticShard)> {
+        let rows = |t: &Tensor| t.narrow(0, start, len);
+        // Lines 7-8, no gradients. The target actor reads the target critic's
+        // encoder, so the features of s' are computed once for both.
+        let f_next = self.critic_target.features_pooled(&rows(&b.next_obs)?)?;
+        let pi_next = self.actor_target.act_from_features(&f_next)?;
+        let a_next = smoothed_target_action(
+            &pi_next,
+            &rows(noise)?,
+            &self.noise_clip,
+            &self.low,
+            &self.high,
+        )?;
         let (q1n, q2n) = self.critic_target.q(&f_next, &a_next)?;
-        let y = td_target(&b.reward, &b.done, &q1n, &q2n, self.cfg.gamma)?.detach();
-
-        // Line 9: critic update with the gradient penalty at the buffer actions.
-        let f = self.critic.features_pooled(&b.obs)?;
-        let e = self.critic.eval_with_gradients(&f, &b.action)?;
+        let y = td_target(
+            &rows(&b.reward)?,
+            &rows(&b.done)?,
+            &q1n,
+            &q2n,
+            self.cfg.gamma,
+        )?
+        .detach();
+        // Line 9: the critic loss with the gradient penalty at the buffer actions.
+        let f = self.critic.features_pooled(&rows(&b.obs)?)?;
+        let e = self.critic.eval_with_gradients(&f, &rows(&b.action)?)?;
         let td = td_loss(&e.q1, &e.q2, &y)?;
         let (gp, norms) = gradient_penalty(&e.grad1, &e.grad2, self.cfg.g_max, self.cfg.beta_gp)?;
         let loss = critic_loss(&td, &gp)?;
         let grads = loss.backward()?;
+        let shard = CriticShard {
+            loss: loss.to_scalar::<f32>()? as f64,
+            td: td.to_scalar::<f32>()? as f64,
+            gp: gp.to_scalar::<f32>()? as f64,
+            norms: norms.to_vec1::<f32>()?,
+            features: f.detach(),
+        };
+        Ok((grads, shard))
+    }
+
+    /// One TD3+OE update (Algorithm 1, lines 7–12) on a minibatch of pooled transitions.
+    ///
+    /// The critic step (the encoder's forward and backward, most of an update's
+    /// cost) runs on the two halves of the batch in two threads, and their
+    /// gradients are summed with weights len/B — the gradient of the batch mean,
+    /// up to float rounding (`sharded_critic_gradient_equals_the_full_batch_gradient`).
+    /// The halves do not depend on the number of cores, so a run is repeatable.
+    pub fn update(&mut self, b: &Batch) -> Result<UpdateStats> {
+        let n = b.obs.dim(0)?;
+        let noise = self.noise(n, self.cfg.policy_noise)?;
+        let shards: Vec<(usize, usize)> = if n >= 2 {
+            vec![(0, n / 2), (n / 2, n - n / 2)]
+        } else {
+            vec![(0, n)]
+        };
+        let (this, noise) = (&*self, &noise);
+        let results: Vec<Result<(GradStore, CriticShard)>> = std::thread::scope(|scope| {
+            let others: Vec<_> = shards[1..]
+                .iter()
+                .map(|&(start, len)| scope.spawn(move || this.critic_shard(b, noise, start, len)))
+                .collect();
+            let mut out = vec![this.critic_shard(b, noise, shards[0].0, shards[0].1)];
+            out.extend(others.into_iter().map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(candle_core::Error::Msg("critic shard panicked".into()))
+                })
+            }));
+            out
+        });
+        let (stores, parts): (Vec<GradStore>, Vec<CriticShard>) = results
+            .into_iter()
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .unzip();
+        let weights: Vec<f64> = shards
+            .iter()
+            .map(|&(_, len)| len as f64 / n as f64)
+            .collect();
+        let grads = merge_gradients(&self.critic_opt, stores, &weights)?;
         let critic_grad_norm = self.critic_opt.step(&grads, self.cfg.grad_clip)?;
-        let norms_v = norms.to_vec1::<f32>()?;
+        let weighted = |f: fn(&CriticShard) -> f64| -> f64 {
+            parts.iter().zip(&weights).map(|(p, w)| w * f(p)).sum()
+        };
+        let norms_v: Vec<f32> = parts.iter().flat_map(|p| p.norms.iter().copied()).collect();
         let mut stats = UpdateStats {
-            critic_loss: loss.to_scalar::<f32>()? as f64,
-            td_loss: td.to_scalar::<f32>()? as f64,
-            gradient_penalty: gp.to_scalar::<f32>()? as f64,
+            critic_loss: weighted(|p| p.loss),
+            td_loss: weighted(|p| p.td),
+            gradient_penalty: weighted(|p| p.gp),
             action_grad_mean: norms_v.iter().map(|v| *v as f64).sum::<f64>() / n as f64,
             action_grad_max: norms_v.iter().fold(0.0f64, |a, v| a.max(*v as f64)),
             critic_grad_norm,
             actor: None,
         };
+        let f = Tensor::cat(&parts.iter().map(|p| &p.features).collect::<Vec<_>>(), 0)?;
         self.updates += 1;
 
         // Lines 10-12: delayed actor update and soft target update.
         if self.updates.is_multiple_of(self.cfg.policy_delay) {
             // The features of this batch from the critic step (before its update),
             // detached: the actor loss trains the actor head only.
-            let f_c = f.detach();
+            let f_c = f;
             let pi = self.actor.act_from_features(&f_c)?;
             let q_pi = self.critic.q1(&f_c, &pi)?;
             let (lambda, lambda_tilde, loss) = if self.cfg.expert_term {
@@ -289,6 +364,51 @@ impl Td3Oe {
         }
         Ok(stats)
     }
+}
+
+/// The critic step's result on one shard of a batch.
+pub(crate) struct CriticShard {
+    /// Shard means of the critic loss, its TD part and its penalty.
+    pub loss: f64,
+    pub td: f64,
+    pub gp: f64,
+    /// Per row: 0.5 (||grad_a Q1|| + ||grad_a Q2||).
+    pub norms: Vec<f32>,
+    /// The critic's features of s [len, F], detached.
+    pub features: Tensor,
+}
+
+/// sum_i w_i grad_i for every variable `opt` optimises, in a store `opt.step` reads
+/// (the first shard's, its entries replaced: candle has no public GradStore::new).
+pub(crate) fn merge_gradients(
+    opt: &Adam,
+    mut stores: Vec<GradStore>,
+    weights: &[f64],
+) -> Result<GradStore> {
+    if stores.len() == 1 {
+        return Ok(stores.remove(0));
+    }
+    let mut merged = Vec::new();
+    for (_, var) in &opt.vars {
+        let mut sum: Option<Tensor> = None;
+        for (g, w) in stores.iter().zip(weights) {
+            if let Some(t) = g.get(var) {
+                let term = (t.detach() * *w)?;
+                sum = Some(match sum {
+                    None => term,
+                    Some(acc) => (acc + term)?,
+                });
+            }
+        }
+        if let Some(t) = sum {
+            merged.push((var.as_tensor().clone(), t));
+        }
+    }
+    let mut out = stores.swap_remove(0);
+    for (var, g) in merged {
+        out.insert(&var, g);
+    }
+    Ok(out)
 }
 
 /// PyTorch's default initialisation, U(-1/sqrt(fan_in), 1/sqrt(fan_in)), for every

@@ -1,8 +1,10 @@
-//! The learner: TD3+OE and (later) its baselines on candle, CPU.
+//! The learner: TD3+OE and its baselines on candle, CPU.
 //!
 //! - [`nets`]: encoder, actor, twin critics, with the critic's differentiable
 //!   action-gradient;
-//! - [`td3oe`]: the paper's equations, one function each.
+//! - [`scan_conv`]: the encoder's convolutions as one op with its backward;
+//! - [`td3oe`]: the paper's equations, one function each;
+//! - [`agent`] (TD3+OE, TD3, APPLR), [`residual`] (Residual RL), [`train`].
 
 pub mod adam;
 pub mod agent;
@@ -11,6 +13,7 @@ pub mod export;
 pub mod nets;
 pub mod replay;
 pub mod residual;
+pub mod scan_conv;
 pub mod td3oe;
 pub mod train;
 

@@ -7,9 +7,9 @@
 //! Shapes are written as comments: B = batch, H = scans in the window (4),
 //! S = sectors per scan, A = action dimension (2).
 
-use candle_core::{D, DType, Module, Result, Tensor};
-use candle_nn::rnn::{GRUConfig, RNN};
-use candle_nn::{GRU, Linear, VarBuilder, gru, linear};
+use super::scan_conv::ScanConv;
+use candle_core::{D, DType, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
 
 /// Sizes of every network; the defaults are chosen for the 2-core training budget.
@@ -161,6 +161,29 @@ pub fn split_obs(cfg: &NetConfig, obs: &Tensor) -> Result<ObsParts> {
     })
 }
 
+/// x [N, in] -> x W^T + b [N, out], the affine map of a [`Linear`] layer.
+///
+/// The bias enters as ones [N, 1] x b [1, out] rather than candle's
+/// `broadcast_add`: the backward of a broadcast sums the gradient over the N rows
+/// with a per-element divide-and-modulo loop, which was 24% of a TD3+OE update on
+/// one core (the convolutions have N = B*H*positions = 16384 rows); the backward of
+/// a matmul makes the same sum one gemm.
+pub fn dense(layer: &Linear, x: &Tensor) -> Result<Tensor> {
+    affine_rows(x, layer.weight(), layer.bias())
+}
+
+/// x [N, in] W^T [in, out] + b [out], with the bias added as in [`dense`].
+fn affine_rows(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    let y = x.matmul(&weight.t()?)?; // [N, out]
+    match bias {
+        None => Ok(y),
+        Some(b) => {
+            let ones = Tensor::ones((x.dim(0)?, 1), x.dtype(), x.device())?; // [N, 1]
+            y + ones.matmul(&b.unsqueeze(0)?)? // [N, 1] x [1, out]
+        }
+    }
+}
+
 /// Scans -> h_t, plus the two embeddings: the state features both networks use.
 #[derive(Debug, Clone)]
 pub struct Encoder {
@@ -175,8 +198,8 @@ pub struct Encoder {
     unfold1: Tensor,
     unfold2: Tensor,
     proj: Linear,
-    gru: GRU,
-    /// The GRU's parameters (shared storage with `gru`), for export.
+    /// The GRU's parameters in PyTorch's layout (gate order r, z, n):
+    /// W_ih [3G, F], W_hh [3G, G], b_ih [3G], b_hh [3G].
     gru_params: [Tensor; 4],
     vel: Linear,
     wp: Linear,
@@ -200,13 +223,9 @@ impl Encoder {
             unfold1: Tensor::new(windows(l1, 5), &dev)?,
             unfold2: Tensor::new(windows(l2, 3), &dev)?,
             proj: linear(c2 * cfg.conv_out_len(), cfg.scan_features, vb.pp("proj"))?,
-            gru: gru(
-                cfg.scan_features,
-                cfg.gru_hidden,
-                GRUConfig::default(),
-                vb.pp("gru"),
-            )?,
             gru_params: {
+                // Names and shapes of candle_nn's (and PyTorch's) GRU, the layer this
+                // replaces, so older checkpoints load; `seeded_init` draws the values.
                 let (g, f) = (cfg.gru_hidden, cfg.scan_features);
                 let v = vb.pp("gru");
                 [
@@ -284,28 +303,79 @@ impl Encoder {
             velocity: pooled_obs.narrow(1, n, 2)?,
             waypoint: pooled_obs.narrow(1, n + 2, 3)?,
         };
-        let [c1, c2] = c.conv_channels;
         let m = b * c.history;
+        let pooled = parts.scans.reshape((m, c.sectors))?; // [B*H, S]
+        let x = self.conv_stage(&pooled)?; // [B*H, L2*c2]
+        let x = dense(&self.proj, &x)?.relu()?; // [B*H, F]
+        let h = self.gru_last_state(&x, b)?; // [B, G]
+        let v = dense(&self.vel, &parts.velocity)?.relu()?; // [B, E]
+        let w = dense(&self.wp, &parts.waypoint)?.relu()?; // [B, E]
+        Tensor::cat(&[&h, &v, &w], 1)
+    }
+
+    /// Both convolutions with their ReLUs, fused: [B*H, S] -> [B*H, L2*c2]
+    /// (see [`super::scan_conv`]). Weight and bias of each layer are packed into
+    /// one parameter tensor by a `cat`, whose backward splits the gradient again.
+    pub fn conv_stage(&self, pooled: &Tensor) -> Result<Tensor> {
+        let [c1, c2] = self.cfg.conv_channels;
+        let pack = |l: &Linear| -> Result<Tensor> {
+            let b = l.bias().expect("conv layers have a bias").unsqueeze(1)?;
+            Tensor::cat(&[l.weight(), &b], 1)
+        };
+        let op = ScanConv {
+            sectors: self.cfg.sectors,
+            c1,
+            c2,
+        };
+        op.forward(pooled, &pack(&self.conv1)?, &pack(&self.conv2)?)
+    }
+
+    /// The same as [`Encoder::conv_stage`] written with candle ops (unfold by
+    /// index_select, matmul, bias, ReLU): the reference the fused op is tested on.
+    pub fn conv_stage_unfused(&self, pooled: &Tensor) -> Result<Tensor> {
+        let [c1, c2] = self.cfg.conv_channels;
+        let m = pooled.dim(0)?;
         let l1 = self.unfold1.dim(0)? / 5;
         let l2 = self.unfold2.dim(0)? / 3;
-        let pooled = parts.scans.reshape((m, c.sectors))?; // [B*H, S]
         // conv1: windows of 5 sectors every 2 -> [B*H*L1, 5] -> [B*H, L1, c1]
         let x = pooled
             .index_select(&self.unfold1, 1)?
             .reshape((m * l1, 5))?;
-        let x = self.conv1.forward(&x)?.relu()?.reshape((m, l1, c1))?;
+        let x = dense(&self.conv1, &x)?.relu()?.reshape((m, l1, c1))?;
         // conv2: windows of 3 positions every 2 -> [B*H*L2, 3*c1] -> [B*H, L2*c2]
         let x = x
             .index_select(&self.unfold2, 1)?
             .reshape((m * l2, 3 * c1))?;
-        let x = self.conv2.forward(&x)?.relu()?.reshape((m, l2 * c2))?;
-        let x = self.proj.forward(&x)?.relu()?; // [B*H, F]
-        let x = x.reshape((b, c.history, c.scan_features))?; // [B, H, F]
-        let states = self.gru.seq(&x)?;
-        let h = states.last().expect("history >= 1").h().clone(); // [B, gru_hidden]
-        let v = self.vel.forward(&parts.velocity)?.relu()?; // [B, E]
-        let w = self.wp.forward(&parts.waypoint)?.relu()?; // [B, E]
-        Tensor::cat(&[&h, &v, &w], 1)
+        dense(&self.conv2, &x)?.relu()?.reshape((m, l2 * c2))
+    }
+
+    /// The GRU over the scan window, PyTorch's equations (what ONNX's GRU computes
+    /// with linear_before_reset = 1), from h_0 = 0:
+    ///   r = sigmoid(W_ir x + b_ir + W_hr h + b_hr)
+    ///   z = sigmoid(W_iz x + b_iz + W_hz h + b_hz)
+    ///   n = tanh(W_in x + b_in + r * (W_hn h + b_hn))
+    ///   h' = (1 - z) * n + z * h
+    /// The input projections of all H steps are one matmul. Written out rather
+    /// than candle_nn's GRU because its biases are broadcast adds (see [`dense`]).
+    /// x [B*H, F] (rows ordered batch-major) -> h_H [B, G]
+    pub(crate) fn gru_last_state(&self, x: &Tensor, b: usize) -> Result<Tensor> {
+        let c = &self.cfg;
+        let g = c.gru_hidden;
+        let [w_ih, w_hh, b_ih, b_hh] = &self.gru_params;
+        let gi = affine_rows(x, w_ih, Some(b_ih))?.reshape((b, c.history, 3 * g))?; // [B, H, 3G]
+        let mut h = Tensor::zeros((b, g), x.dtype(), x.device())?; // [B, G]
+        for t in 0..c.history {
+            let gi_t = gi.narrow(1, t, 1)?.squeeze(1)?; // [B, 3G]
+            let gh = affine_rows(&h, w_hh, Some(b_hh))?; // [B, 3G]
+            // r and z in one add and one sigmoid over [B, 2G]
+            let rz =
+                candle_nn::ops::sigmoid(&(gi_t.narrow(1, 0, 2 * g)? + gh.narrow(1, 0, 2 * g)?)?)?;
+            let (r, z) = (rz.narrow(1, 0, g)?, rz.narrow(1, g, g)?);
+            let n = (gi_t.narrow(1, 2 * g, g)? + (r * gh.narrow(1, 2 * g, g)?)?)?.tanh()?;
+            // h' = (1 - z) n + z h, written n + z (h - n): three ops instead of four
+            h = (&n + (z * (&h - &n)?)?)?;
+        }
+        Ok(h)
     }
 }
 
@@ -336,9 +406,9 @@ impl Mlp {
 
     /// x [B, in] -> out [B, out]
     pub fn trace(&self, x: &Tensor) -> Result<MlpTrace> {
-        let z1 = self.l1.forward(x)?; // [B, H1]
-        let z2 = self.l2.forward(&z1.relu()?)?; // [B, H2]
-        let out = self.l3.forward(&z2.relu()?)?; // [B, out]
+        let z1 = dense(&self.l1, x)?; // [B, H1]
+        let z2 = dense(&self.l2, &z1.relu()?)?; // [B, H2]
+        let out = dense(&self.l3, &z2.relu()?)?; // [B, out]
         Ok(MlpTrace { z1, z2, out })
     }
 

@@ -247,6 +247,160 @@ fn networks_have_the_documented_shapes() {
     );
 }
 
+/// The hand-written layers against candle_nn's: `dense` is `Linear::forward`, and
+/// the encoder's GRU is `candle_nn::GRU` (PyTorch's equations) on the same weights,
+/// values and gradients.
+#[test]
+fn dense_and_gru_equal_candle_nn_layers() {
+    use crate::learner::nets::{Encoder, dense};
+    use candle_core::Module;
+    use candle_nn::rnn::{GRUConfig, RNN};
+    let dev = Device::Cpu;
+    let cfg = small_cfg();
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+    let enc = Encoder::new(&cfg, vb.pp("enc")).unwrap();
+    // Built on the encoder's variables (same names): the same weights.
+    let reference = candle_nn::gru(
+        cfg.scan_features,
+        cfg.gru_hidden,
+        GRUConfig::default(),
+        vb.pp("enc").pp("gru"),
+    )
+    .unwrap();
+    varmap_init(&vm, 5);
+    let b = 6;
+    let x = Var::from_tensor(&seeded(
+        (b * cfg.history, cfg.scan_features),
+        -1.0,
+        1.0,
+        8,
+        &dev,
+    ))
+    .unwrap();
+    let ours = enc.gru_last_state(x.as_tensor(), b).unwrap();
+    let seq = x
+        .as_tensor()
+        .reshape((b, cfg.history, cfg.scan_features))
+        .unwrap();
+    let states = reference.seq(&seq).unwrap();
+    let theirs = states.last().unwrap().h().clone();
+    let max_diff = |a: &Tensor, b: &Tensor| -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    assert!(max_diff(&ours, &theirs) < 1e-6, "GRU values");
+    let (w_ih, ..) = enc.gru_weights().unwrap();
+    let g_ours = ours.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    let g_theirs = theirs.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    for t in [&w_ih, x.as_tensor()] {
+        assert!(
+            max_diff(g_ours.get(t).unwrap(), g_theirs.get(t).unwrap()) < 1e-5,
+            "GRU gradients"
+        );
+    }
+    let layer = enc.proj();
+    let xs = Var::from_tensor(&seeded(
+        (5, layer.weight().dim(1).unwrap()),
+        -1.0,
+        1.0,
+        9,
+        &dev,
+    ))
+    .unwrap();
+    let a = dense(layer, xs.as_tensor()).unwrap();
+    let c = layer.forward(xs.as_tensor()).unwrap();
+    assert!(max_diff(&a, &c) < 1e-6, "dense values");
+    let ga = a.sum_all().unwrap().backward().unwrap();
+    let gc = c.sum_all().unwrap().backward().unwrap();
+    for t in [layer.weight(), layer.bias().unwrap(), xs.as_tensor()] {
+        assert!(
+            max_diff(ga.get(t).unwrap(), gc.get(t).unwrap()) < 1e-5,
+            "dense gradients"
+        );
+    }
+}
+
+/// The fused convolution op against the same layers written with candle ops:
+/// values, and gradients of the weights and biases through candle's backward.
+#[test]
+fn fused_scan_convolutions_equal_the_candle_formulation() {
+    use crate::learner::nets::Encoder;
+    let dev = Device::Cpu;
+    for cfg in [small_cfg(), NetConfig::default()] {
+        let vm = VarMap::new();
+        let enc = Encoder::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+        varmap_init(&vm, 12);
+        let m = 4 * cfg.history;
+        let x = seeded((m, cfg.sectors), 0.0, 1.0, 13, &dev);
+        // A weighting of the outputs so every output's gradient differs.
+        let mix = |y: &Tensor| -> Tensor {
+            let w = seeded(y.dims2().unwrap(), -1.0, 1.0, 14, &dev);
+            (y * w).unwrap().sum_all().unwrap()
+        };
+        let fused = enc.conv_stage(&x).unwrap();
+        let reference = enc.conv_stage_unfused(&x).unwrap();
+        assert_eq!(fused.dims(), reference.dims());
+        let diff = (&fused - &reference)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-5, "values differ by {diff}");
+        let positive = fused
+            .gt(0f64)
+            .unwrap()
+            .to_dtype(DType::F32)
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(
+            positive > 0.05 && positive < 0.95,
+            "ReLU active on {positive}"
+        );
+        let gf = mix(&fused).backward().unwrap();
+        let gr = mix(&reference).backward().unwrap();
+        for layer in [enc.conv1(), enc.conv2()] {
+            for t in [layer.weight(), layer.bias().unwrap()] {
+                let a = gf
+                    .get(t)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                let b = gr
+                    .get(t)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                let scale = b.iter().fold(1e-3f32, |s, v| s.max(v.abs()));
+                assert!(b.iter().any(|v| *v != 0.0));
+                for (p, q) in a.iter().zip(&b) {
+                    assert!((p - q).abs() <= 1e-5 * scale, "gradient {p} vs {q}");
+                }
+            }
+        }
+    }
+}
+
 mod agent_support {
     use super::*;
     use crate::learner::nets::pool_observation;
@@ -448,6 +602,46 @@ mod agent {
         let mut again = Td3Oe::new(tcfg, cfg, 7).unwrap();
         let r1 = again.update(&b).unwrap();
         assert_eq!(r1.critic_loss, s1.critic_loss);
+    }
+
+    /// The update's critic step runs on two halves of the batch (two threads);
+    /// their weighted gradients must be the gradient of the whole batch's loss.
+    #[test]
+    fn sharded_critic_gradient_equals_the_full_batch_gradient() {
+        use crate::learner::agent::merge_gradients;
+        let cfg = small_cfg();
+        let buf = filled_buffer(&cfg, 200, 4);
+        let mut agent = Td3Oe::new(Td3OeConfig::default(), cfg, 3).unwrap();
+        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let n = 30;
+        let b = buf.sample(&mut brng, n, agent.device()).unwrap().unwrap();
+        let noise = agent.noise(n, 0.2).unwrap();
+        let (g_full, full) = agent.critic_shard(&b, &noise, 0, n).unwrap();
+        let (g_a, a) = agent.critic_shard(&b, &noise, 0, 11).unwrap();
+        let (g_b, bb) = agent.critic_shard(&b, &noise, 11, n - 11).unwrap();
+        let w = [11.0 / n as f64, (n - 11) as f64 / n as f64];
+        let loss = w[0] * a.loss + w[1] * bb.loss;
+        assert!(
+            (loss - full.loss).abs() < 1e-5 * full.loss.abs().max(1.0),
+            "{loss} vs {}",
+            full.loss
+        );
+        assert!(full.gp >= 0.0 && full.td > 0.0);
+        let merged = merge_gradients(&agent.critic_opt, vec![g_a, g_b], &w).unwrap();
+        let mut checked = 0;
+        for (name, var) in &agent.critic_opt.vars {
+            let (Some(x), Some(y)) = (merged.get(var), g_full.get(var)) else {
+                panic!("{name}: no gradient");
+            };
+            let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+            for (p, q) in x.iter().zip(&y) {
+                assert!((p - q).abs() <= 1e-4 * scale, "{name}: {p} vs {q}");
+            }
+            checked += 1;
+        }
+        assert!(checked >= 20, "every critic variable ({checked})");
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Training: a collector thread steps the simulator (the expert planner in every
 //! state, the behaviour policy with its exploration noise) while the learner
-//! thread updates once per environment step. The two meet in a bounded channel,
-//! so the simulator runs on one core and the learner on the other.
+//! thread updates once per environment step. The two meet in a bounded channel.
+//! The simulator needs ~2 ms of a core per step; the learner's critic step runs
+//! on two batch halves in two threads, so it uses both cores between steps.
 //!
 //! Determinism: the collector uses the actor of update `k * sync_every` from
 //! environment step `warmup + policy_lag + k * sync_every` on, waiting for it if
