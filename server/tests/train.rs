@@ -252,10 +252,16 @@ fn exploration_noise_has_the_configured_spread() {
 
 #[test]
 fn a_resumed_run_continues_where_it_stopped() {
-    let out = dir("resume");
-    let first = run(Method::Td3oe, PlannerKind::Dwa, 180, &out, tiny(), false).unwrap();
+    for method in [Method::Td3oe, Method::Residual] {
+        resumed_run_continues(method);
+    }
+}
+
+fn resumed_run_continues(method: Method) {
+    let out = dir(&format!("resume-{}", method.name()));
+    let first = run(method, PlannerKind::Dwa, 180, &out, tiny(), false).unwrap();
     assert_eq!(first.updates, 80);
-    let second = run(Method::Td3oe, PlannerKind::Dwa, 300, &out, tiny(), true).unwrap();
+    let second = run(method, PlannerKind::Dwa, 300, &out, tiny(), true).unwrap();
     assert_eq!(second.env_steps, 300);
     assert_eq!(
         second.updates, 200,

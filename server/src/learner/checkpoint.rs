@@ -1,13 +1,16 @@
-//! Checkpoints: online and target weights, both optimisers' moments and step
-//! counts, the update counter and the learner's RNG state, so that a resumed run
-//! continues exactly where it stopped. Written to a temporary directory and
+//! Checkpoints: online and target weights, every optimiser's moments and step
+//! count, the update counter and the learner's RNG state, so that a resumed run
+//! continues exactly where it stopped — for the TD3 learners (TD3+OE, TD3, APPLR)
+//! and for Residual RL (its temperature and third optimiser included). Written to a temporary directory and
 //! renamed into place, so a process killed mid-write leaves the previous
 //! checkpoint intact.
 
 use super::adam::Adam;
 use super::agent::{Td3Oe, Td3OeConfig};
 use super::nets::NetConfig;
+use super::residual::{ResidualConfig, ResidualSac};
 use candle_core::Tensor;
+use candle_nn::VarMap;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -39,9 +42,15 @@ struct Meta {
     format: u32,
     net: NetConfig,
     cfg: Td3OeConfig,
+    /// Residual RL's own settings; absent for the TD3 learners.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    residual: Option<ResidualConfig>,
     updates: usize,
     actor_opt_t: usize,
     critic_opt_t: usize,
+    /// Residual RL's temperature optimiser.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    temperature_opt_t: Option<usize>,
     rng_seed: [u8; 32],
     rng_stream: u64,
     /// u128 as a decimal string (JSON numbers cannot hold it).
@@ -119,6 +128,119 @@ fn load_vars(vm: &candle_nn::VarMap, file: &Path) -> Result<(), CheckpointError>
     Ok(())
 }
 
+/// What a learner hands to [`write_checkpoint`].
+struct Saved<'a> {
+    vars: &'a VarMap,
+    target_vars: &'a VarMap,
+    /// (file stem, optimiser): actor, critic and, for Residual, temperature.
+    opts: Vec<(&'static str, &'a Adam)>,
+    meta: Meta,
+}
+
+/// Write a checkpoint to `dir` (replacing any previous one atomically).
+fn write_checkpoint(dir: &Path, saved: Saved) -> Result<(), CheckpointError> {
+    let tmp = dir.with_extension("partial");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    saved.vars.save(tmp.join("weights.safetensors"))?;
+    saved.target_vars.save(tmp.join("targets.safetensors"))?;
+    for (stem, opt) in &saved.opts {
+        candle_core::safetensors::save(
+            &moments(opt),
+            tmp.join(format!("{stem}_adam.safetensors")),
+        )?;
+    }
+    let text = serde_json::to_string_pretty(&saved.meta).expect("metadata serialises");
+    std::fs::write(tmp.join("meta.json"), text).map_err(io(&tmp))?;
+    if dir.exists() {
+        let old = dir.with_extension("old");
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        }
+        std::fs::rename(dir, &old).map_err(io(dir))?;
+        std::fs::rename(&tmp, dir).map_err(io(dir))?;
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    } else {
+        std::fs::rename(&tmp, dir).map_err(io(dir))?;
+    }
+    Ok(())
+}
+
+/// Read and check a checkpoint's metadata: format version and, if `expect` is
+/// given, the network layout.
+fn read_meta(dir: &Path, expect: Option<&NetConfig>) -> Result<Meta, CheckpointError> {
+    let meta_path = dir.join("meta.json");
+    let text = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
+    let probe: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| CheckpointError::Meta {
+            path: meta_path.clone(),
+            message: e.to_string(),
+        })?;
+    let found = probe.get("format").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
+    if found != FORMAT_VERSION {
+        return Err(CheckpointError::Version {
+            path: dir.to_path_buf(),
+            found,
+        });
+    }
+    let meta: Meta = serde_json::from_value(probe).map_err(|e| CheckpointError::Meta {
+        path: meta_path.clone(),
+        message: e.to_string(),
+    })?;
+    if let Some(want) = expect
+        && want != &meta.net
+    {
+        return Err(CheckpointError::Layout {
+            path: dir.to_path_buf(),
+            message: format!("checkpoint networks {:?}, requested {:?}", meta.net, want),
+        });
+    }
+    Ok(meta)
+}
+
+/// Load weights, targets and each optimiser's moments and step count.
+fn restore(
+    dir: &Path,
+    vars: &VarMap,
+    target_vars: &VarMap,
+    opts: Vec<(&'static str, &mut Adam, usize)>,
+) -> Result<(), CheckpointError> {
+    load_vars(vars, &dir.join("weights.safetensors"))?;
+    load_vars(target_vars, &dir.join("targets.safetensors"))?;
+    let dev = candle_core::Device::Cpu;
+    for (stem, opt, t) in opts {
+        let path = dir.join(format!("{stem}_adam.safetensors"));
+        let saved = candle_core::safetensors::load(&path, &dev)?;
+        restore_moments(opt, &saved, &path)?;
+        opt.t = t;
+    }
+    Ok(())
+}
+
+fn rng_state(rng: &ChaCha8Rng) -> ([u8; 32], u64, String) {
+    (
+        rng.get_seed(),
+        rng.get_stream(),
+        rng.get_word_pos().to_string(),
+    )
+}
+
+fn restore_rng(meta: &Meta, dir: &Path) -> Result<ChaCha8Rng, CheckpointError> {
+    let word_pos: u128 = meta
+        .rng_word_pos
+        .parse()
+        .map_err(|_| CheckpointError::Meta {
+            path: dir.join("meta.json"),
+            message: format!("rng_word_pos {:?} is not a number", meta.rng_word_pos),
+        })?;
+    let mut rng = <ChaCha8Rng as rand::SeedableRng>::from_seed(meta.rng_seed);
+    rng.set_stream(meta.rng_stream);
+    rng.set_word_pos(word_pos);
+    Ok(rng)
+}
+
 impl Td3Oe {
     /// Write a checkpoint to `dir` (replacing any previous one atomically).
     pub fn save_checkpoint(
@@ -126,47 +248,29 @@ impl Td3Oe {
         dir: &Path,
         extra: serde_json::Value,
     ) -> Result<(), CheckpointError> {
-        let tmp = dir.with_extension("partial");
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
-        }
-        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-        self.vars.save(tmp.join("weights.safetensors"))?;
-        self.target_vars.save(tmp.join("targets.safetensors"))?;
-        candle_core::safetensors::save(
-            &moments(&self.actor_opt),
-            tmp.join("actor_adam.safetensors"),
-        )?;
-        candle_core::safetensors::save(
-            &moments(&self.critic_opt),
-            tmp.join("critic_adam.safetensors"),
-        )?;
-        let meta = Meta {
-            format: FORMAT_VERSION,
-            net: self.net.clone(),
-            cfg: self.cfg.clone(),
-            updates: self.updates,
-            actor_opt_t: self.actor_opt.t,
-            critic_opt_t: self.critic_opt.t,
-            rng_seed: self.rng.get_seed(),
-            rng_stream: self.rng.get_stream(),
-            rng_word_pos: self.rng.get_word_pos().to_string(),
-            extra,
-        };
-        let text = serde_json::to_string_pretty(&meta).expect("metadata serialises");
-        std::fs::write(tmp.join("meta.json"), text).map_err(io(&tmp))?;
-        if dir.exists() {
-            let old = dir.with_extension("old");
-            if old.exists() {
-                std::fs::remove_dir_all(&old).map_err(io(&old))?;
-            }
-            std::fs::rename(dir, &old).map_err(io(dir))?;
-            std::fs::rename(&tmp, dir).map_err(io(dir))?;
-            std::fs::remove_dir_all(&old).map_err(io(&old))?;
-        } else {
-            std::fs::rename(&tmp, dir).map_err(io(dir))?;
-        }
-        Ok(())
+        let (rng_seed, rng_stream, rng_word_pos) = rng_state(&self.rng);
+        write_checkpoint(
+            dir,
+            Saved {
+                vars: &self.vars,
+                target_vars: &self.target_vars,
+                opts: vec![("actor", &self.actor_opt), ("critic", &self.critic_opt)],
+                meta: Meta {
+                    format: FORMAT_VERSION,
+                    net: self.net.clone(),
+                    cfg: self.cfg.clone(),
+                    residual: None,
+                    updates: self.updates,
+                    actor_opt_t: self.actor_opt.t,
+                    critic_opt_t: self.critic_opt.t,
+                    temperature_opt_t: None,
+                    rng_seed,
+                    rng_stream,
+                    rng_word_pos,
+                    extra,
+                },
+            },
+        )
     }
 
     /// Rebuild a learner from a checkpoint. `expect` (if given) is the network
@@ -175,65 +279,91 @@ impl Td3Oe {
         dir: &Path,
         expect: Option<&NetConfig>,
     ) -> Result<(Td3Oe, serde_json::Value), CheckpointError> {
-        let meta_path = dir.join("meta.json");
-        let text = std::fs::read_to_string(&meta_path).map_err(io(&meta_path))?;
-        let probe: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| CheckpointError::Meta {
-                path: meta_path.clone(),
-                message: e.to_string(),
-            })?;
-        let found = probe.get("format").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
-        if found != FORMAT_VERSION {
-            return Err(CheckpointError::Version {
-                path: dir.to_path_buf(),
-                found,
-            });
-        }
-        let meta: Meta = serde_json::from_value(probe).map_err(|e| CheckpointError::Meta {
-            path: meta_path.clone(),
-            message: e.to_string(),
-        })?;
-        if let Some(want) = expect
-            && want != &meta.net
-        {
+        let meta = read_meta(dir, expect)?;
+        if meta.residual.is_some() {
             return Err(CheckpointError::Layout {
                 path: dir.to_path_buf(),
-                message: format!("checkpoint networks {:?}, requested {:?}", meta.net, want),
+                message: "this is a Residual RL checkpoint, not a TD3 learner's".into(),
             });
         }
         let mut agent = Td3Oe::new(meta.cfg.clone(), meta.net.clone(), 0)?;
-        load_vars(&agent.vars, &dir.join("weights.safetensors"))?;
-        load_vars(&agent.target_vars, &dir.join("targets.safetensors"))?;
-        let dev = candle_core::Device::Cpu;
-        for (opt, file, t) in [
-            (
-                &mut agent.actor_opt,
-                "actor_adam.safetensors",
-                meta.actor_opt_t,
-            ),
-            (
-                &mut agent.critic_opt,
-                "critic_adam.safetensors",
-                meta.critic_opt_t,
-            ),
-        ] {
-            let path = dir.join(file);
-            let saved = candle_core::safetensors::load(&path, &dev)?;
-            restore_moments(opt, &saved, &path)?;
-            opt.t = t;
-        }
+        restore(
+            dir,
+            &agent.vars,
+            &agent.target_vars,
+            vec![
+                ("actor", &mut agent.actor_opt, meta.actor_opt_t),
+                ("critic", &mut agent.critic_opt, meta.critic_opt_t),
+            ],
+        )?;
         agent.updates = meta.updates;
-        let word_pos: u128 = meta
-            .rng_word_pos
-            .parse()
-            .map_err(|_| CheckpointError::Meta {
-                path: meta_path.clone(),
-                message: format!("rng_word_pos {:?} is not a number", meta.rng_word_pos),
-            })?;
-        let mut rng = <ChaCha8Rng as rand::SeedableRng>::from_seed(meta.rng_seed);
-        rng.set_stream(meta.rng_stream);
-        rng.set_word_pos(word_pos);
-        agent.rng = rng;
+        agent.rng = restore_rng(&meta, dir)?;
+        Ok((agent, meta.extra))
+    }
+}
+
+impl ResidualSac {
+    /// Write a checkpoint to `dir` (replacing any previous one atomically).
+    pub fn save_checkpoint(
+        &self,
+        dir: &Path,
+        extra: serde_json::Value,
+    ) -> Result<(), CheckpointError> {
+        let (rng_seed, rng_stream, rng_word_pos) = rng_state(&self.rng);
+        write_checkpoint(
+            dir,
+            Saved {
+                vars: &self.vars,
+                target_vars: &self.target_vars,
+                opts: vec![
+                    ("actor", &self.actor_opt),
+                    ("critic", &self.critic_opt),
+                    ("temperature", &self.temperature_opt),
+                ],
+                meta: Meta {
+                    format: FORMAT_VERSION,
+                    net: self.net.clone(),
+                    cfg: self.cfg.clone(),
+                    residual: Some(self.rcfg.clone()),
+                    updates: self.updates,
+                    actor_opt_t: self.actor_opt.t,
+                    critic_opt_t: self.critic_opt.t,
+                    temperature_opt_t: Some(self.temperature_opt.t),
+                    rng_seed,
+                    rng_stream,
+                    rng_word_pos,
+                    extra,
+                },
+            },
+        )
+    }
+
+    /// Rebuild a Residual RL learner from a checkpoint (see [`Td3Oe::load_checkpoint`]).
+    pub fn load_checkpoint(
+        dir: &Path,
+        expect: Option<&NetConfig>,
+    ) -> Result<(ResidualSac, serde_json::Value), CheckpointError> {
+        let meta = read_meta(dir, expect)?;
+        let (Some(rcfg), Some(temperature_t)) = (meta.residual.clone(), meta.temperature_opt_t)
+        else {
+            return Err(CheckpointError::Layout {
+                path: dir.to_path_buf(),
+                message: "this is a TD3 learner's checkpoint, not Residual RL's".into(),
+            });
+        };
+        let mut agent = ResidualSac::new(meta.cfg.clone(), rcfg, meta.net.clone(), 0)?;
+        restore(
+            dir,
+            &agent.vars,
+            &agent.target_vars,
+            vec![
+                ("actor", &mut agent.actor_opt, meta.actor_opt_t),
+                ("critic", &mut agent.critic_opt, meta.critic_opt_t),
+                ("temperature", &mut agent.temperature_opt, temperature_t),
+            ],
+        )?;
+        agent.updates = meta.updates;
+        agent.rng = restore_rng(&meta, dir)?;
         Ok((agent, meta.extra))
     }
 }

@@ -151,9 +151,9 @@ pub struct ResidualSac {
     pub actor: ResidualActor,
     /// [1], shares storage with the variable `temperature.log`.
     pub log_temperature: Tensor,
-    actor_opt: Adam,
-    critic_opt: Adam,
-    temperature_opt: Adam,
+    pub(crate) actor_opt: Adam,
+    pub(crate) critic_opt: Adam,
+    pub(crate) temperature_opt: Adam,
     pub updates: usize,
     pub rng: ChaCha8Rng,
     dev: Device,

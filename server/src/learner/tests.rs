@@ -770,6 +770,71 @@ mod checkpoints {
         std::fs::remove_dir_all(&dir).ok();
         std::fs::remove_dir_all(&dir2).ok();
     }
+
+    /// Residual RL's checkpoint: weights, targets, three optimisers (actor,
+    /// critic, temperature), update count and RNG; a resumed learner continues
+    /// with the same losses and temperature as one never stopped.
+    #[test]
+    fn a_resumed_residual_learner_continues_exactly() {
+        use crate::learner::residual::{ResidualConfig, ResidualSac};
+        let cfg = super::small_cfg();
+        let buf = filled_buffer(&cfg, 200, 6);
+        let tcfg = Td3OeConfig {
+            batch: 16,
+            ..Default::default()
+        };
+        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let batches: Vec<_> = (0..7)
+            .map(|_| {
+                buf.sample(&mut brng, 16, &candle_core::Device::Cpu)
+                    .unwrap()
+                    .unwrap()
+            })
+            .collect();
+        let new = || ResidualSac::new(tcfg.clone(), ResidualConfig::default(), cfg.clone(), 9);
+        let mut straight = new().unwrap();
+        let expected: Vec<(f64, f64)> = batches
+            .iter()
+            .map(|b| {
+                let s = straight.update(b).unwrap();
+                (s.critic_loss, s.temperature)
+            })
+            .collect();
+        let dir = tmp("resume-residual");
+        let mut first = new().unwrap();
+        for b in &batches[..3] {
+            first.update(b).unwrap();
+        }
+        first
+            .save_checkpoint(&dir, serde_json::json!({"env_steps": 77}))
+            .unwrap();
+        drop(first);
+        let (mut resumed, extra) = ResidualSac::load_checkpoint(&dir, Some(&cfg)).unwrap();
+        assert_eq!(extra["env_steps"], 77);
+        assert_eq!(resumed.updates, 3);
+        let got: Vec<(f64, f64)> = batches[3..]
+            .iter()
+            .map(|b| {
+                let s = resumed.update(b).unwrap();
+                (s.critic_loss, s.temperature)
+            })
+            .collect();
+        assert_eq!(got, expected[3..].to_vec());
+        // The two kinds of checkpoint are not mistaken for each other.
+        let e = Td3Oe::load_checkpoint(&dir, None).err().expect("refused");
+        assert!(e.to_string().contains("Residual RL checkpoint"), "{e}");
+        let td3_dir = tmp("resume-residual-td3");
+        Td3Oe::new(tcfg.clone(), cfg.clone(), 1)
+            .unwrap()
+            .save_checkpoint(&td3_dir, serde_json::Value::Null)
+            .unwrap();
+        let e = ResidualSac::load_checkpoint(&td3_dir, None)
+            .err()
+            .expect("refused");
+        assert!(e.to_string().contains("not Residual RL's"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::remove_dir_all(&td3_dir).ok();
+    }
 }
 
 mod residual {

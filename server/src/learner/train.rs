@@ -682,17 +682,17 @@ pub fn train(
     let net = cfg.net_for(method);
 
     let (mut learner, mut buf, start_step, start_episode) = if resume && ckpt_dir.exists() {
-        if method == Method::Residual {
-            return Err(TrainError::Config(
-                "resuming is implemented for the TD3 learners (td3oe, td3, applr), not residual"
-                    .into(),
-            ));
-        }
-        let (agent, extra) = Td3Oe::load_checkpoint(&ckpt_dir, Some(&net))?;
+        let (learner, extra) = if method == Method::Residual {
+            let (agent, extra) = ResidualSac::load_checkpoint(&ckpt_dir, Some(&net))?;
+            (Learner::Residual(Box::new(agent)), extra)
+        } else {
+            let (agent, extra) = Td3Oe::load_checkpoint(&ckpt_dir, Some(&net))?;
+            (Learner::Td3(Box::new(agent)), extra)
+        };
         let buf = ReplayBuffer::load(&replay_path, net.pooled_dim(), net.action_dim())?;
         let s = extra.get("env_steps").and_then(|v| v.as_u64()).unwrap_or(0);
         let ep = extra.get("episodes").and_then(|v| v.as_u64()).unwrap_or(0);
-        (Learner::Td3(Box::new(agent)), buf, s, ep)
+        (learner, buf, s, ep)
     } else {
         (
             Learner::new(method, &cfg, seed)?,
@@ -887,15 +887,9 @@ pub(crate) fn save(
 ) -> Result<(), TrainError> {
     let extra = serde_json::json!({ "env_steps": env_steps, "episodes": episodes });
     match learner {
-        Learner::Td3(a) => {
-            a.save_checkpoint(ckpt, extra)?;
-            buf.save(replay)?;
-        }
-        Learner::Residual(a) => {
-            // Weights only: the residual learner is not resumable (see TrainError).
-            std::fs::create_dir_all(ckpt).map_err(io_err(ckpt))?;
-            a.vars.save(ckpt.join("weights.safetensors"))?;
-        }
+        Learner::Td3(a) => a.save_checkpoint(ckpt, extra)?,
+        Learner::Residual(a) => a.save_checkpoint(ckpt, extra)?,
     }
+    buf.save(replay)?;
     Ok(())
 }
