@@ -219,12 +219,30 @@ fn restore(
     Ok(())
 }
 
-fn rng_state(rng: &ChaCha8Rng) -> ([u8; 32], u64, String) {
-    (
-        rng.get_seed(),
-        rng.get_stream(),
-        rng.get_word_pos().to_string(),
-    )
+impl Meta {
+    /// The fields every learner fills the same way; optimiser step counts zero.
+    fn base(
+        net: &NetConfig,
+        cfg: &Td3OeConfig,
+        updates: usize,
+        rng: &ChaCha8Rng,
+        extra: serde_json::Value,
+    ) -> Meta {
+        Meta {
+            format: FORMAT_VERSION,
+            net: net.clone(),
+            cfg: cfg.clone(),
+            residual: None,
+            updates,
+            actor_opt_t: 0,
+            critic_opt_t: 0,
+            temperature_opt_t: None,
+            rng_seed: rng.get_seed(),
+            rng_stream: rng.get_stream(),
+            rng_word_pos: rng.get_word_pos().to_string(),
+            extra,
+        }
+    }
 }
 
 fn restore_rng(meta: &Meta, dir: &Path) -> Result<ChaCha8Rng, CheckpointError> {
@@ -248,7 +266,6 @@ impl Td3Oe {
         dir: &Path,
         extra: serde_json::Value,
     ) -> Result<(), CheckpointError> {
-        let (rng_seed, rng_stream, rng_word_pos) = rng_state(&self.rng);
         write_checkpoint(
             dir,
             Saved {
@@ -256,18 +273,9 @@ impl Td3Oe {
                 target_vars: &self.target_vars,
                 opts: vec![("actor", &self.actor_opt), ("critic", &self.critic_opt)],
                 meta: Meta {
-                    format: FORMAT_VERSION,
-                    net: self.net.clone(),
-                    cfg: self.cfg.clone(),
-                    residual: None,
-                    updates: self.updates,
                     actor_opt_t: self.actor_opt.t,
                     critic_opt_t: self.critic_opt.t,
-                    temperature_opt_t: None,
-                    rng_seed,
-                    rng_stream,
-                    rng_word_pos,
-                    extra,
+                    ..Meta::base(&self.net, &self.cfg, self.updates, &self.rng, extra)
                 },
             },
         )
@@ -309,7 +317,6 @@ impl ResidualSac {
         dir: &Path,
         extra: serde_json::Value,
     ) -> Result<(), CheckpointError> {
-        let (rng_seed, rng_stream, rng_word_pos) = rng_state(&self.rng);
         write_checkpoint(
             dir,
             Saved {
@@ -321,18 +328,11 @@ impl ResidualSac {
                     ("temperature", &self.temperature_opt),
                 ],
                 meta: Meta {
-                    format: FORMAT_VERSION,
-                    net: self.net.clone(),
-                    cfg: self.cfg.clone(),
                     residual: Some(self.rcfg.clone()),
-                    updates: self.updates,
                     actor_opt_t: self.actor_opt.t,
                     critic_opt_t: self.critic_opt.t,
                     temperature_opt_t: Some(self.temperature_opt.t),
-                    rng_seed,
-                    rng_stream,
-                    rng_word_pos,
-                    extra,
+                    ..Meta::base(&self.net, &self.cfg, self.updates, &self.rng, extra)
                 },
             },
         )

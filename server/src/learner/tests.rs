@@ -675,6 +675,22 @@ mod checkpoints {
     use crate::learner::checkpoint::CheckpointError;
     use rand::SeedableRng;
 
+    /// `n` seeded minibatches of 16.
+    fn sample_batches(
+        buf: &crate::learner::replay::ReplayBuffer,
+        n: usize,
+        seed: u64,
+    ) -> Vec<crate::learner::replay::Batch> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                buf.sample(&mut rng, 16, &candle_core::Device::Cpu)
+                    .unwrap()
+                    .unwrap()
+            })
+            .collect()
+    }
+
     fn tmp(name: &str) -> std::path::PathBuf {
         let d = std::env::temp_dir().join(format!("tether-ckpt-{}-{name}", std::process::id()));
         std::fs::remove_dir_all(&d).ok();
@@ -689,14 +705,7 @@ mod checkpoints {
             batch: 16,
             ..Default::default()
         };
-        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let batches: Vec<_> = (0..8)
-            .map(|_| {
-                buf.sample(&mut brng, 16, &candle_core::Device::Cpu)
-                    .unwrap()
-                    .unwrap()
-            })
-            .collect();
+        let batches = sample_batches(&buf, 8, 3);
         // Uninterrupted: 8 updates.
         let mut straight = Td3Oe::new(tcfg.clone(), cfg.clone(), 5).unwrap();
         let mut expected = Vec::new();
@@ -783,14 +792,7 @@ mod checkpoints {
             batch: 16,
             ..Default::default()
         };
-        let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
-        let batches: Vec<_> = (0..7)
-            .map(|_| {
-                buf.sample(&mut brng, 16, &candle_core::Device::Cpu)
-                    .unwrap()
-                    .unwrap()
-            })
-            .collect();
+        let batches = sample_batches(&buf, 7, 8);
         let new = || ResidualSac::new(tcfg.clone(), ResidualConfig::default(), cfg.clone(), 9);
         let mut straight = new().unwrap();
         let expected: Vec<(f64, f64)> = batches
