@@ -322,14 +322,13 @@ impl Td3Oe {
             critic_grad_norm,
             actor: None,
         };
-        let f = Tensor::cat(&parts.iter().map(|p| &p.features).collect::<Vec<_>>(), 0)?;
         self.updates += 1;
 
         // Lines 10-12: delayed actor update and soft target update.
         if self.updates.is_multiple_of(self.cfg.policy_delay) {
             // The features of this batch from the critic step (before its update),
             // detached: the actor loss trains the actor head only.
-            let f_c = f;
+            let f_c = Tensor::cat(&parts.iter().map(|p| &p.features).collect::<Vec<_>>(), 0)?;
             let pi = self.actor.act_from_features(&f_c)?;
             let q_pi = self.critic.q1(&f_c, &pi)?;
             let (lambda, lambda_tilde, loss) = if self.cfg.expert_term {

@@ -332,6 +332,7 @@ impl Encoder {
 
     /// The same as [`Encoder::conv_stage`] written with candle ops (unfold by
     /// index_select, matmul, bias, ReLU): the reference the fused op is tested on.
+    #[cfg(test)]
     pub fn conv_stage_unfused(&self, pooled: &Tensor) -> Result<Tensor> {
         let [c1, c2] = self.cfg.conv_channels;
         let m = pooled.dim(0)?;

@@ -192,13 +192,10 @@ impl CustomOp3 for ScanConv {
         let xv = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         let y = res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         let g = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
-        let (w1t, b1, _, _) = self.unpack(
-            &p1.flatten_all()?.to_vec1::<f32>()?,
-            &p2.flatten_all()?.to_vec1::<f32>()?,
-        );
+        let p2v = p2.flatten_all()?.to_vec1::<f32>()?;
+        let (w1t, b1, _, _) = self.unpack(&p1.flatten_all()?.to_vec1::<f32>()?, &p2v);
         // conv2's weight in its own layout [c2, 3*c1] (the bias column dropped):
         // both backward products below then run over k, contiguous.
-        let p2v = p2.flatten_all()?.to_vec1::<f32>()?;
         let w2: Vec<f32> = p2v
             .chunks_exact(k2 + 1)
             .flat_map(|r| r[..k2].iter().copied())
