@@ -88,29 +88,6 @@ impl ScanConv {
         }
     }
 
-    /// (w1t [5*c1], b1 [c1], w2t [3*c1*c2], b2 [c2]) from the packed parameters.
-    fn unpack(&self, p1: &[f32], p2: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
-        let (c1, c2) = (self.c1, self.c2);
-        let k2 = K2 * c1;
-        let mut w1t = vec![0.0; K1 * c1];
-        let mut b1 = vec![0.0; c1];
-        for c in 0..c1 {
-            for j in 0..K1 {
-                w1t[j * c1 + c] = p1[c * (K1 + 1) + j];
-            }
-            b1[c] = p1[c * (K1 + 1) + K1];
-        }
-        let mut w2t = vec![0.0; k2 * c2];
-        let mut b2 = vec![0.0; c2];
-        for o in 0..c2 {
-            for k in 0..k2 {
-                w2t[k * c2 + o] = p2[o * (k2 + 1) + k];
-            }
-            b2[o] = p2[o * (k2 + 1) + k2];
-        }
-        (w1t, b1, w2t, b2)
-    }
-
     fn check(&self, m_s: (usize, usize), p1: (usize, usize), p2: (usize, usize)) -> Result<()> {
         let ok = m_s.1 == self.sectors
             && p1 == (self.c1, K1 + 1)
@@ -127,6 +104,21 @@ impl ScanConv {
         }
         Ok(())
     }
+}
+
+/// One packed layer [rows, k + 1] (weight [rows, k], bias last) split into its
+/// weight transposed, [k][rows], and its bias [rows]: the forward's inner loops
+/// then run over the output channels, contiguous.
+fn split_transposed(p: &[f32], rows: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut wt = vec![0.0; k * rows];
+    let mut b = vec![0.0; rows];
+    for (r, row) in p.chunks_exact(k + 1).take(rows).enumerate() {
+        for (j, w) in row[..k].iter().enumerate() {
+            wt[j * rows + r] = *w;
+        }
+        b[r] = row[k];
+    }
+    (wt, b)
 }
 
 /// A contiguous f32 slice of a CPU storage.
@@ -161,7 +153,8 @@ impl CustomOp3 for ScanConv {
         let (m, s) = dims2(l1)?;
         self.check((m, s), dims2(l2)?, dims2(l3)?)?;
         let (x, p1, p2) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?, f32_slice(s3, l3)?);
-        let (w1t, b1, w2t, b2) = self.unpack(p1, p2);
+        let (w1t, b1) = split_transposed(p1, self.c1, K1);
+        let (w2t, b2) = split_transposed(p2, self.c2, K2 * self.c1);
         let (n1, n2) = (self.l1() * self.c1, self.l2() * self.c2);
         let mut out = vec![0.0f32; m * n2];
         let mut a1 = vec![0.0f32; n1];
@@ -193,7 +186,7 @@ impl CustomOp3 for ScanConv {
         let y = res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         let g = grad_res.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
         let p2v = p2.flatten_all()?.to_vec1::<f32>()?;
-        let (w1t, b1, _, _) = self.unpack(&p1.flatten_all()?.to_vec1::<f32>()?, &p2v);
+        let (w1t, b1) = split_transposed(&p1.flatten_all()?.to_vec1::<f32>()?, c1, K1);
         // conv2's weight in its own layout [c2, 3*c1] (the bias column dropped):
         // both backward products below then run over k, contiguous.
         let w2: Vec<f32> = p2v
