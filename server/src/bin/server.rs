@@ -14,6 +14,11 @@ use sim_worker::planner::PlannerKind;
 use std::path::PathBuf;
 use std::time::Instant;
 
+// candle allocates a fresh buffer for every op's output: glibc's malloc returns
+// the larger ones to the kernel and faults them in again on every update.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "server",
@@ -506,11 +511,13 @@ fn run(cli: Cli) -> Result<()> {
                 },
             )?;
             let _ = std::fs::remove_dir_all(&out);
-            let warm = warm_done.unwrap_or(0.0);
-            let learn = s.wall_s - warm;
+            // The pedestrian routes are computed before the first step.
+            let warm = warm_done.unwrap_or(0.0) - s.routes_s;
+            let learn = s.wall_s - s.routes_s - warm;
             println!(
-                "TD3+OE training with {expert}, default networks, learner: critic step on two batch halves in two threads, candle kernels on {} thread(s) each: warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
+                "TD3+OE training with {expert}, default networks, learner: critic step on two batch halves in two threads, candle kernels on {} thread(s) each: pedestrian routes in {:.1} s; warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
                 std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+                s.routes_s,
                 warmup as f64 / warm.max(1e-9),
                 steps - warmup,
                 s.updates,
@@ -598,25 +605,35 @@ fn run(cli: Cli) -> Result<()> {
                 })?;
             }
             let mut times = Vec::new();
+            // Update durations with and without the delayed actor step.
+            let (mut with_actor, mut critic_only) = (Vec::new(), Vec::new());
             for i in 0..iters + 5 {
                 let b = buf.sample(&mut rng, batch, agent.device())??;
                 let t0 = Instant::now();
-                agent.update(&b)?;
+                let stats = agent.update(&b)?;
                 if i >= 5 {
-                    times.push(t0.elapsed().as_secs_f64() * 1e3);
+                    let ms = t0.elapsed().as_secs_f64() * 1e3;
+                    times.push(ms);
+                    match stats.actor {
+                        Some(_) => with_actor.push(ms),
+                        None => critic_only.push(ms),
+                    }
                 }
             }
-            let mean = times.iter().sum::<f64>() / times.len() as f64;
+            let mean_of = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+            let mean = mean_of(&times);
             times.sort_by(f64::total_cmp);
             println!(
-                "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates (half of them with the delayed actor step)",
+                "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates; critic step only {:.2} ms, with the delayed actor step {:.2} ms",
                 net.sectors,
                 net.gru_hidden,
                 net.hidden,
                 std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into()),
                 mean,
                 times[times.len() / 2],
-                times[times.len() - 1]
+                times[times.len() - 1],
+                mean_of(&critic_only),
+                mean_of(&with_actor),
             );
             Ok(())
         }

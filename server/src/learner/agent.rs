@@ -284,23 +284,10 @@ impl Td3Oe {
         } else {
             vec![(0, n)]
         };
-        let (this, noise) = (&*self, &noise);
-        let results: Vec<Result<(GradStore, CriticShard)>> = std::thread::scope(|scope| {
-            let others: Vec<_> = shards[1..]
-                .iter()
-                .map(|&(start, len)| scope.spawn(move || this.critic_shard(b, noise, start, len)))
-                .collect();
-            let mut out = vec![this.critic_shard(b, noise, shards[0].0, shards[0].1)];
-            out.extend(others.into_iter().map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(candle_core::Error::Msg("critic shard panicked".into()))
-                })
-            }));
-            out
-        });
-        let (stores, parts): (Vec<GradStore>, Vec<CriticShard>) = results
-            .into_iter()
-            .collect::<Result<Vec<_>>>()?
+        let (stores, parts): (Vec<GradStore>, Vec<CriticShard>) =
+            on_shards(&shards, |_, start, len| {
+                self.critic_shard(b, &noise, start, len)
+            })?
             .into_iter()
             .unzip();
         let weights: Vec<f64> = shards
@@ -326,34 +313,20 @@ impl Td3Oe {
 
         // Lines 10-12: delayed actor update and soft target update.
         if self.updates.is_multiple_of(self.cfg.policy_delay) {
-            // The features of this batch from the critic step (before its update),
-            // detached: the actor loss trains the actor head only.
-            let f_c = Tensor::cat(&parts.iter().map(|p| &p.features).collect::<Vec<_>>(), 0)?;
-            let pi = self.actor.act_from_features(&f_c)?;
-            let q_pi = self.critic.q1(&f_c, &pi)?;
-            let (lambda, lambda_tilde, loss) = if self.cfg.expert_term {
-                let (l, lt) = capped_lambda(&q_pi, self.cfg.alpha, self.cfg.lambda0())?;
-                (l, lt, actor_loss(&q_pi, &pi, &b.expert, lt)?.0)
-            } else {
-                (1.0, 1.0, q_pi.mean_all()?.neg()?)
-            };
-            let grads = loss.backward()?;
+            let features: Vec<&Tensor> = parts.iter().map(|p| &p.features).collect();
+            let (grads, a) = self.actor_gradients(&features, &b.expert, &shards)?;
             let actor_grad_norm = self.actor_opt.step(&grads, self.cfg.grad_clip)?;
             // APPLR's actions are planner parameters: no distance to the expert's command.
             let dev: Vec<f32> = if self.net.action_dim() == 2 {
-                (pi.detach() - &b.expert)?
-                    .sqr()?
-                    .sum(1)?
-                    .sqrt()?
-                    .to_vec1()?
+                (a.pi - &b.expert)?.sqr()?.sum(1)?.sqrt()?.to_vec1()?
             } else {
                 vec![f32::NAN; n]
             };
             let eps = self.cfg.eps_max as f32;
             stats.actor = Some(ActorStats {
-                actor_loss: loss.to_scalar::<f32>()? as f64,
-                lambda,
-                lambda_tilde,
+                actor_loss: a.loss,
+                lambda: a.lambda,
+                lambda_tilde: a.lambda_tilde,
                 deviation_mean: dev.iter().map(|v| *v as f64).sum::<f64>() / n as f64,
                 deviation_max: dev.iter().fold(0.0f64, |a, v| a.max(*v as f64)),
                 fraction_above_eps_max: dev.iter().filter(|v| **v > eps).count() as f64 / n as f64,
@@ -363,6 +336,115 @@ impl Td3Oe {
         }
         Ok(stats)
     }
+}
+
+impl Td3Oe {
+    /// Algorithm 1 line 10: the actor loss (Eq. 4, or TD3's -mean Q1 without the
+    /// expert term) and its gradients, on the critic step's shards: `features[i]`
+    /// are the critic's detached features of rows `shards[i]` of the batch.
+    /// lambda needs the whole batch's mean |Q1(s, pi(s))|, so the shards' forward
+    /// passes run first, then their losses and backward passes; the gradients are
+    /// summed with weights len/B like the critic's.
+    pub(crate) fn actor_gradients(
+        &self,
+        features: &[&Tensor],
+        expert: &Tensor,
+        shards: &[(usize, usize)],
+    ) -> Result<(GradStore, ActorStep)> {
+        let n: usize = shards.iter().map(|s| s.1).sum();
+        let forward: Vec<(Tensor, Tensor)> = on_shards(shards, |i, _, _| {
+            let pi = self.actor.act_from_features(features[i])?; // [len, A]
+            let q_pi = self.critic.q1(features[i], &pi)?; // [len, 1]
+            Ok((pi, q_pi))
+        })?;
+        let mut abs_sum = 0.0;
+        for (_, q_pi) in &forward {
+            abs_sum += q_pi.detach().abs()?.sum_all()?.to_scalar::<f32>()? as f64;
+        }
+        let (lambda, lambda_tilde) = if self.cfg.expert_term {
+            lambda_from_mean_abs_q(abs_sum / n as f64, self.cfg.alpha, self.cfg.lambda0())
+        } else {
+            (1.0, 1.0)
+        };
+        let (stores, losses): (Vec<GradStore>, Vec<f64>) = on_shards(shards, |i, start, len| {
+            let (pi, q_pi) = &forward[i];
+            let loss = if self.cfg.expert_term {
+                actor_loss(q_pi, pi, &expert.narrow(0, start, len)?, lambda_tilde)?.0
+            } else {
+                q_pi.mean_all()?.neg()?
+            };
+            Ok((loss.backward()?, loss.to_scalar::<f32>()? as f64))
+        })?
+        .into_iter()
+        .unzip();
+        let weights: Vec<f64> = shards.iter().map(|s| s.1 as f64 / n as f64).collect();
+        let pi = Tensor::cat(&forward.iter().map(|(p, _)| p).collect::<Vec<_>>(), 0)?;
+        Ok((
+            merge_gradients(&self.actor_opt, stores, &weights)?,
+            ActorStep {
+                loss: losses.iter().zip(&weights).map(|(l, w)| l * w).sum(),
+                lambda,
+                lambda_tilde,
+                pi: pi.detach(),
+            },
+        ))
+    }
+}
+
+/// The actor step's loss, weights and actions on a batch.
+pub(crate) struct ActorStep {
+    pub loss: f64,
+    pub lambda: f64,
+    pub lambda_tilde: f64,
+    /// pi(s) [B, A], detached.
+    pub pi: Tensor,
+}
+
+/// `f(i, start, len)` for every shard `i` (rows `start..start + len`), the first
+/// on this thread and the others on the learner's shard thread; results in
+/// shard order.
+///
+/// The shard thread lives as long as the process rather than being spawned per
+/// call: a fresh thread gets a fresh allocator heap, whose pages the kernel
+/// zero-fills again on every update (7% of an update in `perf`). It is a
+/// one-thread rayon pool, so candle's kernels called from it see one thread, as
+/// on the calling thread with RAYON_NUM_THREADS=1.
+fn on_shards<T: Send>(
+    shards: &[(usize, usize)],
+    f: impl Fn(usize, usize, usize) -> Result<T> + Sync,
+) -> Result<Vec<T>> {
+    use std::panic::{AssertUnwindSafe, catch_unwind};
+    static POOL: std::sync::OnceLock<std::result::Result<rayon::ThreadPool, String>> =
+        std::sync::OnceLock::new();
+    let pool = POOL
+        .get_or_init(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .thread_name(|_| "learner-shard".into())
+                .build()
+                .map_err(|e| e.to_string())
+        })
+        .as_ref()
+        .map_err(|e| candle_core::Error::Msg(format!("learner shard thread: {e}")))?;
+    let f = &f;
+    // A panicking shard becomes an error of this update, not of the process.
+    let guarded = |i: usize, start: usize, len: usize| -> Result<T> {
+        catch_unwind(AssertUnwindSafe(|| f(i, start, len)))
+            .unwrap_or_else(|_| Err(candle_core::Error::Msg(format!("shard {i} panicked"))))
+    };
+    let guarded = &guarded;
+    let mut rest: Vec<Option<Result<T>>> = (1..shards.len()).map(|_| None).collect();
+    let first = pool.in_place_scope(|scope| {
+        for (slot, (i, &(start, len))) in rest.iter_mut().zip(shards.iter().enumerate().skip(1)) {
+            scope.spawn(move |_| *slot = Some(guarded(i, start, len)));
+        }
+        guarded(0, shards[0].0, shards[0].1)
+    });
+    let mut out = vec![first?];
+    for r in rest {
+        out.push(r.expect("rayon scopes join their jobs")?);
+    }
+    Ok(out)
 }
 
 /// The critic step's result on one shard of a batch.

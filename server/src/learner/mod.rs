@@ -10,12 +10,15 @@ pub mod adam;
 pub mod agent;
 pub mod checkpoint;
 pub mod export;
+pub mod gru;
+mod kernels;
 pub mod nets;
 pub mod replay;
 pub mod residual;
 pub mod scan_conv;
 pub mod td3oe;
 pub mod train;
+pub mod twin_heads;
 
 #[cfg(test)]
 mod tests;

@@ -7,7 +7,9 @@
 //! Shapes are written as comments: B = batch, H = scans in the window (4),
 //! S = sectors per scan, A = action dimension (2).
 
+use super::gru::GruLastState;
 use super::scan_conv::ScanConv;
+use super::twin_heads::TwinHeads;
 use candle_core::{D, DType, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
@@ -351,15 +353,25 @@ impl Encoder {
     }
 
     /// The GRU over the scan window, PyTorch's equations (what ONNX's GRU computes
-    /// with linear_before_reset = 1), from h_0 = 0:
-    ///   r = sigmoid(W_ir x + b_ir + W_hr h + b_hr)
-    ///   z = sigmoid(W_iz x + b_iz + W_hz h + b_hz)
-    ///   n = tanh(W_in x + b_in + r * (W_hn h + b_hn))
-    ///   h' = (1 - z) * n + z * h
-    /// The input projections of all H steps are one matmul. Written out rather
-    /// than candle_nn's GRU because its biases are broadcast adds (see [`dense`]).
+    /// with linear_before_reset = 1), from h_0 = 0, as the fused op
+    /// [`GruLastState`] (see there for the equations and why by hand).
     /// x [B*H, F] (rows ordered batch-major) -> h_H [B, G]
     pub(crate) fn gru_last_state(&self, x: &Tensor, b: usize) -> Result<Tensor> {
+        let c = &self.cfg;
+        let [w_ih, w_hh, b_ih, b_hh] = &self.gru_params;
+        let pack = |w: &Tensor, bias: &Tensor| Tensor::cat(&[w, &bias.unsqueeze(1)?], 1);
+        let x = x.reshape((b * c.history, ()))?;
+        GruLastState::new(c.history, c.scan_features, c.gru_hidden).forward(
+            &x,
+            &pack(w_ih, b_ih)?,
+            &pack(w_hh, b_hh)?,
+        )
+    }
+
+    /// The same GRU written with candle ops: the reference [`GruLastState`] is
+    /// tested on (with candle_nn's GRU).
+    #[cfg(test)]
+    pub(crate) fn gru_last_state_unfused(&self, x: &Tensor, b: usize) -> Result<Tensor> {
         let c = &self.cfg;
         let g = c.gru_hidden;
         let [w_ih, w_hh, b_ih, b_hh] = &self.gru_params;
@@ -415,6 +427,16 @@ impl Mlp {
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         Ok(self.trace(x)?.out)
+    }
+
+    /// The parameters flattened, in [`TwinHeads`]' layout: W1, b1, W2, b2, W3, b3.
+    fn packed_parts(&self) -> Result<Vec<Tensor>> {
+        let mut parts = Vec::with_capacity(6);
+        for l in [&self.l1, &self.l2, &self.l3] {
+            parts.push(l.weight().flatten_all()?);
+            parts.push(l.bias().expect("MLP layers have a bias").clone());
+        }
+        Ok(parts)
     }
 
     /// d out / d x[.., cols] for a scalar-output MLP, as a differentiable tensor of
@@ -493,6 +515,7 @@ pub struct TwinCritic {
     pub q1: Mlp,
     pub q2: Mlp,
     feature_dim: usize,
+    hidden: [usize; 2],
 }
 
 /// Both heads' values and action-gradients at (s, a).
@@ -513,6 +536,7 @@ impl TwinCritic {
             q1: Mlp::new(input, cfg.hidden, 1, vb.pp("q1"))?,
             q2: Mlp::new(input, cfg.hidden, 1, vb.pp("q2"))?,
             feature_dim: cfg.feature_dim(),
+            hidden: cfg.hidden,
         })
     }
 
@@ -524,10 +548,28 @@ impl TwinCritic {
         self.encoder.forward_pooled(pooled)
     }
 
+    /// Both heads' parameters, [2, P] (see [`TwinHeads`]).
+    fn packed_heads(&self) -> Result<Tensor> {
+        // One copy: both heads' pieces concatenated, then viewed as two rows.
+        let mut parts = self.q1.packed_parts()?;
+        parts.extend(self.q2.packed_parts()?);
+        let flat = Tensor::cat(&parts, 0)?; // [2P]
+        let p = flat.dim(0)? / 2;
+        flat.reshape((2, p))
+    }
+
+    fn heads_op(&self, action_dim: usize, action_gradients: bool) -> TwinHeads {
+        let input = self.feature_dim + action_dim;
+        TwinHeads::new(input, action_dim, self.hidden, action_gradients)
+    }
+
     /// (Q1, Q2) at precomputed features [B, F] and actions [B, A].
     pub fn q(&self, features: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
-        let x = Tensor::cat(&[features, action], 1)?;
-        Ok((self.q1.forward(&x)?, self.q2.forward(&x)?))
+        let x = Tensor::cat(&[features, action], 1)?; // [B, F + A]
+        let out = self
+            .heads_op(action.dim(1)?, false)
+            .forward(&x, &self.packed_heads()?)?; // [B, 2]
+        Ok((out.narrow(1, 0, 1)?, out.narrow(1, 1, 1)?))
     }
 
     /// Q1 only (the actor's objective).
@@ -535,8 +577,28 @@ impl TwinCritic {
         self.q1.forward(&Tensor::cat(&[features, action], 1)?)
     }
 
-    /// Values and differentiable action-gradients of both heads.
+    /// Values and differentiable action-gradients of both heads, by the fused op
+    /// [`TwinHeads`].
     pub fn eval_with_gradients(&self, features: &Tensor, action: &Tensor) -> Result<CriticEval> {
+        let a = action.dim(1)?;
+        let x = Tensor::cat(&[features, action], 1)?; // [B, F + A]
+        let out = self.heads_op(a, true).forward(&x, &self.packed_heads()?)?; // [B, 2 + 2A]
+        Ok(CriticEval {
+            q1: out.narrow(1, 0, 1)?,
+            q2: out.narrow(1, 1, 1)?,
+            grad1: out.narrow(1, 2, a)?,
+            grad2: out.narrow(1, 2 + a, a)?,
+        })
+    }
+
+    /// The same written with candle ops ([`Mlp::trace`], [`Mlp::input_gradient`]):
+    /// the reference the fused op is tested on.
+    #[cfg(test)]
+    pub fn eval_with_gradients_unfused(
+        &self,
+        features: &Tensor,
+        action: &Tensor,
+    ) -> Result<CriticEval> {
         let x = Tensor::cat(&[features, action], 1)?;
         let a_dim = action.dim(1)?;
         let t1 = self.q1.trace(&x)?;

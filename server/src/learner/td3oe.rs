@@ -30,8 +30,13 @@ pub fn deviation_bound(lambda_tilde: f64, lipschitz: f64) -> f64 {
 /// Returns (lambda, lambda~).
 pub fn capped_lambda(q_pi: &Tensor, alpha: f64, lambda0: f64) -> Result<(f64, f64)> {
     let mean_abs = q_pi.detach().abs()?.mean_all()?.to_scalar::<f32>()? as f64;
+    Ok(lambda_from_mean_abs_q(mean_abs, alpha, lambda0))
+}
+
+/// [`capped_lambda`] from mean|Q1(s, pi(s))| already reduced (over a sharded batch).
+pub fn lambda_from_mean_abs_q(mean_abs: f64, alpha: f64, lambda0: f64) -> (f64, f64) {
     let lambda = alpha / mean_abs.max(1e-8);
-    Ok((lambda, lambda.min(lambda0)))
+    (lambda, lambda.min(lambda0))
 }
 
 /// Eq. (4), minimised: -lambda~ mean(Q1(s, pi(s))) + mean(||pi(s) - a_e(s)||^2).

@@ -279,6 +279,7 @@ fn dense_and_gru_equal_candle_nn_layers() {
     ))
     .unwrap();
     let ours = enc.gru_last_state(x.as_tensor(), b).unwrap();
+    let unfused = enc.gru_last_state_unfused(x.as_tensor(), b).unwrap();
     let seq = x
         .as_tensor()
         .reshape((b, cfg.history, cfg.scan_features))
@@ -298,14 +299,37 @@ fn dense_and_gru_equal_candle_nn_layers() {
             .unwrap()
     };
     assert!(max_diff(&ours, &theirs) < 1e-6, "GRU values");
-    let (w_ih, ..) = enc.gru_weights().unwrap();
-    let g_ours = ours.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-    let g_theirs = theirs.sqr().unwrap().sum_all().unwrap().backward().unwrap();
-    for t in [&w_ih, x.as_tensor()] {
-        assert!(
-            max_diff(g_ours.get(t).unwrap(), g_theirs.get(t).unwrap()) < 1e-5,
-            "GRU gradients"
-        );
+    assert!(max_diff(&unfused, &theirs) < 1e-6, "unfused GRU values");
+    let (w_ih, w_hh, b_ih, b_hh) = enc.gru_weights().unwrap();
+    // A weighting of the outputs so every output's gradient differs.
+    let mix = seeded((b, cfg.gru_hidden), -1.0, 1.0, 10, &dev);
+    let loss = |h: &Tensor| (h.sqr().unwrap() * &mix).unwrap().sum_all().unwrap();
+    let g_ours = loss(&ours).backward().unwrap();
+    let g_unfused = loss(&unfused).backward().unwrap();
+    let g_theirs = loss(&theirs).backward().unwrap();
+    for (name, t) in [
+        ("W_ih", &w_ih),
+        ("W_hh", &w_hh),
+        ("b_ih", &b_ih),
+        ("b_hh", &b_hh),
+        ("x", x.as_tensor()),
+    ] {
+        let reference = g_theirs.get(t).unwrap();
+        let scale = reference
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(scale > 1e-4, "{name}: zero gradient");
+        for (what, g) in [("fused", &g_ours), ("unfused", &g_unfused)] {
+            let d = max_diff(g.get(t).unwrap(), reference);
+            assert!(
+                d < 1e-5 * scale.max(1.0),
+                "{what} GRU gradient of {name}: {d}"
+            );
+        }
     }
     let layer = enc.proj();
     let xs = Var::from_tensor(&seeded(
@@ -395,6 +419,110 @@ fn fused_scan_convolutions_equal_the_candle_formulation() {
                 assert!(b.iter().any(|v| *v != 0.0));
                 for (p, q) in a.iter().zip(&b) {
                     assert!((p - q).abs() <= 1e-5 * scale, "gradient {p} vs {q}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn fused_twin_heads_equal_the_candle_formulation() {
+    let dev = Device::Cpu;
+    for cfg in [small_cfg(), NetConfig::default()] {
+        let vm = VarMap::new();
+        let critic = TwinCritic::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+        varmap_init(&vm, 21);
+        let b = 37;
+        // Features and actions as variables: the op's input gradient is checked too.
+        let f = Var::from_tensor(&seeded((b, cfg.feature_dim()), 0.0, 1.5, 22, &dev)).unwrap();
+        let a = Var::from_tensor(&seeded((b, 2), -1.0, 1.0, 23, &dev)).unwrap();
+        // A weighting of every output so every output's gradient differs.
+        let mix = |t: &Tensor, seed: u64| -> Tensor {
+            let w = seeded(t.dims2().unwrap(), -1.0, 1.0, seed, &dev);
+            (t * w).unwrap().sum_all().unwrap()
+        };
+        let loss = |e: &super::nets::CriticEval| -> Tensor {
+            let terms = [
+                mix(&e.q1, 24),
+                mix(&e.q2, 25),
+                (mix(&e.grad1, 26) * 10.0).unwrap(),
+                (mix(&e.grad2, 27) * 10.0).unwrap(),
+            ];
+            terms
+                .iter()
+                .fold(Tensor::new(0f32, &dev).unwrap(), |acc, t| {
+                    (acc + t).unwrap()
+                })
+        };
+        let fused = critic
+            .eval_with_gradients(f.as_tensor(), a.as_tensor())
+            .unwrap();
+        let reference = critic
+            .eval_with_gradients_unfused(f.as_tensor(), a.as_tensor())
+            .unwrap();
+        let max_diff = |x: &Tensor, y: &Tensor| -> f32 {
+            (x - y)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        for (x, y) in [
+            (&fused.q1, &reference.q1),
+            (&fused.q2, &reference.q2),
+            (&fused.grad1, &reference.grad1),
+            (&fused.grad2, &reference.grad2),
+        ] {
+            assert_eq!(x.dims(), y.dims());
+            assert!(max_diff(x, y) < 1e-5, "values differ by {}", max_diff(x, y));
+        }
+        // The values-only form (the target critic, Residual RL) gives the same Q.
+        let (q1, q2) = critic.q(f.as_tensor(), a.as_tensor()).unwrap();
+        assert!(max_diff(&q1, &reference.q1) < 1e-5 && max_diff(&q2, &reference.q2) < 1e-5);
+        let gf = loss(&fused).backward().unwrap();
+        let gr = loss(&reference).backward().unwrap();
+        let gq = (mix(&q1, 24) + mix(&q2, 25)).unwrap().backward().unwrap();
+        let gq_ref = (mix(&reference.q1, 24) + mix(&reference.q2, 25))
+            .unwrap()
+            .backward()
+            .unwrap();
+        let mut tensors: Vec<(String, Tensor)> = vec![
+            ("features".into(), f.as_tensor().clone()),
+            ("action".into(), a.as_tensor().clone()),
+        ];
+        for (name, head) in [("q1", &critic.q1), ("q2", &critic.q2)] {
+            for (l, layer) in [&head.l1, &head.l2, &head.l3].iter().enumerate() {
+                tensors.push((format!("{name}.l{}.weight", l + 1), layer.weight().clone()));
+                tensors.push((
+                    format!("{name}.l{}.bias", l + 1),
+                    layer.bias().unwrap().clone(),
+                ));
+            }
+        }
+        for (stores, what) in [
+            ((&gf, &gr), "with action-gradients"),
+            ((&gq, &gq_ref), "values only"),
+        ] {
+            for (name, t) in &tensors {
+                let x = stores
+                    .0
+                    .get(t)
+                    .unwrap_or_else(|| panic!("{what}: {name}: no fused gradient"));
+                let y = stores
+                    .1
+                    .get(t)
+                    .unwrap_or_else(|| panic!("{what}: {name}: no reference gradient"));
+                let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+                assert!(y.iter().any(|v| *v != 0.0), "{what}: {name}: zero gradient");
+                for (p, q) in x.iter().zip(&y) {
+                    assert!((p - q).abs() <= 1e-5 * scale, "{what}: {name}: {p} vs {q}");
                 }
             }
         }

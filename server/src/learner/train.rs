@@ -651,6 +651,9 @@ pub struct TrainSummary {
     pub wall_s: f64,
     pub steps_per_s: f64,
     pub updates_per_s: f64,
+    /// Of wall_s, the time spent computing the pedestrian routes up front.
+    #[serde(default)]
+    pub routes_s: f64,
     pub model: PathBuf,
 }
 
@@ -728,6 +731,9 @@ pub fn train(
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<StepMsg>(256);
     let (wtx, wrx) = std::sync::mpsc::channel();
+    let t_routes = Instant::now();
+    warm_pedestrian_routes(&map, &cfg.world);
+    let routes_s = t_routes.elapsed().as_secs_f64();
     let collector = Collector {
         method,
         cfg: cfg.clone(),
@@ -854,7 +860,7 @@ pub fn train(
     let model = out.join("model.onnx");
     let bytes = learner.export_onnx(method, expert, env_steps)?;
     std::fs::write(&model, bytes).map_err(io_err(&model))?;
-    let wall = t0.elapsed().as_secs_f64();
+    let wall = t0.elapsed().as_secs_f64() + routes_s;
     let done_steps = (env_steps - start_step) as f64;
     let summary = TrainSummary {
         method,
@@ -866,6 +872,7 @@ pub fn train(
         steps_per_s: done_steps / wall.max(1e-9),
         // This invocation's updates (a resumed run started from `start_updates`).
         updates_per_s: (learner.updates() - start_updates) as f64 / wall.max(1e-9),
+        routes_s,
         model,
     };
     let p = out.join("summary.json");
@@ -875,6 +882,19 @@ pub fn train(
     )
     .map_err(io_err(&p))?;
     Ok(summary)
+}
+
+/// Every pedestrian route of the map up front, on both cores. The map caches
+/// them as episodes ask for them; cold, the early learning phase's collector
+/// spent most of its time in these A* searches (6.7% of a training run's
+/// samples in `perf`), on the learner's cores. The routes are deterministic, so
+/// when they are computed does not change any episode.
+fn warm_pedestrian_routes(map: &Map, world: &WorldConfig) {
+    let radius = world.crowd.wheelchair_radius.max(world.crowd.walker_radius);
+    // Without a pool the cache fills as episodes need routes, as before.
+    if let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(2).build() {
+        pool.install(|| map.warm_routes(radius));
+    }
 }
 
 pub(crate) fn save(
