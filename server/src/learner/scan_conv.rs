@@ -18,6 +18,7 @@
 //! - out [M, L2*c2], position-major: out[m, p*c2 + o] = relu(conv2)[m, p, o],
 //!   with L1 = (S - 5)/2 + 1 and L2 = (L1 - 3)/2 + 1.
 
+use super::kernels::f32_slice;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 /// Sizes of the two layers.
@@ -119,17 +120,6 @@ fn split_transposed(p: &[f32], rows: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
         b[r] = row[k];
     }
     (wt, b)
-}
-
-/// A contiguous f32 slice of a CPU storage.
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    let CpuStorage::F32(v) = s else {
-        candle_core::bail!("scan-conv: f32 inputs only");
-    };
-    let Some((a, b)) = l.contiguous_offsets() else {
-        candle_core::bail!("scan-conv: inputs must be contiguous");
-    };
-    Ok(&v[a..b])
 }
 
 fn dims2(l: &Layout) -> Result<(usize, usize)> {

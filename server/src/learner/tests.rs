@@ -19,6 +19,20 @@ fn small_cfg() -> NetConfig {
     }
 }
 
+/// max |a - b| over all elements.
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
 /// Seeded uniform values in [lo, hi): tests never use candle's unseeded RNG.
 fn seeded(shape: (usize, usize), lo: f32, hi: f32, seed: u64, dev: &Device) -> Tensor {
     use rand::{Rng, SeedableRng};
@@ -286,20 +300,8 @@ fn dense_and_gru_equal_candle_nn_layers() {
         .unwrap();
     let states = reference.seq(&seq).unwrap();
     let theirs = states.last().unwrap().h().clone();
-    let max_diff = |a: &Tensor, b: &Tensor| -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    };
-    assert!(max_diff(&ours, &theirs) < 1e-6, "GRU values");
-    assert!(max_diff(&unfused, &theirs) < 1e-6, "unfused GRU values");
+    assert!(max_abs_diff(&ours, &theirs) < 1e-6, "GRU values");
+    assert!(max_abs_diff(&unfused, &theirs) < 1e-6, "unfused GRU values");
     let (w_ih, w_hh, b_ih, b_hh) = enc.gru_weights().unwrap();
     // A weighting of the outputs so every output's gradient differs.
     let mix = seeded((b, cfg.gru_hidden), -1.0, 1.0, 10, &dev);
@@ -324,7 +326,7 @@ fn dense_and_gru_equal_candle_nn_layers() {
             .unwrap();
         assert!(scale > 1e-4, "{name}: zero gradient");
         for (what, g) in [("fused", &g_ours), ("unfused", &g_unfused)] {
-            let d = max_diff(g.get(t).unwrap(), reference);
+            let d = max_abs_diff(g.get(t).unwrap(), reference);
             assert!(
                 d < 1e-5 * scale.max(1.0),
                 "{what} GRU gradient of {name}: {d}"
@@ -342,12 +344,12 @@ fn dense_and_gru_equal_candle_nn_layers() {
     .unwrap();
     let a = dense(layer, xs.as_tensor()).unwrap();
     let c = layer.forward(xs.as_tensor()).unwrap();
-    assert!(max_diff(&a, &c) < 1e-6, "dense values");
+    assert!(max_abs_diff(&a, &c) < 1e-6, "dense values");
     let ga = a.sum_all().unwrap().backward().unwrap();
     let gc = c.sum_all().unwrap().backward().unwrap();
     for t in [layer.weight(), layer.bias().unwrap(), xs.as_tensor()] {
         assert!(
-            max_diff(ga.get(t).unwrap(), gc.get(t).unwrap()) < 1e-5,
+            max_abs_diff(ga.get(t).unwrap(), gc.get(t).unwrap()) < 1e-5,
             "dense gradients"
         );
     }
@@ -460,18 +462,6 @@ fn fused_twin_heads_equal_the_candle_formulation() {
         let reference = critic
             .eval_with_gradients_unfused(f.as_tensor(), a.as_tensor())
             .unwrap();
-        let max_diff = |x: &Tensor, y: &Tensor| -> f32 {
-            (x - y)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
         for (x, y) in [
             (&fused.q1, &reference.q1),
             (&fused.q2, &reference.q2),
@@ -479,11 +469,15 @@ fn fused_twin_heads_equal_the_candle_formulation() {
             (&fused.grad2, &reference.grad2),
         ] {
             assert_eq!(x.dims(), y.dims());
-            assert!(max_diff(x, y) < 1e-5, "values differ by {}", max_diff(x, y));
+            assert!(
+                max_abs_diff(x, y) < 1e-5,
+                "values differ by {}",
+                max_abs_diff(x, y)
+            );
         }
         // The values-only form (the target critic, Residual RL) gives the same Q.
         let (q1, q2) = critic.q(f.as_tensor(), a.as_tensor()).unwrap();
-        assert!(max_diff(&q1, &reference.q1) < 1e-5 && max_diff(&q2, &reference.q2) < 1e-5);
+        assert!(max_abs_diff(&q1, &reference.q1) < 1e-5 && max_abs_diff(&q2, &reference.q2) < 1e-5);
         let gf = loss(&fused).backward().unwrap();
         let gr = loss(&reference).backward().unwrap();
         let gq = (mix(&q1, 24) + mix(&q2, 25)).unwrap().backward().unwrap();
@@ -770,6 +764,72 @@ mod agent {
             checked += 1;
         }
         assert!(checked >= 20, "every critic variable ({checked})");
+    }
+
+    #[test]
+    fn sharded_actor_gradient_equals_the_full_batch_gradient() {
+        let cfg = small_cfg();
+        let buf = filled_buffer(&cfg, 200, 4);
+        // Capped lambda (the default), uncapped (a tiny g_max makes lambda0 large,
+        // so lambda~ depends on the whole batch's mean |Q1|), and plain TD3.
+        let configs = [
+            Td3OeConfig::default(),
+            Td3OeConfig {
+                g_max: 1e-3,
+                ..Default::default()
+            },
+            Td3OeConfig {
+                expert_term: false,
+                ..Default::default()
+            },
+        ];
+        for td3 in configs {
+            let agent = Td3Oe::new(td3.clone(), cfg.clone(), 3).unwrap();
+            let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+            let n = 30;
+            let b = buf.sample(&mut brng, n, agent.device()).unwrap().unwrap();
+            let f = agent.critic.features_pooled(&b.obs).unwrap().detach();
+            let (g_full, full) = agent.actor_gradients(&[&f], &b.expert, &[(0, n)]).unwrap();
+            let (fa, fb) = (
+                f.narrow(0, 0, 11).unwrap(),
+                f.narrow(0, 11, n - 11).unwrap(),
+            );
+            let (g_sh, sh) = agent
+                .actor_gradients(&[&fa, &fb], &b.expert, &[(0, 11), (11, n - 11)])
+                .unwrap();
+            assert!(
+                (sh.lambda - full.lambda).abs() <= 1e-5 * full.lambda,
+                "lambda"
+            );
+            assert!(
+                (sh.lambda_tilde - full.lambda_tilde).abs() <= 1e-5 * full.lambda_tilde,
+                "lambda~"
+            );
+            if td3.expert_term && td3.g_max < 1.0 {
+                assert!(full.lambda_tilde < td3.lambda0(), "uncapped case");
+            }
+            assert!(
+                (sh.loss - full.loss).abs() < 1e-5 * full.loss.abs().max(1.0),
+                "{} vs {}",
+                sh.loss,
+                full.loss
+            );
+            assert!(max_abs_diff(&sh.pi, &full.pi) < 1e-6);
+            let mut checked = 0;
+            for (name, var) in &agent.actor_opt.vars {
+                let (Some(x), Some(y)) = (g_sh.get(var), g_full.get(var)) else {
+                    panic!("{name}: no gradient");
+                };
+                let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+                for (p, q) in x.iter().zip(&y) {
+                    assert!((p - q).abs() <= 1e-4 * scale, "{name}: {p} vs {q}");
+                }
+                checked += 1;
+            }
+            assert!(checked >= 6, "every actor head variable ({checked})");
+        }
     }
 
     #[test]
