@@ -33,6 +33,17 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
         .unwrap()
 }
 
+/// Every element of `x` within `rel` x max|y| of `y` (max|y| at least 1e-3).
+fn assert_close_to(what: &str, x: &Tensor, y: &Tensor, rel: f32) {
+    let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(x.len(), y.len(), "{what}: lengths");
+    let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+    for (p, q) in x.iter().zip(&y) {
+        assert!((p - q).abs() <= rel * scale, "{what}: {p} vs {q}");
+    }
+}
+
 /// Seeded uniform values in [lo, hi): tests never use candle's unseeded RNG.
 fn seeded(shape: (usize, usize), lo: f32, hi: f32, seed: u64, dev: &Device) -> Tensor {
     use rand::{Rng, SeedableRng};
@@ -403,25 +414,16 @@ fn fused_scan_convolutions_equal_the_candle_formulation() {
         let gr = mix(&reference).backward().unwrap();
         for layer in [enc.conv1(), enc.conv2()] {
             for t in [layer.weight(), layer.bias().unwrap()] {
-                let a = gf
-                    .get(t)
+                let (a, b) = (gf.get(t).unwrap(), gr.get(t).unwrap());
+                let nonzero = b
+                    .abs()
                     .unwrap()
-                    .flatten_all()
+                    .max_all()
                     .unwrap()
-                    .to_vec1::<f32>()
+                    .to_scalar::<f32>()
                     .unwrap();
-                let b = gr
-                    .get(t)
-                    .unwrap()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap();
-                let scale = b.iter().fold(1e-3f32, |s, v| s.max(v.abs()));
-                assert!(b.iter().any(|v| *v != 0.0));
-                for (p, q) in a.iter().zip(&b) {
-                    assert!((p - q).abs() <= 1e-5 * scale, "gradient {p} vs {q}");
-                }
+                assert!(nonzero > 0.0, "zero gradient");
+                assert_close_to("conv gradient", a, b, 1e-5);
             }
         }
     }
@@ -511,13 +513,15 @@ fn fused_twin_heads_equal_the_candle_formulation() {
                     .1
                     .get(t)
                     .unwrap_or_else(|| panic!("{what}: {name}: no reference gradient"));
-                let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-                assert!(y.iter().any(|v| *v != 0.0), "{what}: {name}: zero gradient");
-                for (p, q) in x.iter().zip(&y) {
-                    assert!((p - q).abs() <= 1e-5 * scale, "{what}: {name}: {p} vs {q}");
-                }
+                let nonzero = y
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap();
+                assert!(nonzero > 0.0, "{what}: {name}: zero gradient");
+                assert_close_to(&format!("{what}: {name}"), x, y, 1e-5);
             }
         }
     }
@@ -728,6 +732,24 @@ mod agent {
 
     /// The update's critic step runs on two halves of the batch (two threads);
     /// their weighted gradients must be the gradient of the whole batch's loss.
+    /// The sharded and the whole-batch gradient of every variable `opt` updates
+    /// agree to 1e-4 relative; returns how many variables were compared.
+    fn assert_same_gradients(
+        opt: &crate::learner::adam::Adam,
+        sharded: &candle_core::backprop::GradStore,
+        full: &candle_core::backprop::GradStore,
+    ) -> usize {
+        let mut checked = 0;
+        for (name, var) in &opt.vars {
+            let (Some(x), Some(y)) = (sharded.get(var), full.get(var)) else {
+                panic!("{name}: no gradient");
+            };
+            assert_close_to(name, x, y, 1e-4);
+            checked += 1;
+        }
+        checked
+    }
+
     #[test]
     fn sharded_critic_gradient_equals_the_full_batch_gradient() {
         use crate::learner::agent::merge_gradients;
@@ -750,19 +772,7 @@ mod agent {
         );
         assert!(full.gp >= 0.0 && full.td > 0.0);
         let merged = merge_gradients(&agent.critic_opt, vec![g_a, g_b], &w).unwrap();
-        let mut checked = 0;
-        for (name, var) in &agent.critic_opt.vars {
-            let (Some(x), Some(y)) = (merged.get(var), g_full.get(var)) else {
-                panic!("{name}: no gradient");
-            };
-            let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-            for (p, q) in x.iter().zip(&y) {
-                assert!((p - q).abs() <= 1e-4 * scale, "{name}: {p} vs {q}");
-            }
-            checked += 1;
-        }
+        let checked = assert_same_gradients(&agent.critic_opt, &merged, &g_full);
         assert!(checked >= 20, "every critic variable ({checked})");
     }
 
@@ -815,19 +825,7 @@ mod agent {
                 full.loss
             );
             assert!(max_abs_diff(&sh.pi, &full.pi) < 1e-6);
-            let mut checked = 0;
-            for (name, var) in &agent.actor_opt.vars {
-                let (Some(x), Some(y)) = (g_sh.get(var), g_full.get(var)) else {
-                    panic!("{name}: no gradient");
-                };
-                let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let scale = y.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-                for (p, q) in x.iter().zip(&y) {
-                    assert!((p - q).abs() <= 1e-4 * scale, "{name}: {p} vs {q}");
-                }
-                checked += 1;
-            }
+            let checked = assert_same_gradients(&agent.actor_opt, &g_sh, &g_full);
             assert!(checked >= 6, "every actor head variable ({checked})");
         }
     }
