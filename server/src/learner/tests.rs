@@ -386,16 +386,7 @@ fn fused_scan_convolutions_equal_the_candle_formulation() {
         let fused = enc.conv_stage(&x).unwrap();
         let reference = enc.conv_stage_unfused(&x).unwrap();
         assert_eq!(fused.dims(), reference.dims());
-        let diff = (&fused - &reference)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let diff = max_abs_diff(&fused, &reference);
         assert!(diff < 1e-5, "values differ by {diff}");
         let positive = fused
             .gt(0f64)
