@@ -45,7 +45,7 @@ pub fn run(
     let mut dwa = PlannerController::with_params(PlannerKind::Dwa, &cfg.planners);
     // Warm-up (untimed): fills the map's shared pedestrian-route cache, as any
     // long run does after its first episodes.
-    map.warm_routes(cfg.crowd.wheelchair_radius.max(cfg.crowd.walker_radius));
+    map.warm_routes(cfg.crowd.route_radius());
     let (mut t_world, mut t_dwa, mut t_spec, mut t_reset) = (0.0, 0.0, 0.0, 0.0);
     let mut done = 0;
     let mut episode = 0u64;

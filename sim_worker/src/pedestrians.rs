@@ -71,6 +71,14 @@ pub struct CrowdConfig {
     pub social: SocialForceConfig,
 }
 
+impl CrowdConfig {
+    /// The clearance pedestrian routes are planned for: the widest body (a
+    /// wheelchair), so one route cache serves every pedestrian.
+    pub fn route_radius(&self) -> f64 {
+        self.wheelchair_radius.max(self.walker_radius)
+    }
+}
+
 impl Default for CrowdConfig {
     fn default() -> Self {
         CrowdConfig {

@@ -403,10 +403,8 @@ impl World {
     }
 
     fn route(&self, from: usize, to: usize) -> Option<Arc<Vec<V2>>> {
-        // One clearance for every body (the widest, a wheelchair) so one cache serves all.
-        let c = &self.cfg.crowd;
         self.map
-            .pedestrian_route(from, to, c.wheelchair_radius.max(c.walker_radius))
+            .pedestrian_route(from, to, self.cfg.crowd.route_radius())
     }
 
     fn spawn_random_crowd(&mut self, count: usize, robot_start: V2) {

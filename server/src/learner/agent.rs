@@ -290,10 +290,7 @@ impl Td3Oe {
             })?
             .into_iter()
             .unzip();
-        let weights: Vec<f64> = shards
-            .iter()
-            .map(|&(_, len)| len as f64 / n as f64)
-            .collect();
+        let weights = shard_weights(&shards);
         let grads = merge_gradients(&self.critic_opt, stores, &weights)?;
         let critic_grad_norm = self.critic_opt.step(&grads, self.cfg.grad_clip)?;
         let weighted = |f: fn(&CriticShard) -> f64| -> f64 {
@@ -377,7 +374,7 @@ impl Td3Oe {
         })?
         .into_iter()
         .unzip();
-        let weights: Vec<f64> = shards.iter().map(|s| s.1 as f64 / n as f64).collect();
+        let weights = shard_weights(shards);
         let pi = Tensor::cat(&forward.iter().map(|(p, _)| p).collect::<Vec<_>>(), 0)?;
         Ok((
             merge_gradients(&self.actor_opt, stores, &weights)?,
@@ -398,6 +395,13 @@ pub(crate) struct ActorStep {
     pub lambda_tilde: f64,
     /// pi(s) [B, A], detached.
     pub pi: Tensor,
+}
+
+/// len / B for every shard (start, len) of a batch of B rows: the weights that
+/// make the shards' mean losses and gradients the batch's.
+fn shard_weights(shards: &[(usize, usize)]) -> Vec<f64> {
+    let n: usize = shards.iter().map(|s| s.1).sum();
+    shards.iter().map(|s| s.1 as f64 / n as f64).collect()
 }
 
 /// `f(i, start, len)` for every shard `i` (rows `start..start + len`), the first

@@ -17,17 +17,16 @@
 //! - p_hh [3G, G + 1]: W_hh with b_hh as the last column;
 //! - out h_H [B, G].
 
-use super::kernels::{Mat, MatMut, f32_slice, gemm_into};
+use super::kernels::{Mat, MatMut, f32_slice, gemm_into, repeat_rows};
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
-#[derive(Clone)]
 pub struct GruLastState {
     pub history: usize,
     pub input: usize,
     pub hidden: usize,
     /// The forward's per-step gates, kept for the backward (one op per forward).
-    trace: Arc<Mutex<Option<GruTrace>>>,
+    trace: Mutex<Option<GruTrace>>,
 }
 
 /// Per step t, each [B, G]: the gates, W_hn h + b_hn, and the state entering it.
@@ -57,7 +56,7 @@ impl GruLastState {
             history,
             input,
             hidden,
-            trace: Arc::new(Mutex::new(None)),
+            trace: Mutex::new(None),
         }
     }
 
@@ -72,7 +71,7 @@ impl GruLastState {
         let (hs, f, g) = (self.history, self.input, self.hidden);
         let g3 = 3 * g;
         // All H input projections at once: gi [B*H, 3G] = x W_ih^T + b_ih.
-        let mut gi = bias_rows(p_ih, g3, f, b * hs);
+        let mut gi = repeat_rows(&bias_column(p_ih, g3, f), b * hs);
         gemm_into(
             MatMut::rows(&mut gi, b * hs, g3),
             Mat::rows(x, b * hs, f),
@@ -86,10 +85,11 @@ impl GruLastState {
             hn: Vec::with_capacity(hs),
             h_prev: Vec::with_capacity(hs),
         };
+        let b_hh = bias_column(p_hh, g3, g);
         let mut h = vec![0.0f32; b * g];
         for t in 0..hs {
             // gh [B, 3G] = h W_hh^T + b_hh
-            let mut gh = bias_rows(p_hh, g3, g, b);
+            let mut gh = repeat_rows(&b_hh, b);
             gemm_into(
                 MatMut::rows(&mut gh, b, g3),
                 Mat::rows(&h, b, g),
@@ -146,14 +146,9 @@ impl GruLastState {
     }
 }
 
-/// `rows` copies of the last column of a [n, k + 1] packed parameter (its bias).
-fn bias_rows(p: &[f32], n: usize, k: usize, rows: usize) -> Vec<f32> {
-    let bias: Vec<f32> = (0..n).map(|i| p[i * (k + 1) + k]).collect();
-    let mut out = Vec::with_capacity(rows * n);
-    for _ in 0..rows {
-        out.extend_from_slice(&bias);
-    }
-    out
+/// The last column of a [n, k + 1] packed parameter (its bias) [n].
+fn bias_column(p: &[f32], n: usize, k: usize) -> Vec<f32> {
+    (0..n).map(|i| p[i * (k + 1) + k]).collect()
 }
 
 /// Add the column sums of a row-major [_, n] matrix into the bias column of a

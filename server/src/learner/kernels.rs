@@ -141,6 +141,15 @@ pub(crate) fn gemm_into(dst: MatMut, a: Mat, b: Mat, accumulate: bool) {
     }
 }
 
+/// `rows` copies of `v`, row-major (a bias broadcast over the batch).
+pub(crate) fn repeat_rows(v: &[f32], rows: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows * v.len());
+    for _ in 0..rows {
+        out.extend_from_slice(v);
+    }
+    out
+}
+
 /// A contiguous f32 slice of a CPU storage.
 pub(crate) fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {

@@ -10,7 +10,7 @@
 use super::gru::GruLastState;
 use super::scan_conv::ScanConv;
 use super::twin_heads::TwinHeads;
-use candle_core::{D, DType, Result, Tensor};
+use candle_core::{D, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
 
@@ -444,9 +444,18 @@ impl Mlp {
     /// (their derivative is zero almost everywhere), so candle's first-order
     /// autograd differentiates this exactly with respect to the weights — the
     /// double backward candle lacks is not needed. Shape [B, len].
+    #[cfg(test)]
     pub fn input_gradient(&self, trace: &MlpTrace, start: usize, len: usize) -> Result<Tensor> {
-        let m1 = trace.z1.detach().gt(0f64)?.to_dtype(DType::F32)?; // [B, H1]
-        let m2 = trace.z2.detach().gt(0f64)?.to_dtype(DType::F32)?; // [B, H2]
+        let m1 = trace
+            .z1
+            .detach()
+            .gt(0f64)?
+            .to_dtype(candle_core::DType::F32)?; // [B, H1]
+        let m2 = trace
+            .z2
+            .detach()
+            .gt(0f64)?
+            .to_dtype(candle_core::DType::F32)?; // [B, H2]
         let g2 = m2.broadcast_mul(self.l3.weight())?; // [B, H2] (W3 is [1, H2])
         let g1 = g2.matmul(self.l2.weight())?.mul(&m1)?; // [B, H1]
         g1.matmul(&self.l1.weight().narrow(1, start, len)?) // [B, len]

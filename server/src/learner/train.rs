@@ -890,10 +890,9 @@ pub fn train(
 /// samples in `perf`), on the learner's cores. The routes are deterministic, so
 /// when they are computed does not change any episode.
 fn warm_pedestrian_routes(map: &Map, world: &WorldConfig) {
-    let radius = world.crowd.wheelchair_radius.max(world.crowd.walker_radius);
     // Without a pool the cache fills as episodes need routes, as before.
     if let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(2).build() {
-        pool.install(|| map.warm_routes(radius));
+        pool.install(|| map.warm_routes(world.crowd.route_radius()));
     }
 }
 

@@ -22,12 +22,11 @@
 //! Output [B, 2] = (q1, q2), or with action-gradients [B, 2 + 2A] =
 //! (q1, q2, grad_a q1, grad_a q2).
 
-use super::kernels::{Mat, MatMut, f32_slice, gemm_into};
+use super::kernels::{Mat, MatMut, f32_slice, gemm_into, repeat_rows};
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 
 /// Sizes of the heads and whether the action-gradients are produced.
-#[derive(Clone)]
 pub struct TwinHeads {
     /// Input width D (features + action) and action width A (the last columns).
     pub input: usize,
@@ -35,7 +34,7 @@ pub struct TwinHeads {
     pub hidden: [usize; 2],
     pub action_gradients: bool,
     /// The forward's activations, kept for the backward (one op per forward).
-    trace: Arc<Mutex<Option<Vec<HeadTrace>>>>,
+    trace: Mutex<Option<Vec<HeadTrace>>>,
 }
 
 /// One head's forward intermediates, all row-major over the batch.
@@ -63,7 +62,7 @@ impl TwinHeads {
             action,
             hidden,
             action_gradients,
-            trace: Arc::new(Mutex::new(None)),
+            trace: Mutex::new(None),
         }
     }
 
@@ -112,7 +111,7 @@ impl TwinHeads {
         for (head, p) in packed.chunks_exact(self.param_len()).enumerate() {
             let p = self.split(p);
             let xm = Mat::rows(x, b, d);
-            let mut a1 = rows_of(p.b1, b);
+            let mut a1 = repeat_rows(p.b1, b);
             gemm_into(
                 MatMut::rows(&mut a1, b, h1),
                 xm,
@@ -120,7 +119,7 @@ impl TwinHeads {
                 true,
             );
             relu(&mut a1);
-            let mut a2 = rows_of(p.b2, b);
+            let mut a2 = repeat_rows(p.b2, b);
             gemm_into(
                 MatMut::rows(&mut a2, b, h2),
                 Mat::rows(&a1, b, h1),
@@ -318,15 +317,6 @@ impl CustomOp2 for TwinHeads {
             Some(Tensor::from_vec(dp, (2, plen), dev)?),
         ))
     }
-}
-
-/// `rows` copies of `v`, row-major (a bias broadcast over the batch).
-fn rows_of(v: &[f32], rows: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(rows * v.len());
-    for _ in 0..rows {
-        out.extend_from_slice(v);
-    }
-    out
 }
 
 fn relu(v: &mut [f32]) {
