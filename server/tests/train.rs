@@ -329,3 +329,58 @@ fn bad_configurations_are_refused() {
     assert!(e.to_string().contains("beams"), "{e}");
     let _ = std::fs::remove_dir_all(out);
 }
+
+/// Every method's short run, and a resumed one, against recorded goldens
+/// (`tests/golden/train_tiny.json`): the metrics without wall-clock fields and
+/// the SHA-256 of the exported actor and of episodes.jsonl. Re-record with
+/// `TETHER_GOLDEN=record` only for a change meant to alter training.
+#[test]
+fn every_method_trains_as_recorded() {
+    use sha2::{Digest, Sha256};
+    let sha = |p: &Path| hex::encode(Sha256::digest(std::fs::read(p).unwrap()));
+    let mut runs = serde_json::Map::new();
+    let mut record = |name: String, out: &Path| {
+        runs.insert(
+            name,
+            serde_json::json!({
+                "metrics": metrics_without_timing(&out.join("metrics.jsonl")),
+                "model_sha256": sha(&out.join("model.onnx")),
+                "episodes_sha256": sha(&out.join("episodes.jsonl")),
+            }),
+        );
+    };
+    for (method, expert) in [
+        (Method::Td3oe, PlannerKind::Dwa),
+        (Method::Td3, PlannerKind::Dwa),
+        (Method::Residual, PlannerKind::Dwa),
+        (Method::Applr, PlannerKind::Dwa),
+        (Method::Td3oe, PlannerKind::Teb),
+    ] {
+        let out = dir(&format!("golden-{}-{}", method.name(), expert.name()));
+        run(method, expert, 160, &out, tiny(), false).unwrap();
+        record(format!("{}_{}", method.name(), expert.name()), &out);
+        let _ = std::fs::remove_dir_all(out);
+    }
+    for method in [Method::Td3oe, Method::Residual] {
+        let out = dir(&format!("golden-resume-{}", method.name()));
+        run(method, PlannerKind::Dwa, 180, &out, tiny(), false).unwrap();
+        run(method, PlannerKind::Dwa, 300, &out, tiny(), true).unwrap();
+        record(format!("{}_dwa_resumed", method.name()), &out);
+        let _ = std::fs::remove_dir_all(out);
+    }
+    let got = serde_json::Value::Object(runs);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/train_tiny.json");
+    if std::env::var("TETHER_GOLDEN").as_deref() == Ok("record") {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap() + "\n").unwrap();
+        return;
+    }
+    let want: serde_json::Value = serde_json::from_str(&read(&path)).unwrap();
+    for (name, w) in want.as_object().unwrap() {
+        assert_eq!(&got[name], w, "{name} differs from the recorded golden");
+    }
+    assert_eq!(
+        got.as_object().unwrap().len(),
+        want.as_object().unwrap().len()
+    );
+}
