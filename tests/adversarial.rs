@@ -12,7 +12,6 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::Duration;
 use system_tests::*;
-use zenoh::Wait;
 
 const OBS: usize = 4 * 720 + 5;
 
@@ -37,15 +36,7 @@ fn live() -> &'static Live {
                 .args(["--duration-s", "120"]),
             &dir,
         );
-        let session = zenoh::open(
-            protocol::net::zenoh_config(&protocol::net::Endpoints {
-                connect: vec![ep],
-                ..Default::default()
-            })
-            .unwrap(),
-        )
-        .wait()
-        .unwrap();
+        let session = node::open(&node::Endpoints::connect_to(&ep)).unwrap();
         let good = encode(1, vec![1.0; OBS], [0.3, 0.0]);
         wait_for("the server to answer", Duration::from_secs(60), || {
             matches!(try_ask(&session, good.clone()), Some(Message::ActReply(_))).then_some(())
@@ -81,8 +72,7 @@ fn encode(id: u64, observation: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
 }
 
 fn try_ask(session: &zenoh::Session, payload: Vec<u8>) -> Option<Message> {
-    let bytes =
-        protocol::net::query(session, &keys::act("m"), payload, Duration::from_secs(10)).ok()?;
+    let bytes = node::query(session, &keys::act("m"), payload, Duration::from_secs(10)).ok()?;
     Some(Message::decode(&bytes).expect("server replies decode"))
 }
 

@@ -6,55 +6,93 @@
 //! body declares, sizes beyond the limits below, trailing bytes, invalid UTF-8
 //! and non-finite numbers, each with its own [`DecodeError`].
 
+mod header;
 pub mod keys;
-#[cfg(feature = "zenoh")]
-pub mod net;
+pub mod model_card;
+pub mod observation;
 mod wire;
 
+pub use header::{Kind, MAGIC, MAX_BATCH, MAX_BLOB, MAX_OBS, MAX_STRING, VERSION};
+pub use model_card::{ModelCard, PolicyOutput};
+pub use observation::{ObservationLayout, ScanWindow};
 pub use wire::{DecodeError, Reader, Writer};
 
-/// Protocol version carried by every message.
-pub const VERSION: u16 = 1;
-pub const MAGIC: [u8; 4] = *b"TTHR";
-/// Largest observation a message may carry (floats).
-pub const MAX_OBS: usize = 65_536;
-/// Largest number of transitions in one batch.
-pub const MAX_BATCH: usize = 4096;
-/// Largest string (bytes) and model blob (bytes).
-pub const MAX_STRING: usize = 4096;
-pub const MAX_BLOB: usize = 64 << 20;
-
-/// Message kinds (the header's `kind` byte).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Kind {
-    ActRequest = 1,
-    ActReply = 2,
-    TransitionBatch = 3,
-    ActorVersion = 4,
-    EpisodeRecord = 5,
-    ErrorReply = 6,
-    TrainAck = 7,
-    Scan = 8,
-    Odometry = 9,
-    Waypoint = 10,
-    Twist = 11,
+/// A robot's velocity limits: v in [low[0], high[0]] m/s, w in [low[1],
+/// high[1]] rad/s. The simulated robot, the server's default trust-region box
+/// and the robot agent's check start from the same [`VelocityLimits::PAPER`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VelocityLimits {
+    pub low: [f64; 2],
+    pub high: [f64; 2],
 }
 
-impl Kind {
-    fn from_u8(b: u8) -> Option<Kind> {
-        Some(match b {
-            1 => Kind::ActRequest,
-            2 => Kind::ActReply,
-            3 => Kind::TransitionBatch,
-            4 => Kind::ActorVersion,
-            5 => Kind::EpisodeRecord,
-            6 => Kind::ErrorReply,
-            7 => Kind::TrainAck,
-            8 => Kind::Scan,
-            9 => Kind::Odometry,
-            10 => Kind::Waypoint,
-            11 => Kind::Twist,
+impl VelocityLimits {
+    /// The paper's robot: v in [-0.2, 1.0] m/s, w in [-1.5, 1.5] rad/s.
+    pub const PAPER: VelocityLimits = VelocityLimits {
+        low: [-0.2, -1.5],
+        high: [1.0, 1.5],
+    };
+
+    /// Whether (v, w) is inside, allowing `tolerance` on every side.
+    pub fn contains(&self, c: [f64; 2], tolerance: f64) -> bool {
+        (0..2).all(|i| c[i] >= self.low[i] - tolerance && c[i] <= self.high[i] + tolerance)
+    }
+
+    /// (v, w) moved into the limits.
+    pub fn clamp(&self, c: [f64; 2]) -> [f64; 2] {
+        [
+            c[0].clamp(self.low[0], self.high[0]),
+            c[1].clamp(self.low[1], self.high[1]),
+        ]
+    }
+
+    /// Non-empty and finite.
+    pub fn is_valid(&self) -> bool {
+        (0..2).all(|i| {
+            self.low[i].is_finite() && self.high[i].is_finite() && self.low[i] < self.high[i]
+        })
+    }
+}
+
+impl Default for VelocityLimits {
+    fn default() -> Self {
+        VelocityLimits::PAPER
+    }
+}
+
+/// How an episode ended (the wire code of each in parentheses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum Outcome {
+    /// Still going (0).
+    Running = 0,
+    /// The goal was reached (1).
+    ReachedGoal = 1,
+    /// The global planner found no plan for too long (2).
+    AbortedNoPlan = 2,
+    /// The robot did not move for too long (3).
+    AbortedTrapped = 3,
+    /// Step cap reached (4): a truncation, bootstrap, do not treat as terminal.
+    Timeout = 4,
+}
+
+impl Outcome {
+    pub fn is_aborted(self) -> bool {
+        matches!(self, Outcome::AbortedNoPlan | Outcome::AbortedTrapped)
+    }
+
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_code(c: u8) -> Option<Outcome> {
+        Some(match c {
+            0 => Outcome::Running,
+            1 => Outcome::ReachedGoal,
+            2 => Outcome::AbortedNoPlan,
+            3 => Outcome::AbortedTrapped,
+            4 => Outcome::Timeout,
             _ => return None,
         })
     }
@@ -164,8 +202,7 @@ pub struct EpisodeRecord {
     pub worker: String,
     pub episode: u64,
     pub seed: u64,
-    /// 0 running, 1 reached goal, 2 aborted (no plan), 3 aborted (trapped), 4 timeout.
-    pub outcome: u8,
+    pub outcome: Outcome,
     pub steps: u32,
     pub episode_return: f64,
     pub proximity_pct: f64,
@@ -218,12 +255,15 @@ pub struct Odometry {
     pub velocity: [f64; 2],
 }
 
-/// The global path's current waypoint in the robot frame (x forward, y left), metres.
+/// The global path's current waypoint (x, y in metres) in the frame of
+/// [`Odometry::pose`]: with the pose it gives the observation's waypoint
+/// features ([`observation::waypoint_features`]), computed as the simulator
+/// computes them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Waypoint {
     pub seq: u64,
     pub stamp_us: u64,
-    pub relative: [f64; 2],
+    pub position: [f64; 2],
 }
 
 /// Where a velocity command came from.
@@ -346,7 +386,7 @@ impl Message {
                 w.string(&m.worker);
                 w.u64(m.episode);
                 w.u64(m.seed);
-                w.u8(m.outcome);
+                w.u8(m.outcome.code());
                 w.u32(m.steps);
                 w.f64(m.episode_return);
                 w.f64(m.proximity_pct);
@@ -383,8 +423,8 @@ impl Message {
             Message::Waypoint(m) => {
                 w.u64(m.seq);
                 w.u64(m.stamp_us);
-                w.f64(m.relative[0]);
-                w.f64(m.relative[1]);
+                w.f64(m.position[0]);
+                w.f64(m.position[1]);
             }
             Message::Twist(m) => {
                 w.u64(m.seq);
@@ -484,10 +524,8 @@ impl Message {
                 seed: r.u64()?,
                 outcome: {
                     let o = r.u8()?;
-                    if o > 4 {
-                        return Err(DecodeError::Invalid(format!("episode outcome {o}")));
-                    }
-                    o
+                    Outcome::from_code(o)
+                        .ok_or_else(|| DecodeError::Invalid(format!("episode outcome {o}")))?
                 },
                 steps: r.u32()?,
                 episode_return: r.f64_finite("episode_return")?,
@@ -542,7 +580,7 @@ impl Message {
             Kind::Waypoint => Message::Waypoint(Waypoint {
                 seq: r.u64()?,
                 stamp_us: r.u64()?,
-                relative: [r.f64_finite("waypoint")?, r.f64_finite("waypoint")?],
+                position: [r.f64_finite("waypoint")?, r.f64_finite("waypoint")?],
             }),
             Kind::Twist => Message::Twist(Twist {
                 seq: r.u64()?,

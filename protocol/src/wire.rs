@@ -2,7 +2,7 @@
 //! (not serde + bincode) so that the layout is fixed by this file and the README,
 //! readable from any language with a few lines of struct unpacking.
 
-use crate::{Kind, MAGIC, MAX_BLOB, MAX_STRING, VERSION};
+use crate::header::{Kind, MAGIC, MAX_BLOB, MAX_STRING, VERSION};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {

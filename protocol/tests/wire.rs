@@ -242,12 +242,12 @@ proptest! {
             Message::ActReply(ActReply { request_id: id, status: ActStatus::Expert, reason: name.clone(), model: name.clone(), model_version: version, certified: [e.0 as f64, e.1 as f64], raw: [f64::NAN, f64::NAN], deviation: 0.0, eps_max: 0.5 }),
             Message::TransitionBatch(TransitionBatch { worker: name.clone(), actor_version: version, transitions: vec![t; n] }),
             Message::ActorVersion(ActorVersion { run: name.clone(), version, updates: id, onnx: blob }),
-            Message::EpisodeRecord(EpisodeRecord { run: name.clone(), worker: name.clone(), episode: id, seed: id ^ 1, outcome: flags, steps: version, episode_return: e.0 as f64, proximity_pct: 1.0, stuck_pct: 0.0, collisions: 3 }),
+            Message::EpisodeRecord(EpisodeRecord { run: name.clone(), worker: name.clone(), episode: id, seed: id ^ 1, outcome: Outcome::from_code(flags).unwrap(), steps: version, episode_return: e.0 as f64, proximity_pct: 1.0, stuck_pct: 0.0, collisions: 3 }),
             Message::ErrorReply(ErrorReply { request_id: id, code: 400, message: name.clone() }),
             Message::TrainAck(TrainAck { accepted: version, buffered: id, capacity: id ^ 7, updates: id / 2, actor_version: version ^ 3, retry_after_ms: 50, reason: name.clone() }),
             Message::Scan(Scan { seq: id, stamp_us: id ^ 5, range_max: 3.5, ranges: obs.iter().map(|x| x.abs()).collect() }),
             Message::Odometry(Odometry { seq: id, stamp_us: 1, pose: [e.0 as f64, e.1 as f64, 0.5], velocity: [e.1 as f64, 0.0] }),
-            Message::Waypoint(Waypoint { seq: id, stamp_us: 2, relative: [e.0 as f64, e.1 as f64] }),
+            Message::Waypoint(Waypoint { seq: id, stamp_us: 2, position: [e.0 as f64, e.1 as f64] }),
             Message::Twist(Twist { seq: id, stamp_us: 3, v: e.0 as f64, w: e.1 as f64, source: CommandSource::Fallback, reason: name }),
         ];
         for m in msgs {

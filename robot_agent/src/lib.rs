@@ -1,20 +1,29 @@
 //! The robot agent's decisions, free of I/O so they can be tested with a mock
 //! clock: what it knows of the sensors, when they are stale, the observation it
-//! sends, and which command it publishes for a reply (or its absence).
+//! sends, and which command it publishes for a reply (or its absence). The
+//! clock is passed in: `now` is the time since the agent started.
 //!
-//! The rules (issue 4):
+//! The rules, each with its test below:
 //! - every expert command starts a control step; the agent asks the server for
-//!   the certified action of that state;
+//!   the certified action of that state (`begin_step`);
 //! - the server's certified action is published when it arrives within the
-//!   deadline, is well-formed, answers this request and lies within eps_max of
-//!   this expert command (checked again here: defence in depth);
+//!   deadline, is well-formed, answers this request, lies within eps_max of
+//!   this expert command and inside the robot's velocity limits (checked again
+//!   here: defence in depth) (`finish_step`);
 //! - otherwise the expert's command is published (always inside the trust
 //!   region), with the reason, until the server answers again;
 //! - a scan, odometry or waypoint older than `stale_after` (or never received)
-//!   publishes zero velocity instead.
+//!   publishes zero velocity instead;
+//! - no expert command for `stale_after` (the planner is gone) publishes zero
+//!   velocity, once per `stale_after` while it lasts (`tick`);
+//! - the observation is assembled by protocol's one function, the simulator's
+//!   too ([`protocol::observation`]); a pose jump larger than `reset_jump`
+//!   restarts the scan window (a new episode, a relocalisation).
 
-use protocol::{ActReply, ActRequest, ActStatus, CommandSource, Message, Odometry, Scan, Twist};
-use std::collections::VecDeque;
+use protocol::observation::{BeamCount, ObservationLayout, ScanWindow, waypoint_features};
+use protocol::{
+    ActReply, ActRequest, ActStatus, CommandSource, Message, Odometry, Scan, Twist, VelocityLimits,
+};
 use std::time::Duration;
 
 #[derive(Debug, Clone)]
@@ -23,12 +32,10 @@ pub struct AgentConfig {
     pub model: String,
     /// How long to wait for the server's answer (well inside the control period).
     pub deadline: Duration,
-    /// Sensors older than this stop the robot.
+    /// Sensors (and the expert's command) older than this stop the robot.
     pub stale_after: Duration,
-    /// The observation's layout: scans in the window, beams per scan, no-return range.
-    pub history: usize,
-    pub beams: usize,
-    pub range_max: f32,
+    /// The observation the model takes.
+    pub layout: ObservationLayout,
     /// A pose jump larger than this (m) between odometry messages is a new
     /// episode (or a relocalisation): the scan window restarts.
     pub reset_jump: f64,
@@ -37,8 +44,7 @@ pub struct AgentConfig {
     /// DESIGN's eps_max: a peer answering the act key cannot widen it.
     pub max_deviation: f64,
     /// The robot's velocity limits: (v, w) outside them is refused too.
-    pub low: [f64; 2],
-    pub high: [f64; 2],
+    pub limits: VelocityLimits,
 }
 
 impl AgentConfig {
@@ -48,18 +54,11 @@ impl AgentConfig {
             model: model.into(),
             deadline: Duration::from_millis(100),
             stale_after: Duration::from_millis(1500),
-            history: 4,
-            beams: 720,
-            range_max: 3.5,
+            layout: ObservationLayout::PAPER,
             reset_jump: 1.0,
             max_deviation: 0.5,
-            low: [-0.2, -1.5],
-            high: [1.0, 1.5],
+            limits: VelocityLimits::PAPER,
         }
-    }
-
-    pub fn observation_dim(&self) -> usize {
-        self.history * self.beams + 5
     }
 }
 
@@ -83,10 +82,13 @@ pub struct Counts {
 
 pub struct Agent {
     pub cfg: AgentConfig,
-    scans: VecDeque<Vec<f32>>,
+    scans: ScanWindow,
     scan_at: Option<Duration>,
     odom: Option<(Odometry, Duration)>,
+    /// The waypoint in the odometry's frame, and when it came.
     waypoint: Option<([f64; 2], Duration)>,
+    /// When the last expert command came (the agent's start before the first).
+    last_expert: Duration,
     pub mode: Mode,
     pub counts: Counts,
     next_request: u64,
@@ -95,11 +97,12 @@ pub struct Agent {
 impl Agent {
     pub fn new(cfg: AgentConfig) -> Self {
         Agent {
+            scans: ScanWindow::new(cfg.layout),
             cfg,
-            scans: VecDeque::new(),
             scan_at: None,
             odom: None,
             waypoint: None,
+            last_expert: Duration::ZERO,
             mode: Mode::Starting,
             counts: Counts::default(),
             next_request: 0,
@@ -108,21 +111,10 @@ impl Agent {
 
     /// A scan arrived at `now`; Err when it cannot be used (it is then ignored,
     /// and the scan goes stale if no good one follows).
-    pub fn on_scan(&mut self, s: Scan, now: Duration) -> Result<(), String> {
-        if s.ranges.len() != self.cfg.beams {
+    pub fn on_scan(&mut self, s: Scan, now: Duration) -> Result<(), BeamCount> {
+        if let Err(e) = self.scans.push(&s.ranges) {
             self.counts.bad_sensor_messages += 1;
-            return Err(format!(
-                "scan {} has {} beams, the policy takes {}",
-                s.seq,
-                s.ranges.len(),
-                self.cfg.beams
-            ));
-        }
-        let max = self.cfg.range_max;
-        self.scans
-            .push_back(s.ranges.iter().map(|r| r.min(max)).collect());
-        while self.scans.len() > self.cfg.history {
-            self.scans.pop_front();
+            return Err(e);
         }
         self.scan_at = Some(now);
         Ok(())
@@ -133,16 +125,20 @@ impl Agent {
             let jump = (o.pose[0] - prev.pose[0]).hypot(o.pose[1] - prev.pose[1]);
             if jump > self.cfg.reset_jump {
                 // A new episode: the window must not mix two of them.
-                while self.scans.len() > 1 {
-                    self.scans.pop_front();
-                }
+                self.scans.restart();
             }
         }
         self.odom = Some((o, now));
     }
 
-    pub fn on_waypoint(&mut self, relative: [f64; 2], now: Duration) {
-        self.waypoint = Some((relative, now));
+    /// A message that is not what its topic carries, or not a message.
+    pub fn on_bad_message(&mut self) {
+        self.counts.bad_sensor_messages += 1;
+    }
+
+    /// The waypoint, in the frame of the odometry's pose.
+    pub fn on_waypoint(&mut self, position: [f64; 2], now: Duration) {
+        self.waypoint = Some((position, now));
     }
 
     /// Why the sensors cannot be used at `now`, if they cannot.
@@ -162,35 +158,20 @@ impl Agent {
             .or_else(|| check("waypoint", self.waypoint.as_ref().map(|w| w.1)))
     }
 
-    /// The observation in the protocol's layout: the last `history` scans
-    /// (oldest first, the oldest repeated while the window fills, as the
-    /// simulator does at a reset), v, w, sin and cos of the waypoint's bearing,
-    /// its distance.
+    /// The observation in protocol's layout, assembled by its one function
+    /// (the simulator's too): the scan window, v and w from the odometry, the
+    /// waypoint's bearing and distance from the odometry's pose.
     pub fn observation(&self) -> Option<Vec<f32>> {
         let (odom, _) = self.odom.as_ref()?;
         let (wp, _) = self.waypoint.as_ref()?;
-        let oldest = self.scans.front()?;
-        let mut v = Vec::with_capacity(self.cfg.observation_dim());
-        for _ in self.scans.len()..self.cfg.history {
-            v.extend_from_slice(oldest);
-        }
-        for s in &self.scans {
-            v.extend_from_slice(s);
-        }
-        let bearing = wp[1].atan2(wp[0]);
-        v.extend_from_slice(&[
-            odom.velocity[0] as f32,
-            odom.velocity[1] as f32,
-            bearing.sin() as f32,
-            bearing.cos() as f32,
-            wp[0].hypot(wp[1]) as f32,
-        ]);
-        Some(v)
+        self.scans
+            .observation(odom.velocity, waypoint_features(odom.pose, *wp))
     }
 
     /// The request for this control step, or the stop command when the
     /// sensors are stale.
     pub fn begin_step(&mut self, expert: &Twist, now: Duration) -> Result<ActRequest, Twist> {
+        self.last_expert = now;
         if let Some(reason) = self.stale(now) {
             return Err(self.stop(expert.seq, reason));
         }
@@ -208,6 +189,21 @@ impl Agent {
                 .map(|(o, _)| [o.velocity[0] as f32, o.velocity[1] as f32])
                 .unwrap_or([0.0; 2]),
         })
+    }
+
+    /// Called on every turn of the event loop: the stop command when no
+    /// expert command has come for `stale_after` (the planner is gone), then
+    /// again after each further `stale_after` while none comes.
+    pub fn tick(&mut self, now: Duration) -> Option<Twist> {
+        let silent = now.saturating_sub(self.last_expert);
+        if silent <= self.cfg.stale_after {
+            return None;
+        }
+        self.last_expert = now;
+        Some(self.stop(
+            0,
+            format!("no expert command for {} ms", silent.as_millis()),
+        ))
     }
 
     fn stop(&mut self, seq: u64, reason: String) -> Twist {
@@ -238,11 +234,11 @@ impl Agent {
 
     /// The command for `request` given what the server answered (`Err`: no
     /// answer in time, or a transport error).
-    pub fn finish_step(
+    pub fn finish_step<E: std::fmt::Display>(
         &mut self,
         expert: &Twist,
         request: &ActRequest,
-        answer: Result<Vec<u8>, String>,
+        answer: Result<Vec<u8>, E>,
     ) -> Twist {
         let bytes = match answer {
             Ok(b) => b,
@@ -277,10 +273,7 @@ impl Agent {
                 format!("certified action {d:.4} from the expert, beyond {bound}"),
             );
         }
-        let (lo, hi) = (self.cfg.low, self.cfg.high);
-        let in_box =
-            (0..2).all(|i| r.certified[i] >= lo[i] - 1e-9 && r.certified[i] <= hi[i] + 1e-9);
-        if !in_box {
+        if !self.cfg.limits.contains(r.certified, 1e-9) {
             return self.fallback(
                 expert,
                 format!(
@@ -321,8 +314,11 @@ mod tests {
 
     fn cfg() -> AgentConfig {
         let mut c = AgentConfig::new("r1", "m");
-        c.beams = 4;
-        c.history = 3;
+        c.layout = ObservationLayout {
+            history: 3,
+            beams: 4,
+            range_max: 3.5,
+        };
         c.stale_after = ms(300);
         c
     }
@@ -393,8 +389,32 @@ mod tests {
         assert_eq!(&o[..4], &[1.0, 1.0, 3.5, 1.0]);
         assert_eq!(&o[4..8], &[1.0, 1.0, 3.5, 1.0]);
         assert_eq!(&o[8..12], &[2.0, 2.0, 3.5, 2.0]);
+        // The robot at the origin facing +x: the waypoint (3, 4) is at atan2(4, 3).
         let b = 4f64.atan2(3.0);
         assert_eq!(&o[12..], &[0.5, 0.1, b.sin() as f32, b.cos() as f32, 5.0]);
+    }
+
+    #[test]
+    fn a_silent_planner_stops_the_robot_once_per_period() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        assert!(a.tick(ms(300)).is_none(), "300 ms is not yet stale");
+        let t = a.tick(ms(301)).unwrap();
+        assert_eq!((t.v, t.w, t.source), (0.0, 0.0, CommandSource::Stop));
+        assert!(
+            t.reason.contains("no expert command for 301 ms"),
+            "{}",
+            t.reason
+        );
+        assert!(matches!(a.mode, Mode::Stop(_)));
+        assert!(a.tick(ms(400)).is_none(), "not again within the period");
+        assert!(a.tick(ms(602)).is_some(), "again after another period");
+        // An expert command (with fresh sensors) resets the clock.
+        ready(&mut a, ms(700));
+        assert!(a.begin_step(&expert(1), ms(700)).is_ok());
+        assert!(a.tick(ms(1000)).is_none());
+        assert!(a.tick(ms(1001)).is_some());
+        assert_eq!(a.counts.stop, 3);
     }
 
     #[test]
@@ -430,7 +450,12 @@ mod tests {
         let mut a = Agent::new(cfg());
         let mut s = scan(1, 1.0);
         s.ranges.push(1.0);
-        assert!(a.on_scan(s, ms(0)).unwrap_err().contains("5 beams"));
+        assert!(
+            a.on_scan(s, ms(0))
+                .unwrap_err()
+                .to_string()
+                .contains("5 beams")
+        );
         assert_eq!(a.counts.bad_sensor_messages, 1);
     }
 
@@ -442,11 +467,15 @@ mod tests {
         let req = a.begin_step(&e, ms(1)).unwrap();
         let id = req.request_id;
         // A good projected reply goes out as it is.
-        let t = a.finish_step(&e, &req, Ok(reply(id, [0.9, 0.2], ActStatus::Projected)));
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, &str>(reply(id, [0.9, 0.2], ActStatus::Projected)),
+        );
         assert_eq!((t.v, t.w, t.source), (0.9, 0.2, CommandSource::Projected));
         assert_eq!(a.mode, Mode::Policy);
-        let cases: Vec<(Result<Vec<u8>, String>, &str)> = vec![
-            (Err("no reply within 100 ms".into()), "no reply"),
+        let cases: Vec<(Result<Vec<u8>, &str>, &str)> = vec![
+            (Err("no reply within 100 ms"), "no reply"),
             (
                 Ok(reply(id + 1, [0.6, 0.0], ActStatus::Policy)),
                 "reply to request",
@@ -478,7 +507,11 @@ mod tests {
             assert!(matches!(a.mode, Mode::Fallback(_)));
         }
         // And back to the policy as soon as a good answer comes.
-        let t = a.finish_step(&e, &req, Ok(reply(id, [0.7, 0.1], ActStatus::Policy)));
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, &str>(reply(id, [0.7, 0.1], ActStatus::Policy)),
+        );
         assert_eq!(t.source, CommandSource::Policy);
         assert_eq!(a.counts.fallback, 6);
     }
@@ -494,7 +527,7 @@ mod tests {
         let t = a.finish_step(
             &e,
             &req,
-            Ok(reply(req.request_id, [1.2, 0.0], ActStatus::Policy)),
+            Ok::<_, &str>(reply(req.request_id, [1.2, 0.0], ActStatus::Policy)),
         );
         assert_eq!(t.source, CommandSource::Fallback);
         assert!(t.reason.contains("velocity limits"), "{}", t.reason);
@@ -511,7 +544,7 @@ mod tests {
         let t = a.finish_step(
             &e,
             &req,
-            Ok(reply(req.request_id, [0.9, 0.0], ActStatus::Policy)),
+            Ok::<_, &str>(reply(req.request_id, [0.9, 0.0], ActStatus::Policy)),
         );
         assert_eq!(t.source, CommandSource::Fallback);
     }

@@ -1,13 +1,13 @@
 //! `robot_agent`: a plain loop over events. Sensor messages update the agent;
 //! each expert command is a control step: ask the server (with the deadline),
 //! publish the certified command, or the expert's, or zero velocity, and log
-//! every change of mode with its reason.
+//! every change of mode with its reason. Every decision is the sans-IO
+//! [`Agent`]'s; this file only moves bytes and reads the clock.
 
 use anyhow::{Result, anyhow};
 use clap::Parser;
-use protocol::{Message, keys};
+use protocol::{Message, ObservationLayout, VelocityLimits, keys};
 use robot_agent::{Agent, AgentConfig, Mode};
-use std::path::PathBuf;
 use std::sync::mpsc::{RecvTimeoutError, channel};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -25,26 +25,19 @@ struct Cli {
     /// The model served by the server (tether/policy/MODEL/act).
     #[arg(long)]
     model: String,
-    /// zenoh endpoint(s) to connect to (the server).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: Vec<String>,
-    /// zenoh endpoint(s) to listen on (for the robot's drivers or a simulated body).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// zenoh JSON5 configuration (overrides --connect/--listen; ZENOH_CONFIG too).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: node::ZenohArgs,
     /// How long to wait for the server, per control step.
     #[arg(long, default_value_t = 100)]
     deadline_ms: u64,
     /// Sensors older than this publish zero velocity.
     #[arg(long, default_value_t = 1500)]
     stale_ms: u64,
-    #[arg(long, default_value_t = 720)]
+    #[arg(long, default_value_t = ObservationLayout::PAPER.beams)]
     beams: usize,
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = ObservationLayout::PAPER.history)]
     history: usize,
-    #[arg(long, default_value_t = 3.5)]
+    #[arg(long, default_value_t = ObservationLayout::PAPER.range_max)]
     range_max: f32,
     /// Refuse certified actions farther than this from the expert, whatever
     /// eps_max the server's reply claims (the smaller binds).
@@ -52,9 +45,9 @@ struct Cli {
     max_deviation: f64,
     /// The robot's velocity limits, v_min,w_min and v_max,w_max: commands
     /// outside them are refused.
-    #[arg(long, value_delimiter = ',', default_value = "-0.2,-1.5")]
+    #[arg(long, value_delimiter = ',', default_values_t = VelocityLimits::PAPER.low)]
     low: Vec<f64>,
-    #[arg(long, value_delimiter = ',', default_value = "1.0,1.5")]
+    #[arg(long, value_delimiter = ',', default_values_t = VelocityLimits::PAPER.high)]
     high: Vec<f64>,
     /// Stop after this many seconds (tests); default: run until killed.
     #[arg(long)]
@@ -68,6 +61,7 @@ enum Event {
 }
 
 fn main() {
+    node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("robot_agent: error: {e:#}");
         std::process::exit(1);
@@ -85,9 +79,11 @@ fn run(cli: Cli) -> Result<()> {
     let mut cfg = AgentConfig::new(&cli.robot, &cli.model);
     cfg.deadline = Duration::from_millis(cli.deadline_ms);
     cfg.stale_after = Duration::from_millis(cli.stale_ms);
-    cfg.beams = cli.beams;
-    cfg.history = cli.history;
-    cfg.range_max = cli.range_max;
+    cfg.layout = ObservationLayout {
+        history: cli.history,
+        beams: cli.beams,
+        range_max: cli.range_max,
+    };
     if !(cli.max_deviation.is_finite() && cli.max_deviation > 0.0) {
         return Err(anyhow!("--max-deviation must be positive"));
     }
@@ -98,25 +94,15 @@ fn run(cli: Cli) -> Result<()> {
             _ => Err(anyhow!("--{name} takes two finite numbers: v,w")),
         }
     };
-    cfg.low = pair(&cli.low, "low")?;
-    cfg.high = pair(&cli.high, "high")?;
-    if !(cfg.low[0] < cfg.high[0] && cfg.low[1] < cfg.high[1]) {
+    cfg.limits = VelocityLimits {
+        low: pair(&cli.low, "low")?,
+        high: pair(&cli.high, "high")?,
+    };
+    if !cfg.limits.is_valid() {
         return Err(anyhow!("--low must be below --high"));
     }
-    let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
-        config_file: cli.zenoh_config.clone(),
-        listen: cli.listen.clone(),
-        connect: cli.connect.clone(),
-    })
-    .map_err(anyhow::Error::msg)?;
-    let session = zenoh::open(zc)
-        .wait()
-        .map_err(|e| anyhow!("zenoh open: {e}"))?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::alive("robot", &cli.robot))
-        .wait()
-        .map_err(|e| anyhow!("liveliness: {e}"))?;
+    let session = node::open(&cli.zenoh.endpoints(node::Side::Connect))?;
+    let _token = node::alive(&session, "robot", &cli.robot)?;
     let (tx, rx) = channel::<Event>();
     let mut subs = Vec::new();
     for topic in ["scan", "odom", "waypoint", "expert_cmd"] {
@@ -140,13 +126,14 @@ fn run(cli: Cli) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("publisher: {e}"))?;
     let act_key = keys::act(&cli.model);
-    eprintln!(
+    tracing::info!(
         "robot_agent: robot {} asking {act_key} (deadline {} ms, sensors stale after {} ms)",
-        cli.robot, cli.deadline_ms, cli.stale_ms
+        cli.robot,
+        cli.deadline_ms,
+        cli.stale_ms
     );
     let mut agent = Agent::new(cfg.clone());
     let start = Instant::now();
-    let mut last_expert = start;
     let mut last_summary = start;
     let mut last_mode = Mode::Starting;
     let publish = |t: protocol::Twist| {
@@ -157,10 +144,10 @@ fn run(cli: Cli) -> Result<()> {
         match m.encode() {
             Ok(b) => {
                 if let Err(e) = cmd_pub.put(b).wait() {
-                    eprintln!("robot_agent: publishing cmd_vel failed: {e}");
+                    tracing::warn!("robot_agent: publishing cmd_vel failed: {e}");
                 }
             }
-            Err(e) => eprintln!("robot_agent: cmd_vel not encodable: {e}"),
+            Err(e) => tracing::error!("robot_agent: cmd_vel not encodable: {e}"),
         }
     };
     loop {
@@ -181,13 +168,12 @@ fn run(cli: Cli) -> Result<()> {
                 match (topic, Message::decode(&bytes)) {
                     ("scan", Ok(Message::Scan(s))) => {
                         if let Err(e) = agent.on_scan(s, now) {
-                            eprintln!("robot_agent: ignoring scan: {e}");
+                            tracing::warn!("robot_agent: ignoring scan: {e}");
                         }
                     }
                     ("odom", Ok(Message::Odometry(o))) => agent.on_odometry(o, now),
-                    ("waypoint", Ok(Message::Waypoint(w))) => agent.on_waypoint(w.relative, now),
+                    ("waypoint", Ok(Message::Waypoint(w))) => agent.on_waypoint(w.position, now),
                     ("expert_cmd", Ok(Message::Twist(expert))) => {
-                        last_expert = Instant::now();
                         // Sensor ages are judged now, when the decision is made.
                         let cmd = match agent.begin_step(&expert, start.elapsed()) {
                             Err(stop) => stop,
@@ -199,59 +185,55 @@ fn run(cli: Cli) -> Result<()> {
                         publish(cmd);
                     }
                     (_, Ok(other)) => {
-                        agent.counts.bad_sensor_messages += 1;
-                        eprintln!("robot_agent: ignoring a {:?} on {topic}", other.kind());
+                        agent.on_bad_message();
+                        tracing::warn!("robot_agent: ignoring a {:?} on {topic}", other.kind());
                     }
                     (_, Err(e)) => {
-                        agent.counts.bad_sensor_messages += 1;
-                        eprintln!("robot_agent: malformed {topic} message ignored: {e}");
+                        agent.on_bad_message();
+                        tracing::warn!("robot_agent: malformed {topic} message ignored: {e}");
                     }
                 }
             }
             None => {}
         }
         // No expert command for too long: the planner is gone; hold the robot.
-        if last_expert.elapsed() > cfg.stale_after {
-            let reason = format!(
-                "no expert command for {} ms",
-                last_expert.elapsed().as_millis()
-            );
-            agent.mode = Mode::Stop(reason.clone());
-            agent.counts.stop += 1;
-            publish(protocol::Twist {
-                seq: 0,
-                stamp_us: 0,
-                v: 0.0,
-                w: 0.0,
-                source: protocol::CommandSource::Stop,
-                reason,
-            });
-            last_expert = Instant::now();
+        if let Some(stop) = agent.tick(start.elapsed()) {
+            publish(stop);
         }
         if agent.mode != last_mode {
             match &agent.mode {
-                Mode::Policy => eprintln!("robot_agent: using the policy's certified commands"),
-                Mode::Fallback(r) => {
-                    eprintln!("robot_agent: falling back to the expert's command: {r}")
+                Mode::Policy => {
+                    tracing::info!("robot_agent: using the policy's certified commands")
                 }
-                Mode::Stop(r) => eprintln!("robot_agent: zero velocity: {r}"),
+                Mode::Fallback(r) => {
+                    tracing::warn!("robot_agent: falling back to the expert's command: {r}")
+                }
+                Mode::Stop(r) => tracing::warn!("robot_agent: zero velocity: {r}"),
                 Mode::Starting => {}
             }
             last_mode = agent.mode.clone();
         }
         if last_summary.elapsed() > Duration::from_secs(10) {
             let c = &agent.counts;
-            eprintln!(
+            tracing::info!(
                 "robot_agent: so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
-                c.policy, c.projected, c.fallback, c.stop, c.bad_sensor_messages
+                c.policy,
+                c.projected,
+                c.fallback,
+                c.stop,
+                c.bad_sensor_messages
             );
             last_summary = Instant::now();
         }
     }
     let c = &agent.counts;
-    eprintln!(
+    tracing::info!(
         "robot_agent: stopping: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
-        c.policy, c.projected, c.fallback, c.stop, c.bad_sensor_messages
+        c.policy,
+        c.projected,
+        c.fallback,
+        c.stop,
+        c.bad_sensor_messages
     );
     Ok(())
 }
@@ -262,9 +244,7 @@ fn ask(
     key: &str,
     req: &protocol::ActRequest,
     deadline: Duration,
-) -> Result<Vec<u8>, String> {
-    let payload = Message::ActRequest(req.clone())
-        .encode()
-        .map_err(|e| e.to_string())?;
-    protocol::net::query(session, key, payload, deadline)
+) -> Result<Vec<u8>> {
+    let payload = Message::ActRequest(req.clone()).encode()?;
+    Ok(node::query(session, key, payload, deadline)?)
 }

@@ -1,10 +1,12 @@
 //! Benchmarks of the serving path (`server bench-act`, `server bench-projection`),
 //! printed as figures for docs/BENCHMARKS.md. Not tests: nothing here asserts a time.
 
-use crate::learner::agent::{Td3Oe, Td3OeConfig};
-use crate::learner::nets::NetConfig;
 use crate::serve::{ServeConfig, serve};
 use crate::trust_region::{ProjectionKind, TrustRegion};
+use anyhow::{Context, Result, anyhow, bail};
+use artifacts::ModelRepository;
+use learner::agent::{Td3Oe, Td3OeConfig};
+use learner::nets::NetConfig;
 use protocol::{ActRequest, ActStatus, Message, keys};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -51,8 +53,8 @@ pub struct ActBench {
     pub projected_share: f64,
 }
 
-fn get(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>, String> {
-    protocol::net::query(session, key, payload, Duration::from_secs(5))
+fn get(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>> {
+    Ok(node::query(session, key, payload, Duration::from_secs(5))?)
 }
 
 /// Start a server (in this process, its own zenoh session on loopback) with an
@@ -62,45 +64,34 @@ pub fn bench_act(
     clients: usize,
     max_delay: Duration,
     seed: u64,
-) -> Result<ActBench, String> {
+) -> Result<ActBench> {
     let dir = std::env::temp_dir().join(format!("tether-bench-act-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed)
-        .map_err(|e| e.to_string())?;
-    let d = dir.join("bench").join("1");
-    std::fs::create_dir_all(&d).map_err(|e| e.to_string())?;
-    std::fs::write(
-        d.join("model.onnx"),
-        agent
-            .export_onnx("td3oe", "dwa", 0)
-            .map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| e.to_string())?;
-    let port = |()| {
-        std::net::TcpListener::bind("127.0.0.1:0")
+    let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed)?;
+    ModelRepository::new(&dir).store("bench", 1, &agent.export_onnx("td3oe", "dwa", 0)?, 0)?;
+    let port = |()| -> Result<u16> {
+        Ok(std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
-            .map(|a| a.port())
-            .map_err(|e| e.to_string())
+            .context("a free port")?
+            .port())
     };
     let server_ep = format!("tcp/127.0.0.1:{}", port(())?);
     let echo_ep = format!("tcp/127.0.0.1:{}", port(())?);
     let stop = Arc::new(AtomicBool::new(false));
     let cfg = ServeConfig {
-        listen: vec![server_ep.clone()],
-        models: dir.clone(),
+        endpoints: node::Endpoints::listen_on(&server_ep),
+        models: ModelRepository::new(&dir),
         max_delay,
         ..Default::default()
     };
     let s2 = stop.clone();
     let server = std::thread::spawn(move || serve(cfg, &|| s2.load(Ordering::Relaxed)));
     let open = |listen: Vec<String>, connect: Vec<String>| {
-        zenoh::open(protocol::net::zenoh_config(&protocol::net::Endpoints {
+        node::open(&node::Endpoints {
             config_file: None,
             listen,
             connect,
-        })?)
-        .wait()
-        .map_err(|e| e.to_string())
+        })
     };
     let echo = open(vec![echo_ep.clone()], vec![])?;
     let _q = echo
@@ -109,7 +100,7 @@ pub fn bench_act(
             let _ = q.reply(q.key_expr().clone(), vec![0u8; 16]).wait();
         })
         .wait()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| anyhow!("the echo queryable: {e}"))?;
     let client = open(vec![], vec![server_ep, echo_ep])?;
     let dim = NetConfig::default().obs_dim();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -133,7 +124,7 @@ pub fn bench_act(
             break;
         }
         if t0.elapsed() > Duration::from_secs(30) {
-            return Err("the benchmark server did not come up".into());
+            bail!("the benchmark server did not come up");
         }
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -194,7 +185,7 @@ pub fn bench_act(
     stop.store(true, Ordering::Relaxed);
     server
         .join()
-        .map_err(|_| "server thread panicked".to_string())??;
+        .map_err(|_| anyhow!("the server thread panicked"))??;
     let _ = std::fs::remove_dir_all(&dir);
     Ok(ActBench {
         bare_get,
@@ -218,7 +209,7 @@ pub struct ProjectionBench {
 /// Time `TrustRegion::project` on random (policy, expert) pairs, split by case:
 /// inside (no projection), ball (closed form), solver (clarabel SOCP).
 pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
-    let region = TrustRegion::new(0.5, [-0.2, -1.5], [1.0, 1.5]).expect("valid region");
+    let region = TrustRegion::new(0.5, protocol::VelocityLimits::PAPER).expect("valid region");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut sums = [0.0f64; 3];
     let mut counts = [0usize; 3];

@@ -1,4 +1,4 @@
-//! The dashboard's data ([`web::dashboard::RunSource`]) from the run store
+//! The dashboard's data ([`web::run_source::RunSource`]) from the run store
 //! and, when the portal runs inside the zenoh server, from the server's state.
 //!
 //! Table I rows come from `sim_worker::eval::summarize_method`, the same
@@ -11,10 +11,16 @@ use sim_worker::eval::{MethodSummary, summarize_method};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use web::dashboard::{
+use web::run_source::{
     Ci, CompareError, CompareRow, LiveModel, LiveTraining, LiveView, ModelView, RowRef, RunSource,
-    RunSummary, TrainingView,
+    RunSummary, SourceError, TrainingView,
 };
+
+impl From<crate::runs::RunStoreError> for SourceError {
+    fn from(e: crate::runs::RunStoreError) -> SourceError {
+        SourceError::new(e)
+    }
+}
 
 /// Rates on the live view are measured over about this long.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
@@ -53,12 +59,9 @@ fn ci(s: &Option<stats::Summary>) -> Option<Ci> {
     })
 }
 
-async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, String> {
+async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, SourceError> {
     let (env_steps, updates, models) = if r.kind == "train" {
-        let last = store
-            .last_metrics(&r.name)
-            .await
-            .map_err(|e| e.to_string())?;
+        let last = store.last_metrics(&r.name).await?;
         let get = |k: &str| {
             last.as_ref()
                 .and_then(|l| l.get(k))
@@ -67,11 +70,7 @@ async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, String> {
         (
             get("env_steps"),
             get("updates"),
-            store
-                .models(&r.name)
-                .await
-                .map_err(|e| e.to_string())?
-                .len(),
+            store.models(&r.name).await?.len(),
         )
     } else {
         (None, None, 0)
@@ -124,8 +123,8 @@ fn compare_row(
 
 #[async_trait::async_trait]
 impl RunSource for DashboardSource {
-    async fn runs(&self) -> Result<Vec<RunSummary>, String> {
-        let rows = self.store.runs().await.map_err(|e| e.to_string())?;
+    async fn runs(&self) -> Result<Vec<RunSummary>, SourceError> {
+        let rows = self.store.runs().await?;
         let mut out = Vec::with_capacity(rows.len());
         for r in rows {
             out.push(summary_of(&self.store, r).await?);
@@ -133,20 +132,19 @@ impl RunSource for DashboardSource {
         Ok(out)
     }
 
-    async fn training(&self, run: &str) -> Result<Option<TrainingView>, String> {
-        let Some(r) = self.store.run(run).await.map_err(|e| e.to_string())? else {
+    async fn training(&self, run: &str) -> Result<Option<TrainingView>, SourceError> {
+        let Some(r) = self.store.run(run).await? else {
             return Ok(None);
         };
         if r.kind != "train" {
             return Ok(None);
         }
         let config = r.config.clone();
-        let records = self.store.metrics(run).await.map_err(|e| e.to_string())?;
+        let records = self.store.metrics(run).await?;
         let models = self
             .store
             .models(run)
-            .await
-            .map_err(|e| e.to_string())?
+            .await?
             .into_iter()
             .map(|m| ModelView {
                 label: m.label,
@@ -169,7 +167,7 @@ impl RunSource for DashboardSource {
         baseline: &RowRef,
         with_min_ranges: bool,
     ) -> Result<Vec<CompareRow>, CompareError> {
-        let internal = |e: crate::runs::RunStoreError| CompareError::Internal(e.to_string());
+        let internal = |e: crate::runs::RunStoreError| CompareError::Internal(e.into());
         let mut loaded = Vec::with_capacity(rows.len());
         for key in rows {
             let run = self

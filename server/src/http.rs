@@ -1,7 +1,7 @@
 //! The server's HTTP side: `/healthz` (the process answers), `/readyz` (what it
 //! serves and who is alive; 503 until there is something to serve) and
-//! `/metrics` (Prometheus text format). The portal's routes (issues 5, 6) merge
-//! into the same router.
+//! `/metrics` (Prometheus text format). The portal's routes (the study and the
+//! operator dashboard) merge into the same router.
 
 use crate::state::{ModelInfo, ServerState, TrainingInfo};
 use axum::Json;
@@ -82,15 +82,10 @@ impl Drop for HttpServer {
 
 /// Bind `addr` now (so a taken port is an error here, not in a thread) and serve
 /// `app` on a one-thread tokio runtime.
-pub fn spawn(addr: SocketAddr, app: Router) -> Result<HttpServer, String> {
-    let listener =
-        std::net::TcpListener::bind(addr).map_err(|e| format!("http bind {addr}: {e}"))?;
-    listener
-        .set_nonblocking(true)
-        .map_err(|e| format!("http listener: {e}"))?;
-    let addr = listener
-        .local_addr()
-        .map_err(|e| format!("http listener: {e}"))?;
+pub fn spawn(addr: SocketAddr, app: Router) -> std::io::Result<HttpServer> {
+    let listener = std::net::TcpListener::bind(addr)?;
+    listener.set_nonblocking(true)?;
+    let addr = listener.local_addr()?;
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
     let thread = std::thread::Builder::new()
         .name("http".into())
@@ -102,7 +97,7 @@ pub fn spawn(addr: SocketAddr, app: Router) -> Result<HttpServer, String> {
             rt.block_on(async move {
                 let listener = match tokio::net::TcpListener::from_std(listener) {
                     Ok(l) => l,
-                    Err(e) => return eprintln!("server: http listener: {e}"),
+                    Err(e) => return tracing::error!("server: http listener: {e}"),
                 };
                 let served = axum::serve(listener, app)
                     .with_graceful_shutdown(async {
@@ -110,11 +105,10 @@ pub fn spawn(addr: SocketAddr, app: Router) -> Result<HttpServer, String> {
                     })
                     .await;
                 if let Err(e) = served {
-                    eprintln!("server: http stopped: {e}");
+                    tracing::error!("server: http stopped: {e}");
                 }
             });
-        })
-        .map_err(|e| format!("spawn http thread: {e}"))?;
+        })?;
     Ok(HttpServer {
         addr,
         stop: Some(tx),

@@ -1,8 +1,14 @@
+//! Tether's server: the zenoh node that hosts policies and certifies every
+//! reply ([`serve`], [`trust_region`]), the training hub that drives the
+//! learner loop from sim workers over zenoh ([`hub`]), health and metrics
+//! ([`http`], [`state`]), the run store behind the dashboard ([`runs`],
+//! [`dashboard`]), the portal glue ([`portal`]), the quick start
+//! ([`quickstart`]) and the benchmarks ([`bench`], [`portal_load`]).
+
 pub mod bench;
 pub mod dashboard;
 pub mod http;
 pub mod hub;
-pub mod learner;
 pub mod portal;
 pub mod portal_load;
 pub mod quickstart;

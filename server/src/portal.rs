@@ -1,4 +1,4 @@
-//! `server portal`: the web portal (issue 5) on its own tokio runtime — the
+//! `server portal`: the web portal on its own tokio runtime — the
 //! study's storage (an SQLite file created on first start, or PostgreSQL by
 //! URL), the admin password settled at start, optional video imports, then
 //! the axum server until Ctrl-C / SIGTERM.
@@ -73,7 +73,7 @@ pub async fn open_with(
         .await
         .with_context(|| format!("indexing {}", root.display()))?;
     for p in &first.problems {
-        eprintln!("run store: {p}");
+        tracing::warn!("run store: {p}");
     }
     let indexer =
         crate::runs::spawn_indexer(runs.clone(), root.clone(), opts.models.clone(), INDEX_EVERY);
@@ -126,12 +126,13 @@ pub fn run_with(
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?
         {
-            AdminPassword::Generated(p) => eprintln!(
+            // For the operator's eyes, not the log: stdout, like the URL below.
+            AdminPassword::Generated(p) => println!(
                 "portal: no admin password was set; generated one (shown once, change it by \
                  restarting with TETHER_ADMIN_PASSWORD): {p}"
             ),
             AdminPassword::FromEnvironment => {
-                eprintln!("portal: admin password set from TETHER_ADMIN_PASSWORD")
+                tracing::info!("portal: admin password set from TETHER_ADMIN_PASSWORD")
             }
             AdminPassword::Existing => {}
         }
@@ -147,8 +148,8 @@ pub fn run_with(
             );
         }
         if !opts.listen.ip().is_loopback() {
-            eprintln!(
-                "portal: warning: listening on {}, not loopback; put TLS in front of it",
+            tracing::warn!(
+                "portal: listening on {}, not loopback; put TLS in front of it",
                 opts.listen
             );
         }

@@ -16,13 +16,14 @@
 //! Everything lands in one directory (default `demo/`), marked as the quick
 //! start's so that a second run may replace it and nothing else is touched.
 
-use crate::learner::train::{Method, TrainConfig, TrainRequest, train};
 use crate::portal::{PortalOptions, open_with, shutdown_signal};
 use crate::state::ServerState;
 use anyhow::{Context, Result, bail};
+use artifacts::ModelRepository;
 use indicatif::{ProgressBar, ProgressStyle};
+use learner::{Method, TrainConfig, TrainRequest, train};
 use sim_worker::eval::{
-    self, Controller, EpisodeSource, EvalConfig, EvalManifest, EvalMethod, PlannerController,
+    self, Controller, EpisodeSource, EvalConfig, MethodSpec, PlannerController,
 };
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
@@ -180,9 +181,8 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
     ));
     stages.push(("train", t.elapsed().as_secs_f64()));
     let model = summary.model.clone();
-    let served = dir.join("models").join(MODEL).join("1");
-    std::fs::create_dir_all(&served)?;
-    std::fs::copy(&model, served.join("model.onnx"))?;
+    let models = ModelRepository::new(dir.join("models"));
+    models.store(MODEL, 1, &std::fs::read(&model)?, 0)?;
 
     // 2. Evaluate TD3+OE and DWA over the same seeded episodes.
     let t = Instant::now();
@@ -196,55 +196,22 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         world: world.clone(),
         keep_signals: true,
     };
-    let policy = OnnxPolicy::load("td3oe", &model, world.observation_dim())?;
-    let b = bar(2 * opts.episodes as u64, "evaluate", "episodes");
+    let policy = OnnxPolicy::load("td3oe", &model, world.observation_layout())?;
     let params = world.planners.clone();
-    let make_dwa = {
-        let params = params.clone();
-        move || -> Box<dyn Controller> {
-            Box::new(PlannerController::with_params(PlannerKind::Dwa, &params))
-        }
-    };
-    let dwa = eval::evaluate(&map, &ecfg, &make_dwa, &|| b.inc(1)).map_err(anyhow::Error::msg)?;
-    let make_policy = {
-        let (policy, params) = (policy.clone(), params.clone());
-        move || -> Box<dyn Controller> {
-            Box::new(
-                PolicyController::new(&policy, &params, PlannerKind::Dwa)
-                    .expect("the model loaded above"),
-            )
-        }
-    };
-    let learned =
-        eval::evaluate(&map, &ecfg, &make_policy, &|| b.inc(1)).map_err(anyhow::Error::msg)?;
-    b.finish_with_message("done");
-    let rows = vec![
-        eval::summarize_method(&dwa.episodes, None),
-        eval::summarize_method(&learned.episodes, Some(&dwa.episodes)),
-    ];
-    let table = eval::format_table(&rows, PlannerKind::Dwa);
-    let manifest = EvalManifest {
-        map: map.name.clone(),
-        episodes: opts.episodes,
-        seed: opts.seed,
-        source: "random".into(),
-        baseline: "dwa".into(),
-        reference: "dwa".into(),
-        methods: vec![
-            EvalMethod {
-                name: "dwa".into(),
-                driver: "planner".into(),
-                model: None,
-            },
-            EvalMethod {
-                name: "td3oe".into(),
-                driver: "onnx".into(),
-                model: Some(model.display().to_string()),
-            },
+    let b = bar(2 * opts.episodes as u64, "evaluate", "episodes");
+    let evaluation = eval::evaluate_methods(
+        &map,
+        &ecfg,
+        PlannerKind::Dwa,
+        vec![
+            MethodSpec::planner(PlannerKind::Dwa, &params),
+            MethodSpec::onnx("td3oe", &model, policy.clone(), &params, PlannerKind::Dwa)?,
         ],
-        created_ms: crate::runs::now_ms(),
-    };
-    eval::write_eval_dir(&runs_dir.join(EVAL_RUN), &manifest, &[dwa, learned])?;
+        &|_| b.inc(1),
+    )?;
+    b.finish_with_message("done");
+    let table = evaluation.table();
+    evaluation.write_dir(&runs_dir.join(EVAL_RUN))?;
     stages.push(("evaluate", t.elapsed().as_secs_f64()));
 
     // 3. Render the three scenarios for both.
@@ -398,15 +365,15 @@ async fn portal_and_serve(
     let server = {
         let (stop, state, endpoint) = (stop.clone(), server_state.clone(), endpoint.clone());
         let cfg = crate::serve::ServeConfig {
-            listen: vec![endpoint],
-            models: dir.join("models"),
+            endpoints: node::Endpoints::listen_on(&endpoint),
+            models: ModelRepository::new(dir.join("models")),
             ..Default::default()
         };
         std::thread::spawn(move || {
             if let Err(e) =
                 crate::serve::serve_with_state(cfg, state, &|| stop.load(Ordering::Relaxed))
             {
-                eprintln!("quickstart: zenoh server: {e}");
+                tracing::error!("quickstart: zenoh server: {e}");
             }
         })
     };
@@ -414,7 +381,7 @@ async fn portal_and_serve(
         let (stop, seed) = (stop.clone(), opts.seed);
         std::thread::spawn(move || {
             if let Err(e) = demo_robot(&endpoint, seed, &stop) {
-                eprintln!("quickstart: demo robot: {e}");
+                tracing::error!("quickstart: demo robot: {e:#}");
             }
         })
     };
@@ -494,18 +461,9 @@ impl Controller for Paced {
 }
 
 /// Drives seeded hospital episodes through the served model until `stop`.
-fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<(), String> {
-    use zenoh::Wait;
-    let session = sim_worker::remote::open(&protocol::net::Endpoints {
-        config_file: None,
-        listen: Vec::new(),
-        connect: vec![endpoint.to_string()],
-    })?;
-    let _token = session
-        .liveliness()
-        .declare_token(protocol::keys::alive("robot", "demo-robot"))
-        .wait()
-        .map_err(|e| format!("liveliness: {e}"))?;
+fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
+    let session = node::open(&node::Endpoints::connect_to(endpoint))?;
+    let _token = node::alive(&session, "robot", "demo-robot")?;
     let map = Arc::new(Map::hospital());
     let world_cfg = sim_worker::world::WorldConfig::default();
     let stats = Arc::new(sim_worker::remote::RemoteStats::default());
@@ -516,10 +474,8 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<(), String
             seed.wrapping_add(1000 + episode),
             world_cfg.crowd.count,
             world_cfg.robot.radius,
-        )
-        .map_err(|e| e.to_string())?;
-        let mut w =
-            sim_worker::World::new(map.clone(), world_cfg.clone()).map_err(|e| e.to_string())?;
+        )?;
+        let mut w = sim_worker::World::new(map.clone(), world_cfg.clone())?;
         let mut reference = PlannerKind::Dwa.build_with(&world_cfg.planners);
         let mut ctrl = Paced(sim_worker::remote::RemotePolicy::new(
             MODEL,
@@ -536,8 +492,7 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<(), String
             PlannerKind::Dwa,
             &mut Vec::new(),
             None,
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         episode += 1;
     }
     Ok(())

@@ -1,26 +1,34 @@
-//! The run store (issue 6): training and evaluation runs indexed in the
-//! portal's database (SQLite file or PostgreSQL), for the operator dashboard.
+//! The run store: training and evaluation runs indexed in the portal's
+//! database ([`survey::db`]: an SQLite file or PostgreSQL), for the operator
+//! dashboard.
 //!
-//! Every way a run is made ends in a run directory: `server train` (in-process
-//! workers), `server serve --train` (a hub fed by remote sim workers over
-//! zenoh) and `sim_worker eval --out` all write one, and files copied from
-//! elsewhere are just directories too. The [`index_root`] pass reads them: a
+//! Every way a run is made ends in a directory ([`artifacts`]): `server
+//! train` (in-process workers), `server serve --train` (a hub fed by remote
+//! sim workers over zenoh) and `sim_worker eval --out` all write one, and
+//! files copied from elsewhere are just directories too. The [`index_root`]
+//! pass reads them: a
 //! training run's `metrics.jsonl` is tailed from the last byte read (complete
 //! lines only, so a line being written is read next time), so curves grow
 //! while a run trains; an evaluation (`eval.json`, written last) is indexed
 //! once per manifest, replacing what was there in one transaction.
 
-use serde::{Deserialize, Serialize};
+use artifacts::eval_dir::EvalDir;
+use artifacts::{
+    FileError, ModelRepository, ModelVersion, RunDir, RunManifest, now_ms, read_jsonl,
+};
+use serde::Serialize;
 use sha2::{Digest, Sha256};
-use sim_worker::eval::{EVAL_MANIFEST, EpisodeMetrics, EvalManifest, StepSignal};
+use sim_worker::eval::{EpisodeMetrics, StepSignal};
 use sqlx::migrate::Migrator;
-use sqlx::postgres::{PgPool, PgPoolOptions};
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions};
+use sqlx::postgres::PgPoolOptions;
+use sqlx::sqlite::SqlitePoolOptions;
 use sqlx::{FromRow, QueryBuilder};
 use std::borrow::Cow;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 use std::time::Duration;
+pub use survey::db::Pool as RunPool;
+use survey::db::{Backend, sqlite_options};
+use survey::on_pool;
 
 /// The run store's migrations, tracked in their own table so that they live
 /// beside the study's (`survey::store::MIGRATOR`) in one database.
@@ -28,37 +36,6 @@ pub static MIGRATOR: Migrator = Migrator {
     table_name: Cow::Borrowed("_tether_runs_migrations"),
     ..sqlx::migrate!("./migrations")
 };
-
-/// A training run's manifest file.
-pub const RUN_MANIFEST: &str = "run.json";
-
-/// `run.json`: what a training run is (written when it starts).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunManifest {
-    pub method: String,
-    pub expert: String,
-    pub seed: u64,
-    /// Environment steps (local training) or updates (a hub) asked for.
-    pub target: u64,
-    /// `in-process` (server train) or `zenoh` (a hub fed by remote workers).
-    pub source: String,
-    pub created_ms: i64,
-}
-
-impl RunManifest {
-    /// Writes `dir/run.json` through a temporary file and a rename.
-    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
-        let tmp = dir.join(".run.json.tmp");
-        std::fs::write(
-            &tmp,
-            serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?,
-        )?;
-        std::fs::rename(tmp, dir.join(RUN_MANIFEST))
-    }
-}
-
-/// Milliseconds since the Unix epoch (the study store's clock).
-pub use survey::store::now_ms;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunStoreError {
@@ -70,22 +47,6 @@ pub enum RunStoreError {
     Url(String),
     #[error("{0}")]
     Invalid(String),
-}
-
-#[derive(Clone, Debug)]
-pub enum RunPool {
-    Sqlite(SqlitePool),
-    Postgres(PgPool),
-}
-
-/// Runs `$body` with `$p` bound to the SQLite or the PostgreSQL pool.
-macro_rules! on_pool {
-    ($pool:expr, $p:ident => $body:expr) => {
-        match $pool {
-            RunPool::Sqlite($p) => $body,
-            RunPool::Postgres($p) => $body,
-        }
-    };
 }
 
 /// One run as indexed.
@@ -176,29 +137,21 @@ pub struct RunStore {
 impl RunStore {
     /// Opens (creating an SQLite file if needed) and migrates.
     pub async fn connect(url: &str) -> Result<RunStore, RunStoreError> {
-        let pool = if url.starts_with("postgres://") || url.starts_with("postgresql://") {
-            RunPool::Postgres(
+        let pool = match Backend::of(url).map_err(|e| RunStoreError::Url(e.0))? {
+            Backend::Postgres => RunPool::Postgres(
                 PgPoolOptions::new()
                     .max_connections(4)
                     .acquire_timeout(Duration::from_secs(10))
                     .connect(url)
                     .await?,
-            )
-        } else if url.starts_with("sqlite:") {
-            let opts = SqliteConnectOptions::from_str(url)?
-                .create_if_missing(true)
-                .journal_mode(SqliteJournalMode::Wal)
-                .foreign_keys(true)
-                .busy_timeout(Duration::from_secs(10));
-            RunPool::Sqlite(
+            ),
+            Backend::Sqlite => RunPool::Sqlite(
                 SqlitePoolOptions::new()
                     .max_connections(2)
                     .acquire_timeout(Duration::from_secs(30))
-                    .connect_with(opts)
+                    .connect_with(sqlite_options(url)?)
                     .await?,
-            )
-        } else {
-            return Err(RunStoreError::Url(url.into()));
+            ),
         };
         Self::from_pool(pool).await
     }
@@ -210,7 +163,7 @@ impl RunStore {
     }
 
     pub async fn close(&self) {
-        on_pool!(&self.pool, p => p.close().await);
+        self.pool.close().await;
     }
 
     pub async fn upsert_run(&self, r: &RunRow) -> Result<(), RunStoreError> {
@@ -470,7 +423,7 @@ pub async fn index_root(
     dirs.sort();
     // The hub's published versions, read once for every run of this pass.
     let versions = models
-        .map(crate::serve::scan_repository)
+        .map(|m| ModelRepository::new(m).latest())
         .unwrap_or_default();
     for dir in dirs {
         let Some(name) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else {
@@ -479,9 +432,9 @@ pub async fn index_root(
         if !protocol::keys::valid_name(&name) {
             continue;
         }
-        let r = if dir.join(EVAL_MANIFEST).exists() {
+        let r = if EvalDir::holds_eval(&dir) {
             index_eval(store, &name, &dir, &mut report).await
-        } else if dir.join("metrics.jsonl").exists() || dir.join(RUN_MANIFEST).exists() {
+        } else if RunDir::holds_run(&dir) {
             index_training(store, &name, &dir, &versions, &mut report).await
         } else {
             continue;
@@ -493,16 +446,15 @@ pub async fn index_root(
     Ok(report)
 }
 
-/// Reads a JSON-lines file whole; a bad line names its number.
-fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| format!("{} line {}: {e}", path.display(), i + 1))
-        })
-        .collect()
+/// Why one directory could not be indexed (the pass goes on with the rest).
+#[derive(Debug, thiserror::Error)]
+pub enum IndexError {
+    #[error(transparent)]
+    File(#[from] FileError),
+    #[error(transparent)]
+    Store(#[from] RunStoreError),
+    #[error("reading the records: {0}")]
+    Join(#[from] tokio::task::JoinError),
 }
 
 async fn index_eval(
@@ -510,25 +462,22 @@ async fn index_eval(
     name: &str,
     dir: &Path,
     report: &mut IndexReport,
-) -> Result<(), String> {
-    let mpath = dir.join(EVAL_MANIFEST);
-    let text = std::fs::read_to_string(&mpath).map_err(|e| e.to_string())?;
-    let manifest: EvalManifest =
-        serde_json::from_str(&text).map_err(|e| format!("{EVAL_MANIFEST}: {e}"))?;
-    let key = mpath.display().to_string();
-    let seen = store.offset(&key).await.map_err(|e| e.to_string())?;
+) -> Result<(), IndexError> {
+    let eval = EvalDir::new(dir);
+    let (text, manifest) = eval.read_manifest()?;
+    let key = eval.manifest().display().to_string();
+    let seen = store.offset(&key).await?;
     if seen.is_some_and(|(_, stamp)| stamp == manifest.created_ms) {
         return Ok(());
     }
-    let d = dir.to_path_buf();
+    let files = eval.clone();
     let (episodes, signals) = tokio::task::spawn_blocking(move || {
-        Ok::<_, String>((
-            read_jsonl::<EpisodeMetrics>(&d.join("episodes.jsonl"))?,
-            read_jsonl::<StepSignal>(&d.join("signals.jsonl"))?,
+        Ok::<_, FileError>((
+            read_jsonl::<EpisodeMetrics>(&files.episodes())?,
+            read_jsonl::<StepSignal>(&files.signals())?,
         ))
     })
-    .await
-    .map_err(|e| e.to_string())??;
+    .await??;
     let row = RunRow {
         name: name.into(),
         kind: "eval".into(),
@@ -551,14 +500,8 @@ async fn index_eval(
         created_ms: manifest.created_ms,
         updated_ms: now_ms(),
     };
-    store
-        .replace_eval(&row, &episodes, &signals)
-        .await
-        .map_err(|e| e.to_string())?;
-    store
-        .set_offset(&key, 0, manifest.created_ms)
-        .await
-        .map_err(|e| e.to_string())?;
+    store.replace_eval(&row, &episodes, &signals).await?;
+    store.set_offset(&key, 0, manifest.created_ms).await?;
     report.evals_indexed += 1;
     Ok(())
 }
@@ -590,18 +533,17 @@ async fn index_training(
     store: &RunStore,
     name: &str,
     dir: &Path,
-    versions: &[(String, u32, PathBuf)],
+    versions: &[ModelVersion],
     report: &mut IndexReport,
-) -> Result<(), String> {
+) -> Result<(), IndexError> {
     report.training_runs += 1;
-    let manifest_text = std::fs::read_to_string(dir.join(RUN_MANIFEST)).unwrap_or_default();
-    let manifest: Option<RunManifest> = if manifest_text.is_empty() {
-        None
-    } else {
-        Some(serde_json::from_str(&manifest_text).map_err(|e| format!("{RUN_MANIFEST}: {e}"))?)
+    let run = RunDir::new(dir);
+    let (manifest_text, manifest): (String, Option<RunManifest>) = match run.read_manifest()? {
+        Some((text, m)) => (text, Some(m)),
+        None => (String::new(), None),
     };
     // A run from before run.json: its summary names the method and expert.
-    let summary: Option<serde_json::Value> = std::fs::read_to_string(dir.join("summary.json"))
+    let summary: Option<serde_json::Value> = std::fs::read_to_string(run.summary())
         .ok()
         .and_then(|s| serde_json::from_str(&s).ok());
     let field = |k: &str| -> String {
@@ -612,13 +554,13 @@ async fn index_training(
             .unwrap_or("unknown")
             .to_string()
     };
-    let existing = store.run(name).await.map_err(|e| e.to_string())?;
+    let existing = store.run(name).await?;
     let created = manifest
         .as_ref()
         .map(|m| m.created_ms)
         .or(existing.as_ref().map(|r| r.created_ms))
         .unwrap_or_else(|| {
-            std::fs::metadata(dir.join("config.toml"))
+            std::fs::metadata(run.config())
                 .map(|m| modified_ms(&m))
                 .unwrap_or_else(|_| now_ms())
         });
@@ -636,7 +578,7 @@ async fn index_training(
             .map_or_else(|| "files".into(), |m| m.source.clone()),
         dir: dir.display().to_string(),
         manifest: manifest_text,
-        config: std::fs::read_to_string(dir.join("config.toml")).unwrap_or_default(),
+        config: std::fs::read_to_string(run.config()).unwrap_or_default(),
         finished: summary.is_some() as i64,
         created_ms: created,
         updated_ms: now_ms(),
@@ -645,16 +587,12 @@ async fn index_training(
         (e.finished, &e.method, &e.manifest, &e.config)
             != (row.finished, &row.method, &row.manifest, &row.config)
     }) {
-        store.upsert_run(&row).await.map_err(|e| e.to_string())?;
+        store.upsert_run(&row).await?;
     }
     // Tail metrics.jsonl: complete lines after the stored offset.
-    let mpath = dir.join("metrics.jsonl");
+    let mpath = run.metrics();
     let key = mpath.display().to_string();
-    let offset = store
-        .offset(&key)
-        .await
-        .map_err(|e| e.to_string())?
-        .map_or(0, |(o, _)| o);
+    let offset = store.offset(&key).await?.map_or(0, |(o, _)| o);
     if let Ok((start, tail)) = read_from(&mpath, offset as u64) {
         let tail = &tail[..];
         if let Some(end) = tail.iter().rposition(|&b| b == b'\n') {
@@ -663,9 +601,7 @@ async fn index_training(
                 if line.iter().all(u8::is_ascii_whitespace) {
                     continue;
                 }
-                let parsed: Result<serde_json::Value, String> =
-                    serde_json::from_slice(line).map_err(|e| e.to_string());
-                match parsed {
+                match serde_json::from_slice::<serde_json::Value>(line) {
                     Ok(v) => match (
                         v.get("updates").and_then(|u| u.as_i64()),
                         v.get("env_steps").and_then(|u| u.as_i64()),
@@ -681,15 +617,11 @@ async fn index_training(
                         .push(format!("{key}: record {} after byte {start}: {e}", i + 1)),
                 }
             }
-            store
-                .append_metrics(name, &records)
-                .await
-                .map_err(|e| e.to_string())?;
+            store.append_metrics(name, &records).await?;
             report.metrics_added += records.len();
             store
                 .set_offset(&key, (start as usize + end + 1) as i64, 0)
-                .await
-                .map_err(|e| e.to_string())?;
+                .await?;
         }
     }
     // Models: the run directory's model*.onnx and the hub's versions.
@@ -702,11 +634,11 @@ async fn index_training(
             }
         }
     }
-    for (_, version, path) in versions.iter().filter(|(run, _, _)| run == name) {
-        files.push((format!("v{version}"), path.clone()));
+    for v in versions.iter().filter(|v| v.name == name) {
+        files.push((format!("v{}", v.version), v.path.clone()));
     }
     if !files.is_empty() {
-        let known = store.models(name).await.map_err(|e| e.to_string())?;
+        let known = store.models(name).await?;
         for (label, path) in files {
             let Ok(meta) = std::fs::metadata(&path) else {
                 continue;
@@ -730,8 +662,7 @@ async fn index_training(
                     bytes,
                     modified_ms: modified,
                 })
-                .await
-                .map_err(|e| e.to_string())?;
+                .await?;
             report.models_added += 1;
         }
     }
@@ -753,11 +684,11 @@ pub fn spawn_indexer(
                 Ok(r) => {
                     for p in r.problems {
                         if reported.insert(p.clone()) {
-                            eprintln!("run store: {p}");
+                            tracing::warn!("run store: {p}");
                         }
                     }
                 }
-                Err(e) => eprintln!("run store: indexing {}: {e}", root.display()),
+                Err(e) => tracing::error!("run store: indexing {}: {e}", root.display()),
             }
             tokio::time::sleep(every).await;
         }

@@ -1,10 +1,10 @@
 //! The policy server: a zenoh node answering `tether/policy/{model}/act` queries
 //! with the certified action.
 //!
-//! - Model repository on disk, laid out like Triton's: `DIR/NAME/VERSION/model.onnx`
-//!   (VERSION a positive integer); the highest version of each name is served; a
-//!   scan every `reload_every` picks up new versions, and a version that fails to
-//!   load is logged and skipped (the previous one keeps serving).
+//! - The model repository ([`artifacts::models`]: `DIR/NAME/VERSION/model.onnx`);
+//!   the highest version of each name is served; a scan every `reload_every`
+//!   picks up new versions, and a version that fails to load is logged and
+//!   skipped (the previous one keeps serving).
 //! - Each model has a batcher thread: concurrent queries are gathered for up to
 //!   `max_delay` or `max_batch` and run as one ONNX call.
 //! - Every reply is projected onto the trust region of the request's expert action
@@ -12,12 +12,15 @@
 //!   solve answers with the expert's action and the reason.
 //! - Malformed queries get an `ErrorReply`; nothing a client sends stops the server.
 
+use crate::hub::{Hub, HubConfig, HubError};
 use crate::state::{ModelInfo, ServerState};
-use crate::trust_region::{ProjectionKind, TrustRegion};
-use protocol::{ActReply, ActRequest, ActStatus, ErrorReply, Message, keys};
-use sim_worker::policy::{OnnxPolicy, PolicyOutput, PolicySession};
+use crate::trust_region::{ProjectionKind, RegionError, TrustRegion};
+use artifacts::ModelRepository;
+use protocol::{
+    ActReply, ActRequest, ActStatus, ErrorReply, Message, ObservationLayout, VelocityLimits, keys,
+};
+use sim_worker::policy::{InferError, OnnxPolicy, PolicyError, PolicyOutput, PolicySession};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -26,44 +29,65 @@ use zenoh::query::Query;
 
 #[derive(Debug, Clone)]
 pub struct ServeConfig {
-    /// zenoh endpoints to listen on (ignored when `zenoh_config` is given).
-    pub listen: Vec<String>,
-    /// zenoh endpoints to connect to (other servers, a router).
-    pub connect: Vec<String>,
-    /// A zenoh JSON5 configuration file (real deployments); `ZENOH_CONFIG` too.
-    pub zenoh_config: Option<PathBuf>,
-    pub models: PathBuf,
-    /// Observation length the models must take.
-    pub obs_dim: usize,
+    /// Where the zenoh node listens and connects (or its configuration file).
+    pub endpoints: node::Endpoints,
+    pub models: ModelRepository,
+    /// The observation the models must take.
+    pub layout: ObservationLayout,
     pub max_batch: usize,
     pub max_delay: Duration,
     pub reload_every: Duration,
     /// HTTP address of /healthz, /readyz, /metrics (None: no HTTP).
     pub http: Option<std::net::SocketAddr>,
     /// Host a training run: ingest transitions, train, publish actors.
-    pub training: Option<crate::hub::HubConfig>,
-    /// Robot velocity limits used when a model carries none.
-    pub default_low: [f64; 2],
-    pub default_high: [f64; 2],
+    pub training: Option<HubConfig>,
+    /// The robot's velocity limits when a model's card carries none.
+    pub default_limits: VelocityLimits,
 }
 
 impl Default for ServeConfig {
     fn default() -> Self {
         ServeConfig {
-            listen: vec!["tcp/127.0.0.1:7447".into()],
-            connect: Vec::new(),
-            zenoh_config: None,
-            models: PathBuf::from("models"),
-            obs_dim: sim_worker::world::WorldConfig::default().observation_dim(),
+            endpoints: node::Endpoints::listen_on(node::DEFAULT_ENDPOINT),
+            models: ModelRepository::new("models"),
+            layout: sim_worker::world::WorldConfig::default().observation_layout(),
             max_batch: 32,
             max_delay: Duration::ZERO,
             reload_every: Duration::from_secs(1),
             http: None,
             training: None,
-            default_low: [-0.2, -1.5],
-            default_high: [1.0, 1.5],
+            default_limits: VelocityLimits::PAPER,
         }
     }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Node(#[from] node::NodeError),
+    #[error(transparent)]
+    Hub(#[from] HubError),
+    #[error("http on {addr}: {source}")]
+    Http {
+        addr: std::net::SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("the act queryable closed: {0}")]
+    Closed(String),
+}
+
+/// Why a model version is not served.
+#[derive(Debug, thiserror::Error)]
+enum NotServable {
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    #[error("outputs planner parameters, not a command: not servable by act")]
+    NotACommand,
+    #[error("the model has no eps_max in its card: it carries no certificate")]
+    NoCertificate,
+    #[error(transparent)]
+    Region(#[from] RegionError),
 }
 
 /// One pending act query.
@@ -78,51 +102,15 @@ struct Served {
     tx: Sender<Pending>,
 }
 
-/// The highest loadable version of every model under `dir`.
-pub fn scan_repository(dir: &Path) -> Vec<(String, u32, PathBuf)> {
-    let mut out = Vec::new();
-    let Ok(names) = std::fs::read_dir(dir) else {
-        return out;
+/// The trust region a model's card certifies: its eps_max, inside its
+/// velocity box (or the robot's default limits when it has none).
+fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, NotServable> {
+    let eps = policy.card.eps_max.ok_or(NotServable::NoCertificate)?;
+    let limits = match policy.card.velocity_box() {
+        Some((low, high)) => VelocityLimits { low, high },
+        None => cfg.default_limits,
     };
-    for name in names.flatten() {
-        let Some(n) = name.file_name().to_str().map(str::to_string) else {
-            continue;
-        };
-        if !keys::valid_name(&n) {
-            continue;
-        }
-        let Ok(versions) = std::fs::read_dir(name.path()) else {
-            continue;
-        };
-        let best = versions
-            .flatten()
-            .filter_map(|v| {
-                let ver: u32 = v.file_name().to_str()?.parse().ok()?;
-                let f = v.path().join("model.onnx");
-                (ver > 0 && f.is_file()).then_some((ver, f))
-            })
-            .max_by_key(|(v, _)| *v);
-        if let Some((v, f)) = best {
-            out.push((n, v, f));
-        }
-    }
-    out.sort();
-    out
-}
-
-fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, String> {
-    let eps = policy
-        .eps_max
-        .ok_or("the model has no eps_max metadata: it carries no certificate")?;
-    let two = |v: &Option<Vec<f64>>, d: [f64; 2]| match v {
-        Some(v) if v.len() == 2 => [v[0], v[1]],
-        _ => d,
-    };
-    TrustRegion::new(
-        eps,
-        two(&policy.action_low, cfg.default_low),
-        two(&policy.action_high, cfg.default_high),
-    )
+    Ok(TrustRegion::new(eps, limits)?)
 }
 
 fn reply_message(query: &Query, m: &Message) {
@@ -130,7 +118,7 @@ fn reply_message(query: &Query, m: &Message) {
         .encode()
         .expect("replies are within the protocol's limits");
     if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-        eprintln!("server: reply failed: {e}");
+        tracing::warn!("server: reply failed: {e}");
     }
 }
 
@@ -189,11 +177,10 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
             if v.len() == 2 * batch.len() {
                 Ok(v)
             } else {
-                Err(format!(
-                    "the model gave {} values for {} requests",
-                    v.len(),
-                    batch.len()
-                ))
+                Err(InferError::Outputs {
+                    values: v.len(),
+                    rows: batch.len(),
+                })
             }
         });
         for (i, p) in batch.iter().enumerate() {
@@ -242,25 +229,27 @@ fn refresh(
     state: &Arc<ServerState>,
 ) -> Vec<String> {
     let mut log = Vec::new();
-    for (name, version, path) in scan_repository(&cfg.models) {
+    for artifacts::ModelVersion {
+        name,
+        version,
+        path,
+    } in cfg.models.latest()
+    {
         {
             let m = models.lock().expect("models lock");
             if m.get(&name).is_some_and(|s| s.version >= version) {
                 continue;
             }
         }
-        let loaded = OnnxPolicy::load(&name, &path, cfg.obs_dim)
-            .map_err(|e| e.to_string())
-            .and_then(|p| {
-                if p.output != PolicyOutput::Command {
-                    return Err(
-                        "outputs planner parameters, not a command: not servable by act".into(),
-                    );
-                }
-                let region = region_for(&p, cfg)?;
-                let session = p.session().map_err(|e| e.to_string())?;
-                Ok((p, region, session))
-            });
+        let loaded = (|| -> Result<_, NotServable> {
+            let p = OnnxPolicy::load(&name, &path, cfg.layout)?;
+            if p.card.output != PolicyOutput::Command {
+                return Err(NotServable::NotACommand);
+            }
+            let region = region_for(&p, cfg)?;
+            let session = p.session()?;
+            Ok((p, region, session))
+        })();
         match loaded {
             Ok((policy, region, session)) => {
                 let (tx, rx) = channel();
@@ -279,14 +268,14 @@ fn refresh(
                     .expect("spawn batcher");
                 log.push(format!(
                     "serving {name} version {version} ({}, eps_max {})",
-                    policy.method, region.eps_max
+                    policy.card.method, region.eps_max
                 ));
                 let mut infos = state.models.lock().expect("models lock");
                 infos.insert(
                     name.clone(),
                     ModelInfo {
                         version,
-                        method: policy.method.clone(),
+                        method: policy.card.method.clone(),
                         eps_max: region.eps_max,
                         path: path.display().to_string(),
                     },
@@ -318,7 +307,7 @@ const FINISHED_LINGER: Duration = Duration::from_secs(3);
 
 /// Run the server until `stop` returns true (checked every 100 ms) or, with a
 /// training run, until the run has finished.
-pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), String> {
+pub fn serve(cfg: ServeConfig, stop: &dyn Fn() -> bool) -> Result<(), ServeError> {
     serve_with_state(cfg, Arc::new(ServerState::default()), stop)
 }
 
@@ -327,51 +316,45 @@ pub fn serve_with_state(
     cfg: ServeConfig,
     state: Arc<ServerState>,
     stop: &dyn Fn() -> bool,
-) -> Result<(), String> {
-    let zc = protocol::net::zenoh_config(&protocol::net::Endpoints {
-        config_file: cfg.zenoh_config.clone(),
-        listen: cfg.listen.clone(),
-        connect: cfg.connect.clone(),
-    })?;
-    let session = zenoh::open(zc)
-        .wait()
-        .map_err(|e| format!("zenoh open: {e}"))?;
+) -> Result<(), ServeError> {
+    let session = node::open(&cfg.endpoints)?;
     let id = format!("{}", session.zid());
-    let _token = session
-        .liveliness()
-        .declare_token(keys::alive("server", &id))
-        .wait()
-        .map_err(|e| format!("liveliness: {e}"))?;
+    let _token = node::alive(&session, "server", &id)?;
     let _alive = watch_liveliness(&session, state.clone())?;
     let _http = match cfg.http {
         Some(addr) => {
-            let h = crate::http::spawn(addr, crate::http::router(state.clone()))?;
-            eprintln!("server: http on http://{}", h.addr);
+            let h = crate::http::spawn(addr, crate::http::router(state.clone()))
+                .map_err(|source| ServeError::Http { addr, source })?;
+            tracing::info!("server: http on http://{}", h.addr);
             Some(h)
         }
         None => None,
     };
     let models: Arc<Mutex<HashMap<String, Served>>> = Arc::new(Mutex::new(HashMap::new()));
     for line in refresh(&models, &cfg, &state) {
-        eprintln!("server: {line}");
+        tracing::info!("server: {line}");
     }
     let hub = match &cfg.training {
-        Some(t) => Some(crate::hub::Hub::start(
+        Some(t) => Some(Hub::start(
             &session,
             t.clone(),
-            &cfg.models,
+            cfg.models.clone(),
             state.clone(),
         )?),
         None => None,
     };
+    let key = format!("{}/policy/*/act", keys::PREFIX);
     let queryable = session
-        .declare_queryable(format!("{}/policy/*/act", keys::PREFIX))
+        .declare_queryable(key.clone())
         .wait()
-        .map_err(|e| format!("queryable: {e}"))?;
-    eprintln!(
-        "server: listening on {:?}, answering {}/policy/*/act",
-        cfg.listen,
-        keys::PREFIX
+        .map_err(|source| node::NodeError::Declare {
+            what: "the act queryable",
+            key: key.clone(),
+            source,
+        })?;
+    tracing::info!(
+        "server: listening on {:?}, answering {key}",
+        cfg.endpoints.listen
     );
     let mut last_scan = Instant::now();
     let mut finished_at: Option<Instant> = None;
@@ -384,7 +367,7 @@ pub fn serve_with_state(
         let lingered = finished_at.is_some_and(|t| t.elapsed() >= FINISHED_LINGER);
         if stop() || lingered {
             let m = &state.metrics;
-            eprintln!(
+            tracing::info!(
                 "server: stopping after {} act queries: {} inside, {} projected, {} expert; errors 400 {} 404 {} 409 {} 503 {}",
                 m.act_queries.get(),
                 m.replies("policy"),
@@ -396,20 +379,20 @@ pub fn serve_with_state(
                 m.errors(503),
             );
             return match hub {
-                Some(h) => h.stop(),
+                Some(h) => Ok(h.stop()?),
                 None => Ok(()),
             };
         }
         if last_scan.elapsed() >= cfg.reload_every {
             for line in refresh(&models, &cfg, &state) {
-                eprintln!("server: {line}");
+                tracing::info!("server: {line}");
             }
             last_scan = Instant::now();
         }
         let query = match queryable.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(q)) => q,
             Ok(None) => continue,
-            Err(e) => return Err(format!("queryable closed: {e}")),
+            Err(e) => return Err(ServeError::Closed(e.to_string())),
         };
         state.metrics.act_queries.inc();
         handle_query(query, &models, &cfg, &state);
@@ -420,7 +403,7 @@ pub fn serve_with_state(
 fn watch_liveliness(
     session: &zenoh::Session,
     state: Arc<ServerState>,
-) -> Result<zenoh::pubsub::Subscriber<()>, String> {
+) -> Result<zenoh::pubsub::Subscriber<()>, node::NodeError> {
     session
         .liveliness()
         .declare_subscriber(keys::alive_all())
@@ -434,7 +417,11 @@ fn watch_liveliness(
             }
         })
         .wait()
-        .map_err(|e| format!("liveliness subscriber: {e}"))
+        .map_err(|source| node::NodeError::Declare {
+            what: "the liveliness subscriber",
+            key: keys::alive_all(),
+            source,
+        })
 }
 
 fn handle_query(
@@ -465,14 +452,14 @@ fn handle_query(
         }
         Err(e) => return fail(400, 0, format!("malformed request: {e}")),
     };
-    if request.observation.len() != cfg.obs_dim {
+    if request.observation.len() != cfg.layout.dim() {
         return fail(
             409,
             request.request_id,
             format!(
                 "observation has {} values, the served models take {}",
                 request.observation.len(),
-                cfg.obs_dim
+                cfg.layout.dim()
             ),
         );
     }

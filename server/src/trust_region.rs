@@ -13,6 +13,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
+use protocol::VelocityLimits;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrustRegion {
@@ -51,13 +52,24 @@ fn norm(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+/// A trust region that certifies nothing.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RegionError {
+    #[error("eps_max must be > 0, got {0}")]
+    Radius(f64),
+    #[error("empty velocity box {low:?}..{high:?}")]
+    EmptyBox { low: [f64; 2], high: [f64; 2] },
+}
+
 impl TrustRegion {
-    pub fn new(eps_max: f64, low: [f64; 2], high: [f64; 2]) -> Result<Self, String> {
+    /// The ball of radius `eps_max` around each expert action, inside `limits`.
+    pub fn new(eps_max: f64, limits: VelocityLimits) -> Result<Self, RegionError> {
         if !(eps_max.is_finite() && eps_max > 0.0) {
-            return Err(format!("eps_max must be > 0, got {eps_max}"));
+            return Err(RegionError::Radius(eps_max));
         }
-        if (0..2).any(|i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i])) {
-            return Err(format!("empty velocity box {low:?}..{high:?}"));
+        let VelocityLimits { low, high } = limits;
+        if !limits.is_valid() {
+            return Err(RegionError::EmptyBox { low, high });
         }
         Ok(TrustRegion { eps_max, low, high })
     }
@@ -193,7 +205,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn region() -> TrustRegion {
-        TrustRegion::new(0.5, [-0.2, -1.5], [1.0, 1.5]).unwrap()
+        TrustRegion::new(0.5, VelocityLimits::PAPER).unwrap()
     }
 
     #[test]
@@ -234,8 +246,17 @@ mod tests {
         assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("outside")));
         let p = tr.project([0.3, 0.0], [f64::NAN, 0.0]);
         assert_eq!(p.action, [0.0, 0.0]);
-        assert!(TrustRegion::new(0.0, [-0.2, -1.5], [1.0, 1.5]).is_err());
-        assert!(TrustRegion::new(0.5, [1.0, -1.5], [1.0, 1.5]).is_err());
+        assert!(TrustRegion::new(0.0, VelocityLimits::PAPER).is_err());
+        assert!(
+            TrustRegion::new(
+                0.5,
+                VelocityLimits {
+                    low: [1.0, -1.5],
+                    high: [1.0, 1.5]
+                }
+            )
+            .is_err()
+        );
     }
 
     fn value() -> impl Strategy<Value = f64> {
@@ -260,7 +281,7 @@ mod tests {
             e in (-0.2f64..=1.0, -1.5f64..=1.5),
             eps in prop_oneof![Just(0.5), 0.01f64..2.0],
         ) {
-            let tr = TrustRegion::new(eps, [-0.2, -1.5], [1.0, 1.5]).unwrap();
+            let tr = TrustRegion::new(eps, VelocityLimits::PAPER).unwrap();
             let e = [e.0, e.1];
             let p = tr.project([raw.0, raw.1], e);
             prop_assert!(norm(p.action, e) <= eps + 1e-9, "{:?} {:?} {:?}", raw, e, p);

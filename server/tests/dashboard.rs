@@ -139,16 +139,16 @@ fn write_fixture_eval(root: &Path, name: &str, runs: &[MethodRun]) {
 fn write_fixture_training(root: &Path, name: &str, n: usize) -> PathBuf {
     let dir = root.join(name);
     std::fs::create_dir_all(&dir).unwrap();
-    server::runs::RunManifest {
-        method: "td3oe".into(),
-        expert: "dwa".into(),
-        seed: 1,
-        target: 10_000,
-        source: "in-process".into(),
-        created_ms: 1_765_000_000_000,
-    }
-    .write(&dir)
-    .unwrap();
+    artifacts::RunDir::new(&dir)
+        .write_manifest(&artifacts::RunManifest {
+            method: "td3oe".into(),
+            expert: "dwa".into(),
+            seed: 1,
+            target: 10_000,
+            source: "in-process".into(),
+            created_ms: 1_765_000_000_000,
+        })
+        .unwrap();
     std::fs::write(dir.join("config.toml"), "warmup_steps = 500\n").unwrap();
     let mut text = String::new();
     for i in 1..=n {
@@ -671,7 +671,7 @@ async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
         ..Default::default()
     });
     let source = DashboardSource::new(runs, Some(st.clone()));
-    use web::dashboard::RunSource;
+    use web::run_source::RunSource;
     let first = source.live().await;
     assert!(first.connected);
     assert_eq!(first.act_rate_hz, 0.0, "no window yet");

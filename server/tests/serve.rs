@@ -2,10 +2,10 @@
 //! with certified actions, malformed and adversarial requests answered with
 //! errors (never a crash), new model versions picked up, broken ones skipped.
 
+use learner::agent::{Td3Oe, Td3OeConfig};
+use learner::nets::NetConfig;
 use protocol::{ActRequest, ActStatus, Kind, Message, Writer, keys};
 use rand::{Rng, SeedableRng};
-use server::learner::agent::{Td3Oe, Td3OeConfig};
-use server::learner::nets::NetConfig;
 use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -29,13 +29,14 @@ fn free_port() -> u16 {
 
 fn write_model(dir: &Path, name: &str, version: u32, seed: u64) {
     let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed).unwrap();
-    let d = dir.join(name).join(version.to_string());
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("model.onnx"),
-        agent.export_onnx("td3oe", "dwa", 1).unwrap(),
-    )
-    .unwrap();
+    artifacts::ModelRepository::new(dir)
+        .store(
+            name,
+            version,
+            &agent.export_onnx("td3oe", "dwa", 1).unwrap(),
+            0,
+        )
+        .unwrap();
 }
 
 fn ask(session: &zenoh::Session, model: &str, payload: Vec<u8>) -> Message {
@@ -80,12 +81,7 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
             .spawn()
             .unwrap(),
     );
-    let cfg = protocol::net::zenoh_config(&protocol::net::Endpoints {
-        connect: vec![endpoint.clone()],
-        ..Default::default()
-    })
-    .unwrap();
-    let session = zenoh::open(cfg).wait().unwrap();
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     let dim = NetConfig::default().obs_dim();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let obs = |rng: &mut rand_chacha::ChaCha8Rng| -> Vec<f32> {

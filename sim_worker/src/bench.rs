@@ -30,6 +30,14 @@ pub struct BenchReport {
     pub teb_max_ms: f64,
 }
 
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Sim(#[from] crate::world::SimError),
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
+}
+
 /// Run `steps` control steps of random episodes driven by DWA on this thread, then
 /// `teb_calls` TEB calls on the states of TEB-driven episodes.
 pub fn run(
@@ -38,10 +46,10 @@ pub fn run(
     steps: usize,
     teb_calls: usize,
     seed: u64,
-) -> Result<BenchReport, String> {
+) -> Result<BenchReport, BenchError> {
     let peds = cfg.crowd.count;
     let beams = cfg.lidar.beams;
-    let mut world = World::new(map.clone(), cfg.clone()).map_err(|e| e.to_string())?;
+    let mut world = World::new(map.clone(), cfg.clone())?;
     let mut dwa = PlannerController::with_params(PlannerKind::Dwa, &cfg.planners);
     // Warm-up (untimed): fills the map's shared pedestrian-route cache, as any
     // long run does after its first episodes.
@@ -52,18 +60,17 @@ pub fn run(
     let start = Instant::now();
     while done < steps {
         let t0 = Instant::now();
-        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius)
-            .map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius)?;
         let t1 = Instant::now();
         episode += 1;
-        let mut obs = world.reset(&spec).map_err(|e| e.to_string())?;
+        let mut obs = world.reset(&spec)?;
         t_spec += (t1 - t0).as_secs_f64();
         t_reset += t1.elapsed().as_secs_f64();
         while done < steps {
             let t0 = Instant::now();
             let cmd = dwa.act(&world, &obs, crate::Twist::ZERO);
             let t1 = Instant::now();
-            let r = world.step(cmd).map_err(|e| e.to_string())?;
+            let r = world.step(cmd)?;
             obs = world.observation();
             let t2 = Instant::now();
             t_dwa += (t1 - t0).as_secs_f64();
@@ -80,16 +87,15 @@ pub fn run(
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
     while times.len() < teb_calls {
-        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius)
-            .map_err(|e| e.to_string())?;
+        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius)?;
         episode += 1;
-        world.reset(&spec).map_err(|e| e.to_string())?;
+        world.reset(&spec)?;
         teb.reset();
         while times.len() < teb_calls {
             let t0 = Instant::now();
             let out = teb.plan(&world.planner_input());
             times.push(t0.elapsed().as_secs_f64() * 1e3);
-            let r = world.step(out.cmd).map_err(|e| e.to_string())?;
+            let r = world.step(out.cmd)?;
             if r.outcome != Outcome::Running {
                 break;
             }

@@ -2,69 +2,21 @@
 //! signals (every 0.5 s control step) and per-episode metrics are recorded, and
 //! the paper's Table I rows are computed from them.
 
+pub use crate::controller::{Controller, PlannerController};
 use crate::map::Map;
 use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
-use crate::world::{Observation, Outcome, SimError, World, WorldConfig};
+use crate::scenario::ScenarioError;
+use crate::world::{Outcome, SimError, World, WorldConfig};
+pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use stats::{Summary, summarize95, welch_t_test};
-use std::io::Write;
 use std::sync::Arc;
 
 /// Proximity risk threshold: the paper's "within 50 cm of an obstacle".
 pub const PROXIMITY_THRESHOLD: f64 = 0.5;
-
-/// Anything that turns an observation into a velocity command.
-pub trait Controller: Send {
-    fn name(&self) -> String;
-    fn reset(&mut self);
-    /// `expert` is the reference planner's command in this same state.
-    fn act(&mut self, world: &World, obs: &Observation, expert: Twist) -> Twist;
-    /// The planner this controller is, if it is one (its command is then the expert's
-    /// when it is also the reference, and need not be computed twice).
-    fn planner_kind(&self) -> Option<PlannerKind> {
-        None
-    }
-}
-
-/// A classical planner driving the robot.
-pub struct PlannerController {
-    pub kind: PlannerKind,
-    pub planner: Box<dyn LocalPlanner>,
-}
-
-impl PlannerController {
-    pub fn new(kind: PlannerKind) -> Self {
-        PlannerController {
-            kind,
-            planner: kind.build(),
-        }
-    }
-
-    pub fn with_params(kind: PlannerKind, params: &crate::planner::PlannerParams) -> Self {
-        PlannerController {
-            kind,
-            planner: kind.build_with(params),
-        }
-    }
-}
-
-impl Controller for PlannerController {
-    fn name(&self) -> String {
-        self.kind.name().to_string()
-    }
-    fn reset(&mut self) {
-        self.planner.reset();
-    }
-    fn act(&mut self, world: &World, _obs: &Observation, _expert: Twist) -> Twist {
-        self.planner.plan(&world.planner_input()).cmd
-    }
-    fn planner_kind(&self) -> Option<PlannerKind> {
-        Some(self.kind)
-    }
-}
 
 /// One control step's signals.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -224,17 +176,39 @@ pub struct EvalConfig {
 }
 
 /// Episode `i` of an evaluation uses seed `seed + i` for every method (paired).
-pub fn episode_spec(map: &Map, cfg: &EvalConfig, i: usize) -> Result<EpisodeSpec, String> {
+pub fn episode_spec(map: &Map, cfg: &EvalConfig, i: usize) -> Result<EpisodeSpec, ScenarioError> {
     let seed = cfg.seed.wrapping_add(i as u64);
     match &cfg.source {
         EpisodeSource::Random { pedestrians } => {
             EpisodeSpec::random(map, seed, *pedestrians, cfg.world.robot.radius)
-                .map_err(|e| e.to_string())
         }
-        EpisodeSource::Scenario(name) => {
-            EpisodeSpec::scenario(map, name, seed).map_err(|e| e.to_string())
-        }
+        EpisodeSource::Scenario(name) => EpisodeSpec::scenario(map, name, seed),
     }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("episode {episode}: {source}")]
+    Spec {
+        episode: usize,
+        #[source]
+        source: ScenarioError,
+    },
+    #[error("episode {episode} (seed {seed}): {source}")]
+    Sim {
+        episode: usize,
+        seed: u64,
+        #[source]
+        source: SimError,
+    },
+    #[error("{method}: {source}")]
+    Method {
+        method: String,
+        #[source]
+        source: Box<EvalError>,
+    },
+    #[error("the baseline {0} is not among the evaluated planners")]
+    NoBaseline(PlannerKind),
 }
 
 pub struct MethodRun {
@@ -250,13 +224,18 @@ pub fn evaluate(
     cfg: &EvalConfig,
     make_controller: &(dyn Fn() -> Box<dyn Controller> + Sync),
     progress: &(dyn Fn() + Sync),
-) -> Result<MethodRun, String> {
-    let results: Vec<Result<(EpisodeMetrics, Vec<StepSignal>), String>> = (0..cfg.episodes)
+) -> Result<MethodRun, EvalError> {
+    let results: Vec<Result<(EpisodeMetrics, Vec<StepSignal>), EvalError>> = (0..cfg.episodes)
         .into_par_iter()
         .map(|i| {
-            let spec = episode_spec(map, cfg, i)?;
-            let mut world =
-                World::new(map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
+            let spec = episode_spec(map, cfg, i)
+                .map_err(|source| EvalError::Spec { episode: i, source })?;
+            let sim = |source| EvalError::Sim {
+                episode: i,
+                seed: spec.seed,
+                source,
+            };
+            let mut world = World::new(map.clone(), cfg.world.clone()).map_err(sim)?;
             let mut controller = make_controller();
             let mut reference = cfg.reference.build_with(&cfg.world.planners);
             let mut signals = Vec::new();
@@ -270,7 +249,7 @@ pub fn evaluate(
                 &mut signals,
                 None,
             )
-            .map_err(|e| format!("episode {i} (seed {}): {e}", spec.seed))?;
+            .map_err(sim)?;
             progress();
             Ok((
                 m,
@@ -436,82 +415,189 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
     out
 }
 
-/// Write rows as JSON lines or CSV (one column per field, in field order).
-pub fn write_records<T: Serialize>(
-    path: &std::path::Path,
-    rows: &[T],
-    csv: bool,
-) -> std::io::Result<()> {
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    if csv {
-        let mut w = csv::Writer::from_writer(file);
-        for r in rows {
-            w.serialize(r).map_err(std::io::Error::other)?;
-        }
-        w.flush()
-    } else {
-        let mut w = file;
-        for r in rows {
-            serde_json::to_writer(&mut w, r).map_err(std::io::Error::other)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()
+/// Write rows as CSV (one column per field, in field order).
+pub fn write_csv<T: Serialize>(path: &std::path::Path, rows: &[T]) -> Result<(), csv::Error> {
+    let mut w = csv::Writer::from_path(path)?;
+    for r in rows {
+        w.serialize(r)?;
     }
+    w.flush()?;
+    Ok(())
 }
 
-/// How one method of an evaluation was driven.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalMethod {
-    pub name: String,
-    /// `planner`, `onnx` (a local model through onnxruntime) or `remote` (a
-    /// model served over zenoh).
-    pub driver: String,
-    /// The model file of an `onnx` method.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub model: Option<String>,
-}
-
-/// `eval.json`: what an evaluation directory holds, so a run store can index it
-/// (beside `episodes.jsonl` and `signals.jsonl`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalManifest {
-    pub map: String,
-    pub episodes: usize,
-    pub seed: u64,
-    /// `random` or the scenario's name.
-    pub source: String,
-    pub baseline: String,
-    pub reference: String,
-    pub methods: Vec<EvalMethod>,
-    /// Milliseconds since the Unix epoch.
-    pub created_ms: i64,
-}
-
-/// The manifest's file name.
-pub const EVAL_MANIFEST: &str = "eval.json";
-
-/// Writes an evaluation directory: `episodes.jsonl`, `signals.jsonl`, then
-/// `eval.json` last (each through a temporary file and a rename), so a reader
-/// that sees the manifest sees complete records.
+/// Writes an evaluation directory: every method's episodes, then every
+/// method's signals, then the manifest ([`artifacts::eval_dir`]).
 pub fn write_eval_dir(
     dir: &std::path::Path,
     manifest: &EvalManifest,
     runs: &[MethodRun],
-) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
+) -> Result<(), artifacts::FileError> {
     let eps: Vec<&EpisodeMetrics> = runs.iter().flat_map(|r| &r.episodes).collect();
     let sig: Vec<&StepSignal> = runs.iter().flat_map(|r| &r.signals).collect();
-    let write = |name: &str, f: &dyn Fn(&std::path::Path) -> std::io::Result<()>| {
-        let tmp = dir.join(format!(".{name}.tmp"));
-        f(&tmp)?;
-        std::fs::rename(&tmp, dir.join(name))
+    artifacts::eval_dir::EvalDir::new(dir).write(manifest, &eps, &sig)
+}
+
+/// One method of an evaluation: how its manifest entry names and drives it,
+/// the planner it is (a planner can be the baseline), and its controllers
+/// (one per episode, made on the episode's thread).
+pub struct MethodSpec {
+    pub method: EvalMethod,
+    pub planner: Option<PlannerKind>,
+    pub make: Box<dyn Fn() -> Box<dyn Controller> + Sync>,
+}
+
+impl MethodSpec {
+    /// A classical planner with these parameters.
+    pub fn planner(kind: PlannerKind, params: &crate::planner::PlannerParams) -> MethodSpec {
+        let params = params.clone();
+        MethodSpec {
+            method: EvalMethod {
+                name: kind.name().to_string(),
+                driver: "planner".into(),
+                model: None,
+            },
+            planner: Some(kind),
+            make: Box::new(move || Box::new(PlannerController::with_params(kind, &params))),
+        }
+    }
+
+    /// A learned policy run here through onnxruntime (`reference` is the
+    /// evaluation's expert, the a_e a Residual model takes unless it was
+    /// trained on another planner).
+    pub fn onnx(
+        name: &str,
+        model: &std::path::Path,
+        policy: crate::policy::OnnxPolicy,
+        planners: &crate::planner::PlannerParams,
+        reference: PlannerKind,
+    ) -> Result<MethodSpec, crate::policy::PolicyError> {
+        // Every episode gets its own session; check once that one opens.
+        crate::policy::PolicyController::new(&policy, planners, reference)?;
+        let planners = planners.clone();
+        Ok(MethodSpec {
+            method: EvalMethod {
+                name: name.to_string(),
+                driver: "onnx".into(),
+                model: Some(model.display().to_string()),
+            },
+            planner: None,
+            make: Box::new(move || {
+                Box::new(
+                    crate::policy::PolicyController::new(&policy, &planners, reference)
+                        .expect("a session of this model opened before"),
+                )
+            }),
+        })
+    }
+}
+
+/// An evaluation's results: its manifest, every method's episodes and
+/// signals, and Table I's rows (each against the baseline's episodes).
+pub struct Evaluation {
+    pub manifest: EvalManifest,
+    /// The planner the similarity RMSE is measured against.
+    pub reference: PlannerKind,
+    pub runs: Vec<MethodRun>,
+    pub rows: Vec<MethodSummary>,
+}
+
+/// What `--summary-json` holds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub map: String,
+    pub episodes: usize,
+    pub seed: u64,
+    pub baseline: String,
+    pub reference: String,
+    pub methods: Vec<MethodSummary>,
+}
+
+/// Runs every method on the same seeded episodes (the baseline first if it
+/// is given later), then Table I's rows against `baseline`. `progress` hears
+/// the method's name after each episode.
+pub fn evaluate_methods(
+    map: &Arc<Map>,
+    cfg: &EvalConfig,
+    baseline: PlannerKind,
+    methods: Vec<MethodSpec>,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Evaluation, EvalError> {
+    if !methods.iter().any(|m| m.planner == Some(baseline)) {
+        return Err(EvalError::NoBaseline(baseline));
+    }
+    let mut runs = Vec::with_capacity(methods.len());
+    for m in &methods {
+        let name = m.method.name.as_str();
+        let run =
+            evaluate(map, cfg, &*m.make, &|| progress(name)).map_err(|e| EvalError::Method {
+                method: name.to_string(),
+                source: Box::new(e),
+            })?;
+        runs.push(run);
+    }
+    let base = methods
+        .iter()
+        .position(|m| m.planner == Some(baseline))
+        .expect("checked above");
+    let rows = runs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            summarize_method(
+                &r.episodes,
+                (i != base).then_some(runs[base].episodes.as_slice()),
+            )
+        })
+        .collect();
+    let manifest = EvalManifest {
+        map: map.name.clone(),
+        episodes: cfg.episodes,
+        seed: cfg.seed,
+        source: match &cfg.source {
+            EpisodeSource::Random { .. } => "random".into(),
+            EpisodeSource::Scenario(s) => s.clone(),
+        },
+        baseline: baseline.name().to_string(),
+        reference: cfg.reference.name().to_string(),
+        methods: methods.into_iter().map(|m| m.method).collect(),
+        created_ms: artifacts::now_ms(),
     };
-    write("episodes.jsonl", &|p| write_records(p, &eps, false))?;
-    write("signals.jsonl", &|p| write_records(p, &sig, false))?;
-    write(EVAL_MANIFEST, &|p| {
-        std::fs::write(
-            p,
-            serde_json::to_vec_pretty(manifest).map_err(std::io::Error::other)?,
-        )
+    Ok(Evaluation {
+        manifest,
+        reference: cfg.reference,
+        runs,
+        rows,
     })
+}
+
+impl Evaluation {
+    /// Table I as text.
+    pub fn table(&self) -> String {
+        format_table(&self.rows, self.reference)
+    }
+
+    pub fn summary(&self) -> EvalSummary {
+        EvalSummary {
+            map: self.manifest.map.clone(),
+            episodes: self.manifest.episodes,
+            seed: self.manifest.seed,
+            baseline: self.manifest.baseline.clone(),
+            reference: self.manifest.reference.clone(),
+            methods: self.rows.clone(),
+        }
+    }
+
+    /// Every method's episodes, then every method's signals.
+    pub fn episodes(&self) -> Vec<&EpisodeMetrics> {
+        self.runs.iter().flat_map(|r| &r.episodes).collect()
+    }
+
+    pub fn signals(&self) -> Vec<&StepSignal> {
+        self.runs.iter().flat_map(|r| &r.signals).collect()
+    }
+
+    /// The evaluation directory (episodes, signals, then the manifest).
+    pub fn write_dir(&self, dir: &std::path::Path) -> Result<(), artifacts::FileError> {
+        write_eval_dir(dir, &self.manifest, &self.runs)
+    }
 }

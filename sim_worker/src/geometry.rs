@@ -18,15 +18,7 @@ pub fn v2(x: f64, y: f64) -> V2 {
 }
 
 /// Wrap an angle to (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut a = a % std::f64::consts::TAU;
-    if a > std::f64::consts::PI {
-        a -= std::f64::consts::TAU;
-    } else if a <= -std::f64::consts::PI {
-        a += std::f64::consts::TAU;
-    }
-    a
-}
+pub use protocol::observation::wrap_angle;
 
 /// One static obstacle: a rotated box or a disc.
 #[derive(Debug, Clone)]

@@ -5,12 +5,17 @@
 //! - [`robot`]: differential drive and LiDAR; [`pedestrians`]: social force;
 //! - [`world`]: episodes with the paper's observation, reward and termination;
 //! - [`planner`]: DWA and TEB behind [`planner::LocalPlanner`];
+//! - [`collector`]: the one episode collector of training (behaviour, noise,
+//!   sink); [`controller`]: what drives the robot in an episode;
 //! - [`eval`]: paired evaluation and the paper's Table I metrics;
 //! - [`policy`]: learned policies (ONNX through onnxruntime) as controllers;
-//! - [`remote`]: the simulator on the zenoh network (remote eval, training worker, body);
+//! - [`remote`] (feature `remote`): the simulator on the zenoh network
+//!   (remote evaluation, training worker, simulated body);
 //! - [`bench`]: throughput figures.
 
 pub mod bench;
+pub mod collector;
+pub mod controller;
 pub mod costmap;
 pub mod eval;
 pub mod geometry;
@@ -19,6 +24,7 @@ pub mod map;
 pub mod pedestrians;
 pub mod planner;
 pub mod policy;
+#[cfg(feature = "remote")]
 pub mod remote;
 pub mod render;
 pub mod robot;

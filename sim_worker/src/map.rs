@@ -7,6 +7,8 @@
 
 use crate::geometry::{StaticScene, StaticShape, V2, v2};
 use crate::grid::Grid;
+pub use crate::pedestrians::PedKind;
+use crate::pedestrians::ped_query;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -76,13 +78,6 @@ pub struct RoomSpec {
     pub name: String,
     pub min: [f64; 2],
     pub max: [f64; 2],
-}
-
-#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
-#[serde(rename_all = "snake_case")]
-pub enum PedKind {
-    Walker,
-    Wheelchair,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -247,7 +242,7 @@ impl Map {
         {
             return r.clone();
         }
-        let q = crate::pedestrians::ped_query(radius);
+        let q = ped_query(radius);
         let (a, b) = (
             *self.pedestrian_goals.get(from)?,
             *self.pedestrian_goals.get(to)?,
@@ -482,9 +477,9 @@ impl Map {
             path: image_path.clone(),
             source,
         })?;
-        let pgm = parse_pgm(&bytes).map_err(|message| MapError::Pgm {
+        let pgm = parse_pgm(&bytes).map_err(|e| MapError::Pgm {
             path: image_path.clone(),
-            message,
+            message: e.0,
         })?;
         let (w, h) = (pgm.width, pgm.height);
         // map_server trinary mode: occupied above occupied_thresh, unknown between the
@@ -644,11 +639,28 @@ pub struct Pgm {
     pub pixels: Vec<u16>,
 }
 
+/// Why a PGM image could not be read.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("{0}")]
+pub struct PgmError(pub String);
+
+impl From<String> for PgmError {
+    fn from(s: String) -> PgmError {
+        PgmError(s)
+    }
+}
+
+impl From<&str> for PgmError {
+    fn from(s: &str) -> PgmError {
+        PgmError(s.to_string())
+    }
+}
+
 /// Parse a binary (P5) or ASCII (P2) PGM image. Written by hand: it is a
 /// thirty-line format, and the image crates pull in a dozen codecs for it.
-pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
+pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, PgmError> {
     let mut pos = 0usize;
-    let token = |pos: &mut usize| -> Result<String, String> {
+    let token = |pos: &mut usize| -> Result<String, PgmError> {
         loop {
             while *pos < bytes.len() && bytes[*pos].is_ascii_whitespace() {
                 *pos += 1;
@@ -666,28 +678,32 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
             *pos += 1;
         }
         if start == *pos {
-            return Err("unexpected end of header".into());
+            return Err(PgmError::from("unexpected end of header"));
         }
         Ok(String::from_utf8_lossy(&bytes[start..*pos]).into_owned())
     };
     let magic = token(&mut pos)?;
     if magic != "P5" && magic != "P2" {
-        return Err(format!(
+        return Err(PgmError::from(format!(
             "magic number {magic:?}: expected P5 (binary) or P2 (ASCII) greyscale"
-        ));
+        )));
     }
     let num = |s: String, what: &str| {
         s.parse::<usize>()
-            .map_err(|_| format!("{what} {s:?} is not a number"))
+            .map_err(|_| PgmError(format!("{what} {s:?} is not a number")))
     };
     let width = num(token(&mut pos)?, "width")?;
     let height = num(token(&mut pos)?, "height")?;
     let max_value = num(token(&mut pos)?, "maxval")? as u32;
     if width == 0 || height == 0 || width * height > 100_000_000 {
-        return Err(format!("image size {width}x{height} out of range"));
+        return Err(PgmError::from(format!(
+            "image size {width}x{height} out of range"
+        )));
     }
     if max_value == 0 || max_value > 65535 {
-        return Err(format!("maxval {max_value} out of range 1..=65535"));
+        return Err(PgmError::from(format!(
+            "maxval {max_value} out of range 1..=65535"
+        )));
     }
     let n = width * height;
     let mut pixels = Vec::with_capacity(n);
@@ -695,11 +711,11 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
         pos += 1; // single whitespace after maxval
         let bpp = if max_value < 256 { 1 } else { 2 };
         let data = bytes.get(pos..pos + n * bpp).ok_or_else(|| {
-            format!(
+            PgmError::from(format!(
                 "pixel data truncated: {} bytes for {width}x{height}, need {}",
                 bytes.len().saturating_sub(pos),
                 n * bpp
-            )
+            ))
         })?;
         if bpp == 1 {
             pixels.extend(data.iter().map(|&b| b as u16));
@@ -709,14 +725,15 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, String> {
     } else {
         for i in 0..n {
             let v = num(
-                token(&mut pos).map_err(|_| format!("pixel data truncated at pixel {i} of {n}"))?,
+                token(&mut pos)
+                    .map_err(|_| PgmError(format!("pixel data truncated at pixel {i} of {n}")))?,
                 "pixel",
             )?;
             pixels.push(v as u16);
         }
     }
     if pixels.iter().any(|&p| p as u32 > max_value) {
-        return Err("a pixel exceeds maxval".into());
+        return Err(PgmError::from("a pixel exceeds maxval"));
     }
     Ok(Pgm {
         width,

@@ -6,8 +6,15 @@
 
 use crate::geometry::{V2, v2};
 use crate::grid::{Grid, PlanQuery};
-use crate::map::PedKind;
 use serde::{Deserialize, Serialize};
+
+/// Who walks: a person on foot or in a wheelchair (sizes and speeds differ).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum PedKind {
+    Walker,
+    Wheelchair,
+}
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -3,17 +3,21 @@
 //! controllers beside the classical planners, so every row of Table I comes
 //! from the same episode loop.
 //!
-//! Three kinds of model, told apart by their metadata (`server train` writes it):
+//! Three kinds of model, told apart by their model card
+//! ([`protocol::model_card`], which `server train` writes):
 //! - `output = command`, input `obs`: the actor's (v, w) (TD3+OE, TD3);
 //! - `output = command`, inputs `obs,expert`: Residual, which needs a_e;
 //! - `output = dwa_parameters`: APPLR, whose 8 parameters drive a DWA.
 
-use crate::eval::Controller;
+use crate::controller::Controller;
 use crate::planner::applr::{APPLR_PARAMETERS, dwa_params_from};
 use crate::planner::{Dwa, DwaParams, LocalPlanner};
 use crate::robot::Twist;
 use crate::world::{Observation, World};
 use ort::session::Session;
+use protocol::ObservationLayout;
+use protocol::model_card::{INPUT_EXPERT, INPUT_OBSERVATION, OUTPUT_ACTION};
+pub use protocol::model_card::{ModelCard, PolicyOutput};
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
 
@@ -23,35 +27,51 @@ pub enum PolicyError {
         "ORT_DYLIB_PATH must name libonnxruntime.so (bash scripts/test.sh installs the onnxruntime wheel into .venv: \
          .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.*); {0}"
     )]
-    Runtime(String),
+    Runtime(RuntimeUnavailable),
     #[error("model {path}: {message}")]
     Model { path: String, message: String },
 }
 
-static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+/// Why onnxruntime could not be loaded (kept for every later caller).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{0}")]
+pub struct RuntimeUnavailable(String);
+
+/// Why an inference gave no output.
+#[derive(Debug, thiserror::Error)]
+pub enum InferError {
+    #[error("observation has {got} values, the model takes {per_row} per row ({rows} rows)")]
+    Shape {
+        got: usize,
+        per_row: usize,
+        rows: usize,
+    },
+    #[error("the model gave {values} values for {rows} requests")]
+    Outputs { values: usize, rows: usize },
+    #[error(transparent)]
+    Ort(#[from] ort::Error),
+}
+
+static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, RuntimeUnavailable>> =
+    OnceLock::new();
 
 /// The process-wide onnxruntime environment.
 pub fn environment() -> Result<&'static ort::environment::Environment, PolicyError> {
     ENVIRONMENT
         .get_or_init(|| {
+            let fail = RuntimeUnavailable;
             let path = std::env::var("ORT_DYLIB_PATH")
-                .map_err(|_| "ORT_DYLIB_PATH is not set".to_string())?;
+                .map_err(|_| fail("ORT_DYLIB_PATH is not set".into()))?;
             if !Path::new(&path).exists() {
-                return Err(format!("{path} does not exist"));
+                return Err(fail(format!("{path} does not exist")));
             }
             ort::init_from(&path)
-                .map_err(|e| e.to_string())?
+                .map_err(|e| fail(e.to_string()))?
                 .build()
-                .map_err(|e| e.to_string())
+                .map_err(|e| fail(e.to_string()))
         })
         .as_ref()
         .map_err(|e| PolicyError::Runtime(e.clone()))
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PolicyOutput {
-    Command,
-    DwaParameters,
 }
 
 /// A loaded, validated model file; cheap to clone, one session per controller.
@@ -60,28 +80,30 @@ pub struct OnnxPolicy {
     pub name: String,
     pub path: String,
     bytes: Arc<Vec<u8>>,
-    pub method: String,
+    /// What the model says about itself.
+    pub card: ModelCard,
+    /// The graph takes a_e as its second input (Residual).
     pub wants_expert: bool,
-    /// The planner the model was trained against (metadata `expert`).
+    /// The planner the model was trained against (the card's `expert`).
     pub expert: Option<crate::planner::PlannerKind>,
-    pub output: PolicyOutput,
     pub obs_dim: usize,
-    /// Metadata `eps_max`, `action_low`, `action_high` (when present).
-    pub eps_max: Option<f64>,
-    pub action_low: Option<Vec<f64>>,
-    pub action_high: Option<Vec<f64>>,
 }
 
 impl OnnxPolicy {
-    /// Load `path`, check its metadata and that one inference on a zero
-    /// observation of `obs_dim` gives an output of the declared size.
-    pub fn load(name: &str, path: &Path, obs_dim: usize) -> Result<OnnxPolicy, PolicyError> {
+    /// Load `path`, check its card against the observation `layout` it will
+    /// be given, and that one inference on a zero observation gives an
+    /// output of the declared size.
+    pub fn load(
+        name: &str,
+        path: &Path,
+        layout: ObservationLayout,
+    ) -> Result<OnnxPolicy, PolicyError> {
         let p = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|e| PolicyError::Model {
             path: p.clone(),
             message: e.to_string(),
         })?;
-        Self::from_bytes(name, &p, bytes, obs_dim)
+        Self::from_bytes(name, &p, bytes, layout)
     }
 
     /// As [`OnnxPolicy::load`], for model bytes that arrived over the network;
@@ -90,30 +112,32 @@ impl OnnxPolicy {
         name: &str,
         origin: &str,
         bytes: Vec<u8>,
-        obs_dim: usize,
+        layout: ObservationLayout,
     ) -> Result<OnnxPolicy, PolicyError> {
+        let obs_dim = layout.dim();
         let p = origin.to_string();
         let bad = |m: String| PolicyError::Model {
             path: p.clone(),
             message: m,
         };
-        let session = new_session(&bytes).map_err(&bad)?;
+        let session = new_session(&bytes, &p)?;
         let meta = session.metadata().map_err(|e| bad(e.to_string()))?;
-        let method = meta.custom("method").unwrap_or_else(|| "unknown".into());
-        let output = match meta.custom("output").as_deref() {
-            Some("dwa_parameters") => PolicyOutput::DwaParameters,
-            Some("command") | None => PolicyOutput::Command,
-            Some(other) => return Err(bad(format!("unknown output kind {other:?}"))),
-        };
-        if let Some(d) = meta.custom("observation_dim") {
-            let d: usize = d
-                .parse()
-                .map_err(|_| bad(format!("observation_dim {d:?} is not a number")))?;
-            if d != obs_dim {
-                return Err(bad(format!(
-                    "expects observations of {d} values, this world produces {obs_dim}"
-                )));
-            }
+        let card = ModelCard::from_metadata(|k| meta.custom(k)).map_err(|e| bad(e.to_string()))?;
+        drop(meta);
+        if let Some(l) = card.observation
+            && l != layout
+        {
+            return Err(bad(format!(
+                "reads {} scans of {} beams to {} m, this world produces {} scans of {} beams to {} m",
+                l.history, l.beams, l.range_max, layout.history, layout.beams, layout.range_max
+            )));
+        }
+        if let Some(d) = card.observation_len()
+            && d != obs_dim
+        {
+            return Err(bad(format!(
+                "expects observations of {d} values, this world produces {obs_dim}"
+            )));
         }
         let names: Vec<String> = session
             .inputs()
@@ -121,40 +145,32 @@ impl OnnxPolicy {
             .map(|i| i.name().to_string())
             .collect();
         let wants_expert = match names.as_slice() {
-            [a] if a == "obs" => false,
-            [a, b] if a == "obs" && b == "expert" => true,
+            [a] if a == INPUT_OBSERVATION => false,
+            [a, b] if a == INPUT_OBSERVATION && b == INPUT_EXPERT => true,
             other => return Err(bad(format!("unexpected inputs {other:?}"))),
         };
-        let expert = match meta.custom("expert").as_deref() {
+        let expert = match card.expert.as_deref() {
             Some("dwa") => Some(crate::planner::PlannerKind::Dwa),
             Some("teb") => Some(crate::planner::PlannerKind::Teb),
             _ => None,
         };
-        let parse_list = |k: &str| -> Option<Vec<f64>> {
-            meta.custom(k)
-                .and_then(|v| v.split(',').map(|x| x.trim().parse().ok()).collect())
-        };
-        let eps_max = meta.custom("eps_max").and_then(|v| v.parse().ok());
-        let (action_low, action_high) = (parse_list("action_low"), parse_list("action_high"));
-        drop(meta);
+        let output = card.output;
         let policy = OnnxPolicy {
             name: name.to_string(),
             path: p.clone(),
             bytes: Arc::new(bytes),
-            method,
+            card,
             wants_expert,
             expert,
-            output,
             obs_dim,
-            eps_max,
-            action_low,
-            action_high,
         };
         let mut s = PolicySession {
             policy: policy.clone(),
             session,
         };
-        let out = s.infer(&vec![0.0; obs_dim], [0.0, 0.0]).map_err(&bad)?;
+        let out = s
+            .infer(&vec![0.0; obs_dim], [0.0, 0.0])
+            .map_err(|e| bad(e.to_string()))?;
         let want = match output {
             PolicyOutput::Command => 2,
             PolicyOutput::DwaParameters => APPLR_PARAMETERS.len(),
@@ -169,10 +185,7 @@ impl OnnxPolicy {
     }
 
     pub fn session(&self) -> Result<PolicySession, PolicyError> {
-        let session = new_session(&self.bytes).map_err(|m| PolicyError::Model {
-            path: self.path.clone(),
-            message: m,
-        })?;
+        let session = new_session(&self.bytes, &self.path)?;
         Ok(PolicySession {
             policy: self.clone(),
             session,
@@ -180,15 +193,19 @@ impl OnnxPolicy {
     }
 }
 
-fn new_session(bytes: &[u8]) -> Result<Session, String> {
-    let env = environment().map_err(|e| e.to_string())?;
+fn new_session(bytes: &[u8], origin: &str) -> Result<Session, PolicyError> {
+    let env = environment()?;
+    let bad = |e: ort::Error| PolicyError::Model {
+        path: origin.to_string(),
+        message: e.to_string(),
+    };
     Session::builder(env)
-        .map_err(|e| e.to_string())?
+        .map_err(bad)?
         // Episodes already run in parallel: one thread per session.
         .with_intra_threads(1)
-        .map_err(|e| e.to_string())?
+        .map_err(|e| bad(e.into()))?
         .commit_from_memory(bytes)
-        .map_err(|e| e.to_string())
+        .map_err(bad)
 }
 
 pub struct PolicySession {
@@ -198,34 +215,34 @@ pub struct PolicySession {
 
 impl PolicySession {
     /// One observation (flat, [`Observation::to_vec`] layout) -> the model's output.
-    pub fn infer(&mut self, obs: &[f32], expert: [f32; 2]) -> Result<Vec<f32>, String> {
+    pub fn infer(&mut self, obs: &[f32], expert: [f32; 2]) -> Result<Vec<f32>, InferError> {
         self.infer_batch(obs, &[expert])
     }
 
     /// `n = experts.len()` observations, concatenated, in one run -> n outputs, concatenated.
-    pub fn infer_batch(&mut self, obs: &[f32], experts: &[[f32; 2]]) -> Result<Vec<f32>, String> {
+    pub fn infer_batch(
+        &mut self,
+        obs: &[f32],
+        experts: &[[f32; 2]],
+    ) -> Result<Vec<f32>, InferError> {
         let n = experts.len();
         if n == 0 || obs.len() != n * self.policy.obs_dim {
-            return Err(format!(
-                "observation has {} values, the model takes {} per row ({n} rows)",
-                obs.len(),
-                self.policy.obs_dim
-            ));
+            return Err(InferError::Shape {
+                got: obs.len(),
+                per_row: self.policy.obs_dim,
+                rows: n,
+            });
         }
-        let x = ort::value::Tensor::from_array(([n, self.policy.obs_dim], obs.to_vec()))
-            .map_err(|e| e.to_string())?;
+        let x = ort::value::Tensor::from_array(([n, self.policy.obs_dim], obs.to_vec()))?;
         let outputs = if self.policy.wants_expert {
             let flat: Vec<f32> = experts.iter().flatten().copied().collect();
-            let e =
-                ort::value::Tensor::from_array(([n, 2usize], flat)).map_err(|e| e.to_string())?;
-            self.session.run(ort::inputs!["obs" => x, "expert" => e])
+            let e = ort::value::Tensor::from_array(([n, 2usize], flat))?;
+            self.session
+                .run(ort::inputs![INPUT_OBSERVATION => x, INPUT_EXPERT => e])?
         } else {
-            self.session.run(ort::inputs!["obs" => x])
-        }
-        .map_err(|e| e.to_string())?;
-        let (_, v) = outputs["action"]
-            .try_extract_tensor::<f32>()
-            .map_err(|e| e.to_string())?;
+            self.session.run(ort::inputs![INPUT_OBSERVATION => x])?
+        };
+        let (_, v) = outputs[OUTPUT_ACTION].try_extract_tensor::<f32>()?;
         Ok(v.to_vec())
     }
 }
@@ -278,14 +295,14 @@ impl Controller for PolicyController {
         };
         let out = match self
             .session
-            .infer(&obs.to_vec(), [expert.v as f32, expert.w as f32])
+            .infer(obs.as_slice(), [expert.v as f32, expert.w as f32])
         {
             Ok(v) if v.iter().all(|x| x.is_finite()) => v,
             // A failed or non-finite inference falls back to the expert, as the
             // server does; evaluation records the command it executed.
             _ => return expert,
         };
-        match self.session.policy.output {
+        match self.session.policy.card.output {
             PolicyOutput::Command => Twist::new(out[0] as f64, out[1] as f64),
             PolicyOutput::DwaParameters => {
                 self.dwa.params = dwa_params_from(&out, &self.base_dwa);

@@ -1,51 +1,46 @@
 //! The simulator on the zenoh network (protocol/README.md):
 //! - [`RemotePolicy`]: an evaluation controller whose commands come from the
 //!   server's `act` queryable (the production path, certified there);
-//! - [`TrainWorker`]: a sim worker of a server-hosted training run: it acts with
-//!   the newest published actor plus exploration noise (the noisy expert until
-//!   the first actor), sends transitions and honours the learner's backpressure;
+//! - [`TrainWorker`]: a sim worker of a server-hosted training run, the one
+//!   episode collector ([`crate::collector`]) with the newest published actor
+//!   plus exploration noise as its behaviour (the noisy expert until the first
+//!   actor), sending transitions and honouring the learner's backpressure;
 //! - [`Body`]: a simulated robot in real time: it publishes scan, odometry,
 //!   waypoint and the expert's command, and executes the velocity command it
 //!   receives (zero when none comes in time, as a robot's watchdog would).
 
-use crate::eval::Controller;
+use crate::collector::{
+    Action, Behaviour, CollectError, Collected, Collector, CollectorConfig, Flow, Noise, Phase,
+    Sink, StepState,
+};
+use crate::controller::Controller;
 use crate::map::Map;
 use crate::planner::PlannerKind;
 use crate::policy::{OnnxPolicy, PolicyOutput, PolicySession};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
-use crate::world::{Observation, Outcome, World, WorldConfig};
+use crate::world::{Observation, Outcome, SimError, World, WorldConfig};
 use protocol::{
     ActRequest, ActStatus, CommandSource, EpisodeRecord, Message, TransitionBatch, WireTransition,
     keys,
 };
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Open a zenoh session on these endpoints (one per process: controllers share it).
-pub fn open(endpoints: &protocol::net::Endpoints) -> Result<zenoh::Session, String> {
-    let cfg = protocol::net::zenoh_config(endpoints)?;
-    zenoh::open(cfg)
-        .wait()
-        .map_err(|e| format!("zenoh open: {e}"))
+/// Why a remote action could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum AskError {
+    #[error(transparent)]
+    Query(#[from] node::QueryError),
+    #[error("malformed reply: {0}")]
+    Malformed(#[from] protocol::DecodeError),
+    #[error("server error {code}: {message}")]
+    Server { code: u16, message: String },
+    #[error("unexpected {0:?} reply")]
+    Unexpected(protocol::Kind),
 }
-
-pub fn outcome_code(o: Outcome) -> u8 {
-    match o {
-        Outcome::Running => 0,
-        Outcome::ReachedGoal => 1,
-        Outcome::AbortedNoPlan => 2,
-        Outcome::AbortedTrapped => 3,
-        Outcome::Timeout => 4,
-    }
-}
-
-use protocol::net::query;
 
 /// Counters of a [`RemotePolicy`] (shared by all its episode controllers).
 #[derive(Debug, Default)]
@@ -82,8 +77,8 @@ impl RemotePolicy {
         }
     }
 
-    /// Ask the server; Err(reason) when the expert's command must be used.
-    pub fn ask(&mut self, obs: &[f32], expert: Twist, velocity: Twist) -> Result<Twist, String> {
+    /// Ask the server; Err(why) when the expert's command must be used.
+    pub fn ask(&mut self, obs: &[f32], expert: Twist, velocity: Twist) -> Result<Twist, AskError> {
         self.next_id += 1;
         let req = Message::ActRequest(ActRequest {
             request_id: self.next_id,
@@ -91,11 +86,10 @@ impl RemotePolicy {
             expert: [expert.v as f32, expert.w as f32],
             velocity: [velocity.v as f32, velocity.w as f32],
         })
-        .encode()
-        .map_err(|e| e.to_string())?;
-        let bytes = query(&self.session, &keys::act(&self.name), req, self.deadline)?;
-        match Message::decode(&bytes) {
-            Ok(Message::ActReply(r)) => {
+        .encode()?;
+        let bytes = node::query(&self.session, &keys::act(&self.name), req, self.deadline)?;
+        match Message::decode(&bytes)? {
+            Message::ActReply(r) => {
                 match r.status {
                     ActStatus::Policy => &self.stats.policy,
                     ActStatus::Projected => &self.stats.projected,
@@ -104,9 +98,11 @@ impl RemotePolicy {
                 .fetch_add(1, Ordering::Relaxed);
                 Ok(Twist::new(r.certified[0], r.certified[1]))
             }
-            Ok(Message::ErrorReply(e)) => Err(format!("server error {}: {}", e.code, e.message)),
-            Ok(other) => Err(format!("unexpected {:?} reply", other.kind())),
-            Err(e) => Err(format!("malformed reply: {e}")),
+            Message::ErrorReply(e) => Err(AskError::Server {
+                code: e.code,
+                message: e.message,
+            }),
+            other => Err(AskError::Unexpected(other.kind())),
         }
     }
 }
@@ -117,7 +113,7 @@ impl Controller for RemotePolicy {
     }
     fn reset(&mut self) {}
     fn act(&mut self, world: &World, obs: &Observation, expert: Twist) -> Twist {
-        match self.ask(&obs.to_vec(), expert, world.robot.vel) {
+        match self.ask(obs.as_slice(), expert, world.robot.vel) {
             Ok(t) => t,
             Err(_) => {
                 self.stats.fallback.fetch_add(1, Ordering::Relaxed);
@@ -132,35 +128,29 @@ impl Controller for RemotePolicy {
 pub struct TrainWorkerConfig {
     pub run: String,
     pub worker: String,
-    pub endpoints: protocol::net::Endpoints,
-    pub seed: u64,
+    pub endpoints: node::Endpoints,
     pub expert: PlannerKind,
     pub world: WorldConfig,
+    /// Seed, noise levels and step limit (`end_step`: stop after this many
+    /// steps; None: until the run finishes). A worker has no warm-up of its
+    /// own: it acts with the noisy expert until the first actor arrives.
+    pub collector: CollectorConfig,
     /// Transitions per batch sent to the learner.
     pub batch: usize,
-    /// Exploration noise (fraction of the half action span) around the actor,
-    /// and around the expert before the first actor arrives.
-    pub exploration_noise: f64,
-    pub warmup_noise: f64,
-    /// Stop after this many environment steps (None: until the run finishes).
-    pub max_steps: Option<u64>,
     /// How long to keep trying when the server does not answer.
     pub server_timeout: Duration,
 }
 
 impl TrainWorkerConfig {
-    pub fn new(run: &str, worker: &str, endpoints: protocol::net::Endpoints) -> Self {
+    pub fn new(run: &str, worker: &str, endpoints: node::Endpoints) -> Self {
         TrainWorkerConfig {
             run: run.into(),
             worker: worker.into(),
             endpoints,
-            seed: 1,
             expert: PlannerKind::Dwa,
             world: WorldConfig::default(),
+            collector: CollectorConfig::new(1),
             batch: 64,
-            exploration_noise: 0.1,
-            warmup_noise: 0.1,
-            max_steps: None,
             server_timeout: Duration::from_secs(120),
         }
     }
@@ -181,295 +171,342 @@ pub struct TrainWorkerReport {
     pub server_updates: u64,
 }
 
-/// Episode seeds of distributed workers: disjoint per worker seed.
-pub const REMOTE_TRAIN_SEED_BASE: u64 = 5_000_000;
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error("{0:?}: names are 1-64 characters of [A-Za-z0-9_.-]")]
+    Name(String),
+    #[error("batch must be 1..={}", protocol::MAX_BATCH)]
+    Batch,
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Node(#[from] node::NodeError),
+    #[error(transparent)]
+    Collect(#[from] CollectError),
+}
+
+/// Why a batch could not be delivered.
+#[derive(Debug, thiserror::Error)]
+pub enum SendError {
+    #[error("the learner refused a batch ({code}): {message}")]
+    Refused { code: u16, message: String },
+    #[error("unexpected {0:?} reply")]
+    Unexpected(protocol::Kind),
+    #[error("malformed ack: {0}")]
+    Malformed(#[from] protocol::DecodeError),
+    #[error("no learner answered for {} s: {last}", .after.as_secs())]
+    Silent {
+        after: Duration,
+        #[source]
+        last: node::QueryError,
+    },
+}
 
 pub struct TrainWorker {
     cfg: TrainWorkerConfig,
     map: Arc<Map>,
 }
 
-enum Sent {
-    Accepted(protocol::TrainAck),
-    Finished,
-}
-
 impl TrainWorker {
-    pub fn new(cfg: TrainWorkerConfig, map: Arc<Map>) -> Result<Self, String> {
+    pub fn new(cfg: TrainWorkerConfig, map: Arc<Map>) -> Result<Self, WorkerError> {
         for n in [&cfg.run, &cfg.worker] {
             if !keys::valid_name(n) {
-                return Err(format!(
-                    "{n:?}: names are 1-64 characters of [A-Za-z0-9_.-]"
-                ));
+                return Err(WorkerError::Name(n.clone()));
             }
         }
         if cfg.batch == 0 || cfg.batch > protocol::MAX_BATCH {
-            return Err(format!("batch must be 1..={}", protocol::MAX_BATCH));
+            return Err(WorkerError::Batch);
         }
-        cfg.world.validate().map_err(|e| e.to_string())?;
+        cfg.world.validate()?;
+        cfg.collector
+            .validate()
+            .map_err(|e| SimError::Config(e.to_string()))?;
         Ok(TrainWorker { cfg, map })
     }
 
-    /// Run until the server says the run is finished, `max_steps`, or `stop()`.
-    pub fn run(&self, stop: &dyn Fn() -> bool) -> Result<TrainWorkerReport, String> {
+    /// Run until the server says the run is finished, the step limit, or `stop()`.
+    pub fn run(&self, stop: &dyn Fn() -> bool) -> Result<TrainWorkerReport, WorkerError> {
         let cfg = &self.cfg;
-        let session = open(&cfg.endpoints)?;
-        let _token = session
-            .liveliness()
-            .declare_token(keys::alive("worker", &cfg.worker))
-            .wait()
-            .map_err(|e| format!("liveliness: {e}"))?;
-        // The newest actor, from the publisher or (joining late) a get.
-        let latest: Arc<Mutex<Option<protocol::ActorVersion>>> = Arc::new(Mutex::new(None));
-        let l2 = latest.clone();
-        let offer = move |m: protocol::ActorVersion| {
-            let mut g = l2.lock().expect("actor lock");
+        let session = node::open(&cfg.endpoints)?;
+        let _token = node::alive(&session, "worker", &cfg.worker)?;
+        let latest = newest_actor(&session, &cfg.run)?;
+        let low = cfg.world.robot.action_low();
+        let high = cfg.world.robot.action_high();
+        let mut collector = Collector::new(
+            self.map.clone(),
+            cfg.world.clone(),
+            cfg.expert,
+            cfg.collector.clone(),
+            vec![low.v as f32, low.w as f32],
+            vec![high.v as f32, high.w as f32],
+        )?;
+        // The version acting now, which each batch names.
+        let acting = std::cell::Cell::new(0u32);
+        let mut behaviour = ActorBehaviour {
+            run: cfg.run.clone(),
+            worker: cfg.worker.clone(),
+            layout: cfg.world.observation_layout(),
+            latest: latest.actor.clone(),
+            actor: None,
+            acting: &acting,
+            seen: 0,
+            stop,
+        };
+        let mut sink = BatchSink {
+            cfg,
+            session: &session,
+            pending: Vec::with_capacity(cfg.batch),
+            report: TrainWorkerReport::default(),
+            acting: &acting,
+            stop,
+        };
+        let r = collector.run(&mut behaviour, &mut sink);
+        drop(latest);
+        let c = r?;
+        let mut report = sink.report;
+        report.env_steps = c.steps;
+        report.episodes = c.episodes;
+        report.actor_versions_seen = behaviour.seen;
+        report.last_actor_version = behaviour.actor.as_ref().map_or(0, |(v, _)| *v);
+        Ok(report)
+    }
+}
+
+/// The newest `ActorVersion` of a run, from its publisher or (joining late)
+/// a get; the subscriber lives as long as this does.
+struct NewestActor {
+    actor: Arc<Mutex<Option<protocol::ActorVersion>>>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+fn newest_actor(session: &zenoh::Session, run: &str) -> Result<NewestActor, node::NodeError> {
+    let actor: Arc<Mutex<Option<protocol::ActorVersion>>> = Arc::new(Mutex::new(None));
+    let offer = {
+        let actor = actor.clone();
+        move |m: protocol::ActorVersion| {
+            let mut g = actor.lock().expect("actor lock");
             if g.as_ref().is_none_or(|a| a.version < m.version) {
                 *g = Some(m);
             }
-        };
-        let offer2 = offer.clone();
-        let _sub = session
-            .declare_subscriber(keys::actor(&cfg.run))
-            .callback(move |s| {
-                if let Ok(Message::ActorVersion(m)) = Message::decode(&s.payload().to_bytes()) {
-                    offer2(m);
-                }
-            })
-            .wait()
-            .map_err(|e| format!("actor subscriber: {e}"))?;
-        if let Ok(bytes) = query(
-            &session,
-            &keys::actor(&cfg.run),
-            Vec::new(),
-            Duration::from_secs(1),
-        ) && let Ok(Message::ActorVersion(m)) = Message::decode(&bytes)
-        {
-            offer(m);
         }
+    };
+    let key = keys::actor(run);
+    let on_put = offer.clone();
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            if let Ok(Message::ActorVersion(m)) = Message::decode(&s.payload().to_bytes()) {
+                on_put(m);
+            }
+        })
+        .wait()
+        .map_err(|source| node::NodeError::Declare {
+            what: "the actor subscriber",
+            key: key.clone(),
+            source,
+        })?;
+    if let Ok(bytes) = node::query(session, &key, Vec::new(), Duration::from_secs(1))
+        && let Ok(Message::ActorVersion(m)) = Message::decode(&bytes)
+    {
+        offer(m);
+    }
+    Ok(NewestActor { actor, _sub: sub })
+}
 
-        let obs_dim = cfg.world.observation_dim();
-        let low = cfg.world.robot.action_low();
-        let high = cfg.world.robot.action_high();
-        let half = [(high.v - low.v) / 2.0, (high.w - low.w) / 2.0];
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x0077_0e4e);
-        let noisy = |a: [f64; 2], frac: f64, rng: &mut ChaCha8Rng| -> [f64; 2] {
-            let mut out = a;
-            for i in 0..2 {
-                if frac > 0.0 {
-                    out[i] += Normal::new(0.0, frac * half[i])
-                        .expect("std > 0")
-                        .sample(rng);
+/// A worker's behaviour: the newest published actor (ONNX, run here) plus
+/// exploration noise; the noisy expert before the first one.
+struct ActorBehaviour<'s> {
+    run: String,
+    worker: String,
+    layout: protocol::ObservationLayout,
+    latest: Arc<Mutex<Option<protocol::ActorVersion>>>,
+    actor: Option<(u32, PolicySession)>,
+    acting: &'s std::cell::Cell<u32>,
+    seen: u32,
+    stop: &'s dyn Fn() -> bool,
+}
+
+impl Behaviour for ActorBehaviour<'_> {
+    fn prepare(&mut self, _step: u64) -> Result<Flow, CollectError> {
+        if (self.stop)() {
+            return Ok(Flow::Stop);
+        }
+        let newer = self
+            .latest
+            .lock()
+            .expect("actor lock")
+            .as_ref()
+            .filter(|m| self.actor.as_ref().is_none_or(|(v, _)| *v < m.version))
+            .cloned();
+        if let Some(m) = newer {
+            let origin = format!("actor version {}", m.version);
+            match OnnxPolicy::from_bytes(&self.run, &origin, m.onnx, self.layout).and_then(|p| {
+                if p.card.output != PolicyOutput::Command || p.wants_expert {
+                    return Err(crate::policy::PolicyError::Model {
+                        path: origin.clone(),
+                        message: "not a command actor taking obs only".into(),
+                    });
                 }
-            }
-            [out[0].clamp(low.v, high.v), out[1].clamp(low.w, high.w)]
-        };
-        let mut world =
-            World::new(self.map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
-        let mut expert = cfg.expert.build_with(&cfg.world.planners);
-        let mut actor: Option<(u32, PolicySession)> = None;
-        let mut report = TrainWorkerReport::default();
-        let mut pending: Vec<WireTransition> = Vec::with_capacity(cfg.batch);
-        let mut episode = 0u64;
-        'episodes: loop {
-            let ep_seed = REMOTE_TRAIN_SEED_BASE + cfg.seed * 100_000 + episode;
-            episode += 1;
-            let Ok(spec) = EpisodeSpec::random(
-                &self.map,
-                ep_seed,
-                cfg.world.crowd.count,
-                cfg.world.robot.radius,
-            ) else {
-                continue;
-            };
-            let Ok(first) = world.reset(&spec) else {
-                continue;
-            };
-            expert.reset();
-            let mut obs = first.to_vec();
-            let mut a_e = expert.plan(&world.planner_input()).cmd;
-            let (mut ret, mut len, mut close, mut stuck) = (0.0f64, 0u32, 0u32, 0u32);
-            loop {
-                if stop() || cfg.max_steps.is_some_and(|m| report.env_steps >= m) {
-                    break 'episodes;
+                p.session()
+            }) {
+                Ok(s) => {
+                    self.seen += 1;
+                    self.acting.set(m.version);
+                    self.actor = Some((m.version, s));
                 }
-                // Switch to a newer actor if one arrived.
-                let newer = latest
-                    .lock()
-                    .expect("actor lock")
-                    .as_ref()
-                    .filter(|m| actor.as_ref().is_none_or(|(v, _)| *v < m.version))
-                    .cloned();
-                if let Some(m) = newer {
-                    match OnnxPolicy::from_bytes(
-                        &cfg.run,
-                        &format!("actor version {}", m.version),
-                        m.onnx,
-                        obs_dim,
-                    )
-                    .and_then(|p| {
-                        if p.output != PolicyOutput::Command || p.wants_expert {
-                            return Err(crate::policy::PolicyError::Model {
-                                path: format!("actor version {}", m.version),
-                                message: "not a command actor taking obs only".into(),
-                            });
-                        }
-                        p.session()
-                    }) {
-                        Ok(s) => {
-                            report.actor_versions_seen += 1;
-                            report.last_actor_version = m.version;
-                            actor = Some((m.version, s));
-                        }
-                        Err(e) => {
-                            eprintln!("worker {}: ignoring actor {}: {e}", cfg.worker, m.version);
-                            // Do not retry the same broken version.
-                            let mut g = latest.lock().expect("actor lock");
-                            if g.as_ref().is_some_and(|a| a.version == m.version) {
-                                *g = None;
-                            }
-                        }
+                Err(e) => {
+                    tracing::warn!("worker {}: ignoring actor {}: {e}", self.worker, m.version);
+                    // Do not retry the same broken version.
+                    let mut g = self.latest.lock().expect("actor lock");
+                    if g.as_ref().is_some_and(|a| a.version == m.version) {
+                        *g = None;
                     }
                 }
-                let ae = [a_e.v, a_e.w];
-                let action = match actor.as_mut() {
-                    Some((_, s)) => match s.infer(&obs, [a_e.v as f32, a_e.w as f32]) {
-                        Ok(v) if v.len() == 2 && v.iter().all(|x| x.is_finite()) => {
-                            noisy([v[0] as f64, v[1] as f64], cfg.exploration_noise, &mut rng)
-                        }
-                        _ => noisy(ae, cfg.warmup_noise, &mut rng),
-                    },
-                    None => noisy(ae, cfg.warmup_noise, &mut rng),
-                };
-                let r = match world.step(Twist::new(action[0], action[1])) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        eprintln!(
-                            "worker {}: episode {ep_seed}: {e}; next episode",
-                            cfg.worker
-                        );
-                        continue 'episodes;
-                    }
-                };
-                report.env_steps += 1;
-                len += 1;
-                ret += r.reward;
-                close += (r.clearance < crate::eval::PROXIMITY_THRESHOLD) as u32;
-                stuck += r.stuck as u32;
-                let next = world.observation().to_vec();
-                let next_ae = expert.plan(&world.planner_input()).cmd;
-                pending.push(WireTransition {
-                    observation: std::mem::take(&mut obs),
-                    action: vec![action[0] as f32, action[1] as f32],
-                    expert: [a_e.v as f32, a_e.w as f32],
-                    next_expert: [next_ae.v as f32, next_ae.w as f32],
-                    reward: r.reward as f32,
-                    next_observation: next.clone(),
-                    done: r.done,
-                    truncated: r.truncated,
-                });
-                if pending.len() >= cfg.batch {
-                    match self.send(
-                        &session,
-                        &mut pending,
-                        actor.as_ref().map_or(0, |a| a.0),
-                        &mut report,
-                        stop,
-                    )? {
-                        Some(Sent::Finished) => {
-                            report.finished_by_server = true;
-                            break 'episodes;
-                        }
-                        Some(Sent::Accepted(a)) => report.server_updates = a.updates,
-                        None => {}
-                    }
-                }
-                if r.done || r.truncated {
-                    report.episodes += 1;
-                    let rec = Message::EpisodeRecord(EpisodeRecord {
-                        run: cfg.run.clone(),
-                        worker: cfg.worker.clone(),
-                        episode: episode - 1,
-                        seed: ep_seed,
-                        outcome: outcome_code(r.outcome),
-                        steps: len,
-                        episode_return: ret,
-                        proximity_pct: 100.0 * close as f64 / len as f64,
-                        stuck_pct: 100.0 * stuck as f64 / len as f64,
-                        collisions: world.collisions as u32,
-                    })
-                    .encode()
-                    .map_err(|e| e.to_string())?;
-                    if let Err(e) = session.put(keys::episodes(&cfg.run), rec).wait() {
-                        eprintln!("worker {}: episode record not sent: {e}", cfg.worker);
-                    }
-                    continue 'episodes;
-                }
-                obs = next;
-                a_e = next_ae;
             }
         }
-        Ok(report)
+        Ok(Flow::Continue)
     }
 
-    /// Send `pending` until the learner takes it (waiting when told to), the run
-    /// finishes, the server stays silent for `server_timeout`, or `stop()`.
-    fn send(
-        &self,
-        session: &zenoh::Session,
-        pending: &mut Vec<WireTransition>,
-        actor_version: u32,
-        report: &mut TrainWorkerReport,
-        stop: &dyn Fn() -> bool,
-    ) -> Result<Option<Sent>, String> {
-        let cfg = &self.cfg;
+    fn has_policy(&self) -> bool {
+        self.actor.is_some()
+    }
+
+    fn act(
+        &mut self,
+        s: &StepState<'_>,
+        phase: Phase,
+        noise: &mut Noise,
+    ) -> Result<Action, CollectError> {
+        let ae = [s.expert.v as f32, s.expert.w as f32];
+        let a = match (phase, self.actor.as_mut()) {
+            (Phase::Explore, Some((_, session))) => match session.infer(s.observation, ae) {
+                Ok(v) if v.len() == 2 && v.iter().all(|x| x.is_finite()) => {
+                    noise.gaussian(&v, Phase::Explore)
+                }
+                _ => noise.gaussian(&ae, Phase::Warmup),
+            },
+            _ => noise.gaussian(&ae, Phase::Warmup),
+        };
+        Ok(Action {
+            command: Twist::new(a[0] as f64, a[1] as f64),
+            stored: a,
+        })
+    }
+}
+
+/// A worker's sink: transitions in batches to the learner (honouring its
+/// backpressure), episode records published as they end.
+struct BatchSink<'a> {
+    cfg: &'a TrainWorkerConfig,
+    session: &'a zenoh::Session,
+    pending: Vec<WireTransition>,
+    report: TrainWorkerReport,
+    acting: &'a std::cell::Cell<u32>,
+    stop: &'a dyn Fn() -> bool,
+}
+
+enum Sent {
+    Accepted(protocol::TrainAck),
+    Finished,
+    Stopped,
+}
+
+impl Sink for BatchSink<'_> {
+    fn push(&mut self, c: Collected) -> Result<Flow, CollectError> {
+        self.pending.push(WireTransition {
+            observation: c.observation,
+            action: c.action,
+            expert: c.expert,
+            next_expert: c.next_expert,
+            reward: c.reward,
+            next_observation: c.next_observation,
+            done: c.done,
+            truncated: c.truncated,
+        });
+        if self.pending.len() >= self.cfg.batch {
+            match self.send().map_err(CollectError::sink)? {
+                Sent::Finished => {
+                    self.report.finished_by_server = true;
+                    return Ok(Flow::Stop);
+                }
+                Sent::Accepted(a) => self.report.server_updates = a.updates,
+                Sent::Stopped => return Ok(Flow::Stop),
+            }
+        }
+        if let Some(e) = c.episode_end {
+            let rec = Message::EpisodeRecord(EpisodeRecord {
+                run: self.cfg.run.clone(),
+                worker: self.cfg.worker.clone(),
+                episode: e.episode,
+                seed: e.seed,
+                outcome: e.outcome,
+                steps: e.steps as u32,
+                episode_return: e.episode_return,
+                proximity_pct: e.proximity_pct,
+                stuck_pct: e.stuck_pct,
+                collisions: e.collisions as u32,
+            })
+            .encode()
+            .map_err(CollectError::sink)?;
+            if let Err(err) = self.session.put(keys::episodes(&self.cfg.run), rec).wait() {
+                tracing::warn!("worker {}: episode record not sent: {err}", self.cfg.worker);
+            }
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+impl BatchSink<'_> {
+    /// Send the pending batch until the learner takes it (waiting when told
+    /// to), the run finishes, the server stays silent for `server_timeout`, or
+    /// `stop()`.
+    fn send(&mut self) -> Result<Sent, SendError> {
+        let cfg = self.cfg;
         let bytes = Message::TransitionBatch(TransitionBatch {
             worker: cfg.worker.clone(),
-            actor_version,
-            transitions: std::mem::take(pending),
+            actor_version: self.acting.get(),
+            transitions: std::mem::take(&mut self.pending),
         })
-        .encode()
-        .map_err(|e| e.to_string())?;
+        .encode()?;
         let silent_since = Instant::now();
         loop {
-            if stop() {
-                return Ok(None);
+            if (self.stop)() {
+                return Ok(Sent::Stopped);
             }
-            match query(
-                session,
+            match node::query(
+                self.session,
                 &keys::transitions(&cfg.run),
                 bytes.clone(),
                 Duration::from_secs(5),
             ) {
-                Ok(reply) => match Message::decode(&reply) {
-                    Ok(Message::TrainAck(a)) if a.accepted > 0 => {
-                        report.transitions_acked += a.accepted as u64;
-                        return Ok(Some(Sent::Accepted(a)));
+                Ok(reply) => match Message::decode(&reply)? {
+                    Message::TrainAck(a) if a.accepted > 0 => {
+                        self.report.transitions_acked += a.accepted as u64;
+                        return Ok(Sent::Accepted(a));
                     }
-                    Ok(Message::TrainAck(a)) if a.retry_after_ms > 0 => {
-                        report.deferred += 1;
+                    Message::TrainAck(a) if a.retry_after_ms > 0 => {
+                        self.report.deferred += 1;
                         std::thread::sleep(Duration::from_millis(a.retry_after_ms as u64));
                     }
-                    Ok(Message::TrainAck(a)) => {
-                        eprintln!("worker {}: {}", cfg.worker, a.reason);
-                        return Ok(Some(Sent::Finished));
+                    Message::TrainAck(a) => {
+                        tracing::info!("worker {}: {}", cfg.worker, a.reason);
+                        return Ok(Sent::Finished);
                     }
-                    Ok(Message::ErrorReply(e)) => {
-                        // An invalid batch would be refused forever: report it, drop it.
-                        return Err(format!(
-                            "the learner refused a batch ({}): {}",
-                            e.code, e.message
-                        ));
+                    // An invalid batch would be refused forever: report it, drop it.
+                    Message::ErrorReply(e) => {
+                        return Err(SendError::Refused {
+                            code: e.code,
+                            message: e.message,
+                        });
                     }
-                    Ok(other) => return Err(format!("unexpected {:?} reply", other.kind())),
-                    Err(e) => return Err(format!("malformed ack: {e}")),
+                    other => return Err(SendError::Unexpected(other.kind())),
                 },
-                Err(e) => {
+                Err(last) => {
                     if silent_since.elapsed() > cfg.server_timeout {
-                        return Err(format!(
-                            "no learner answered for {} s: {e}",
-                            cfg.server_timeout.as_secs()
-                        ));
+                        return Err(SendError::Silent {
+                            after: cfg.server_timeout,
+                            last,
+                        });
                     }
                     std::thread::sleep(Duration::from_millis(200));
                 }
@@ -482,7 +519,7 @@ impl TrainWorker {
 #[derive(Debug, Clone)]
 pub struct BodyConfig {
     pub robot: String,
-    pub endpoints: protocol::net::Endpoints,
+    pub endpoints: node::Endpoints,
     pub expert: PlannerKind,
     pub world: WorldConfig,
     pub seed: u64,
@@ -529,27 +566,43 @@ fn now_us() -> u64 {
         .unwrap_or(0)
 }
 
+#[derive(Debug, thiserror::Error)]
+pub enum BodyError {
+    #[error("robot name {0:?}: 1-64 characters of [A-Za-z0-9_.-]")]
+    Name(String),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Node(#[from] node::NodeError),
+    #[error("publishing: {0}")]
+    Publish(#[source] zenoh::Error),
+    #[error(transparent)]
+    Encode(#[from] protocol::DecodeError),
+}
+
 impl Body {
-    pub fn new(cfg: BodyConfig, map: Arc<Map>) -> Result<Self, String> {
+    pub fn new(cfg: BodyConfig, map: Arc<Map>) -> Result<Self, BodyError> {
         if !keys::valid_name(&cfg.robot) {
-            return Err(format!(
-                "robot name {:?}: 1-64 characters of [A-Za-z0-9_.-]",
-                cfg.robot
-            ));
+            return Err(BodyError::Name(cfg.robot.clone()));
         }
-        cfg.world.validate().map_err(|e| e.to_string())?;
+        cfg.world.validate()?;
         Ok(Body { cfg, map })
     }
 
-    pub fn run(&self, stop: &dyn Fn() -> bool) -> Result<BodyReport, String> {
+    pub fn run(&self, stop: &dyn Fn() -> bool) -> Result<BodyReport, BodyError> {
         let cfg = &self.cfg;
-        let session = open(&cfg.endpoints)?;
+        let session = node::open(&cfg.endpoints)?;
         let k = |t: &str| keys::robot(&cfg.robot, t);
         let publisher = |t: &str| {
+            let key = k(t);
             session
-                .declare_publisher(k(t))
+                .declare_publisher(key.clone())
                 .wait()
-                .map_err(|e| format!("publisher {t}: {e}"))
+                .map_err(|source| node::NodeError::Declare {
+                    what: "a publisher",
+                    key,
+                    source,
+                })
         };
         let (scan_p, odom_p, wp_p, expert_p) = (
             publisher("scan")?,
@@ -564,20 +617,21 @@ impl Body {
                 Ok(Message::Twist(t)) => {
                     let _ = tx.send(t);
                 }
-                Ok(other) => eprintln!("body: ignoring a {:?} on cmd_vel", other.kind()),
-                Err(e) => eprintln!("body: malformed cmd_vel: {e}"),
+                Ok(other) => tracing::warn!("body: ignoring a {:?} on cmd_vel", other.kind()),
+                Err(e) => tracing::warn!("body: malformed cmd_vel: {e}"),
             })
             .wait()
-            .map_err(|e| format!("cmd_vel subscriber: {e}"))?;
-        let mut world =
-            World::new(self.map.clone(), cfg.world.clone()).map_err(|e| e.to_string())?;
+            .map_err(|source| node::NodeError::Declare {
+                what: "the cmd_vel subscriber",
+                key: k("cmd_vel"),
+                source,
+            })?;
+        let mut world = World::new(self.map.clone(), cfg.world.clone())?;
         let mut expert = cfg.expert.build_with(&cfg.world.planners);
         let mut report = BodyReport::default();
         let mut seq = 0u64;
-        let put = |p: &zenoh::pubsub::Publisher<'_>, m: Message| -> Result<(), String> {
-            p.put(m.encode().map_err(|e| e.to_string())?)
-                .wait()
-                .map_err(|e| format!("publish: {e}"))
+        let put = |p: &zenoh::pubsub::Publisher<'_>, m: Message| -> Result<(), BodyError> {
+            p.put(m.encode()?).wait().map_err(BodyError::Publish)
         };
         let mut ep = 0u64;
         'episodes: while report.episodes < cfg.episodes {
@@ -591,7 +645,7 @@ impl Body {
             ) else {
                 continue;
             };
-            world.reset(&spec).map_err(|e| e.to_string())?;
+            world.reset(&spec)?;
             expert.reset();
             loop {
                 if stop() || cfg.max_steps.is_some_and(|m| report.steps >= m) {
@@ -601,36 +655,11 @@ impl Body {
                 report.step_unix_ms.push(now_us() / 1000);
                 seq += 1;
                 let a_e = expert.plan(&world.planner_input()).cmd;
-                let pose = world.robot.pose;
-                let rel = world.waypoint() - pose.pos();
-                let (c, s) = (pose.theta.cos(), pose.theta.sin());
                 let stamp_us = now_us();
-                put(
-                    &scan_p,
-                    Message::Scan(protocol::Scan {
-                        seq,
-                        stamp_us,
-                        range_max: cfg.world.lidar.max_range as f32,
-                        ranges: world.scan().to_vec(),
-                    }),
-                )?;
-                put(
-                    &odom_p,
-                    Message::Odometry(protocol::Odometry {
-                        seq,
-                        stamp_us,
-                        pose: [pose.x, pose.y, pose.theta],
-                        velocity: [world.robot.vel.v, world.robot.vel.w],
-                    }),
-                )?;
-                put(
-                    &wp_p,
-                    Message::Waypoint(protocol::Waypoint {
-                        seq,
-                        stamp_us,
-                        relative: [c * rel.x + s * rel.y, -s * rel.x + c * rel.y],
-                    }),
-                )?;
+                let [scan, odom, waypoint] = world.sensor_messages(seq, stamp_us);
+                put(&scan_p, scan)?;
+                put(&odom_p, odom)?;
+                put(&wp_p, waypoint)?;
                 // The expert's command last: the agent acts when it arrives.
                 put(
                     &expert_p,
@@ -680,9 +709,7 @@ impl Body {
                     report.max_deviation = report.max_deviation.max(d);
                 }
                 report.sources.push(source.to_string());
-                let r = world
-                    .step(cfg.world.robot.clamp(twist))
-                    .map_err(|e| e.to_string())?;
+                let r = world.step(cfg.world.robot.clamp(twist))?;
                 report.steps += 1;
                 report.collisions += r.collision as u64;
                 // Real time: wait out the rest of the period.

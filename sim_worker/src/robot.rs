@@ -55,11 +55,12 @@ pub struct RobotConfig {
 
 impl Default for RobotConfig {
     fn default() -> Self {
+        let limits = protocol::VelocityLimits::PAPER;
         RobotConfig {
             radius: 0.22,
-            max_v: 1.0,
-            min_v: -0.2,
-            max_w: 1.5,
+            max_v: limits.high[0],
+            min_v: limits.low[0],
+            max_w: limits.high[1],
             acc_v: 1.5,
             acc_w: 3.0,
         }
@@ -67,6 +68,14 @@ impl Default for RobotConfig {
 }
 
 impl RobotConfig {
+    /// The velocity box as the server and the robot agent take it.
+    pub fn limits(&self) -> protocol::VelocityLimits {
+        protocol::VelocityLimits {
+            low: [self.min_v, -self.max_w],
+            high: [self.max_v, self.max_w],
+        }
+    }
+
     /// The action box [min, max] for (v, w).
     pub fn action_low(&self) -> Twist {
         Twist::new(self.min_v, -self.max_w)

@@ -2,13 +2,14 @@
 //! paper's observation, reward and termination.
 
 use crate::costmap::LocalCostmap;
-use crate::geometry::{V2, v2, wrap_angle};
+use crate::geometry::{V2, v2};
 use crate::grid::{AstarScratch, PlanQuery};
 use crate::map::{Map, PedKind};
 use crate::pedestrians::{Agent, CrowdConfig, Pedestrian, ped_query, step_crowd};
 use crate::planner::PlannerInput;
 use crate::robot::{Disc, LidarConfig, Pose2, Robot, RobotConfig, Twist, cast_scan};
 use crate::scenario::{Crowd, EpisodeSpec};
+use protocol::observation::{ObservationLayout, ScanWindow, waypoint_features};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -113,9 +114,18 @@ pub struct WorldConfig {
 }
 
 impl WorldConfig {
+    /// The observation this world produces (its LiDAR and scan window).
+    pub fn observation_layout(&self) -> ObservationLayout {
+        ObservationLayout {
+            history: self.episode.history,
+            beams: self.lidar.beams,
+            range_max: self.lidar.max_range as f32,
+        }
+    }
+
     /// Length of [`Observation::to_vec`]: history x beams + v, w, sin, cos, distance.
     pub fn observation_dim(&self) -> usize {
-        self.episode.history * self.lidar.beams + 5
+        self.observation_layout().dim()
     }
 
     pub fn validate(&self) -> Result<(), SimError> {
@@ -163,43 +173,39 @@ pub enum SimError {
     Config(String),
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    Running,
-    ReachedGoal,
-    /// The global planner found no plan for too long.
-    AbortedNoPlan,
-    /// The robot did not move for too long.
-    AbortedTrapped,
-    /// Step cap reached (a truncation: bootstrap, do not treat as terminal).
-    Timeout,
-}
+pub use protocol::Outcome;
 
-impl Outcome {
-    pub fn is_aborted(self) -> bool {
-        matches!(self, Outcome::AbortedNoPlan | Outcome::AbortedTrapped)
-    }
-}
-
-/// The policy's observation (DESIGN.md): the last `history` scans (oldest first,
-/// no-return = max range), velocity (v, w), and the waypoint as (sin, cos) of its
-/// bearing in the robot frame plus its distance.
+/// The policy's observation, flat, in protocol's layout
+/// ([`protocol::observation`]): the last `history` scans (oldest first,
+/// no-return = max range), velocity (v, w), and the waypoint as (sin, cos) of
+/// its bearing in the robot frame plus its distance.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Observation {
-    pub scans: Vec<f32>,
-    pub velocity: [f32; 2],
-    pub waypoint: [f32; 3],
-}
+pub struct Observation(pub Vec<f32>);
 
 impl Observation {
-    /// Flat layout: scans[history][beams], v, w, sin, cos, distance.
+    pub fn as_slice(&self) -> &[f32] {
+        &self.0
+    }
+
     pub fn to_vec(&self) -> Vec<f32> {
-        let mut v = Vec::with_capacity(self.scans.len() + 5);
-        v.extend_from_slice(&self.scans);
-        v.extend_from_slice(&self.velocity);
-        v.extend_from_slice(&self.waypoint);
-        v
+        self.0.clone()
+    }
+
+    /// The scans, oldest first.
+    pub fn scans(&self) -> &[f32] {
+        &self.0[..self.0.len() - protocol::observation::SCALARS]
+    }
+
+    /// (v, w).
+    pub fn velocity(&self) -> [f32; 2] {
+        let n = self.0.len();
+        [self.0[n - 5], self.0[n - 4]]
+    }
+
+    /// sin and cos of the waypoint's bearing, its distance.
+    pub fn waypoint(&self) -> [f32; 3] {
+        let n = self.0.len();
+        [self.0[n - 3], self.0[n - 2], self.0[n - 1]]
     }
 }
 
@@ -238,7 +244,7 @@ pub struct World {
     pub outcome: Outcome,
     pub costmap: LocalCostmap,
     rng: ChaCha8Rng,
-    scans: Vec<Vec<f32>>,
+    scans: ScanWindow,
     waypoint: V2,
     no_plan_steps: usize,
     since_replan: usize,
@@ -260,6 +266,10 @@ impl World {
         let beams = cfg.lidar.beams;
         let costmap = LocalCostmap::from_scan(&cfg.lidar, &[], &Pose2::default());
         let plan_cost = map.cost_field(&Self::plan_query_for(&cfg));
+        let mut scans = ScanWindow::new(cfg.observation_layout());
+        scans
+            .start(&vec![0.0; beams])
+            .expect("the layout's beam count");
         Ok(World {
             plan_cost,
             astar: AstarScratch::default(),
@@ -278,7 +288,7 @@ impl World {
             outcome: Outcome::Running,
             costmap,
             rng: ChaCha8Rng::seed_from_u64(0),
-            scans: vec![vec![0.0; beams]; cfg.episode.history],
+            scans,
             waypoint: V2::ZERO,
             no_plan_steps: 0,
             since_replan: 0,
@@ -379,9 +389,9 @@ impl World {
             }
         }
         let scan = self.cast();
-        for h in self.scans.iter_mut() {
-            h.copy_from_slice(&scan);
-        }
+        self.scans
+            .start(&scan)
+            .expect("the LiDAR casts the layout's beams");
         self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
         self.waypoint = self.compute_waypoint();
         Ok(self.observation())
@@ -561,29 +571,51 @@ impl World {
 
     /// The latest scan.
     pub fn scan(&self) -> &[f32] {
-        self.scans.last().expect("history >= 1")
+        self.scans
+            .latest()
+            .expect("a scan since the world was made")
     }
 
+    /// The observation, assembled by protocol's one function (the robot
+    /// agent's too).
     pub fn observation(&self) -> Observation {
-        let mut scans = Vec::with_capacity(self.scans.len() * self.cfg.lidar.beams);
-        for s in &self.scans {
-            scans.extend_from_slice(s);
-        }
-        let rel = self.waypoint - self.robot.pose.pos();
-        let bearing = wrap_angle(rel.y.atan2(rel.x) - self.robot.pose.theta);
-        Observation {
-            scans,
-            velocity: [self.robot.vel.v as f32, self.robot.vel.w as f32],
-            waypoint: [
-                bearing.sin() as f32,
-                bearing.cos() as f32,
-                rel.length() as f32,
-            ],
-        }
+        let p = self.robot.pose;
+        let features = waypoint_features([p.x, p.y, p.theta], [self.waypoint.x, self.waypoint.y]);
+        Observation(
+            self.scans
+                .observation([self.robot.vel.v, self.robot.vel.w], features)
+                .expect("a scan since the world was made"),
+        )
     }
 
     pub fn waypoint(&self) -> V2 {
         self.waypoint
+    }
+
+    /// What the robot publishes in one control step: its scan, its odometry
+    /// and its waypoint (in the odometry's frame), as a real robot's drivers
+    /// would; the robot agent assembles the policy's observation from them.
+    pub fn sensor_messages(&self, seq: u64, stamp_us: u64) -> [protocol::Message; 3] {
+        let pose = self.robot.pose;
+        [
+            protocol::Message::Scan(protocol::Scan {
+                seq,
+                stamp_us,
+                range_max: self.cfg.lidar.max_range as f32,
+                ranges: self.scan().to_vec(),
+            }),
+            protocol::Message::Odometry(protocol::Odometry {
+                seq,
+                stamp_us,
+                pose: [pose.x, pose.y, pose.theta],
+                velocity: [self.robot.vel.v, self.robot.vel.w],
+            }),
+            protocol::Message::Waypoint(protocol::Waypoint {
+                seq,
+                stamp_us,
+                position: [self.waypoint.x, self.waypoint.y],
+            }),
+        ]
     }
 
     /// What the local planners may look at now.
@@ -807,8 +839,9 @@ impl World {
         self.in_contact = contact_now;
 
         let scan = self.cast();
-        self.scans.rotate_left(1);
-        self.scans.last_mut().unwrap().copy_from_slice(&scan);
+        self.scans
+            .push(&scan)
+            .expect("the LiDAR casts the layout's beams");
         self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
         let min_range = scan.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
         let clearance = min_range - self.cfg.robot.radius;

@@ -143,6 +143,7 @@ fn malformed_inputs_get_clear_errors() {
     assert!(
         parse_pgm(b"P6\n1 1\n255\n\x00\x00\x00")
             .unwrap_err()
+            .to_string()
             .contains("P5")
     );
     std::fs::remove_dir_all(&dir).ok();

@@ -87,15 +87,15 @@ fn observation_layout_and_reward_terms() {
     let spec = EpisodeSpec::scenario(&map, "hallway_trash_can_person", 1).unwrap();
     let mut w = World::new(map.clone(), cfg.clone()).unwrap();
     let obs = w.reset(&spec).unwrap();
-    assert_eq!(obs.scans.len(), 4 * 720);
+    assert_eq!(obs.scans().len(), 4 * 720);
     assert_eq!(obs.to_vec().len(), 4 * 720 + 5);
     assert!(
-        obs.scans
+        obs.scans()
             .iter()
             .all(|r| r.is_finite() && *r >= 0.0 && *r <= 3.5)
     );
     // Waypoint straight ahead (the corridor runs east), at least 3 m away.
-    let [s, c, d] = obs.waypoint;
+    let [s, c, d] = obs.waypoint();
     assert!(c > 0.95 && s.abs() < 0.3, "{s} {c}");
     assert!(d >= 3.0 - 1e-6);
     // Driving forward: progress towards the waypoint is positive, R_t = -0.1 applies.
@@ -107,7 +107,7 @@ fn observation_layout_and_reward_terms() {
     assert!(!r.done && !r.truncated);
     // The scans shift: the newest scan is last.
     let obs2 = w.observation();
-    assert_eq!(&obs2.scans[..3 * 720], &obs.scans[720..]);
+    assert_eq!(&obs2.scans()[..3 * 720], &obs.scans()[720..]);
 }
 
 #[test]

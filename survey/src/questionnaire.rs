@@ -76,16 +76,25 @@ pub const SCALE: [(u8, &str); 5] = [
     (5, "Strongly agree"),
 ];
 
+/// Why a submitted rating is not one.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum InvalidRating {
+    #[error("rating {0:?} is not a whole number from 1 to 5")]
+    NotANumber(String),
+    #[error("rating {0} is outside the 1-5 scale")]
+    OutOfScale(u8),
+}
+
 /// A rating as a participant submits it: 1..=5 or an error saying why not.
-pub fn parse_rating(s: &str) -> Result<u8, String> {
+pub fn parse_rating(s: &str) -> Result<u8, InvalidRating> {
     let v: u8 = s
         .trim()
         .parse()
-        .map_err(|_| format!("rating {s:?} is not a whole number from 1 to 5"))?;
+        .map_err(|_| InvalidRating::NotANumber(s.to_string()))?;
     if (1..=5).contains(&v) {
         Ok(v)
     } else {
-        Err(format!("rating {v} is outside the 1-5 scale"))
+        Err(InvalidRating::OutOfScale(v))
     }
 }
 
@@ -100,9 +109,24 @@ mod tests {
         }
         assert_eq!(Item::from_key("nope"), None);
         assert_eq!(parse_rating(" 4 "), Ok(4));
-        assert!(parse_rating("6").unwrap_err().contains("outside"));
-        assert!(parse_rating("0").unwrap_err().contains("outside"));
-        assert!(parse_rating("3.5").unwrap_err().contains("whole number"));
+        assert!(
+            parse_rating("6")
+                .unwrap_err()
+                .to_string()
+                .contains("outside")
+        );
+        assert!(
+            parse_rating("0")
+                .unwrap_err()
+                .to_string()
+                .contains("outside")
+        );
+        assert!(
+            parse_rating("3.5")
+                .unwrap_err()
+                .to_string()
+                .contains("whole number")
+        );
         assert!(parse_rating("").is_err());
     }
 }

@@ -1,7 +1,6 @@
-//! The study's storage: an SQLite file by default, PostgreSQL when the URL is a
-//! `postgres://` one. One set of portable SQL statements serves both (`$N`
-//! parameters, which SQLite binds by number too); [`Store`] holds either pool
-//! and runs the same code on it through `on_pool!`.
+//! The study's storage in the portal's database ([`crate::db`]: an SQLite file
+//! by default, PostgreSQL when the URL is a `postgres://` one); [`Store`]
+//! holds either pool and runs the same statements on it through `on_pool!`.
 //!
 //! Durability: every write is committed before the caller acknowledges it.
 //! Rating submissions go through one writer task that commits
@@ -15,11 +14,8 @@ use crate::design::participant_order;
 use crate::questionnaire::Item;
 use crate::results::Rating;
 use serde::Serialize;
-use sqlx::postgres::{PgPool, PgPoolOptions};
-use sqlx::sqlite::{
-    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
-};
-use std::str::FromStr;
+use sqlx::postgres::PgPoolOptions;
+use sqlx::sqlite::{SqlitePool, SqlitePoolOptions, SqliteSynchronous};
 use std::time::Duration;
 
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
@@ -40,22 +36,9 @@ pub enum StoreError {
     Conflict(String),
 }
 
-#[derive(Clone, Debug)]
-pub enum Pool {
-    Sqlite(SqlitePool),
-    Postgres(PgPool),
-}
-
-/// Runs `$body` with `$p` bound to the SQLite or the PostgreSQL pool: the same
-/// statements, compiled once per backend.
-macro_rules! on_pool {
-    ($pool:expr, $p:ident => $body:expr) => {
-        match $pool {
-            Pool::Sqlite($p) => $body,
-            Pool::Postgres($p) => $body,
-        }
-    };
-}
+pub use crate::db::Pool;
+use crate::db::{Backend, sqlite_options};
+use crate::on_pool;
 
 #[derive(Clone, Debug)]
 pub struct Store {
@@ -78,12 +61,8 @@ pub enum SqliteSync {
     Normal,
 }
 
-pub fn now_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
-}
+/// Milliseconds since the Unix epoch: the database's clock.
+pub use artifacts::now_ms;
 
 /// A random token of `bytes` bytes, hex-encoded (ThreadRng is a CSPRNG).
 pub fn random_token(bytes: usize) -> String {
@@ -322,7 +301,7 @@ async fn sqlite_checkpointer(pool: SqlitePool, writer: SqlitePool) {
             if pool.is_closed() {
                 return;
             }
-            eprintln!("store: WAL checkpoint failed (retrying): {e}");
+            tracing::warn!("store: WAL checkpoint failed (retrying): {e}");
         }
     }
 }
@@ -355,7 +334,8 @@ async fn group_commit(
 impl Store {
     /// Opens (creating an SQLite file if needed) and migrates.
     pub async fn connect(url: &str, sync: SqliteSync) -> Result<Store, StoreError> {
-        if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+        let backend = Backend::of(url).map_err(|e| StoreError::Url(e.0))?;
+        if backend == Backend::Postgres {
             let pool = PgPoolOptions::new()
                 .max_connections(16)
                 .acquire_timeout(Duration::from_secs(10))
@@ -371,21 +351,16 @@ impl Store {
                 .await?;
             let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
             tokio::spawn(group_writer(Pool::Postgres(writer_pool), rx));
-            return Ok(Store {
+            Ok(Store {
                 write: Pool::Postgres(pool.clone()),
                 pool: Pool::Postgres(pool),
                 writer: Some(tx),
+            })
+        } else {
+            let opts = sqlite_options(url)?.synchronous(match sync {
+                SqliteSync::Full => SqliteSynchronous::Full,
+                SqliteSync::Normal => SqliteSynchronous::Normal,
             });
-        } else if url.starts_with("sqlite:") {
-            let opts = SqliteConnectOptions::from_str(url)?
-                .create_if_missing(true)
-                .journal_mode(SqliteJournalMode::Wal)
-                .synchronous(match sync {
-                    SqliteSync::Full => SqliteSynchronous::Full,
-                    SqliteSync::Normal => SqliteSynchronous::Normal,
-                })
-                .foreign_keys(true)
-                .busy_timeout(Duration::from_secs(10));
             // The writer never checkpoints (a checkpoint on the commit path
             // copies pages and fsyncs the database file: a latency spike for
             // every caller waiting); a background task does, every 250 ms.
@@ -408,13 +383,12 @@ impl Store {
             tokio::spawn(sqlite_checkpointer(checkpointer, write.clone()));
             let (tx, rx) = tokio::sync::mpsc::channel(4 * GROUP_COMMIT_MAX);
             tokio::spawn(group_writer(Pool::Sqlite(write.clone()), rx));
-            return Ok(Store {
+            Ok(Store {
                 pool: Pool::Sqlite(read),
                 write: Pool::Sqlite(write),
                 writer: Some(tx),
-            });
+            })
         }
-        Err(StoreError::Url(url.into()))
     }
 
     /// Wraps an existing pool (tests get theirs from `#[sqlx::test]`).
@@ -428,15 +402,12 @@ impl Store {
     }
 
     pub fn backend(&self) -> &'static str {
-        match self.pool {
-            Pool::Sqlite(_) => "sqlite",
-            Pool::Postgres(_) => "postgres",
-        }
+        self.pool.backend()
     }
 
     pub async fn close(&self) {
-        on_pool!(&self.pool, p => p.close().await);
-        on_pool!(&self.write, p => p.close().await);
+        self.pool.close().await;
+        self.write.close().await;
     }
 
     // ---- admin and sessions ----

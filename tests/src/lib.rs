@@ -181,14 +181,10 @@ pub fn readyz(port: u16) -> Option<serde_json::Value> {
 
 /// Write an untrained default-size TD3+OE actor as `models/NAME/1/model.onnx`.
 pub fn write_model(models: &std::path::Path, name: &str, seed: u64) {
-    use server::learner::agent::{Td3Oe, Td3OeConfig};
-    use server::learner::nets::NetConfig;
+    use learner::agent::{Td3Oe, Td3OeConfig};
+    use learner::nets::NetConfig;
     let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed).unwrap();
-    let d = models.join(name).join("1");
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("model.onnx"),
-        agent.export_onnx("td3oe", "dwa", 1).unwrap(),
-    )
-    .unwrap();
+    artifacts::ModelRepository::new(models)
+        .store(name, 1, &agent.export_onnx("td3oe", "dwa", 1).unwrap(), 0)
+        .unwrap();
 }

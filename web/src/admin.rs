@@ -4,6 +4,7 @@
 //! ([`Admin`]); every POST checks the session's CSRF token.
 
 use crate::auth::{self, Admin, LOGIN_CSRF_COOKIE, SESSION_COOKIE};
+use crate::error::FormError;
 use crate::media::Incoming;
 use crate::{AppError, AppState};
 use askama::Template;
@@ -188,7 +189,7 @@ async fn upload(
 pub fn parse_condition_lines(
     text: &str,
     videos: &[Video],
-) -> Result<Vec<(String, String, String)>, String> {
+) -> Result<Vec<(String, String, String)>, FormError> {
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -197,10 +198,10 @@ pub fn parse_condition_lines(
         }
         let parts: Vec<&str> = line.split(',').map(str::trim).collect();
         let [method, scenario, video] = parts[..] else {
-            return Err(format!(
+            return Err(FormError(format!(
                 "line {}: expected `method, scenario, video`, got {line:?}",
                 n + 1
-            ));
+            )));
         };
         let ok_name = |s: &str| {
             !s.is_empty()
@@ -209,16 +210,16 @@ pub fn parse_condition_lines(
                     .all(|c| c.is_alphanumeric() || "_-+. ".contains(c))
         };
         if !ok_name(method) || !ok_name(scenario) {
-            return Err(format!(
+            return Err(FormError(format!(
                 "line {}: method and scenario are 1-64 letters, digits or _-+. ",
                 n + 1
-            ));
+            )));
         }
         if video.len() < 8 {
-            return Err(format!(
+            return Err(FormError(format!(
                 "line {}: give at least 8 characters of the video's SHA-256",
                 n + 1
-            ));
+            )));
         }
         let matches: Vec<&Video> = videos
             .iter()
@@ -226,8 +227,13 @@ pub fn parse_condition_lines(
             .collect();
         let sha = match matches[..] {
             [v] => v.sha256.clone(),
-            [] => return Err(format!("line {}: no video {video:?}", n + 1)),
-            _ => return Err(format!("line {}: {video:?} matches several videos", n + 1)),
+            [] => return Err(FormError(format!("line {}: no video {video:?}", n + 1))),
+            _ => {
+                return Err(FormError(format!(
+                    "line {}: {video:?} matches several videos",
+                    n + 1
+                )));
+            }
         };
         out.push((method.to_string(), scenario.to_string(), sha));
     }
@@ -252,8 +258,7 @@ async fn create_study(
             .map_err(|_| AppError::BadRequest(format!("seed {s:?} is not a whole number")))?,
     };
     let videos = state.store.videos().await?;
-    let conditions =
-        parse_condition_lines(&get("videos"), &videos).map_err(AppError::BadRequest)?;
+    let conditions = parse_condition_lines(&get("videos"), &videos)?;
     let study = state
         .store
         .create_study(&NewStudy {

@@ -1,4 +1,4 @@
-//! The operator dashboard (issue 6): runs, the compare view (the paper's
+//! The operator dashboard: runs, the compare view (the paper's
 //! Table I for any runs against any baseline, sortable, as CSV), the paper's
 //! Figures 4–7 and the training curves as SVG, and the live view of the zenoh
 //! network. Behind the admin login.
@@ -7,6 +7,7 @@
 //! implements [`RunSource`] (the arrow points from `server` to `web`).
 
 use crate::auth::Admin;
+use crate::run_source::*;
 use crate::{AppError, AppState, figures};
 use askama::Template;
 use axum::Router;
@@ -14,188 +15,6 @@ use axum::extract::{Path, RawQuery, State};
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
-use serde::Serialize;
-
-/// A mean with its 95% CI (Student t) over `n` values.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Ci {
-    pub mean: f64,
-    pub low: f64,
-    pub high: f64,
-    pub n: usize,
-}
-
-/// One run as listed.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunSummary {
-    pub name: String,
-    /// `train` or `eval`.
-    pub kind: String,
-    /// Training: the method; evaluation: its methods.
-    pub methods: Vec<String>,
-    /// Training: the expert; evaluation: the reference planner.
-    pub expert: String,
-    /// `in-process`, `zenoh` or `files`.
-    pub source: String,
-    pub finished: bool,
-    pub created_ms: i64,
-    /// Training: the last record's environment steps and updates.
-    pub env_steps: Option<i64>,
-    pub updates: Option<i64>,
-    pub models: usize,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct ModelView {
-    pub label: String,
-    pub sha256: String,
-    pub bytes: i64,
-    pub modified_ms: i64,
-}
-
-/// A training run: its records (metrics.jsonl lines) and exported models.
-#[derive(Debug, Clone, Serialize)]
-pub struct TrainingView {
-    pub run: RunSummary,
-    pub config: String,
-    pub records: Vec<serde_json::Value>,
-    pub models: Vec<ModelView>,
-}
-
-/// One (evaluation run, method): a row of the compare view.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize)]
-pub struct RowRef {
-    pub run: String,
-    pub method: String,
-}
-
-impl RowRef {
-    /// `run/method`.
-    pub fn parse(s: &str) -> Result<RowRef, AppError> {
-        match s.split_once('/') {
-            Some((run, method)) if !run.is_empty() && !method.is_empty() => Ok(RowRef {
-                run: run.into(),
-                method: method.into(),
-            }),
-            _ => Err(AppError::BadRequest(format!(
-                "{s:?} is not a run/method pair"
-            ))),
-        }
-    }
-    pub fn key(&self) -> String {
-        format!("{}/{}", self.run, self.method)
-    }
-}
-
-/// One row of Table I, with the per-episode values the figures draw.
-#[derive(Debug, Clone, Serialize)]
-pub struct CompareRow {
-    pub key: RowRef,
-    /// How the row is named in tables and legends.
-    pub label: String,
-    pub episodes: usize,
-    pub reached: usize,
-    pub aborted: usize,
-    pub timeouts: usize,
-    /// Steps over the episodes that reached the goal.
-    pub steps: Option<Ci>,
-    pub proximity: Option<Ci>,
-    /// Stuck steps as a % of all steps (pooled).
-    pub stuck_pct: f64,
-    pub rmse: Option<Ci>,
-    /// The planner the RMSE is measured against (the evaluation's reference).
-    pub rmse_reference: String,
-    pub collisions: usize,
-    /// Against the baseline row: delta % of the means and Welch's p.
-    pub steps_delta_pct: Option<f64>,
-    pub steps_p: Option<f64>,
-    pub proximity_delta_pct: Option<f64>,
-    pub proximity_p: Option<f64>,
-    pub is_baseline: bool,
-    #[serde(skip)]
-    pub rmse_values: Vec<f64>,
-    /// Every step's distance from the LiDAR to the nearest return (Fig. 6;
-    /// filled only when asked for).
-    #[serde(skip)]
-    pub min_ranges: Vec<f64>,
-}
-
-/// What is alive on the zenoh network and how serving goes.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct LiveView {
-    /// False when this process hosts no zenoh node (the portal alone).
-    pub connected: bool,
-    /// role -> ids holding a liveliness token.
-    pub alive: Vec<(String, Vec<String>)>,
-    pub models: Vec<LiveModel>,
-    /// Act queries per second over the last seconds.
-    pub act_rate_hz: f64,
-    /// Mean act latency (arrival to reply) over the same window, ms.
-    pub act_latency_ms: Option<f64>,
-    pub replies_inside: u64,
-    pub replies_projected: u64,
-    pub replies_expert: u64,
-    /// Projected / (inside + projected) over all replies so far.
-    pub projection_share: Option<f64>,
-    pub training: Option<LiveTraining>,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct LiveModel {
-    pub name: String,
-    pub version: u32,
-    pub method: String,
-    pub eps_max: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct LiveTraining {
-    pub run: String,
-    pub updates: u64,
-    pub target_updates: u64,
-    pub actor_version: u32,
-    pub episodes: u64,
-    /// (worker, transitions sent, actor version of its latest batch).
-    pub workers: Vec<(String, u64, u32)>,
-}
-
-/// Where the dashboard's runs come from (the server's run store).
-#[async_trait::async_trait]
-pub trait RunSource: Send + Sync + 'static {
-    /// Every run, newest first.
-    async fn runs(&self) -> Result<Vec<RunSummary>, String>;
-    /// A training run (None if there is no training run of that name).
-    async fn training(&self, run: &str) -> Result<Option<TrainingView>, String>;
-    /// Table I rows for `rows`, with deltas and p-values against `baseline`
-    /// (which is one of `rows`). An unknown row is an error naming it.
-    /// `min_ranges` fills [`CompareRow::min_ranges`] from every step's signals
-    /// (only Fig. 6 needs them; empty otherwise).
-    async fn compare(
-        &self,
-        rows: &[RowRef],
-        baseline: &RowRef,
-        min_ranges: bool,
-    ) -> Result<Vec<CompareRow>, CompareError>;
-    /// The zenoh network as this process sees it.
-    async fn live(&self) -> LiveView;
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum CompareError {
-    #[error("{0}")]
-    Unknown(String),
-    #[error("{0}")]
-    Internal(String),
-}
-
-impl From<CompareError> for AppError {
-    fn from(e: CompareError) -> AppError {
-        match e {
-            CompareError::Unknown(m) => AppError::NotFound(m),
-            CompareError::Internal(m) => AppError::Internal(m),
-        }
-    }
-}
 
 pub fn routes() -> Router<AppState> {
     Router::new()
@@ -217,8 +36,8 @@ fn source(state: &AppState) -> Result<&dyn RunSource, AppError> {
         .ok_or_else(|| AppError::NotFound("this portal has no run store".into()))
 }
 
-fn internal(e: String) -> AppError {
-    AppError::Internal(e)
+fn internal(e: impl std::fmt::Display) -> AppError {
+    AppError::Internal(e.to_string())
 }
 
 fn ms_to_utc(ms: &i64) -> String {
@@ -682,7 +501,7 @@ async fn compare_figure(
     Path(file): Path<String>,
     RawQuery(raw): RawQuery,
 ) -> Result<Response, AppError> {
-    let draw: fn(&[CompareRow]) -> Result<String, String> = match file.as_str() {
+    let draw: fn(&[CompareRow]) -> Result<String, figures::FigureError> = match file.as_str() {
         "fig4.svg" => figures::fig4_steps_proximity,
         "fig5.svg" => figures::fig5_rmse,
         "fig6.svg" => figures::fig6_obstacle_distance,

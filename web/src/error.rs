@@ -28,6 +28,17 @@ pub enum AppError {
     Internal(String),
 }
 
+/// A form whose content is not acceptable: the message says what to fix.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct FormError(pub String);
+
+impl From<FormError> for AppError {
+    fn from(e: FormError) -> AppError {
+        AppError::BadRequest(e.0)
+    }
+}
+
 impl AppError {
     pub fn status(&self) -> StatusCode {
         match self {
@@ -81,7 +92,7 @@ impl IntoResponse for AppError {
         }
         let status = self.status();
         if status.is_server_error() {
-            eprintln!("portal: {self}");
+            tracing::error!("portal: {self}");
         }
         let message = self.to_string();
         let page = ErrorPage {

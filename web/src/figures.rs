@@ -10,7 +10,7 @@
 //! every series has a legend entry, so a figure has one labelled series per
 //! method (what the tests check).
 
-use crate::dashboard::{CompareRow, TrainingView};
+use crate::run_source::{Ci, CompareRow, TrainingView};
 use plotters::prelude::*;
 use std::sync::OnceLock;
 
@@ -26,8 +26,8 @@ const FONT_PATHS: &[&str] = &[
 ];
 
 /// Registers a system font as plotters' "sans-serif" once per process.
-pub fn ensure_font() -> Result<(), String> {
-    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+pub fn ensure_font() -> Result<(), FigureError> {
+    static FONT: OnceLock<Result<(), FigureError>> = OnceLock::new();
     FONT.get_or_init(|| {
         let candidates: Vec<String> = std::env::var("TETHER_FONT")
             .into_iter()
@@ -42,11 +42,11 @@ pub fn ensure_font() -> Result<(), String> {
                 }
             }
         }
-        Err(format!(
+        Err(FigureError(format!(
             "no TrueType font to lay out the figures' labels: install fonts-dejavu-core or set \
              TETHER_FONT (looked at {})",
             candidates.join(", ")
-        ))
+        )))
     })
     .clone()
 }
@@ -75,13 +75,19 @@ pub fn method_color_hex(i: usize) -> String {
     format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2)
 }
 
-type DrawResult = Result<(), String>;
+type DrawResult = Result<(), FigureError>;
 
 /// One bar: label, height, optional 95% CI (low, high).
 type Bar = (String, f64, Option<(f64, f64)>);
 
-fn err<E: std::fmt::Display>(e: E) -> String {
-    format!("drawing the figure: {e}")
+/// A figure that could not be drawn (plotters' errors are generic over the
+/// backend: only their text is kept).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct FigureError(pub String);
+
+fn err<E: std::fmt::Display>(e: E) -> FigureError {
+    FigureError(format!("drawing the figure: {e}"))
 }
 
 /// One panel of bars (one per method) with optional 95% CI error bars.
@@ -167,7 +173,7 @@ where
         .map_err(err)
 }
 
-fn ci_of(s: &Option<crate::dashboard::Ci>) -> (f64, Option<(f64, f64)>) {
+fn ci_of(s: &Option<Ci>) -> (f64, Option<(f64, f64)>) {
     match s {
         Some(c) if c.n > 1 => (c.mean, Some((c.low, c.high))),
         Some(c) => (c.mean, None),
@@ -182,7 +188,7 @@ fn two_panels(
     title_b: &str,
     desc_b: &str,
     b: Vec<Bar>,
-) -> Result<String, String> {
+) -> Result<String, FigureError> {
     ensure_font()?;
     let mut svg = String::new();
     {
@@ -197,8 +203,8 @@ fn two_panels(
 }
 
 /// Fig. 4: steps to the goal and proximity risk per method, mean and 95% CI.
-pub fn fig4_steps_proximity(rows: &[CompareRow]) -> Result<String, String> {
-    let bars = |f: fn(&CompareRow) -> &Option<crate::dashboard::Ci>| -> Vec<Bar> {
+pub fn fig4_steps_proximity(rows: &[CompareRow]) -> Result<String, FigureError> {
+    let bars = |f: fn(&CompareRow) -> &Option<Ci>| -> Vec<Bar> {
         rows.iter()
             .map(|r| {
                 let (m, ci) = ci_of(f(r));
@@ -217,7 +223,7 @@ pub fn fig4_steps_proximity(rows: &[CompareRow]) -> Result<String, String> {
 }
 
 /// Fig. 7: stuck % (pooled over steps) and aborted episodes per method.
-pub fn fig7_stuck_aborted(rows: &[CompareRow]) -> Result<String, String> {
+pub fn fig7_stuck_aborted(rows: &[CompareRow]) -> Result<String, FigureError> {
     let stuck = rows
         .iter()
         .map(|r| (r.label.clone(), r.stuck_pct, None))
@@ -257,7 +263,7 @@ fn histogram_lines(
     lo: f64,
     hi: f64,
     bins: usize,
-) -> Result<String, String> {
+) -> Result<String, FigureError> {
     let hists: Vec<Vec<f64>> = series
         .iter()
         .map(|(_, v)| histogram_fractions(v, lo, hi, bins))
@@ -288,7 +294,7 @@ fn line_chart(
     (x0, x1): (f64, f64),
     (y0, y1): (f64, f64),
     series: &[(String, Vec<(f64, f64)>)],
-) -> Result<String, String> {
+) -> Result<String, FigureError> {
     ensure_font()?;
     let mut svg = String::new();
     {
@@ -324,7 +330,7 @@ fn line_chart(
 }
 
 /// Fig. 5: the distribution of per-episode similarity RMSE per method.
-pub fn fig5_rmse(rows: &[CompareRow]) -> Result<String, String> {
+pub fn fig5_rmse(rows: &[CompareRow]) -> Result<String, FigureError> {
     let series: Vec<(String, Vec<f64>)> = rows
         .iter()
         .map(|r| (r.label.clone(), r.rmse_values.clone()))
@@ -346,7 +352,7 @@ pub fn fig5_rmse(rows: &[CompareRow]) -> Result<String, String> {
 
 /// Fig. 6: the distance from the LiDAR to the nearest obstacle, over every
 /// 0.5 s step of every episode.
-pub fn fig6_obstacle_distance(rows: &[CompareRow]) -> Result<String, String> {
+pub fn fig6_obstacle_distance(rows: &[CompareRow]) -> Result<String, FigureError> {
     let series: Vec<(String, Vec<f64>)> = rows
         .iter()
         .map(|r| (r.label.clone(), r.min_ranges.clone()))
@@ -391,7 +397,7 @@ fn curve_fields(metric: &str) -> Option<Vec<(&'static str, &'static str)>> {
 }
 
 /// A training curve against environment steps (None for an unknown metric).
-pub fn training_curve(view: &TrainingView, metric: &str) -> Option<Result<String, String>> {
+pub fn training_curve(view: &TrainingView, metric: &str) -> Option<Result<String, FigureError>> {
     let fields = curve_fields(metric)?;
     let title = CURVES
         .iter()
@@ -400,7 +406,11 @@ pub fn training_curve(view: &TrainingView, metric: &str) -> Option<Result<String
     Some(draw_curve(view, title, &fields))
 }
 
-fn draw_curve(view: &TrainingView, title: &str, fields: &[(&str, &str)]) -> Result<String, String> {
+fn draw_curve(
+    view: &TrainingView,
+    title: &str,
+    fields: &[(&str, &str)],
+) -> Result<String, FigureError> {
     let series: Vec<(String, Vec<(f64, f64)>)> = fields
         .iter()
         .map(|(label, key)| {

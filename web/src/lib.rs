@@ -1,4 +1,4 @@
-//! Tether's web portal (issue 5): the user study's participant pages, the
+//! Tether's web portal: the user study's participant pages, the
 //! admin pages (login, videos, studies, participants, results, CSV export) and
 //! the video files, as one axum [`Router`] over one [`AppState`].
 //!
@@ -14,6 +14,7 @@ pub mod figures;
 pub mod media;
 pub mod participant;
 pub mod results;
+pub mod run_source;
 
 pub use error::AppError;
 
@@ -59,7 +60,7 @@ pub struct Inner {
     /// pages read them from here instead of the database on every request.
     studies: std::sync::RwLock<std::collections::HashMap<String, Arc<StudyInfo>>>,
     /// The runs the operator dashboard shows (None: a study-only portal).
-    pub runs: Option<Arc<dyn dashboard::RunSource>>,
+    pub runs: Option<Arc<dyn run_source::RunSource>>,
 }
 
 /// A study with its conditions (by position), its sorted method names and
@@ -132,7 +133,7 @@ impl AppState {
     pub fn with_runs(
         store: Store,
         config: PortalConfig,
-        runs: Option<Arc<dyn dashboard::RunSource>>,
+        runs: Option<Arc<dyn run_source::RunSource>>,
     ) -> std::io::Result<AppState> {
         std::fs::create_dir_all(&config.media_dir)?;
         // Uploads cut short by a killed process: never under a real name, so

@@ -6,6 +6,7 @@
 //! first video not yet fully rated; earlier videos can be revisited and their
 //! ratings changed until the last one is submitted.
 
+use crate::error::FormError;
 use crate::{AppError, AppState};
 use askama::Template;
 use axum::Router;
@@ -283,18 +284,19 @@ async fn video_page(
 pub fn parse_ratings(
     form: &[(String, String)],
     expected: &[&'static str],
-) -> Result<Vec<(String, u8)>, String> {
+) -> Result<Vec<(String, u8)>, FormError> {
     let mut out: BTreeMap<&str, u8> = BTreeMap::new();
     for (k, val) in form {
         if k == "csrf" {
             continue;
         }
         let Some(key) = expected.iter().find(|e| **e == k) else {
-            return Err(format!("unknown question {k:?}"));
+            return Err(FormError(format!("unknown question {k:?}")));
         };
-        let r = survey::questionnaire::parse_rating(val).map_err(|e| format!("{k}: {e}"))?;
+        let r =
+            survey::questionnaire::parse_rating(val).map_err(|e| FormError(format!("{k}: {e}")))?;
         if out.insert(key, r).is_some() {
-            return Err(format!("question {k:?} answered twice"));
+            return Err(FormError(format!("question {k:?} answered twice")));
         }
     }
     let missing: Vec<&str> = expected
@@ -303,10 +305,10 @@ pub fn parse_ratings(
         .copied()
         .collect();
     if !missing.is_empty() {
-        return Err(format!(
+        return Err(FormError(format!(
             "please answer every question (missing: {})",
             missing.join(", ")
-        ));
+        )));
     }
     Ok(out.into_iter().map(|(k, r)| (k.to_string(), r)).collect())
 }
@@ -336,7 +338,7 @@ async fn submit(
             next + 1
         )));
     }
-    let ratings = parse_ratings(&form, &v.items_at(pos)).map_err(AppError::BadRequest)?;
+    let ratings = parse_ratings(&form, &v.items_at(pos))?;
     // Acknowledged (the redirect) only after the transaction has committed.
     state
         .store
@@ -406,7 +408,7 @@ mod tests {
                 "unknown",
             ),
         ] {
-            let e = parse_ratings(&form, &exp).unwrap_err();
+            let e = parse_ratings(&form, &exp).unwrap_err().to_string();
             assert!(e.contains(why), "{e}");
         }
     }

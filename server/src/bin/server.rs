@@ -2,13 +2,11 @@
 //! local training, the web portal, and the benchmarks.
 
 use anyhow::{Context, Result};
+use artifacts::ModelRepository;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::{Rng, SeedableRng};
-use server::learner::agent::{Td3Oe, Td3OeConfig};
-use server::learner::nets::NetConfig;
-use server::learner::replay::{ReplayBuffer, Transition};
-use server::learner::train::{Method, TrainConfig, TrainRequest, train};
+use learner::nets::NetConfig;
+use learner::{Method, TrainConfig, TrainRequest, train};
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
 use std::path::PathBuf;
@@ -69,12 +67,8 @@ enum Cmd {
     /// Serve the models of a repository (DIR/NAME/VERSION/model.onnx) over zenoh:
     /// `tether/policy/{NAME}/act`, every reply inside the certified trust region.
     Serve {
-        /// zenoh endpoint(s) to listen on.
-        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-        listen: Vec<String>,
-        /// zenoh JSON5 configuration (overrides --listen; ZENOH_CONFIG works too).
-        #[arg(long)]
-        zenoh_config: Option<PathBuf>,
+        #[command(flatten)]
+        zenoh: node::ZenohArgs,
         #[arg(long, default_value = "models")]
         models: PathBuf,
         /// Largest batch of concurrent act queries run as one ONNX call.
@@ -89,9 +83,6 @@ enum Cmd {
         /// Stop after this many seconds (tests, benchmarks); default: run until killed.
         #[arg(long)]
         duration_s: Option<f64>,
-        /// zenoh endpoint(s) to connect to (another server, a router).
-        #[arg(long)]
-        connect: Vec<String>,
         /// HTTP address of /healthz, /readyz and /metrics ("off" for none).
         #[arg(long, default_value = "127.0.0.1:8080")]
         http: String,
@@ -261,6 +252,7 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
+    node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -347,13 +339,11 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Serve {
-            listen,
-            zenoh_config,
+            zenoh,
             models,
             max_batch,
             max_delay_us,
             duration_s,
-            connect,
             http,
             train,
             method,
@@ -393,10 +383,8 @@ fn run(cli: Cli) -> Result<()> {
                 None => None,
             };
             let cfg = server::serve::ServeConfig {
-                listen,
-                connect,
-                zenoh_config,
-                models,
+                endpoints: zenoh.endpoints(node::Side::Listen),
+                models: ModelRepository::new(models),
                 max_batch,
                 max_delay: std::time::Duration::from_micros(max_delay_us),
                 http,
@@ -411,15 +399,14 @@ fn run(cli: Cli) -> Result<()> {
                     if let Err(e) =
                         server::portal::run_with(opts, Some(st), server::portal::shutdown_signal())
                     {
-                        eprintln!("portal: {e:#}");
+                        tracing::error!("portal: {e:#}");
                     }
                 });
             }
             let t0 = Instant::now();
-            server::serve::serve_with_state(cfg, state, &|| {
+            Ok(server::serve::serve_with_state(cfg, state, &|| {
                 duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
-            })
-            .map_err(anyhow::Error::msg)
+            })?)
         }
         Cmd::Train {
             method,
@@ -535,8 +522,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
         } => {
             let delay = std::time::Duration::from_micros(max_delay_us);
-            let b = server::bench::bench_act(queries, clients, delay, seed)
-                .map_err(anyhow::Error::msg)?;
+            let b = server::bench::bench_act(queries, clients, delay, seed)?;
             let row = |name: &str, l: &server::bench::Latency| {
                 println!(
                     "{name:<28} n {:>6}  p50 {:>8.1} us  p90 {:>8.1} us  p99 {:>8.1} us  max {:>9.1} us  {:>8.0}/s",
@@ -580,60 +566,18 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(g) = gru_hidden {
                 net.gru_hidden = g;
             }
-            let cfg = Td3OeConfig {
-                batch,
-                ..Default::default()
-            };
-            let mut agent = Td3Oe::new(cfg, net.clone(), seed)?;
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-            let mut buf = ReplayBuffer::new(net.pooled_dim(), 2, 4096);
-            for _ in 0..4096 {
-                let o: Vec<f32> = (0..net.pooled_dim())
-                    .map(|_| rng.random_range(0.0..1.0))
-                    .collect();
-                let n: Vec<f32> = (0..net.pooled_dim())
-                    .map(|_| rng.random_range(0.0..1.0))
-                    .collect();
-                buf.push(&Transition {
-                    obs: &o,
-                    action: &[rng.random_range(0.0..1.0), rng.random_range(-1.0..1.0)],
-                    expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
-                    next_expert: [rng.random_range(0.0..0.55), rng.random_range(-1.0..1.0)],
-                    reward: rng.random_range(-1.0..0.0),
-                    next_obs: &n,
-                    done: false,
-                })?;
-            }
-            let mut times = Vec::new();
-            // Update durations with and without the delayed actor step.
-            let (mut with_actor, mut critic_only) = (Vec::new(), Vec::new());
-            for i in 0..iters + 5 {
-                let b = buf.sample(&mut rng, batch, agent.device())??;
-                let t0 = Instant::now();
-                let stats = agent.update(&b)?;
-                if i >= 5 {
-                    let ms = t0.elapsed().as_secs_f64() * 1e3;
-                    times.push(ms);
-                    match stats.actor {
-                        Some(_) => with_actor.push(ms),
-                        None => critic_only.push(ms),
-                    }
-                }
-            }
-            let mean_of = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-            let mean = mean_of(&times);
-            times.sort_by(f64::total_cmp);
+            let b = learner::bench::bench_update(&net, batch, iters, seed)?;
             println!(
                 "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates; critic step only {:.2} ms, with the delayed actor step {:.2} ms",
                 net.sectors,
                 net.gru_hidden,
                 net.hidden,
                 std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into()),
-                mean,
-                times[times.len() / 2],
-                times[times.len() - 1],
-                mean_of(&critic_only),
-                mean_of(&with_actor),
+                b.mean_ms,
+                b.p50_ms,
+                b.max_ms,
+                b.critic_only_ms,
+                b.with_actor_ms,
             );
             Ok(())
         }

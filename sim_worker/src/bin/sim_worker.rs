@@ -5,7 +5,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_worker::Map;
-use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSummary, PlannerController};
+use sim_worker::collector::CollectorConfig;
+use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSpec, PlannerController};
 use sim_worker::planner::PlannerKind;
 use sim_worker::policy::{OnnxPolicy, PolicyController};
 use sim_worker::world::WorldConfig;
@@ -82,7 +83,7 @@ enum Cmd {
         #[arg(long = "remote")]
         remotes: Vec<String>,
         #[command(flatten)]
-        net: NetArgs,
+        net: node::ZenohArgs,
         /// How long to wait for each remote action before executing the expert's.
         #[arg(long, default_value_t = 200)]
         deadline_ms: u64,
@@ -184,7 +185,7 @@ enum Cmd {
         #[arg(long)]
         max_steps: Option<u64>,
         #[command(flatten)]
-        net: NetArgs,
+        net: node::ZenohArgs,
         #[command(flatten)]
         world: WorldArgs,
         /// Write what the worker did as JSON.
@@ -210,36 +211,13 @@ enum Cmd {
         #[arg(long, default_value_t = 500)]
         period_ms: u64,
         #[command(flatten)]
-        net: NetArgs,
+        net: node::ZenohArgs,
         #[command(flatten)]
         world: WorldArgs,
         /// Write the executed commands and totals as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
     },
-}
-
-#[derive(clap::Args)]
-struct NetArgs {
-    /// zenoh endpoint(s) to connect to (the server: tcp/127.0.0.1:7447).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: Vec<String>,
-    /// zenoh endpoint(s) to listen on (e.g. for a robot agent to reach a body).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// zenoh JSON5 configuration (overrides --connect/--listen; ZENOH_CONFIG too).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-}
-
-impl NetArgs {
-    fn endpoints(&self) -> protocol::net::Endpoints {
-        protocol::net::Endpoints {
-            config_file: self.zenoh_config.clone(),
-            listen: self.listen.clone(),
-            connect: self.connect.clone(),
-        }
-    }
 }
 
 fn write_json<T: serde::Serialize>(path: &Option<PathBuf>, v: &T) -> Result<()> {
@@ -254,6 +232,7 @@ fn write_json<T: serde::Serialize>(path: &Option<PathBuf>, v: &T) -> Result<()> 
 }
 
 fn main() {
+    node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -276,19 +255,29 @@ fn run(cli: Cli) -> Result<()> {
             report,
         } => {
             let (map, cfg) = world.load()?;
-            let mut c = sim_worker::remote::TrainWorkerConfig::new(&run, &worker, net.endpoints());
-            c.exploration_noise = exploration_noise;
-            c.warmup_noise = warmup_noise;
+            let mut c = sim_worker::remote::TrainWorkerConfig::new(
+                &run,
+                &worker,
+                net.endpoints(node::Side::Connect),
+            );
+            c.collector = CollectorConfig {
+                exploration_noise,
+                warmup_noise,
+                end_step: max_steps,
+                ..CollectorConfig::new(seed)
+            };
             c.expert = expert;
-            c.seed = seed;
             c.batch = batch;
-            c.max_steps = max_steps;
             c.world = cfg;
-            let w = sim_worker::remote::TrainWorker::new(c, map).map_err(anyhow::Error::msg)?;
-            let r = w.run(&|| false).map_err(anyhow::Error::msg)?;
-            eprintln!(
+            let w = sim_worker::remote::TrainWorker::new(c, map)?;
+            let r = w.run(&|| false)?;
+            tracing::info!(
                 "worker {worker}: {} steps, {} episodes, {} transitions acknowledged, {} deferred, actor v{}",
-                r.env_steps, r.episodes, r.transitions_acked, r.deferred, r.last_actor_version
+                r.env_steps,
+                r.episodes,
+                r.transitions_acked,
+                r.deferred,
+                r.last_actor_version
             );
             write_json(&report, &r)
         }
@@ -307,7 +296,7 @@ fn run(cli: Cli) -> Result<()> {
             let b = sim_worker::remote::Body::new(
                 sim_worker::remote::BodyConfig {
                     robot,
-                    endpoints: net.endpoints(),
+                    endpoints: net.endpoints(node::Side::Connect),
                     expert,
                     world: cfg,
                     seed,
@@ -316,12 +305,18 @@ fn run(cli: Cli) -> Result<()> {
                     max_steps,
                 },
                 map,
-            )
-            .map_err(anyhow::Error::msg)?;
-            let r = b.run(&|| false).map_err(anyhow::Error::msg)?;
-            eprintln!(
+            )?;
+            let r = b.run(&|| false)?;
+            tracing::info!(
                 "body: {} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
-                r.steps, r.episodes, r.reached, r.policy, r.projected, r.fallback, r.stop, r.none
+                r.steps,
+                r.episodes,
+                r.reached,
+                r.policy,
+                r.projected,
+                r.fallback,
+                r.stop,
+                r.none
             );
             write_json(&report, &r)
         }
@@ -388,99 +383,76 @@ fn run(cli: Cli) -> Result<()> {
             if !order.contains(&baseline) {
                 order.insert(0, baseline);
             }
-            let bar = ProgressBar::new(
-                (episodes * (order.len() + policies.len() + remotes.len())) as u64,
-            );
+            let mut methods: Vec<MethodSpec> = order
+                .iter()
+                .map(|k| MethodSpec::planner(*k, &ecfg.world.planners))
+                .collect();
+            for (name, path) in &policies {
+                let policy = OnnxPolicy::load(name, path, ecfg.world.observation_layout())?;
+                methods.push(MethodSpec::onnx(
+                    name,
+                    path,
+                    policy,
+                    &ecfg.world.planners,
+                    reference,
+                )?);
+            }
+            let mut remote_stats = Vec::new();
+            if !remotes.is_empty() {
+                let session = node::open(&net.endpoints(node::Side::Connect))?;
+                let deadline = std::time::Duration::from_millis(deadline_ms);
+                for name in &remotes {
+                    let stats = Arc::new(sim_worker::remote::RemoteStats::default());
+                    remote_stats.push((name.clone(), stats.clone()));
+                    let (s, n) = (session.clone(), name.clone());
+                    methods.push(MethodSpec {
+                        method: eval::EvalMethod {
+                            name: name.clone(),
+                            driver: "remote".into(),
+                            model: None,
+                        },
+                        planner: None,
+                        make: Box::new(move || {
+                            Box::new(sim_worker::remote::RemotePolicy::new(
+                                &n,
+                                s.clone(),
+                                deadline,
+                                stats.clone(),
+                            ))
+                        }),
+                    });
+                }
+            }
+            let bar = ProgressBar::new((episodes * methods.len()) as u64);
             bar.set_style(
                 ProgressStyle::with_template(
                     "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
                 )
-                .unwrap()
+                .expect("a valid template")
                 .progress_chars("=> "),
             );
-            let mut runs = Vec::new();
-            for kind in &order {
-                bar.set_message(kind.name());
-                let params = ecfg.world.planners.clone();
-                let make = move || -> Box<dyn eval::Controller> {
-                    Box::new(PlannerController::with_params(*kind, &params))
-                };
-                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
-                    .map_err(anyhow::Error::msg)?;
-                runs.push((Some(*kind), run));
-            }
-            for (name, path) in &policies {
-                let policy = OnnxPolicy::load(name, path, ecfg.world.observation_dim())?;
-                bar.set_message(name.clone());
-                let planners = ecfg.world.planners.clone();
-                // Every episode gets its own session; a model that loaded once
-                // loads again from the same bytes.
-                let make = move || -> Box<dyn eval::Controller> {
-                    Box::new(
-                        PolicyController::new(&policy, &planners, reference)
-                            .expect("the model loaded and was checked above"),
-                    )
-                };
-                let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
-                    .map_err(anyhow::Error::msg)?;
-                runs.push((None, run));
-            }
-            if !remotes.is_empty() {
-                let session =
-                    sim_worker::remote::open(&net.endpoints()).map_err(anyhow::Error::msg)?;
-                for name in &remotes {
-                    bar.set_message(name.clone());
-                    let stats = Arc::new(sim_worker::remote::RemoteStats::default());
-                    let (s, st, n) = (session.clone(), stats.clone(), name.clone());
-                    let deadline = std::time::Duration::from_millis(deadline_ms);
-                    let make = move || -> Box<dyn eval::Controller> {
-                        Box::new(sim_worker::remote::RemotePolicy::new(
-                            &n,
-                            s.clone(),
-                            deadline,
-                            st.clone(),
-                        ))
-                    };
-                    let run = eval::evaluate(&map, &ecfg, &make, &|| bar.inc(1))
-                        .map_err(anyhow::Error::msg)?;
-                    let n = |c: &std::sync::atomic::AtomicU64| {
-                        c.load(std::sync::atomic::Ordering::Relaxed)
-                    };
-                    eprintln!(
-                        "remote {name}: {} inside, {} projected, {} server fallbacks, {} no answer (expert executed)",
-                        n(&stats.policy),
-                        n(&stats.projected),
-                        n(&stats.server_expert),
-                        n(&stats.fallback)
+            let evaluation = eval::evaluate_methods(&map, &ecfg, baseline, methods, &|name| {
+                bar.set_message(name.to_string());
+                bar.inc(1)
+            })?;
+            bar.finish_and_clear();
+            for (name, stats) in &remote_stats {
+                let n =
+                    |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+                tracing::info!(
+                    "remote {name}: {} inside, {} projected, {} server fallbacks, {} no answer (expert executed)",
+                    n(&stats.policy),
+                    n(&stats.projected),
+                    n(&stats.server_expert),
+                    n(&stats.fallback)
+                );
+                if n(&stats.policy) + n(&stats.projected) + n(&stats.server_expert) == 0 {
+                    bail!(
+                        "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
+                        net.connect
                     );
-                    if n(&stats.policy) + n(&stats.projected) + n(&stats.server_expert) == 0 {
-                        bail!(
-                            "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
-                            net.connect
-                        );
-                    }
-                    runs.push((None, run));
                 }
             }
-            bar.finish_and_clear();
-            let base_eps = runs
-                .iter()
-                .find(|(k, _)| *k == Some(baseline))
-                .map(|(_, r)| r.episodes.clone())
-                .unwrap_or_default();
-            let rows: Vec<MethodSummary> = runs
-                .iter()
-                .map(|(k, r)| {
-                    eval::summarize_method(
-                        &r.episodes,
-                        if *k == Some(baseline) {
-                            None
-                        } else {
-                            Some(&base_eps)
-                        },
-                    )
-                })
-                .collect();
             println!(
                 "Table I — {} episodes, seeds {}..{}, map {}, baseline {}, similarity to {}",
                 episodes,
@@ -490,77 +462,28 @@ fn run(cli: Cli) -> Result<()> {
                 baseline,
                 reference
             );
-            print!("{}", eval::format_table(&rows, reference));
+            print!("{}", evaluation.table());
             println!(
                 "Steps over episodes that reached the goal; proximity = % of steps with clearance < 0.5 m; p: Welch's t-test."
             );
             if let Some(dir) = out {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
-                let ext = if format == Format::Csv {
-                    "csv"
-                } else {
-                    "jsonl"
-                };
-                let all_eps: Vec<_> = runs.iter().flat_map(|(_, r)| r.episodes.clone()).collect();
-                let all_sig: Vec<_> = runs.iter().flat_map(|(_, r)| r.signals.clone()).collect();
-                let mut methods: Vec<eval::EvalMethod> = order
-                    .iter()
-                    .map(|k| eval::EvalMethod {
-                        name: k.name().to_string(),
-                        driver: "planner".into(),
-                        model: None,
-                    })
-                    .collect();
-                methods.extend(policies.iter().map(|(name, path)| eval::EvalMethod {
-                    name: name.clone(),
-                    driver: "onnx".into(),
-                    model: Some(path.display().to_string()),
-                }));
-                methods.extend(remotes.iter().map(|name| eval::EvalMethod {
-                    name: name.clone(),
-                    driver: "remote".into(),
-                    model: None,
-                }));
-                let manifest = eval::EvalManifest {
-                    map: map.name.clone(),
-                    episodes,
-                    seed,
-                    source: match &ecfg.source {
-                        EpisodeSource::Random { .. } => "random".into(),
-                        EpisodeSource::Scenario(s) => s.clone(),
-                    },
-                    baseline: baseline.name().to_string(),
-                    reference: reference.name().to_string(),
-                    methods,
-                    created_ms: std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_millis() as i64),
-                };
                 if format == Format::Csv {
-                    eval::write_records(&dir.join(format!("episodes.{ext}")), &all_eps, true)?;
-                    eval::write_records(&dir.join(format!("signals.{ext}")), &all_sig, true)?;
+                    eval::write_csv(&dir.join("episodes.csv"), &evaluation.episodes())?;
+                    eval::write_csv(&dir.join("signals.csv"), &evaluation.signals())?;
                 } else {
-                    let runs: Vec<_> = runs.into_iter().map(|(_, r)| r).collect();
-                    eval::write_eval_dir(&dir, &manifest, &runs)?;
+                    evaluation.write_dir(&dir)?;
                 }
-                eprintln!(
+                tracing::info!(
                     "wrote {} episodes and {} step signals to {}",
-                    all_eps.len(),
-                    all_sig.len(),
+                    evaluation.episodes().len(),
+                    evaluation.signals().len(),
                     dir.display()
                 );
             }
             if let Some(p) = summary_json {
-                let doc = serde_json::json!({
-                    "map": map.name,
-                    "episodes": episodes,
-                    "seed": seed,
-                    "baseline": baseline.name(),
-                    "reference": reference.name(),
-                    "methods": rows,
-                });
-                std::fs::write(&p, serde_json::to_string_pretty(&doc)?)
+                std::fs::write(&p, serde_json::to_string_pretty(&evaluation.summary())?)
                     .with_context(|| format!("writing {}", p.display()))?;
             }
             Ok(())
@@ -573,8 +496,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let (map, cfg) = world.load()?;
-            let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed)
-                .map_err(anyhow::Error::msg)?;
+            let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed)?;
             println!(
                 "control steps/s (1 core, {} pedestrians, {} beams, DWA every step): {:.0}",
                 r.pedestrians, r.beams, r.control_steps_per_s
@@ -623,15 +545,11 @@ fn run(cli: Cli) -> Result<()> {
             };
             let params = cfg.planners.clone();
             let step_s = cfg.episode.control_period;
-            let obs_dim = cfg.observation_dim();
+            let layout = cfg.observation_layout();
             let mut w = sim_worker::World::new(map.clone(), cfg)?;
             let mut reference = planner.build_with(&params);
             let loaded = match &policy {
-                Some(path) => Some(OnnxPolicy::load(
-                    &path.display().to_string(),
-                    path,
-                    obs_dim,
-                )?),
+                Some(path) => Some(OnnxPolicy::load(&path.display().to_string(), path, layout)?),
                 None => None,
             };
             let mut ctrl: Box<dyn eval::Controller> = match &loaded {

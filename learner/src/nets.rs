@@ -84,37 +84,48 @@ impl NetConfig {
         self.gru_hidden + 2 * self.embed
     }
 
-    pub fn validate(&self) -> std::result::Result<(), String> {
+    /// The observation these networks read.
+    pub fn layout(&self) -> protocol::ObservationLayout {
+        protocol::ObservationLayout {
+            history: self.history,
+            beams: self.beams,
+            range_max: self.max_range,
+        }
+    }
+
+    pub fn validate(&self) -> std::result::Result<(), NetConfigError> {
         if self.sectors == 0 || !self.beams.is_multiple_of(self.sectors) {
-            return Err(format!(
+            return Err(NetConfigError(format!(
                 "sectors ({}) must divide beams ({})",
                 self.sectors, self.beams
-            ));
+            )));
         }
         if self.history == 0 || self.max_range <= 0.0 {
-            return Err("history must be >= 1 and max_range > 0".into());
-        }
-        if self.conv_out_len() == 0 {
-            return Err(format!(
-                "{} sectors are too few for the convolutions",
-                self.sectors
+            return Err(NetConfigError(
+                "history must be >= 1 and max_range > 0".into(),
             ));
         }
+        if self.conv_out_len() == 0 {
+            return Err(NetConfigError(format!(
+                "{} sectors are too few for the convolutions",
+                self.sectors
+            )));
+        }
         if self.action_low.is_empty() || self.action_low.len() != self.action_high.len() {
-            return Err(format!(
+            return Err(NetConfigError(format!(
                 "action bounds need equal, non-zero lengths, got {} and {}",
                 self.action_low.len(),
                 self.action_high.len()
-            ));
+            )));
         }
         if (0..self.action_dim()).any(|i| {
             self.action_high[i].partial_cmp(&self.action_low[i])
                 != Some(std::cmp::Ordering::Greater)
         }) {
-            return Err(format!(
+            return Err(NetConfigError(format!(
                 "action box {:?}..{:?} is empty",
                 self.action_low, self.action_high
-            ));
+            )));
         }
         Ok(())
     }
@@ -128,6 +139,11 @@ impl NetConfig {
         (l1 - 3) / 2 + 1
     }
 }
+
+/// Network sizes that do not fit together.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct NetConfigError(pub String);
 
 /// Min-pool a flat observation on the CPU exactly as [`Encoder::pool`] does:
 /// [H*beams + 5] -> [H*S + 5]. The replay buffer stores observations this way

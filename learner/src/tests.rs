@@ -61,7 +61,7 @@ fn random_obs(cfg: &NetConfig, b: usize, dev: &Device) -> Tensor {
 }
 
 fn varmap_init(vm: &VarMap, seed: u64) {
-    crate::learner::agent::seeded_init(vm, seed).unwrap();
+    crate::agent::seeded_init(vm, seed).unwrap();
 }
 
 #[test]
@@ -277,7 +277,7 @@ fn networks_have_the_documented_shapes() {
 /// values and gradients.
 #[test]
 fn dense_and_gru_equal_candle_nn_layers() {
-    use crate::learner::nets::{Encoder, dense};
+    use crate::nets::{Encoder, dense};
     use candle_core::Module;
     use candle_nn::rnn::{GRUConfig, RNN};
     let dev = Device::Cpu;
@@ -370,7 +370,7 @@ fn dense_and_gru_equal_candle_nn_layers() {
 /// values, and gradients of the weights and biases through candle's backward.
 #[test]
 fn fused_scan_convolutions_equal_the_candle_formulation() {
-    use crate::learner::nets::Encoder;
+    use crate::nets::Encoder;
     let dev = Device::Cpu;
     for cfg in [small_cfg(), NetConfig::default()] {
         let vm = VarMap::new();
@@ -520,8 +520,8 @@ fn fused_twin_heads_equal_the_candle_formulation() {
 
 mod agent_support {
     use super::*;
-    use crate::learner::nets::pool_observation;
-    use crate::learner::replay::{ReplayBuffer, Transition};
+    use crate::nets::pool_observation;
+    use crate::replay::{ReplayBuffer, Transition};
     use rand::SeedableRng;
 
     pub fn filled_buffer(cfg: &NetConfig, n: usize, seed: u64) -> ReplayBuffer {
@@ -554,9 +554,9 @@ mod agent_support {
 mod agent {
     use super::agent_support::filled_buffer;
     use super::*;
-    use crate::learner::agent::{Td3Oe, Td3OeConfig};
-    use crate::learner::nets::pool_observation;
-    use crate::learner::replay::{ReplayBuffer, ReplayError, Transition};
+    use crate::agent::{Td3Oe, Td3OeConfig};
+    use crate::nets::pool_observation;
+    use crate::replay::{ReplayBuffer, ReplayError, Transition};
     use rand::SeedableRng;
 
     #[test]
@@ -726,7 +726,7 @@ mod agent {
     /// The sharded and the whole-batch gradient of every variable `opt` updates
     /// agree to 1e-4 relative; returns how many variables were compared.
     fn assert_same_gradients(
-        opt: &crate::learner::adam::Adam,
+        opt: &crate::adam::Adam,
         sharded: &candle_core::backprop::GradStore,
         full: &candle_core::backprop::GradStore,
     ) -> usize {
@@ -743,7 +743,7 @@ mod agent {
 
     #[test]
     fn sharded_critic_gradient_equals_the_full_batch_gradient() {
-        use crate::learner::agent::merge_gradients;
+        use crate::agent::merge_gradients;
         let cfg = small_cfg();
         let buf = filled_buffer(&cfg, 200, 4);
         let mut agent = Td3Oe::new(Td3OeConfig::default(), cfg, 3).unwrap();
@@ -848,16 +848,16 @@ mod agent {
 
 mod checkpoints {
     use super::agent_support::*;
-    use crate::learner::agent::{Td3Oe, Td3OeConfig};
-    use crate::learner::checkpoint::CheckpointError;
+    use crate::agent::{Td3Oe, Td3OeConfig};
+    use crate::checkpoint::CheckpointError;
     use rand::SeedableRng;
 
     /// `n` seeded minibatches of 16.
     fn sample_batches(
-        buf: &crate::learner::replay::ReplayBuffer,
+        buf: &crate::replay::ReplayBuffer,
         n: usize,
         seed: u64,
-    ) -> Vec<crate::learner::replay::Batch> {
+    ) -> Vec<crate::replay::Batch> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         (0..n)
             .map(|_| {
@@ -923,7 +923,7 @@ mod checkpoints {
             .unwrap()
             .save_checkpoint(&dir, serde_json::Value::Null)
             .unwrap();
-        let other = crate::learner::nets::NetConfig {
+        let other = crate::nets::NetConfig {
             gru_hidden: 16,
             ..cfg.clone()
         };
@@ -962,7 +962,7 @@ mod checkpoints {
     /// with the same losses and temperature as one never stopped.
     #[test]
     fn a_resumed_residual_learner_continues_exactly() {
-        use crate::learner::residual::{ResidualConfig, ResidualSac};
+        use crate::residual::{ResidualConfig, ResidualSac};
         let cfg = super::small_cfg();
         let buf = filled_buffer(&cfg, 200, 6);
         let tcfg = Td3OeConfig {
@@ -1018,8 +1018,8 @@ mod checkpoints {
 
 mod residual {
     use super::*;
-    use crate::learner::agent::Td3OeConfig;
-    use crate::learner::residual::*;
+    use crate::agent::Td3OeConfig;
+    use crate::residual::*;
 
     #[test]
     fn residual_stays_within_rho_eq10_and_log_prob_matches_the_density() {

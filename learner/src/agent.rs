@@ -90,7 +90,7 @@ impl Td3OeConfig {
     }
 }
 
-/// What one update measured (the certificate monitoring of issue 3).
+/// What one update measured (the certificate's monitoring).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct UpdateStats {
     pub critic_loss: f64,
@@ -143,7 +143,8 @@ impl Td3Oe {
         seed: u64,
     ) -> std::result::Result<Self, LearnerError> {
         cfg.validate()?;
-        net.validate().map_err(LearnerError::Config)?;
+        net.validate()
+            .map_err(|e| LearnerError::Config(e.to_string()))?;
         if cfg.expert_term && net.action_dim() != 2 {
             return Err(LearnerError::Config(format!(
                 "the expert term compares (v, w) commands, but the actor has {} outputs",

@@ -6,11 +6,11 @@
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use learner::agent::{Td3Oe, Td3OeConfig, seeded_init};
+use learner::export::{INPUT, OUTPUT, export_actor};
+use learner::nets::{Actor, NetConfig};
 use ort::session::Session;
 use rand::{Rng, SeedableRng};
-use server::learner::agent::{Td3Oe, Td3OeConfig, seeded_init};
-use server::learner::export::{INPUT, OUTPUT, export_actor};
-use server::learner::nets::{Actor, NetConfig};
 use std::path::PathBuf;
 
 fn onnxruntime_library() -> PathBuf {
@@ -145,7 +145,7 @@ fn exported_actor_matches_candle_in_onnxruntime() {
 
 #[test]
 fn learner_export_carries_the_certificate_metadata() {
-    use server::learner::agent::{Td3Oe, Td3OeConfig};
+    use learner::agent::{Td3Oe, Td3OeConfig};
     let cfg = NetConfig::default();
     let agent = Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 3).unwrap();
     let bytes = agent.export_onnx("td3oe", "dwa", 12345).unwrap();
@@ -174,14 +174,14 @@ fn learner_export_carries_the_certificate_metadata() {
 
 #[test]
 fn residual_and_applr_exports_match_candle() {
-    use server::learner::residual::{ResidualConfig, ResidualSac};
+    use learner::residual::{ResidualConfig, ResidualSac};
     let cfg = NetConfig::default();
     let env = environment();
     let n = 8;
     let obs = observations(&cfg, n, 9);
     let pooled: Vec<Vec<f32>> = obs
         .chunks(cfg.obs_dim())
-        .map(|o| server::learner::nets::pool_observation(&cfg, o))
+        .map(|o| learner::nets::pool_observation(&cfg, o))
         .collect();
 
     // Residual: a trained-like (non-zero) mean, inputs obs and expert.
@@ -277,8 +277,8 @@ fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
     let path = dir.join("model.onnx");
     std::fs::write(&path, agent.export_onnx("td3oe", "dwa", 1).unwrap()).unwrap();
     let wc = WorldConfig::default();
-    let policy = OnnxPolicy::load("rl_oe", &path, wc.observation_dim()).unwrap();
-    assert_eq!(policy.method, "td3oe");
+    let policy = OnnxPolicy::load("rl_oe", &path, wc.observation_layout()).unwrap();
+    assert_eq!(policy.card.method, "td3oe");
     let map = std::sync::Arc::new(sim_worker::map::Map::hospital());
     let spec = sim_worker::scenario::EpisodeSpec::random(&map, 3, 4, wc.robot.radius).unwrap();
     let mut world = World::new(map.clone(), wc.clone()).unwrap();
@@ -304,7 +304,7 @@ fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
         let mut w = World::new(map, wc.clone()).unwrap();
         w.reset(&spec).unwrap().to_vec()
     };
-    let pooled = server::learner::nets::pool_observation(&cfg, &obs0);
+    let pooled = learner::nets::pool_observation(&cfg, &obs0);
     let want = agent.act_pooled(&pooled).unwrap();
     assert!(
         (first.cmd_v - want[0] as f64).abs() < 1e-4 && (first.cmd_w - want[1] as f64).abs() < 1e-4,
@@ -320,14 +320,35 @@ fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
     let other = Td3Oe::new(Td3OeConfig::default(), small, 1).unwrap();
     let p2 = dir.join("small.onnx");
     std::fs::write(&p2, other.export_onnx("td3oe", "dwa", 1).unwrap()).unwrap();
-    let err = OnnxPolicy::load("x", &p2, wc.observation_dim())
+    let err = OnnxPolicy::load("x", &p2, wc.observation_layout())
         .err()
         .unwrap()
         .to_string();
-    assert!(err.contains("expects observations of 293 values"), "{err}");
+    assert!(
+        err.contains(
+            "reads 4 scans of 72 beams to 3.5 m, this world produces 4 scans of 720 beams"
+        ),
+        "{err}"
+    );
+    // The card's layout is checked, not only its length: 8 scans of 360 beams
+    // are as many values as 4 of 720.
+    let same_length = NetConfig {
+        beams: 360,
+        history: 8,
+        ..NetConfig::default()
+    };
+    assert_eq!(same_length.obs_dim(), wc.observation_dim());
+    let other = Td3Oe::new(Td3OeConfig::default(), same_length, 1).unwrap();
+    let p4 = dir.join("same_length.onnx");
+    std::fs::write(&p4, other.export_onnx("td3oe", "dwa", 1).unwrap()).unwrap();
+    let err = OnnxPolicy::load("x", &p4, wc.observation_layout())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("reads 8 scans of 360 beams"), "{err}");
     // Not an ONNX file at all.
     let p3 = dir.join("junk.onnx");
     std::fs::write(&p3, b"not a model").unwrap();
-    assert!(OnnxPolicy::load("x", &p3, wc.observation_dim()).is_err());
+    assert!(OnnxPolicy::load("x", &p3, wc.observation_layout()).is_err());
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -1,11 +1,11 @@
 //! Short seeded training runs on a small world and small networks: the
 //! collector/learner loop is repeatable, truncation is not termination, the
-//! warm-up and exploration noise are applied, a resumed run continues, and bad
-//! configurations are refused.
+//! warm-up noise is applied, a resumed run continues, every method trains as
+//! recorded before the loop was shared with the hub, and bad configurations
+//! are refused.
 
-use rand::SeedableRng;
-use server::learner::replay::ReplayBuffer;
-use server::learner::train::{Method, TrainConfig, TrainError, TrainRequest, noisy, train};
+use learner::replay::ReplayBuffer;
+use learner::{Method, TrainConfig, TrainError, TrainRequest, train};
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
 use std::path::{Path, PathBuf};
@@ -54,7 +54,7 @@ fn run(
     out: &Path,
     cfg: TrainConfig,
     resume: bool,
-) -> Result<server::learner::train::TrainSummary, TrainError> {
+) -> Result<learner::run::TrainSummary, TrainError> {
     train(
         TrainRequest {
             method,
@@ -217,37 +217,6 @@ fn truncation_is_stored_as_bootstrap_and_warmup_noise_is_applied() {
     }
     let _ = std::fs::remove_dir_all(out);
     let _ = std::fs::remove_dir_all(quiet);
-}
-
-#[test]
-fn exploration_noise_has_the_configured_spread() {
-    let cfg = tiny();
-    let net = cfg.net_for(Method::Td3oe);
-    let half = net.action_half_span();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let base = [0.4f32, 0.0];
-    let n = 20000;
-    let draws: Vec<Vec<f32>> = (0..n)
-        .map(|_| noisy(&base, 0.1, &half, &net, &mut rng))
-        .collect();
-    for d in 0..2 {
-        let mean = draws.iter().map(|v| v[d] as f64).sum::<f64>() / n as f64;
-        let var = draws
-            .iter()
-            .map(|v| (v[d] as f64 - mean).powi(2))
-            .sum::<f64>()
-            / n as f64;
-        assert!((mean - base[d] as f64).abs() < 0.01, "dim {d}: mean {mean}");
-        assert!(
-            (var.sqrt() - 0.1 * half[d]).abs() < 0.01 * half[d] + 1e-3,
-            "dim {d}: std {} vs {}",
-            var.sqrt(),
-            0.1 * half[d]
-        );
-    }
-    // Clipped to the box.
-    let edge = noisy(&[1.0, 1.5], 1.0, &half, &net, &mut rng);
-    assert!(edge[0] <= 1.0 && edge[1] <= 1.5);
 }
 
 #[test]

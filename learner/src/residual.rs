@@ -169,7 +169,8 @@ impl ResidualSac {
         seed: u64,
     ) -> std::result::Result<Self, LearnerError> {
         cfg.validate()?;
-        net.validate().map_err(LearnerError::Config)?;
+        net.validate()
+            .map_err(|e| LearnerError::Config(e.to_string()))?;
         if net.action_dim() != 2 {
             return Err(LearnerError::Config(
                 "the residual policy acts on (v, w) commands".into(),

@@ -14,12 +14,13 @@ use onnx_protobuf::{
     StringStringEntryProto, TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
     attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
 };
+use protocol::model_card::{ModelCard, PolicyOutput, decimal_of_f32};
 
 pub const OPSET: i64 = 17;
-pub const INPUT: &str = "obs";
-pub const OUTPUT: &str = "action";
-/// Second input of Residual models: the expert's command a_e [N, 2].
-pub const EXPERT_INPUT: &str = "expert";
+/// The graph's inputs and output (the model card names them).
+pub use protocol::model_card::{
+    INPUT_EXPERT as EXPERT_INPUT, INPUT_OBSERVATION as INPUT, OUTPUT_ACTION as OUTPUT,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
@@ -416,48 +417,27 @@ fn finish_model(
         .map_err(|e| ExportError::Encode(e.to_string()))
 }
 
-fn pairs(kv: &[(&str, String)]) -> Vec<(String, String)> {
-    kv.iter().map(|(k, v)| (k.to_string(), v.clone())).collect()
-}
-
-/// The metadata every exported policy carries (the server checks it at load).
-fn common_metadata(
+/// The card every exported policy carries (the server checks it at load).
+fn common_card(
     n: &NetConfig,
     method: &str,
     expert: &str,
+    output: PolicyOutput,
     eps_max: f64,
     training_steps: u64,
     updates: usize,
-) -> Vec<(String, String)> {
-    pairs(&[
-        ("method", method.to_string()),
-        ("expert", expert.to_string()),
-        ("eps_max", eps_max.to_string()),
-        ("observation_layout", observation_layout(n)),
-        ("observation_dim", n.obs_dim().to_string()),
-        ("action_low", join(&n.action_low)),
-        ("action_high", join(&n.action_high)),
-        ("training_steps", training_steps.to_string()),
-        ("updates", updates.to_string()),
-    ])
-}
-
-fn join(v: &[f32]) -> String {
-    v.iter()
-        .map(|x| x.to_string())
-        .collect::<Vec<_>>()
-        .join(",")
-}
-
-/// The observation layout string stored in every exported model.
-pub fn observation_layout(cfg: &NetConfig) -> String {
-    format!(
-        "float32[N, {}]: {} scans x {} beams (oldest first, range m, no return = {} m), then v (m/s), w (rad/s), sin(bearing), cos(bearing), distance (m) of the waypoint",
-        cfg.obs_dim(),
-        cfg.history,
-        cfg.beams,
-        cfg.max_range
-    )
+) -> ModelCard {
+    let bounds = |v: &[f32]| Some(v.iter().map(|x| decimal_of_f32(*x)).collect());
+    ModelCard {
+        expert: Some(expert.to_string()),
+        eps_max: Some(eps_max),
+        observation: Some(n.layout()),
+        action_low: bounds(&n.action_low),
+        action_high: bounds(&n.action_high),
+        training_steps: Some(training_steps),
+        updates: Some(updates as u64),
+        ..ModelCard::new(method, output)
+    }
 }
 
 impl super::agent::Td3Oe {
@@ -473,18 +453,25 @@ impl super::agent::Td3Oe {
         let c = &self.cfg;
         let n = &self.net;
         let output = if n.action_dim() == 2 {
-            "command"
+            PolicyOutput::Command
         } else {
-            "dwa_parameters"
+            PolicyOutput::DwaParameters
         };
-        let mut meta = common_metadata(n, method, expert, c.eps_max, training_steps, self.updates);
-        meta.extend(pairs(&[
-            ("g_max", c.g_max.to_string()),
-            ("lambda0", c.lambda0().to_string()),
-            ("inputs", INPUT.to_string()),
-            ("output", output.to_string()),
-        ]));
-        export_actor(&self.actor, n, &meta)
+        let card = ModelCard {
+            g_max: Some(c.g_max),
+            lambda0: Some(c.lambda0()),
+            inputs: vec![INPUT.to_string()],
+            ..common_card(
+                n,
+                method,
+                expert,
+                output,
+                c.eps_max,
+                training_steps,
+                self.updates,
+            )
+        };
+        export_actor(&self.actor, n, &card.to_metadata())
     }
 }
 
@@ -492,19 +479,25 @@ impl super::residual::ResidualSac {
     /// Export the deterministic Residual policy (inputs: observation and a_e).
     pub fn export_onnx(&self, expert: &str, training_steps: u64) -> Result<Vec<u8>, ExportError> {
         let n = &self.net;
-        let mut meta = common_metadata(
+        let card = ModelCard {
+            rho: Some(self.rho()),
+            inputs: vec![INPUT.to_string(), EXPERT_INPUT.to_string()],
+            ..common_card(
+                n,
+                "residual",
+                expert,
+                PolicyOutput::Command,
+                self.cfg.eps_max,
+                training_steps,
+                self.updates,
+            )
+        };
+        export_residual(
+            &self.critic.encoder,
+            &self.actor.head,
+            self.rho(),
             n,
-            "residual",
-            expert,
-            self.cfg.eps_max,
-            training_steps,
-            self.updates,
-        );
-        meta.extend(pairs(&[
-            ("rho", self.rho().to_string()),
-            ("inputs", format!("{INPUT},{EXPERT_INPUT}")),
-            ("output", "command".to_string()),
-        ]));
-        export_residual(&self.critic.encoder, &self.actor.head, self.rho(), n, &meta)
+            &card.to_metadata(),
+        )
     }
 }

@@ -1,0 +1,129 @@
+//! `server train`: a run in one process, the collector's steps fed to the
+//! learner loop through [`LocalFeed`].
+
+use crate::config::TrainConfig;
+use crate::error::TrainError;
+use crate::learner_loop::{Budget, LearnerLoop, LoopConfig};
+use crate::local::LocalFeed;
+use crate::method::{Learner, Method, Resumed};
+use crate::replay::ReplayBuffer;
+use crate::run::{RunWriter, TrainSummary};
+use artifacts::{RunDir, RunManifest, now_ms};
+use sim_worker::map::Map;
+use sim_worker::planner::PlannerKind;
+use sim_worker::world::WorldConfig;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What the caller of [`train`] asked for.
+pub struct TrainRequest {
+    pub method: Method,
+    pub expert: PlannerKind,
+    pub steps: u64,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub cfg: TrainConfig,
+    pub map: Arc<Map>,
+}
+
+/// Checks what every run of `method` against `expert` needs.
+pub fn check_method(method: Method, expert: PlannerKind) -> Result<(), TrainError> {
+    if method == Method::Applr && expert != PlannerKind::Dwa {
+        return Err(TrainError::Config(
+            "APPLR tunes DWA's parameters: use --expert dwa".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Run (or resume) a training run; writes config.toml, run.json,
+/// metrics.jsonl, episodes.jsonl, checkpoint/, replay.bin, model.onnx and
+/// summary.json to `out`. `progress` hears the step count and a status line.
+pub fn train(
+    req: TrainRequest,
+    progress: &mut dyn FnMut(u64, &str),
+) -> Result<TrainSummary, TrainError> {
+    let TrainRequest {
+        method,
+        expert,
+        steps,
+        seed,
+        out,
+        resume,
+        cfg,
+        map,
+    } = req;
+    cfg.validate()?;
+    check_method(method, expert)?;
+    let dir = RunDir::create(out)?;
+    let net = cfg.net_for(method);
+    let (learner, buffer, start) = if resume && dir.checkpoint().exists() {
+        let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
+        let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())?;
+        (learner, buffer, at)
+    } else {
+        (
+            Learner::new(method, &cfg, seed)?,
+            ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.buffer),
+            Resumed::default(),
+        )
+    };
+    let writer = RunWriter::open(
+        dir,
+        &cfg,
+        &RunManifest {
+            method: method.name().into(),
+            expert: expert.name().into(),
+            seed,
+            target: steps,
+            source: "in-process".into(),
+            created_ms: now_ms(),
+        },
+        resume,
+    )?;
+    let t_routes = Instant::now();
+    warm_pedestrian_routes(&map, &cfg.world);
+    let routes_s = t_routes.elapsed().as_secs_f64();
+    let mut feed = LocalFeed::start(
+        method,
+        expert,
+        &cfg,
+        map,
+        cfg.collector(seed, start.env_steps, start.episodes, steps),
+        learner.snapshot()?,
+        progress,
+    )?;
+    let run = LearnerLoop {
+        method,
+        expert,
+        seed,
+        cfg: &cfg,
+        learner,
+        buffer,
+        writer,
+        start,
+        run: None,
+    };
+    let lc = LoopConfig {
+        budget: Budget::EnvSteps(steps),
+        max_owed: 1,
+        publish_every: cfg.sync_every,
+        first_version: None,
+    };
+    let (summary, _) = run.run(&mut feed, &lc, routes_s)?;
+    Ok(summary)
+}
+
+/// Every pedestrian route of the map up front, on both cores. The map caches
+/// them as episodes ask for them; cold, the early learning phase's collector
+/// spent most of its time in these A* searches (6.7% of a training run's
+/// samples in `perf`), on the learner's cores. The routes are deterministic, so
+/// when they are computed does not change any episode.
+pub fn warm_pedestrian_routes(map: &Map, world: &WorldConfig) {
+    // Without a pool the cache fills as episodes need routes, as before.
+    if let Ok(pool) = rayon::ThreadPoolBuilder::new().num_threads(2).build() {
+        pool.install(|| map.warm_routes(world.crowd.route_radius()));
+    }
+}

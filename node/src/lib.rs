@@ -1,0 +1,280 @@
+//! What every Tether process starts from: where its zenoh peers are
+//! ([`ZenohArgs`], flattened into each binary's command line), its session
+//! ([`open`]), queries with a deadline ([`query`]), its liveliness token
+//! ([`alive`]), and its log ([`init_logging`], zenoh's own diagnostics
+//! included).
+//!
+//! Tether runs on explicit endpoints: multicast and gossip scouting are off
+//! unless a zenoh configuration file says otherwise.
+
+use std::path::PathBuf;
+use std::time::Duration;
+use zenoh::Wait;
+
+/// The endpoint a server listens on and its clients connect to by default.
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// The zenoh options of every Tether binary.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// zenoh endpoint(s) to connect to (a server, a router). Default for
+    /// workers and robot agents: tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// zenoh endpoint(s) to listen on. Default for the server:
+    /// tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// zenoh JSON5 configuration file (overrides --connect and --listen;
+    /// ZENOH_CONFIG names one too).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// Which side of the default endpoint a process is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// Listens on [`DEFAULT_ENDPOINT`] when no --listen is given (the server).
+    Listen,
+    /// Connects to [`DEFAULT_ENDPOINT`] when no --connect is given (workers,
+    /// bodies, robot agents).
+    Connect,
+}
+
+impl ZenohArgs {
+    pub fn endpoints(&self, side: Side) -> Endpoints {
+        let or_default = |v: &[String], on: bool| {
+            if v.is_empty() && on {
+                vec![DEFAULT_ENDPOINT.to_string()]
+            } else {
+                v.to_vec()
+            }
+        };
+        Endpoints {
+            config_file: self.zenoh_config.clone(),
+            listen: or_default(&self.listen, side == Side::Listen),
+            connect: or_default(&self.connect, side == Side::Connect),
+        }
+    }
+}
+
+/// Where a process finds its peers.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Endpoints {
+    /// A zenoh JSON5 configuration file (real deployments); overrides the rest.
+    pub config_file: Option<PathBuf>,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+impl Endpoints {
+    /// Connect to `endpoint`, listen on nothing.
+    pub fn connect_to(endpoint: &str) -> Endpoints {
+        Endpoints {
+            connect: vec![endpoint.to_string()],
+            ..Default::default()
+        }
+    }
+
+    /// Listen on `endpoint`, connect to nothing.
+    pub fn listen_on(endpoint: &str) -> Endpoints {
+        Endpoints {
+            listen: vec![endpoint.to_string()],
+            ..Default::default()
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error("zenoh configuration {}: {source}", path.display())]
+    ConfigFile {
+        path: PathBuf,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("zenoh configuration {key} = {value}: {source}")]
+    Config {
+        key: String,
+        value: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("opening the zenoh session: {0}")]
+    Open(#[source] zenoh::Error),
+    #[error("declaring {what} on {key}: {source}")]
+    Declare {
+        what: &'static str,
+        key: String,
+        #[source]
+        source: zenoh::Error,
+    },
+}
+
+/// The file if given (or `ZENOH_CONFIG`), else a peer listening on `listen`
+/// and connecting to `connect`, with multicast and gossip scouting off and
+/// connections retried every 250 ms–1 s, so a process that starts before its
+/// peer, or outlives its restart, finds it again quickly.
+pub fn zenoh_config(e: &Endpoints) -> Result<zenoh::Config, NodeError> {
+    let env_file = std::env::var_os("ZENOH_CONFIG").map(PathBuf::from);
+    if let Some(path) = e.config_file.clone().or(env_file) {
+        return zenoh::Config::from_file(&path)
+            .map_err(|source| NodeError::ConfigFile { path, source });
+    }
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|source| NodeError::Config {
+                key: key.to_string(),
+                value,
+                source,
+            })
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    let list = |v: &[String]| {
+        format!(
+            "[{}]",
+            v.iter()
+                .map(|s| format!("\"{s}\""))
+                .collect::<Vec<_>>()
+                .join(",")
+        )
+    };
+    set(&mut c, "listen/endpoints", list(&e.listen))?;
+    set(&mut c, "connect/endpoints", list(&e.connect))?;
+    set(&mut c, "connect/exit_on_failure", "false".into())?;
+    set(&mut c, "connect/timeout_ms", "1000".into())?;
+    set(
+        &mut c,
+        "connect/retry",
+        "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }".into(),
+    )?;
+    Ok(c)
+}
+
+/// Opens a zenoh session on these endpoints (one per process: everything in
+/// it shares the session).
+pub fn open(e: &Endpoints) -> Result<zenoh::Session, NodeError> {
+    zenoh::open(zenoh_config(e)?)
+        .wait()
+        .map_err(NodeError::Open)
+}
+
+/// Declares this process's liveliness token `tether/alive/{role}/{id}`; it
+/// lives until dropped (or the process ends).
+pub fn alive(
+    session: &zenoh::Session,
+    role: &str,
+    id: &str,
+) -> Result<zenoh::liveliness::LivelinessToken, NodeError> {
+    let key = protocol::keys::alive(role, id);
+    session
+        .liveliness()
+        .declare_token(key.clone())
+        .wait()
+        .map_err(|source| NodeError::Declare {
+            what: "a liveliness token",
+            key,
+            source,
+        })
+}
+
+/// Why a query brought no payload back.
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    #[error("get {key}: {source}")]
+    Get {
+        key: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("error reply: {0}")]
+    ErrorReply(String),
+    #[error("no reply within {} ms", .0.as_millis())]
+    Timeout(Duration),
+    #[error("no reply (nobody answers the key)")]
+    NoAnswer,
+}
+
+/// One query with a deadline: the payload of the first reply.
+pub fn query(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+    deadline: Duration,
+) -> Result<Vec<u8>, QueryError> {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(deadline)
+        .wait()
+        .map_err(|source| QueryError::Get {
+            key: key.to_string(),
+            source,
+        })?;
+    match replies.recv_timeout(deadline) {
+        Ok(Some(r)) => match r.result() {
+            Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+            Err(e) => Err(QueryError::ErrorReply(
+                e.payload().try_to_string().unwrap_or_default().into_owned(),
+            )),
+        },
+        Ok(None) => Err(QueryError::Timeout(deadline)),
+        Err(_) => Err(QueryError::NoAnswer),
+    }
+}
+
+/// Sends this process's log to stderr through `tracing`: `RUST_LOG` sets the
+/// filter (default `info` for Tether, `warn` for zenoh, whose crates log
+/// through `tracing` too). Tables and progress bars stay on stdout.
+pub fn init_logging() {
+    use tracing_subscriber::EnvFilter;
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
+    // A second call (tests that run two binaries' mains) keeps the first.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    }
+
+    #[test]
+    fn each_side_gets_the_default_endpoint_it_needs() {
+        let none = Cli::parse_from(["x"]).zenoh;
+        assert_eq!(
+            none.endpoints(Side::Listen),
+            Endpoints::listen_on(DEFAULT_ENDPOINT)
+        );
+        assert_eq!(
+            none.endpoints(Side::Connect),
+            Endpoints::connect_to(DEFAULT_ENDPOINT)
+        );
+        // A server told where to connect still listens on its default.
+        let c = Cli::parse_from(["x", "--connect", "tcp/10.0.0.1:7447"]).zenoh;
+        let e = c.endpoints(Side::Listen);
+        assert_eq!(e.listen, vec![DEFAULT_ENDPOINT]);
+        assert_eq!(e.connect, vec!["tcp/10.0.0.1:7447"]);
+        let l = Cli::parse_from(["x", "--listen", "tcp/127.0.0.1:9000"]).zenoh;
+        assert_eq!(l.endpoints(Side::Listen).listen, vec!["tcp/127.0.0.1:9000"]);
+    }
+
+    #[test]
+    fn a_bad_endpoint_is_refused_with_the_key() {
+        let e = Endpoints::listen_on("tcp/127.0.0.1:7447\"]");
+        let err = zenoh_config(&e).unwrap_err().to_string();
+        assert!(err.contains("listen/endpoints"), "{err}");
+    }
+}
