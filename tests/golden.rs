@@ -79,18 +79,7 @@ fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: String) ->
 
 /// metrics.jsonl without the wall-clock fields.
 fn metrics_without_timing(p: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            let m = v.as_object_mut().unwrap();
-            for k in ["elapsed_s", "steps_per_s", "updates_per_s"] {
-                m.remove(k);
-            }
-            v
-        })
-        .collect()
+    learner::run::metrics_without_timing(p).unwrap()
 }
 
 /// `server train` of TD3+OE against DWA with the default networks and world:

@@ -419,15 +419,15 @@ fn on_shards<T: Send>(
     f: impl Fn(usize, usize, usize) -> Result<T> + Sync,
 ) -> Result<Vec<T>> {
     use std::panic::{AssertUnwindSafe, catch_unwind};
-    static POOL: std::sync::OnceLock<std::result::Result<rayon::ThreadPool, String>> =
-        std::sync::OnceLock::new();
+    static POOL: std::sync::OnceLock<
+        std::result::Result<rayon::ThreadPool, rayon::ThreadPoolBuildError>,
+    > = std::sync::OnceLock::new();
     let pool = POOL
         .get_or_init(|| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .thread_name(|_| "learner-shard".into())
                 .build()
-                .map_err(|e| e.to_string())
         })
         .as_ref()
         .map_err(|e| candle_core::Error::Msg(format!("learner shard thread: {e}")))?;

@@ -20,8 +20,10 @@
 use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::method::{Learner, Method, Resumed};
+use crate::nets::{NetConfig, pool_observation};
 use crate::replay::{ReplayBuffer, Transition};
 use crate::run::{EpisodeLine, MetricsRecord, Progress, RunWriter, TrainSummary, Window};
+use protocol::WireTransition;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim_worker::planner::PlannerKind;
@@ -38,6 +40,23 @@ pub struct PooledTransition {
     pub reward: f32,
     pub next_obs: Vec<f32>,
     pub done: bool,
+}
+
+impl PooledTransition {
+    /// A transition as the collector makes it (or a worker sends it), with its
+    /// observations pooled for these networks. A time limit is not a terminal
+    /// state: a truncated transition bootstraps (done stays false).
+    pub fn of(net: &NetConfig, t: WireTransition) -> PooledTransition {
+        PooledTransition {
+            obs: pool_observation(net, &t.observation),
+            action: t.action,
+            expert: t.expert,
+            next_expert: t.next_expert,
+            reward: t.reward,
+            next_obs: pool_observation(net, &t.next_observation),
+            done: t.done,
+        }
+    }
 }
 
 /// What a feed delivers at once.

@@ -22,7 +22,6 @@ use sim_worker::collector::{
 use sim_worker::map::Map;
 use sim_worker::planner::applr::dwa_params_from;
 use sim_worker::planner::{Dwa, DwaParams, LocalPlanner, PlannerKind};
-use sim_worker::robot::Twist;
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;
@@ -108,21 +107,12 @@ impl Behaviour for LearnerBehaviour {
                 .act(&pooled, ae, xi)
                 .map_err(CollectError::behaviour)
         };
-        let command = |a: &[f32]| Twist::new(a[0] as f64, a[1] as f64);
         Ok(match (self.method, phase) {
             (Method::Td3oe | Method::Td3, Phase::Warmup) => {
-                let a = noise.gaussian(&ae, phase);
-                Action {
-                    command: command(&a),
-                    stored: a,
-                }
+                Action::command(noise.gaussian(&ae, phase))
             }
             (Method::Td3oe | Method::Td3, Phase::Explore) => {
-                let a = noise.gaussian(&act(None)?, phase);
-                Action {
-                    command: command(&a),
-                    stored: a,
-                }
+                Action::command(noise.gaussian(&act(None)?, phase))
             }
             (Method::Residual, Phase::Warmup) => {
                 // The noisy expert, kept inside the residual's radius.
@@ -130,18 +120,11 @@ impl Behaviour for LearnerBehaviour {
                 for i in 0..2 {
                     a[i] = a[i].clamp(ae[i] - self.rho, ae[i] + self.rho);
                 }
-                Action {
-                    command: command(&a),
-                    stored: a,
-                }
+                Action::command(a)
             }
             (Method::Residual, Phase::Explore) => {
                 let xi = noise.standard_normal();
-                let a = act(Some(xi))?;
-                Action {
-                    command: command(&a),
-                    stored: a,
-                }
+                Action::command(act(Some(xi))?)
             }
             (Method::Applr, _) => {
                 let params = match phase {
@@ -166,6 +149,7 @@ struct ChannelSink {
 
 impl Sink for ChannelSink {
     fn push(&mut self, c: Collected) -> Result<Flow, CollectError> {
+        let t = c.transition;
         let episodes = c
             .episode_end
             .map(|e| EpisodeLine {
@@ -182,15 +166,7 @@ impl Sink for ChannelSink {
             .collect();
         let a = Arrival {
             worker: None,
-            transitions: vec![PooledTransition {
-                obs: pool_observation(&self.net, &c.observation),
-                action: c.action,
-                expert: c.expert,
-                next_expert: c.next_expert,
-                reward: c.reward,
-                next_obs: pool_observation(&self.net, &c.next_observation),
-                done: c.done,
-            }],
+            transitions: vec![PooledTransition::of(&self.net, t)],
             episodes,
         };
         // A send fails only once the learner has stopped taking steps.

@@ -12,6 +12,7 @@ use super::scan_conv::ScanConv;
 use super::twin_heads::TwinHeads;
 use candle_core::{D, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
+use protocol::VelocityLimits;
 use serde::{Deserialize, Serialize};
 
 /// Sizes of every network; the defaults are chosen for the 2-core training budget.
@@ -48,8 +49,9 @@ impl Default for NetConfig {
             gru_hidden: 32,
             embed: 16,
             hidden: [128, 128],
-            action_low: vec![-0.2, -1.5],
-            action_high: vec![1.0, 1.5],
+            // The robot's limits; `TrainConfig::net_for` sets each method's box.
+            action_low: VelocityLimits::PAPER.low.map(|x| x as f32).to_vec(),
+            action_high: VelocityLimits::PAPER.high.map(|x| x as f32).to_vec(),
         }
     }
 }

@@ -87,6 +87,26 @@ impl MetricsRecord {
     }
 }
 
+/// The fields of a metrics record that measure the wall clock, not the run:
+/// two runs of one seed agree on all the others, bit for bit.
+pub const WALL_CLOCK_FIELDS: [&str; 3] = ["elapsed_s", "steps_per_s", "updates_per_s"];
+
+/// A metrics.jsonl as JSON values without their wall-clock fields (to
+/// compare runs).
+pub fn metrics_without_timing(
+    path: &std::path::Path,
+) -> Result<Vec<serde_json::Value>, artifacts::FileError> {
+    let mut records: Vec<serde_json::Value> = artifacts::read_jsonl(path)?;
+    for r in &mut records {
+        if let Some(m) = r.as_object_mut() {
+            for k in WALL_CLOCK_FIELDS {
+                m.remove(k);
+            }
+        }
+    }
+    Ok(records)
+}
+
 /// Running means and maxima over one monitoring window.
 #[derive(Default)]
 pub struct Window {

@@ -170,6 +170,18 @@ fn learner_export_carries_the_certificate_metadata() {
     assert_eq!(get("action_low"), "-0.2,-1.5");
     assert_eq!(session.inputs()[0].name(), INPUT);
     assert_eq!(session.outputs()[0].name(), OUTPUT);
+    // Every loader reads the same card back: its layout is the world's, its
+    // box the robot's velocity limits (what the server projects inside).
+    let card = protocol::ModelCard::from_metadata(|k| meta.custom(k)).unwrap();
+    assert_eq!(
+        card.observation,
+        Some(sim_worker::world::WorldConfig::default().observation_layout())
+    );
+    assert_eq!(card.eps_max, Some(0.5));
+    assert_eq!(card.lambda0, Some(0.1));
+    let limits = sim_worker::robot::RobotConfig::default().limits();
+    assert_eq!(card.velocity_box(), Some((limits.low, limits.high)));
+    assert_eq!(limits, protocol::VelocityLimits::PAPER);
 }
 
 #[test]

@@ -76,17 +76,7 @@ fn read(p: &Path) -> String {
 
 /// metrics.jsonl without the wall-clock fields.
 fn metrics_without_timing(p: &Path) -> Vec<serde_json::Value> {
-    read(p)
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            let m = v.as_object_mut().unwrap();
-            for k in ["elapsed_s", "steps_per_s", "updates_per_s"] {
-                m.remove(k);
-            }
-            v
-        })
-        .collect()
+    learner::run::metrics_without_timing(p).unwrap()
 }
 
 #[test]

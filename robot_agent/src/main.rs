@@ -127,7 +127,7 @@ fn run(cli: Cli) -> Result<()> {
         .map_err(|e| anyhow!("publisher: {e}"))?;
     let act_key = keys::act(&cli.model);
     tracing::info!(
-        "robot_agent: robot {} asking {act_key} (deadline {} ms, sensors stale after {} ms)",
+        "robot {} asking {act_key} (deadline {} ms, sensors stale after {} ms)",
         cli.robot,
         cli.deadline_ms,
         cli.stale_ms
@@ -144,10 +144,10 @@ fn run(cli: Cli) -> Result<()> {
         match m.encode() {
             Ok(b) => {
                 if let Err(e) = cmd_pub.put(b).wait() {
-                    tracing::warn!("robot_agent: publishing cmd_vel failed: {e}");
+                    tracing::warn!("publishing cmd_vel failed: {e}");
                 }
             }
-            Err(e) => tracing::error!("robot_agent: cmd_vel not encodable: {e}"),
+            Err(e) => tracing::error!("cmd_vel not encodable: {e}"),
         }
     };
     loop {
@@ -168,7 +168,7 @@ fn run(cli: Cli) -> Result<()> {
                 match (topic, Message::decode(&bytes)) {
                     ("scan", Ok(Message::Scan(s))) => {
                         if let Err(e) = agent.on_scan(s, now) {
-                            tracing::warn!("robot_agent: ignoring scan: {e}");
+                            tracing::warn!("ignoring scan: {e}");
                         }
                     }
                     ("odom", Ok(Message::Odometry(o))) => agent.on_odometry(o, now),
@@ -186,11 +186,11 @@ fn run(cli: Cli) -> Result<()> {
                     }
                     (_, Ok(other)) => {
                         agent.on_bad_message();
-                        tracing::warn!("robot_agent: ignoring a {:?} on {topic}", other.kind());
+                        tracing::warn!("ignoring a {:?} on {topic}", other.kind());
                     }
                     (_, Err(e)) => {
                         agent.on_bad_message();
-                        tracing::warn!("robot_agent: malformed {topic} message ignored: {e}");
+                        tracing::warn!("malformed {topic} message ignored: {e}");
                     }
                 }
             }
@@ -203,12 +203,12 @@ fn run(cli: Cli) -> Result<()> {
         if agent.mode != last_mode {
             match &agent.mode {
                 Mode::Policy => {
-                    tracing::info!("robot_agent: using the policy's certified commands")
+                    tracing::info!("using the policy's certified commands")
                 }
                 Mode::Fallback(r) => {
-                    tracing::warn!("robot_agent: falling back to the expert's command: {r}")
+                    tracing::warn!("falling back to the expert's command: {r}")
                 }
-                Mode::Stop(r) => tracing::warn!("robot_agent: zero velocity: {r}"),
+                Mode::Stop(r) => tracing::warn!("zero velocity: {r}"),
                 Mode::Starting => {}
             }
             last_mode = agent.mode.clone();
@@ -216,7 +216,7 @@ fn run(cli: Cli) -> Result<()> {
         if last_summary.elapsed() > Duration::from_secs(10) {
             let c = &agent.counts;
             tracing::info!(
-                "robot_agent: so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
+                "so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
                 c.policy,
                 c.projected,
                 c.fallback,
@@ -228,7 +228,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     let c = &agent.counts;
     tracing::info!(
-        "robot_agent: stopping: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
+        "stopping: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
         c.policy,
         c.projected,
         c.fallback,

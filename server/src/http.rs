@@ -97,7 +97,7 @@ pub fn spawn(addr: SocketAddr, app: Router) -> std::io::Result<HttpServer> {
             rt.block_on(async move {
                 let listener = match tokio::net::TcpListener::from_std(listener) {
                     Ok(l) => l,
-                    Err(e) => return tracing::error!("server: http listener: {e}"),
+                    Err(e) => return tracing::error!("http listener: {e}"),
                 };
                 let served = axum::serve(listener, app)
                     .with_graceful_shutdown(async {
@@ -105,7 +105,7 @@ pub fn spawn(addr: SocketAddr, app: Router) -> std::io::Result<HttpServer> {
                     })
                     .await;
                 if let Err(e) = served {
-                    tracing::error!("server: http stopped: {e}");
+                    tracing::error!("http stopped: {e}");
                 }
             });
         })?;

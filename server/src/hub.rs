@@ -29,7 +29,7 @@ use learner::learner_loop::{
     Arrival, Budget, Feed, LearnerLoop, LoopConfig, LoopStatus, Next, PooledTransition,
 };
 use learner::method::{Learner, Method, Resumed};
-use learner::nets::{NetConfig, pool_observation};
+use learner::nets::NetConfig;
 use learner::replay::ReplayBuffer;
 use learner::run::{EpisodeLine, MetricsRecord, RunWriter};
 use protocol::{ActorVersion, ErrorReply, Message, TrainAck, TransitionBatch, keys};
@@ -228,7 +228,7 @@ impl Hub {
                     .expect("error replies encode")
                 });
                 if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
-                    tracing::warn!("hub: actor reply failed: {e}");
+                    tracing::warn!("actor reply failed: {e}");
                 }
             })
             .wait()
@@ -250,9 +250,9 @@ impl Hub {
                     });
                 }
                 Ok(other) => {
-                    tracing::warn!("hub: ignoring a {:?} on the episodes key", other.kind())
+                    tracing::warn!("ignoring a {:?} on the episodes key", other.kind())
                 }
-                Err(e) => tracing::warn!("hub: malformed episode record: {e}"),
+                Err(e) => tracing::warn!("malformed episode record: {e}"),
             })
             .wait()
             .map_err(declare_error("the episodes subscriber", key))?;
@@ -301,7 +301,7 @@ impl Hub {
                 }
                 let (summary, _) = r?;
                 tracing::info!(
-                    "hub: {} finished: {} updates from {} transitions by {} workers",
+                    "{} finished: {} updates from {} transitions by {} workers",
                     cfg.run,
                     summary.updates,
                     summary.env_steps,
@@ -311,7 +311,7 @@ impl Hub {
             })
             .map_err(HubError::Thread)?;
         tracing::info!(
-            "hub: training {} ({} against {}) for {} updates; workers send to {}",
+            "training {} ({} against {}) for {} updates; workers send to {}",
             cfg.run,
             cfg.method.name(),
             cfg.expert.name(),
@@ -449,7 +449,7 @@ impl Feed for ZenohFeed {
         }
         if let Some(r) = record {
             tracing::info!(
-                "hub: {}/{} updates, {} transitions ({:.0}/s), {:.1} upd/s, lambda~ {:.3}, deviation {:.3}, actor v{}",
+                "{}/{} updates, {} transitions ({:.0}/s), {:.1} upd/s, lambda~ {:.3}, deviation {:.3}, actor v{}",
                 r.updates,
                 self.target,
                 r.env_steps,
@@ -481,7 +481,7 @@ impl Feed for ZenohFeed {
 fn reply(q: Query, m: Message) {
     let bytes = m.encode().expect("acks encode");
     if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
-        tracing::warn!("hub: ack failed: {e}");
+        tracing::warn!("ack failed: {e}");
     }
 }
 
@@ -547,7 +547,7 @@ impl IngestCheck {
         let reply_msg = match self.check(&bytes) {
             Err(refused) => {
                 st.metrics.transition_batches_rejected.inc();
-                tracing::warn!("hub: rejected a transition batch: {refused}");
+                tracing::warn!("rejected a transition batch: {refused}");
                 Message::ErrorReply(ErrorReply {
                     request_id: 0,
                     code: 400,
@@ -590,7 +590,6 @@ impl IngestCheck {
         if !keys::valid_name(&batch.worker) {
             return Err(Refused::Worker(batch.worker));
         }
-        let mut transitions = Vec::with_capacity(batch.transitions.len());
         for (index, t) in batch.transitions.iter().enumerate() {
             if t.observation.len() != self.obs_dim || t.action.len() != self.action_dim {
                 return Err(Refused::Size {
@@ -611,17 +610,12 @@ impl IngestCheck {
             {
                 return Err(Refused::Magnitude(index));
             }
-            transitions.push(PooledTransition {
-                obs: pool_observation(&self.net, &t.observation),
-                action: t.action.clone(),
-                expert: t.expert,
-                next_expert: t.next_expert,
-                reward: t.reward,
-                next_obs: pool_observation(&self.net, &t.next_observation),
-                // A time limit is not a terminal state: bootstrap.
-                done: t.done,
-            });
         }
+        let transitions = batch
+            .transitions
+            .into_iter()
+            .map(|t| PooledTransition::of(&self.net, t))
+            .collect();
         Ok(Arrival {
             worker: Some((batch.worker, batch.actor_version)),
             transitions,

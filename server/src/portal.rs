@@ -73,7 +73,7 @@ pub async fn open_with(
         .await
         .with_context(|| format!("indexing {}", root.display()))?;
     for p in &first.problems {
-        tracing::warn!("run store: {p}");
+        tracing::warn!("{p}");
     }
     let indexer =
         crate::runs::spawn_indexer(runs.clone(), root.clone(), opts.models.clone(), INDEX_EVERY);
@@ -132,7 +132,7 @@ pub fn run_with(
                  restarting with TETHER_ADMIN_PASSWORD): {p}"
             ),
             AdminPassword::FromEnvironment => {
-                tracing::info!("portal: admin password set from TETHER_ADMIN_PASSWORD")
+                tracing::info!("admin password set from TETHER_ADMIN_PASSWORD")
             }
             AdminPassword::Existing => {}
         }
@@ -149,7 +149,7 @@ pub fn run_with(
         }
         if !opts.listen.ip().is_loopback() {
             tracing::warn!(
-                "portal: listening on {}, not loopback; put TLS in front of it",
+                "listening on {}, not loopback; put TLS in front of it",
                 opts.listen
             );
         }

@@ -373,7 +373,7 @@ async fn portal_and_serve(
             if let Err(e) =
                 crate::serve::serve_with_state(cfg, state, &|| stop.load(Ordering::Relaxed))
             {
-                tracing::error!("quickstart: zenoh server: {e}");
+                tracing::error!("zenoh server: {e}");
             }
         })
     };
@@ -381,7 +381,7 @@ async fn portal_and_serve(
         let (stop, seed) = (stop.clone(), opts.seed);
         std::thread::spawn(move || {
             if let Err(e) = demo_robot(&endpoint, seed, &stop) {
-                tracing::error!("quickstart: demo robot: {e:#}");
+                tracing::error!("demo robot: {e:#}");
             }
         })
     };

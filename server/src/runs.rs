@@ -684,11 +684,11 @@ pub fn spawn_indexer(
                 Ok(r) => {
                     for p in r.problems {
                         if reported.insert(p.clone()) {
-                            tracing::warn!("run store: {p}");
+                            tracing::warn!("{p}");
                         }
                     }
                 }
-                Err(e) => tracing::error!("run store: indexing {}: {e}", root.display()),
+                Err(e) => tracing::error!("indexing {}: {e}", root.display()),
             }
             tokio::time::sleep(every).await;
         }

@@ -118,7 +118,7 @@ fn reply_message(query: &Query, m: &Message) {
         .encode()
         .expect("replies are within the protocol's limits");
     if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
-        tracing::warn!("server: reply failed: {e}");
+        tracing::warn!("reply failed: {e}");
     }
 }
 
@@ -325,14 +325,14 @@ pub fn serve_with_state(
         Some(addr) => {
             let h = crate::http::spawn(addr, crate::http::router(state.clone()))
                 .map_err(|source| ServeError::Http { addr, source })?;
-            tracing::info!("server: http on http://{}", h.addr);
+            tracing::info!("http on http://{}", h.addr);
             Some(h)
         }
         None => None,
     };
     let models: Arc<Mutex<HashMap<String, Served>>> = Arc::new(Mutex::new(HashMap::new()));
     for line in refresh(&models, &cfg, &state) {
-        tracing::info!("server: {line}");
+        tracing::info!("{line}");
     }
     let hub = match &cfg.training {
         Some(t) => Some(Hub::start(
@@ -352,10 +352,7 @@ pub fn serve_with_state(
             key: key.clone(),
             source,
         })?;
-    tracing::info!(
-        "server: listening on {:?}, answering {key}",
-        cfg.endpoints.listen
-    );
+    tracing::info!("listening on {:?}, answering {key}", cfg.endpoints.listen);
     let mut last_scan = Instant::now();
     let mut finished_at: Option<Instant> = None;
     loop {
@@ -368,7 +365,7 @@ pub fn serve_with_state(
         if stop() || lingered {
             let m = &state.metrics;
             tracing::info!(
-                "server: stopping after {} act queries: {} inside, {} projected, {} expert; errors 400 {} 404 {} 409 {} 503 {}",
+                "stopping after {} act queries: {} inside, {} projected, {} expert; errors 400 {} 404 {} 409 {} 503 {}",
                 m.act_queries.get(),
                 m.replies("policy"),
                 m.replies("projected"),
@@ -385,7 +382,7 @@ pub fn serve_with_state(
         }
         if last_scan.elapsed() >= cfg.reload_every {
             for line in refresh(&models, &cfg, &state) {
-                tracing::info!("server: {line}");
+                tracing::info!("{line}");
             }
             last_scan = Instant::now();
         }

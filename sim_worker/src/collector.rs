@@ -23,6 +23,7 @@ use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::world::{Outcome, SimError, World, WorldConfig};
+use protocol::WireTransition;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
@@ -189,6 +190,16 @@ pub struct Action {
     pub command: Twist,
 }
 
+impl Action {
+    /// An action in command space, (v, w): the robot executes what is stored.
+    pub fn command(a: Vec<f32>) -> Action {
+        Action {
+            command: Twist::new(a[0] as f64, a[1] as f64),
+            stored: a,
+        }
+    }
+}
+
 /// Whether collection goes on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Flow {
@@ -233,20 +244,12 @@ pub struct EpisodeEnd {
     pub stuck_pct: f64,
 }
 
-/// One collected transition (s, a, a_e, r, s', a_e(s'), done, truncated).
+/// One collected transition (s, a, a_e, r, s', a_e(s'), done = terminal,
+/// truncated = time limit), as a sim worker sends it, with the episode's
+/// record on its last transition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Collected {
-    pub observation: Vec<f32>,
-    pub action: Vec<f32>,
-    pub expert: [f32; 2],
-    pub next_expert: [f32; 2],
-    pub reward: f32,
-    pub next_observation: Vec<f32>,
-    /// Terminal (goal, abort): no bootstrap.
-    pub done: bool,
-    /// Time limit: bootstrap from s'.
-    pub truncated: bool,
-    /// The episode's record, on its last transition.
+    pub transition: WireTransition,
     pub episode_end: Option<EpisodeEnd>,
 }
 
@@ -401,14 +404,16 @@ impl Collector {
                 let ended = r.done || r.truncated;
                 let n = len as f64;
                 let flow = sink.push(Collected {
-                    observation: std::mem::take(&mut obs),
-                    action: action.stored,
-                    expert: [a_e.v as f32, a_e.w as f32],
-                    next_expert: [next_ae.v as f32, next_ae.w as f32],
-                    reward: r.reward as f32,
-                    next_observation: next.clone(),
-                    done: r.done,
-                    truncated: r.truncated,
+                    transition: WireTransition {
+                        observation: std::mem::take(&mut obs),
+                        action: action.stored,
+                        expert: [a_e.v as f32, a_e.w as f32],
+                        next_expert: [next_ae.v as f32, next_ae.w as f32],
+                        reward: r.reward as f32,
+                        next_observation: next.clone(),
+                        done: r.done,
+                        truncated: r.truncated,
+                    },
                     episode_end: ended.then(|| EpisodeEnd {
                         episode: episode - 1,
                         seed,
@@ -502,10 +507,7 @@ mod tests {
             _noise: &mut Noise,
         ) -> Result<Action, CollectError> {
             self.phases.push(phase);
-            Ok(Action {
-                stored: vec![s.expert.v as f32, s.expert.w as f32],
-                command: s.expert,
-            })
+            Ok(Action::command(vec![s.expert.v as f32, s.expert.w as f32]))
         }
     }
 
@@ -574,19 +576,21 @@ mod tests {
             assert!(rec.step > prev_step && rec.steps <= 12);
             prev_step = rec.step;
             if rec.outcome == Outcome::Timeout {
-                assert!(e.truncated && !e.done, "a time limit bootstraps");
+                let t = &e.transition;
+                assert!(t.truncated && !t.done, "a time limit bootstraps");
             }
         }
         assert!(
-            ends.iter().any(|e| e.truncated),
+            ends.iter().any(|e| e.transition.truncated),
             "12-step episodes end in timeouts"
         );
         // Each transition's next observation is the following one's observation
         // within an episode.
         for w in kept.0.windows(2) {
             if w[0].episode_end.is_none() {
-                assert_eq!(w[0].next_observation, w[1].observation);
-                assert_eq!(w[0].next_expert, w[1].expert);
+                let (a, b) = (&w[0].transition, &w[1].transition);
+                assert_eq!(a.next_observation, b.observation);
+                assert_eq!(a.next_expert, b.expert);
             }
         }
     }

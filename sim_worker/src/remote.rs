@@ -387,10 +387,7 @@ impl Behaviour for ActorBehaviour<'_> {
             },
             _ => noise.gaussian(&ae, Phase::Warmup),
         };
-        Ok(Action {
-            command: Twist::new(a[0] as f64, a[1] as f64),
-            stored: a,
-        })
+        Ok(Action::command(a))
     }
 }
 
@@ -413,16 +410,7 @@ enum Sent {
 
 impl Sink for BatchSink<'_> {
     fn push(&mut self, c: Collected) -> Result<Flow, CollectError> {
-        self.pending.push(WireTransition {
-            observation: c.observation,
-            action: c.action,
-            expert: c.expert,
-            next_expert: c.next_expert,
-            reward: c.reward,
-            next_observation: c.next_observation,
-            done: c.done,
-            truncated: c.truncated,
-        });
+        self.pending.push(c.transition);
         if self.pending.len() >= self.cfg.batch {
             match self.send().map_err(CollectError::sink)? {
                 Sent::Finished => {
@@ -617,8 +605,8 @@ impl Body {
                 Ok(Message::Twist(t)) => {
                     let _ = tx.send(t);
                 }
-                Ok(other) => tracing::warn!("body: ignoring a {:?} on cmd_vel", other.kind()),
-                Err(e) => tracing::warn!("body: malformed cmd_vel: {e}"),
+                Ok(other) => tracing::warn!("ignoring a {:?} on cmd_vel", other.kind()),
+                Err(e) => tracing::warn!("malformed cmd_vel: {e}"),
             })
             .wait()
             .map_err(|source| node::NodeError::Declare {

@@ -301,7 +301,7 @@ async fn sqlite_checkpointer(pool: SqlitePool, writer: SqlitePool) {
             if pool.is_closed() {
                 return;
             }
-            tracing::warn!("store: WAL checkpoint failed (retrying): {e}");
+            tracing::warn!("WAL checkpoint failed (retrying): {e}");
         }
     }
 }

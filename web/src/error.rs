@@ -92,7 +92,7 @@ impl IntoResponse for AppError {
         }
         let status = self.status();
         if status.is_server_error() {
-            tracing::error!("portal: {self}");
+            tracing::error!("{self}");
         }
         let message = self.to_string();
         let page = ErrorPage {

@@ -399,7 +399,7 @@ fn run(cli: Cli) -> Result<()> {
                     if let Err(e) =
                         server::portal::run_with(opts, Some(st), server::portal::shutdown_signal())
                     {
-                        tracing::error!("portal: {e:#}");
+                        tracing::error!("{e:#}");
                     }
                 });
             }

@@ -308,7 +308,7 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             let r = b.run(&|| false)?;
             tracing::info!(
-                "body: {} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
+                "{} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
                 r.steps,
                 r.episodes,
                 r.reached,
