@@ -82,14 +82,16 @@ fn metrics_without_timing(p: &Path) -> Vec<serde_json::Value> {
     learner::run::metrics_without_timing(p).unwrap()
 }
 
-/// `server train` of TD3+OE against DWA with the default networks and world:
-/// 1000 noisy-expert warm-up steps, then 300 updates, a record every 50.
+/// `server train` of TD3+OE against DWA with the default networks in the
+/// `tether-v1` world (the settings the goldens were recorded with, before the
+/// paper preset): 1000 noisy-expert warm-up steps, then 300 updates, a record
+/// every 50.
 #[test]
 fn a_short_seeded_training_run_is_unchanged() {
     let dir = temp_dir("golden-train");
     std::fs::write(
         dir.join("train.toml"),
-        "warmup_steps = 1000\nlog_every = 50\ncheckpoint_every = 0\n",
+        "warmup_steps = 1000\nlog_every = 50\ncheckpoint_every = 0\n[world]\npreset = \"tether-v1\"\n",
     )
     .unwrap();
     let out = dir.join("run");
@@ -118,12 +120,14 @@ fn a_short_seeded_training_run_is_unchanged() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// `sim_worker eval --planner dwa,teb --episodes 20 --seed 1`.
+/// `sim_worker eval --planner dwa,teb --episodes 20 --seed 1` in the
+/// `tether-v1` world.
 #[test]
 fn a_seeded_evaluation_of_the_planners_is_unchanged() {
     let dir = temp_dir("golden-eval");
     let out = dir.join("eval");
     let summary = dir.join("summary.json");
+    std::fs::write(dir.join("world.toml"), "preset = \"tether-v1\"\n").unwrap();
     let status = Command::new(bin("sim_worker"))
         .args([
             "eval",
@@ -134,6 +138,8 @@ fn a_seeded_evaluation_of_the_planners_is_unchanged() {
             "--seed",
             "1",
         ])
+        .arg("--config")
+        .arg(dir.join("world.toml"))
         .arg("--out")
         .arg(&out)
         .arg("--summary-json")

@@ -8,6 +8,7 @@ use learner::replay::ReplayBuffer;
 use learner::{Method, TrainConfig, TrainError, TrainRequest, train};
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
+use sim_worker::world::{Preset, WorldConfig};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -16,8 +17,11 @@ fn map() -> Arc<Map> {
     MAP.get_or_init(|| Arc::new(Map::hospital())).clone()
 }
 
+/// Small networks in a small `tether-v1` world (the settings the goldens
+/// were recorded with).
 fn tiny() -> TrainConfig {
     let mut c = TrainConfig {
+        world: WorldConfig::preset(Preset::TetherV1),
         warmup_steps: 100,
         buffer: 2000,
         sync_every: 10,

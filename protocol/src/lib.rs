@@ -69,17 +69,28 @@ pub enum Outcome {
     Running = 0,
     /// The goal was reached (1).
     ReachedGoal = 1,
-    /// The global planner found no plan for too long (2).
+    /// The global planner found no plan, even after its recovery behaviours (2).
     AbortedNoPlan = 2,
-    /// The robot did not move for too long (3).
+    /// The robot did not move for too long (3): the displacement rule, an option.
     AbortedTrapped = 3,
     /// Step cap reached (4): a truncation, bootstrap, do not treat as terminal.
     Timeout = 4,
+    /// The local planner found no valid command, even after the recovery
+    /// behaviours (5): move_base's controller patience.
+    AbortedNoControl = 5,
+    /// A collision hard enough to tip the robot over (6).
+    AbortedCollision = 6,
 }
 
 impl Outcome {
     pub fn is_aborted(self) -> bool {
-        matches!(self, Outcome::AbortedNoPlan | Outcome::AbortedTrapped)
+        matches!(
+            self,
+            Outcome::AbortedNoPlan
+                | Outcome::AbortedTrapped
+                | Outcome::AbortedNoControl
+                | Outcome::AbortedCollision
+        )
     }
 
     pub fn code(self) -> u8 {
@@ -93,6 +104,8 @@ impl Outcome {
             2 => Outcome::AbortedNoPlan,
             3 => Outcome::AbortedTrapped,
             4 => Outcome::Timeout,
+            5 => Outcome::AbortedNoControl,
+            6 => Outcome::AbortedCollision,
             _ => return None,
         })
     }

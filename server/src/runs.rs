@@ -115,6 +115,8 @@ impl EpisodeRow {
             replans: self.replans as usize,
             episode_return: self.episode_return,
             path_length: self.path_length,
+            proximity_clearance_pct: None,
+            stuck_clearance_pct: None,
         })
     }
 }

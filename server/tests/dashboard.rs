@@ -79,6 +79,8 @@ fn fixture_runs(seed: u64) -> Vec<MethodRun> {
                     replans: 1,
                     episode_return: rng.random_range(-5.0..10.0),
                     path_length: 20.0,
+                    proximity_clearance_pct: None,
+                    stuck_clearance_pct: None,
                 });
                 for step in 0..5 {
                     let d: f64 = rng.random_range(0.2..3.4);

@@ -17,7 +17,6 @@
 //! `TRAIN_SEED_BASE + s * 100_000 + k`, and the noise stream is seeded from the
 //! run's seed and its start step, so a run (and a resumed run) is repeatable.
 
-use crate::eval::PROXIMITY_THRESHOLD;
 use crate::map::Map;
 use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
@@ -239,7 +238,7 @@ pub struct EpisodeEnd {
     pub steps: usize,
     pub episode_return: f64,
     pub collisions: usize,
-    /// % of steps with clearance below the proximity threshold.
+    /// % of steps closer to an obstacle than the metrics' threshold.
     pub proximity_pct: f64,
     pub stuck_pct: f64,
 }
@@ -361,7 +360,8 @@ impl Collector {
             self.expert.reset();
             behaviour.episode_start();
             let mut obs = first.to_vec();
-            let mut a_e = self.expert.plan(&self.world.planner_input()).cmd;
+            // The expert as move_base runs it: a_e, and whether it was a valid command.
+            let mut a_e = self.world.expert(self.expert.as_mut());
             let (mut ret, mut len, mut collisions) = (0.0f64, 0usize, 0usize);
             let (mut close, mut stuck) = (0usize, 0usize);
             loop {
@@ -380,12 +380,15 @@ impl Collector {
                     &StepState {
                         world: &self.world,
                         observation: &obs,
-                        expert: a_e,
+                        expert: a_e.cmd,
                     },
                     phase,
                     &mut self.noise,
                 )?;
-                let r = match self.world.step(robot.clamp(action.command)) {
+                let r = match self
+                    .world
+                    .step_reporting(robot.clamp(action.command), a_e.ok)
+                {
                     Ok(r) => r,
                     Err(err) => {
                         tracing::warn!("training episode {seed}: {err}; starting a new one");
@@ -397,18 +400,19 @@ impl Collector {
                 len += 1;
                 ret += r.reward;
                 collisions += r.collision as usize;
-                close += (r.clearance < PROXIMITY_THRESHOLD) as usize;
+                let metrics = &self.world.cfg.metrics;
+                close += (metrics.proximity_distance(&r) < metrics.proximity_threshold) as usize;
                 stuck += r.stuck as usize;
                 let next = self.world.observation().to_vec();
-                let next_ae = self.expert.plan(&self.world.planner_input()).cmd;
+                let next_ae = self.world.expert(self.expert.as_mut());
                 let ended = r.done || r.truncated;
                 let n = len as f64;
                 let flow = sink.push(Collected {
                     transition: WireTransition {
                         observation: std::mem::take(&mut obs),
                         action: action.stored,
-                        expert: [a_e.v as f32, a_e.w as f32],
-                        next_expert: [next_ae.v as f32, next_ae.w as f32],
+                        expert: [a_e.cmd.v as f32, a_e.cmd.w as f32],
+                        next_expert: [next_ae.cmd.v as f32, next_ae.cmd.w as f32],
                         reward: r.reward as f32,
                         next_observation: next.clone(),
                         done: r.done,

@@ -17,12 +17,19 @@ pub trait Controller: Send {
     fn planner_kind(&self) -> Option<PlannerKind> {
         None
     }
+    /// Whether its last command was a valid one (a planner's may not be:
+    /// move_base counts the steps without one).
+    fn valid(&self) -> bool {
+        true
+    }
 }
 
-/// A classical planner driving the robot.
+/// A classical planner driving the robot, as move_base runs it (its recovery
+/// behaviours' commands while they run).
 pub struct PlannerController {
     pub kind: PlannerKind,
     pub planner: Box<dyn LocalPlanner>,
+    valid: bool,
 }
 
 impl PlannerController {
@@ -30,6 +37,7 @@ impl PlannerController {
         PlannerController {
             kind,
             planner: kind.build(),
+            valid: true,
         }
     }
 
@@ -37,6 +45,7 @@ impl PlannerController {
         PlannerController {
             kind,
             planner: kind.build_with(params),
+            valid: true,
         }
     }
 }
@@ -47,11 +56,17 @@ impl Controller for PlannerController {
     }
     fn reset(&mut self) {
         self.planner.reset();
+        self.valid = true;
     }
     fn act(&mut self, world: &World, _obs: &Observation, _expert: Twist) -> Twist {
-        self.planner.plan(&world.planner_input()).cmd
+        let out = world.expert(self.planner.as_mut());
+        self.valid = out.ok;
+        out.cmd
     }
     fn planner_kind(&self) -> Option<PlannerKind> {
         Some(self.kind)
+    }
+    fn valid(&self) -> bool {
+        self.valid
     }
 }

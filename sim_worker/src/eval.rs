@@ -8,15 +8,12 @@ use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::scenario::ScenarioError;
-use crate::world::{Outcome, SimError, World, WorldConfig};
+use crate::world::{MetricsConfig, Outcome, SimError, StepResult, World, WorldConfig};
 pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use stats::{Summary, summarize95, welch_t_test};
 use std::sync::Arc;
-
-/// Proximity risk threshold: the paper's "within 50 cm of an obstacle".
-pub const PROXIMITY_THRESHOLD: f64 = 0.5;
 
 /// One control step's signals.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -52,10 +49,18 @@ pub struct EpisodeMetrics {
     pub name: String,
     pub outcome: Outcome,
     pub steps: usize,
-    /// % of steps with clearance < 0.5 m.
+    /// % of steps closer to an obstacle than the metrics' threshold (the
+    /// paper: min_range < 0.5 m).
     pub proximity_pct: f64,
+    /// Steps where R_s's condition held, and their share.
     pub stuck_steps: usize,
     pub stuck_pct: f64,
+    /// The clearance-based variants (clearance < 0.5 m; signed progress and
+    /// clearance < 0.15 m), when the metrics report them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proximity_clearance_pct: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stuck_clearance_pct: Option<f64>,
     /// RMSE between the command and the reference planner's command.
     pub rmse: f64,
     pub collisions: usize,
@@ -63,6 +68,54 @@ pub struct EpisodeMetrics {
     pub replans: usize,
     pub episode_return: f64,
     pub path_length: f64,
+}
+
+/// tether-v1's stuck condition, the extra column's: signed progress below
+/// this and clearance below that.
+pub const TETHER_V1_STUCK_PROGRESS: f64 = 0.01;
+pub const TETHER_V1_STUCK_CLEARANCE: f64 = 0.15;
+
+/// The paper's per-episode metrics, step by step: what
+/// [`run_episode`] counts, kept apart so that a hand-made episode can be
+/// measured.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeTally {
+    pub steps: usize,
+    pub close: usize,
+    pub stuck: usize,
+    pub close_clearance: usize,
+    pub stuck_clearance: usize,
+    pub episode_return: f64,
+    cmds: Vec<[f64; 2]>,
+    experts: Vec<[f64; 2]>,
+}
+
+impl EpisodeTally {
+    /// One control step: its result, the executed command, the expert's.
+    pub fn add(&mut self, m: &MetricsConfig, r: &StepResult, cmd: Twist, expert: Twist) {
+        self.steps += 1;
+        self.close += (m.proximity_distance(r) < m.proximity_threshold) as usize;
+        self.stuck += r.stuck as usize;
+        self.close_clearance += (r.clearance < m.proximity_threshold) as usize;
+        self.stuck_clearance += (r.progress < TETHER_V1_STUCK_PROGRESS
+            && r.clearance < TETHER_V1_STUCK_CLEARANCE) as usize;
+        self.episode_return += r.reward;
+        self.cmds.push(cmd.as_array());
+        self.experts.push(expert.as_array());
+    }
+
+    /// (proximity %, stuck %, proximity % by clearance, stuck % by tether-v1's
+    /// condition, RMSE against the expert).
+    pub fn shares(&self) -> (f64, f64, f64, f64, f64) {
+        let n = self.steps.max(1) as f64;
+        (
+            100.0 * self.close as f64 / n,
+            100.0 * self.stuck as f64 / n,
+            100.0 * self.close_clearance as f64 / n,
+            100.0 * self.stuck_clearance as f64 / n,
+            stats::rmse(&self.cmds, &self.experts).unwrap_or(0.0),
+        )
+    }
 }
 
 /// Run one episode; `signals` receives every step, `trace` (if any) every state.
@@ -85,34 +138,29 @@ pub fn run_episode(
     reference.reset();
     let method = controller.name();
     let same = controller.planner_kind() == Some(reference_kind);
-    let (mut close, mut stuck, mut ret, mut path_len) = (0usize, 0usize, 0.0, 0.0);
-    let (mut cmds, mut experts) = (Vec::new(), Vec::new());
-    let start_len = signals.len();
+    let metrics = world.cfg.metrics.clone();
+    let mut tally = EpisodeTally::default();
+    let mut path_len = 0.0;
     loop {
         let expert = if same {
             None
         } else {
-            Some(reference.plan(&world.planner_input()).cmd)
+            Some(world.expert(reference))
         };
-        let cmd = controller.act(world, &obs, expert.unwrap_or(Twist::ZERO));
-        let expert = expert.unwrap_or(cmd);
+        let cmd = controller.act(world, &obs, expert.map_or(Twist::ZERO, |e| e.cmd));
+        // The expert move_base supervises: the reference planner, which is
+        // the controller itself when a planner drives.
+        let valid = expert.map_or_else(|| controller.valid(), |e| e.ok);
+        let expert = expert.map_or(cmd, |e| e.cmd);
         let before = world.robot.pose.pos();
-        let r = world.step(cmd)?;
+        let r = world.step_reporting(cmd, valid)?;
         obs = world.observation();
         if let Some(t) = trace.as_deref_mut() {
             t.capture(world);
         }
         let pose = world.robot.pose;
         path_len += (pose.pos() - before).length();
-        if r.clearance < PROXIMITY_THRESHOLD {
-            close += 1;
-        }
-        if r.stuck {
-            stuck += 1;
-        }
-        ret += r.reward;
-        cmds.push(cmd.as_array());
-        experts.push(expert.as_array());
+        tally.add(&metrics, &r, cmd, expert);
         signals.push(StepSignal {
             method: method.clone(),
             episode,
@@ -138,22 +186,23 @@ pub fn run_episode(
             break;
         }
     }
-    let steps = signals.len() - start_len;
-    let n = steps.max(1) as f64;
+    let (proximity, stuck, proximity_clearance, stuck_clearance, rmse) = tally.shares();
     Ok(EpisodeMetrics {
         method,
         episode,
         seed: spec.seed,
         name: spec.name.clone(),
         outcome: world.outcome,
-        steps,
-        proximity_pct: 100.0 * close as f64 / n,
-        stuck_steps: stuck,
-        stuck_pct: 100.0 * stuck as f64 / n,
-        rmse: stats::rmse(&cmds, &experts).unwrap_or(0.0),
+        steps: tally.steps,
+        proximity_pct: proximity,
+        stuck_steps: tally.stuck,
+        stuck_pct: stuck,
+        proximity_clearance_pct: metrics.extra_columns.then_some(proximity_clearance),
+        stuck_clearance_pct: metrics.extra_columns.then_some(stuck_clearance),
+        rmse,
         collisions: world.collisions,
         replans: world.replans,
-        episode_return: ret,
+        episode_return: tally.episode_return,
         path_length: path_len,
     })
 }
@@ -297,6 +346,26 @@ pub struct MethodSummary {
     pub steps_p: Option<f64>,
     pub proximity_delta_pct: Option<f64>,
     pub proximity_p: Option<f64>,
+    /// The clearance-based variants and the aborts by kind, when the
+    /// episodes carry them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proximity_clearance_pct: Option<Summary>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stuck_clearance_pct: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aborts: Option<AbortCounts>,
+}
+
+/// Aborted episodes by what ended them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AbortCounts {
+    /// No global plan, even after the recovery behaviours.
+    pub no_plan: usize,
+    /// No valid command from the local planner, even after them.
+    pub no_control: usize,
+    pub severe_collision: usize,
+    /// The displacement rule.
+    pub trapped: usize,
 }
 
 pub fn summarize_method(
@@ -334,7 +403,34 @@ pub fn summarize_method(
         ),
         None => ((None, None), (None, None)),
     };
+    let extra = !run.is_empty()
+        && run
+            .iter()
+            .all(|e| e.proximity_clearance_pct.is_some() && e.stuck_clearance_pct.is_some());
+    let weighted_stuck = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
+        let total: f64 = run.iter().map(|e| f(e) * e.steps as f64 / 100.0).sum();
+        100.0 * total / total_steps.max(1) as f64
+    };
+    let count = |o: Outcome| run.iter().filter(|e| e.outcome == o).count();
     MethodSummary {
+        proximity_clearance_pct: extra
+            .then(|| {
+                summarize95(
+                    &run.iter()
+                        .map(|e| e.proximity_clearance_pct.unwrap_or(0.0))
+                        .collect::<Vec<_>>(),
+                )
+                .ok()
+            })
+            .flatten(),
+        stuck_clearance_pct: extra
+            .then(|| weighted_stuck(&|e| e.stuck_clearance_pct.unwrap_or(0.0))),
+        aborts: extra.then(|| AbortCounts {
+            no_plan: count(Outcome::AbortedNoPlan),
+            no_control: count(Outcome::AbortedNoControl),
+            severe_collision: count(Outcome::AbortedCollision),
+            trapped: count(Outcome::AbortedTrapped),
+        }),
         method: run.first().map(|e| e.method.clone()).unwrap_or_default(),
         episodes: run.len(),
         reached: run

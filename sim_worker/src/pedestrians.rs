@@ -16,7 +16,7 @@ pub enum PedKind {
     Wheelchair,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SocialForceConfig {
     /// Desired force: (v0 e - v) / relaxation_time.
@@ -61,7 +61,7 @@ impl Default for SocialForceConfig {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CrowdConfig {
     /// Pedestrians in random episodes (the paper's hospital has about 14).

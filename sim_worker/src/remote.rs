@@ -642,7 +642,8 @@ impl Body {
                 let t0 = Instant::now();
                 report.step_unix_ms.push(now_us() / 1000);
                 seq += 1;
-                let a_e = expert.plan(&world.planner_input()).cmd;
+                let expert_out = world.expert(expert.as_mut());
+                let a_e = expert_out.cmd;
                 let stamp_us = now_us();
                 let [scan, odom, waypoint] = world.sensor_messages(seq, stamp_us);
                 put(&scan_p, scan)?;
@@ -697,7 +698,7 @@ impl Body {
                     report.max_deviation = report.max_deviation.max(d);
                 }
                 report.sources.push(source.to_string());
-                let r = world.step(cfg.world.robot.clamp(twist))?;
+                let r = world.step_reporting(cfg.world.robot.clamp(twist), expert_out.ok)?;
                 report.steps += 1;
                 report.collisions += r.collision as u64;
                 // Real time: wait out the rest of the period.

@@ -40,7 +40,7 @@ impl Pose2 {
 }
 
 /// Footprint and limits of a Rover-Zero-sized differential-drive base.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotConfig {
     /// Circular footprint radius (m).
@@ -118,7 +118,7 @@ impl Robot {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LidarConfig {
     pub beams: usize,

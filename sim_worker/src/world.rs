@@ -5,153 +5,28 @@ use crate::costmap::LocalCostmap;
 use crate::geometry::{V2, v2};
 use crate::grid::{AstarScratch, PlanQuery};
 use crate::map::{Map, PedKind};
-use crate::pedestrians::{Agent, CrowdConfig, Pedestrian, ped_query, step_crowd};
-use crate::planner::PlannerInput;
-use crate::robot::{Disc, LidarConfig, Pose2, Robot, RobotConfig, Twist, cast_scan};
+use crate::move_base::{Decision, MoveBase, Recovery, Trigger};
+use crate::pedestrians::{Agent, Pedestrian, ped_query, step_crowd};
+use crate::planner::{PlanOutput, PlannerInput};
+use crate::robot::{Disc, Pose2, Robot, Twist, cast_scan};
 use crate::scenario::{Crowd, EpisodeSpec};
-use protocol::observation::{ObservationLayout, ScanWindow, waypoint_features};
+use protocol::observation::{ScanWindow, waypoint_features};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-/// The paper's reward terms (section "Reward Function").
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RewardConfig {
-    /// R_t, per step.
-    pub step_penalty: f64,
-    /// d_c_offset in R_c = min(d_collision - d_c_offset, 0): 0.5 in the paper, 1.0 in the authors' code.
-    pub clearance_offset: f64,
-    /// R_s when progress < stuck_progress and clearance < stuck_clearance.
-    pub stuck_penalty: f64,
-    pub stuck_progress: f64,
-    pub stuck_clearance: f64,
-}
+pub use crate::config::{
+    Distance, EpisodeConfig, MetricsConfig, Preset, RewardConfig, WorldConfig,
+};
 
-impl Default for RewardConfig {
-    fn default() -> Self {
-        RewardConfig {
-            step_penalty: -0.1,
-            clearance_offset: 0.5,
-            stuck_penalty: -2.0,
-            stuck_progress: 0.01,
-            stuck_clearance: 0.15,
-        }
-    }
-}
+/// rotate_recovery's rotational speed (rad/s): ROS's `max_rotational_vel`.
+pub const ROTATE_RECOVERY_SPEED: f64 = 1.0;
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct EpisodeConfig {
-    pub control_period: f64,
-    pub physics_dt: f64,
-    /// Step cap: reaching it is a timeout (truncation), not an abort.
-    pub max_steps: usize,
-    pub goal_tolerance: f64,
-    /// Waypoint: first global-path point at least this far ahead.
-    pub waypoint_lookahead: f64,
-    /// Steps in a row without a global plan before the episode is aborted.
-    pub max_no_plan_steps: usize,
-    /// Trapped: moved less than `trapped_distance` over `trapped_window` steps
-    /// (default 30 steps = 15 s, move_base's controller_patience).
-    pub trapped_window: usize,
-    pub trapped_distance: f64,
-    /// Replan when the robot is this far from its path.
-    pub replan_deviation: f64,
-    /// Minimum steps between replans triggered by a blocked path.
-    pub replan_interval: usize,
-    /// Scans in the observation window.
-    pub history: usize,
-    /// Cost the global planner adds per 0.1 m cell occupied by a scan obstacle
-    /// (inflated by the robot radius). Finite: short detours around people are
-    /// taken, but a person in a doorway does not send the robot through three
-    /// other rooms; the local planner waits or squeezes by. Infinity makes scanned
-    /// obstacles lethal, as in a move_base global costmap with an obstacle layer.
-    pub scan_obstacle_cost: f64,
-    /// Scan obstacles closer than this to the robot are lethal for the global planner.
-    pub scan_lethal_radius: f64,
-    /// Global costmap inflation for A*.
-    pub global_inflation_radius: f64,
-    pub global_cost_scaling: f64,
-    pub global_cost_weight: f64,
-}
-
-impl Default for EpisodeConfig {
-    fn default() -> Self {
-        EpisodeConfig {
-            control_period: 0.5,
-            physics_dt: 0.05,
-            max_steps: 800,
-            goal_tolerance: 1.0,
-            waypoint_lookahead: 3.0,
-            max_no_plan_steps: 20,
-            trapped_window: 30,
-            trapped_distance: 0.5,
-            replan_deviation: 1.0,
-            replan_interval: 4,
-            scan_obstacle_cost: 50.0,
-            scan_lethal_radius: 1.0,
-            history: 4,
-            global_inflation_radius: 1.0,
-            global_cost_scaling: 3.0,
-            global_cost_weight: 3.0,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct WorldConfig {
-    pub robot: RobotConfig,
-    pub lidar: LidarConfig,
-    pub crowd: CrowdConfig,
-    pub reward: RewardConfig,
-    pub episode: EpisodeConfig,
-    /// The classical planners' parameters (`[planners.dwa]`, `[planners.teb]`).
-    pub planners: crate::planner::PlannerParams,
-}
-
-impl WorldConfig {
-    /// The observation this world produces (its LiDAR and scan window).
-    pub fn observation_layout(&self) -> ObservationLayout {
-        ObservationLayout {
-            history: self.episode.history,
-            beams: self.lidar.beams,
-            range_max: self.lidar.max_range as f32,
-        }
-    }
-
-    /// Length of [`Observation::to_vec`]: history x beams + v, w, sin, cos, distance.
-    pub fn observation_dim(&self) -> usize {
-        self.observation_layout().dim()
-    }
-
-    pub fn validate(&self) -> Result<(), SimError> {
-        let e = &self.episode;
-        let bad = |m: String| Err(SimError::Config(m));
-        if !(e.physics_dt > 0.0 && e.control_period >= e.physics_dt) {
-            return bad(format!(
-                "physics_dt {} must be positive and <= control_period {}",
-                e.physics_dt, e.control_period
-            ));
-        }
-        if self.lidar.beams == 0 || self.lidar.max_range.is_nan() || self.lidar.max_range <= 0.0 {
-            return bad("lidar needs beams > 0 and max_range > 0".into());
-        }
-        if e.history == 0 {
-            return bad("history must be at least 1 scan".into());
-        }
-        if !(self.robot.radius > 0.0
-            && self.robot.max_v > self.robot.min_v
-            && self.robot.max_w > 0.0)
-        {
-            return bad("robot needs radius > 0, max_v > min_v, max_w > 0".into());
-        }
-        Ok(())
-    }
-}
+/// The authors' waypoint rule: a turn between these angles (degrees)...
+pub const WAYPOINT_TURN_DEGREES: [f64; 2] = [30.0, 150.0];
+/// ...at points farther than this (m).
+pub const WAYPOINT_TURN_MIN_DIST: f64 = 0.5;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -226,6 +101,8 @@ pub struct StepResult {
     pub stuck: bool,
     /// A new contact began during this step.
     pub collision: bool,
+    /// The fastest the robot was closing in on anything it touched (m/s).
+    pub approach_speed: f64,
 }
 
 pub struct World {
@@ -257,6 +134,9 @@ pub struct World {
     plan_cost: Arc<Vec<f32>>,
     astar: AstarScratch,
     time: f64,
+    move_base: MoveBase,
+    /// Seconds left of a rotate recovery.
+    rotation_left: f64,
 }
 
 impl World {
@@ -298,6 +178,8 @@ impl World {
             scan_cost: vec![0.0; n],
             scan_cells: Vec::new(),
             time: 0.0,
+            move_base: MoveBase::new(cfg.move_base.clone(), cfg.robot.radius),
+            rotation_left: 0.0,
             map,
             cfg,
         })
@@ -362,6 +244,8 @@ impl World {
         self.in_contact = false;
         self.positions = vec![s];
         self.time = 0.0;
+        self.move_base.reset();
+        self.rotation_left = 0.0;
         self.peds.clear();
         match &spec.crowd {
             Crowd::Random { count } => self.spawn_random_crowd(*count, s),
@@ -635,11 +519,37 @@ impl World {
 
     fn compute_waypoint(&self) -> V2 {
         let p = self.robot.pose.pos();
-        self.path[self.path_index..]
-            .iter()
-            .find(|q| (**q - p).length() >= self.cfg.episode.waypoint_lookahead)
-            .copied()
-            .unwrap_or(self.goal)
+        let e = &self.cfg.episode;
+        let ahead = &self.path[self.path_index..];
+        if !e.waypoint_turn {
+            return ahead
+                .iter()
+                .find(|q| (**q - p).length() >= e.waypoint_lookahead)
+                .copied()
+                .unwrap_or(self.goal);
+        }
+        // The authors' rule: the first point farther than the lookahead, or
+        // where the path turns by 30°–150° between the way to its halfway
+        // point and on from there.
+        for (i, q) in ahead.iter().enumerate() {
+            let dist = (*q - p).length();
+            if dist > e.waypoint_lookahead {
+                return *q;
+            }
+            if dist > WAYPOINT_TURN_MIN_DIST {
+                // The authors index the halfway point of the first i + 1 points.
+                let mid = ahead[i.div_ceil(2)];
+                let (a, b) = (mid - p, *q - mid);
+                let m = a.length() * b.length();
+                if m > 0.0 {
+                    let angle = (a.dot(b) / m).clamp(-1.0, 1.0).acos().to_degrees();
+                    if WAYPOINT_TURN_DEGREES[0] < angle && angle < WAYPOINT_TURN_DEGREES[1] {
+                        return *q;
+                    }
+                }
+            }
+        }
+        ahead.last().copied().unwrap_or(self.goal)
     }
 
     /// Advance the closest-point index along the path (monotonically, in a window).
@@ -674,6 +584,12 @@ impl World {
     /// A* with the current scan's obstacles marked lethal (ROS's global costmap
     /// obstacle layer).
     fn replan(&mut self) -> bool {
+        self.replan_marking(f64::INFINITY)
+    }
+
+    /// A replan with the scan's obstacles marked only within `within` of the
+    /// robot: a costmap-clearing recovery's.
+    fn replan_marking(&mut self, within: f64) -> bool {
         let grid = &self.map.plan;
         let r = self.cfg.robot.radius;
         for &i in &self.scan_cells {
@@ -686,7 +602,7 @@ impl World {
         let start = self.robot.pose.pos();
         for q in &self.costmap.points {
             let d = (*q - start).length();
-            if d < r + 0.15 {
+            if d < r + 0.15 || d > within {
                 continue; // what the robot touches now must not wall it in
             }
             // Obstacles right around the robot are lethal: boxed in by people or
@@ -798,8 +714,20 @@ impl World {
         }
     }
 
-    /// Execute one control period with `cmd` (clamped to the robot's limits).
+    /// Execute one control period with `cmd` (clamped to the robot's limits),
+    /// the expert's command this step being a valid one.
     pub fn step(&mut self, cmd: Twist) -> Result<StepResult, SimError> {
+        self.step_reporting(cmd, true)
+    }
+
+    /// [`World::step`], told whether the expert (the local planner move_base
+    /// runs) gave a valid command in the state this step starts from:
+    /// move_base's controller patience counts the steps it did not.
+    pub fn step_reporting(
+        &mut self,
+        cmd: Twist,
+        expert_valid: bool,
+    ) -> Result<StepResult, SimError> {
         if self.outcome != Outcome::Running {
             return Err(SimError::Ended(self.outcome));
         }
@@ -813,6 +741,7 @@ impl World {
         let prev_pos = self.robot.pose.pos();
         let prev_wp = self.waypoint;
         let mut contact_now = false;
+        let mut approach: f64 = 0.0;
         for _ in 0..substeps {
             let th = self.robot.pose.theta;
             let robot_agent = Agent {
@@ -828,11 +757,15 @@ impl World {
                 dt,
             );
             self.robot.integrate(&self.cfg.robot, cmd, dt);
-            contact_now |= self.resolve_contacts();
+            let (touched, closing) = self.resolve_contacts();
+            contact_now |= touched;
+            approach = approach.max(closing);
             self.time += dt;
         }
         self.update_goals();
         let collision = contact_now && !self.in_contact;
+        let severe =
+            collision && e.severe_collision_speed > 0.0 && approach >= e.severe_collision_speed;
         if collision {
             self.collisions += 1;
         }
@@ -872,20 +805,47 @@ impl World {
                 }
             }
         }
+        // move_base's supervision: patience, recoveries, abort.
+        let mut gave_up = None;
+        if self.cfg.move_base.enabled {
+            if self.rotation_left > 0.0 {
+                // Recovering (move_base is clearing): no supervision meanwhile.
+                self.rotation_left = (self.rotation_left - e.control_period).max(0.0);
+            } else {
+                let plan = self.no_plan_steps == 0;
+                match self.move_base.step(e.control_period, plan, expert_valid) {
+                    Decision::Continue => {}
+                    Decision::Recover(Recovery::ClearCostmap { beyond }) => {
+                        self.since_replan = 0;
+                        if self.replan_marking(beyond) {
+                            self.no_plan_steps = 0;
+                        }
+                    }
+                    Decision::Recover(Recovery::Rotate) => {
+                        self.rotation_left = self.rotation_recovery_duration();
+                    }
+                    Decision::Abort(t) => gave_up = Some(t),
+                }
+            }
+        }
         self.waypoint = self.compute_waypoint();
 
         let pos = self.robot.pose.pos();
         let progress = (prev_wp - prev_pos).length() - (prev_wp - pos).length();
         let rc = &self.cfg.reward;
-        let stuck = progress < rc.stuck_progress && clearance < rc.stuck_clearance;
-        let reward = rc.step_penalty
+        let d_collision = match rc.distance {
+            Distance::MinRange => min_range,
+            Distance::Clearance => clearance,
+        };
+        let stuck = rc.stuck(progress, d_collision);
+        let mut reward = rc.step_penalty
             + progress
-            + (clearance - rc.clearance_offset).min(0.0)
+            + (d_collision - rc.collision_offset).min(0.0)
             + if stuck { rc.stuck_penalty } else { 0.0 };
 
         self.steps += 1;
         self.positions.push(pos);
-        let moved_recently = if self.positions.len() > e.trapped_window {
+        let moved_recently = if e.trapped_window > 0 && self.positions.len() > e.trapped_window {
             let old = self.positions[self.positions.len() - 1 - e.trapped_window];
             (pos - old).length() >= e.trapped_distance
         } else {
@@ -893,7 +853,14 @@ impl World {
         };
         self.outcome = if (pos - self.goal).length() < e.goal_tolerance {
             Outcome::ReachedGoal
-        } else if self.no_plan_steps >= e.max_no_plan_steps {
+        } else if severe {
+            Outcome::AbortedCollision
+        } else if let Some(t) = gave_up {
+            match t {
+                Trigger::Planning => Outcome::AbortedNoPlan,
+                Trigger::Controlling => Outcome::AbortedNoControl,
+            }
+        } else if !self.cfg.move_base.enabled && self.no_plan_steps >= e.max_no_plan_steps {
             Outcome::AbortedNoPlan
         } else if !moved_recently {
             Outcome::AbortedTrapped
@@ -902,6 +869,14 @@ impl World {
         } else {
             Outcome::Running
         };
+        if rc.terminal_rewards {
+            match self.outcome {
+                Outcome::Running => {}
+                Outcome::ReachedGoal => reward = rc.goal_reward,
+                Outcome::Timeout => reward = rc.timeout_reward,
+                _ => reward = rc.abort_reward,
+            }
+        }
         Ok(StepResult {
             reward,
             done: matches!(self.outcome, Outcome::ReachedGoal) || self.outcome.is_aborted(),
@@ -912,15 +887,54 @@ impl World {
             progress,
             stuck,
             collision,
+            approach_speed: approach,
         })
+    }
+
+    /// How long rotate_recovery turns the robot once around: at the
+    /// rotational speed ROS's rotate recovery uses (1 rad/s, or the robot's
+    /// limit if lower), one full turn.
+    fn rotation_recovery_duration(&self) -> f64 {
+        std::f64::consts::TAU / self.rotation_recovery_speed()
+    }
+
+    fn rotation_recovery_speed(&self) -> f64 {
+        ROTATE_RECOVERY_SPEED.min(self.cfg.robot.max_w)
+    }
+
+    /// The command a recovery behaviour gives now, if one runs (the expert's
+    /// command while it lasts).
+    pub fn recovery_command(&self) -> Option<Twist> {
+        (self.rotation_left > 0.0).then(|| Twist::new(0.0, self.rotation_recovery_speed()))
+    }
+
+    /// The expert's command in this state as move_base gives it: the recovery
+    /// behaviour's while one runs, else the local planner's.
+    pub fn expert(&self, planner: &mut dyn crate::planner::LocalPlanner) -> PlanOutput {
+        match self.recovery_command() {
+            Some(cmd) => PlanOutput { cmd, ok: true },
+            None => planner.plan(&self.planner_input()),
+        }
     }
 
     /// The robot cannot pass through walls or people. A pedestrian overlapping the
     /// robot steps back out of it; only when a wall stops the pedestrian does the
     /// robot give way by the rest of the overlap.
-    fn resolve_contacts(&mut self) -> bool {
+    /// Returns whether anything touched, and the fastest approach: the speed
+    /// at which the robot was closing in on what it touched (m/s).
+    fn resolve_contacts(&mut self) -> (bool, f64) {
         let r = self.cfg.robot.radius;
-        let (mut p, mut touched) = self.map.scene.resolve_disc(self.robot.pose.pos(), r);
+        let th = self.robot.pose.theta;
+        let u = v2(th.cos(), th.sin()) * self.robot.vel.v;
+        let start = self.robot.pose.pos();
+        let (mut p, mut touched) = self.map.scene.resolve_disc(start, r);
+        let mut approach: f64 = 0.0;
+        if touched {
+            let push = p - start;
+            if push.length() > 1e-12 {
+                approach = approach.max(-u.dot(push / push.length()));
+            }
+        }
         for ped in &mut self.peds {
             let d = ped.pos - p;
             let dist = d.length();
@@ -928,6 +942,7 @@ impl World {
             if dist < min {
                 touched = true;
                 let n = if dist > 1e-9 { d / dist } else { V2::X };
+                approach = approach.max((u - ped.vel).dot(n));
                 ped.pos += n * (min - dist);
                 // A body pressed against the robot stops pushing into it.
                 let into = ped.vel.dot(n);
@@ -942,11 +957,17 @@ impl World {
                 }
             }
         }
-        let (p, t2) = self.map.scene.resolve_disc(p, r);
+        let (q, t2) = self.map.scene.resolve_disc(p, r);
+        if t2 {
+            let push = q - p;
+            if push.length() > 1e-12 {
+                approach = approach.max(-u.dot(push / push.length()));
+            }
+        }
         touched |= t2;
-        self.robot.pose.x = p.x;
-        self.robot.pose.y = p.y;
-        touched
+        self.robot.pose.x = q.x;
+        self.robot.pose.y = q.y;
+        (touched, approach)
     }
 
     pub fn time(&self) -> f64 {

@@ -166,6 +166,8 @@ fn ep(
         replans: 0,
         episode_return: 0.0,
         path_length: 0.0,
+        proximity_clearance_pct: None,
+        stuck_clearance_pct: None,
     }
 }
 

@@ -1,0 +1,503 @@
+//! Everything a world reads, and its presets.
+//!
+//! A configuration starts from a preset (`preset = "paper"` unless a TOML
+//! says otherwise) and every key the TOML gives overrides it:
+//!
+//! - `paper` (the default): the paper's world and yardstick; where the paper
+//!   is silent, the authors' code; where their code is plainly buggy, the
+//!   paper. docs/RESULTS.md lists every setting with its source.
+//! - `tether-v1`: the settings Tether used before the paper preset
+//!   (clearance-based reward and metrics, the displacement abort rule, no
+//!   terminal rewards, the world's own no-plan rule), kept so that the tables
+//!   made with them can be made again.
+
+use crate::move_base::MoveBaseParams;
+use crate::pedestrians::CrowdConfig;
+use crate::planner::PlannerParams;
+use crate::robot::{LidarConfig, RobotConfig};
+use protocol::ObservationLayout;
+use serde::{Deserialize, Serialize};
+
+/// A world configuration's starting point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Preset {
+    #[serde(rename = "paper")]
+    Paper,
+    #[serde(rename = "tether-v1")]
+    TetherV1,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 2] = [Preset::Paper, Preset::TetherV1];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::TetherV1 => "tether-v1",
+        }
+    }
+}
+
+/// A preset name that is none of them.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown world preset {0:?}: the presets are paper, tether-v1")]
+pub struct UnknownPreset(pub String);
+
+impl std::str::FromStr for Preset {
+    type Err = UnknownPreset;
+    fn from_str(s: &str) -> Result<Preset, UnknownPreset> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| UnknownPreset(s.to_string()))
+    }
+}
+
+/// What "the distance to the nearest obstacle" is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Distance {
+    /// The nearest LiDAR return, from the LiDAR at the robot's centre (the
+    /// paper's min_range).
+    MinRange,
+    /// The nearest return minus the footprint radius.
+    Clearance,
+}
+
+/// The paper's reward, R = R_t + R_w + R_c + R_s (section "Reward Function"),
+/// and the authors' terminal rewards.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// R_t, per step.
+    pub step_penalty: f64,
+    /// d_collision of R_c = min(d_collision - d_c_offset, 0).
+    pub distance: Distance,
+    /// d_c_offset: 0.5 in the paper, 1.0 in the authors' code (tether-v1's
+    /// configurations call it `clearance_offset`).
+    pub collision_offset: f64,
+    /// R_s when progress < stuck_progress and d_collision < stuck_distance.
+    pub stuck_penalty: f64,
+    pub stuck_progress: f64,
+    /// Compare |progress| (the authors' code: lingering, whichever way) rather
+    /// than the signed progress.
+    pub stuck_abs_progress: bool,
+    /// tether-v1's `stuck_clearance`.
+    pub stuck_distance: f64,
+    /// Replace the step's reward at an episode's end: `goal_reward` when it
+    /// reaches the goal, `abort_reward` when it is aborted, `timeout_reward` at
+    /// the step cap (the authors' code: +10, -1, -1).
+    pub terminal_rewards: bool,
+    pub goal_reward: f64,
+    pub abort_reward: f64,
+    pub timeout_reward: f64,
+}
+
+impl RewardConfig {
+    fn paper() -> RewardConfig {
+        RewardConfig {
+            step_penalty: -0.1,
+            distance: Distance::MinRange,
+            collision_offset: 0.5,
+            stuck_penalty: -2.0,
+            stuck_progress: 0.01,
+            stuck_abs_progress: true,
+            stuck_distance: 0.15,
+            terminal_rewards: true,
+            goal_reward: 10.0,
+            abort_reward: -1.0,
+            timeout_reward: -1.0,
+        }
+    }
+
+    fn tether_v1() -> RewardConfig {
+        RewardConfig {
+            distance: Distance::Clearance,
+            stuck_abs_progress: false,
+            terminal_rewards: false,
+            ..RewardConfig::paper()
+        }
+    }
+
+    /// R_s's condition: lingering near an obstacle.
+    pub fn stuck(&self, progress: f64, distance: f64) -> bool {
+        let p = if self.stuck_abs_progress {
+            progress.abs()
+        } else {
+            progress
+        };
+        p < self.stuck_progress && distance < self.stuck_distance
+    }
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig::paper()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    pub control_period: f64,
+    pub physics_dt: f64,
+    /// Step cap: reaching it is a timeout (truncation), not an abort.
+    pub max_steps: usize,
+    pub goal_tolerance: f64,
+    /// Waypoint: the first global-path point farther than this...
+    pub waypoint_lookahead: f64,
+    /// ...or, with this on, where the path turns by 30°–150° (the authors'
+    /// rule: the angle between the path to the halfway point and on from it,
+    /// for points more than 0.5 m away).
+    pub waypoint_turn: bool,
+    /// Without move_base: steps in a row without a global plan before the
+    /// episode is aborted.
+    pub max_no_plan_steps: usize,
+    /// The displacement rule, 0 = off: abort when the robot moved less than
+    /// `trapped_distance` over `trapped_window` steps.
+    pub trapped_window: usize,
+    pub trapped_distance: f64,
+    /// A contact that begins at this approach speed or faster (m/s) is a
+    /// severe collision and aborts the episode; 0 = off.
+    pub severe_collision_speed: f64,
+    /// Replan when the robot is this far from its path.
+    pub replan_deviation: f64,
+    /// Minimum steps between replans triggered by a blocked path.
+    pub replan_interval: usize,
+    /// Scans in the observation window.
+    pub history: usize,
+    /// Cost the global planner adds per 0.1 m cell occupied by a scan obstacle
+    /// (inflated by the robot radius). Finite: short detours around people are
+    /// taken, but a person in a doorway does not send the robot through three
+    /// other rooms; the local planner waits or squeezes by. Infinity makes scanned
+    /// obstacles lethal, as in a move_base global costmap with an obstacle layer.
+    pub scan_obstacle_cost: f64,
+    /// Scan obstacles closer than this to the robot are lethal for the global planner.
+    pub scan_lethal_radius: f64,
+    /// Global costmap inflation for A*.
+    pub global_inflation_radius: f64,
+    pub global_cost_scaling: f64,
+    pub global_cost_weight: f64,
+}
+
+impl EpisodeConfig {
+    fn tether_v1() -> EpisodeConfig {
+        EpisodeConfig {
+            control_period: 0.5,
+            physics_dt: 0.05,
+            max_steps: 800,
+            goal_tolerance: 1.0,
+            waypoint_lookahead: 3.0,
+            waypoint_turn: false,
+            max_no_plan_steps: 20,
+            trapped_window: 30,
+            trapped_distance: 0.5,
+            severe_collision_speed: 0.0,
+            replan_deviation: 1.0,
+            replan_interval: 4,
+            scan_obstacle_cost: 50.0,
+            scan_lethal_radius: 1.0,
+            history: 4,
+            global_inflation_radius: 1.0,
+            global_cost_scaling: 3.0,
+            global_cost_weight: 3.0,
+        }
+    }
+
+    fn paper() -> EpisodeConfig {
+        EpisodeConfig {
+            waypoint_turn: true,
+            trapped_window: 0,
+            severe_collision_speed: SEVERE_COLLISION_SPEED,
+            ..EpisodeConfig::tether_v1()
+        }
+    }
+}
+
+/// The paper's aborts include "severe collisions that cause the robot to
+/// tip/flip". A contact beginning at 0.5 m/s or more is one: above TEB's and
+/// at DWA's cruising speed (0.4, 0.55 m/s), half the robot's top speed.
+pub const SEVERE_COLLISION_SPEED: f64 = 0.5;
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig::paper()
+    }
+}
+
+/// The evaluation's yardstick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsConfig {
+    /// Proximity risk: % of control steps with this distance below
+    /// `proximity_threshold` (the paper: min_range < 0.5 m). Stuck is R_s's
+    /// condition, as the reward defines it.
+    pub distance: Distance,
+    pub proximity_threshold: f64,
+    /// Report beside them the clearance-based variants (proximity with
+    /// clearance < threshold; stuck with signed progress and clearance, as
+    /// tether-v1 defined them) and the aborts by kind.
+    pub extra_columns: bool,
+}
+
+impl MetricsConfig {
+    /// The distance proximity risk measures in a step.
+    pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
+        match self.distance {
+            Distance::MinRange => r.min_range,
+            Distance::Clearance => r.clearance,
+        }
+    }
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        MetricsConfig {
+            distance: Distance::MinRange,
+            proximity_threshold: 0.5,
+            extra_columns: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "toml::Table")]
+pub struct WorldConfig {
+    /// The preset the settings started from (informational: every setting
+    /// below is explicit).
+    pub preset: Preset,
+    pub robot: RobotConfig,
+    pub lidar: LidarConfig,
+    pub crowd: CrowdConfig,
+    pub reward: RewardConfig,
+    pub episode: EpisodeConfig,
+    pub metrics: MetricsConfig,
+    /// The navigation goal's supervision: patience, recoveries, aborts.
+    pub move_base: MoveBaseParams,
+    /// The classical planners' parameters (`[planners.dwa]`, `[planners.teb]`).
+    pub planners: PlannerParams,
+}
+
+impl WorldConfig {
+    pub fn preset(p: Preset) -> WorldConfig {
+        match p {
+            Preset::Paper => WorldConfig {
+                preset: p,
+                robot: RobotConfig::default(),
+                lidar: LidarConfig::default(),
+                crowd: CrowdConfig::default(),
+                reward: RewardConfig::paper(),
+                episode: EpisodeConfig::paper(),
+                metrics: MetricsConfig::default(),
+                move_base: MoveBaseParams::default(),
+                planners: PlannerParams::default(),
+            },
+            Preset::TetherV1 => WorldConfig {
+                preset: p,
+                reward: RewardConfig::tether_v1(),
+                episode: EpisodeConfig::tether_v1(),
+                metrics: MetricsConfig {
+                    distance: Distance::Clearance,
+                    proximity_threshold: 0.5,
+                    extra_columns: false,
+                },
+                move_base: MoveBaseParams {
+                    enabled: false,
+                    ..MoveBaseParams::default()
+                },
+                ..WorldConfig::preset(Preset::Paper)
+            },
+        }
+    }
+
+    /// The observation this world produces (its LiDAR and scan window).
+    pub fn observation_layout(&self) -> ObservationLayout {
+        ObservationLayout {
+            history: self.episode.history,
+            beams: self.lidar.beams,
+            range_max: self.lidar.max_range as f32,
+        }
+    }
+
+    /// Length of the flat observation: history x beams + v, w, sin, cos, distance.
+    pub fn observation_dim(&self) -> usize {
+        self.observation_layout().dim()
+    }
+
+    pub fn validate(&self) -> Result<(), crate::world::SimError> {
+        let e = &self.episode;
+        let bad = |m: String| Err(crate::world::SimError::Config(m));
+        if !(e.physics_dt > 0.0 && e.control_period >= e.physics_dt) {
+            return bad(format!(
+                "physics_dt {} must be positive and <= control_period {}",
+                e.physics_dt, e.control_period
+            ));
+        }
+        if self.lidar.beams == 0 || self.lidar.max_range.is_nan() || self.lidar.max_range <= 0.0 {
+            return bad("lidar needs beams > 0 and max_range > 0".into());
+        }
+        if e.history == 0 {
+            return bad("history must be at least 1 scan".into());
+        }
+        if !(self.robot.radius > 0.0
+            && self.robot.max_v > self.robot.min_v
+            && self.robot.max_w > 0.0)
+        {
+            return bad("robot needs radius > 0, max_v > min_v, max_w > 0".into());
+        }
+        if !(e.severe_collision_speed.is_finite() && e.severe_collision_speed >= 0.0) {
+            return bad(format!(
+                "severe_collision_speed must be >= 0 (0: off), got {}",
+                e.severe_collision_speed
+            ));
+        }
+        if self.move_base.enabled {
+            self.move_base
+                .validate()
+                .map_err(crate::world::SimError::Config)?;
+        }
+        Ok(())
+    }
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        WorldConfig::preset(Preset::Paper)
+    }
+}
+
+/// A world configuration table that is not one.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error(transparent)]
+    Preset(#[from] UnknownPreset),
+    #[error("preset must be a name (paper, tether-v1), got {0}")]
+    PresetType(String),
+    #[error(transparent)]
+    Toml(#[from] toml::de::Error),
+    #[error("the preset does not serialise: {0}")]
+    Serialize(#[from] toml::ser::Error),
+}
+
+/// The settings as the table gives them, complete (a preset merged under).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Complete {
+    preset: Preset,
+    robot: RobotConfig,
+    lidar: LidarConfig,
+    crowd: CrowdConfig,
+    reward: RewardConfig,
+    episode: EpisodeConfig,
+    metrics: MetricsConfig,
+    move_base: MoveBaseParams,
+    planners: PlannerParams,
+}
+
+/// Keys tether-v1's configurations used, and what they are called now.
+const RENAMED: [(&str, &str, &str); 2] = [
+    ("reward", "clearance_offset", "collision_offset"),
+    ("reward", "stuck_clearance", "stuck_distance"),
+];
+
+/// `over` merged into `base`: tables key by key, anything else replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+impl TryFrom<toml::Table> for WorldConfig {
+    type Error = ConfigError;
+
+    fn try_from(mut t: toml::Table) -> Result<WorldConfig, ConfigError> {
+        let preset = match t.remove("preset") {
+            None => Preset::Paper,
+            Some(toml::Value::String(s)) => s.parse()?,
+            Some(other) => return Err(ConfigError::PresetType(other.to_string())),
+        };
+        for (table, old, new) in RENAMED {
+            if let Some(toml::Value::Table(tt)) = t.get_mut(table)
+                && let Some(v) = tt.remove(old)
+            {
+                tt.insert(new.to_string(), v);
+            }
+        }
+        let mut base = toml::Table::try_from(WorldConfig::preset(preset))?;
+        merge(&mut base, t);
+        let c: Complete = toml::Value::Table(base).try_into()?;
+        Ok(WorldConfig {
+            preset: c.preset,
+            robot: c.robot,
+            lidar: c.lidar,
+            crowd: c.crowd,
+            reward: c.reward,
+            episode: c.episode,
+            metrics: c.metrics,
+            move_base: c.move_base,
+            planners: c.planners,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_table_starts_from_its_preset_and_overrides_it() {
+        let c: WorldConfig = toml::from_str("").unwrap();
+        assert_eq!(c, WorldConfig::preset(Preset::Paper));
+        let c: WorldConfig =
+            toml::from_str("preset = \"tether-v1\"\n[episode]\nmax_steps = 100\n").unwrap();
+        assert_eq!(c.preset, Preset::TetherV1);
+        assert_eq!(c.episode.max_steps, 100);
+        assert_eq!(c.episode.trapped_window, 30, "the rest is tether-v1's");
+        assert_eq!(c.reward, RewardConfig::tether_v1());
+        // Old names still read.
+        let c: WorldConfig = toml::from_str("[reward]\nclearance_offset = 1.0\n").unwrap();
+        assert_eq!(c.reward.collision_offset, 1.0);
+        // A written configuration reads back as it was.
+        let text = toml::to_string(&WorldConfig::preset(Preset::TetherV1)).unwrap();
+        let back: WorldConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, WorldConfig::preset(Preset::TetherV1));
+    }
+
+    #[test]
+    fn bad_presets_and_keys_are_refused_by_name() {
+        let e = toml::from_str::<WorldConfig>("preset = \"gazebo\"\n").unwrap_err();
+        assert!(
+            e.to_string().contains("unknown world preset \"gazebo\""),
+            "{e}"
+        );
+        let e = toml::from_str::<WorldConfig>("preset = 3\n").unwrap_err();
+        assert!(e.to_string().contains("preset must be a name"), "{e}");
+        let e = toml::from_str::<WorldConfig>("[episode]\nmax_stepz = 3\n").unwrap_err();
+        assert!(e.to_string().contains("max_stepz"), "{e}");
+        let mut c = WorldConfig::default();
+        c.move_base.controller_frequency = -5.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("controller_frequency must be > 0"), "{e}");
+    }
+
+    #[test]
+    fn the_stuck_condition_is_the_presets() {
+        let paper = RewardConfig::paper();
+        assert!(paper.stuck(-0.005, 0.1) && paper.stuck(0.005, 0.1));
+        assert!(
+            !paper.stuck(-0.3, 0.1),
+            "backing away at speed is not lingering"
+        );
+        assert!(!paper.stuck(0.0, 0.2));
+        let v1 = RewardConfig::tether_v1();
+        assert!(
+            v1.stuck(-0.3, 0.1),
+            "tether-v1 compared the signed progress"
+        );
+    }
+}
