@@ -104,18 +104,32 @@ impl EpisodeTally {
         self.experts.push(expert.as_array());
     }
 
-    /// (proximity %, stuck %, proximity % by clearance, stuck % by tether-v1's
-    /// condition, RMSE against the expert).
-    pub fn shares(&self) -> (f64, f64, f64, f64, f64) {
+    /// The episode's shares of steps and its RMSE against the expert.
+    pub fn shares(&self) -> EpisodeShares {
         let n = self.steps.max(1) as f64;
-        (
-            100.0 * self.close as f64 / n,
-            100.0 * self.stuck as f64 / n,
-            100.0 * self.close_clearance as f64 / n,
-            100.0 * self.stuck_clearance as f64 / n,
-            stats::rmse(&self.cmds, &self.experts).unwrap_or(0.0),
-        )
+        EpisodeShares {
+            proximity_pct: 100.0 * self.close as f64 / n,
+            stuck_pct: 100.0 * self.stuck as f64 / n,
+            proximity_clearance_pct: 100.0 * self.close_clearance as f64 / n,
+            stuck_clearance_pct: 100.0 * self.stuck_clearance as f64 / n,
+            rmse: stats::rmse(&self.cmds, &self.experts).unwrap_or(0.0),
+        }
     }
+}
+
+/// What an [`EpisodeTally`] comes to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeShares {
+    /// % of steps with the metrics' distance below their threshold.
+    pub proximity_pct: f64,
+    /// % of steps where R_s's condition held.
+    pub stuck_pct: f64,
+    /// % of steps with clearance below the threshold.
+    pub proximity_clearance_pct: f64,
+    /// % of steps with tether-v1's stuck condition.
+    pub stuck_clearance_pct: f64,
+    /// Between the executed and the expert's commands, over (v, w).
+    pub rmse: f64,
 }
 
 /// Run one episode; `signals` receives every step, `trace` (if any) every state.
@@ -186,7 +200,7 @@ pub fn run_episode(
             break;
         }
     }
-    let (proximity, stuck, proximity_clearance, stuck_clearance, rmse) = tally.shares();
+    let shares = tally.shares();
     Ok(EpisodeMetrics {
         method,
         episode,
@@ -194,12 +208,14 @@ pub fn run_episode(
         name: spec.name.clone(),
         outcome: world.outcome,
         steps: tally.steps,
-        proximity_pct: proximity,
+        proximity_pct: shares.proximity_pct,
         stuck_steps: tally.stuck,
-        stuck_pct: stuck,
-        proximity_clearance_pct: metrics.extra_columns.then_some(proximity_clearance),
-        stuck_clearance_pct: metrics.extra_columns.then_some(stuck_clearance),
-        rmse,
+        stuck_pct: shares.stuck_pct,
+        proximity_clearance_pct: metrics
+            .extra_columns
+            .then_some(shares.proximity_clearance_pct),
+        stuck_clearance_pct: metrics.extra_columns.then_some(shares.stuck_clearance_pct),
+        rmse: shares.rmse,
         collisions: world.collisions,
         replans: world.replans,
         episode_return: tally.episode_return,
