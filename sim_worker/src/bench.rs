@@ -1,11 +1,13 @@
 //! Throughput figures: control steps per second on one core (LiDAR, pedestrians
-//! and the DWA expert every step), and the cost of one TEB call.
+//! and the DWA expert once per step, as training queries it; then DWA driving
+//! at move_base's controller frequency, as the planner rows run), and the cost
+//! of one TEB call.
 
 use crate::eval::{Controller, PlannerController};
 use crate::map::Map;
 use crate::planner::PlannerKind;
 use crate::scenario::EpisodeSpec;
-use crate::world::{Outcome, World, WorldConfig};
+use crate::world::{Driver, Outcome, World, WorldConfig};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;
@@ -16,6 +18,10 @@ pub struct BenchReport {
     pub beams: usize,
     pub control_steps: usize,
     pub control_steps_per_s: f64,
+    /// DWA driving at move_base's controller frequency (Hz) instead.
+    pub controller_frequency: f64,
+    pub controller_rate_steps: usize,
+    pub controller_rate_steps_per_s: f64,
     /// Mean time of each part of a control step (µs).
     pub world_step_us: f64,
     pub dwa_us: f64,
@@ -83,6 +89,26 @@ pub fn run(
     }
     let elapsed = start.elapsed().as_secs_f64();
     let dwa_episodes = episode;
+    // DWA driving as move_base runs it: at the controller frequency, the
+    // local costmap at its update frequency, within each control step.
+    let rate_steps = steps.div_ceil(4);
+    let mut done = 0;
+    let start_rate = Instant::now();
+    while done < rate_steps {
+        let spec = EpisodeSpec::random(&map, seed + episode, peds, cfg.robot.radius)?;
+        episode += 1;
+        world.reset(&spec)?;
+        dwa.reset();
+        while done < rate_steps {
+            let planner = dwa.local_planner().expect("a planner controller");
+            let r = world.step_with(Driver::Planner(planner))?;
+            done += 1;
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+    }
+    let rate_elapsed = start_rate.elapsed().as_secs_f64();
     let mut teb = PlannerKind::Teb.build_with(&cfg.planners);
     let mut times = Vec::with_capacity(teb_calls);
     let mut episode = 0u64;
@@ -108,6 +134,9 @@ pub fn run(
         beams,
         control_steps: steps,
         control_steps_per_s: steps as f64 / elapsed,
+        controller_frequency: cfg.move_base.controller_frequency,
+        controller_rate_steps: rate_steps,
+        controller_rate_steps_per_s: rate_steps as f64 / rate_elapsed,
         world_step_us: t_world / steps as f64 * 1e6,
         dwa_us: t_dwa / steps as f64 * 1e6,
         episodes: dwa_episodes,

@@ -301,8 +301,10 @@ impl WorldConfig {
                     proximity_threshold: 0.5,
                     extra_columns: false,
                 },
+                // The planners were called once per 0.5 s control step.
                 move_base: MoveBaseParams {
                     enabled: false,
+                    controller_frequency: 2.0,
                     ..MoveBaseParams::default()
                 },
                 ..WorldConfig::preset(Preset::Paper)
@@ -351,10 +353,17 @@ impl WorldConfig {
                 e.severe_collision_speed
             ));
         }
-        if self.move_base.enabled {
-            self.move_base
-                .validate()
-                .map_err(crate::world::SimError::Config)?;
+        self.move_base
+            .validate()
+            .map_err(crate::world::SimError::Config)?;
+        let f = self.move_base.controller_frequency;
+        if f * e.physics_dt > 1.0 + 1e-9 {
+            return bad(format!(
+                "move_base.controller_frequency {f} Hz is faster than the physics \
+                 (physics_dt {} s): at most {} Hz",
+                e.physics_dt,
+                1.0 / e.physics_dt
+            ));
         }
         Ok(())
     }

@@ -17,10 +17,10 @@ pub trait Controller: Send {
     fn planner_kind(&self) -> Option<PlannerKind> {
         None
     }
-    /// Whether its last command was a valid one (a planner's may not be:
-    /// move_base counts the steps without one).
-    fn valid(&self) -> bool {
-        true
+    /// The local planner, if this controller is one: the world then runs it
+    /// as move_base does, at the controller frequency within each step.
+    fn local_planner(&mut self) -> Option<&mut dyn LocalPlanner> {
+        None
     }
 }
 
@@ -29,7 +29,6 @@ pub trait Controller: Send {
 pub struct PlannerController {
     pub kind: PlannerKind,
     pub planner: Box<dyn LocalPlanner>,
-    valid: bool,
 }
 
 impl PlannerController {
@@ -37,7 +36,6 @@ impl PlannerController {
         PlannerController {
             kind,
             planner: kind.build(),
-            valid: true,
         }
     }
 
@@ -45,7 +43,6 @@ impl PlannerController {
         PlannerController {
             kind,
             planner: kind.build_with(params),
-            valid: true,
         }
     }
 }
@@ -56,17 +53,14 @@ impl Controller for PlannerController {
     }
     fn reset(&mut self) {
         self.planner.reset();
-        self.valid = true;
     }
     fn act(&mut self, world: &World, _obs: &Observation, _expert: Twist) -> Twist {
-        let out = world.expert(self.planner.as_mut());
-        self.valid = out.ok;
-        out.cmd
+        world.expert(self.planner.as_mut()).cmd
     }
     fn planner_kind(&self) -> Option<PlannerKind> {
         Some(self.kind)
     }
-    fn valid(&self) -> bool {
-        self.valid
+    fn local_planner(&mut self) -> Option<&mut dyn LocalPlanner> {
+        Some(self.planner.as_mut())
     }
 }

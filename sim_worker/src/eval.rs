@@ -8,7 +8,7 @@ use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::scenario::ScenarioError;
-use crate::world::{MetricsConfig, Outcome, SimError, StepResult, World, WorldConfig};
+use crate::world::{Driver, MetricsConfig, Outcome, SimError, StepResult, World, WorldConfig};
 pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -161,13 +161,19 @@ pub fn run_episode(
         } else {
             Some(world.expert(reference))
         };
-        let cmd = controller.act(world, &obs, expert.map_or(Twist::ZERO, |e| e.cmd));
-        // The expert move_base supervises: the reference planner, which is
-        // the controller itself when a planner drives.
-        let valid = expert.map_or_else(|| controller.valid(), |e| e.ok);
-        let expert = expert.map_or(cmd, |e| e.cmd);
         let before = world.robot.pose.pos();
-        let r = world.step_reporting(cmd, valid)?;
+        let r = match controller.local_planner() {
+            // A planner drives as move_base runs it.
+            Some(planner) => world.step_with(Driver::Planner(planner))?,
+            None => {
+                let cmd = controller.act(world, &obs, expert.map_or(Twist::ZERO, |e| e.cmd));
+                // The expert move_base supervises: the reference planner.
+                let valid = expert.is_none_or(|e| e.ok);
+                world.step_reporting(cmd, valid)?
+            }
+        };
+        let cmd = r.command;
+        let expert = expert.map_or(cmd, |e| e.cmd);
         obs = world.observation();
         if let Some(t) = trace.as_deref_mut() {
             t.capture(world);

@@ -21,8 +21,12 @@ pub struct MoveBaseParams {
     /// Supervise as move_base does; false: the world's own rules
     /// (`episode.max_no_plan_steps`, the displacement rule).
     pub enabled: bool,
-    /// How often move_base runs the local planner (Hz) while a planner drives.
+    /// How often move_base runs the local planner (Hz) while a planner
+    /// drives; a learner acts once per control step whatever this is.
     pub controller_frequency: f64,
+    /// How often the local costmap takes in the latest scan (Hz): costmap_2d's
+    /// `update_frequency`, between the local planner's calls.
+    pub costmap_update_frequency: f64,
     /// Seconds without a valid global plan before the recovery behaviours run.
     pub planner_patience: f64,
     /// Seconds without a valid command from the local planner before they run.
@@ -44,6 +48,7 @@ impl Default for MoveBaseParams {
         MoveBaseParams {
             enabled: true,
             controller_frequency: 20.0,
+            costmap_update_frequency: 5.0,
             planner_patience: 5.0,
             controller_patience: 15.0,
             recovery_behavior_enabled: true,
@@ -84,6 +89,7 @@ impl MoveBaseParams {
             }
         };
         positive("controller_frequency", self.controller_frequency)?;
+        positive("costmap_update_frequency", self.costmap_update_frequency)?;
         positive("planner_patience", self.planner_patience)?;
         positive("controller_patience", self.controller_patience)?;
         positive("conservative_reset_dist", self.conservative_reset_dist)?;

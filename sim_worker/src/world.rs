@@ -7,7 +7,7 @@ use crate::grid::{AstarScratch, PlanQuery};
 use crate::map::{Map, PedKind};
 use crate::move_base::{Decision, MoveBase, Recovery, Trigger};
 use crate::pedestrians::{Agent, Pedestrian, ped_query, step_crowd};
-use crate::planner::{PlanOutput, PlannerInput};
+use crate::planner::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::robot::{Disc, Pose2, Robot, Twist, cast_scan};
 use crate::scenario::{Crowd, EpisodeSpec};
 use protocol::observation::{ScanWindow, waypoint_features};
@@ -103,6 +103,20 @@ pub struct StepResult {
     pub collision: bool,
     /// The fastest the robot was closing in on anything it touched (m/s).
     pub approach_speed: f64,
+    /// The command the step began with, as given (before the robot's limits):
+    /// a driving planner's first call, in the state the step starts from.
+    pub command: Twist,
+}
+
+/// Who commands the robot through one control step.
+pub enum Driver<'a> {
+    /// One command held for the whole period (a policy's), and whether the
+    /// expert move_base supervises had a valid one in the state it starts from.
+    Command { cmd: Twist, expert_valid: bool },
+    /// A local planner as move_base runs it: called at the controller
+    /// frequency on the latest local costmap (refreshed at its own update
+    /// frequency), a recovery behaviour's command while one runs.
+    Planner(&'a mut dyn LocalPlanner),
 }
 
 pub struct World {
@@ -728,40 +742,101 @@ impl World {
         cmd: Twist,
         expert_valid: bool,
     ) -> Result<StepResult, SimError> {
+        self.step_with(Driver::Command { cmd, expert_valid })
+    }
+
+    /// Local-planner calls per control step: move_base's controller frequency
+    /// over the control period, at least one.
+    pub fn controller_ticks(&self) -> usize {
+        let f = self.cfg.move_base.controller_frequency;
+        ((self.cfg.episode.control_period * f).round() as usize).max(1)
+    }
+
+    /// One control period driven by `driver`.
+    pub fn step_with(&mut self, mut driver: Driver<'_>) -> Result<StepResult, SimError> {
         if self.outcome != Outcome::Running {
             return Err(SimError::Ended(self.outcome));
         }
-        if !cmd.is_finite() {
+        if let Driver::Command { cmd, .. } = driver
+            && !cmd.is_finite()
+        {
             return Err(SimError::NonFiniteCommand { v: cmd.v, w: cmd.w });
         }
-        let cmd = self.cfg.robot.clamp(cmd);
         let e = self.cfg.episode.clone();
         let substeps = (e.control_period / e.physics_dt).round().max(1.0) as usize;
         let dt = e.control_period / substeps as f64;
+        let ticks = match driver {
+            Driver::Command { .. } => 1,
+            Driver::Planner(_) => self.controller_ticks().min(substeps),
+        };
+        let tick_period = e.control_period / ticks as f64;
+        let costmap_period = 1.0 / self.cfg.move_base.costmap_update_frequency;
         let prev_pos = self.robot.pose.pos();
         let prev_wp = self.waypoint;
         let mut contact_now = false;
         let mut approach: f64 = 0.0;
-        for _ in 0..substeps {
-            let th = self.robot.pose.theta;
-            let robot_agent = Agent {
-                pos: self.robot.pose.pos(),
-                vel: v2(th.cos(), th.sin()) * self.robot.vel.v,
+        let mut gave_up = None;
+        let mut first = None;
+        let mut since_costmap = 0.0;
+        for tick in 0..ticks {
+            let (cmd, valid) = match &mut driver {
+                Driver::Command { cmd, expert_valid } => (*cmd, *expert_valid),
+                Driver::Planner(planner) => {
+                    if tick > 0 {
+                        // The local costmap at its own update rate, the
+                        // local plan pruned to where the robot is.
+                        if since_costmap >= costmap_period - 1e-9 {
+                            since_costmap = 0.0;
+                            let scan = self.cast();
+                            self.costmap =
+                                LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+                        }
+                        self.track_path();
+                    }
+                    if gave_up.is_some() {
+                        // Aborted: move_base publishes zero velocity.
+                        (Twist::ZERO, false)
+                    } else {
+                        let out = self.expert_at(&mut **planner, tick_period);
+                        if !out.cmd.is_finite() {
+                            return Err(SimError::NonFiniteCommand {
+                                v: out.cmd.v,
+                                w: out.cmd.w,
+                            });
+                        }
+                        (out.cmd, out.ok)
+                    }
+                }
             };
-            step_crowd(
-                &self.cfg.crowd.social,
-                &self.map.fine,
-                &mut self.peds,
-                robot_agent,
-                self.cfg.robot.radius,
-                dt,
-            );
-            self.robot.integrate(&self.cfg.robot, cmd, dt);
-            let (touched, closing) = self.resolve_contacts();
-            contact_now |= touched;
-            approach = approach.max(closing);
-            self.time += dt;
+            first.get_or_insert(cmd);
+            let cmd = self.cfg.robot.clamp(cmd);
+            let (from, to) = (tick * substeps / ticks, (tick + 1) * substeps / ticks);
+            for _ in from..to {
+                let th = self.robot.pose.theta;
+                let robot_agent = Agent {
+                    pos: self.robot.pose.pos(),
+                    vel: v2(th.cos(), th.sin()) * self.robot.vel.v,
+                };
+                step_crowd(
+                    &self.cfg.crowd.social,
+                    &self.map.fine,
+                    &mut self.peds,
+                    robot_agent,
+                    self.cfg.robot.radius,
+                    dt,
+                );
+                self.robot.integrate(&self.cfg.robot, cmd, dt);
+                let (touched, closing) = self.resolve_contacts();
+                contact_now |= touched;
+                approach = approach.max(closing);
+                self.time += dt;
+            }
+            since_costmap += tick_period;
+            if gave_up.is_none() {
+                gave_up = self.supervise(tick_period, valid);
+            }
         }
+        let command = first.expect("at least one tick");
         self.update_goals();
         let collision = contact_now && !self.in_contact;
         let severe =
@@ -802,29 +877,6 @@ impl World {
                 self.since_replan = 0;
                 if self.replan() {
                     self.no_plan_steps = 0;
-                }
-            }
-        }
-        // move_base's supervision: patience, recoveries, abort.
-        let mut gave_up = None;
-        if self.cfg.move_base.enabled {
-            if self.rotation_left > 0.0 {
-                // Recovering (move_base is clearing): no supervision meanwhile.
-                self.rotation_left = (self.rotation_left - e.control_period).max(0.0);
-            } else {
-                let plan = self.no_plan_steps == 0;
-                match self.move_base.step(e.control_period, plan, expert_valid) {
-                    Decision::Continue => {}
-                    Decision::Recover(Recovery::ClearCostmap { beyond }) => {
-                        self.since_replan = 0;
-                        if self.replan_marking(beyond) {
-                            self.no_plan_steps = 0;
-                        }
-                    }
-                    Decision::Recover(Recovery::Rotate) => {
-                        self.rotation_left = self.rotation_recovery_duration();
-                    }
-                    Decision::Abort(t) => gave_up = Some(t),
                 }
             }
         }
@@ -888,7 +940,37 @@ impl World {
             stuck,
             collision,
             approach_speed: approach,
+            command,
         })
+    }
+
+    /// move_base's supervision after `dt` seconds of control: patience,
+    /// recoveries, and the trigger of an abort.
+    fn supervise(&mut self, dt: f64, expert_valid: bool) -> Option<Trigger> {
+        if !self.cfg.move_base.enabled {
+            return None;
+        }
+        if self.rotation_left > 0.0 {
+            // Recovering (move_base is clearing): no supervision meanwhile.
+            self.rotation_left = (self.rotation_left - dt).max(0.0);
+            return None;
+        }
+        let plan = self.no_plan_steps == 0;
+        match self.move_base.step(dt, plan, expert_valid) {
+            Decision::Continue => None,
+            Decision::Recover(Recovery::ClearCostmap { beyond }) => {
+                self.since_replan = 0;
+                if self.replan_marking(beyond) {
+                    self.no_plan_steps = 0;
+                }
+                None
+            }
+            Decision::Recover(Recovery::Rotate) => {
+                self.rotation_left = self.rotation_recovery_duration();
+                None
+            }
+            Decision::Abort(t) => Some(t),
+        }
     }
 
     /// How long rotate_recovery turns the robot once around: at the
@@ -910,10 +992,19 @@ impl World {
 
     /// The expert's command in this state as move_base gives it: the recovery
     /// behaviour's while one runs, else the local planner's.
-    pub fn expert(&self, planner: &mut dyn crate::planner::LocalPlanner) -> PlanOutput {
+    pub fn expert(&self, planner: &mut dyn LocalPlanner) -> PlanOutput {
+        self.expert_at(planner, self.cfg.episode.control_period)
+    }
+
+    /// [`World::expert`] for a planner called every `period` seconds.
+    fn expert_at(&self, planner: &mut dyn LocalPlanner, period: f64) -> PlanOutput {
         match self.recovery_command() {
             Some(cmd) => PlanOutput { cmd, ok: true },
-            None => planner.plan(&self.planner_input()),
+            None => {
+                let mut input = self.planner_input();
+                input.control_period = period;
+                planner.plan(&input)
+            }
         }
     }
 

@@ -208,6 +208,7 @@ fn hand_step(min_range: f64, progress: f64, stuck: bool, reward: f64) -> StepRes
         stuck,
         collision: false,
         approach_speed: 0.0,
+        command: Twist::ZERO,
     }
 }
 

@@ -498,7 +498,7 @@ fn run(cli: Cli) -> Result<()> {
             let (map, cfg) = world.load()?;
             let r = sim_worker::bench::run(map, cfg, steps, teb_calls, seed)?;
             println!(
-                "control steps/s (1 core, {} pedestrians, {} beams, DWA every step): {:.0}",
+                "control steps/s (1 core, {} pedestrians, {} beams, DWA once per step): {:.0}",
                 r.pedestrians, r.beams, r.control_steps_per_s
             );
             println!(
@@ -506,6 +506,10 @@ fn run(cli: Cli) -> Result<()> {
                 r.world_step_us
             );
             println!("  DWA call: {:.1} µs", r.dwa_us);
+            println!(
+                "control steps/s with DWA driving at {} Hz within each step ({} steps): {:.0}",
+                r.controller_frequency, r.controller_rate_steps, r.controller_rate_steps_per_s
+            );
             println!(
                 "  per episode ({} episodes): sampling start/goal {:.2} ms, reset {:.2} ms",
                 r.episodes, r.episode_sample_ms, r.episode_reset_ms

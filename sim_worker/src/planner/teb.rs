@@ -224,22 +224,38 @@ impl Problem<'_> {
         }
     }
 
-    fn seg_vel(&self, x: &[f64], k: usize) -> (f64, f64) {
+    /// (cos, sin) of every pose's heading in `x`, start and goal included.
+    fn trig(&self, x: &[f64], out: &mut Vec<(f64, f64)>) {
+        out.clear();
+        out.extend((0..=self.m).map(|i| {
+            let th = self.pose(x, i)[2];
+            (th.cos(), th.sin())
+        }));
+    }
+
+    /// The pose whose heading variable `v` is, if it is one.
+    fn heading_of(&self, v: usize) -> Option<usize> {
+        (v % 4 == 3).then(|| (v - 1) / 4 + 1)
+    }
+
+    fn seg_vel(&self, x: &[f64], trig: &[(f64, f64)], k: usize) -> (f64, f64) {
         let a = self.pose(x, k);
         let b = self.pose(x, k + 1);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let dist = (dx * dx + dy * dy).sqrt();
         let dt = self.dt(x, k);
-        let sign = fast_sigmoid(100.0 * (dx * a[2].cos() + dy * a[2].sin()));
+        let (ca, sa) = trig[k];
+        let sign = fast_sigmoid(100.0 * (dx * ca + dy * sa));
         (dist / dt * sign, wrap_angle(b[2] - a[2]) / dt)
     }
 
     /// Weighted residuals (sqrt(weight) * error) of one edge.
-    fn residuals(&self, e: &Edge, x: &[f64], r: &mut [f64; 2]) -> usize {
+    /// `trig` holds the (cos, sin) of each pose's heading in `x`.
+    fn residuals(&self, e: &Edge, x: &[f64], trig: &[(f64, f64)], r: &mut [f64; 2]) -> usize {
         let p = self.p;
         match *e {
             Edge::Velocity(k) => {
-                let (v, w) = self.seg_vel(x, k);
+                let (v, w) = self.seg_vel(x, trig, k);
                 r[0] = p.weight_max_vel_x.sqrt()
                     * penalty_interval(v, -p.max_vel_x_backwards, p.max_vel_x, p.penalty_epsilon);
                 r[1] = p.weight_max_vel_theta.sqrt()
@@ -247,8 +263,8 @@ impl Problem<'_> {
                 2
             }
             Edge::Acceleration(k) => {
-                let (v1, w1) = self.seg_vel(x, k);
-                let (v2, w2) = self.seg_vel(x, k + 1);
+                let (v1, w1) = self.seg_vel(x, trig, k);
+                let (v2, w2) = self.seg_vel(x, trig, k + 1);
                 let t = self.dt(x, k) + self.dt(x, k + 1);
                 let acc = 2.0 * (v2 - v1) / t;
                 let alpha = 2.0 * (w2 - w1) / t;
@@ -259,7 +275,7 @@ impl Problem<'_> {
                 2
             }
             Edge::AccelerationStart => {
-                let (v1, w1) = self.seg_vel(x, 0);
+                let (v1, w1) = self.seg_vel(x, trig, 0);
                 let t = self.dt(x, 0);
                 let acc = (v1 - self.v0.v) / t;
                 let alpha = (w1 - self.v0.w) / t;
@@ -277,12 +293,12 @@ impl Problem<'_> {
                 let a = self.pose(x, k);
                 let b = self.pose(x, k + 1);
                 let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                let ((ca, sa), (cb, sb)) = (trig[k], trig[k + 1]);
                 // Equal angles to the chord at both ends (a circular arc), signed so LM
                 // sees a smooth residual; teb takes its absolute value, same chi^2.
-                r[0] = p.weight_kinematics_nh.sqrt()
-                    * ((a[2].cos() + b[2].cos()) * dy - (a[2].sin() + b[2].sin()) * dx);
+                r[0] = p.weight_kinematics_nh.sqrt() * ((ca + cb) * dy - (sa + sb) * dx);
                 r[1] = p.weight_kinematics_forward_drive.sqrt()
-                    * penalty_below(dx * a[2].cos() + dy * a[2].sin(), 0.0, 0.0);
+                    * penalty_below(dx * ca + dy * sa, 0.0, 0.0);
                 2
             }
             Edge::Obstacle { pose, point } => {
@@ -301,12 +317,13 @@ impl Problem<'_> {
         }
     }
 
-    fn cost(&self, x: &[f64]) -> f64 {
+    fn cost(&self, x: &[f64], trig: &mut Vec<(f64, f64)>) -> f64 {
+        self.trig(x, trig);
         let mut r = [0.0; 2];
         self.edges
             .iter()
             .map(|e| {
-                let n = self.residuals(e, x, &mut r);
+                let n = self.residuals(e, x, trig, &mut r);
                 r[..n].iter().map(|v| v * v).sum::<f64>()
             })
             .sum()
@@ -314,7 +331,14 @@ impl Problem<'_> {
 
     /// Gauss–Newton normal equations J^T J and J^T r, with J by central differences
     /// over each edge's own variables (at most 11).
-    fn normal_equations(&self, x: &mut [f64], h: &mut BandedSpd, g: &mut [f64]) {
+    fn normal_equations(
+        &self,
+        x: &mut [f64],
+        trig: &mut Vec<(f64, f64)>,
+        h: &mut BandedSpd,
+        g: &mut [f64],
+    ) {
+        self.trig(x, trig);
         h.fill(0.0);
         g.iter_mut().for_each(|v| *v = 0.0);
         let mut vars = Vec::with_capacity(12);
@@ -322,18 +346,29 @@ impl Problem<'_> {
         let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
         for e in &self.edges {
             self.edge_vars(e, &mut vars);
-            let nr = self.residuals(e, x, &mut r0);
+            let nr = self.residuals(e, x, trig, &mut r0);
             if vars.is_empty() {
                 continue;
             }
             for (c, &v) in vars.iter().enumerate() {
                 let step = 1e-6 * (1.0 + x[v].abs());
                 let orig = x[v];
+                let heading = self.heading_of(v);
+                let saved = heading.map(|i| trig[i]);
                 x[v] = orig + step;
-                self.residuals(e, x, &mut rp);
+                if let Some(i) = heading {
+                    trig[i] = (x[v].cos(), x[v].sin());
+                }
+                self.residuals(e, x, trig, &mut rp);
                 x[v] = orig - step;
-                self.residuals(e, x, &mut rm);
+                if let Some(i) = heading {
+                    trig[i] = (x[v].cos(), x[v].sin());
+                }
+                self.residuals(e, x, trig, &mut rm);
                 x[v] = orig;
+                if let (Some(i), Some(t)) = (heading, saved) {
+                    trig[i] = t;
+                }
                 for k in 0..nr {
                     jac[c][k] = (rp[k] - rm[k]) / (2.0 * step);
                 }
@@ -607,10 +642,11 @@ impl Teb {
         }
         let mut h = BandedSpd::zeros(n, prob.bandwidth());
         let mut g = vec![0.0; n];
-        let mut cost = prob.cost(&x);
+        let mut trig = Vec::with_capacity(m + 1);
+        let mut cost = prob.cost(&x, &mut trig);
         let mut lambda = 1e-3;
         for _ in 0..self.params.no_inner_iterations {
-            prob.normal_equations(&mut x, &mut h, &mut g);
+            prob.normal_equations(&mut x, &mut trig, &mut h, &mut g);
             let mut improved = false;
             for _ in 0..6 {
                 let mut a = h.clone();
@@ -635,7 +671,7 @@ impl Teb {
                         cand[o + 2] = wrap_angle(cand[o + 2]);
                     }
                 }
-                let c = prob.cost(&cand);
+                let c = prob.cost(&cand, &mut trig);
                 if c.is_finite() && c < cost {
                     x = cand;
                     cost = c;
