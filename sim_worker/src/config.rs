@@ -307,6 +307,7 @@ impl WorldConfig {
                     controller_frequency: 2.0,
                     ..MoveBaseParams::default()
                 },
+                planners: PlannerParams::tether_v1(),
                 ..WorldConfig::preset(Preset::Paper)
             },
         }
@@ -356,6 +357,9 @@ impl WorldConfig {
         self.move_base
             .validate()
             .map_err(crate::world::SimError::Config)?;
+        self.planners
+            .validate()
+            .map_err(crate::world::SimError::Config)?;
         let f = self.move_base.controller_frequency;
         if f * e.physics_dt > 1.0 + 1e-9 {
             return bad(format!(
@@ -403,10 +407,15 @@ struct Complete {
     planners: PlannerParams,
 }
 
-/// Keys tether-v1's configurations used, and what they are called now.
-const RENAMED: [(&str, &str, &str); 2] = [
-    ("reward", "clearance_offset", "collision_offset"),
-    ("reward", "stuck_clearance", "stuck_distance"),
+/// Keys older configurations used (tether-v1's, dwa_local_planner's kinetic
+/// names), and what they are called now: (table path, old, new).
+const RENAMED: [(&[&str], &str, &str); 6] = [
+    (&["reward"], "clearance_offset", "collision_offset"),
+    (&["reward"], "stuck_clearance", "stuck_distance"),
+    (&["planners", "dwa"], "max_trans_vel", "max_vel_trans"),
+    (&["planners", "dwa"], "min_trans_vel", "min_vel_trans"),
+    (&["planners", "dwa"], "max_rot_vel", "max_vel_theta"),
+    (&["planners", "dwa"], "min_rot_vel", "min_vel_theta"),
 ];
 
 /// `over` merged into `base`: tables key by key, anything else replaced.
@@ -430,8 +439,16 @@ impl TryFrom<toml::Table> for WorldConfig {
             Some(toml::Value::String(s)) => s.parse()?,
             Some(other) => return Err(ConfigError::PresetType(other.to_string())),
         };
-        for (table, old, new) in RENAMED {
-            if let Some(toml::Value::Table(tt)) = t.get_mut(table)
+        for (path, old, new) in RENAMED {
+            let mut table = Some(&mut t);
+            for key in path {
+                table = match table.and_then(|tt| tt.get_mut(*key)) {
+                    Some(toml::Value::Table(inner)) => Some(inner),
+                    _ => None,
+                };
+            }
+            if let Some(tt) = table
+                && !tt.contains_key(new)
                 && let Some(v) = tt.remove(old)
             {
                 tt.insert(new.to_string(), v);
@@ -492,6 +509,43 @@ mod tests {
         c.move_base.controller_frequency = -5.0;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("controller_frequency must be > 0"), "{e}");
+    }
+
+    #[test]
+    fn a_ros_dwa_yaml_means_what_it_meant_in_noetic() {
+        // The keys of a noetic dwa_local_planner YAML, as TOML.
+        let c: WorldConfig = toml::from_str(
+            "[planners.dwa]\nmax_vel_trans = 0.5\nmin_vel_trans = 0.05\n\
+             max_vel_theta = 1.2\nmin_vel_theta = 0.3\n",
+        )
+        .unwrap();
+        let d = &c.planners.dwa;
+        assert_eq!((d.max_vel_trans, d.min_vel_trans), (0.5, 0.05));
+        assert_eq!((d.max_vel_theta, d.min_vel_theta), (1.2, 0.3));
+        // min_vel_theta is a magnitude: the window stays symmetric.
+        let dwa = crate::planner::Dwa::new(d.clone());
+        let (_, _, w_lo, w_hi) = dwa.window(crate::robot::Twist::ZERO, 10.0);
+        assert_eq!((w_lo, w_hi), (-1.2, 1.2));
+        // Kinetic's names are read as their noetic successors.
+        let k: WorldConfig =
+            toml::from_str("[planners.dwa]\nmin_rot_vel = 0.2\nmax_trans_vel = 0.4\n").unwrap();
+        assert_eq!(k.planners.dwa.min_vel_theta, 0.2);
+        assert_eq!(k.planners.dwa.max_vel_trans, 0.4);
+        // A key neither has is refused by name.
+        let e =
+            toml::from_str::<WorldConfig>("[planners.dwa]\nmin_vel_thetta = 0.2\n").unwrap_err();
+        assert!(e.to_string().contains("min_vel_thetta"), "{e}");
+        let e =
+            toml::from_str::<WorldConfig>("[planners.teb]\nmax_number_clases = 4\n").unwrap_err();
+        assert!(e.to_string().contains("max_number_clases"), "{e}");
+        let mut bad = WorldConfig::default();
+        bad.planners.dwa.max_vel_theta = -1.0;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("planners.dwa.max_vel_theta must be > 0"), "{e}");
+        let mut bad = WorldConfig::default();
+        bad.planners.teb.max_number_classes = 0;
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("max_number_classes"), "{e}");
     }
 
     #[test]

@@ -97,13 +97,34 @@ impl LocalCostmap {
         best
     }
 
-    /// The nearest scan point within `radius` on each side of the line through `p`
-    /// along `dir` (left, right), as teb_local_planner associates obstacles with a pose.
-    pub fn nearest_left_right(&self, p: V2, dir: V2, radius: f64) -> (Option<V2>, Option<V2>) {
+    /// Every scan point within `radius` of `p`.
+    pub fn for_each_point_within(&self, p: V2, radius: f64, mut f: impl FnMut(V2)) {
+        let r2 = radius * radius;
+        self.for_each_point_near(p, radius, |q| {
+            if (q - p).length_squared() < r2 {
+                f(q)
+            }
+        });
+    }
+
+    /// The nearest scan point on each side of the line through `p` along `dir`
+    /// (left, right), at least `inner` and less than `radius` from `p`, as
+    /// teb_local_planner associates obstacles with a pose.
+    pub fn nearest_left_right(
+        &self,
+        p: V2,
+        dir: V2,
+        inner: f64,
+        radius: f64,
+    ) -> (Option<V2>, Option<V2>) {
         let (mut left, mut right) = ((radius * radius, None), (radius * radius, None));
+        let inner2 = inner * inner;
         self.for_each_point_near(p, radius, |q| {
             let d = q - p;
             let d2 = d.length_squared();
+            if inner > 0.0 && d2 < inner2 {
+                return;
+            }
             let side = if dir.x * d.y - dir.y * d.x >= 0.0 {
                 &mut left
             } else {
@@ -114,6 +135,17 @@ impl LocalCostmap {
             }
         });
         (left.1, right.1)
+    }
+
+    /// The scan's points thinned to the first in each square cell of `cell` m,
+    /// in scan order.
+    pub fn thinned(&self, cell: f64) -> Vec<V2> {
+        let mut seen = std::collections::HashSet::new();
+        self.points
+            .iter()
+            .copied()
+            .filter(|q| seen.insert(((q.x / cell).floor() as i64, (q.y / cell).floor() as i64)))
+            .collect()
     }
 
     /// Distance from `p` to the nearest obstacle the robot knows of (static map or

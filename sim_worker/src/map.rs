@@ -168,6 +168,9 @@ pub struct Map {
     pub rooms: Vec<Room>,
     pub pedestrian_goals: Vec<V2>,
     pub scenarios: Vec<ScenarioSpec>,
+    /// Width of every door opening the map declares (m); empty for maps without
+    /// declared doors (e.g. a ROS occupancy grid).
+    pub door_widths: Vec<f64>,
     /// Pedestrian routes between goals, computed on first use and shared by every
     /// world on this map (A* results are deterministic, so sharing changes nothing).
     pub routes: Arc<RouteCache>,
@@ -359,7 +362,7 @@ impl Map {
             .iter()
             .map(|g| v2(g[0], g[1]))
             .collect();
-        let map = Self::assemble(
+        let mut map = Self::assemble(
             spec.name.clone(),
             shapes,
             min,
@@ -395,6 +398,11 @@ impl Map {
                 }
             }
         }
+        map.door_widths = spec
+            .wall
+            .iter()
+            .flat_map(|w| w.doors.iter().map(|d| d[1]))
+            .collect();
         Ok(map)
     }
 
@@ -420,6 +428,7 @@ impl Map {
             rooms,
             pedestrian_goals,
             scenarios,
+            door_widths: Vec::new(),
             routes: Arc::new(RouteCache::default()),
         }
     }

@@ -156,6 +156,34 @@ pub struct World {
 impl World {
     pub fn new(map: Arc<Map>, cfg: WorldConfig) -> Result<World, SimError> {
         cfg.validate()?;
+        // A robot too wide for every door of a map with doors can only stay in
+        // the room it starts in.
+        let widest = map
+            .door_widths
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
+        let diameter = 2.0 * cfg.robot.radius;
+        if !map.door_widths.is_empty() && widest <= diameter {
+            return Err(SimError::Config(format!(
+                "the robot's footprint (radius {} m, {diameter:.2} m across) cannot pass \
+                 any door of map {} (widest door {widest:.2} m)",
+                cfg.robot.radius, map.name
+            )));
+        }
+        let teb = &cfg.planners.teb;
+        let teb_needs = 2.0
+            * (teb.footprint_radius.unwrap_or(cfg.robot.radius)
+                + teb.min_obstacle_dist
+                + teb.penalty_epsilon);
+        if !map.door_widths.is_empty() && widest < teb_needs {
+            tracing::warn!(
+                "TEB keeps {teb_needs:.2} m of width (footprint + min_obstacle_dist + \
+                 penalty_epsilon on each side) but the widest door of map {} is {widest:.2} m: \
+                 TEB will not plan through doors",
+                map.name
+            );
+        }
         let n = map.plan.width * map.plan.height;
         let beams = cfg.lidar.beams;
         let costmap = LocalCostmap::from_scan(&cfg.lidar, &[], &Pose2::default());

@@ -125,8 +125,9 @@ fn planners_respect_their_velocity_limits_and_see_only_the_scan() {
         assert!(t.cmd.w.abs() <= tp.max_vel_theta + 1e-12);
         // TEB's band stays time-feasible: every interval positive, consecutive
         // poses about dt_ref apart in time.
-        assert!(teb.band.dts.iter().all(|dt| *dt > 0.0));
-        assert_eq!(teb.band.poses.len(), teb.band.dts.len() + 1);
+        let band = teb.band().expect("a band after a feasible plan");
+        assert!(band.dts.iter().all(|dt| *dt > 0.0));
+        assert_eq!(band.poses.len(), band.dts.len() + 1);
         if w.step(d.cmd).unwrap().outcome != Outcome::Running {
             break;
         }
@@ -212,4 +213,141 @@ fn table_rows_from_fixture_episodes() {
         table.contains("dwa") && table.contains("teb") && table.contains("+91%"),
         "{table}"
     );
+}
+
+/// A pillar straight ahead: TEB's roadmap finds a band on each side of it, each
+/// is optimised, and the one commanded from is the cheaper.
+#[test]
+fn teb_homotopy_classes_go_both_ways_round_an_obstacle_and_keep_the_cheaper() {
+    let spec: MapSpec = toml::from_str(
+        r#"
+name = "pillar_room"
+bounds = [0.0, 0.0, 10.0, 6.0]
+[[wall]]
+from = [0.0, 0.0]
+to = [10.0, 0.0]
+[[wall]]
+from = [0.0, 6.0]
+to = [10.0, 6.0]
+[[wall]]
+from = [0.0, 0.0]
+to = [0.0, 6.0]
+[[wall]]
+from = [10.0, 0.0]
+to = [10.0, 6.0]
+[[box]]
+name = "pillar"
+center = [3.0, 3.0]
+size = [0.3, 0.3]
+"#,
+    )
+    .unwrap();
+    let map = Arc::new(Map::from_spec(&spec).unwrap());
+    let mut w = World::new(map, WorldConfig::default()).unwrap();
+    w.reset(&EpisodeSpec {
+        name: "pillar".into(),
+        seed: 1,
+        start: Pose2::new(1.5, 3.0, 0.0),
+        goal: v2(8.5, 3.0),
+        crowd: Crowd::Scripted(vec![]),
+        max_steps: None,
+    })
+    .unwrap();
+    let params = TebParams {
+        // Pure cost comparison: no bonus for the initial plan's class.
+        selection_prefer_initial_plan: 1.0,
+        ..TebParams::default()
+    };
+    assert!(params.enable_homotopy_class_planning);
+    let mut teb = Teb::new(params);
+    // The roadmap is random (seeded): a few calls from the same state.
+    let mut out = teb.plan(&w.planner_input());
+
+    for _ in 0..9 {
+        if teb.classes().len() >= 2 {
+            break;
+        }
+        out = teb.plan(&w.planner_input());
+    }
+    assert!(out.ok);
+    let classes = teb.classes();
+    assert!(classes.len() >= 2, "{} classes", classes.len());
+    // Where each band crosses the pillar's x: above or below it.
+    let side = |b: &sim_worker::planner::teb::Band| {
+        let q = b
+            .poses
+            .iter()
+            .min_by(|a, c| (a[0] - 3.0).abs().total_cmp(&(c[0] - 3.0).abs()))
+            .unwrap();
+        q[1] > 3.0
+    };
+    assert!(classes.iter().any(|(b, _, _)| side(b)));
+    assert!(classes.iter().any(|(b, _, _)| !side(b)));
+    let selected: Vec<_> = classes.iter().filter(|c| c.2).collect();
+    assert_eq!(selected.len(), 1);
+    let best = selected[0].1;
+    assert!(best.is_finite());
+    assert!(classes.iter().all(|c| best <= c.1), "{classes:?}");
+    // The command follows the selected band: it turns towards its side.
+    let up = side(selected[0].0);
+    assert_eq!(out.cmd.w > 0.0, up, "w {}", out.cmd.w);
+}
+
+/// The study's three named scenarios (Figure 3) in the paper's world, each
+/// planner driving at move_base's controller frequency: both reach the goal.
+#[test]
+fn dwa_and_teb_reach_the_goal_in_the_named_scenarios() {
+    let map = Arc::new(Map::hospital());
+    for name in [
+        "hallway_trash_can_person",
+        "corridor_person",
+        "doorway_crossing",
+    ] {
+        for kind in [PlannerKind::Dwa, PlannerKind::Teb] {
+            let spec = EpisodeSpec::scenario(&map, name, 1).unwrap();
+            let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
+            let mut ctrl = PlannerController::new(kind);
+            let mut reference = kind.build();
+            let mut signals = Vec::new();
+            let m = eval::run_episode(
+                &mut w,
+                &spec,
+                0,
+                &mut ctrl,
+                reference.as_mut(),
+                kind,
+                &mut signals,
+                None,
+            )
+            .unwrap();
+            assert_eq!(
+                m.outcome,
+                Outcome::ReachedGoal,
+                "{kind} in {name} after {} steps",
+                m.steps
+            );
+        }
+    }
+}
+
+/// A robot wider than every door of a map with doors is refused by name.
+#[test]
+fn a_footprint_that_cannot_pass_any_door_is_refused() {
+    let map = Arc::new(Map::hospital());
+    let widest = map.door_widths.iter().copied().fold(0.0, f64::max);
+    let mut cfg = WorldConfig::default();
+    cfg.robot.radius = widest / 2.0 + 0.01;
+    let e = World::new(map.clone(), cfg)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("cannot pass any door of map hospital"), "{e}");
+    // The default robot passes the narrowest 0.9 m doors.
+    let narrowest = map
+        .door_widths
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    assert!((narrowest - 0.9).abs() < 1e-9);
+    assert!(World::new(map, WorldConfig::default()).is_ok());
 }

@@ -38,11 +38,12 @@ pub fn dwa_params_from(v: &[f32], base: &DwaParams) -> DwaParams {
             .map(|x| (*x as f64).clamp(lo, hi))
     };
     if let Some(x) = get(0) {
+        // noetic also bounds |v| by max_vel_trans: APPLR's speed is both.
         p.max_vel_x = x;
+        p.max_vel_trans = x;
     }
     if let Some(x) = get(1) {
         p.max_vel_theta = x;
-        p.min_vel_theta = -x;
     }
     if let Some(x) = get(2) {
         p.vx_samples = x.round() as usize;
@@ -75,7 +76,6 @@ mod tests {
         let p = dwa_params_from(&[5.0, 0.0, 7.4, 100.0, 0.5, 1.0, 1.2, f32::NAN], &base);
         assert_eq!(p.max_vel_x, 1.0);
         assert!((p.max_vel_theta - 0.314).abs() < 1e-12);
-        assert!((p.min_vel_theta + 0.314).abs() < 1e-12);
         assert_eq!(p.vx_samples, 7);
         assert_eq!(p.vth_samples, 40);
         assert_eq!(p.occdist_scale, 0.5);

@@ -10,18 +10,26 @@ use crate::geometry::{V2, v2};
 use crate::robot::Twist;
 use serde::{Deserialize, Serialize};
 
-/// dwa_local_planner parameters (ROS names; defaults from its DWAPlanner.cfg).
-/// A plain struct so that APPLR can set it every step.
+/// dwa_local_planner parameters under their noetic names and meanings, defaults
+/// from its DWAPlanner.cfg, so a ROS YAML pasted into a world config means what it
+/// meant in ROS. A plain struct so that APPLR can set it every step.
+///
+/// As in noetic's SimpleTrajectoryGenerator: the rotational window is
+/// [-max_vel_theta, max_vel_theta] (there is no signed lower bound);
+/// `min_vel_trans` and `min_vel_theta` are magnitudes, and a rollout slower than
+/// both is not considered (a negative value switches its half of the test off);
+/// a rollout faster than `max_vel_trans` is not considered. The kinetic names
+/// `min_trans_vel`, `max_trans_vel`, `min_rot_vel` and `max_rot_vel` are read as
+/// their noetic successors (by the world config's reader).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DwaParams {
+    pub max_vel_trans: f64,
+    pub min_vel_trans: f64,
     pub max_vel_x: f64,
     pub min_vel_x: f64,
     pub max_vel_theta: f64,
     pub min_vel_theta: f64,
-    /// Rollouts slower than both of these are not considered (ROS min_trans_vel / min_rot_vel).
-    pub min_trans_vel: f64,
-    pub min_rot_vel: f64,
     pub acc_lim_x: f64,
     pub acc_lim_theta: f64,
     pub sim_time: f64,
@@ -49,12 +57,12 @@ pub struct DwaParams {
 impl Default for DwaParams {
     fn default() -> Self {
         DwaParams {
+            max_vel_trans: 0.55,
+            min_vel_trans: 0.1,
             max_vel_x: 0.55,
             min_vel_x: 0.0,
             max_vel_theta: 1.0,
-            min_vel_theta: -1.0,
-            min_trans_vel: 0.1,
-            min_rot_vel: 0.4,
+            min_vel_theta: 0.4,
             acc_lim_x: 2.5,
             acc_lim_theta: 3.2,
             sim_time: 1.7,
@@ -71,8 +79,45 @@ impl Default for DwaParams {
             // A 4 m x 4 m rolling local costmap, as in common move_base set-ups.
             local_window: 2.0,
             oscillation_reset_dist: 0.05,
-            escape_when_inscribed: true,
+            // move_base's recovery behaviours run in the paper's world.
+            escape_when_inscribed: false,
         }
+    }
+}
+
+impl DwaParams {
+    /// The DWA of the tether-v1 world: it stood in for move_base's recoveries by
+    /// escaping when inscribed.
+    pub fn tether_v1() -> DwaParams {
+        DwaParams {
+            escape_when_inscribed: true,
+            ..DwaParams::default()
+        }
+    }
+
+    /// Values dwa_local_planner would not accept, named.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.max_vel_theta.is_nan() || self.max_vel_theta <= 0.0 {
+            return Err(format!(
+                "planners.dwa.max_vel_theta must be > 0 (the window is \
+                 [-max_vel_theta, max_vel_theta]), got {}",
+                self.max_vel_theta
+            ));
+        }
+        if self.max_vel_x.is_nan() || self.min_vel_x.is_nan() || self.max_vel_x < self.min_vel_x {
+            return Err(format!(
+                "planners.dwa.max_vel_x {} is below min_vel_x {}",
+                self.max_vel_x, self.min_vel_x
+            ));
+        }
+        if self.min_vel_theta.is_nan() || self.min_vel_trans.is_nan() || self.max_vel_trans.is_nan()
+        {
+            return Err("planners.dwa velocities must be numbers".into());
+        }
+        if self.vx_samples == 0 || self.vth_samples == 0 {
+            return Err("planners.dwa.vx_samples and vth_samples must be >= 1".into());
+        }
+        Ok(())
     }
 }
 
@@ -114,7 +159,7 @@ impl Dwa {
     }
 
     fn oscillation_allows(&self, cmd: Twist) -> bool {
-        let in_place = cmd.v.abs() < self.params.min_trans_vel;
+        let in_place = cmd.v.abs() < self.params.min_vel_trans;
         let o = &self.oscillation;
         !(in_place && ((o.rot_pos_only && cmd.w < 0.0) || (o.rot_neg_only && cmd.w > 0.0)))
     }
@@ -127,7 +172,7 @@ impl Dwa {
         {
             *o = Oscillation::default();
         }
-        if chosen.v.abs() < self.params.min_trans_vel
+        if chosen.v.abs() < self.params.min_vel_trans
             && chosen.w != 0.0
             && !o.rot_pos_only
             && !o.rot_neg_only
@@ -144,7 +189,7 @@ impl Dwa {
         let p = &self.params;
         let v_lo = p.min_vel_x.max(vel.v - p.acc_lim_x * period);
         let v_hi = p.max_vel_x.min(vel.v + p.acc_lim_x * period);
-        let w_lo = p.min_vel_theta.max(vel.w - p.acc_lim_theta * period);
+        let w_lo = (-p.max_vel_theta).max(vel.w - p.acc_lim_theta * period);
         let w_hi = p.max_vel_theta.min(vel.w + p.acc_lim_theta * period);
         (v_lo, v_hi.max(v_lo), w_lo, w_hi.max(w_lo))
     }
@@ -186,7 +231,14 @@ impl Dwa {
             let v = lin(v_lo, v_hi, p.vx_samples, i);
             for j in 0..p.vth_samples.max(1) {
                 let w = lin(w_lo, w_hi, p.vth_samples, j);
-                if v.abs() < p.min_trans_vel && w.abs() < p.min_rot_vel {
+                // noetic's SimpleTrajectoryGenerator::generateTrajectory, eps included.
+                const EPS: f64 = 1e-4;
+                if (p.min_vel_trans >= 0.0 && v.abs() + EPS < p.min_vel_trans)
+                    && (p.min_vel_theta >= 0.0 && w.abs() + EPS < p.min_vel_theta)
+                {
+                    continue;
+                }
+                if p.max_vel_trans >= 0.0 && v.abs() - EPS > p.max_vel_trans {
                     continue;
                 }
                 if !self.oscillation_allows(Twist::new(v, w)) {

@@ -5,6 +5,7 @@
 
 pub mod banded;
 pub mod dwa;
+pub mod homotopy;
 pub mod teb;
 
 use crate::costmap::LocalCostmap;
@@ -64,6 +65,21 @@ pub enum PlannerKind {
 pub struct PlannerParams {
     pub dwa: DwaParams,
     pub teb: TebParams,
+}
+
+impl PlannerParams {
+    /// The planners of the tether-v1 world.
+    pub fn tether_v1() -> PlannerParams {
+        PlannerParams {
+            dwa: DwaParams::tether_v1(),
+            teb: TebParams::tether_v1(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.dwa.validate()?;
+        self.teb.validate()
+    }
 }
 
 impl PlannerKind {

@@ -3,22 +3,55 @@
 //! least-squares problem whose soft constraints are teb_local_planner's edges —
 //! velocity and acceleration limits, time optimality, differential-drive
 //! kinematics (non-holonomic and forward-drive), obstacle clearance
-//! (min_obstacle_dist, inflation_dist) and via-points on the global path. The
-//! solver is Levenberg–Marquardt over nalgebra (g2o's default for TEB), with
-//! teb's outer loop (resize band, re-associate obstacles) around the inner
-//! iterations. The command is taken from the first band segment.
+//! (min_obstacle_dist, inflation_dist), via-points on the global path and the
+//! preferred turning direction of its oscillation recovery. The solver is
+//! Levenberg–Marquardt over nalgebra (g2o's default for TEB), with teb's outer
+//! loop (resize band, re-associate obstacles, grow the obstacle weight by
+//! `weight_adapt_factor`) around the inner iterations.
+//!
+//! Around one band, the rest of TebLocalPlannerROS and its HomotopyClassPlanner:
+//! - homotopy classes (`enable_homotopy_class_planning`): the bands of earlier
+//!   calls renewed (duplicates of a class and detours dropped), the initial plan's
+//!   band injected, new bands from the distinct paths of a probabilistic roadmap
+//!   (`super::homotopy`) up to `max_number_classes`, each optimised, the cheapest
+//!   selected with `selection_cost_hysteresis` for the last best and
+//!   `selection_prefer_initial_plan` for the initial plan's class;
+//! - the feasibility check from pose 0 through `feasibility_check_no_poses`, with
+//!   interpolation where poses are far apart; an infeasible best band is dropped
+//!   and the next tried, unless it was last call's best (then: zero command);
+//! - `shrink_horizon_backup` (half the plan after infeasible bands) and
+//!   `oscillation_recovery` (a preferred turning direction while the commands
+//!   oscillate), on a clock advanced by each call's control period.
+//!
+//! The command is taken from the first `control_look_ahead_poses` of the best band.
 
 use super::banded::BandedSpd;
+use super::homotopy::{self, RoadmapParams, Signature};
 use super::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
 use crate::robot::Twist;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
-/// teb_local_planner parameters (ROS names and defaults from TebLocalPlannerReconfigure.cfg),
-/// with two deliberate changes: `global_plan_viapoint_sep` is 0.5 m (the default -1
-/// disables via-points), and the footprint is teb's "circular" model with the robot's
-/// radius and `min_obstacle_dist` 0.2 m instead of the "point" model with 0.5 m — with the
-/// defaults no robot could pass a 0.9 m doorway without violating the clearance.
+/// teb_local_planner parameters under their ROS names, with the defaults
+/// TebLocalPlannerReconfigure.cfg ships on noetic (dynamic_reconfigure applies them
+/// over teb_config.h's). Deliberate changes and Tether's own keys:
+/// - the footprint is teb's "circular" model with the robot's radius (0.22 m) and
+///   `min_obstacle_dist` 0.15 m instead of the "point" model with 0.5 m, so a
+///   0.9 m doorway (0.45 m half width) leaves 0.45 - 0.22 - 0.15 = 0.08 m more than
+///   `penalty_epsilon` 0.05 — with the point model no robot could pass it;
+/// - `feasibility_check_from_start` (true: ROS's check of poses 0..=N with
+///   interpolation; false: poses 1..N-1, the tether-v1 check);
+/// - `roadmap_exploration_budget`: vertices the roadmap's depth-first search may
+///   expand per call (ROS has no bound; the number of simple paths grows
+///   exponentially with the samples);
+/// - `homotopy_obstacle_cell`: the scan's obstacle points are thinned to one per
+///   cell of this size for the roadmap and the signatures (ROS takes every costmap
+///   cell, 0.05 m);
+/// - `lm_max_trials`: damped steps Levenberg–Marquardt tries before an inner
+///   iteration gives up (g2o's `maxTrialsAfterFailure`, 10; tether-v1: 6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TebParams {
@@ -29,6 +62,7 @@ pub struct TebParams {
     pub max_global_plan_lookahead_dist: f64,
     pub global_plan_viapoint_sep: f64,
     pub force_reinit_new_goal_dist: f64,
+    pub force_reinit_new_goal_angular: f64,
     pub max_vel_x: f64,
     pub max_vel_x_backwards: f64,
     pub max_vel_theta: f64,
@@ -40,7 +74,15 @@ pub struct TebParams {
     /// (0 would be teb's point model).
     pub footprint_radius: Option<f64>,
     pub penalty_epsilon: f64,
+    /// Obstacles whose clearance from a pose's footprint is below this times
+    /// `min_obstacle_dist` are all attached to the pose; beyond
+    /// `obstacle_association_cutoff_factor` times it none are; between, the nearest
+    /// on each side. Clearances, as in ROS's default point model (ROS measures from
+    /// the centre for a circular footprint, which would put the forced inclusion
+    /// inside the robot).
+    pub obstacle_association_force_inclusion_factor: f64,
     pub obstacle_association_cutoff_factor: f64,
+    pub costmap_obstacles_behind_robot_dist: f64,
     pub weight_max_vel_x: f64,
     pub weight_max_vel_theta: f64,
     pub weight_acc_lim_x: f64,
@@ -51,10 +93,39 @@ pub struct TebParams {
     pub weight_obstacle: f64,
     pub weight_inflation: f64,
     pub weight_viapoint: f64,
+    pub weight_adapt_factor: f64,
+    pub weight_prefer_rotdir: f64,
     pub no_inner_iterations: usize,
     pub no_outer_iterations: usize,
     pub feasibility_check_no_poses: usize,
+    pub feasibility_check_from_start: bool,
     pub control_look_ahead_poses: usize,
+    pub shrink_horizon_backup: bool,
+    pub shrink_horizon_min_duration: f64,
+    pub oscillation_recovery: bool,
+    pub oscillation_v_eps: f64,
+    pub oscillation_omega_eps: f64,
+    pub oscillation_recovery_min_duration: f64,
+    pub oscillation_filter_duration: f64,
+    pub enable_homotopy_class_planning: bool,
+    pub max_number_classes: usize,
+    pub max_number_plans_in_current_class: usize,
+    pub selection_cost_hysteresis: f64,
+    pub selection_prefer_initial_plan: f64,
+    pub selection_obst_cost_scale: f64,
+    pub selection_viapoint_cost_scale: f64,
+    pub roadmap_graph_no_samples: usize,
+    pub roadmap_graph_area_width: f64,
+    pub roadmap_graph_area_length_scale: f64,
+    pub obstacle_heading_threshold: f64,
+    pub delete_detours_backwards: bool,
+    pub detours_orientation_tolerance: f64,
+    pub length_start_orientation_vector: f64,
+    pub max_ratio_detours_duration_best_duration: f64,
+    pub xy_goal_tolerance: f64,
+    pub roadmap_exploration_budget: usize,
+    pub homotopy_obstacle_cell: f64,
+    pub lm_max_trials: usize,
 }
 
 impl Default for TebParams {
@@ -63,20 +134,23 @@ impl Default for TebParams {
             dt_ref: 0.3,
             dt_hysteresis: 0.1,
             min_samples: 3,
-            max_samples: 100,
+            max_samples: 500,
             max_global_plan_lookahead_dist: 3.0,
-            global_plan_viapoint_sep: 0.5,
+            global_plan_viapoint_sep: -0.1,
             force_reinit_new_goal_dist: 1.0,
+            force_reinit_new_goal_angular: 0.78,
             max_vel_x: 0.4,
             max_vel_x_backwards: 0.2,
             max_vel_theta: 0.3,
             acc_lim_x: 0.5,
             acc_lim_theta: 0.5,
-            min_obstacle_dist: 0.2,
+            min_obstacle_dist: 0.15,
             inflation_dist: 0.6,
             footprint_radius: None,
-            penalty_epsilon: 0.1,
+            penalty_epsilon: 0.05,
+            obstacle_association_force_inclusion_factor: 1.5,
             obstacle_association_cutoff_factor: 5.0,
+            costmap_obstacles_behind_robot_dist: 1.5,
             weight_max_vel_x: 2.0,
             weight_max_vel_theta: 1.0,
             weight_acc_lim_x: 1.0,
@@ -87,10 +161,133 @@ impl Default for TebParams {
             weight_obstacle: 50.0,
             weight_inflation: 0.1,
             weight_viapoint: 1.0,
+            weight_adapt_factor: 2.0,
+            weight_prefer_rotdir: 50.0,
             no_inner_iterations: 5,
             no_outer_iterations: 4,
             feasibility_check_no_poses: 5,
+            feasibility_check_from_start: true,
             control_look_ahead_poses: 1,
+            shrink_horizon_backup: true,
+            shrink_horizon_min_duration: 10.0,
+            oscillation_recovery: true,
+            oscillation_v_eps: 0.1,
+            oscillation_omega_eps: 0.1,
+            oscillation_recovery_min_duration: 10.0,
+            oscillation_filter_duration: 10.0,
+            enable_homotopy_class_planning: true,
+            max_number_classes: 5,
+            max_number_plans_in_current_class: 1,
+            selection_cost_hysteresis: 1.0,
+            selection_prefer_initial_plan: 0.95,
+            selection_obst_cost_scale: 2.0,
+            selection_viapoint_cost_scale: 1.0,
+            roadmap_graph_no_samples: 15,
+            roadmap_graph_area_width: 5.0,
+            roadmap_graph_area_length_scale: 1.0,
+            obstacle_heading_threshold: 0.45,
+            delete_detours_backwards: true,
+            detours_orientation_tolerance: std::f64::consts::FRAC_PI_2,
+            length_start_orientation_vector: 0.4,
+            max_ratio_detours_duration_best_duration: 3.0,
+            xy_goal_tolerance: 0.2,
+            roadmap_exploration_budget: 2000,
+            homotopy_obstacle_cell: 0.25,
+            lm_max_trials: 10,
+        }
+    }
+}
+
+impl TebParams {
+    /// The TEB of the tether-v1 world: via-points every 0.5 m, `min_obstacle_dist`
+    /// 0.2 m, `penalty_epsilon`
+    /// 0.1, a constant obstacle weight, one band, no recoveries, the feasibility of
+    /// poses 1..4.
+    pub fn tether_v1() -> TebParams {
+        TebParams {
+            max_samples: 100,
+            global_plan_viapoint_sep: 0.5,
+            // Never: |wrap(angle)| <= pi.
+            force_reinit_new_goal_angular: std::f64::consts::TAU,
+            min_obstacle_dist: 0.2,
+            penalty_epsilon: 0.1,
+            obstacle_association_force_inclusion_factor: 0.0,
+            costmap_obstacles_behind_robot_dist: f64::INFINITY,
+            weight_adapt_factor: 1.0,
+            feasibility_check_from_start: false,
+            shrink_horizon_backup: false,
+            oscillation_recovery: false,
+            enable_homotopy_class_planning: false,
+            lm_max_trials: 6,
+            ..TebParams::default()
+        }
+    }
+
+    /// Values teb_local_planner would not accept (or that cannot plan), named.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("dt_ref", self.dt_ref),
+            ("max_vel_x", self.max_vel_x),
+            ("max_vel_theta", self.max_vel_theta),
+            ("acc_lim_x", self.acc_lim_x),
+            ("acc_lim_theta", self.acc_lim_theta),
+            (
+                "max_global_plan_lookahead_dist",
+                self.max_global_plan_lookahead_dist,
+            ),
+            ("homotopy_obstacle_cell", self.homotopy_obstacle_cell),
+        ];
+        for (name, v) in positive {
+            if v.is_nan() || v <= 0.0 {
+                return Err(format!("planners.teb.{name} must be > 0, got {v}"));
+            }
+        }
+        let non_negative = [
+            ("min_obstacle_dist", self.min_obstacle_dist),
+            ("penalty_epsilon", self.penalty_epsilon),
+            ("weight_adapt_factor", self.weight_adapt_factor),
+            ("max_vel_x_backwards", self.max_vel_x_backwards),
+            ("selection_cost_hysteresis", self.selection_cost_hysteresis),
+            (
+                "selection_prefer_initial_plan",
+                self.selection_prefer_initial_plan,
+            ),
+        ];
+        for (name, v) in non_negative {
+            if v.is_nan() || v < 0.0 {
+                return Err(format!("planners.teb.{name} must be >= 0, got {v}"));
+            }
+        }
+        if let Some(r) = self.footprint_radius
+            && (r.is_nan() || r < 0.0)
+        {
+            return Err(format!(
+                "planners.teb.footprint_radius must be >= 0, got {r}"
+            ));
+        }
+        if self.min_samples < 2 || self.max_samples < self.min_samples {
+            return Err(format!(
+                "planners.teb needs 2 <= min_samples <= max_samples, got {} and {}",
+                self.min_samples, self.max_samples
+            ));
+        }
+        if self.max_number_classes == 0 || self.lm_max_trials == 0 {
+            return Err("planners.teb.max_number_classes and lm_max_trials must be >= 1".into());
+        }
+        Ok(())
+    }
+
+    /// The roadmap's parameters; an edge must clear obstacles by the footprint plus
+    /// `min_obstacle_dist` (ROS: `min_obstacle_dist`, its default footprint being a point).
+    fn roadmap(&self, footprint: f64) -> RoadmapParams {
+        RoadmapParams {
+            no_samples: self.roadmap_graph_no_samples,
+            area_width: self.roadmap_graph_area_width,
+            area_length_scale: self.roadmap_graph_area_length_scale,
+            obstacle_heading_threshold: self.obstacle_heading_threshold,
+            clearance: footprint + self.min_obstacle_dist,
+            min_start_goal_dist: self.xy_goal_tolerance,
+            exploration_budget: self.roadmap_exploration_budget,
         }
     }
 }
@@ -103,13 +300,72 @@ pub struct Band {
     pub dts: Vec<f64>,
 }
 
+impl Band {
+    fn positions(&self) -> Vec<V2> {
+        self.poses.iter().map(|q| v2(q[0], q[1])).collect()
+    }
+    fn duration(&self) -> f64 {
+        self.dts.iter().sum()
+    }
+}
+
+/// teb's RotType: the turning direction its oscillation recovery prefers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RotDir {
+    Left,
+    Right,
+}
+
+/// One band of the homotopy-class planner (teb's TebOptimalPlanner).
+#[derive(Debug, Clone)]
+struct Candidate {
+    id: u64,
+    band: Band,
+    /// Selection cost of its last optimisation; None before the first one.
+    cost: Option<f64>,
+    signature: Signature,
+}
+
+/// TebLocalPlannerROS's recovery state, on the planner's own clock.
+#[derive(Debug, Clone)]
+struct Recovery {
+    clock: f64,
+    no_infeasible_plans: usize,
+    time_last_infeasible_plan: f64,
+    time_last_oscillation: f64,
+    last_cmd: Twist,
+    /// teb's FailureDetector: the last commands, normalised to the limits.
+    commands: VecDeque<(f64, f64)>,
+    preferred: Option<RotDir>,
+}
+
+impl Default for Recovery {
+    fn default() -> Self {
+        Recovery {
+            clock: 0.0,
+            no_infeasible_plans: 0,
+            time_last_infeasible_plan: f64::NEG_INFINITY,
+            time_last_oscillation: f64::NEG_INFINITY,
+            last_cmd: Twist::ZERO,
+            commands: VecDeque::new(),
+            preferred: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Teb {
     pub params: TebParams,
-    pub band: Band,
-    last_goal: Option<V2>,
-    /// Final cost of the last optimisation (for tests and diagnostics).
+    candidates: Vec<Candidate>,
+    best: Option<u64>,
+    initial_plan: Option<u64>,
+    next_id: u64,
+    rng: ChaCha8Rng,
+    recovery: Recovery,
+    /// Final cost of the best band's last optimisation (for tests and diagnostics).
     pub last_cost: f64,
+    /// How many homotopy classes the last call optimised (for tests and benchmarks).
+    pub last_classes: usize,
 }
 
 /// One soft constraint of the band.
@@ -120,8 +376,19 @@ enum Edge {
     AccelerationStart,
     TimeOptimal(usize),
     Kinematics(usize),
-    Obstacle { pose: usize, point: V2 },
-    ViaPoint { pose: usize, point: V2 },
+    Obstacle {
+        pose: usize,
+        point: V2,
+    },
+    ViaPoint {
+        pose: usize,
+        point: V2,
+    },
+    /// teb's EdgePreferRotDir on segment k: +1 prefers left turns, -1 right.
+    PreferRotDir {
+        seg: usize,
+        sign: f64,
+    },
 }
 
 fn penalty_interval(var: f64, lo: f64, hi: f64, eps: f64) -> f64 {
@@ -151,6 +418,8 @@ struct Problem<'a> {
     m: usize,
     v0: Twist,
     footprint: f64,
+    /// weight_obstacle times this outer iteration's weight multiplier.
+    weight_obstacle: f64,
     edges: Vec<Edge>,
 }
 
@@ -201,6 +470,10 @@ impl Problem<'_> {
             }
         };
         match *e {
+            Edge::PreferRotDir { seg: k, .. } => {
+                pose(k, out);
+                pose(k + 1, out);
+            }
             Edge::Velocity(k) | Edge::Kinematics(k) => {
                 pose(k, out);
                 pose(k + 1, out);
@@ -304,7 +577,7 @@ impl Problem<'_> {
             Edge::Obstacle { pose, point } => {
                 let q = self.pose(x, pose);
                 let d = (v2(q[0], q[1]) - point).length() - self.footprint;
-                r[0] = p.weight_obstacle.sqrt()
+                r[0] = self.weight_obstacle.sqrt()
                     * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
                 r[1] = p.weight_inflation.sqrt() * penalty_below(d, p.inflation_dist, 0.0);
                 2
@@ -314,7 +587,33 @@ impl Problem<'_> {
                 r[0] = p.weight_viapoint.sqrt() * (v2(q[0], q[1]) - point).length();
                 1
             }
+            Edge::PreferRotDir { seg, sign } => {
+                let (a, b) = (self.pose(x, seg), self.pose(x, seg + 1));
+                r[0] = p.weight_prefer_rotdir.sqrt()
+                    * penalty_below(sign * wrap_angle(b[2] - a[2]), 0.0, 0.0);
+                1
+            }
         }
+    }
+
+    /// teb's computeCurrentCost: the sum of every edge's chi^2, obstacle terms
+    /// scaled by `selection_obst_cost_scale`, via-points by
+    /// `selection_viapoint_cost_scale`.
+    fn selection_cost(&self, x: &[f64], trig: &mut Vec<(f64, f64)>) -> f64 {
+        self.trig(x, trig);
+        let mut r = [0.0; 2];
+        self.edges
+            .iter()
+            .map(|e| {
+                let n = self.residuals(e, x, trig, &mut r);
+                let chi2 = r[..n].iter().map(|v| v * v).sum::<f64>();
+                chi2 * match e {
+                    Edge::Obstacle { .. } => self.p.selection_obst_cost_scale,
+                    Edge::ViaPoint { .. } => self.p.selection_viapoint_cost_scale,
+                    _ => 1.0,
+                }
+            })
+            .sum()
     }
 
     fn cost(&self, x: &[f64], trig: &mut Vec<(f64, f64)>) -> f64 {
@@ -395,338 +694,815 @@ impl Problem<'_> {
     }
 }
 
-impl Teb {
-    pub fn new(params: TebParams) -> Self {
-        Teb {
-            params,
-            band: Band::default(),
-            last_goal: None,
-            last_cost: 0.0,
+/// teb's estimateDeltaT: time to cover a step at the velocity limits.
+fn estimate_dt(p: &TebParams, a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    let d = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+    let ang = wrap_angle(b[2] - a[2]).abs();
+    (d / p.max_vel_x).max(ang / p.max_vel_theta).max(0.05)
+}
+
+/// What one call plans along: the global plan up to the lookahead distance (its
+/// first point the robot), the local goal with its orientation along the path, and
+/// the via-points every `global_plan_viapoint_sep`.
+struct LocalPlan {
+    points: Vec<V2>,
+    goal: [f64; 3],
+    vias: Vec<V2>,
+}
+
+/// The local plan; `shrink` is the number of infeasible plans in a row when
+/// teb's reduced-horizon backup mode is on (the plan is then cut to half its
+/// points, a quarter after ten infeasible plans, unless it ends at the goal).
+fn local_plan(p: &TebParams, input: &PlannerInput, shrink: Option<usize>) -> LocalPlan {
+    let path = input.path;
+    let mut pts = vec![input.pose.pos()];
+    let mut acc = 0.0;
+    let mut cut = false;
+    for q in path.iter().skip(1) {
+        let step = (*q - *pts.last().unwrap()).length();
+        if acc + step > p.max_global_plan_lookahead_dist {
+            cut = true;
+            break;
+        }
+        acc += step;
+        pts.push(*q);
+    }
+    if pts.len() == 1 {
+        pts.push(*path.get(1).or(path.first()).unwrap_or(&input.goal));
+    }
+    if let Some(infeasible) = shrink
+        && cut
+    {
+        let goal_idx = pts.len() - 1;
+        let mut reduction = goal_idx / 2;
+        if infeasible > 9 {
+            reduction /= 2;
+        }
+        pts.truncate((goal_idx - reduction + 1).max(2));
+    }
+    let n = pts.len();
+    let dir = pts[n - 1] - pts[n.saturating_sub(3).min(n - 2)];
+    let goal = [pts[n - 1].x, pts[n - 1].y, dir.y.atan2(dir.x)];
+    let mut vias = Vec::new();
+    if p.global_plan_viapoint_sep > 0.0 {
+        let mut last = pts[0];
+        for q in &pts[1..n - 1] {
+            if (*q - last).length() >= p.global_plan_viapoint_sep {
+                vias.push(*q);
+                last = *q;
+            }
         }
     }
-
-    /// Time to cover a step at the velocity limits (teb's estimateDeltaT).
-    fn estimate_dt(&self, a: &[f64; 3], b: &[f64; 3]) -> f64 {
-        let d = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-        let ang = wrap_angle(b[2] - a[2]).abs();
-        (d / self.params.max_vel_x)
-            .max(ang / self.params.max_vel_theta)
-            .max(0.05)
+    LocalPlan {
+        points: pts,
+        goal,
+        vias,
     }
+}
 
-    /// The global plan up to the lookahead distance, the local goal with its
-    /// orientation along the path, and via-points every `global_plan_viapoint_sep`.
-    fn local_goal(&self, input: &PlannerInput) -> (Vec<V2>, [f64; 3], Vec<V2>) {
-        let p = &self.params;
-        let path = input.path;
-        let mut pts = vec![input.pose.pos()];
-        let mut acc = 0.0;
-        for q in path.iter().skip(1) {
-            let step = (*q - *pts.last().unwrap()).length();
-            if acc + step > p.max_global_plan_lookahead_dist {
-                break;
-            }
-            acc += step;
-            pts.push(*q);
+/// teb's initTrajectoryToGoal: poses every max_vel_x * dt_ref along `plan`, the
+/// goal last, at least `min_samples` poses.
+fn init_band(p: &TebParams, start: [f64; 3], plan: &[V2], goal: [f64; 3]) -> Band {
+    let ds = p.max_vel_x * p.dt_ref;
+    let mut poses = vec![start];
+    let mut carry = 0.0;
+    for s in plan.windows(2) {
+        let (a, b) = (s[0], s[1]);
+        let len = (b - a).length();
+        let th = (b - a).y.atan2((b - a).x);
+        let mut t = ds - carry;
+        while t < len {
+            let q = a + (b - a) * (t / len);
+            poses.push([q.x, q.y, th]);
+            t += ds;
         }
-        if pts.len() == 1 {
-            pts.push(*path.get(1).or(path.first()).unwrap_or(&input.goal));
-        }
-        let n = pts.len();
-        let dir = pts[n - 1] - pts[n.saturating_sub(3).min(n - 2)];
-        let goal = [pts[n - 1].x, pts[n - 1].y, dir.y.atan2(dir.x)];
-        let mut vias = Vec::new();
-        if p.global_plan_viapoint_sep > 0.0 {
-            let mut last = pts[0];
-            for q in &pts[1..n - 1] {
-                if (*q - last).length() >= p.global_plan_viapoint_sep {
-                    vias.push(*q);
-                    last = *q;
-                }
-            }
-        }
-        (pts, goal, vias)
+        carry = (len - (t - ds)).max(0.0);
     }
+    // Drop a last sample too close to the goal, then append the goal.
+    if poses.len() > 1 {
+        let l = poses[poses.len() - 1];
+        if ((l[0] - goal[0]).powi(2) + (l[1] - goal[1]).powi(2)).sqrt() < ds * 0.5 {
+            poses.pop();
+        }
+    }
+    poses.push(goal);
+    while poses.len() < p.min_samples {
+        let a = poses[poses.len() - 2];
+        let b = poses[poses.len() - 1];
+        let mid = [
+            (a[0] + b[0]) / 2.0,
+            (a[1] + b[1]) / 2.0,
+            a[2] + wrap_angle(b[2] - a[2]) / 2.0,
+        ];
+        poses.insert(poses.len() - 1, mid);
+    }
+    let dts = poses
+        .windows(2)
+        .map(|w| estimate_dt(p, &w[0], &w[1]))
+        .collect();
+    Band { poses, dts }
+}
 
-    fn init_band(&mut self, start: [f64; 3], plan: &[V2], goal: [f64; 3]) {
-        let ds = self.params.max_vel_x * self.params.dt_ref;
-        let mut poses = vec![start];
-        let mut carry = 0.0;
-        for s in plan.windows(2) {
-            let (a, b) = (s[0], s[1]);
-            let len = (b - a).length();
-            let th = (b - a).y.atan2((b - a).x);
-            let mut t = ds - carry;
-            while t < len {
-                let q = a + (b - a) * (t / len);
-                poses.push([q.x, q.y, th]);
-                t += ds;
-            }
-            carry = (len - (t - ds)).max(0.0);
+/// teb's updateAndPruneTEB: drop poses the robot has passed, pin the start
+/// to the robot and the end to the new local goal.
+fn update_band(p: &TebParams, band: &mut Band, start: [f64; 3], goal: [f64; 3]) {
+    let look = band.poses.len().min(10);
+    let mut nearest = 0;
+    let mut best = f64::INFINITY;
+    for (i, q) in band.poses[..look].iter().enumerate() {
+        let d = (q[0] - start[0]).powi(2) + (q[1] - start[1]).powi(2);
+        if d < best {
+            best = d;
+            nearest = i;
         }
-        // Drop a last sample too close to the goal, then append the goal.
-        if poses.len() > 1 {
-            let l = poses[poses.len() - 1];
-            if ((l[0] - goal[0]).powi(2) + (l[1] - goal[1]).powi(2)).sqrt() < ds * 0.5 {
-                poses.pop();
-            }
-        }
-        poses.push(goal);
-        while poses.len() < self.params.min_samples {
-            let a = poses[poses.len() - 2];
-            let b = poses[poses.len() - 1];
+    }
+    if nearest > 0 && band.poses.len() - nearest >= p.min_samples {
+        band.poses.drain(0..nearest);
+        band.dts.drain(0..nearest);
+    }
+    band.poses[0] = start;
+    let last = band.poses.len() - 1;
+    band.poses[last] = goal;
+    let a = band.poses[last - 1];
+    let min_dt = estimate_dt(p, &a, &goal);
+    if let Some(dt) = band.dts.last_mut() {
+        *dt = dt.max(min_dt);
+    }
+}
+
+/// teb's autoResize: split intervals longer than dt_ref + hysteresis, merge
+/// those shorter than dt_ref - hysteresis.
+fn auto_resize(p: &TebParams, band: &mut Band) {
+    let mut k = 0;
+    while k < band.dts.len() {
+        let n = band.poses.len();
+        if band.dts[k] > p.dt_ref + p.dt_hysteresis && n < p.max_samples {
+            let (a, b) = (band.poses[k], band.poses[k + 1]);
             let mid = [
                 (a[0] + b[0]) / 2.0,
                 (a[1] + b[1]) / 2.0,
                 a[2] + wrap_angle(b[2] - a[2]) / 2.0,
             ];
-            poses.insert(poses.len() - 1, mid);
-        }
-        let dts = poses
-            .windows(2)
-            .map(|w| self.estimate_dt(&w[0], &w[1]))
-            .collect();
-        self.band = Band { poses, dts };
-    }
-
-    /// teb's updateAndPruneTEB: drop poses the robot has passed, pin the start
-    /// to the robot and the end to the new local goal.
-    fn update_band(&mut self, start: [f64; 3], goal: [f64; 3]) {
-        let band = &mut self.band;
-        let look = band.poses.len().min(10);
-        let mut nearest = 0;
-        let mut best = f64::INFINITY;
-        for (i, q) in band.poses[..look].iter().enumerate() {
-            let d = (q[0] - start[0]).powi(2) + (q[1] - start[1]).powi(2);
-            if d < best {
-                best = d;
-                nearest = i;
-            }
-        }
-        let keep_min = self.params.min_samples;
-        if nearest > 0 && band.poses.len() - nearest >= keep_min {
-            band.poses.drain(0..nearest);
-            band.dts.drain(0..nearest);
-        }
-        band.poses[0] = start;
-        let last = band.poses.len() - 1;
-        band.poses[last] = goal;
-        let a = self.band.poses[last - 1];
-        let min_dt = self.estimate_dt(&a, &goal);
-        if let Some(dt) = self.band.dts.last_mut() {
-            *dt = dt.max(min_dt);
+            let half = band.dts[k] / 2.0;
+            band.poses.insert(k + 1, mid);
+            band.dts[k] = half;
+            band.dts.insert(k + 1, half);
+            k += 2;
+        } else if band.dts[k] < p.dt_ref - p.dt_hysteresis
+            && n > p.min_samples
+            && k + 1 < band.dts.len()
+        {
+            // Remove pose k+1, merging its two intervals.
+            let merged = band.dts[k] + band.dts[k + 1];
+            band.poses.remove(k + 1);
+            band.dts.remove(k + 1);
+            band.dts[k] = merged;
+            k += 1;
+        } else {
+            k += 1;
         }
     }
+}
 
-    /// teb's autoResize: split intervals longer than dt_ref + hysteresis, merge
-    /// those shorter than dt_ref - hysteresis.
-    fn auto_resize(&mut self) {
-        let p = &self.params;
-        let band = &mut self.band;
-        let mut k = 0;
-        while k < band.dts.len() {
-            let n = band.poses.len();
-            if band.dts[k] > p.dt_ref + p.dt_hysteresis && n < p.max_samples {
-                let (a, b) = (band.poses[k], band.poses[k + 1]);
-                let mid = [
-                    (a[0] + b[0]) / 2.0,
-                    (a[1] + b[1]) / 2.0,
-                    a[2] + wrap_angle(b[2] - a[2]) / 2.0,
-                ];
-                let half = band.dts[k] / 2.0;
-                band.poses.insert(k + 1, mid);
-                band.dts[k] = half;
-                band.dts.insert(k + 1, half);
-                k += 2;
-            } else if band.dts[k] < p.dt_ref - p.dt_hysteresis
-                && n > p.min_samples
-                && k + 1 < band.dts.len()
-            {
-                // Remove pose k+1, merging its two intervals.
-                let merged = band.dts[k] + band.dts[k + 1];
-                band.poses.remove(k + 1);
-                band.dts.remove(k + 1);
-                band.dts[k] = merged;
-                k += 1;
-            } else {
-                k += 1;
-            }
+fn footprint(p: &TebParams, input: &PlannerInput) -> f64 {
+    p.footprint_radius.unwrap_or(input.robot.radius)
+}
+
+/// teb's buildGraph: the edges of one outer iteration.
+fn build_edges(
+    p: &TebParams,
+    band: &Band,
+    input: &PlannerInput,
+    vias: &[V2],
+    preferred: Option<RotDir>,
+) -> Vec<Edge> {
+    let m = band.dts.len();
+    let mut edges = Vec::with_capacity(8 * m);
+    for k in 0..m {
+        edges.push(Edge::Velocity(k));
+        edges.push(Edge::TimeOptimal(k));
+        edges.push(Edge::Kinematics(k));
+        if k + 1 < m {
+            edges.push(Edge::Acceleration(k));
         }
     }
-
-    fn footprint(&self, input: &PlannerInput) -> f64 {
-        self.params.footprint_radius.unwrap_or(input.robot.radius)
-    }
-
-    fn build_edges(&self, input: &PlannerInput, vias: &[V2]) -> Vec<Edge> {
-        let p = &self.params;
-        let m = self.band.dts.len();
-        let mut edges = Vec::with_capacity(8 * m);
-        for k in 0..m {
-            edges.push(Edge::Velocity(k));
-            edges.push(Edge::TimeOptimal(k));
-            edges.push(Edge::Kinematics(k));
-            if k + 1 < m {
-                edges.push(Edge::Acceleration(k));
-            }
+    edges.push(Edge::AccelerationStart);
+    let fp = footprint(p, input);
+    let cutoff = fp + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
+    let inclusion = if p.obstacle_association_force_inclusion_factor > 0.0 {
+        fp + p.min_obstacle_dist * p.obstacle_association_force_inclusion_factor
+    } else {
+        0.0
+    };
+    for i in 1..m {
+        let q = band.poses[i];
+        let pos = v2(q[0], q[1]);
+        // Every obstacle within the forced-inclusion radius...
+        if inclusion > 0.0 {
+            input.costmap.for_each_point_within(pos, inclusion, |pt| {
+                edges.push(Edge::Obstacle { pose: i, point: pt });
+            });
         }
-        edges.push(Edge::AccelerationStart);
-        let cutoff =
-            self.footprint(input) + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
-        for i in 1..m {
-            let q = self.band.poses[i];
-            let pos = v2(q[0], q[1]);
-            // teb associates each pose with the closest obstacle on its left and on its
-            // right, so a band in a corridor is held between both walls (or a person
-            // and a wall) instead of being pushed from one side only.
-            let (left, right) =
-                input
-                    .costmap
-                    .nearest_left_right(pos, v2(q[2].cos(), q[2].sin()), cutoff);
-            for pt in [left, right].into_iter().flatten() {
+        // ...and beyond it the closest obstacle on the pose's left and on its right,
+        // so a band in a corridor is held between both walls (or a person and a
+        // wall) instead of being pushed from one side only.
+        let (left, right) =
+            input
+                .costmap
+                .nearest_left_right(pos, v2(q[2].cos(), q[2].sin()), inclusion, cutoff);
+        for pt in [left, right].into_iter().flatten() {
+            edges.push(Edge::Obstacle { pose: i, point: pt });
+        }
+        // The static map covers what the scan cannot see (behind people).
+        if let Some((_, pt)) = input.scene.nearest(pos, cutoff) {
+            let seen = [left, right]
+                .into_iter()
+                .flatten()
+                .any(|s| (s - pt).length() < 0.15);
+            if !seen {
                 edges.push(Edge::Obstacle { pose: i, point: pt });
             }
-            // The static map covers what the scan cannot see (behind people).
-            if let Some((_, pt)) = input.scene.nearest(pos, cutoff) {
-                let seen = [left, right]
-                    .into_iter()
-                    .flatten()
-                    .any(|s| (s - pt).length() < 0.15);
-                if !seen {
-                    edges.push(Edge::Obstacle { pose: i, point: pt });
-                }
-            }
         }
-        for via in vias {
-            let mut best = (f64::INFINITY, 0);
-            for i in 1..m {
-                let q = self.band.poses[i];
-                let d = (v2(q[0], q[1]) - *via).length_squared();
-                if d < best.0 {
-                    best = (d, i);
-                }
-            }
-            if best.1 > 0 {
-                edges.push(Edge::ViaPoint {
-                    pose: best.1,
-                    point: *via,
-                });
-            }
-        }
-        edges
     }
-
-    /// Levenberg–Marquardt on the current band (one outer iteration).
-    fn optimize(&mut self, input: &PlannerInput, vias: &[V2]) {
-        let m = self.band.dts.len();
-        if m < 2 {
-            return;
+    for via in vias {
+        let mut best = (f64::INFINITY, 0);
+        for i in 1..m {
+            let q = band.poses[i];
+            let d = (v2(q[0], q[1]) - *via).length_squared();
+            if d < best.0 {
+                best = (d, i);
+            }
         }
-        let edges = self.build_edges(input, vias);
-        let prob = Problem {
-            p: &self.params,
-            start: self.band.poses[0],
-            goal: self.band.poses[m],
-            m,
-            v0: input.vel,
-            footprint: self.footprint(input),
-            edges,
+        if best.1 > 0 {
+            edges.push(Edge::ViaPoint {
+                pose: best.1,
+                point: *via,
+            });
+        }
+    }
+    if let Some(dir) = preferred
+        && p.weight_prefer_rotdir > 0.0
+    {
+        let sign = match dir {
+            RotDir::Left => 1.0,
+            RotDir::Right => -1.0,
         };
-        let n = prob.n_vars();
-        let mut x = vec![0.0; n];
-        for k in 0..m {
-            x[prob.dt_var(k)] = self.band.dts[k];
-            if let Some(o) = prob.pose_vars(k + 1) {
-                x[o..o + 3].copy_from_slice(&self.band.poses[k + 1]);
-            }
+        for seg in 0..m.min(3) {
+            edges.push(Edge::PreferRotDir { seg, sign });
         }
-        let mut h = BandedSpd::zeros(n, prob.bandwidth());
-        let mut g = vec![0.0; n];
-        let mut trig = Vec::with_capacity(m + 1);
-        let mut cost = prob.cost(&x, &mut trig);
-        let mut lambda = 1e-3;
-        for _ in 0..self.params.no_inner_iterations {
-            prob.normal_equations(&mut x, &mut trig, &mut h, &mut g);
-            let mut improved = false;
-            for _ in 0..6 {
-                let mut a = h.clone();
-                for i in 0..n {
-                    let d = a.get(i, i);
-                    a.add(i, i, lambda * (d + 1e-6));
-                }
-                let Some(chol) = a.cholesky() else {
-                    lambda *= 10.0;
-                    continue;
-                };
-                let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
-                let delta = chol.solve(&neg_g);
-                let mut cand = x.clone();
-                for i in 0..n {
-                    cand[i] += delta[i];
-                }
-                for k in 0..m {
-                    let v = prob.dt_var(k);
-                    cand[v] = cand[v].max(0.01);
-                    if let Some(o) = prob.pose_vars(k + 1) {
-                        cand[o + 2] = wrap_angle(cand[o + 2]);
-                    }
-                }
-                let c = prob.cost(&cand, &mut trig);
-                if c.is_finite() && c < cost {
-                    x = cand;
-                    cost = c;
-                    lambda = (lambda / 3.0).max(1e-9);
-                    improved = true;
-                    break;
-                }
-                lambda *= 4.0;
+    }
+    edges
+}
+
+/// Levenberg–Marquardt on the band with the edges of one outer iteration; returns
+/// the final cost and, when asked, the selection cost (teb's computeCurrentCost).
+fn optimize_once(
+    p: &TebParams,
+    band: &mut Band,
+    input: &PlannerInput,
+    vias: &[V2],
+    preferred: Option<RotDir>,
+    weight_multiplier: f64,
+    selection: bool,
+) -> (f64, Option<f64>) {
+    let m = band.dts.len();
+    if m < 2 {
+        return (0.0, selection.then_some(0.0));
+    }
+    let edges = build_edges(p, band, input, vias, preferred);
+    let prob = Problem {
+        p,
+        start: band.poses[0],
+        goal: band.poses[m],
+        m,
+        v0: input.vel,
+        footprint: footprint(p, input),
+        weight_obstacle: p.weight_obstacle * weight_multiplier,
+        edges,
+    };
+    let n = prob.n_vars();
+    let mut x = vec![0.0; n];
+    for k in 0..m {
+        x[prob.dt_var(k)] = band.dts[k];
+        if let Some(o) = prob.pose_vars(k + 1) {
+            x[o..o + 3].copy_from_slice(&band.poses[k + 1]);
+        }
+    }
+    let mut h = BandedSpd::zeros(n, prob.bandwidth());
+    let mut g = vec![0.0; n];
+    let mut trig = Vec::with_capacity(m + 1);
+    let mut cost = prob.cost(&x, &mut trig);
+    let mut lambda = 1e-3;
+    for _ in 0..p.no_inner_iterations {
+        prob.normal_equations(&mut x, &mut trig, &mut h, &mut g);
+        let mut improved = false;
+        for _ in 0..p.lm_max_trials {
+            let mut a = h.clone();
+            for i in 0..n {
+                let d = a.get(i, i);
+                a.add(i, i, lambda * (d + 1e-6));
             }
-            if !improved {
+            let Some(chol) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
+            let delta = chol.solve(&neg_g);
+            let mut cand = x.clone();
+            for i in 0..n {
+                cand[i] += delta[i];
+            }
+            for k in 0..m {
+                let v = prob.dt_var(k);
+                cand[v] = cand[v].max(0.01);
+                if let Some(o) = prob.pose_vars(k + 1) {
+                    cand[o + 2] = wrap_angle(cand[o + 2]);
+                }
+            }
+            let c = prob.cost(&cand, &mut trig);
+            if c.is_finite() && c < cost {
+                x = cand;
+                cost = c;
+                lambda = (lambda / 3.0).max(1e-9);
+                improved = true;
                 break;
             }
+            lambda *= 4.0;
         }
-        for k in 0..m {
-            self.band.dts[k] = x[prob.dt_var(k)];
-            if let Some(o) = prob.pose_vars(k + 1) {
-                self.band.poses[k + 1].copy_from_slice(&x[o..o + 3]);
-            }
+        if !improved {
+            break;
         }
-        self.last_cost = cost;
     }
+    for k in 0..m {
+        band.dts[k] = x[prob.dt_var(k)];
+        if let Some(o) = prob.pose_vars(k + 1) {
+            band.poses[k + 1].copy_from_slice(&x[o..o + 3]);
+        }
+    }
+    let sel = selection.then(|| prob.selection_cost(&x, &mut trig));
+    (cost, sel)
+}
 
-    /// teb's isTrajectoryFeasible: the first poses must be collision-free.
-    fn feasible(&self, input: &PlannerInput) -> bool {
-        let r = input.robot.radius;
-        self.band
+/// teb's optimizeTEB: the outer iterations, each resizing the band, rebuilding
+/// its edges and multiplying the obstacle weight by `weight_adapt_factor`.
+/// Returns (final cost, selection cost at the last outer iteration).
+fn optimize(
+    p: &TebParams,
+    band: &mut Band,
+    input: &PlannerInput,
+    vias: &[V2],
+    preferred: Option<RotDir>,
+) -> (f64, f64) {
+    let mut multiplier = 1.0;
+    let (mut cost, mut selection) = (0.0, 0.0);
+    for i in 0..p.no_outer_iterations {
+        auto_resize(p, band);
+        let last = i + 1 == p.no_outer_iterations;
+        let (c, s) = optimize_once(p, band, input, vias, preferred, multiplier, last);
+        cost = c;
+        if let Some(s) = s {
+            selection = s;
+        }
+        multiplier *= p.weight_adapt_factor;
+    }
+    (cost, selection)
+}
+
+/// teb's isTrajectoryFeasible: the footprint is free at the first poses. From
+/// pose 0 through `feasibility_check_no_poses`, with poses interpolated where two
+/// are more than the inscribed radius or pi apart (ROS); or poses 1..N-1 alone
+/// (tether-v1).
+fn feasible(p: &TebParams, band: &Band, input: &PlannerInput) -> bool {
+    let r = input.robot.radius;
+    let free = |x: f64, y: f64| {
+        input
+            .costmap
+            .obstacle_distance(input.static_map, v2(x, y), r + 0.01)
+            > r
+    };
+    if !p.feasibility_check_from_start {
+        return band
             .poses
             .iter()
-            .take(self.params.feasibility_check_no_poses)
+            .take(p.feasibility_check_no_poses)
             .skip(1)
-            .all(|q| {
-                input
-                    .costmap
-                    .obstacle_distance(input.static_map, v2(q[0], q[1]), r + 0.01)
-                    > r
-            })
+            .all(|q| free(q[0], q[1]));
+    }
+    let last = p.feasibility_check_no_poses.min(band.poses.len() - 1);
+    for i in 0..=last {
+        let q = band.poses[i];
+        if !free(q[0], q[1]) {
+            return false;
+        }
+        if i < last {
+            let b = band.poses[i + 1];
+            let rot = wrap_angle(wrap_angle(b[2]) - wrap_angle(q[2]));
+            let (dx, dy) = (b[0] - q[0], b[1] - q[1]);
+            let dist = (dx * dx + dy * dy).sqrt();
+            if rot.abs() > std::f64::consts::PI || dist > r {
+                let extra =
+                    ((rot.abs() / std::f64::consts::PI).ceil()).max((dist / r).ceil()) as usize - 1;
+                for s in 1..=extra {
+                    let t = s as f64 / (extra as f64 + 1.0);
+                    if !free(q[0] + dx * t, q[1] + dy * t) {
+                        return false;
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
+/// teb's getVelocityCommand over the first `control_look_ahead_poses`, saturated.
+fn command(p: &TebParams, band: &Band) -> Twist {
+    let k = p.control_look_ahead_poses.clamp(1, band.dts.len());
+    let (a, b) = (band.poses[0], band.poses[k]);
+    let dt = band.dts[..k].iter().sum::<f64>().max(1e-3);
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let dist = (dx * dx + dy * dy).sqrt();
+    let sign = if dx * a[2].cos() + dy * a[2].sin() >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    };
+    let v = (sign * dist / dt).clamp(-p.max_vel_x_backwards, p.max_vel_x);
+    let w = (wrap_angle(b[2] - a[2]) / dt).clamp(-p.max_vel_theta, p.max_vel_theta);
+    Twist::new(v, w)
+}
+
+/// Direction of the band's start over `len` m (teb's computeStartOrientation).
+fn start_orientation(band: &Band, len: f64) -> Option<f64> {
+    let s = band.poses.first()?;
+    band.poses.iter().find_map(|q| {
+        let (dx, dy) = (s[0] - q[0], s[1] - q[1]);
+        ((dx * dx + dy * dy).sqrt() > len).then(|| dy.atan2(dx))
+    })
+}
+
+/// The seed of the roadmap's samples at every reset.
+const ROADMAP_SEED: u64 = 0x7eb;
+
+impl Teb {
+    pub fn new(params: TebParams) -> Self {
+        Teb {
+            params,
+            candidates: Vec::new(),
+            best: None,
+            initial_plan: None,
+            next_id: 0,
+            rng: ChaCha8Rng::seed_from_u64(ROADMAP_SEED),
+            recovery: Recovery::default(),
+            last_cost: 0.0,
+            last_classes: 0,
+        }
     }
 
-    /// teb's getVelocityCommand from the first segment, saturated to the limits.
-    fn command(&self) -> Twist {
+    /// Every band of the last call with its selection cost, and whether it was
+    /// the one commanded from.
+    pub fn classes(&self) -> Vec<(&Band, f64, bool)> {
+        self.candidates
+            .iter()
+            .map(|c| (&c.band, c.cost.unwrap_or(f64::NAN), Some(c.id) == self.best))
+            .collect()
+    }
+
+    /// The band last commanded from, if any.
+    pub fn band(&self) -> Option<&Band> {
+        let id = self.best?;
+        self.candidates.iter().find(|c| c.id == id).map(|c| &c.band)
+    }
+
+    fn add(&mut self, band: Band, signature: Signature) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.candidates.push(Candidate {
+            id,
+            band,
+            cost: None,
+            signature,
+        });
+        id
+    }
+
+    /// teb's clearPlanner: every band forgotten (the next call starts afresh).
+    fn clear_planner(&mut self) {
+        self.candidates.clear();
+        self.best = None;
+        self.initial_plan = None;
+    }
+
+    /// teb's configureBackupModes: the reduced horizon while plans were recently
+    /// infeasible, and the oscillation detector fed with the last command.
+    fn backup_modes(&mut self, input: &PlannerInput) -> Option<usize> {
         let p = &self.params;
-        // teb's control_look_ahead_poses: the command spans poses 0..k.
-        let k = p.control_look_ahead_poses.clamp(1, self.band.dts.len());
-        let (a, b) = (self.band.poses[0], self.band.poses[k]);
-        let dt = self.band.dts[..k].iter().sum::<f64>().max(1e-3);
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let dist = (dx * dx + dy * dy).sqrt();
-        let sign = if dx * a[2].cos() + dy * a[2].sin() >= 0.0 {
-            1.0
+        let rec = &mut self.recovery;
+        let now = rec.clock;
+        let shrink = (p.shrink_horizon_backup
+            && (rec.no_infeasible_plans > 0
+                || now - rec.time_last_infeasible_plan < p.shrink_horizon_min_duration))
+            .then_some(rec.no_infeasible_plans);
+        if p.oscillation_recovery {
+            let capacity = (p.oscillation_filter_duration / input.control_period).round() as usize;
+            let c = rec.last_cmd;
+            let v = if c.v > 0.0 && p.max_vel_x > 0.0 {
+                c.v / p.max_vel_x
+            } else if c.v < 0.0 && p.max_vel_x_backwards > 0.0 {
+                c.v / p.max_vel_x_backwards
+            } else {
+                c.v
+            };
+            let w = if p.max_vel_theta > 0.0 {
+                c.w / p.max_vel_theta
+            } else {
+                c.w
+            };
+            if capacity > 0 {
+                rec.commands.push_back((v, w));
+                while rec.commands.len() > capacity {
+                    rec.commands.pop_front();
+                }
+            }
+            let oscillating = capacity > 0 && rec.commands.len() >= capacity / 2 && {
+                let n = rec.commands.len() as f64;
+                let v_mean = rec.commands.iter().map(|c| c.0).sum::<f64>() / n;
+                let w_mean = rec.commands.iter().map(|c| c.1).sum::<f64>() / n;
+                let sign = |x: f64| (x > 0.0) as i8 - (x < 0.0) as i8;
+                let crossings = rec
+                    .commands
+                    .iter()
+                    .zip(rec.commands.iter().skip(1))
+                    .filter(|(a, b)| sign(a.1) != sign(b.1))
+                    .count();
+                v_mean.abs() < p.oscillation_v_eps
+                    && w_mean.abs() < p.oscillation_omega_eps
+                    && crossings > 1
+            };
+            let recently = now - rec.time_last_oscillation < p.oscillation_recovery_min_duration;
+            if oscillating {
+                if !recently {
+                    rec.preferred = Some(if input.vel.w > 0.0 {
+                        RotDir::Left
+                    } else {
+                        RotDir::Right
+                    });
+                }
+                rec.time_last_oscillation = now;
+            } else if !recently {
+                rec.preferred = None;
+            }
+        }
+        shrink
+    }
+
+    /// Warm start or restart every band for this call's start and local goal
+    /// (teb's updateAllTEBs / TebOptimalPlanner::plan).
+    fn update_bands(&mut self, input: &PlannerInput, start: [f64; 3], goal: [f64; 3]) {
+        let p = &self.params;
+        let restart = self.candidates.first().is_none_or(|c| {
+            let end = c.band.poses[c.band.poses.len() - 1];
+            let q = c.band.poses[0];
+            c.band.poses.len() < 2
+                || (v2(end[0], end[1]) - v2(goal[0], goal[1])).length()
+                    > p.force_reinit_new_goal_dist
+                || wrap_angle(goal[2] - end[2]).abs() >= p.force_reinit_new_goal_angular
+                || (v2(q[0], q[1]) - input.pose.pos()).length() > 1.0
+        });
+        if restart {
+            self.clear_planner();
         } else {
-            -1.0
+            for c in &mut self.candidates {
+                update_band(p, &mut c.band, start, goal);
+            }
+        }
+    }
+
+    /// teb's renewAndAnalyzeOldTebs: the classes of last call's bands against
+    /// today's obstacles, the best first; a band whose class is taken is dropped;
+    /// then (delete_detours_backwards) bands that start off in another direction
+    /// than the best or take more than `max_ratio_detours_duration_best_duration`
+    /// times as long.
+    fn renew_classes(&mut self, obstacles: &[V2]) {
+        let p = &self.params;
+        if let Some(i) = self
+            .best
+            .and_then(|id| self.candidates.iter().position(|c| c.id == id))
+        {
+            self.candidates.swap(0, i);
+        } else {
+            self.best = None;
+        }
+        let mut kept: Vec<Candidate> = Vec::with_capacity(self.candidates.len());
+        let mut best_class_count = 0;
+        for mut c in std::mem::take(&mut self.candidates) {
+            c.signature = Signature::of(&c.band.positions(), obstacles);
+            let is_best = Some(c.id) == self.best;
+            let taken = kept.iter().any(|k| k.signature.same_class(&c.signature));
+            let in_best_class = kept
+                .first()
+                .is_some_and(|b| Some(b.id) == self.best && b.signature.same_class(&c.signature));
+            if is_best || !taken {
+                if is_best {
+                    best_class_count = 1;
+                }
+                kept.push(c);
+            } else if in_best_class && best_class_count < p.max_number_plans_in_current_class {
+                best_class_count += 1;
+                kept.push(c);
+            }
+        }
+        self.candidates = kept;
+        if !p.delete_detours_backwards || self.candidates.len() < 2 {
+            return;
+        }
+        let Some(best) = self
+            .best
+            .and_then(|id| self.candidates.iter().find(|c| c.id == id))
+        else {
+            return;
         };
-        let v = (sign * dist / dt).clamp(-p.max_vel_x_backwards, p.max_vel_x);
-        let w = (wrap_angle(b[2] - a[2]) / dt).clamp(-p.max_vel_theta, p.max_vel_theta);
-        Twist::new(v, w)
+        if best.band.poses.len() < 2 {
+            return;
+        }
+        let best_id = best.id;
+        let best_duration = best.band.duration().max(1.0);
+        let Some(heading) = start_orientation(&best.band, p.length_start_orientation_vector) else {
+            return;
+        };
+        self.candidates.retain(|c| {
+            if c.id == best_id {
+                return true;
+            }
+            if c.band.poses.len() < 2 {
+                return false;
+            }
+            let Some(o) = start_orientation(&c.band, p.length_start_orientation_vector) else {
+                return true;
+            };
+            if wrap_angle(o - heading).abs() > p.detours_orientation_tolerance {
+                return false;
+            }
+            c.cost.is_none()
+                || c.band.duration() / best_duration <= p.max_ratio_detours_duration_best_duration
+        });
+    }
+
+    /// Whether a band of `signature` may join (teb's addEquivalenceClassIfNew).
+    fn class_is_new(&self, signature: &Signature) -> bool {
+        !self
+            .candidates
+            .iter()
+            .any(|c| c.signature.same_class(signature))
+    }
+
+    /// The scan's obstacle points the roadmap and the signatures see: one per
+    /// cell, none far behind the robot.
+    fn homotopy_obstacles(&self, input: &PlannerInput) -> Vec<V2> {
+        let p = &self.params;
+        let (pos, heading) = (
+            input.pose.pos(),
+            v2(input.pose.theta.cos(), input.pose.theta.sin()),
+        );
+        input
+            .costmap
+            .thinned(p.homotopy_obstacle_cell)
+            .into_iter()
+            .filter(|&o| {
+                let d = o - pos;
+                !(d.dot(heading) < 0.0 && d.length() > p.costmap_obstacles_behind_robot_dist)
+            })
+            .collect()
+    }
+
+    /// teb's selectBestTeb: the cheapest band, last call's best at its cost times
+    /// `selection_cost_hysteresis`, the initial plan's at its cost times
+    /// `selection_prefer_initial_plan`. Returns (best, last best still present).
+    fn select_best(&mut self, initial: Option<u64>) -> (Option<u64>, Option<u64>) {
+        let p = &self.params;
+        let last_best = self
+            .best
+            .filter(|id| self.candidates.iter().any(|c| c.id == *id));
+        let mut best = None;
+        let mut min_cost = f64::INFINITY;
+        for c in &self.candidates {
+            let cost = c.cost.unwrap_or(f64::INFINITY)
+                * if Some(c.id) == last_best {
+                    p.selection_cost_hysteresis
+                } else if Some(c.id) == initial {
+                    p.selection_prefer_initial_plan
+                } else {
+                    1.0
+                };
+            if cost < min_cost || best.is_none() {
+                best = Some(c.id);
+                min_cost = cost;
+            }
+        }
+        self.best = best;
+        (best, last_best)
+    }
+
+    /// One call of the homotopy-class planner: renew, inject the initial plan,
+    /// explore the roadmap, optimise every band, select, check feasibility.
+    /// Returns the feasible best band's id.
+    fn plan_classes(&mut self, input: &PlannerInput, plan: &LocalPlan) -> Option<u64> {
+        let start = [input.pose.x, input.pose.y, input.pose.theta];
+        let obstacles = self.homotopy_obstacles(input);
+        self.renew_classes(&obstacles);
+        let max = self.params.max_number_classes;
+        let initial_band = init_band(&self.params, start, &plan.points, plan.goal);
+        let initial_signature = Signature::of(&initial_band.positions(), &obstacles);
+        if self
+            .initial_plan
+            .is_some_and(|id| !self.candidates.iter().any(|c| c.id == id))
+        {
+            self.initial_plan = None;
+        }
+        if self.candidates.len() < max && self.class_is_new(&initial_signature) {
+            self.initial_plan = Some(self.add(initial_band, initial_signature.clone()));
+        }
+        if self.candidates.len() < max {
+            let roadmap = self.params.roadmap(footprint(&self.params, input));
+            let goal = v2(plan.goal[0], plan.goal[1]);
+            let mut rng = std::mem::replace(&mut self.rng, ChaCha8Rng::seed_from_u64(0));
+            let mut found: Vec<(Vec<V2>, Signature)> = Vec::new();
+            let room = max - self.candidates.len();
+            homotopy::explore(
+                input.pose.pos(),
+                goal,
+                &obstacles,
+                &roadmap,
+                &mut rng,
+                |path| {
+                    let s = Signature::of(path, &obstacles);
+                    if self.class_is_new(&s) && !found.iter().any(|(_, f)| f.same_class(&s)) {
+                        found.push((path.to_vec(), s));
+                    }
+                    found.len() < room
+                },
+            );
+            self.rng = rng;
+            for (path, s) in found {
+                let band = init_band(&self.params, start, &path, plan.goal);
+                self.add(band, s);
+            }
+        }
+        // The initial plan's band: the one injected, or the one in its class.
+        let initial = self.initial_plan.or_else(|| {
+            self.candidates
+                .iter()
+                .find(|c| c.signature.same_class(&initial_signature))
+                .map(|c| c.id)
+        });
+        let preferred = self.recovery.preferred;
+        for c in &mut self.candidates {
+            let (_, selection) = optimize(&self.params, &mut c.band, input, &plan.vias, preferred);
+            c.cost = Some(selection);
+        }
+        self.last_classes = self.candidates.len();
+        let (mut best, last_best) = self.select_best(initial);
+        loop {
+            let id = best?;
+            let c = self.candidates.iter().find(|c| c.id == id)?;
+            if feasible(&self.params, &c.band, input) {
+                return Some(id);
+            }
+            self.candidates.retain(|c| c.id != id);
+            self.best = None;
+            if Some(id) == last_best {
+                return None;
+            }
+            best = self.select_best(initial).0;
+        }
+    }
+
+    /// One band, as TebOptimalPlanner plans: returns its id when feasible.
+    fn plan_single(&mut self, input: &PlannerInput, plan: &LocalPlan) -> Option<u64> {
+        let start = [input.pose.x, input.pose.y, input.pose.theta];
+        if self.candidates.is_empty() {
+            let band = init_band(&self.params, start, &plan.points, plan.goal);
+            let id = self.add(band, Signature(Vec::new()));
+            self.best = Some(id);
+        }
+        let preferred = self.recovery.preferred;
+        let c = &mut self.candidates[0];
+        let (cost, selection) = optimize(&self.params, &mut c.band, input, &plan.vias, preferred);
+        c.cost = Some(selection);
+        self.last_cost = cost;
+        self.last_classes = 1;
+        (c.band.poses.len() >= 2 && feasible(&self.params, &c.band, input)).then_some(c.id)
+    }
+
+    /// TebLocalPlannerROS's answer to a failed call: zero, everything cleared.
+    fn fail(&mut self) -> PlanOutput {
+        self.clear_planner();
+        self.recovery.no_infeasible_plans += 1;
+        self.recovery.time_last_infeasible_plan = self.recovery.clock;
+        self.recovery.last_cmd = Twist::ZERO;
+        PlanOutput {
+            cmd: Twist::ZERO,
+            ok: false,
+        }
     }
 }
 
@@ -736,46 +1512,38 @@ impl LocalPlanner for Teb {
     }
 
     fn plan(&mut self, input: &PlannerInput) -> PlanOutput {
+        self.recovery.clock += input.control_period;
+        let shrink = self.backup_modes(input);
+        let plan = local_plan(&self.params, input, shrink);
         let start = [input.pose.x, input.pose.y, input.pose.theta];
-        let (plan, goal, vias) = self.local_goal(input);
-        let reinit = self.band.poses.len() < 2
-            || self.last_goal.is_none_or(|g| {
-                (g - v2(goal[0], goal[1])).length() > self.params.force_reinit_new_goal_dist
-            })
-            || {
-                let q = self.band.poses[0];
-                (v2(q[0], q[1]) - input.pose.pos()).length() > 1.0
-            };
-        if reinit {
-            self.init_band(start, &plan, goal);
+        self.update_bands(input, start, plan.goal);
+        let best = if self.params.enable_homotopy_class_planning {
+            self.plan_classes(input, &plan)
         } else {
-            self.update_band(start, goal);
+            self.plan_single(input, &plan)
+        };
+        let Some(band) = best
+            .and_then(|id| self.candidates.iter().find(|c| c.id == id))
+            .map(|c| &c.band)
+        else {
+            return self.fail();
+        };
+        if band.poses.len() < 2 {
+            return self.fail();
         }
-        self.last_goal = Some(v2(goal[0], goal[1]));
-        for _ in 0..self.params.no_outer_iterations {
-            self.auto_resize();
-            self.optimize(input, &vias);
-        }
-        if !self.feasible(input) || self.band.poses.len() < 2 {
-            self.reset();
-            return PlanOutput {
-                cmd: Twist::ZERO,
-                ok: false,
-            };
-        }
-        let cmd = self.command();
+        let cmd = command(&self.params, band);
         if !cmd.is_finite() {
-            self.reset();
-            return PlanOutput {
-                cmd: Twist::ZERO,
-                ok: false,
-            };
+            return self.fail();
         }
+        self.recovery.no_infeasible_plans = 0;
+        self.recovery.last_cmd = cmd;
         PlanOutput { cmd, ok: true }
     }
 
     fn reset(&mut self) {
-        self.band = Band::default();
-        self.last_goal = None;
+        self.clear_planner();
+        self.next_id = 0;
+        self.rng = ChaCha8Rng::seed_from_u64(ROADMAP_SEED);
+        self.recovery = Recovery::default();
     }
 }
