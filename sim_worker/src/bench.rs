@@ -1,11 +1,12 @@
 //! Throughput figures: control steps per second on one core (LiDAR, pedestrians
 //! and the DWA expert once per step, as training queries it; then DWA driving
 //! at move_base's controller frequency, as the planner rows run), and the cost
-//! of one TEB call.
+//! of one TEB call as move_base makes it (at the controller frequency, TEB
+//! driving), with the world's `max_number_classes` and with 4.
 
 use crate::eval::{Controller, PlannerController};
 use crate::map::Map;
-use crate::planner::PlannerKind;
+use crate::planner::{LocalPlanner, PlanOutput, PlannerInput, PlannerKind, Teb};
 use crate::scenario::EpisodeSpec;
 use crate::world::{Driver, Outcome, World, WorldConfig};
 use serde::Serialize;
@@ -29,11 +30,92 @@ pub struct BenchReport {
     pub episodes: u64,
     pub episode_sample_ms: f64,
     pub episode_reset_ms: f64,
-    pub teb_calls: usize,
-    pub teb_mean_ms: f64,
-    pub teb_p50_ms: f64,
-    pub teb_p99_ms: f64,
-    pub teb_max_ms: f64,
+    /// TEB with the world's parameters, then with `max_number_classes` 4.
+    pub teb: Vec<TebBench>,
+}
+
+/// The cost of TEB calls at one `max_number_classes`.
+#[derive(Debug, Clone, Serialize)]
+pub struct TebBench {
+    pub max_number_classes: usize,
+    pub homotopy: bool,
+    pub calls: usize,
+    pub mean_ms: f64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    /// Bands optimised per call, on average.
+    pub mean_classes: f64,
+}
+
+/// A TEB that times each of its calls.
+struct TimedTeb {
+    teb: Teb,
+    times_ms: Vec<f64>,
+    classes: usize,
+}
+
+impl LocalPlanner for TimedTeb {
+    fn name(&self) -> &'static str {
+        "teb"
+    }
+    fn plan(&mut self, input: &PlannerInput) -> PlanOutput {
+        let t0 = Instant::now();
+        let out = self.teb.plan(input);
+        self.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        self.classes += self.teb.last_classes;
+        out
+    }
+    fn reset(&mut self) {
+        self.teb.reset();
+    }
+}
+
+/// `calls` TEB calls, TEB driving the episodes as move_base runs it.
+fn bench_teb(
+    map: &Arc<Map>,
+    cfg: &WorldConfig,
+    world: &mut World,
+    calls: usize,
+    seed: u64,
+) -> Result<TebBench, BenchError> {
+    let mut timed = TimedTeb {
+        teb: Teb::new(cfg.planners.teb.clone()),
+        times_ms: Vec::with_capacity(calls),
+        classes: 0,
+    };
+    let mut episode = 0u64;
+    while timed.times_ms.len() < calls {
+        let spec = EpisodeSpec::random(
+            map,
+            seed + 1000 + episode,
+            cfg.crowd.count,
+            cfg.robot.radius,
+        )?;
+        episode += 1;
+        world.reset(&spec)?;
+        timed.reset();
+        while timed.times_ms.len() < calls {
+            let r = world.step_with(Driver::Planner(&mut timed))?;
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+    }
+    let n = timed.times_ms.len();
+    let mean = timed.times_ms.iter().sum::<f64>() / n.max(1) as f64;
+    let mut times = timed.times_ms;
+    times.sort_by(f64::total_cmp);
+    Ok(TebBench {
+        max_number_classes: cfg.planners.teb.max_number_classes,
+        homotopy: cfg.planners.teb.enable_homotopy_class_planning,
+        calls: n,
+        mean_ms: mean,
+        p50_ms: stats::quantile_sorted(&times, 0.5),
+        p99_ms: stats::quantile_sorted(&times, 0.99),
+        max_ms: times.last().copied().unwrap_or(f64::NAN),
+        mean_classes: timed.classes as f64 / n.max(1) as f64,
+    })
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -109,26 +191,13 @@ pub fn run(
         }
     }
     let rate_elapsed = start_rate.elapsed().as_secs_f64();
-    let mut teb = PlannerKind::Teb.build_with(&cfg.planners);
-    let mut times = Vec::with_capacity(teb_calls);
-    let mut episode = 0u64;
-    while times.len() < teb_calls {
-        let spec = EpisodeSpec::random(&map, seed + 1000 + episode, peds, cfg.robot.radius)?;
-        episode += 1;
-        world.reset(&spec)?;
-        teb.reset();
-        while times.len() < teb_calls {
-            let t0 = Instant::now();
-            let out = teb.plan(&world.planner_input());
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-            let r = world.step(out.cmd)?;
-            if r.outcome != Outcome::Running {
-                break;
-            }
-        }
+    let mut teb = vec![bench_teb(&map, &cfg, &mut world, teb_calls, seed)?];
+    if cfg.planners.teb.max_number_classes != 4 {
+        let mut four = cfg.clone();
+        four.planners.teb.max_number_classes = 4;
+        let mut w4 = World::new(map.clone(), four.clone())?;
+        teb.push(bench_teb(&map, &four, &mut w4, teb_calls, seed)?);
     }
-    let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
-    times.sort_by(f64::total_cmp);
     Ok(BenchReport {
         pedestrians: peds,
         beams,
@@ -142,10 +211,6 @@ pub fn run(
         episodes: dwa_episodes,
         episode_sample_ms: t_spec / dwa_episodes as f64 * 1e3,
         episode_reset_ms: t_reset / dwa_episodes as f64 * 1e3,
-        teb_calls,
-        teb_mean_ms: mean,
-        teb_p50_ms: stats::quantile_sorted(&times, 0.5),
-        teb_p99_ms: stats::quantile_sorted(&times, 0.99),
-        teb_max_ms: times.last().copied().unwrap_or(f64::NAN),
+        teb,
     })
 }

@@ -241,6 +241,18 @@ pub struct MetricsConfig {
 }
 
 impl MetricsConfig {
+    /// What the proximity column counts, in words (the table's footnote).
+    pub fn proximity_definition(&self) -> String {
+        let d = match self.distance {
+            Distance::MinRange => "min_range",
+            Distance::Clearance => "clearance (min_range - footprint radius)",
+        };
+        format!(
+            "proximity = % of control steps with {d} < {} m",
+            self.proximity_threshold
+        )
+    }
+
     /// The distance proximity risk measures in a step.
     pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
         match self.distance {

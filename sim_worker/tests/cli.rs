@@ -138,7 +138,8 @@ fn bench_writes_its_figures_as_json() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(v["control_steps_per_s"].as_f64().unwrap() > 0.0);
-    assert!(v["teb_mean_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["teb"][0]["mean_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["teb"][0]["mean_classes"].as_f64().unwrap() >= 1.0);
     assert_eq!(v["pedestrians"], 14);
     assert_eq!(v["beams"], 720);
     std::fs::remove_dir_all(&dir).ok();

@@ -2,39 +2,46 @@
 
 use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
 use sim_worker::geometry::v2;
-use sim_worker::map::{Map, MapSpec};
+use sim_worker::map::Map;
 use sim_worker::planner::{Dwa, DwaParams, LocalPlanner, PlannerKind, Teb, TebParams};
 use sim_worker::scenario::{Crowd, EpisodeSpec};
 use sim_worker::world::{Outcome, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
+mod common;
+
 /// A 12 m x 6 m room with a 1.6 m x 1.6 m box on the straight line from start to goal.
 fn room_with_box() -> Arc<Map> {
-    let spec: MapSpec = toml::from_str(
-        r#"
-name = "box_room"
-bounds = [0.0, 0.0, 12.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [12.0, 0.0]
-[[wall]]
-from = [0.0, 6.0]
-to = [12.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [0.0, 6.0]
-[[wall]]
-from = [12.0, 0.0]
-to = [12.0, 6.0]
-[[box]]
-name = "crate"
-center = [6.0, 3.0]
-size = [1.6, 1.6]
-"#,
+    common::walled_room(
+        "box_room",
+        12.0,
+        6.0,
+        "[[box]]\nname = \"crate\"\ncenter = [6.0, 3.0]\nsize = [1.6, 1.6]\n",
+    )
+}
+
+/// One episode with `kind` driving, as the planner rows run: metrics and signals.
+fn planner_episode(
+    w: &mut World,
+    spec: &EpisodeSpec,
+    kind: PlannerKind,
+) -> (EpisodeMetrics, Vec<eval::StepSignal>) {
+    let mut ctrl = PlannerController::new(kind);
+    let mut reference = kind.build();
+    let mut signals = Vec::new();
+    let m = eval::run_episode(
+        w,
+        spec,
+        0,
+        &mut ctrl,
+        reference.as_mut(),
+        kind,
+        &mut signals,
+        None,
     )
     .unwrap();
-    Arc::new(Map::from_spec(&spec).unwrap())
+    (m, signals)
 }
 
 fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f64) {
@@ -50,20 +57,7 @@ fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f6
         crowd: Crowd::Scripted(vec![]),
         max_steps: None,
     };
-    let mut ctrl = PlannerController::new(kind);
-    let mut reference = kind.build();
-    let mut signals = Vec::new();
-    let m = eval::run_episode(
-        &mut w,
-        &spec,
-        0,
-        &mut ctrl,
-        reference.as_mut(),
-        kind,
-        &mut signals,
-        None,
-    )
-    .unwrap();
+    let (m, signals) = planner_episode(&mut w, &spec, kind);
     // The straight line is blocked: the robot must have left it by more than the box's half-width.
     let max_offset = signals
         .iter()
@@ -219,30 +213,12 @@ fn table_rows_from_fixture_episodes() {
 /// is optimised, and the one commanded from is the cheaper.
 #[test]
 fn teb_homotopy_classes_go_both_ways_round_an_obstacle_and_keep_the_cheaper() {
-    let spec: MapSpec = toml::from_str(
-        r#"
-name = "pillar_room"
-bounds = [0.0, 0.0, 10.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [10.0, 0.0]
-[[wall]]
-from = [0.0, 6.0]
-to = [10.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [0.0, 6.0]
-[[wall]]
-from = [10.0, 0.0]
-to = [10.0, 6.0]
-[[box]]
-name = "pillar"
-center = [3.0, 3.0]
-size = [0.3, 0.3]
-"#,
-    )
-    .unwrap();
-    let map = Arc::new(Map::from_spec(&spec).unwrap());
+    let map = common::walled_room(
+        "pillar_room",
+        10.0,
+        6.0,
+        "[[box]]\nname = \"pillar\"\ncenter = [3.0, 3.0]\nsize = [0.3, 0.3]\n",
+    );
     let mut w = World::new(map, WorldConfig::default()).unwrap();
     w.reset(&EpisodeSpec {
         name: "pillar".into(),
@@ -306,20 +282,7 @@ fn dwa_and_teb_reach_the_goal_in_the_named_scenarios() {
         for kind in [PlannerKind::Dwa, PlannerKind::Teb] {
             let spec = EpisodeSpec::scenario(&map, name, 1).unwrap();
             let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
-            let mut ctrl = PlannerController::new(kind);
-            let mut reference = kind.build();
-            let mut signals = Vec::new();
-            let m = eval::run_episode(
-                &mut w,
-                &spec,
-                0,
-                &mut ctrl,
-                reference.as_mut(),
-                kind,
-                &mut signals,
-                None,
-            )
-            .unwrap();
+            let (m, _) = planner_episode(&mut w, &spec, kind);
             assert_eq!(
                 m.outcome,
                 Outcome::ReachedGoal,

@@ -3,40 +3,22 @@
 
 use sim_worker::eval::EpisodeTally;
 use sim_worker::geometry::v2;
-use sim_worker::map::{Map, MapSpec, PedKind};
+use sim_worker::map::{Map, PedKind};
 use sim_worker::scenario::{Crowd, EpisodeSpec, ScriptedPed};
 use sim_worker::world::{MetricsConfig, Outcome, StepResult, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
+mod common;
+
 /// Two 6 m x 6 m rooms joined by one 0.9 m door at x = 6, y = 2.55..3.45.
 fn two_rooms() -> Arc<Map> {
-    let spec: MapSpec = toml::from_str(
-        r#"
-name = "two_rooms"
-bounds = [0.0, 0.0, 12.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [12.0, 0.0]
-[[wall]]
-from = [0.0, 6.0]
-to = [12.0, 6.0]
-[[wall]]
-from = [0.0, 0.0]
-to = [0.0, 6.0]
-[[wall]]
-from = [12.0, 0.0]
-to = [12.0, 6.0]
-[[wall]]
-from = [6.0, 0.0]
-to = [6.0, 2.55]
-[[wall]]
-from = [6.0, 3.45]
-to = [6.0, 6.0]
-"#,
+    common::walled_room(
+        "two_rooms",
+        12.0,
+        6.0,
+        "[[wall]]\nfrom = [6.0, 0.0]\nto = [6.0, 2.55]\n[[wall]]\nfrom = [6.0, 3.45]\nto = [6.0, 6.0]\n",
     )
-    .unwrap();
-    Arc::new(Map::from_spec(&spec).unwrap())
 }
 
 fn episode(start: Pose2, goal: [f64; 2], crowd: Vec<ScriptedPed>) -> EpisodeSpec {

@@ -464,7 +464,8 @@ fn run(cli: Cli) -> Result<()> {
             );
             print!("{}", evaluation.table());
             println!(
-                "Steps over episodes that reached the goal; proximity = % of steps with clearance < 0.5 m; p: Welch's t-test."
+                "Steps over episodes that reached the goal; {}; p: Welch's t-test.",
+                ecfg.world.metrics.proximity_definition()
             );
             if let Some(dir) = out {
                 std::fs::create_dir_all(&dir)
@@ -514,10 +515,22 @@ fn run(cli: Cli) -> Result<()> {
                 "  per episode ({} episodes): sampling start/goal {:.2} ms, reset {:.2} ms",
                 r.episodes, r.episode_sample_ms, r.episode_reset_ms
             );
-            println!(
-                "TEB call over {} calls: mean {:.2} ms, p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
-                r.teb_calls, r.teb_mean_ms, r.teb_p50_ms, r.teb_p99_ms, r.teb_max_ms
-            );
+            for t in &r.teb {
+                println!(
+                    "TEB call (driving at {} Hz, homotopy classes {}, max_number_classes {}, \
+                     {:.2} bands per call) over {} calls: mean {:.2} ms, p50 {:.2} ms, \
+                     p99 {:.2} ms, max {:.2} ms",
+                    r.controller_frequency,
+                    if t.homotopy { "on" } else { "off" },
+                    t.max_number_classes,
+                    t.mean_classes,
+                    t.calls,
+                    t.mean_ms,
+                    t.p50_ms,
+                    t.p99_ms,
+                    t.max_ms
+                );
+            }
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&r)?)
                     .with_context(|| format!("writing {}", p.display()))?;

@@ -225,37 +225,38 @@ impl TebParams {
 
     /// Values teb_local_planner would not accept (or that cannot plan), named.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [
-            ("dt_ref", self.dt_ref),
-            ("max_vel_x", self.max_vel_x),
-            ("max_vel_theta", self.max_vel_theta),
-            ("acc_lim_x", self.acc_lim_x),
-            ("acc_lim_theta", self.acc_lim_theta),
+        // (name, value, whether 0 is allowed)
+        let bounds = [
+            ("dt_ref", self.dt_ref, false),
+            ("max_vel_x", self.max_vel_x, false),
+            ("max_vel_theta", self.max_vel_theta, false),
+            ("acc_lim_x", self.acc_lim_x, false),
+            ("acc_lim_theta", self.acc_lim_theta, false),
             (
                 "max_global_plan_lookahead_dist",
                 self.max_global_plan_lookahead_dist,
+                false,
             ),
-            ("homotopy_obstacle_cell", self.homotopy_obstacle_cell),
-        ];
-        for (name, v) in positive {
-            if v.is_nan() || v <= 0.0 {
-                return Err(format!("planners.teb.{name} must be > 0, got {v}"));
-            }
-        }
-        let non_negative = [
-            ("min_obstacle_dist", self.min_obstacle_dist),
-            ("penalty_epsilon", self.penalty_epsilon),
-            ("weight_adapt_factor", self.weight_adapt_factor),
-            ("max_vel_x_backwards", self.max_vel_x_backwards),
-            ("selection_cost_hysteresis", self.selection_cost_hysteresis),
+            ("homotopy_obstacle_cell", self.homotopy_obstacle_cell, false),
+            ("min_obstacle_dist", self.min_obstacle_dist, true),
+            ("penalty_epsilon", self.penalty_epsilon, true),
+            ("weight_adapt_factor", self.weight_adapt_factor, true),
+            ("max_vel_x_backwards", self.max_vel_x_backwards, true),
+            (
+                "selection_cost_hysteresis",
+                self.selection_cost_hysteresis,
+                true,
+            ),
             (
                 "selection_prefer_initial_plan",
                 self.selection_prefer_initial_plan,
+                true,
             ),
         ];
-        for (name, v) in non_negative {
-            if v.is_nan() || v < 0.0 {
-                return Err(format!("planners.teb.{name} must be >= 0, got {v}"));
+        for (name, v, zero_ok) in bounds {
+            if v.is_nan() || v < 0.0 || (v == 0.0 && !zero_ok) {
+                let bound = if zero_ok { ">= 0" } else { "> 0" };
+                return Err(format!("planners.teb.{name} must be {bound}, got {v}"));
             }
         }
         if let Some(r) = self.footprint_radius
@@ -1194,7 +1195,8 @@ impl Teb {
 
     /// teb's configureBackupModes: the reduced horizon while plans were recently
     /// infeasible, and the oscillation detector fed with the last command.
-    fn backup_modes(&mut self, input: &PlannerInput) -> Option<usize> {
+    /// `control_period`: this call's period; `robot_w`: the robot's turn rate now.
+    fn backup_modes(&mut self, control_period: f64, robot_w: f64) -> Option<usize> {
         let p = &self.params;
         let rec = &mut self.recovery;
         let now = rec.clock;
@@ -1203,7 +1205,7 @@ impl Teb {
                 || now - rec.time_last_infeasible_plan < p.shrink_horizon_min_duration))
             .then_some(rec.no_infeasible_plans);
         if p.oscillation_recovery {
-            let capacity = (p.oscillation_filter_duration / input.control_period).round() as usize;
+            let capacity = (p.oscillation_filter_duration / control_period).round() as usize;
             let c = rec.last_cmd;
             let v = if c.v > 0.0 && p.max_vel_x > 0.0 {
                 c.v / p.max_vel_x
@@ -1241,7 +1243,7 @@ impl Teb {
             let recently = now - rec.time_last_oscillation < p.oscillation_recovery_min_duration;
             if oscillating {
                 if !recently {
-                    rec.preferred = Some(if input.vel.w > 0.0 {
+                    rec.preferred = Some(if robot_w > 0.0 {
                         RotDir::Left
                     } else {
                         RotDir::Right
@@ -1513,7 +1515,7 @@ impl LocalPlanner for Teb {
 
     fn plan(&mut self, input: &PlannerInput) -> PlanOutput {
         self.recovery.clock += input.control_period;
-        let shrink = self.backup_modes(input);
+        let shrink = self.backup_modes(input.control_period, input.vel.w);
         let plan = local_plan(&self.params, input, shrink);
         let start = [input.pose.x, input.pose.y, input.pose.theta];
         self.update_bands(input, start, plan.goal);
@@ -1545,5 +1547,61 @@ impl LocalPlanner for Teb {
         self.next_id = 0;
         self.rng = ChaCha8Rng::seed_from_u64(ROADMAP_SEED);
         self.recovery = Recovery::default();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// teb's FailureDetector: commands that alternate their turn with little mean
+    /// motion set a preferred turning direction (the robot's current one) once the
+    /// buffer is half full; it is kept for `oscillation_recovery_min_duration`
+    /// after the last oscillation, then dropped.
+    #[test]
+    fn oscillating_commands_set_a_preferred_turning_direction_for_a_while() {
+        let mut teb = Teb::new(TebParams::default());
+        let period = 0.5; // buffer of 10 s / 0.5 s = 20 commands
+        let step = |teb: &mut Teb, cmd: Twist, w_now: f64| {
+            teb.recovery.clock += period;
+            teb.recovery.last_cmd = cmd;
+            teb.backup_modes(period, w_now);
+        };
+        for i in 0..9 {
+            let w = if i % 2 == 0 { 0.2 } else { -0.2 };
+            step(&mut teb, Twist::new(0.0, w), -0.1);
+            assert_eq!(teb.recovery.preferred, None, "buffer not half full at {i}");
+        }
+        step(&mut teb, Twist::new(0.0, -0.2), -0.1);
+        assert_eq!(teb.recovery.preferred, Some(RotDir::Right));
+        // Moving on steadily: the direction stays for 10 s after the last
+        // oscillation, then goes.
+        let mut kept = 0;
+        while teb.recovery.preferred.is_some() {
+            step(&mut teb, Twist::new(0.4, 0.0), 0.0);
+            kept += 1;
+            assert!(kept < 100);
+        }
+        assert!(kept as f64 * period >= 10.0 - 1e-9, "kept {kept} calls");
+        // Steady driving never oscillates.
+        let mut calm = Teb::new(TebParams::default());
+        for _ in 0..40 {
+            step(&mut calm, Twist::new(0.3, 0.1), 0.1);
+        }
+        assert_eq!(calm.recovery.preferred, None);
+    }
+
+    #[test]
+    fn shrink_horizon_starts_after_an_infeasible_plan_and_lasts_its_duration() {
+        let mut teb = Teb::new(TebParams::default());
+        assert_eq!(teb.backup_modes(0.05, 0.0), None, "nothing infeasible yet");
+        teb.recovery.no_infeasible_plans = 1;
+        teb.recovery.time_last_infeasible_plan = teb.recovery.clock;
+        assert_eq!(teb.backup_modes(0.05, 0.0), Some(1));
+        teb.recovery.no_infeasible_plans = 0;
+        teb.recovery.clock += 9.9;
+        assert_eq!(teb.backup_modes(0.05, 0.0), Some(0), "within 10 s of it");
+        teb.recovery.clock += 0.2;
+        assert_eq!(teb.backup_modes(0.05, 0.0), None);
     }
 }
