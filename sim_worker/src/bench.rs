@@ -46,13 +46,23 @@ pub struct TebBench {
     pub max_ms: f64,
     /// Bands optimised per call, on average.
     pub mean_classes: f64,
+    /// The calls grouped by how many bands they optimised.
+    pub by_bands: Vec<BandsBench>,
+}
+
+/// TEB calls that optimised the same number of bands.
+#[derive(Debug, Clone, Serialize)]
+pub struct BandsBench {
+    pub bands: usize,
+    pub calls: usize,
+    pub mean_ms: f64,
 }
 
 /// A TEB that times each of its calls.
 struct TimedTeb {
     teb: Teb,
     times_ms: Vec<f64>,
-    classes: usize,
+    bands: Vec<usize>,
 }
 
 impl LocalPlanner for TimedTeb {
@@ -63,7 +73,7 @@ impl LocalPlanner for TimedTeb {
         let t0 = Instant::now();
         let out = self.teb.plan(input);
         self.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        self.classes += self.teb.last_classes;
+        self.bands.push(self.teb.last_classes);
         out
     }
     fn reset(&mut self) {
@@ -82,7 +92,7 @@ fn bench_teb(
     let mut timed = TimedTeb {
         teb: Teb::new(cfg.planners.teb.clone()),
         times_ms: Vec::with_capacity(calls),
-        classes: 0,
+        bands: Vec::with_capacity(calls),
     };
     let mut episode = 0u64;
     while timed.times_ms.len() < calls {
@@ -104,6 +114,24 @@ fn bench_teb(
     }
     let n = timed.times_ms.len();
     let mean = timed.times_ms.iter().sum::<f64>() / n.max(1) as f64;
+    let most = timed.bands.iter().copied().max().unwrap_or(0);
+    let by_bands = (1..=most)
+        .filter_map(|b| {
+            let t: Vec<f64> = timed
+                .times_ms
+                .iter()
+                .zip(&timed.bands)
+                .filter(|(_, k)| **k == b)
+                .map(|(t, _)| *t)
+                .collect();
+            (!t.is_empty()).then(|| BandsBench {
+                bands: b,
+                calls: t.len(),
+                mean_ms: t.iter().sum::<f64>() / t.len() as f64,
+            })
+        })
+        .collect();
+    let mean_classes = timed.bands.iter().sum::<usize>() as f64 / n.max(1) as f64;
     let mut times = timed.times_ms;
     times.sort_by(f64::total_cmp);
     Ok(TebBench {
@@ -114,7 +142,8 @@ fn bench_teb(
         p50_ms: stats::quantile_sorted(&times, 0.5),
         p99_ms: stats::quantile_sorted(&times, 0.99),
         max_ms: times.last().copied().unwrap_or(f64::NAN),
-        mean_classes: timed.classes as f64 / n.max(1) as f64,
+        mean_classes,
+        by_bands,
     })
 }
 

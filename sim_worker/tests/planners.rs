@@ -314,3 +314,36 @@ fn a_footprint_that_cannot_pass_any_door_is_refused() {
     assert!((narrowest - 0.9).abs() < 1e-9);
     assert!(World::new(map, WorldConfig::default()).is_ok());
 }
+
+/// TEB's bands optimised in parallel (ROS's enable_multithreading) give the same
+/// commands, bit for bit, as optimised one after another.
+#[test]
+fn teb_multithreading_changes_no_command() {
+    let map = Arc::new(Map::hospital());
+    let spec = EpisodeSpec::scenario(&map, "corridor_person", 1).unwrap();
+    let drive = |threads: bool| {
+        let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
+        w.reset(&spec).unwrap();
+        let mut teb = Teb::new(TebParams {
+            enable_multithreading: threads,
+            ..TebParams::default()
+        });
+        let mut trace = Vec::new();
+        let mut most_bands = 0;
+        for _ in 0..120 {
+            let r = w
+                .step_with(sim_worker::world::Driver::Planner(&mut teb))
+                .unwrap();
+            most_bands = most_bands.max(teb.last_classes);
+            trace.push((r.command.v.to_bits(), r.command.w.to_bits()));
+            if r.outcome != Outcome::Running {
+                break;
+            }
+        }
+        (trace, most_bands)
+    };
+    let (parallel, bands) = drive(true);
+    let (serial, _) = drive(false);
+    assert!(bands >= 2, "the scenario has more than one class: {bands}");
+    assert_eq!(parallel, serial);
+}

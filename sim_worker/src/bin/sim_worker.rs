@@ -118,7 +118,8 @@ enum Cmd {
     Bench {
         #[arg(long, default_value_t = 4000)]
         steps: usize,
-        #[arg(long, default_value_t = 300)]
+        /// TEB calls to time (at 20 Hz, 3000 calls are 150 s of driving).
+        #[arg(long, default_value_t = 3000)]
         teb_calls: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -530,6 +531,12 @@ fn run(cli: Cli) -> Result<()> {
                     t.p99_ms,
                     t.max_ms
                 );
+                for b in &t.by_bands {
+                    println!(
+                        "    calls optimising {} band(s): {} calls, mean {:.2} ms",
+                        b.bands, b.calls, b.mean_ms
+                    );
+                }
             }
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&r)?)

@@ -108,6 +108,8 @@ pub struct TebParams {
     pub oscillation_recovery_min_duration: f64,
     pub oscillation_filter_duration: f64,
     pub enable_homotopy_class_planning: bool,
+    /// Optimise the bands of the homotopy classes in parallel (rayon's pool).
+    pub enable_multithreading: bool,
     pub max_number_classes: usize,
     pub max_number_plans_in_current_class: usize,
     pub selection_cost_hysteresis: f64,
@@ -176,6 +178,7 @@ impl Default for TebParams {
             oscillation_recovery_min_duration: 10.0,
             oscillation_filter_duration: 10.0,
             enable_homotopy_class_planning: true,
+            enable_multithreading: true,
             max_number_classes: 5,
             max_number_plans_in_current_class: 1,
             selection_cost_hysteresis: 1.0,
@@ -1457,9 +1460,18 @@ impl Teb {
                 .map(|c| c.id)
         });
         let preferred = self.recovery.preferred;
-        for c in &mut self.candidates {
-            let (_, selection) = optimize(&self.params, &mut c.band, input, &plan.vias, preferred);
+        let params = &self.params;
+        let optimise = |c: &mut Candidate| {
+            let (_, selection) = optimize(params, &mut c.band, input, &plan.vias, preferred);
             c.cost = Some(selection);
+        };
+        // Each band's optimisation is independent of the others: the result is
+        // the same on one thread or several.
+        if params.enable_multithreading && self.candidates.len() > 1 {
+            use rayon::prelude::*;
+            self.candidates.par_iter_mut().for_each(optimise);
+        } else {
+            self.candidates.iter_mut().for_each(optimise);
         }
         self.last_classes = self.candidates.len();
         let (mut best, last_best) = self.select_best(initial);
