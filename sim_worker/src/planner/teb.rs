@@ -366,8 +366,6 @@ pub struct Teb {
     next_id: u64,
     rng: ChaCha8Rng,
     recovery: Recovery,
-    /// Final cost of the best band's last optimisation (for tests and diagnostics).
-    pub last_cost: f64,
     /// How many homotopy classes the last call optimised (for tests and benchmarks).
     pub last_classes: usize,
 }
@@ -958,8 +956,8 @@ fn build_edges(
     edges
 }
 
-/// Levenberg–Marquardt on the band with the edges of one outer iteration; returns
-/// the final cost and, when asked, the selection cost (teb's computeCurrentCost).
+/// Levenberg–Marquardt on the band with the edges of one outer iteration; returns,
+/// when asked, the selection cost (teb's computeCurrentCost).
 fn optimize_once(
     p: &TebParams,
     band: &mut Band,
@@ -968,10 +966,10 @@ fn optimize_once(
     preferred: Option<RotDir>,
     weight_multiplier: f64,
     selection: bool,
-) -> (f64, Option<f64>) {
+) -> Option<f64> {
     let m = band.dts.len();
     if m < 2 {
-        return (0.0, selection.then_some(0.0));
+        return selection.then_some(0.0);
     }
     let edges = build_edges(p, band, input, vias, preferred);
     let prob = Problem {
@@ -1043,33 +1041,30 @@ fn optimize_once(
             band.poses[k + 1].copy_from_slice(&x[o..o + 3]);
         }
     }
-    let sel = selection.then(|| prob.selection_cost(&x, &mut trig));
-    (cost, sel)
+    selection.then(|| prob.selection_cost(&x, &mut trig))
 }
 
 /// teb's optimizeTEB: the outer iterations, each resizing the band, rebuilding
 /// its edges and multiplying the obstacle weight by `weight_adapt_factor`.
-/// Returns (final cost, selection cost at the last outer iteration).
+/// Returns the selection cost at the last outer iteration.
 fn optimize(
     p: &TebParams,
     band: &mut Band,
     input: &PlannerInput,
     vias: &[V2],
     preferred: Option<RotDir>,
-) -> (f64, f64) {
+) -> f64 {
     let mut multiplier = 1.0;
-    let (mut cost, mut selection) = (0.0, 0.0);
+    let mut selection = 0.0;
     for i in 0..p.no_outer_iterations {
         auto_resize(p, band);
         let last = i + 1 == p.no_outer_iterations;
-        let (c, s) = optimize_once(p, band, input, vias, preferred, multiplier, last);
-        cost = c;
-        if let Some(s) = s {
+        if let Some(s) = optimize_once(p, band, input, vias, preferred, multiplier, last) {
             selection = s;
         }
         multiplier *= p.weight_adapt_factor;
     }
-    (cost, selection)
+    selection
 }
 
 /// teb's isTrajectoryFeasible: the footprint is free at the first poses. From
@@ -1157,7 +1152,6 @@ impl Teb {
             next_id: 0,
             rng: ChaCha8Rng::seed_from_u64(ROADMAP_SEED),
             recovery: Recovery::default(),
-            last_cost: 0.0,
             last_classes: 0,
         }
     }
@@ -1462,8 +1456,7 @@ impl Teb {
         let preferred = self.recovery.preferred;
         let params = &self.params;
         let optimise = |c: &mut Candidate| {
-            let (_, selection) = optimize(params, &mut c.band, input, &plan.vias, preferred);
-            c.cost = Some(selection);
+            c.cost = Some(optimize(params, &mut c.band, input, &plan.vias, preferred));
         };
         // Each band's optimisation is independent of the others: the result is
         // the same on one thread or several.
@@ -1500,9 +1493,13 @@ impl Teb {
         }
         let preferred = self.recovery.preferred;
         let c = &mut self.candidates[0];
-        let (cost, selection) = optimize(&self.params, &mut c.band, input, &plan.vias, preferred);
-        c.cost = Some(selection);
-        self.last_cost = cost;
+        c.cost = Some(optimize(
+            &self.params,
+            &mut c.band,
+            input,
+            &plan.vias,
+            preferred,
+        ));
         self.last_classes = 1;
         (c.band.poses.len() >= 2 && feasible(&self.params, &c.band, input)).then_some(c.id)
     }
