@@ -85,10 +85,10 @@ impl LocalPlanner for TimedTeb {
 fn bench_teb(
     map: &Arc<Map>,
     cfg: &WorldConfig,
-    world: &mut World,
     calls: usize,
     seed: u64,
 ) -> Result<TebBench, BenchError> {
+    let mut world = World::new(map.clone(), cfg.clone())?;
     let mut timed = TimedTeb {
         teb: Teb::new(cfg.planners.teb.clone()),
         times_ms: Vec::with_capacity(calls),
@@ -220,12 +220,11 @@ pub fn run(
         }
     }
     let rate_elapsed = start_rate.elapsed().as_secs_f64();
-    let mut teb = vec![bench_teb(&map, &cfg, &mut world, teb_calls, seed)?];
+    let mut teb = vec![bench_teb(&map, &cfg, teb_calls, seed)?];
     if cfg.planners.teb.max_number_classes != 4 {
         let mut four = cfg.clone();
         four.planners.teb.max_number_classes = 4;
-        let mut w4 = World::new(map.clone(), four.clone())?;
-        teb.push(bench_teb(&map, &four, &mut w4, teb_calls, seed)?);
+        teb.push(bench_teb(&map, &four, teb_calls, seed)?);
     }
     Ok(BenchReport {
         pedestrians: peds,

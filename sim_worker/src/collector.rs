@@ -17,6 +17,7 @@
 //! `TRAIN_SEED_BASE + s * 100_000 + k`, and the noise stream is seeded from the
 //! run's seed and its start step, so a run (and a resumed run) is repeatable.
 
+use crate::eval::EpisodeTally;
 use crate::map::Map;
 use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
@@ -362,8 +363,8 @@ impl Collector {
             let mut obs = first.to_vec();
             // The expert as move_base runs it: a_e, and whether it was a valid command.
             let mut a_e = self.world.expert(self.expert.as_mut());
-            let (mut ret, mut len, mut collisions) = (0.0f64, 0usize, 0usize);
-            let (mut close, mut stuck) = (0usize, 0usize);
+            let mut tally = EpisodeTally::default();
+            let mut collisions = 0usize;
             loop {
                 if cfg.end_step.is_some_and(|e| step >= e) {
                     break 'episodes;
@@ -397,16 +398,11 @@ impl Collector {
                 };
                 step += 1;
                 report.steps += 1;
-                len += 1;
-                ret += r.reward;
                 collisions += r.collision as usize;
-                let metrics = &self.world.cfg.metrics;
-                close += (metrics.proximity_distance(&r) < metrics.proximity_threshold) as usize;
-                stuck += r.stuck as usize;
+                tally.count(&self.world.cfg.metrics, &r);
                 let next = self.world.observation().to_vec();
                 let next_ae = self.world.expert(self.expert.as_mut());
                 let ended = r.done || r.truncated;
-                let n = len as f64;
                 let flow = sink.push(Collected {
                     transition: WireTransition {
                         observation: std::mem::take(&mut obs),
@@ -418,16 +414,19 @@ impl Collector {
                         done: r.done,
                         truncated: r.truncated,
                     },
-                    episode_end: ended.then(|| EpisodeEnd {
-                        episode: episode - 1,
-                        seed,
-                        step,
-                        outcome: r.outcome,
-                        steps: len,
-                        episode_return: ret,
-                        collisions,
-                        proximity_pct: 100.0 * close as f64 / n,
-                        stuck_pct: 100.0 * stuck as f64 / n,
+                    episode_end: ended.then(|| {
+                        let shares = tally.shares();
+                        EpisodeEnd {
+                            episode: episode - 1,
+                            seed,
+                            step,
+                            outcome: r.outcome,
+                            steps: tally.steps,
+                            episode_return: tally.episode_return,
+                            collisions,
+                            proximity_pct: shares.proximity_pct,
+                            stuck_pct: shares.stuck_pct,
+                        }
                     }),
                 })?;
                 report.episodes += ended as u64;

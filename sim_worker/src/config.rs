@@ -64,6 +64,16 @@ pub enum Distance {
     Clearance,
 }
 
+impl Distance {
+    /// This distance, of a step's nearest range and clearance.
+    pub fn of(self, min_range: f64, clearance: f64) -> f64 {
+        match self {
+            Distance::MinRange => min_range,
+            Distance::Clearance => clearance,
+        }
+    }
+}
+
 /// The paper's reward, R = R_t + R_w + R_c + R_s (section "Reward Function"),
 /// and the authors' terminal rewards.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,7 +104,7 @@ pub struct RewardConfig {
 }
 
 impl RewardConfig {
-    fn paper() -> RewardConfig {
+    const fn paper() -> RewardConfig {
         RewardConfig {
             step_penalty: -0.1,
             distance: Distance::MinRange,
@@ -110,7 +120,9 @@ impl RewardConfig {
         }
     }
 
-    fn tether_v1() -> RewardConfig {
+    /// tether-v1's reward; its R_s condition is also the metrics' clearance-based
+    /// stuck column.
+    pub const fn tether_v1() -> RewardConfig {
         RewardConfig {
             distance: Distance::Clearance,
             stuck_abs_progress: false,
@@ -255,10 +267,7 @@ impl MetricsConfig {
 
     /// The distance proximity risk measures in a step.
     pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
-        match self.distance {
-            Distance::MinRange => r.min_range,
-            Distance::Clearance => r.clearance,
-        }
+        self.distance.of(r.min_range, r.clearance)
     }
 }
 

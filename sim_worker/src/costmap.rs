@@ -122,7 +122,7 @@ impl LocalCostmap {
         self.for_each_point_near(p, radius, |q| {
             let d = q - p;
             let d2 = d.length_squared();
-            if inner > 0.0 && d2 < inner2 {
+            if d2 < inner2 {
                 return;
             }
             let side = if dir.x * d.y - dir.y * d.x >= 0.0 {

@@ -8,7 +8,9 @@ use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::scenario::ScenarioError;
-use crate::world::{Driver, MetricsConfig, Outcome, SimError, StepResult, World, WorldConfig};
+use crate::world::{
+    Driver, MetricsConfig, Outcome, RewardConfig, SimError, StepResult, World, WorldConfig,
+};
 pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -70,11 +72,6 @@ pub struct EpisodeMetrics {
     pub path_length: f64,
 }
 
-/// tether-v1's stuck condition, the extra column's: signed progress below
-/// this and clearance below that.
-pub const TETHER_V1_STUCK_PROGRESS: f64 = 0.01;
-pub const TETHER_V1_STUCK_CLEARANCE: f64 = 0.15;
-
 /// The paper's per-episode metrics, step by step: what
 /// [`run_episode`] counts, kept apart so that a hand-made episode can be
 /// measured.
@@ -91,15 +88,22 @@ pub struct EpisodeTally {
 }
 
 impl EpisodeTally {
-    /// One control step: its result, the executed command, the expert's.
-    pub fn add(&mut self, m: &MetricsConfig, r: &StepResult, cmd: Twist, expert: Twist) {
+    /// One control step's counts (training's collector keeps these alone).
+    pub fn count(&mut self, m: &MetricsConfig, r: &StepResult) {
+        // The extra column's stuck is tether-v1's R_s condition.
+        const V1: RewardConfig = RewardConfig::tether_v1();
         self.steps += 1;
         self.close += (m.proximity_distance(r) < m.proximity_threshold) as usize;
         self.stuck += r.stuck as usize;
         self.close_clearance += (r.clearance < m.proximity_threshold) as usize;
-        self.stuck_clearance += (r.progress < TETHER_V1_STUCK_PROGRESS
-            && r.clearance < TETHER_V1_STUCK_CLEARANCE) as usize;
+        self.stuck_clearance +=
+            V1.stuck(r.progress, V1.distance.of(r.min_range, r.clearance)) as usize;
         self.episode_return += r.reward;
+    }
+
+    /// One control step: its result, the executed command, the expert's.
+    pub fn add(&mut self, m: &MetricsConfig, r: &StepResult, cmd: Twist, expert: Twist) {
+        self.count(m, r);
         self.cmds.push(cmd.as_array());
         self.experts.push(expert.as_array());
     }

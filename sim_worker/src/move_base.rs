@@ -156,16 +156,22 @@ impl MoveBase {
         self.trigger = None;
     }
 
+    /// The component that started the recovery sequence works again: the
+    /// sequence starts over next time.
+    fn works_again(&mut self, component: Trigger) {
+        if self.trigger == Some(component) {
+            self.next_recovery = 0;
+            self.trigger = None;
+        }
+    }
+
     /// After `dt` seconds of control: whether a global plan exists now, and
     /// whether the local planner gave a valid command (ignored while there
     /// is no plan: move_base does not control without one).
     pub fn step(&mut self, dt: f64, plan: bool, control: bool) -> Decision {
         if plan {
             self.without_plan = 0.0;
-            if self.trigger == Some(Trigger::Planning) {
-                self.next_recovery = 0;
-                self.trigger = None;
-            }
+            self.works_again(Trigger::Planning);
         } else {
             self.without_plan += dt;
         }
@@ -173,10 +179,7 @@ impl MoveBase {
             // Controlling waits for a plan.
         } else if control {
             self.without_control = 0.0;
-            if self.trigger == Some(Trigger::Controlling) {
-                self.next_recovery = 0;
-                self.trigger = None;
-            }
+            self.works_again(Trigger::Controlling);
         } else {
             self.without_control += dt;
         }

@@ -172,10 +172,8 @@ impl World {
             )));
         }
         let teb = &cfg.planners.teb;
-        let teb_needs = 2.0
-            * (teb.footprint_radius.unwrap_or(cfg.robot.radius)
-                + teb.min_obstacle_dist
-                + teb.penalty_epsilon);
+        let teb_needs =
+            2.0 * (teb.footprint(cfg.robot.radius) + teb.min_obstacle_dist + teb.penalty_epsilon);
         if !map.door_widths.is_empty() && widest < teb_needs {
             tracing::warn!(
                 "TEB keeps {teb_needs:.2} m of width (footprint + min_obstacle_dist + \
@@ -314,11 +312,10 @@ impl World {
                 }
             }
         }
-        let scan = self.cast();
+        let scan = self.sense();
         self.scans
             .start(&scan)
             .expect("the LiDAR casts the layout's beams");
-        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
         self.waypoint = self.compute_waypoint();
         Ok(self.observation())
     }
@@ -471,6 +468,13 @@ impl World {
                 radius: p.radius,
             })
             .collect()
+    }
+
+    /// A LiDAR scan, taken into the local costmap; the scan.
+    fn sense(&mut self) -> Vec<f32> {
+        let scan = self.cast();
+        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+        scan
     }
 
     fn cast(&mut self) -> Vec<f32> {
@@ -815,9 +819,7 @@ impl World {
                         // local plan pruned to where the robot is.
                         if since_costmap >= costmap_period - 1e-9 {
                             since_costmap = 0.0;
-                            let scan = self.cast();
-                            self.costmap =
-                                LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+                            self.sense();
                         }
                         self.track_path();
                     }
@@ -874,11 +876,10 @@ impl World {
         }
         self.in_contact = contact_now;
 
-        let scan = self.cast();
+        let scan = self.sense();
         self.scans
             .push(&scan)
             .expect("the LiDAR casts the layout's beams");
-        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
         let min_range = scan.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
         let clearance = min_range - self.cfg.robot.radius;
 
@@ -913,10 +914,7 @@ impl World {
         let pos = self.robot.pose.pos();
         let progress = (prev_wp - prev_pos).length() - (prev_wp - pos).length();
         let rc = &self.cfg.reward;
-        let d_collision = match rc.distance {
-            Distance::MinRange => min_range,
-            Distance::Clearance => clearance,
-        };
+        let d_collision = rc.distance.of(min_range, clearance);
         let stuck = rc.stuck(progress, d_collision);
         let mut reward = rc.step_penalty
             + progress
@@ -1045,14 +1043,16 @@ impl World {
         let r = self.cfg.robot.radius;
         let th = self.robot.pose.theta;
         let u = v2(th.cos(), th.sin()) * self.robot.vel.v;
+        // How fast the robot was closing in on a wall that pushed it back by `push`.
+        let into_wall = |push: V2| {
+            let l = push.length();
+            if l > 1e-12 { -u.dot(push / l) } else { 0.0 }
+        };
         let start = self.robot.pose.pos();
         let (mut p, mut touched) = self.map.scene.resolve_disc(start, r);
         let mut approach: f64 = 0.0;
         if touched {
-            let push = p - start;
-            if push.length() > 1e-12 {
-                approach = approach.max(-u.dot(push / push.length()));
-            }
+            approach = approach.max(into_wall(p - start));
         }
         for ped in &mut self.peds {
             let d = ped.pos - p;
@@ -1078,10 +1078,7 @@ impl World {
         }
         let (q, t2) = self.map.scene.resolve_disc(p, r);
         if t2 {
-            let push = q - p;
-            if push.length() > 1e-12 {
-                approach = approach.max(-u.dot(push / push.length()));
-            }
+            approach = approach.max(into_wall(q - p));
         }
         touched |= t2;
         self.robot.pose.x = q.x;

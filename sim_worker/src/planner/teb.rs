@@ -281,6 +281,11 @@ impl TebParams {
         Ok(())
     }
 
+    /// Radius of the footprint TEB plans with, for a robot of `robot_radius`.
+    pub fn footprint(&self, robot_radius: f64) -> f64 {
+        self.footprint_radius.unwrap_or(robot_radius)
+    }
+
     /// The roadmap's parameters; an edge must clear obstacles by the footprint plus
     /// `min_obstacle_dist` (ROS: `min_obstacle_dist`, its default footprint being a point).
     fn roadmap(&self, footprint: f64) -> RoadmapParams {
@@ -866,10 +871,6 @@ fn auto_resize(p: &TebParams, band: &mut Band) {
     }
 }
 
-fn footprint(p: &TebParams, input: &PlannerInput) -> f64 {
-    p.footprint_radius.unwrap_or(input.robot.radius)
-}
-
 /// teb's buildGraph: the edges of one outer iteration.
 fn build_edges(
     p: &TebParams,
@@ -889,7 +890,7 @@ fn build_edges(
         }
     }
     edges.push(Edge::AccelerationStart);
-    let fp = footprint(p, input);
+    let fp = p.footprint(input.robot.radius);
     let cutoff = fp + p.min_obstacle_dist * p.obstacle_association_cutoff_factor;
     let inclusion = if p.obstacle_association_force_inclusion_factor > 0.0 {
         fp + p.min_obstacle_dist * p.obstacle_association_force_inclusion_factor
@@ -978,7 +979,7 @@ fn optimize_once(
         goal: band.poses[m],
         m,
         v0: input.vel,
-        footprint: footprint(p, input),
+        footprint: p.footprint(input.robot.radius),
         weight_obstacle: p.weight_obstacle * weight_multiplier,
         edges,
     };
@@ -1137,6 +1138,11 @@ fn start_orientation(band: &Band, len: f64) -> Option<f64> {
         let (dx, dy) = (s[0] - q[0], s[1] - q[1]);
         ((dx * dx + dy * dy).sqrt() > len).then(|| dy.atan2(dx))
     })
+}
+
+/// Whether no band of `candidates` is in the class of `signature`.
+fn class_is_new(candidates: &[Candidate], signature: &Signature) -> bool {
+    !candidates.iter().any(|c| c.signature.same_class(signature))
 }
 
 /// The seed of the roadmap's samples at every reset.
@@ -1348,10 +1354,7 @@ impl Teb {
 
     /// Whether a band of `signature` may join (teb's addEquivalenceClassIfNew).
     fn class_is_new(&self, signature: &Signature) -> bool {
-        !self
-            .candidates
-            .iter()
-            .any(|c| c.signature.same_class(signature))
+        class_is_new(&self.candidates, signature)
     }
 
     /// The scan's obstacle points the roadmap and the signatures see: one per
@@ -1421,9 +1424,10 @@ impl Teb {
             self.initial_plan = Some(self.add(initial_band, initial_signature.clone()));
         }
         if self.candidates.len() < max {
-            let roadmap = self.params.roadmap(footprint(&self.params, input));
+            let roadmap = self
+                .params
+                .roadmap(self.params.footprint(input.robot.radius));
             let goal = v2(plan.goal[0], plan.goal[1]);
-            let mut rng = std::mem::replace(&mut self.rng, ChaCha8Rng::seed_from_u64(0));
             let mut found: Vec<(Vec<V2>, Signature)> = Vec::new();
             let room = max - self.candidates.len();
             homotopy::explore(
@@ -1431,16 +1435,17 @@ impl Teb {
                 goal,
                 &obstacles,
                 &roadmap,
-                &mut rng,
+                &mut self.rng,
                 |path| {
                     let s = Signature::of(path, &obstacles);
-                    if self.class_is_new(&s) && !found.iter().any(|(_, f)| f.same_class(&s)) {
+                    if class_is_new(&self.candidates, &s)
+                        && !found.iter().any(|(_, f)| f.same_class(&s))
+                    {
                         found.push((path.to_vec(), s));
                     }
                     found.len() < room
                 },
             );
-            self.rng = rng;
             for (path, s) in found {
                 let band = init_band(&self.params, start, &path, plan.goal);
                 self.add(band, s);
