@@ -82,16 +82,16 @@ fn metrics_without_timing(p: &Path) -> Vec<serde_json::Value> {
     learner::run::metrics_without_timing(p).unwrap()
 }
 
-/// `server train` of TD3+OE against DWA with the default networks in the
-/// `tether-v1` world (the settings the goldens were recorded with, before the
-/// paper preset): 1000 noisy-expert warm-up steps, then 300 updates, a record
+/// `server train` of TD3+OE against DWA with the `tether-v1` learner and
+/// world (the settings the goldens were recorded with, before the paper
+/// presets): 1000 noisy-expert warm-up steps, then 300 updates, a record
 /// every 50.
 #[test]
 fn a_short_seeded_training_run_is_unchanged() {
     let dir = temp_dir("golden-train");
     std::fs::write(
         dir.join("train.toml"),
-        "warmup_steps = 1000\nlog_every = 50\ncheckpoint_every = 0\n[world]\npreset = \"tether-v1\"\n",
+        "preset = \"tether-v1\"\nwarmup_steps = 1000\nlog_every = 50\ncheckpoint_every = 0\n",
     )
     .unwrap();
     let out = dir.join("run");

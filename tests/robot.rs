@@ -118,6 +118,18 @@ fn the_agent_falls_back_to_the_expert_while_the_server_is_down() {
     // Back on the policy once the server is up again.
     let tail = &sources[sources.len() - 5..];
     assert!(tail.iter().all(certified), "{line}");
-    assert!(r["max_deviation"].as_f64().unwrap() <= 0.5 + 1e-6, "{r}");
+    assert!(r["max_deviation"].as_f64().unwrap() <= 1.0 + 1e-6, "{r}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The agent's default guard is the radius the default learner certifies:
+/// the robot does not refuse what the paper preset's card promises.
+#[test]
+fn the_agents_default_guard_is_the_certified_radius() {
+    let td3 = learner::agent::Td3OeConfig::default();
+    assert_eq!(robot_agent::DEFAULT_MAX_DEVIATION, td3.eps_max);
+    assert_eq!(
+        robot_agent::AgentConfig::new("r", "m").max_deviation,
+        learner::td3oe::deviation_bound(td3.lambda0(), td3.g_max, td3.kappa())
+    );
 }

@@ -2,7 +2,7 @@
 //! term), over the networks of [`super::nets`].
 
 use super::adam::Adam;
-use super::nets::{Actor, NetConfig, TwinCritic};
+use super::nets::{Actor, Encoders, NetConfig, TwinCritic};
 use super::replay::Batch;
 use super::td3oe::*;
 use candle_core::backprop::GradStore;
@@ -13,7 +13,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-/// Defaults from the authors' code (DESIGN.md).
+/// The learner's settings. [`Td3OeConfig::paper`] (the default) is the authors'
+/// `utils/TD3_OE.py` and `train.py`; [`Td3OeConfig::tether_v1`] the settings
+/// Tether trained with before.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Td3OeConfig {
@@ -27,16 +29,31 @@ pub struct Td3OeConfig {
     pub noise_clip: f64,
     pub policy_delay: usize,
     pub alpha: f64,
+    /// The certified radius ||pi - a_e|| <= eps_max (Theorem 1): with g_max and
+    /// the imitation term's normalisation it sets lambda0 ([`Td3OeConfig::lambda0`]).
     pub eps_max: f64,
     pub g_max: f64,
     pub beta_gp: f64,
     pub grad_clip: f64,
+    /// How the imitation term is normalised (the certificate depends on it).
+    pub imitation: Imitation,
+    /// Which critics' action-gradients the hinge penalty caps.
+    pub penalty_on: PenaltyOn,
     /// false: plain TD3 (no expert term, no cap), the paper's "RL" baseline.
     pub expert_term: bool,
 }
 
-impl Default for Td3OeConfig {
-    fn default() -> Self {
+/// The imitation term compares (v, w) commands: its d in kappa = 1/d.
+const COMMAND_DIM: usize = 2;
+
+impl Td3OeConfig {
+    /// The authors' `TD3_OE.py` and `train.py`: their `F.mse_loss` imitation
+    /// term, the penalty on Q1 at the buffer's actions, and their
+    /// `lambda_0 = 2 * 0.5 / 10 = 0.1`, which under that normalisation certifies
+    /// eps_max = 1.0 (the module doc of [`crate::td3oe`]). Target smoothing 0.2
+    /// and its clip 0.5 are fractions of a_max, as their `train.py` scales them
+    /// by max_action.
+    pub fn paper() -> Td3OeConfig {
         Td3OeConfig {
             actor_lr: 1e-4,
             critic_lr: 3e-4,
@@ -47,12 +64,31 @@ impl Default for Td3OeConfig {
             noise_clip: 0.5,
             policy_delay: 2,
             alpha: 2.5,
-            eps_max: 0.5,
+            eps_max: 1.0,
             g_max: 10.0,
             beta_gp: 1e-2,
             grad_clip: 10.0,
+            imitation: Imitation::MeanSquaredError,
+            penalty_on: PenaltyOn::Q1,
             expert_term: true,
         }
+    }
+
+    /// Tether's settings before the paper preset: Eq. (4) with the squared
+    /// norm (lambda0 0.1 certifies 0.5), the penalty on both critics.
+    pub fn tether_v1() -> Td3OeConfig {
+        Td3OeConfig {
+            eps_max: 0.5,
+            imitation: Imitation::SquaredNorm,
+            penalty_on: PenaltyOn::TwinMean,
+            ..Td3OeConfig::paper()
+        }
+    }
+}
+
+impl Default for Td3OeConfig {
+    fn default() -> Self {
+        Td3OeConfig::paper()
     }
 }
 
@@ -82,11 +118,25 @@ impl Td3OeConfig {
                 self.gamma, self.tau
             ));
         }
+        let l0 = self.lambda0();
+        if !(l0.is_finite() && l0 > 0.0) {
+            return bad(format!(
+                "eps_max {} and g_max {} give lambda0 = {l0}: it must be a positive number",
+                self.eps_max, self.g_max
+            ));
+        }
         Ok(())
     }
 
+    /// The cap on lambda that makes eps_max the certified radius under this
+    /// imitation term (Eq. 12 generalised, [`crate::td3oe`]).
     pub fn lambda0(&self) -> f64 {
-        lambda0(self.eps_max, self.g_max)
+        lambda0(self.eps_max, self.g_max, self.kappa())
+    }
+
+    /// The imitation term's per-sample weight of ||pi - a_e||^2.
+    pub fn kappa(&self) -> f64 {
+        self.imitation.kappa(COMMAND_DIM)
     }
 }
 
@@ -96,7 +146,7 @@ pub struct UpdateStats {
     pub critic_loss: f64,
     pub td_loss: f64,
     pub gradient_penalty: f64,
-    /// Batch mean and max of 0.5 (||grad_a Q1|| + ||grad_a Q2||), to compare with g_max.
+    /// Batch mean and max of the penalised action-gradient norm (`penalty_on`), to compare with g_max.
     pub action_grad_mean: f64,
     pub action_grad_max: f64,
     pub critic_grad_norm: f64,
@@ -154,16 +204,24 @@ impl Td3Oe {
         let dev = Device::Cpu;
         let vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&vars, DType::F32, &dev);
-        // One scan encoder, trained by the critic loss only; the actor reads its
-        // features detached (as in SAC-AE/DrQ). This halves the encoder work per
-        // update, the dominant cost on two CPU cores.
-        let critic = TwinCritic::new(&net, vb.pp("critic"))?;
-        let actor = Actor::with_encoder(&net, critic.encoder.clone(), vb.pp("actor"))?;
+        // Shared: one scan encoder, trained by the critic loss only; the actor
+        // reads its features detached (as in SAC-AE/DrQ), which halves the
+        // encoder work per update. Separate: the actor's own encoder, trained by
+        // the actor's loss, and one per critic (the authors' networks).
+        let networks = |vb: VarBuilder| -> Result<(TwinCritic, Actor)> {
+            let critic = TwinCritic::new(&net, vb.pp("critic"))?;
+            let actor = match net.encoders {
+                Encoders::Shared => {
+                    Actor::with_encoder(&net, critic.encoder.clone(), vb.pp("actor"))?
+                }
+                Encoders::Separate => Actor::new(&net, vb.pp("actor"))?,
+            };
+            Ok((critic, actor))
+        };
+        let (critic, actor) = networks(vb)?;
         let target_vars = VarMap::new();
         let tb = VarBuilder::from_varmap(&target_vars, DType::F32, &dev);
-        let critic_target = TwinCritic::new(&net, tb.pp("critic"))?;
-        let actor_target =
-            Actor::with_encoder(&net, critic_target.encoder.clone(), tb.pp("actor"))?;
+        let (critic_target, actor_target) = networks(tb)?;
         // candle's CPU initialisers use an unseedable thread RNG: draw the initial
         // weights again from the run's seed so that a run is repeatable.
         seeded_init(&vars, seed)?;
@@ -233,10 +291,14 @@ impl Td3Oe {
         len: usize,
     ) -> Result<(GradStore, CriticShard)> {
         let rows = |t: &Tensor| t.narrow(0, start, len);
-        // Lines 7-8, no gradients. The target actor reads the target critic's
-        // encoder, so the features of s' are computed once for both.
-        let f_next = self.critic_target.features_pooled(&rows(&b.next_obs)?)?;
-        let pi_next = self.actor_target.act_from_features(&f_next)?;
+        // Lines 7-8, no gradients. With a shared encoder the target actor reads
+        // the target critic's, so the features of s' are computed once for both.
+        let next_obs = rows(&b.next_obs)?;
+        let f_next = self.critic_target.features_pooled(&next_obs)?;
+        let pi_next = match self.net.encoders {
+            Encoders::Shared => self.actor_target.act_from_features(&f_next)?,
+            Encoders::Separate => self.actor_target.forward_pooled(&next_obs)?,
+        };
         let a_next = smoothed_target_action(
             &pi_next,
             &rows(noise)?,
@@ -257,7 +319,13 @@ impl Td3Oe {
         let f = self.critic.features_pooled(&rows(&b.obs)?)?;
         let e = self.critic.eval_with_gradients(&f, &rows(&b.action)?)?;
         let td = td_loss(&e.q1, &e.q2, &y)?;
-        let (gp, norms) = gradient_penalty(&e.grad1, &e.grad2, self.cfg.g_max, self.cfg.beta_gp)?;
+        let (gp, norms) = gradient_penalty(
+            &e.grad1,
+            &e.grad2,
+            self.cfg.g_max,
+            self.cfg.beta_gp,
+            self.cfg.penalty_on,
+        )?;
         let loss = critic_loss(&td, &gp)?;
         let grads = loss.backward()?;
         let shard = CriticShard {
@@ -312,7 +380,7 @@ impl Td3Oe {
         // Lines 10-12: delayed actor update and soft target update.
         if self.updates.is_multiple_of(self.cfg.policy_delay) {
             let features: Vec<&Tensor> = parts.iter().map(|p| &p.features).collect();
-            let (grads, a) = self.actor_gradients(&features, &b.expert, &shards)?;
+            let (grads, a) = self.actor_gradients(&features, &b.obs, &b.expert, &shards)?;
             let actor_grad_norm = self.actor_opt.step(&grads, self.cfg.grad_clip)?;
             // APPLR's actions are planner parameters: no distance to the expert's command.
             let dev: Vec<f32> = if self.net.action_dim() == 2 {
@@ -339,19 +407,27 @@ impl Td3Oe {
 impl Td3Oe {
     /// Algorithm 1 line 10: the actor loss (Eq. 4, or TD3's -mean Q1 without the
     /// expert term) and its gradients, on the critic step's shards: `features[i]`
-    /// are the critic's detached features of rows `shards[i]` of the batch.
-    /// lambda needs the whole batch's mean |Q1(s, pi(s))|, so the shards' forward
-    /// passes run first, then their losses and backward passes; the gradients are
-    /// summed with weights len/B like the critic's.
+    /// are the critic's detached features of rows `shards[i]` of the batch `obs`.
+    /// With a shared encoder the actor reads them; with its own it encodes `obs`.
+    /// Q1(s, pi(s)) reads the critic's features computed before this update's
+    /// critic step (one Adam step of the encoder earlier; the heads are
+    /// current), which saves an encoder pass. lambda needs the whole batch's
+    /// mean |Q1(s, pi(s))|, so the shards' forward passes run first, then their
+    /// losses and backward passes; the gradients are summed with weights len/B
+    /// like the critic's.
     pub(crate) fn actor_gradients(
         &self,
         features: &[&Tensor],
+        obs: &Tensor,
         expert: &Tensor,
         shards: &[(usize, usize)],
     ) -> Result<(GradStore, ActorStep)> {
         let n: usize = shards.iter().map(|s| s.1).sum();
-        let forward: Vec<(Tensor, Tensor)> = on_shards(shards, |i, _, _| {
-            let pi = self.actor.act_from_features(features[i])?; // [len, A]
+        let forward: Vec<(Tensor, Tensor)> = on_shards(shards, |i, start, len| {
+            let pi = match self.net.encoders {
+                Encoders::Shared => self.actor.act_from_features(features[i])?,
+                Encoders::Separate => self.actor.forward_pooled(&obs.narrow(0, start, len)?)?,
+            }; // [len, A]
             let q_pi = self.critic.q1(features[i], &pi)?; // [len, 1]
             Ok((pi, q_pi))
         })?;
@@ -367,7 +443,14 @@ impl Td3Oe {
         let (stores, losses): (Vec<GradStore>, Vec<f64>) = on_shards(shards, |i, start, len| {
             let (pi, q_pi) = &forward[i];
             let loss = if self.cfg.expert_term {
-                actor_loss(q_pi, pi, &expert.narrow(0, start, len)?, lambda_tilde)?.0
+                actor_loss(
+                    q_pi,
+                    pi,
+                    &expert.narrow(0, start, len)?,
+                    lambda_tilde,
+                    self.cfg.imitation,
+                )?
+                .0
             } else {
                 q_pi.mean_all()?.neg()?
             };

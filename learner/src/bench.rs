@@ -21,9 +21,10 @@ pub struct UpdateBench {
     pub with_actor_ms: f64,
 }
 
-/// Times `iters` updates (after 5 untimed ones) of a learner with `net` and
-/// batch `batch` on 4096 random transitions.
+/// Times `iters` updates (after 5 untimed ones) of a learner with `td3`, `net`
+/// and batch `batch` on 4096 random transitions.
 pub fn bench_update(
+    td3: &Td3OeConfig,
     net: &NetConfig,
     batch: usize,
     iters: usize,
@@ -31,7 +32,7 @@ pub fn bench_update(
 ) -> Result<UpdateBench, TrainError> {
     let cfg = Td3OeConfig {
         batch,
-        ..Default::default()
+        ..td3.clone()
     };
     let mut agent = Td3Oe::new(cfg, net.clone(), seed)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);

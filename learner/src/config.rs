@@ -1,4 +1,15 @@
 //! Everything a training run reads (a `--config` TOML may set any of it).
+//!
+//! A configuration starts from a preset (`preset = "paper"` unless the TOML
+//! says otherwise) and every key the TOML gives overrides it:
+//!
+//! - `paper` (the default): the learner as the authors' `utils/TD3_OE.py` and
+//!   `train.py` have it, and the paper where their code is buggy or silent
+//!   (exploration noise applied); docs/RESULTS.md lists every setting with its
+//!   source. The world is the `paper` world.
+//! - `tether-v1`: the learner (and, unless `[world]` names another preset,
+//!   the world) Tether trained with before, kept so that its tables and the
+//!   goldens can be made again.
 
 use crate::agent::Td3OeConfig;
 use crate::error::TrainError;
@@ -6,12 +17,16 @@ use crate::nets::NetConfig;
 use crate::residual::ResidualConfig;
 use serde::{Deserialize, Serialize};
 use sim_worker::collector::CollectorConfig;
+use sim_worker::config::{Preset, merge, take_preset};
 use sim_worker::world::WorldConfig;
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "toml::Table")]
 pub struct TrainConfig {
-    /// Environment steps of noisy expert actions before the policy acts (DESIGN: 5e3).
+    /// The preset the learner's settings started from (informational: every
+    /// setting below is explicit).
+    pub preset: Preset,
+    /// Environment steps of noisy expert actions before the policy acts.
     pub warmup_steps: u64,
     /// Std of the warm-up noise on the expert's command, as a fraction of a_max.
     pub warmup_noise: f64,
@@ -32,22 +47,98 @@ pub struct TrainConfig {
     pub world: WorldConfig,
 }
 
+impl TrainConfig {
+    /// Every setting of a preset.
+    pub fn preset(p: Preset) -> TrainConfig {
+        match p {
+            // train.py: start_timesteps 5e3, expl_noise 0.1 of max_action (applied
+            // here: their code draws it and then overwrites the action), a
+            // replay buffer of 2e5 (utils/replay_buffer.py).
+            Preset::Paper => TrainConfig {
+                preset: p,
+                warmup_steps: 5000,
+                warmup_noise: 0.1,
+                exploration_noise: 0.1,
+                buffer: 200_000,
+                sync_every: 50,
+                policy_lag: 50,
+                log_every: 500,
+                checkpoint_every: 20_000,
+                td3: Td3OeConfig::paper(),
+                residual: ResidualConfig::default(),
+                net: NetConfig::paper(),
+                world: WorldConfig::preset(Preset::Paper),
+            },
+            Preset::TetherV1 => TrainConfig {
+                preset: p,
+                td3: Td3OeConfig::tether_v1(),
+                net: NetConfig::tether_v1(),
+                world: WorldConfig::preset(Preset::TetherV1),
+                ..TrainConfig::preset(Preset::Paper)
+            },
+        }
+    }
+}
+
 impl Default for TrainConfig {
     fn default() -> Self {
-        TrainConfig {
-            warmup_steps: 5000,
-            warmup_noise: 0.1,
-            exploration_noise: 0.1,
-            buffer: 200_000,
-            sync_every: 50,
-            policy_lag: 50,
-            log_every: 500,
-            checkpoint_every: 20_000,
-            td3: Td3OeConfig::default(),
-            residual: ResidualConfig::default(),
-            net: NetConfig::default(),
-            world: WorldConfig::default(),
+        TrainConfig::preset(Preset::Paper)
+    }
+}
+
+/// The settings as a table gives them, complete (a preset merged under).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Complete {
+    preset: Preset,
+    warmup_steps: u64,
+    warmup_noise: f64,
+    exploration_noise: f64,
+    buffer: usize,
+    sync_every: u64,
+    policy_lag: u64,
+    log_every: u64,
+    checkpoint_every: u64,
+    td3: Td3OeConfig,
+    residual: ResidualConfig,
+    net: NetConfig,
+    world: WorldConfig,
+}
+
+impl TryFrom<toml::Table> for TrainConfig {
+    type Error = sim_worker::config::ConfigError;
+
+    fn try_from(mut t: toml::Table) -> Result<TrainConfig, Self::Error> {
+        let preset = take_preset(&mut t)?;
+        // The world follows the learner's preset unless it names its own (a
+        // `world` that is not a table is left for deserialisation to refuse).
+        let mut world = t
+            .remove("world")
+            .unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(w) = &mut world
+            && !w.contains_key("preset")
+        {
+            w.insert("preset".into(), toml::Value::String(preset.name().into()));
         }
+        let mut base = toml::Table::try_from(TrainConfig::preset(preset))?;
+        merge(&mut base, t);
+        base.insert("world".into(), world);
+        let c: Complete = toml::Value::Table(base).try_into()?;
+        Ok(TrainConfig {
+            preset: c.preset,
+            warmup_steps: c.warmup_steps,
+            warmup_noise: c.warmup_noise,
+            exploration_noise: c.exploration_noise,
+            buffer: c.buffer,
+            sync_every: c.sync_every,
+            policy_lag: c.policy_lag,
+            log_every: c.log_every,
+            checkpoint_every: c.checkpoint_every,
+            td3: c.td3,
+            residual: c.residual,
+            net: c.net,
+            world: c.world,
+        })
     }
 }
 

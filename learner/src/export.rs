@@ -487,7 +487,7 @@ impl super::residual::ResidualSac {
                 "residual",
                 expert,
                 PolicyOutput::Command,
-                self.cfg.eps_max,
+                self.certified_radius(),
                 training_steps,
                 self.updates,
             )

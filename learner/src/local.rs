@@ -63,7 +63,7 @@ impl LearnerBehaviour {
             warmup_steps: cfg.warmup_steps,
             policy_lag: cfg.policy_lag,
             sync_every: cfg.sync_every,
-            rho: cfg.td3.eps_max as f32,
+            rho: cfg.residual.rho as f32,
             dwa: Dwa::new(cfg.world.planners.dwa.clone()),
             base_dwa: cfg.world.planners.dwa.clone(),
         })

@@ -4,7 +4,7 @@ use crate::agent::Td3OeConfig;
 use crate::agent::{Td3Oe, UpdateStats};
 use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::nets::NetConfig;
+use crate::nets::{CommandBox, Encoders, NetConfig};
 use crate::replay::ReplayBuffer;
 use crate::residual::{ResidualSac, ResidualStats};
 use candle_core::Tensor;
@@ -44,13 +44,26 @@ impl TrainConfig {
     /// The network layout this method trains (APPLR's actor outputs the 8 DWA parameters).
     pub fn net_for(&self, method: Method) -> NetConfig {
         let mut net = self.net.clone();
-        if method == Method::Applr {
-            net.action_low = applr_low();
-            net.action_high = applr_high();
-        } else {
-            let r = &self.world.robot;
-            net.action_low = vec![r.min_v as f32, -r.max_w as f32];
-            net.action_high = vec![r.max_v as f32, r.max_w as f32];
+        let r = &self.world.robot;
+        match (method, net.command_box) {
+            (Method::Applr, _) => {
+                net.action_low = applr_low();
+                net.action_high = applr_high();
+            }
+            (Method::Td3oe | Method::Td3, CommandBox::Symmetric(m)) => {
+                net.action_low = vec![-m, -m];
+                net.action_high = vec![m, m];
+            }
+            _ => {
+                net.action_low = vec![r.min_v as f32, -r.max_w as f32];
+                net.action_high = vec![r.max_v as f32, r.max_w as f32];
+            }
+        }
+        if method == Method::Residual {
+            // The residual's policy reads the critic's features: the baseline
+            // keeps one shared encoder (neither the paper nor its reference
+            // gives the residual's networks).
+            net.encoders = Encoders::Shared;
         }
         net
     }

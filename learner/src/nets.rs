@@ -2,7 +2,13 @@
 //! a LiDAR encoder (each 720-beam scan min-pooled into sectors, a 1D CNN per scan,
 //! a GRU over the scan window, giving h_t), small embeddings of the velocity and of
 //! the waypoint, an actor MLP with a tanh output scaled to the action box, and twin
-//! critic heads over [h_t, embeddings, action] sharing one encoder.
+//! critic heads over [h_t, embeddings, action].
+//!
+//! Where the encoders are ([`Encoders`]): `separate`, as the authors' ConvGRU
+//! actor and critics — the actor's encoder trained by the actor's loss, each
+//! critic with its own; or `shared`, one encoder trained by the critic loss,
+//! read by both heads and, detached, by the actor (as in SAC-AE/DrQ), which
+//! halves the encoder work per update.
 //!
 //! Shapes are written as comments: B = batch, H = scans in the window (4),
 //! S = sectors per scan, A = action dimension (2).
@@ -15,7 +21,31 @@ use candle_nn::{Linear, VarBuilder, linear};
 use protocol::VelocityLimits;
 use serde::{Deserialize, Serialize};
 
-/// Sizes of every network; the defaults are chosen for the 2-core training budget.
+/// Which networks have a scan encoder of their own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Encoders {
+    /// Actor, Q1 and Q2 each with their own (the authors' networks).
+    Separate,
+    /// One, the critic's: trained by the critic loss, read detached by the actor.
+    Shared,
+}
+
+/// The box a command policy's tanh output is scaled to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommandBox {
+    /// The robot's velocity limits (`command_box = "robot"`).
+    Robot,
+    /// [-m, m] on v and w, m tanh(.) as the authors' actor (their max_action
+    /// 2.0), the robot clipping what it cannot execute
+    /// (`command_box = { symmetric = 2.0 }`).
+    Symmetric(f32),
+}
+
+/// Sizes of every network. [`NetConfig::paper`] (the default) is structured
+/// as the authors' networks; [`NetConfig::tether_v1`] is the faster
+/// shared-encoder design Tether trained before.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NetConfig {
@@ -29,6 +59,9 @@ pub struct NetConfig {
     pub gru_hidden: usize,
     pub embed: usize,
     pub hidden: [usize; 2],
+    pub encoders: Encoders,
+    /// The command policies' output box.
+    pub command_box: CommandBox,
     /// Box of the actor's output: (v, w) for the command policies, the DWA
     /// parameter vector for APPLR. Its length is the action dimension.
     pub action_low: Vec<f32>,
@@ -37,6 +70,27 @@ pub struct NetConfig {
 
 impl Default for NetConfig {
     fn default() -> Self {
+        NetConfig::paper()
+    }
+}
+
+impl NetConfig {
+    /// The authors' structure: an encoder per network, the actor's output
+    /// 2 tanh(.) on both commands. The paper gives no layer sizes (the authors'
+    /// `models/conv_gru.py` is not published): these are Tether's.
+    pub fn paper() -> NetConfig {
+        NetConfig {
+            encoders: Encoders::Separate,
+            command_box: CommandBox::Symmetric(2.0),
+            action_low: vec![-2.0, -2.0],
+            action_high: vec![2.0, 2.0],
+            ..NetConfig::tether_v1()
+        }
+    }
+
+    /// Tether's networks before the paper preset: one shared encoder, the
+    /// actor's output scaled to the robot's velocity box.
+    pub fn tether_v1() -> NetConfig {
         NetConfig {
             beams: 720,
             history: 4,
@@ -49,6 +103,8 @@ impl Default for NetConfig {
             gru_hidden: 32,
             embed: 16,
             hidden: [128, 128],
+            encoders: Encoders::Shared,
+            command_box: CommandBox::Robot,
             // The robot's limits; `TrainConfig::net_for` sets each method's box.
             action_low: VelocityLimits::PAPER.low.map(|x| x as f32).to_vec(),
             action_high: VelocityLimits::PAPER.high.map(|x| x as f32).to_vec(),
@@ -111,6 +167,13 @@ impl NetConfig {
             return Err(NetConfigError(format!(
                 "{} sectors are too few for the convolutions",
                 self.sectors
+            )));
+        }
+        if let CommandBox::Symmetric(m) = self.command_box
+            && !(m.is_finite() && m > 0.0)
+        {
+            return Err(NetConfigError(format!(
+                "command_box.symmetric must be a positive number, got {m}"
             )));
         }
         if self.action_low.is_empty() || self.action_low.len() != self.action_high.len() {
@@ -535,10 +598,12 @@ impl Actor {
     }
 }
 
-/// Twin Q heads over one shared encoder.
+/// Twin Q heads over one shared encoder, or each over its own
+/// (`encoder` is Q1's, `encoder_q2` Q2's).
 #[derive(Debug, Clone)]
 pub struct TwinCritic {
     pub encoder: Encoder,
+    pub encoder_q2: Option<Encoder>,
     pub q1: Mlp,
     pub q2: Mlp,
     feature_dim: usize,
@@ -558,8 +623,13 @@ pub struct CriticEval {
 impl TwinCritic {
     pub fn new(cfg: &NetConfig, vb: VarBuilder) -> Result<Self> {
         let input = cfg.feature_dim() + cfg.action_dim();
+        let encoder_q2 = match cfg.encoders {
+            Encoders::Separate => Some(Encoder::new(cfg, vb.pp("encoder_q2"))?),
+            Encoders::Shared => None,
+        };
         Ok(TwinCritic {
             encoder: Encoder::new(cfg, vb.pp("encoder"))?,
+            encoder_q2,
             q1: Mlp::new(input, cfg.hidden, 1, vb.pp("q1"))?,
             q2: Mlp::new(input, cfg.hidden, 1, vb.pp("q2"))?,
             feature_dim: cfg.feature_dim(),
@@ -567,12 +637,43 @@ impl TwinCritic {
         })
     }
 
+    /// obs [B, obs_dim] -> features [B, F], or [B, 2F] = (Q1's | Q2's) with
+    /// an encoder each.
     pub fn features(&self, obs: &Tensor) -> Result<Tensor> {
-        self.encoder.forward(obs)
+        let f1 = self.encoder.forward(obs)?;
+        match &self.encoder_q2 {
+            None => Ok(f1),
+            Some(e2) => Tensor::cat(&[&f1, &e2.forward(obs)?], 1),
+        }
     }
 
+    /// The same from a pooled observation [B, pooled_dim].
     pub fn features_pooled(&self, pooled: &Tensor) -> Result<Tensor> {
-        self.encoder.forward_pooled(pooled)
+        let f1 = self.encoder.forward_pooled(pooled)?;
+        match &self.encoder_q2 {
+            None => Ok(f1),
+            Some(e2) => Tensor::cat(&[&f1, &e2.forward_pooled(pooled)?], 1),
+        }
+    }
+
+    /// Q1's features out of [`TwinCritic::features`].
+    pub fn q1_features(&self, features: &Tensor) -> Result<Tensor> {
+        match self.encoder_q2 {
+            None => Ok(features.clone()),
+            Some(_) => features.narrow(1, 0, self.feature_dim),
+        }
+    }
+
+    /// The twin heads' input: [f, a], or [f1, a, f2, a] with an encoder each.
+    fn heads_input(&self, features: &Tensor, action: &Tensor) -> Result<Tensor> {
+        match self.encoder_q2 {
+            None => Tensor::cat(&[features, action], 1), // [B, F + A]
+            Some(_) => {
+                let f = self.feature_dim;
+                let (f1, f2) = (features.narrow(1, 0, f)?, features.narrow(1, f, f)?);
+                Tensor::cat(&[&f1, action, &f2, action], 1) // [B, 2(F + A)]
+            }
+        }
     }
 
     /// Both heads' parameters, [2, P] (see [`TwinHeads`]).
@@ -587,28 +688,33 @@ impl TwinCritic {
 
     fn heads_op(&self, action_dim: usize, action_gradients: bool) -> TwinHeads {
         let input = self.feature_dim + action_dim;
-        TwinHeads::new(input, action_dim, self.hidden, action_gradients)
+        let op = TwinHeads::new(input, action_dim, self.hidden, action_gradients);
+        match self.encoder_q2 {
+            None => op,
+            Some(_) => op.with_per_head_inputs(),
+        }
     }
 
-    /// (Q1, Q2) at precomputed features [B, F] and actions [B, A].
+    /// (Q1, Q2) at precomputed features ([`TwinCritic::features`]) and actions [B, A].
     pub fn q(&self, features: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
-        let x = Tensor::cat(&[features, action], 1)?; // [B, F + A]
+        let x = self.heads_input(features, action)?;
         let out = self
             .heads_op(action.dim(1)?, false)
             .forward(&x, &self.packed_heads()?)?; // [B, 2]
         Ok((out.narrow(1, 0, 1)?, out.narrow(1, 1, 1)?))
     }
 
-    /// Q1 only (the actor's objective).
+    /// Q1 only (the actor's objective), from [`TwinCritic::features`].
     pub fn q1(&self, features: &Tensor, action: &Tensor) -> Result<Tensor> {
-        self.q1.forward(&Tensor::cat(&[features, action], 1)?)
+        self.q1
+            .forward(&Tensor::cat(&[&self.q1_features(features)?, action], 1)?)
     }
 
     /// Values and differentiable action-gradients of both heads, by the fused op
     /// [`TwinHeads`].
     pub fn eval_with_gradients(&self, features: &Tensor, action: &Tensor) -> Result<CriticEval> {
         let a = action.dim(1)?;
-        let x = Tensor::cat(&[features, action], 1)?; // [B, F + A]
+        let x = self.heads_input(features, action)?;
         let out = self.heads_op(a, true).forward(&x, &self.packed_heads()?)?; // [B, 2 + 2A]
         Ok(CriticEval {
             q1: out.narrow(1, 0, 1)?,
@@ -626,10 +732,22 @@ impl TwinCritic {
         features: &Tensor,
         action: &Tensor,
     ) -> Result<CriticEval> {
-        let x = Tensor::cat(&[features, action], 1)?;
         let a_dim = action.dim(1)?;
-        let t1 = self.q1.trace(&x)?;
-        let t2 = self.q2.trace(&x)?;
+        let (x1, x2) = match self.encoder_q2 {
+            None => {
+                let x = Tensor::cat(&[features, action], 1)?;
+                (x.clone(), x)
+            }
+            Some(_) => {
+                let f = self.feature_dim;
+                (
+                    Tensor::cat(&[&features.narrow(1, 0, f)?, action], 1)?,
+                    Tensor::cat(&[&features.narrow(1, f, f)?, action], 1)?,
+                )
+            }
+        };
+        let t1 = self.q1.trace(&x1)?;
+        let t2 = self.q2.trace(&x2)?;
         Ok(CriticEval {
             grad1: self.q1.input_gradient(&t1, self.feature_dim, a_dim)?,
             grad2: self.q2.input_gradient(&t2, self.feature_dim, a_dim)?,

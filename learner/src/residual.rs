@@ -1,6 +1,6 @@
 //! The Residual RL baseline (paper Eq. 7–11, after its reference [32]): the
 //! executed action is the expert's plus a squashed-Gaussian residual of radius
-//! rho = eps_max, trained SAC-style (twin critics on the composed action, an
+//! rho (the paper's rho = eps_max), trained SAC-style (twin critics on the composed action, an
 //! entropy bonus with a learned temperature).
 //!
 //! | paper | function |
@@ -13,7 +13,7 @@
 
 use super::adam::Adam;
 use super::agent::{LearnerError, Td3OeConfig, copy_vars, seeded_init};
-use super::nets::{Mlp, NetConfig, TwinCritic};
+use super::nets::{Encoders, Mlp, NetConfig, TwinCritic};
 use super::replay::Batch;
 use super::td3oe::td_loss;
 use candle_core::{DType, Device, Result, Tensor};
@@ -24,10 +24,14 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 /// What the residual learner adds to the shared TD3 settings (learning rates,
-/// batch, gamma, tau, grad clip and eps_max = rho come from [`Td3OeConfig`]).
+/// batch, gamma, tau and grad clip come from [`Td3OeConfig`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ResidualConfig {
+    /// The residual's radius: ||a - pi_E||_inf <= rho (Eq. 10), so the card
+    /// certifies ||a - pi_E||_2 <= sqrt(2) rho. 0.5, the eps_max the authors'
+    /// code names (their Residual code is not published).
+    pub rho: f64,
     pub init_temperature: f64,
     pub temperature_lr: f64,
     /// SAC's target entropy, -|A| by default.
@@ -39,6 +43,7 @@ pub struct ResidualConfig {
 impl Default for ResidualConfig {
     fn default() -> Self {
         ResidualConfig {
+            rho: 0.5,
             init_temperature: 0.1,
             temperature_lr: 3e-4,
             target_entropy: -2.0,
@@ -132,7 +137,7 @@ pub struct ResidualStats {
     /// -mean log pi over the batch.
     pub entropy: f64,
     /// Deterministic (mean) composed action against a_e: 2-norm mean/max, and the
-    /// share above eps_max; the inf-norm max, which Eq. (10) bounds by rho.
+    /// share above rho; the inf-norm max, which Eq. (10) bounds by rho.
     pub deviation_mean: f64,
     pub deviation_max: f64,
     pub fraction_above_eps_max: f64,
@@ -175,6 +180,18 @@ impl ResidualSac {
             return Err(LearnerError::Config(
                 "the residual policy acts on (v, w) commands".into(),
             ));
+        }
+        if net.encoders != Encoders::Shared {
+            return Err(LearnerError::Config(
+                "the residual policy reads the critic's features: it needs net.encoders = \"shared\""
+                    .into(),
+            ));
+        }
+        if !(rcfg.rho.is_finite() && rcfg.rho > 0.0) {
+            return Err(LearnerError::Config(format!(
+                "residual: rho must be > 0, got {}",
+                rcfg.rho
+            )));
         }
         if !(rcfg.init_temperature > 0.0 && rcfg.log_std_min < rcfg.log_std_max) {
             return Err(LearnerError::Config(format!(
@@ -242,7 +259,13 @@ impl ResidualSac {
     }
 
     pub fn rho(&self) -> f64 {
-        self.cfg.eps_max
+        self.rcfg.rho
+    }
+
+    /// The L2 radius the construction certifies: clipping into a box that holds
+    /// a_e is non-expansive, so ||a - a_e||_2 <= ||pi_R||_2 <= sqrt(2) rho.
+    pub fn certified_radius(&self) -> f64 {
+        std::f64::consts::SQRT_2 * self.rho()
     }
 
     pub fn temperature(&self) -> Result<f64> {
@@ -332,7 +355,7 @@ impl ResidualSac {
         let diff = (a_det - &b.expert)?;
         let dev2: Vec<f32> = diff.sqr()?.sum(1)?.sqrt()?.to_vec1()?;
         let dev_inf = diff.abs()?.max_keepdim(1)?.max_all()?.to_scalar::<f32>()? as f64;
-        let eps = self.cfg.eps_max as f32;
+        let eps = rho as f32;
         Ok(ResidualStats {
             critic_loss: closs.to_scalar::<f32>()? as f64,
             actor_loss: aloss.to_scalar::<f32>()? as f64,

@@ -15,7 +15,7 @@ fn small_cfg() -> NetConfig {
         gru_hidden: 8,
         embed: 4,
         hidden: [16, 16],
-        ..NetConfig::default()
+        ..NetConfig::tether_v1()
     }
 }
 
@@ -132,7 +132,9 @@ fn gradient_penalty_backpropagates_into_the_weights() {
     let g_max = 0.0; // every sample active, so the hinge never hides the gradient
     let penalty = |c: &TwinCritic| {
         let e = c.eval_with_gradients(&feats, &act).unwrap();
-        gradient_penalty(&e.grad1, &e.grad2, g_max, 1.0).unwrap().0
+        gradient_penalty(&e.grad1, &e.grad2, g_max, 1.0, PenaltyOn::TwinMean)
+            .unwrap()
+            .0
     };
     let p = penalty(&critic);
     let grads = p.backward().unwrap();
@@ -171,7 +173,7 @@ fn gradient_penalty_backpropagates_into_the_weights() {
     assert_eq!(checked, 4);
     // Below g_max nothing is penalised.
     let e = critic.eval_with_gradients(&feats, &act).unwrap();
-    let (zero, _) = gradient_penalty(&e.grad1, &e.grad2, 1e6, 1.0).unwrap();
+    let (zero, _) = gradient_penalty(&e.grad1, &e.grad2, 1e6, 1.0, PenaltyOn::TwinMean).unwrap();
     assert_eq!(zero.to_scalar::<f32>().unwrap(), 0.0);
 }
 
@@ -181,15 +183,153 @@ fn gradient_penalty_formula_on_known_gradients() {
     // ||g1|| = 5, ||g2|| = 13 -> mean 9; g_max 4 -> hinge 5 -> 25; second row below g_max.
     let g1 = Tensor::new(&[[3f32, 4.0], [0.0, 1.0]], &dev).unwrap();
     let g2 = Tensor::new(&[[5f32, 12.0], [1.0, 0.0]], &dev).unwrap();
-    let (p, norms) = gradient_penalty(&g1, &g2, 4.0, 0.5).unwrap();
+    let (p, norms) = gradient_penalty(&g1, &g2, 4.0, 0.5, PenaltyOn::TwinMean).unwrap();
     assert_eq!(norms.to_vec1::<f32>().unwrap(), vec![9.0, 1.0]);
     assert!((p.to_scalar::<f32>().unwrap() - 0.5 * 25.0 / 2.0).abs() < 1e-5);
+    // On Q1 only (the authors' code): ||g1|| = 5 -> hinge 1 -> 1; Q2 ignored.
+    let (p, norms) = gradient_penalty(&g1, &g2, 4.0, 0.5, PenaltyOn::Q1).unwrap();
+    assert_eq!(norms.to_vec1::<f32>().unwrap(), vec![5.0, 1.0]);
+    assert!((p.to_scalar::<f32>().unwrap() - 0.5 * 1.0 / 2.0).abs() < 1e-6);
+    let g2_huge = (g2 * 100.0).unwrap();
+    let (p2, _) = gradient_penalty(&g1, &g2_huge, 4.0, 0.5, PenaltyOn::Q1).unwrap();
+    assert_eq!(
+        p.to_scalar::<f32>().unwrap(),
+        p2.to_scalar::<f32>().unwrap(),
+        "Q2's gradient does not enter the Q1 penalty"
+    );
+}
+
+/// The paper preset's critic step penalises Q1's action-gradient at the
+/// buffer's actions: its penalty, recomputed by hand from Q1's gradient at
+/// `b.action`, matches the update's, and moving the batch's actions changes it.
+#[test]
+fn the_paper_penalty_is_on_q1_at_the_buffer_actions() {
+    let net = NetConfig {
+        encoders: crate::nets::Encoders::Separate,
+        ..small_cfg()
+    };
+    let cfg = crate::agent::Td3OeConfig {
+        g_max: 0.01, // every sample above the cap, so the penalty is never zero
+        beta_gp: 1.0,
+        ..crate::agent::Td3OeConfig::paper()
+    };
+    use rand::SeedableRng;
+    let mut agent = crate::agent::Td3Oe::new(cfg.clone(), net.clone(), 4).unwrap();
+    let buf = agent_support::filled_buffer(&net, 64, 9);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let b = buf.sample(&mut rng, 16, &Device::Cpu).unwrap().unwrap();
+    let f = agent.critic.features_pooled(&b.obs).unwrap();
+    let e = agent.critic.eval_with_gradients(&f, &b.action).unwrap();
+    let norms: Vec<f32> = e
+        .grad1
+        .sqr()
+        .unwrap()
+        .sum(1)
+        .unwrap()
+        .sqrt()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let by_hand: f64 = norms
+        .iter()
+        .map(|n| (*n as f64 - cfg.g_max).max(0.0).powi(2))
+        .sum::<f64>()
+        / norms.len() as f64;
+    let stats = agent.update(&b).unwrap();
+    assert!(
+        (stats.gradient_penalty - by_hand).abs() < 1e-4 * by_hand.max(1e-6),
+        "update's penalty {} vs Q1 by hand {by_hand}",
+        stats.gradient_penalty
+    );
+}
+
+/// Eq. (4) on a fixed batch against a hand computation, with both
+/// normalisations: the authors' F.mse_loss is half the squared norm for d = 2.
+#[test]
+fn imitation_term_normalisations_on_a_fixed_batch() {
+    let dev = Device::Cpu;
+    let q = Tensor::new(&[[1f32], [3.0]], &dev).unwrap();
+    let pi = Tensor::new(&[[0.5f32, -1.0], [1.0, 1.0]], &dev).unwrap();
+    let ae = Tensor::new(&[[0.0f32, 0.0], [1.0, -1.0]], &dev).unwrap();
+    // ||pi - a_e||^2 = 0.25 + 1 = 1.25 and 0 + 4 = 4: squared norm mean 2.625,
+    // element mean (F.mse_loss) 5.25 / 4 = 1.3125; rl = -0.1 * mean(1, 3) = -0.2.
+    let (loss, imit) = actor_loss(&q, &pi, &ae, 0.1, Imitation::SquaredNorm).unwrap();
+    assert!((imit.to_scalar::<f32>().unwrap() - 2.625).abs() < 1e-6);
+    assert!((loss.to_scalar::<f32>().unwrap() - 2.425).abs() < 1e-6);
+    let (loss, imit) = actor_loss(&q, &pi, &ae, 0.1, Imitation::MeanSquaredError).unwrap();
+    assert!((imit.to_scalar::<f32>().unwrap() - 1.3125).abs() < 1e-6);
+    assert!((loss.to_scalar::<f32>().unwrap() - 1.1125).abs() < 1e-6);
+    assert_eq!(Imitation::MeanSquaredError.kappa(2), 0.5);
+}
+
+/// Theorem 1 for each normalisation, on a problem small enough to solve: a
+/// fixed critic Q(s, a) = g . a with a known action-gradient g (||g|| = L),
+/// and an actor that is a free action per state. Gradient descent on the
+/// actor loss converges to the stationary point, whose deviation from a_e is
+/// lambda~ L / (2 kappa): exactly the bound, which lambda0 makes eps_max.
+#[test]
+fn the_certificate_holds_at_a_stationary_point() {
+    let dev = Device::Cpu;
+    for imitation in [Imitation::SquaredNorm, Imitation::MeanSquaredError] {
+        for (eps_max, g_max) in [(0.5, 10.0), (1.0, 10.0), (0.5, 2.0)] {
+            let cfg = crate::agent::Td3OeConfig {
+                eps_max,
+                g_max,
+                imitation,
+                ..crate::agent::Td3OeConfig::paper()
+            };
+            let l0 = cfg.lambda0();
+            // Q = g . a with ||g|| = g_max (the penalty's cap, L = g_max).
+            let dir = [0.6f32, -0.8];
+            let g = Tensor::new(&[[dir[0] * g_max as f32, dir[1] * g_max as f32]], &dev).unwrap();
+            let ae = Tensor::new(&[[0.3f32, -0.2], [0.1, 0.5], [-0.4, 0.0]], &dev).unwrap();
+            let var = candle_core::Var::from_tensor(&ae.zeros_like().unwrap()).unwrap();
+            // lambda = alpha / mean|Q| is far above lambda0 here, so lambda~ = lambda0.
+            for _ in 0..500 {
+                let pi = var.as_tensor();
+                let q = pi.broadcast_mul(&g).unwrap().sum_keepdim(1).unwrap(); // [B, 1]
+                let (loss, _) = actor_loss(&q, pi, &ae, l0, imitation).unwrap();
+                let grads = loss.backward().unwrap();
+                let step = (grads.get(pi).unwrap() * 0.5).unwrap();
+                var.set(&(pi - step).unwrap()).unwrap();
+            }
+            let dev_norm: Vec<f32> = (var.as_tensor() - &ae)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum(1)
+                .unwrap()
+                .sqrt()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let bound = deviation_bound(l0, g_max, cfg.kappa());
+            assert!(
+                (bound - eps_max).abs() < 1e-12,
+                "lambda0 makes the bound eps_max"
+            );
+            for d in dev_norm {
+                assert!(
+                    (d as f64 - eps_max).abs() < 1e-3,
+                    "{imitation:?} eps {eps_max} g {g_max}: deviation {d} at the stationary point, bound {bound}"
+                );
+            }
+        }
+    }
+    // The authors' numbers: lambda_0 = 0.1 with their mean certifies 1.0, not 0.5.
+    let authors = crate::agent::Td3OeConfig::paper();
+    assert_eq!(authors.lambda0(), 0.1);
+    assert_eq!(deviation_bound(0.1, 10.0, authors.kappa()), 1.0);
+    assert_eq!(
+        deviation_bound(0.1, 10.0, Imitation::SquaredNorm.kappa(2)),
+        0.5
+    );
 }
 
 #[test]
 fn lambda_is_capped_at_lambda0() {
     let dev = Device::Cpu;
-    let l0 = lambda0(0.5, 10.0);
+    let l0 = lambda0(0.5, 10.0, 1.0);
     assert!((l0 - 0.1).abs() < 1e-12);
     // Large |Q|: lambda = 2.5 / 50 = 0.05 < lambda0: uncapped.
     let q = Tensor::new(&[[50f32], [-50.0]], &dev).unwrap();
@@ -201,7 +341,7 @@ fn lambda_is_capped_at_lambda0() {
     assert!((l - 5.0).abs() < 1e-6);
     assert_eq!(lt, l0);
     // Theorem 1 with L = g_max gives back eps_max.
-    assert!((deviation_bound(l0, 10.0) - 0.5).abs() < 1e-12);
+    assert!((deviation_bound(l0, 10.0, 1.0) - 0.5).abs() < 1e-12);
 }
 
 #[test]
@@ -210,7 +350,7 @@ fn actor_loss_and_td_target_follow_the_equations() {
     let q = Tensor::new(&[[2f32], [4.0]], &dev).unwrap();
     let pi = Tensor::new(&[[1f32, 0.0], [0.0, 0.0]], &dev).unwrap();
     let ae = Tensor::new(&[[0f32, 0.0], [0.0, 2.0]], &dev).unwrap();
-    let (loss, imit) = actor_loss(&q, &pi, &ae, 0.1).unwrap();
+    let (loss, imit) = actor_loss(&q, &pi, &ae, 0.1, Imitation::SquaredNorm).unwrap();
     // imitation = mean(1, 4) = 2.5; rl = -0.1 * 3 = -0.3
     assert!((imit.to_scalar::<f32>().unwrap() - 2.5).abs() < 1e-6);
     assert!((loss.to_scalar::<f32>().unwrap() - 2.2).abs() < 1e-6);
@@ -257,8 +397,16 @@ fn networks_have_the_documented_shapes() {
         assert!(row[0] >= cfg.action_low[0] && row[0] <= cfg.action_high[0]);
         assert!(row[1] >= cfg.action_low[1] && row[1] <= cfg.action_high[1]);
     }
+    // The paper's networks: an encoder per critic, so (Q1's | Q2's) features.
     let f = critic.features(&obs).unwrap();
-    assert_eq!(f.dims(), &[3, cfg.feature_dim()]);
+    assert_eq!(f.dims(), &[3, 2 * cfg.feature_dim()]);
+    let shared = NetConfig::tether_v1();
+    let vm2 = VarMap::new();
+    let one = TwinCritic::new(&shared, VarBuilder::from_varmap(&vm2, DType::F32, &dev)).unwrap();
+    assert_eq!(
+        one.features(&obs).unwrap().dims(),
+        &[3, shared.feature_dim()]
+    );
     let e = critic.eval_with_gradients(&f, &a).unwrap();
     assert_eq!(e.q1.dims(), &[3, 1]);
     assert_eq!(e.grad2.dims(), &[3, 2]);
@@ -423,13 +571,19 @@ fn fused_scan_convolutions_equal_the_candle_formulation() {
 #[test]
 fn fused_twin_heads_equal_the_candle_formulation() {
     let dev = Device::Cpu;
-    for cfg in [small_cfg(), NetConfig::default()] {
+    // Shared encoder (one input for both heads) and an encoder per critic (each
+    // head its own features).
+    for cfg in [small_cfg(), NetConfig::tether_v1(), NetConfig::paper()] {
         let vm = VarMap::new();
         let critic = TwinCritic::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
         varmap_init(&vm, 21);
         let b = 37;
+        let width = match critic.encoder_q2 {
+            Some(_) => 2 * cfg.feature_dim(),
+            None => cfg.feature_dim(),
+        };
         // Features and actions as variables: the op's input gradient is checked too.
-        let f = Var::from_tensor(&seeded((b, cfg.feature_dim()), 0.0, 1.5, 22, &dev)).unwrap();
+        let f = Var::from_tensor(&seeded((b, width), 0.0, 1.5, 22, &dev)).unwrap();
         let a = Var::from_tensor(&seeded((b, 2), -1.0, 1.0, 23, &dev)).unwrap();
         // A weighting of every output so every output's gradient differs.
         let mix = |t: &Tensor, seed: u64| -> Tensor {
@@ -743,8 +897,24 @@ mod agent {
 
     #[test]
     fn sharded_critic_gradient_equals_the_full_batch_gradient() {
+        for cfg in both_structures() {
+            sharded_critic_gradient_matches(cfg);
+        }
+    }
+
+    /// The small networks with a shared encoder and with one per network.
+    fn both_structures() -> [NetConfig; 2] {
+        [
+            small_cfg(),
+            NetConfig {
+                encoders: crate::nets::Encoders::Separate,
+                ..small_cfg()
+            },
+        ]
+    }
+
+    fn sharded_critic_gradient_matches(cfg: NetConfig) {
         use crate::agent::merge_gradients;
-        let cfg = small_cfg();
         let buf = filled_buffer(&cfg, 200, 4);
         let mut agent = Td3Oe::new(Td3OeConfig::default(), cfg, 3).unwrap();
         let mut brng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
@@ -769,7 +939,12 @@ mod agent {
 
     #[test]
     fn sharded_actor_gradient_equals_the_full_batch_gradient() {
-        let cfg = small_cfg();
+        for cfg in both_structures() {
+            sharded_actor_gradient_matches(cfg);
+        }
+    }
+
+    fn sharded_actor_gradient_matches(cfg: NetConfig) {
         let buf = filled_buffer(&cfg, 200, 4);
         // Capped lambda (the default), uncapped (a tiny g_max makes lambda0 large,
         // so lambda~ depends on the whole batch's mean |Q1|), and plain TD3.
@@ -790,13 +965,15 @@ mod agent {
             let n = 30;
             let b = buf.sample(&mut brng, n, agent.device()).unwrap().unwrap();
             let f = agent.critic.features_pooled(&b.obs).unwrap().detach();
-            let (g_full, full) = agent.actor_gradients(&[&f], &b.expert, &[(0, n)]).unwrap();
+            let (g_full, full) = agent
+                .actor_gradients(&[&f], &b.obs, &b.expert, &[(0, n)])
+                .unwrap();
             let (fa, fb) = (
                 f.narrow(0, 0, 11).unwrap(),
                 f.narrow(0, 11, n - 11).unwrap(),
             );
             let (g_sh, sh) = agent
-                .actor_gradients(&[&fa, &fb], &b.expert, &[(0, 11), (11, n - 11)])
+                .actor_gradients(&[&fa, &fb], &b.obs, &b.expert, &[(0, 11), (11, n - 11)])
                 .unwrap();
             assert!(
                 (sh.lambda - full.lambda).abs() <= 1e-5 * full.lambda,

@@ -21,6 +21,9 @@
 //! of the `Linear` layers' tensors, whose backward splits the gradient again).
 //! Output [B, 2] = (q1, q2), or with action-gradients [B, 2 + 2A] =
 //! (q1, q2, grad_a q1, grad_a q2).
+//!
+//! With `per_head_inputs` each head reads its own input, x [B, 2D] = (x1 | x2):
+//! the critics with an encoder each read their own features (and the action).
 
 use super::kernels::{Mat, MatMut, f32_slice, gemm_into, repeat_rows};
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
@@ -33,6 +36,8 @@ pub struct TwinHeads {
     pub action: usize,
     pub hidden: [usize; 2],
     pub action_gradients: bool,
+    /// x is [B, 2D]: head h reads columns h*D..(h+1)*D.
+    pub per_head_inputs: bool,
     /// The forward's activations, kept for the backward (one op per forward).
     trace: Mutex<Option<Vec<HeadTrace>>>,
 }
@@ -62,7 +67,33 @@ impl TwinHeads {
             action,
             hidden,
             action_gradients,
+            per_head_inputs: false,
             trace: Mutex::new(None),
+        }
+    }
+
+    /// Each head reads its own D columns of x [B, 2D].
+    pub fn with_per_head_inputs(mut self) -> Self {
+        self.per_head_inputs = true;
+        self
+    }
+
+    /// Width of x: D, or 2D with per-head inputs.
+    fn x_width(&self) -> usize {
+        if self.per_head_inputs {
+            2 * self.input
+        } else {
+            self.input
+        }
+    }
+
+    /// Head `head`'s input columns of x [B, x_width].
+    fn x_of<'a>(&self, x: &'a [f32], b: usize, head: usize) -> Mat<'a> {
+        let m = Mat::rows(x, b, self.x_width());
+        if self.per_head_inputs {
+            m.columns(head * self.input, self.input)
+        } else {
+            m
         }
     }
 
@@ -110,7 +141,7 @@ impl TwinHeads {
         let mut traces = Vec::with_capacity(2);
         for (head, p) in packed.chunks_exact(self.param_len()).enumerate() {
             let p = self.split(p);
-            let xm = Mat::rows(x, b, d);
+            let xm = self.x_of(x, b, head);
             let mut a1 = repeat_rows(p.b1, b);
             gemm_into(
                 MatMut::rows(&mut a1, b, h1),
@@ -159,10 +190,10 @@ impl TwinHeads {
     }
 
     fn check(&self, x: (usize, usize), p: (usize, usize)) -> Result<()> {
-        if x.1 != self.input || self.action > self.input || p != (2, self.param_len()) {
+        if x.1 != self.x_width() || self.action > self.input || p != (2, self.param_len()) {
             candle_core::bail!(
                 "twin-heads: expected x [B, {}] and parameters [2, {}], got {x:?} and {p:?}",
-                self.input,
+                self.x_width(),
                 self.param_len()
             );
         }
@@ -216,7 +247,8 @@ impl CustomOp2 for TwinHeads {
             None => self.run(&xv, &pv, b).1,
         };
         let plen = self.param_len();
-        let mut dx = vec![0.0f32; b * d];
+        let xw = self.x_width();
+        let mut dx = vec![0.0f32; b * xw];
         let mut dp = vec![0.0f32; 2 * plen];
         for (head, ((p, dp), t)) in pv
             .chunks_exact(plen)
@@ -300,12 +332,17 @@ impl CustomOp2 for TwinHeads {
             gemm_into(
                 MatMut::rows(dw1, h1, d),
                 Mat::rows(&dz1, b, h1).t(),
-                Mat::rows(&xv, b, d),
+                self.x_of(&xv, b, head),
                 true,
             );
             column_sums(&dz1, h1, db1);
+            let dx_head = if self.per_head_inputs {
+                MatMut::rows(&mut dx, b, xw).columns(head * d, d)
+            } else {
+                MatMut::rows(&mut dx, b, d)
+            };
             gemm_into(
-                MatMut::rows(&mut dx, b, d),
+                dx_head,
                 Mat::rows(&dz1, b, h1),
                 Mat::rows(p.w1, h1, d),
                 true,
@@ -313,7 +350,7 @@ impl CustomOp2 for TwinHeads {
         }
         let dev = x.device();
         Ok((
-            Some(Tensor::from_vec(dx, (b, d), dev)?),
+            Some(Tensor::from_vec(dx, (b, xw), dev)?),
             Some(Tensor::from_vec(dp, (2, plen), dev)?),
         ))
     }

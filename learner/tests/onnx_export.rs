@@ -146,6 +146,8 @@ fn exported_actor_matches_candle_in_onnxruntime() {
 #[test]
 fn learner_export_carries_the_certificate_metadata() {
     use learner::agent::{Td3Oe, Td3OeConfig};
+    // The paper preset: its card certifies 1.0 (lambda0 0.1 with the authors'
+    // mean imitation term), its box the actor's 2 tanh(.).
     let cfg = NetConfig::default();
     let agent = Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 3).unwrap();
     let bytes = agent.export_onnx("td3oe", "dwa", 12345).unwrap();
@@ -161,22 +163,41 @@ fn learner_export_carries_the_certificate_metadata() {
     };
     assert_eq!(get("method"), "td3oe");
     assert_eq!(get("expert"), "dwa");
-    assert_eq!(get("eps_max"), "0.5");
+    assert_eq!(get("eps_max"), "1");
     assert_eq!(get("g_max"), "10");
     assert_eq!(get("lambda0"), "0.1");
     assert_eq!(get("training_steps"), "12345");
     assert_eq!(get("observation_dim"), cfg.obs_dim().to_string());
     assert!(get("observation_layout").contains("720 beams"));
-    assert_eq!(get("action_low"), "-0.2,-1.5");
+    assert_eq!(get("action_low"), "-2,-2");
     assert_eq!(session.inputs()[0].name(), INPUT);
     assert_eq!(session.outputs()[0].name(), OUTPUT);
-    // Every loader reads the same card back: its layout is the world's, its
-    // box the robot's velocity limits (what the server projects inside).
+    // Every loader reads the same card back: its layout is the world's.
     let card = protocol::ModelCard::from_metadata(|k| meta.custom(k)).unwrap();
     assert_eq!(
         card.observation,
         Some(sim_worker::world::WorldConfig::default().observation_layout())
     );
+    assert_eq!(card.eps_max, Some(1.0));
+    assert_eq!(card.lambda0, Some(0.1));
+    assert_eq!(card.velocity_box(), Some(([-2.0, -2.0], [2.0, 2.0])));
+    // The three numbers agree: the card's radius is the one lambda0 certifies.
+    let td3 = Td3OeConfig::default();
+    assert_eq!(
+        learner::td3oe::deviation_bound(td3.lambda0(), td3.g_max, td3.kappa()),
+        card.eps_max.unwrap()
+    );
+
+    // tether-v1: 0.5 certified by the same lambda0 under Eq. (4)'s squared
+    // norm, the box the robot's velocity limits (what the server projects inside).
+    let v1 = Td3Oe::new(Td3OeConfig::tether_v1(), NetConfig::tether_v1(), 3).unwrap();
+    let bytes = v1.export_onnx("td3oe", "dwa", 1).unwrap();
+    let session = Session::builder(env)
+        .unwrap()
+        .commit_from_memory(&bytes)
+        .unwrap();
+    let meta = session.metadata().unwrap();
+    let card = protocol::ModelCard::from_metadata(|k| meta.custom(k)).unwrap();
     assert_eq!(card.eps_max, Some(0.5));
     assert_eq!(card.lambda0, Some(0.1));
     let limits = sim_worker::robot::RobotConfig::default().limits();
@@ -187,7 +208,8 @@ fn learner_export_carries_the_certificate_metadata() {
 #[test]
 fn residual_and_applr_exports_match_candle() {
     use learner::residual::{ResidualConfig, ResidualSac};
-    let cfg = NetConfig::default();
+    // The residual reads its critic's features: one shared encoder.
+    let cfg = NetConfig::tether_v1();
     let env = environment();
     let n = 8;
     let obs = observations(&cfg, n, 9);
@@ -217,6 +239,13 @@ fn residual_and_applr_exports_match_candle() {
         s.metadata().unwrap().custom("method").as_deref(),
         Some("residual")
     );
+    // ||a - a_e||_inf <= rho, so its card certifies sqrt(2) rho in 2-norm.
+    let card = {
+        let meta = s.metadata().unwrap();
+        protocol::ModelCard::from_metadata(|k| meta.custom(k)).unwrap()
+    };
+    assert_eq!(card.rho, Some(0.5));
+    assert_eq!(card.eps_max, Some(std::f64::consts::SQRT_2 * 0.5));
     let x = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs.clone())).unwrap();
     let e = ort::value::Tensor::from_array((
         [n, 2usize],

@@ -8,7 +8,7 @@ use learner::replay::ReplayBuffer;
 use learner::{Method, TrainConfig, TrainError, TrainRequest, train};
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
-use sim_worker::world::{Preset, WorldConfig};
+use sim_worker::world::Preset;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
@@ -21,14 +21,13 @@ fn map() -> Arc<Map> {
 /// were recorded with).
 fn tiny() -> TrainConfig {
     let mut c = TrainConfig {
-        world: WorldConfig::preset(Preset::TetherV1),
         warmup_steps: 100,
         buffer: 2000,
         sync_every: 10,
         policy_lag: 10,
         log_every: 20,
         checkpoint_every: 0,
-        ..Default::default()
+        ..TrainConfig::preset(Preset::TetherV1)
     };
     c.td3.batch = 32;
     c.net.beams = 72;

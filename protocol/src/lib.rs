@@ -46,6 +46,18 @@ impl VelocityLimits {
         ]
     }
 
+    /// The box inside both (None when they do not overlap).
+    pub fn intersect(&self, other: &VelocityLimits) -> Option<VelocityLimits> {
+        let v = VelocityLimits {
+            low: [self.low[0].max(other.low[0]), self.low[1].max(other.low[1])],
+            high: [
+                self.high[0].min(other.high[0]),
+                self.high[1].min(other.high[1]),
+            ],
+        };
+        v.is_valid().then_some(v)
+    }
+
     /// Non-empty and finite.
     pub fn is_valid(&self) -> bool {
         (0..2).all(|i| {

@@ -40,12 +40,17 @@ pub struct AgentConfig {
     /// episode (or a relocalisation): the scan window restarts.
     pub reset_jump: f64,
     /// Refuse a certified action farther than this from the expert, whatever
-    /// eps_max the server claims (the smaller of the two binds). Default 0.5,
-    /// DESIGN's eps_max: a peer answering the act key cannot widen it.
+    /// eps_max the server claims (the smaller of the two binds). Default 1.0,
+    /// the radius the paper preset's learner certifies (and its model card
+    /// states): a peer answering the act key cannot widen it.
     pub max_deviation: f64,
     /// The robot's velocity limits: (v, w) outside them is refused too.
     pub limits: VelocityLimits,
 }
+
+/// The default of [`AgentConfig::max_deviation`]: the paper preset's
+/// certified radius (`system_tests` holds the two equal).
+pub const DEFAULT_MAX_DEVIATION: f64 = 1.0;
 
 impl AgentConfig {
     pub fn new(robot: &str, model: &str) -> Self {
@@ -56,7 +61,7 @@ impl AgentConfig {
             stale_after: Duration::from_millis(1500),
             layout: ObservationLayout::PAPER,
             reset_jump: 1.0,
-            max_deviation: 0.5,
+            max_deviation: DEFAULT_MAX_DEVIATION,
             limits: VelocityLimits::PAPER,
         }
     }

@@ -40,8 +40,9 @@ struct Cli {
     #[arg(long, default_value_t = ObservationLayout::PAPER.range_max)]
     range_max: f32,
     /// Refuse certified actions farther than this from the expert, whatever
-    /// eps_max the server's reply claims (the smaller binds).
-    #[arg(long, default_value_t = 0.5)]
+    /// eps_max the server's reply claims (the smaller binds); default: the
+    /// paper preset's certified radius.
+    #[arg(long, default_value_t = robot_agent::DEFAULT_MAX_DEVIATION)]
     max_deviation: f64,
     /// The robot's velocity limits, v_min,w_min and v_max,w_max: commands
     /// outside them are refused.

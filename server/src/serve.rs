@@ -41,8 +41,22 @@ pub struct ServeConfig {
     pub http: Option<std::net::SocketAddr>,
     /// Host a training run: ingest transitions, train, publish actors.
     pub training: Option<HubConfig>,
-    /// The robot's velocity limits when a model's card carries none.
+    /// The robot's velocity limits: the trust region's box (inside the card's).
     pub default_limits: VelocityLimits,
+    /// A radius tighter than the cards' to project onto (None: each card's).
+    pub eps_max: Option<f64>,
+}
+
+impl ServeConfig {
+    /// Settings that cannot serve anything, refused before the node starts.
+    pub fn validate(&self) -> Result<(), RegionError> {
+        if let Some(e) = self.eps_max
+            && !(e.is_finite() && e > 0.0)
+        {
+            return Err(RegionError::Radius(e));
+        }
+        Ok(())
+    }
 }
 
 impl Default for ServeConfig {
@@ -57,6 +71,7 @@ impl Default for ServeConfig {
             http: None,
             training: None,
             default_limits: VelocityLimits::PAPER,
+            eps_max: None,
         }
     }
 }
@@ -86,6 +101,12 @@ enum NotServable {
     NotACommand,
     #[error("the model has no eps_max in its card: it carries no certificate")]
     NoCertificate,
+    #[error(
+        "--eps-max {e} is looser than the {certified} the model's card certifies: only a tighter radius may override it"
+    )]
+    LooserThanCertified { e: f64, certified: f64 },
+    #[error("the card's action box {0:?}..{1:?} does not overlap the robot's velocity limits")]
+    DisjointBox([f64; 2], [f64; 2]),
     #[error(transparent)]
     Region(#[from] RegionError),
 }
@@ -102,12 +123,20 @@ struct Served {
     tx: Sender<Pending>,
 }
 
-/// The trust region a model's card certifies: its eps_max, inside its
-/// velocity box (or the robot's default limits when it has none).
+/// The trust region a model's card certifies: its eps_max, inside the robot's
+/// limits and the card's action box (an actor whose box is wider than the
+/// robot, as the paper's 2 tanh(.), is projected into what the robot executes).
 fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, NotServable> {
-    let eps = policy.card.eps_max.ok_or(NotServable::NoCertificate)?;
+    let certified = policy.card.eps_max.ok_or(NotServable::NoCertificate)?;
+    let eps = match cfg.eps_max {
+        Some(e) if e > certified => return Err(NotServable::LooserThanCertified { e, certified }),
+        Some(e) => e,
+        None => certified,
+    };
     let limits = match policy.card.velocity_box() {
-        Some((low, high)) => VelocityLimits { low, high },
+        Some((low, high)) => VelocityLimits { low, high }
+            .intersect(&cfg.default_limits)
+            .ok_or(NotServable::DisjointBox(low, high))?,
         None => cfg.default_limits,
     };
     Ok(TrustRegion::new(eps, limits)?)

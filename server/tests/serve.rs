@@ -138,7 +138,11 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
             "reply {i} is {d} from the expert: {r:?}"
         );
         assert!((d - r.deviation).abs() < 1e-9);
+        // The paper's actor outputs 2 tanh(.) on both commands: the region is the
+        // eps ball inside the robot's limits, not inside the actor's box.
         assert!(r.certified[0] >= -0.2 - 1e-12 && r.certified[0] <= 1.0 + 1e-12);
+        assert!(r.certified[1].abs() <= 1.5 + 1e-12);
+        assert_eq!(r.eps_max, 1.0, "the paper preset's card certifies 1.0");
         projected += (r.status == ActStatus::Projected) as usize;
     }
     eprintln!("{projected} of 120 replies were projected");
@@ -212,6 +216,89 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
     match ask(&session, "rl_oe", request(101, obs(&mut rng), [0.3, 0.0])) {
         Message::ActReply(r) => assert_eq!(r.model_version, 2),
         other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `serve --eps-max`: a tighter radius than the card's is what every reply
+/// keeps; a looser one is refused for that model, with the reason in the log;
+/// a radius that is not a positive number stops the server before it starts.
+#[test]
+fn an_eps_max_override_must_be_tighter_than_the_card() {
+    use std::io::{BufRead, BufReader};
+    let dir = std::env::temp_dir().join(format!("tether-serve-eps-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1); // its card: eps_max 1.0
+    let serve = |eps: &str| {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let child = Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--listen", &endpoint, "--models"])
+            .arg(&dir)
+            .args(["--duration-s", "60", "--http", "off", "--eps-max", eps])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        (Server(child), endpoint)
+    };
+
+    let (_tight, endpoint) = serve("0.25");
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    let dim = NetConfig::default().obs_dim();
+    let t0 = Instant::now();
+    let reply = loop {
+        let replies = session
+            .get(keys::act("rl_oe"))
+            .payload(request(1, vec![1.0; dim], [0.3, 0.0]))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if let Ok(r) = replies.recv()
+            && let Ok(sample) = r.result()
+            && let Ok(Message::ActReply(a)) = Message::decode(&sample.payload().to_bytes())
+        {
+            break a;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no reply in 30 s");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(reply.eps_max, 0.25);
+    assert!(reply.deviation <= 0.25 + 1e-9, "{reply:?}");
+
+    let (mut loose, _) = serve("2.0");
+    let stderr = BufReader::new(loose.0.stderr.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in stderr.lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let refused = loop {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(line) if line.contains("not loading rl_oe") => break line,
+            Ok(_) => continue,
+            Err(e) => panic!("no refusal logged in 30 s: {e}"),
+        }
+    };
+    assert!(
+        refused.contains("--eps-max 2 is looser than the 1 the model's card certifies"),
+        "{refused}"
+    );
+
+    for bad in ["0", "-1", "NaN"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--models"])
+            .arg(&dir)
+            .args(["--http", "off", &format!("--eps-max={bad}")])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "--eps-max {bad} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("eps_max must be > 0"),
+            "--eps-max {bad}: {err}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

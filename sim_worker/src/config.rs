@@ -40,7 +40,7 @@ impl Preset {
 
 /// A preset name that is none of them.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown world preset {0:?}: the presets are paper, tether-v1")]
+#[error("unknown preset {0:?}: the presets are paper, tether-v1")]
 pub struct UnknownPreset(pub String);
 
 impl std::str::FromStr for Preset {
@@ -439,8 +439,9 @@ const RENAMED: [(&[&str], &str, &str); 6] = [
     (&["planners", "dwa"], "min_rot_vel", "min_vel_theta"),
 ];
 
-/// `over` merged into `base`: tables key by key, anything else replaced.
-fn merge(base: &mut toml::Table, over: toml::Table) {
+/// `over` merged into `base`: tables key by key, anything else replaced (how a
+/// configuration file overrides its preset, here and in the learner's).
+pub fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
@@ -451,15 +452,20 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// A table's `preset` key, removed from it (absent: `paper`).
+pub fn take_preset(t: &mut toml::Table) -> Result<Preset, ConfigError> {
+    match t.remove("preset") {
+        None => Ok(Preset::Paper),
+        Some(toml::Value::String(s)) => Ok(s.parse()?),
+        Some(other) => Err(ConfigError::PresetType(other.to_string())),
+    }
+}
+
 impl TryFrom<toml::Table> for WorldConfig {
     type Error = ConfigError;
 
     fn try_from(mut t: toml::Table) -> Result<WorldConfig, ConfigError> {
-        let preset = match t.remove("preset") {
-            None => Preset::Paper,
-            Some(toml::Value::String(s)) => s.parse()?,
-            Some(other) => return Err(ConfigError::PresetType(other.to_string())),
-        };
+        let preset = take_preset(&mut t)?;
         for (path, old, new) in RENAMED {
             let mut table = Some(&mut t);
             for key in path {
@@ -518,10 +524,7 @@ mod tests {
     #[test]
     fn bad_presets_and_keys_are_refused_by_name() {
         let e = toml::from_str::<WorldConfig>("preset = \"gazebo\"\n").unwrap_err();
-        assert!(
-            e.to_string().contains("unknown world preset \"gazebo\""),
-            "{e}"
-        );
+        assert!(e.to_string().contains("unknown preset \"gazebo\""), "{e}");
         let e = toml::from_str::<WorldConfig>("preset = 3\n").unwrap_err();
         assert!(e.to_string().contains("preset must be a name"), "{e}");
         let e = toml::from_str::<WorldConfig>("[episode]\nmax_stepz = 3\n").unwrap_err();

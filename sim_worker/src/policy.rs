@@ -303,7 +303,13 @@ impl Controller for PolicyController {
             _ => return expert,
         };
         match self.session.policy.card.output {
-            PolicyOutput::Command => Twist::new(out[0] as f64, out[1] as f64),
+            // The command the robot executes: an actor whose box is wider than
+            // the robot's (the paper's 2 tanh(.)) is clipped as the base clips it,
+            // so the similarity and the trace record what was driven.
+            PolicyOutput::Command => world
+                .cfg
+                .robot
+                .clamp(Twist::new(out[0] as f64, out[1] as f64)),
             PolicyOutput::DwaParameters => {
                 self.dwa.params = dwa_params_from(&out, &self.base_dwa);
                 self.dwa.plan(&world.planner_input()).cmd

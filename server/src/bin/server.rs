@@ -5,7 +5,6 @@ use anyhow::{Context, Result};
 use artifacts::ModelRepository;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use learner::nets::NetConfig;
 use learner::{Method, TrainConfig, TrainRequest, train};
 use sim_worker::map::Map;
 use sim_worker::planner::PlannerKind;
@@ -80,6 +79,11 @@ enum Cmd {
         /// throughput than waiting 500 us).
         #[arg(long, default_value_t = 0)]
         max_delay_us: u64,
+        /// Project onto this radius instead of each model card's eps_max. Only a
+        /// tighter radius is accepted: a model whose card certifies less is not
+        /// served (the default: the card's own radius).
+        #[arg(long)]
+        eps_max: Option<f64>,
         /// Stop after this many seconds (tests, benchmarks); default: run until killed.
         #[arg(long)]
         duration_s: Option<f64>,
@@ -233,7 +237,11 @@ enum Cmd {
         iters: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Override the network sizes (default: NetConfig::default()).
+        /// Training configuration (TOML, as `train --config`): its preset,
+        /// networks and TD3+OE settings (default: the paper preset).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override the network sizes.
         #[arg(long)]
         sectors: Option<usize>,
         #[arg(long, value_delimiter = ',')]
@@ -343,6 +351,7 @@ fn run(cli: Cli) -> Result<()> {
             models,
             max_batch,
             max_delay_us,
+            eps_max,
             duration_s,
             http,
             train,
@@ -387,10 +396,12 @@ fn run(cli: Cli) -> Result<()> {
                 models: ModelRepository::new(models),
                 max_batch,
                 max_delay: std::time::Duration::from_micros(max_delay_us),
+                eps_max,
                 http,
                 training,
                 ..Default::default()
             };
+            cfg.validate()?;
             let state = std::sync::Arc::new(server::state::ServerState::default());
             if let Some(addr) = portal {
                 let (opts, st) = (portal_db.options(addr), state.clone());
@@ -551,11 +562,13 @@ fn run(cli: Cli) -> Result<()> {
             batch,
             iters,
             seed,
+            config,
             sectors,
             hidden,
             gru_hidden,
         } => {
-            let mut net = NetConfig::default();
+            let cfg = load_config(config.as_deref())?;
+            let mut net = cfg.net_for(Method::Td3oe);
             if let Some(s) = sectors {
                 net.sectors = s;
             }
@@ -566,9 +579,17 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(g) = gru_hidden {
                 net.gru_hidden = g;
             }
-            let b = learner::bench::bench_update(&net, batch, iters, seed)?;
+            let b = learner::bench::bench_update(
+                &cfg.td3_for(Method::Td3oe),
+                &net,
+                batch,
+                iters,
+                seed,
+            )?;
             println!(
-                "TD3+OE update, batch {batch}, default networks ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates; critic step only {:.2} ms, with the delayed actor step {:.2} ms",
+                "TD3+OE update ({} preset), batch {batch}, {:?} encoders ({} sectors, GRU {}, heads {:?}), critic step on two batch halves in two threads, candle kernels on {} thread(s) each: mean {:.2} ms, p50 {:.2} ms, max {:.2} ms over {iters} updates; critic step only {:.2} ms, with the delayed actor step {:.2} ms",
+                cfg.preset.name(),
+                net.encoders,
                 net.sectors,
                 net.gru_hidden,
                 net.hidden,
