@@ -160,6 +160,9 @@ enum Cmd {
         warmup: u64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Training configuration (TOML, as `train --config`; default: the paper preset).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// The web portal: the user study (videos, consent, the six-item Likert
     /// questionnaire, MOS with 95% CIs, CSV export) behind an admin login.
@@ -480,6 +483,7 @@ fn run(cli: Cli) -> Result<()> {
             steps,
             warmup,
             seed,
+            config,
         } => {
             anyhow::ensure!(steps > warmup, "--steps must exceed --warmup");
             let out =
@@ -487,8 +491,9 @@ fn run(cli: Cli) -> Result<()> {
             let cfg = TrainConfig {
                 warmup_steps: warmup,
                 checkpoint_every: 0,
-                ..TrainConfig::default()
+                ..load_config(config.as_deref())?
             };
+            let preset = cfg.preset.name();
             let t0 = std::time::Instant::now();
             let mut warm_done: Option<f64> = None;
             let s = train(
@@ -513,7 +518,7 @@ fn run(cli: Cli) -> Result<()> {
             let warm = warm_done.unwrap_or(0.0) - s.routes_s;
             let learn = s.wall_s - s.routes_s - warm;
             println!(
-                "TD3+OE training with {expert}, default networks, learner: critic step on two batch halves in two threads, candle kernels on {} thread(s) each: pedestrian routes in {:.1} s; warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
+                "TD3+OE training with {expert}, {preset} preset, learner: critic step on two batch halves in two threads, candle kernels on {} thread(s) each: pedestrian routes in {:.1} s; warm-up {warmup} steps in {warm:.1} s ({:.0} steps/s, simulator + expert alone); then {} steps with {} updates in {learn:.1} s: {:.1} steps/s = {:.1} updates/s ({:.1} ms per step); 1e5 steps at this rate: {:.0} min",
                 std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
                 s.routes_s,
                 warmup as f64 / warm.max(1e-9),
