@@ -33,6 +33,7 @@ pub mod remote;
 pub mod render;
 pub mod robot;
 pub mod scenario;
+pub mod seeds;
 pub mod world;
 
 pub use map::Map;

@@ -161,6 +161,23 @@ enum Cmd {
     },
     /// Load a map, validate it and print what it holds.
     CheckMap { map: PathBuf },
+    /// Table I over training seeds: methods evaluated as NAME_seedK on the
+    /// baseline's paired episodes (`eval --out DIR`, one or more evaluations),
+    /// pooled per method (docs/RESULTS.md).
+    Seeds {
+        /// Evaluation directories (written by `eval --out`), repeatable.
+        #[arg(long = "eval", required = true)]
+        evals: Vec<PathBuf>,
+        /// The method the deltas and p-values are computed against.
+        #[arg(long, default_value = "dwa")]
+        baseline: String,
+        /// Print the paper's Table I rows for this planner beside.
+        #[arg(long)]
+        paper: Option<PlannerKind>,
+        /// Write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Be a worker of a server-hosted training run (`server serve --train RUN`):
     /// run episodes with the newest actor (the noisy expert before the first),
     /// send the transitions, wait when the learner says it is busy.
@@ -612,6 +629,33 @@ fn run(cli: Cli) -> Result<()> {
                 m.replans,
                 wrote.join(", ")
             );
+            Ok(())
+        }
+        Cmd::Seeds {
+            evals,
+            baseline,
+            paper,
+            json,
+        } => {
+            let mut all = Vec::new();
+            for dir in &evals {
+                let d = artifacts::eval_dir::EvalDir::new(dir);
+                let eps: Vec<eval::EpisodeMetrics> = artifacts::read_jsonl(&d.episodes())
+                    .with_context(|| format!("reading the episodes of {}", dir.display()))?;
+                all.push(eps);
+            }
+            let rows = sim_worker::seeds::seed_table(&all, &baseline)?;
+            let paper_rows = paper.map(|p| match p {
+                PlannerKind::Dwa => &sim_worker::seeds::PAPER_DWA[..],
+                PlannerKind::Teb => &sim_worker::seeds::PAPER_TEB[..],
+            });
+            print!(
+                "{}",
+                sim_worker::seeds::format_seed_table(&rows, paper_rows)
+            );
+            if let Some(p) = json {
+                artifacts::write_json_atomic(&p, &rows)?;
+            }
             Ok(())
         }
         Cmd::CheckMap { map } => {
