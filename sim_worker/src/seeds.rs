@@ -585,7 +585,7 @@ mod tests {
                 .contains("evaluated on 3 episodes, the baseline on 4"),
             "{e}"
         );
-        let e = seed_table(&[short.clone()], "dwa").unwrap_err();
+        let e = seed_table(std::slice::from_ref(&short), "dwa").unwrap_err();
         assert!(matches!(e, SeedTableError::NoBaseline(_)), "{e}");
         let mut other = base.clone();
         other[2].steps = 7;
