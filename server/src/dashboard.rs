@@ -316,3 +316,60 @@ impl RunSource for DashboardSource {
         }
     }
 }
+
+/// Figures 4–7 of the evaluations under `runs` (each `eval --out runs/NAME`),
+/// drawn as the dashboard's compare page draws them, written to `out` as
+/// fig4.svg .. fig7.svg: the dashboard's store over a scratch SQLite file,
+/// indexed once. `rows` and `baseline` are `EVAL/METHOD`.
+pub fn write_figures(
+    runs: &std::path::Path,
+    rows: &[String],
+    baseline: &str,
+    out: &std::path::Path,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    let parse = |s: &str| RowRef::parse(s).map_err(|e| anyhow::anyhow!("{s}: {e}"));
+    let keys: Vec<RowRef> = rows.iter().map(|r| parse(r)).collect::<Result<_, _>>()?;
+    let base = parse(baseline)?;
+    let scratch = std::env::temp_dir().join(format!("tether-figures-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch)?;
+    let url = format!("sqlite://{}", scratch.join("runs.db").display());
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let result = rt.block_on(async {
+        let store = RunStore::connect(&url).await?;
+        let report = crate::runs::index_root(&store, runs, None).await?;
+        anyhow::ensure!(
+            report.problems.is_empty(),
+            "reading {}: {}",
+            runs.display(),
+            report.problems.join("; ")
+        );
+        let source = DashboardSource::new(store, None);
+        let compared = source
+            .compare(&keys, &base, true)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        let draw: [(
+            &str,
+            fn(&[CompareRow]) -> Result<String, web::figures::FigureError>,
+        ); 4] = [
+            ("fig4.svg", web::figures::fig4_steps_proximity),
+            ("fig5.svg", web::figures::fig5_rmse),
+            ("fig6.svg", web::figures::fig6_obstacle_distance),
+            ("fig7.svg", web::figures::fig7_stuck_aborted),
+        ];
+        let mut written = Vec::new();
+        for (name, f) in draw {
+            let svg = f(&compared).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            let p = out.join(name);
+            artifacts::write_atomic(&p, svg.as_bytes())?;
+            written.push(p);
+        }
+        Ok(written)
+    });
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
+}

@@ -555,6 +555,46 @@ async fn figures_are_svg_with_one_series_per_method(pool: SqlitePool) {
     );
 }
 
+/// `server figures` writes the same SVGs the compare page serves.
+#[sqlx::test(migrations = false)]
+async fn written_figures_are_the_dashboards(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs-figures");
+    write_fixture_eval(&root.0, "evalA", &fixture_runs(11));
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    let out = temp_dir("figures-out");
+    let rows: Vec<String> = ["evalA/dwa", "evalA/rl_oe", "evalA/applr"]
+        .map(String::from)
+        .to_vec();
+    let (r0, o0) = (root.0.clone(), out.0.clone());
+    let written = tokio::task::spawn_blocking(move || {
+        server::dashboard::write_figures(&r0, &rows, "evalA/dwa", &o0)
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    assert_eq!(written.len(), 4);
+    let q = "rows=evalA/dwa,evalA/rl_oe,evalA/applr&baseline=evalA/dwa";
+    for fig in ["fig4", "fig5", "fig6", "fig7"] {
+        let served = d.get(&format!("/ops/compare/{fig}.svg?{q}")).await;
+        assert_eq!(served.status, StatusCode::OK);
+        let file = std::fs::read_to_string(out.0.join(format!("{fig}.svg"))).unwrap();
+        assert_eq!(file, served.body, "{fig}");
+    }
+    let e = tokio::task::spawn_blocking(move || {
+        server::dashboard::write_figures(
+            &root.0,
+            &["evalA/dwa".to_string(), "evalA/nope".to_string()],
+            "evalA/dwa",
+            &out.0,
+        )
+    })
+    .await
+    .unwrap()
+    .unwrap_err();
+    assert!(e.to_string().contains("nope"), "{e}");
+}
+
 #[sqlx::test(migrations = false)]
 async fn training_runs_are_indexed_as_they_grow(pool: SqlitePool) {
     let d = sqlite_dash(pool).await;

@@ -164,6 +164,21 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Figures 4–7 of evaluations (`sim_worker eval --out RUNS/NAME`) as SVG
+    /// files, drawn as the dashboard's compare page draws them.
+    Figures {
+        /// The directory holding the evaluations.
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// The rows, EVAL/METHOD, comma-separated, in the figures' order.
+        #[arg(long, value_delimiter = ',', required = true)]
+        rows: Vec<String>,
+        /// The baseline row (EVAL/METHOD), one of --rows.
+        #[arg(long)]
+        baseline: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The web portal: the user study (videos, consent, the six-item Likert
     /// questionnaire, MOS with 95% CIs, CSV export) behind an admin login.
     Portal {
@@ -476,6 +491,17 @@ fn run(cli: Cli) -> Result<()> {
                 summary.updates_per_s,
                 summary.model.display()
             );
+            Ok(())
+        }
+        Cmd::Figures {
+            runs,
+            rows,
+            baseline,
+            out,
+        } => {
+            for p in server::dashboard::write_figures(&runs, &rows, &baseline, &out)? {
+                println!("wrote {}", p.display());
+            }
             Ok(())
         }
         Cmd::BenchTrain {
