@@ -317,6 +317,9 @@ impl RunSource for DashboardSource {
     }
 }
 
+/// A figure of the compare page.
+type Figure = fn(&[CompareRow]) -> Result<String, web::figures::FigureError>;
+
 /// Figures 4–7 of the evaluations under `runs` (each `eval --out runs/NAME`),
 /// drawn as the dashboard's compare page draws them, written to `out` as
 /// fig4.svg .. fig7.svg: the dashboard's store over a scratch SQLite file,
@@ -352,10 +355,7 @@ pub fn write_figures(
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let draw: [(
-            &str,
-            fn(&[CompareRow]) -> Result<String, web::figures::FigureError>,
-        ); 4] = [
+        let draw: [(&str, Figure); 4] = [
             ("fig4.svg", web::figures::fig4_steps_proximity),
             ("fig5.svg", web::figures::fig5_rmse),
             ("fig6.svg", web::figures::fig6_obstacle_distance),
