@@ -19,6 +19,11 @@ fn small_cfg() -> NetConfig {
     }
 }
 
+/// The 2-norm of every row of x [B, A].
+fn row_norms(x: &Tensor) -> Vec<f32> {
+    x.sqr().unwrap().sum(1).unwrap().sqrt().unwrap().to_vec1().unwrap()
+}
+
 /// max |a - b| over all elements.
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b)
@@ -220,16 +225,7 @@ fn the_paper_penalty_is_on_q1_at_the_buffer_actions() {
     let b = buf.sample(&mut rng, 16, &Device::Cpu).unwrap().unwrap();
     let f = agent.critic.features_pooled(&b.obs).unwrap();
     let e = agent.critic.eval_with_gradients(&f, &b.action).unwrap();
-    let norms: Vec<f32> = e
-        .grad1
-        .sqr()
-        .unwrap()
-        .sum(1)
-        .unwrap()
-        .sqrt()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
+    let norms = row_norms(&e.grad1);
     let by_hand: f64 = norms
         .iter()
         .map(|n| (*n as f64 - cfg.g_max).max(0.0).powi(2))
@@ -293,16 +289,7 @@ fn the_certificate_holds_at_a_stationary_point() {
                 let step = (grads.get(pi).unwrap() * 0.5).unwrap();
                 var.set(&(pi - step).unwrap()).unwrap();
             }
-            let dev_norm: Vec<f32> = (var.as_tensor() - &ae)
-                .unwrap()
-                .sqr()
-                .unwrap()
-                .sum(1)
-                .unwrap()
-                .sqrt()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
+            let dev_norm = row_norms(&(var.as_tensor() - &ae).unwrap());
             let bound = deviation_bound(l0, g_max, cfg.kappa());
             assert!(
                 (bound - eps_max).abs() < 1e-12,
