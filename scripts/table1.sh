@@ -58,6 +58,8 @@ train() {
         if [ -f "$DIR/runs/$name/summary.json" ]; then continue; fi
         local extra=()
         [ -n "${config:-}" ] && extra=(--config "$DIR/configs/$config.toml")
+        # A run stopped part-way continues from its last checkpoint.
+        [ -f "$DIR/runs/$name/checkpoint/meta.json" ] && extra+=(--resume)
         local t0
         t0=$(date +%s)
         echo "$(date -u +%FT%TZ) start $name" >> "$DIR/times.log"
