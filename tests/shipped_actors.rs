@@ -1,0 +1,106 @@
+//! The actors and evaluations committed under docs/table1 are what they say:
+//! every actor loads with its model card, and the first episodes of every
+//! committed evaluation come out again, episode for episode, when
+//! `sim_worker eval` runs the committed actors with the evaluation's seed.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use system_tests::*;
+
+/// Episodes of each committed evaluation evaluated again.
+const EPISODES: usize = 3;
+
+fn docs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/table1")
+}
+
+fn jsonl(p: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(p)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn shipped_actors_carry_their_cards() {
+    ort_dylib();
+    let models = docs().join("models");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&models).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("onnx") {
+            continue;
+        }
+        // NAME = METHOD_EXPERT_seedK, as the card says.
+        let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
+        let (method_expert, _) = stem.rsplit_once("_seed").expect("METHOD_EXPERT_seedK");
+        let (method, expert) = method_expert.rsplit_once('_').unwrap();
+        let card = sim_worker::policy::OnnxPolicy::load(
+            &stem,
+            &path,
+            sim_worker::world::WorldConfig::default().observation_layout(),
+        )
+        .unwrap_or_else(|e| panic!("{stem}: {e}"))
+        .card;
+        assert_eq!(card.method, method, "{stem}");
+        assert_eq!(card.expert.as_deref(), Some(expert), "{stem}");
+        if method == "td3oe" {
+            assert_eq!(
+                card.eps_max,
+                Some(learner::agent::Td3OeConfig::paper().eps_max),
+                "{stem}: the paper preset's certified radius"
+            );
+        }
+        assert_eq!(card.training_steps, Some(100_000), "{stem}");
+        checked += 1;
+    }
+    assert!(checked >= 1, "no actor under {}", models.display());
+}
+
+#[test]
+fn committed_evaluations_come_out_again() {
+    let ort = ort_dylib();
+    let evals = docs().join("evals");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&evals).unwrap() {
+        let dir = entry.unwrap().path();
+        if !dir.join("eval.json").exists() {
+            continue;
+        }
+        let manifest: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap())
+                .unwrap();
+        let baseline = manifest["baseline"].as_str().unwrap();
+        let seed = manifest["seed"].as_u64().unwrap().to_string();
+        let out = temp_dir("shipped-eval");
+        let mut cmd = Command::new(bin("sim_worker"));
+        cmd.env("ORT_DYLIB_PATH", &ort)
+            .args(["eval", "--planner", baseline, "--seed", &seed, "--threads", "1"])
+            .args(["--episodes", &EPISODES.to_string()])
+            .arg("--out")
+            .arg(&out);
+        for m in manifest["methods"].as_array().unwrap() {
+            if m["driver"] == "onnx" {
+                let name = m["name"].as_str().unwrap();
+                let model = docs().join("models").join(format!("{name}.onnx"));
+                cmd.arg("--policy").arg(format!("{name}={}", model.display()));
+            }
+        }
+        let status = cmd.stdout(std::process::Stdio::null()).status().unwrap();
+        assert!(status.success(), "{}: eval failed", dir.display());
+        let committed = jsonl(&dir.join("episodes.jsonl"));
+        let again = jsonl(&out.join("episodes.jsonl"));
+        assert_eq!(again.len(), EPISODES * manifest["methods"].as_array().unwrap().len());
+        for e in &again {
+            let want = committed
+                .iter()
+                .find(|c| c["method"] == e["method"] && c["episode"] == e["episode"])
+                .unwrap_or_else(|| panic!("{}: no committed {e}", dir.display()));
+            assert_eq!(e, want, "{}: an episode differs", dir.display());
+        }
+        let _ = std::fs::remove_dir_all(out);
+        checked += 1;
+    }
+    assert!(checked >= 1, "no evaluation under {}", evals.display());
+}
