@@ -69,14 +69,21 @@ fn committed_evaluations_come_out_again() {
             continue;
         }
         let manifest: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap())
-                .unwrap();
+            serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap();
         let baseline = manifest["baseline"].as_str().unwrap();
         let seed = manifest["seed"].as_u64().unwrap().to_string();
         let out = temp_dir("shipped-eval");
         let mut cmd = Command::new(bin("sim_worker"));
         cmd.env("ORT_DYLIB_PATH", &ort)
-            .args(["eval", "--planner", baseline, "--seed", &seed, "--threads", "1"])
+            .args([
+                "eval",
+                "--planner",
+                baseline,
+                "--seed",
+                &seed,
+                "--threads",
+                "1",
+            ])
             .args(["--episodes", &EPISODES.to_string()])
             .arg("--out")
             .arg(&out);
@@ -84,14 +91,18 @@ fn committed_evaluations_come_out_again() {
             if m["driver"] == "onnx" {
                 let name = m["name"].as_str().unwrap();
                 let model = docs().join("models").join(format!("{name}.onnx"));
-                cmd.arg("--policy").arg(format!("{name}={}", model.display()));
+                cmd.arg("--policy")
+                    .arg(format!("{name}={}", model.display()));
             }
         }
         let status = cmd.stdout(std::process::Stdio::null()).status().unwrap();
         assert!(status.success(), "{}: eval failed", dir.display());
         let committed = jsonl(&dir.join("episodes.jsonl"));
         let again = jsonl(&out.join("episodes.jsonl"));
-        assert_eq!(again.len(), EPISODES * manifest["methods"].as_array().unwrap().len());
+        assert_eq!(
+            again.len(),
+            EPISODES * manifest["methods"].as_array().unwrap().len()
+        );
         for e in &again {
             let want = committed
                 .iter()

@@ -21,7 +21,14 @@ fn small_cfg() -> NetConfig {
 
 /// The 2-norm of every row of x [B, A].
 fn row_norms(x: &Tensor) -> Vec<f32> {
-    x.sqr().unwrap().sum(1).unwrap().sqrt().unwrap().to_vec1().unwrap()
+    x.sqr()
+        .unwrap()
+        .sum(1)
+        .unwrap()
+        .sqrt()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
 }
 
 /// max |a - b| over all elements.

@@ -289,7 +289,67 @@ fn bad_configurations_are_refused() {
     c.net.beams = 720; // the world's LiDAR has 72
     let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
     assert!(e.to_string().contains("beams"), "{e}");
+    // Finite, positive eps_max and g_max whose lambda0 overflows.
+    let mut c = tiny();
+    c.td3.eps_max = 1e300;
+    c.td3.g_max = 1e-300;
+    let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
+    assert!(e.to_string().contains("lambda0 = inf"), "{e}");
+    let mut c = tiny();
+    c.residual.rho = 0.0;
+    let e = run(Method::Residual, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
+    assert!(e.to_string().contains("rho must be > 0"), "{e}");
+    let mut c = tiny();
+    c.net.command_box = learner::nets::CommandBox::Symmetric(-2.0);
+    let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
+    assert!(e.to_string().contains("command_box"), "{e}");
     let _ = std::fs::remove_dir_all(out);
+}
+
+/// A configuration file names its preset or starts from the paper's; an
+/// unknown preset, key or value is refused by name; the world follows the
+/// learner's preset unless it names its own.
+#[test]
+fn configuration_files_start_from_their_preset() {
+    let parse = |t: &str| toml::from_str::<TrainConfig>(t);
+    let c = parse("").unwrap();
+    assert_eq!(c, TrainConfig::default());
+    assert_eq!(c.preset, Preset::Paper);
+    assert_eq!(c.td3, learner::agent::Td3OeConfig::paper());
+    assert_eq!(c.net.encoders, learner::nets::Encoders::Separate);
+    let v1 = parse("preset = \"tether-v1\"\n[td3]\nbatch = 64\n").unwrap();
+    assert_eq!(v1.td3.batch, 64);
+    assert_eq!(v1.td3.imitation, learner::td3oe::Imitation::SquaredNorm);
+    assert_eq!(v1.world.preset, Preset::TetherV1, "the world follows");
+    let mixed = parse("[world]\npreset = \"tether-v1\"\n").unwrap();
+    assert_eq!(mixed.preset, Preset::Paper);
+    assert_eq!(mixed.world.preset, Preset::TetherV1);
+    let mixed = parse("preset = \"tether-v1\"\n[world]\npreset = \"paper\"\n").unwrap();
+    assert_eq!(mixed.net.encoders, learner::nets::Encoders::Shared);
+    assert_eq!(mixed.world.preset, Preset::Paper);
+    let e = parse("preset = \"gazebo\"\n").unwrap_err().to_string();
+    assert!(e.contains("unknown preset \"gazebo\""), "{e}");
+    let e = parse("[td3]\nimitation = \"l1\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("imitation") || e.contains("l1"), "{e}");
+    let e = parse("[net]\nencoders = \"some\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("some"), "{e}");
+    let e = parse("warmup = 3\n").unwrap_err().to_string();
+    assert!(e.contains("warmup"), "{e}");
+    // A written configuration reads back as it was.
+    for p in [Preset::Paper, Preset::TetherV1] {
+        let c = TrainConfig::preset(p);
+        let back = parse(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c, "{p:?}");
+    }
+    let sym = parse("[net]\ncommand_box = { symmetric = 1.5 }\n").unwrap();
+    assert_eq!(
+        sym.net.command_box,
+        learner::nets::CommandBox::Symmetric(1.5)
+    );
 }
 
 /// Every method's short run, and a resumed one, against recorded goldens
