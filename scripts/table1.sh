@@ -31,10 +31,10 @@ td3oe dwa 1 50000 abl_bc_5e4 bc
 td3oe dwa 1 50000 abl_eps05_5e4 eps05
 td3oe dwa 1 50000 abl_shared_5e4 shared
 td3oe dwa 2 100000 td3oe_dwa_seed2
+td3oe teb 1 100000 td3oe_teb_seed1
 td3oe dwa 3 100000 td3oe_dwa_seed3
 td3oe dwa 1 50000 abl_gmax2_5e4 gmax2
 td3oe dwa 1 50000 abl_oldworld_5e4 oldworld
-td3oe teb 1 100000 td3oe_teb_seed1
 td3oe teb 2 100000 td3oe_teb_seed2
 td3oe teb 3 100000 td3oe_teb_seed3
 td3 dwa 1 100000 td3_dwa_seed1
