@@ -217,7 +217,7 @@ pub fn fig4_steps_proximity(rows: &[CompareRow]) -> Result<String, FigureError> 
         "steps",
         bars(|r| &r.steps),
         "Proximity risk",
-        "% of steps with clearance < 0.5 m",
+        "% of steps near an obstacle (< 0.5 m)",
         bars(|r| &r.proximity),
     )
 }
