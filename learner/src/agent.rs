@@ -295,10 +295,7 @@ impl Td3Oe {
         // the target critic's, so the features of s' are computed once for both.
         let next_obs = rows(&b.next_obs)?;
         let f_next = self.critic_target.features_pooled(&next_obs)?;
-        let pi_next = match self.net.encoders {
-            Encoders::Shared => self.actor_target.act_from_features(&f_next)?,
-            Encoders::Separate => self.actor_target.forward_pooled(&next_obs)?,
-        };
+        let pi_next = self.policy_of(&self.actor_target, &next_obs, &f_next)?;
         let a_next = smoothed_target_action(
             &pi_next,
             &rows(noise)?,
@@ -405,6 +402,16 @@ impl Td3Oe {
 }
 
 impl Td3Oe {
+    /// pi(s) of `actor` (the online or the target one) for pooled `obs`: with a
+    /// shared encoder from `critic_features`, the matching critic's features of
+    /// the same rows, already computed; otherwise through the actor's own encoder.
+    fn policy_of(&self, actor: &Actor, obs: &Tensor, critic_features: &Tensor) -> Result<Tensor> {
+        match self.net.encoders {
+            Encoders::Shared => actor.act_from_features(critic_features),
+            Encoders::Separate => actor.forward_pooled(obs),
+        }
+    }
+
     /// Algorithm 1 line 10: the actor loss (Eq. 4, or TD3's -mean Q1 without the
     /// expert term) and its gradients, on the critic step's shards: `features[i]`
     /// are the critic's detached features of rows `shards[i]` of the batch `obs`.
@@ -424,10 +431,7 @@ impl Td3Oe {
     ) -> Result<(GradStore, ActorStep)> {
         let n: usize = shards.iter().map(|s| s.1).sum();
         let forward: Vec<(Tensor, Tensor)> = on_shards(shards, |i, start, len| {
-            let pi = match self.net.encoders {
-                Encoders::Shared => self.actor.act_from_features(features[i])?,
-                Encoders::Separate => self.actor.forward_pooled(&obs.narrow(0, start, len)?)?,
-            }; // [len, A]
+            let pi = self.policy_of(&self.actor, &obs.narrow(0, start, len)?, features[i])?; // [len, A]
             let q_pi = self.critic.q1(features[i], &pi)?; // [len, 1]
             Ok((pi, q_pi))
         })?;

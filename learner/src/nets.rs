@@ -79,11 +79,12 @@ impl NetConfig {
     /// 2 tanh(.) on both commands. The paper gives no layer sizes (the authors'
     /// `models/conv_gru.py` is not published): these are Tether's.
     pub fn paper() -> NetConfig {
+        const MAX_ACTION: f32 = 2.0;
         NetConfig {
             encoders: Encoders::Separate,
-            command_box: CommandBox::Symmetric(2.0),
-            action_low: vec![-2.0, -2.0],
-            action_high: vec![2.0, 2.0],
+            command_box: CommandBox::Symmetric(MAX_ACTION),
+            action_low: vec![-MAX_ACTION; 2],
+            action_high: vec![MAX_ACTION; 2],
             ..NetConfig::tether_v1()
         }
     }
@@ -656,12 +657,22 @@ impl TwinCritic {
         }
     }
 
+    /// Q1's and Q2's features [B, F] out of [`TwinCritic::features`] (the
+    /// same tensor twice with a shared encoder).
+    fn per_head(&self, features: &Tensor) -> Result<[Tensor; 2]> {
+        match self.encoder_q2 {
+            None => Ok([features.clone(), features.clone()]),
+            Some(_) => {
+                let f = self.feature_dim;
+                Ok([features.narrow(1, 0, f)?, features.narrow(1, f, f)?])
+            }
+        }
+    }
+
     /// Q1's features out of [`TwinCritic::features`].
     pub fn q1_features(&self, features: &Tensor) -> Result<Tensor> {
-        match self.encoder_q2 {
-            None => Ok(features.clone()),
-            Some(_) => features.narrow(1, 0, self.feature_dim),
-        }
+        let [f1, _] = self.per_head(features)?;
+        Ok(f1)
     }
 
     /// The twin heads' input: [f, a], or [f1, a, f2, a] with an encoder each.
@@ -669,8 +680,7 @@ impl TwinCritic {
         match self.encoder_q2 {
             None => Tensor::cat(&[features, action], 1), // [B, F + A]
             Some(_) => {
-                let f = self.feature_dim;
-                let (f1, f2) = (features.narrow(1, 0, f)?, features.narrow(1, f, f)?);
+                let [f1, f2] = self.per_head(features)?;
                 Tensor::cat(&[&f1, action, &f2, action], 1) // [B, 2(F + A)]
             }
         }
@@ -733,21 +743,9 @@ impl TwinCritic {
         action: &Tensor,
     ) -> Result<CriticEval> {
         let a_dim = action.dim(1)?;
-        let (x1, x2) = match self.encoder_q2 {
-            None => {
-                let x = Tensor::cat(&[features, action], 1)?;
-                (x.clone(), x)
-            }
-            Some(_) => {
-                let f = self.feature_dim;
-                (
-                    Tensor::cat(&[&features.narrow(1, 0, f)?, action], 1)?,
-                    Tensor::cat(&[&features.narrow(1, f, f)?, action], 1)?,
-                )
-            }
-        };
-        let t1 = self.q1.trace(&x1)?;
-        let t2 = self.q2.trace(&x2)?;
+        let [f1, f2] = self.per_head(features)?;
+        let t1 = self.q1.trace(&Tensor::cat(&[&f1, action], 1)?)?;
+        let t2 = self.q2.trace(&Tensor::cat(&[&f2, action], 1)?)?;
         Ok(CriticEval {
             grad1: self.q1.input_gradient(&t1, self.feature_dim, a_dim)?,
             grad2: self.q2.input_gradient(&t2, self.feature_dim, a_dim)?,

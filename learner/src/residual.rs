@@ -355,7 +355,7 @@ impl ResidualSac {
         let diff = (a_det - &b.expert)?;
         let dev2: Vec<f32> = diff.sqr()?.sum(1)?.sqrt()?.to_vec1()?;
         let dev_inf = diff.abs()?.max_keepdim(1)?.max_all()?.to_scalar::<f32>()? as f64;
-        let eps = rho as f32;
+
         Ok(ResidualStats {
             critic_loss: closs.to_scalar::<f32>()? as f64,
             actor_loss: aloss.to_scalar::<f32>()? as f64,
@@ -363,7 +363,8 @@ impl ResidualSac {
             entropy: -(logp.mean_all()?.to_scalar::<f32>()? as f64),
             deviation_mean: dev2.iter().map(|v| *v as f64).sum::<f64>() / n as f64,
             deviation_max: dev2.iter().fold(0.0f64, |a, v| a.max(*v as f64)),
-            fraction_above_eps_max: dev2.iter().filter(|v| **v > eps).count() as f64 / n as f64,
+            fraction_above_eps_max: dev2.iter().filter(|v| **v > rho as f32).count() as f64
+                / n as f64,
             deviation_inf_max: dev_inf,
             critic_grad_norm,
         })

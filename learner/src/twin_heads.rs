@@ -87,14 +87,18 @@ impl TwinHeads {
         }
     }
 
+    /// The first column of head `head`'s input in x [B, x_width].
+    fn x_offset(&self, head: usize) -> usize {
+        if self.per_head_inputs {
+            head * self.input
+        } else {
+            0
+        }
+    }
+
     /// Head `head`'s input columns of x [B, x_width].
     fn x_of<'a>(&self, x: &'a [f32], b: usize, head: usize) -> Mat<'a> {
-        let m = Mat::rows(x, b, self.x_width());
-        if self.per_head_inputs {
-            m.columns(head * self.input, self.input)
-        } else {
-            m
-        }
+        Mat::rows(x, b, self.x_width()).columns(self.x_offset(head), self.input)
     }
 
     /// Length P of one head's packed parameters.
@@ -336,13 +340,8 @@ impl CustomOp2 for TwinHeads {
                 true,
             );
             column_sums(&dz1, h1, db1);
-            let dx_head = if self.per_head_inputs {
-                MatMut::rows(&mut dx, b, xw).columns(head * d, d)
-            } else {
-                MatMut::rows(&mut dx, b, d)
-            };
             gemm_into(
-                dx_head,
+                MatMut::rows(&mut dx, b, xw).columns(self.x_offset(head), d),
                 Mat::rows(&dz1, b, h1),
                 Mat::rows(p.w1, h1, d),
                 true,

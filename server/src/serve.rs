@@ -50,10 +50,8 @@ pub struct ServeConfig {
 impl ServeConfig {
     /// Settings that cannot serve anything, refused before the node starts.
     pub fn validate(&self) -> Result<(), RegionError> {
-        if let Some(e) = self.eps_max
-            && !(e.is_finite() && e > 0.0)
-        {
-            return Err(RegionError::Radius(e));
+        if let Some(e) = self.eps_max {
+            TrustRegion::new(e, self.default_limits)?;
         }
         Ok(())
     }

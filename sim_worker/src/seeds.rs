@@ -136,16 +136,22 @@ fn proximity_of(e: &EpisodeMetrics) -> Option<f64> {
     Some(e.proximity_pct)
 }
 
-fn versus(seeds: &[&[EpisodeMetrics]], base: &[EpisodeMetrics], metric: Metric) -> Option<Versus> {
+/// `ours` against the baseline's episodes: `ours.mean` (the mean over seeds)
+/// for the delta, each seed's sample for Welch, the episode pairs for the
+/// pooled paired test.
+fn versus(
+    seeds: &[&[EpisodeMetrics]],
+    ours: &OverSeeds,
+    base: &[EpisodeMetrics],
+    metric: Metric,
+) -> Option<Versus> {
     let base_v: Vec<f64> = base.iter().filter_map(metric).collect();
     let base_mean = summarize95(&base_v).ok()?.mean;
     let mut welch_p = Vec::new();
     let (mut a, mut b) = (Vec::new(), Vec::new());
-    let mut means = Vec::new();
     for run in seeds {
         let v: Vec<f64> = run.iter().filter_map(metric).collect();
         welch_p.push(welch_t_test(&v, &base_v).ok()?.p);
-        means.push(summarize95(&v).ok()?.mean);
         for (x, y) in run.iter().zip(base) {
             if let (Some(x), Some(y)) = (metric(x), metric(y)) {
                 a.push(x);
@@ -153,9 +159,8 @@ fn versus(seeds: &[&[EpisodeMetrics]], base: &[EpisodeMetrics], metric: Metric) 
             }
         }
     }
-    let mean = means.iter().sum::<f64>() / means.len() as f64;
     Some(Versus {
-        delta_pct: stats::delta_percent(mean, base_mean),
+        delta_pct: stats::delta_percent(ours.mean, base_mean),
         welch_p,
         paired_p: paired_t_test(&a, &b).ok()?.p,
         pairs: a.len(),
@@ -256,6 +261,8 @@ fn row(
             .collect()
     };
     let eps: Vec<&[EpisodeMetrics]> = runs.iter().map(|(_, r)| *r).collect();
+    let steps = over_seeds(&per(steps_of));
+    let proximity = over_seeds(&per(proximity_of));
     let stuck: Vec<f64> = eps.iter().map(|r| stuck_pct(r)).collect();
     let count = |f: &dyn Fn(&EpisodeMetrics) -> bool| -> Vec<usize> {
         eps.iter()
@@ -266,10 +273,14 @@ fn row(
         method: method.to_string(),
         seeds: runs.iter().map(|(s, _)| *s).collect(),
         episodes_per_seed,
-        steps: over_seeds(&per(steps_of)),
-        steps_vs: against.and_then(|b| versus(&eps, b, steps_of)),
-        proximity_pct: over_seeds(&per(proximity_of)),
-        proximity_vs: against.and_then(|b| versus(&eps, b, proximity_of)),
+        steps_vs: against
+            .zip(steps.as_ref())
+            .and_then(|(b, o)| versus(&eps, o, b, steps_of)),
+        proximity_vs: against
+            .zip(proximity.as_ref())
+            .and_then(|(b, o)| versus(&eps, o, b, proximity_of)),
+        steps,
+        proximity_pct: proximity,
         stuck_pct_mean: stuck.iter().sum::<f64>() / stuck.len().max(1) as f64,
         stuck_pct: stuck,
         aborted: count(&|e| e.outcome.is_aborted()),
@@ -279,6 +290,23 @@ fn row(
             .map(|r| r.iter().map(|e| e.collisions).sum())
             .collect(),
         rmse: over_seeds(&per(|e| Some(e.rmse))),
+    }
+}
+
+/// The episodes of each evaluation directory (`eval --out DIR`).
+pub fn read_evaluations(
+    dirs: &[std::path::PathBuf],
+) -> Result<Vec<Vec<EpisodeMetrics>>, artifacts::FileError> {
+    dirs.iter()
+        .map(|d| artifacts::read_jsonl(&artifacts::eval_dir::EvalDir::new(d).episodes()))
+        .collect()
+}
+
+/// The paper's Table I rows of a planner.
+pub fn paper_rows(planner: crate::planner::PlannerKind) -> &'static [PaperRow] {
+    match planner {
+        crate::planner::PlannerKind::Dwa => &PAPER_DWA,
+        crate::planner::PlannerKind::Teb => &PAPER_TEB,
     }
 }
 

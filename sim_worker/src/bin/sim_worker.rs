@@ -637,21 +637,12 @@ fn run(cli: Cli) -> Result<()> {
             paper,
             json,
         } => {
-            let mut all = Vec::new();
-            for dir in &evals {
-                let d = artifacts::eval_dir::EvalDir::new(dir);
-                let eps: Vec<eval::EpisodeMetrics> = artifacts::read_jsonl(&d.episodes())
-                    .with_context(|| format!("reading the episodes of {}", dir.display()))?;
-                all.push(eps);
-            }
-            let rows = sim_worker::seeds::seed_table(&all, &baseline)?;
-            let paper_rows = paper.map(|p| match p {
-                PlannerKind::Dwa => &sim_worker::seeds::PAPER_DWA[..],
-                PlannerKind::Teb => &sim_worker::seeds::PAPER_TEB[..],
-            });
+            use sim_worker::seeds;
+            let all = seeds::read_evaluations(&evals).context("reading the evaluations")?;
+            let rows = seeds::seed_table(&all, &baseline)?;
             print!(
                 "{}",
-                sim_worker::seeds::format_seed_table(&rows, paper_rows)
+                seeds::format_seed_table(&rows, paper.map(seeds::paper_rows))
             );
             if let Some(p) = json {
                 artifacts::write_json_atomic(&p, &rows)?;
