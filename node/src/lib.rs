@@ -5,7 +5,11 @@
 //! included).
 //!
 //! Tether runs on explicit endpoints: multicast and gossip scouting are off
-//! unless a zenoh configuration file says otherwise.
+//! unless a zenoh configuration file says otherwise. Before a session opens,
+//! [`security::check`] refuses any link another host could reach that is not
+//! mutually authenticated TLS, unless `--insecure-network` waives it.
+
+pub mod security;
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -29,6 +33,10 @@ pub struct ZenohArgs {
     /// ZENOH_CONFIG names one too).
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// Allow plain (unencrypted, unauthenticated) zenoh links off loopback,
+    /// and multicast scouting: only on a network you trust.
+    #[arg(long)]
+    pub insecure_network: bool,
 }
 
 /// Which side of the default endpoint a process is on.
@@ -54,6 +62,7 @@ impl ZenohArgs {
             config_file: self.zenoh_config.clone(),
             listen: or_default(&self.listen, side == Side::Listen),
             connect: or_default(&self.connect, side == Side::Connect),
+            insecure_network: self.insecure_network,
         }
     }
 }
@@ -65,6 +74,8 @@ pub struct Endpoints {
     pub config_file: Option<PathBuf>,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// Waive [`security::check`]'s refusals (each is logged as a warning).
+    pub insecure_network: bool,
 }
 
 impl Endpoints {
@@ -100,6 +111,8 @@ pub enum NodeError {
         #[source]
         source: zenoh::Error,
     },
+    #[error(transparent)]
+    Insecure(#[from] security::NetworkPolicyError),
     #[error("opening the zenoh session: {0}")]
     Open(#[source] zenoh::Error),
     #[error("declaring {what} on {key}: {source}")]
@@ -114,8 +127,17 @@ pub enum NodeError {
 /// The file if given (or `ZENOH_CONFIG`), else a peer listening on `listen`
 /// and connecting to `connect`, with multicast and gossip scouting off and
 /// connections retried every 250 ms–1 s, so a process that starts before its
-/// peer, or outlives its restart, finds it again quickly.
+/// peer, or outlives its restart, finds it again quickly. Either way it must
+/// pass [`security::check`].
 pub fn zenoh_config(e: &Endpoints) -> Result<zenoh::Config, NodeError> {
+    let c = unchecked_config(e)?;
+    for waiver in security::check(&c, e.insecure_network)? {
+        tracing::warn!("--insecure-network: {waiver}");
+    }
+    Ok(c)
+}
+
+fn unchecked_config(e: &Endpoints) -> Result<zenoh::Config, NodeError> {
     let env_file = std::env::var_os("ZENOH_CONFIG").map(PathBuf::from);
     if let Some(path) = e.config_file.clone().or(env_file) {
         return zenoh::Config::from_file(&path)

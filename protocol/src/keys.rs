@@ -42,8 +42,14 @@ pub fn valid_name(s: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-' || b == b'.')
 }
 
-/// A robot's topics: `scan`, `odom`, `waypoint`, `expert_cmd` (the body
-/// publishes), `cmd_vel` (the robot agent publishes).
+/// What a robot's body publishes and its agent subscribes to.
+pub const ROBOT_SENSORS: [&str; 4] = ["scan", "odom", "waypoint", "expert_cmd"];
+
+/// What a robot's agent publishes and its body executes.
+pub const ROBOT_COMMAND: &str = "cmd_vel";
+
+/// A robot's topics: [`ROBOT_SENSORS`] (the body publishes) and
+/// [`ROBOT_COMMAND`] (the robot agent publishes).
 pub fn robot(id: &str, topic: &str) -> String {
     format!("{PREFIX}/robot/{id}/{topic}")
 }

@@ -106,7 +106,7 @@ fn run(cli: Cli) -> Result<()> {
     let _token = node::alive(&session, "robot", &cli.robot)?;
     let (tx, rx) = channel::<Event>();
     let mut subs = Vec::new();
-    for topic in ["scan", "odom", "waypoint", "expert_cmd"] {
+    for topic in keys::ROBOT_SENSORS {
         let tx = tx.clone();
         subs.push(
             session
@@ -123,7 +123,7 @@ fn run(cli: Cli) -> Result<()> {
         );
     }
     let cmd_pub = session
-        .declare_publisher(keys::robot(&cli.robot, "cmd_vel"))
+        .declare_publisher(keys::robot(&cli.robot, keys::ROBOT_COMMAND))
         .wait()
         .map_err(|e| anyhow!("publisher: {e}"))?;
     let act_key = keys::act(&cli.model);

@@ -88,9 +88,9 @@ pub fn bench_act(
     let server = std::thread::spawn(move || serve(cfg, &|| s2.load(Ordering::Relaxed)));
     let open = |listen: Vec<String>, connect: Vec<String>| {
         node::open(&node::Endpoints {
-            config_file: None,
             listen,
             connect,
+            ..Default::default()
         })
     };
     let echo = open(vec![echo_ep.clone()], vec![])?;

@@ -592,15 +592,16 @@ impl Body {
                     source,
                 })
         };
+        let [scan, odom, waypoint, expert] = keys::ROBOT_SENSORS;
         let (scan_p, odom_p, wp_p, expert_p) = (
-            publisher("scan")?,
-            publisher("odom")?,
-            publisher("waypoint")?,
-            publisher("expert_cmd")?,
+            publisher(scan)?,
+            publisher(odom)?,
+            publisher(waypoint)?,
+            publisher(expert)?,
         );
         let (tx, rx) = std::sync::mpsc::channel::<protocol::Twist>();
         let _cmd = session
-            .declare_subscriber(k("cmd_vel"))
+            .declare_subscriber(k(keys::ROBOT_COMMAND))
             .callback(move |s| match Message::decode(&s.payload().to_bytes()) {
                 Ok(Message::Twist(t)) => {
                     let _ = tx.send(t);
