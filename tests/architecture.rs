@@ -76,6 +76,7 @@ fn the_crate_graph_is_the_documented_one() {
         ("sim_worker", &["protocol", "stats", "artifacts", "node"]),
         ("learner", &["sim_worker", "protocol", "artifacts"]),
         ("robot_agent", &["protocol", "node"]),
+        ("deploy", &["protocol", "node"]),
         ("survey", &["stats", "artifacts"]),
         ("web", &["survey"]),
         (

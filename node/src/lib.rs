@@ -236,6 +236,7 @@ pub fn query(
             key: key.to_string(),
             source,
         })?;
+    let t0 = std::time::Instant::now();
     match replies.recv_timeout(deadline) {
         Ok(Some(r)) => match r.result() {
             Ok(s) => Ok(s.payload().to_bytes().to_vec()),
@@ -244,6 +245,9 @@ pub fn query(
             )),
         },
         Ok(None) => Err(QueryError::Timeout(deadline)),
+        // zenoh ends the query at its own timeout (the same deadline) by
+        // closing the channel: that is a timeout too, not "nobody answers".
+        Err(_) if t0.elapsed() >= deadline.mul_f64(0.9) => Err(QueryError::Timeout(deadline)),
         Err(_) => Err(QueryError::NoAnswer),
     }
 }

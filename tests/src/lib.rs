@@ -6,6 +6,8 @@
 //! executables (server, sim_worker and robot_agent all have integration tests,
 //! so cargo builds their binaries before running any test).
 
+pub mod netns;
+
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
