@@ -11,7 +11,11 @@
 //!   this expert command and inside the robot's velocity limits (checked again
 //!   here: defence in depth) (`finish_step`);
 //! - otherwise the expert's command is published (always inside the trust
-//!   region), with the reason, until the server answers again;
+//!   region), with the reason, until the server answers again; an expert
+//!   command outside the robot's velocity limits is clamped into them first,
+//!   the reason saying so (`fallback`);
+//! - an expert command that is not finite stops the robot: there is no trust
+//!   region without its centre (`begin_step`);
 //! - a scan, odometry or waypoint older than `stale_after` (or never received)
 //!   publishes zero velocity instead;
 //! - no expert command for `stale_after` (the planner is gone) publishes zero
@@ -177,6 +181,15 @@ impl Agent {
     /// sensors are stale.
     pub fn begin_step(&mut self, expert: &Twist, now: Duration) -> Result<ActRequest, Twist> {
         self.last_expert = now;
+        if !(expert.v.is_finite() && expert.w.is_finite()) {
+            return Err(self.stop(
+                expert.seq,
+                format!(
+                    "the expert command ({}, {}) is not finite",
+                    expert.v, expert.w
+                ),
+            ));
+        }
         if let Some(reason) = self.stale(now) {
             return Err(self.stop(expert.seq, reason));
         }
@@ -224,14 +237,28 @@ impl Agent {
         }
     }
 
-    fn fallback(&mut self, expert: &Twist, reason: String) -> Twist {
+    fn fallback(&mut self, expert: &Twist, mut reason: String) -> Twist {
+        let e = [expert.v, expert.w];
+        if !(e[0].is_finite() && e[1].is_finite()) {
+            return self.stop(
+                expert.seq,
+                format!("{reason}; the expert command is not finite"),
+            );
+        }
+        let [v, w] = self.cfg.limits.clamp(e);
+        if [v, w] != e {
+            reason = format!(
+                "{reason}; the expert command ({:.3}, {:.3}) was clamped into the velocity limits",
+                e[0], e[1]
+            );
+        }
         self.counts.fallback += 1;
         self.mode = Mode::Fallback(reason.clone());
         Twist {
             seq: expert.seq,
             stamp_us: 0,
-            v: expert.v,
-            w: expert.w,
+            v,
+            w,
             source: CommandSource::Fallback,
             reason,
         }
@@ -552,5 +579,42 @@ mod tests {
             Ok::<_, &str>(reply(req.request_id, [0.9, 0.0], ActStatus::Policy)),
         );
         assert_eq!(t.source, CommandSource::Fallback);
+    }
+
+    #[test]
+    fn an_expert_outside_the_limits_is_clamped_when_it_is_executed() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        let mut e = expert(1);
+        (e.v, e.w) = (1.4, -2.0);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert_eq!((t.v, t.w, t.source), (1.0, -1.5, CommandSource::Fallback));
+        assert!(t.reason.contains("clamped"), "{}", t.reason);
+        // The server's own expert answer is executed clamped too.
+        let req = a.begin_step(&e, ms(2)).unwrap();
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, &str>(reply(req.request_id, [1.0, -1.5], ActStatus::Expert)),
+        );
+        assert_eq!((t.v, t.w, t.source), (1.0, -1.5, CommandSource::Fallback));
+        // Inside the limits nothing changes.
+        let e = expert(2);
+        let req = a.begin_step(&e, ms(3)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert_eq!((t.v, t.w), (e.v, e.w));
+        assert!(!t.reason.contains("clamped"), "{}", t.reason);
+    }
+
+    #[test]
+    fn a_non_finite_expert_stops_the_robot() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        let mut e = expert(1);
+        e.w = f64::NAN;
+        let t = a.begin_step(&e, ms(1)).unwrap_err();
+        assert_eq!((t.v, t.w, t.source), (0.0, 0.0, CommandSource::Stop));
+        assert!(t.reason.contains("not finite"), "{}", t.reason);
     }
 }

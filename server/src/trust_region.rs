@@ -8,6 +8,10 @@
 //! small SOCP, solved with clarabel. Whatever the solver returns is pulled back
 //! into the ball and the box (when a_e is inside the box, clamping never leaves
 //! the ball), so the bound holds exactly, not to solver tolerance.
+//!
+//! An expert action outside the velocity box certifies nothing: the reply is
+//! that action clamped into the box (what the robot can execute), marked as
+//! the expert's, with its reason. A non-finite expert action is a stop.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -104,7 +108,16 @@ impl TrustRegion {
             };
         }
         if !self.in_box(e) {
-            return self.expert(e, "the expert action is outside the velocity limits");
+            // The robot cannot execute it: hand back the nearest command it can.
+            let c = self.clamp(e);
+            return Projection {
+                action: c,
+                kind: ProjectionKind::Expert(format!(
+                    "the expert action ({:.3}, {:.3}) is outside the velocity limits: clamped",
+                    e[0], e[1]
+                )),
+                deviation: norm(c, e),
+            };
         }
         if !(raw[0].is_finite() && raw[1].is_finite()) {
             return self.expert(e, "the policy output is not finite");
@@ -242,8 +255,11 @@ mod tests {
         let p = tr.project([f64::NAN, 0.0], [0.3, 0.1]);
         assert_eq!(p.action, [0.3, 0.1]);
         assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("not finite")));
-        let p = tr.project([0.3, 0.0], [5.0, 0.0]);
-        assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("outside")));
+        // An expert the robot cannot execute comes back clamped into its limits.
+        let p = tr.project([0.3, 0.0], [5.0, -2.0]);
+        assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("clamped")));
+        assert_eq!(p.action, [tr.high[0], tr.low[1]]);
+        assert!((p.deviation - (4.0f64.powi(2) + 0.5f64.powi(2)).sqrt()).abs() < 1e-12);
         let p = tr.project([0.3, 0.0], [f64::NAN, 0.0]);
         assert_eq!(p.action, [0.0, 0.0]);
         assert!(TrustRegion::new(0.0, VelocityLimits::PAPER).is_err());
