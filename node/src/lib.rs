@@ -10,6 +10,7 @@
 //! mutually authenticated TLS, unless `--insecure-network` waives it.
 
 pub mod security;
+pub mod shutdown;
 
 use std::path::PathBuf;
 use std::time::Duration;

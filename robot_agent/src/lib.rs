@@ -20,6 +20,7 @@
 //!   publishes zero velocity instead;
 //! - no expert command for `stale_after` (the planner is gone) publishes zero
 //!   velocity, once per `stale_after` while it lasts (`tick`);
+//! - an agent asked to stop publishes zero velocity last (`shutdown`);
 //! - the observation is assembled by protocol's one function, the simulator's
 //!   too ([`protocol::observation`]); a pose jump larger than `reset_jump`
 //!   restarts the scan window (a new episode, a relocalisation).
@@ -222,6 +223,12 @@ impl Agent {
             0,
             format!("no expert command for {} ms", silent.as_millis()),
         ))
+    }
+
+    /// The last command of an agent that is asked to stop (SIGINT, SIGTERM):
+    /// zero velocity, so the robot does not go on with its last command.
+    pub fn shutdown(&mut self) -> Twist {
+        self.stop(0, "the robot agent is stopping".into())
     }
 
     fn stop(&mut self, seq: u64, reason: String) -> Twist {
@@ -616,5 +623,13 @@ mod tests {
         let t = a.begin_step(&e, ms(1)).unwrap_err();
         assert_eq!((t.v, t.w, t.source), (0.0, 0.0, CommandSource::Stop));
         assert!(t.reason.contains("not finite"), "{}", t.reason);
+    }
+
+    #[test]
+    fn a_stopping_agent_leaves_the_robot_still() {
+        let mut a = Agent::new(cfg());
+        ready(&mut a, ms(0));
+        let t = a.shutdown();
+        assert_eq!((t.v, t.w, t.source), (0.0, 0.0, CommandSource::Stop));
     }
 }

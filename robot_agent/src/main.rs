@@ -151,7 +151,13 @@ fn run(cli: Cli) -> Result<()> {
             Err(e) => tracing::error!("cmd_vel not encodable: {e}"),
         }
     };
+    let signals = node::shutdown::stop_on_signals()?;
     loop {
+        if signals.stopped() {
+            // Leave the robot still, not on its last command.
+            publish(agent.shutdown());
+            break;
+        }
         if cli
             .duration_s
             .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
@@ -236,6 +242,13 @@ fn run(cli: Cli) -> Result<()> {
         c.stop,
         c.bad_sensor_messages
     );
+    drop(subs);
+    drop(cmd_pub);
+    // Closing flushes what is queued, the last stop command included.
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the session: {e}"))?;
     Ok(())
 }
 

@@ -662,13 +662,16 @@ impl Body {
                         reason: String::new(),
                     }),
                 )?;
-                // The command for this step: the one carrying this seq, before the period ends.
+                // The command for this step: the one carrying this seq, before
+                // the period ends; or an unsequenced stop (seq 0: the agent
+                // lost its planner, or is shutting down), which holds now.
                 let mut cmd: Option<protocol::Twist> = None;
                 let until = t0 + cfg.period;
                 while cmd.is_none() {
                     let left = until.saturating_duration_since(Instant::now());
                     match rx.recv_timeout(left) {
                         Ok(t) if t.seq == seq => cmd = Some(t),
+                        Ok(t) if t.seq == 0 && t.source == CommandSource::Stop => cmd = Some(t),
                         Ok(_) => {} // a late answer to an earlier step
                         Err(_) => break,
                     }

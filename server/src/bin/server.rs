@@ -433,8 +433,11 @@ fn run(cli: Cli) -> Result<()> {
                 });
             }
             let t0 = Instant::now();
+            // SIGINT/SIGTERM: stop serving, save a training run, exit (the
+            // portal thread ends with the process).
+            let signals = node::shutdown::stop_on_signals()?;
             Ok(server::serve::serve_with_state(cfg, state, &|| {
-                duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
+                signals.stopped() || duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
             })?)
         }
         Cmd::Train {

@@ -288,7 +288,8 @@ fn run(cli: Cli) -> Result<()> {
             c.batch = batch;
             c.world = cfg;
             let w = sim_worker::remote::TrainWorker::new(c, map)?;
-            let r = w.run(&|| false)?;
+            let signals = node::shutdown::stop_on_signals()?;
+            let r = w.run(&|| signals.stopped())?;
             tracing::info!(
                 "worker {worker}: {} steps, {} episodes, {} transitions acknowledged, {} deferred, actor v{}",
                 r.env_steps,
@@ -324,7 +325,8 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 map,
             )?;
-            let r = b.run(&|| false)?;
+            let signals = node::shutdown::stop_on_signals()?;
+            let r = b.run(&|| signals.stopped())?;
             tracing::info!(
                 "{} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
                 r.steps,

@@ -1,0 +1,144 @@
+//! SIGTERM and SIGINT stop every binary cleanly within 5 s: the server with
+//! its portal, zenoh node and training hub (which saves the run part-way),
+//! a sim worker, the robot agent (which leaves the robot still) and the
+//! simulated body.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+use system_tests::*;
+
+fn signal(p: &Proc, sig: &str) {
+    let status = Command::new("kill")
+        .args([&format!("-{sig}"), &p.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+/// Sends `sig`, then waits at most 5 s for a clean exit.
+fn stops_cleanly(p: &mut Proc, sig: &str) {
+    let t0 = Instant::now();
+    signal(p, sig);
+    let status = p.wait_exit(Duration::from_secs(5));
+    assert!(
+        status.success(),
+        "{} after {sig}: {status}\n{}",
+        p.name,
+        p.log_text()
+    );
+    eprintln!("{} stopped {:?} after {sig}", p.name, t0.elapsed());
+}
+
+#[test]
+fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
+    let ort = ort_dylib();
+    let dir = temp_dir("shutdown");
+    write_model(&dir.join("models"), "pilot", 3);
+    std::fs::write(
+        dir.join("train.toml"),
+        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
+    )
+    .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let agent_ep = format!("tcp/127.0.0.1:{}", free_port());
+    let (hport, pport) = (free_port(), free_port());
+    let budget = 100_000u64;
+    let mut server = Proc::spawn(
+        "server",
+        Command::new(bin("server"))
+            .env("ORT_DYLIB_PATH", &ort)
+            .env("TETHER_ADMIN_PASSWORD", "a long enough password")
+            .args(["serve", "--listen", &endpoint])
+            .args(["--http", &format!("127.0.0.1:{hport}")])
+            .args(["--portal", &format!("127.0.0.1:{pport}")])
+            .arg("--database")
+            .arg(format!("sqlite://{}", dir.join("portal.db").display()))
+            .arg("--media")
+            .arg(dir.join("media"))
+            .arg("--runs")
+            .arg(dir.join("runs"))
+            .arg("--models")
+            .arg(dir.join("models"))
+            .arg("--models-dir")
+            .arg(dir.join("models"))
+            .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
+            .args(["--updates", &budget.to_string()])
+            .arg("--config")
+            .arg(dir.join("train.toml"))
+            .arg("--out")
+            .arg(dir.join("run")),
+        &dir,
+    );
+    let limit = Duration::from_secs(120);
+    wait_for("the server's model", limit, || {
+        readyz(hport).filter(|r| r["models"]["pilot"]["version"] == 1)
+    });
+    wait_for_portal(pport);
+    let mut worker = Proc::spawn(
+        "worker",
+        Command::new(bin("sim_worker"))
+            .env("ORT_DYLIB_PATH", &ort)
+            .args(["train", "--run", "dist", "--worker", "w1", "--seed", "1"])
+            .args(["--batch", "32", "--connect", &endpoint])
+            .arg("--report")
+            .arg(dir.join("w1.json")),
+        &dir,
+    );
+    let mut agent = Proc::spawn(
+        "agent",
+        Command::new(bin("robot_agent"))
+            .args(["--robot", "r1", "--model", "pilot"])
+            .args(["--connect", &endpoint, "--listen", &agent_ep]),
+        &dir,
+    );
+    let mut body = Proc::spawn(
+        "body",
+        Command::new(bin("sim_worker"))
+            .args(["body", "--robot", "r1", "--connect", &agent_ep])
+            .args(["--period-ms", "100", "--max-steps", "100000"])
+            .arg("--report")
+            .arg(dir.join("body.json")),
+        &dir,
+    );
+    wait_for("training updates", limit, || {
+        readyz(hport).filter(|r| r["training"]["updates"].as_u64() > Some(50))
+    });
+    std::thread::sleep(Duration::from_secs(2));
+
+    // The agent first: its last command is a stop, which the body executes.
+    stops_cleanly(&mut agent, "INT");
+    assert!(
+        agent.log_text().contains("stopping"),
+        "{}",
+        agent.log_text()
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    stops_cleanly(&mut body, "TERM");
+    let b: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("body.json")).unwrap()).unwrap();
+    assert!(b["stop"].as_u64().unwrap() >= 1, "{b}");
+    assert!(
+        b["policy"].as_u64().unwrap() + b["projected"].as_u64().unwrap() > 0,
+        "{b}"
+    );
+
+    stops_cleanly(&mut worker, "TERM");
+    let w: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("w1.json")).unwrap()).unwrap();
+    assert!(w["transitions_acked"].as_u64().unwrap() > 0, "{w}");
+
+    // The server, portal and hub together; the run is saved part-way.
+    stops_cleanly(&mut server, "TERM");
+    assert!(
+        http_get(pport, "/admin/login").is_none(),
+        "the portal outlived its server"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
+            .unwrap();
+    let updates = summary["updates"].as_u64().unwrap();
+    assert!(updates > 50 && updates < budget, "{summary}");
+    assert!(dir.join("run/checkpoint/meta.json").exists());
+    assert!(dir.join("run/model.onnx").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
