@@ -159,7 +159,7 @@ fn check(c: &Case, id: u64) -> Result<bool, TestCaseError> {
             true
         }
         Message::ErrorReply(e) => {
-            prop_assert!([400, 404, 409, 503].contains(&e.code), "{e:?}");
+            prop_assert!([400, 404, 409, 422, 503].contains(&e.code), "{e:?}");
             prop_assert!(!e.message.is_empty());
             false
         }

@@ -288,4 +288,36 @@ mod tests {
         let err = write_deployment(&d, Path::new("/nonexistent")).unwrap_err();
         assert!(err.to_string().contains("robot id"), "{err}");
     }
+
+    /// deploy/example/ is this command's output (README's example):
+    /// `tether certs --out DIR --router-host 10.0.0.1 --robot r1 --robot r2
+    /// --install-dir /etc/tether`, configurations only.
+    #[test]
+    fn the_committed_example_is_what_the_command_writes() {
+        let dir = std::env::temp_dir().join(format!("tether-example-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let d = Deployment {
+            robots: vec!["r1".into(), "r2".into()],
+            install_dir: Some("/etc/tether".into()),
+            ..deployment()
+        };
+        let w = write_deployment(&d, &dir).unwrap();
+        let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("example");
+        for path in &w.configs {
+            let name = path.file_name().unwrap();
+            let committed = std::fs::read_to_string(example.join(name))
+                .unwrap_or_else(|e| panic!("deploy/example/{}: {e}", name.to_string_lossy()));
+            assert_eq!(
+                std::fs::read_to_string(path).unwrap(),
+                committed,
+                "deploy/example/{} is stale: regenerate it",
+                name.to_string_lossy()
+            );
+        }
+        assert_eq!(
+            std::fs::read_dir(&example).unwrap().count(),
+            w.configs.len()
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -238,7 +238,8 @@ pub struct EpisodeRecord {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ErrorReply {
     pub request_id: u64,
-    /// 400 malformed, 404 unknown model, 409 wrong size, 503 not ready.
+    /// 400 malformed, 404 unknown model, 409 wrong size, 422 no certified
+    /// action (the expert is farther than eps_max outside the limits), 503 not ready.
     pub code: u16,
     pub message: String,
 }

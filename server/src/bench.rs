@@ -223,7 +223,7 @@ pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
             ProjectionKind::Inside => 0,
             ProjectionKind::Ball => 1,
             ProjectionKind::Solver => 2,
-            ProjectionKind::Expert(_) => continue,
+            ProjectionKind::Expert(_) | ProjectionKind::Infeasible(_) => continue,
         };
         sums[k] += ns;
         counts[k] += 1;

@@ -217,13 +217,20 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                 Err(_) => [f64::NAN, f64::NAN],
             };
             let proj = region.project(raw, e);
+            if let ProjectionKind::Infeasible(why) = &proj.kind {
+                metrics.error(422);
+                error_reply(&p.query, p.request.request_id, 422, why.clone());
+                continue;
+            }
             let (status, reason) = match (&proj.kind, &outputs) {
                 (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
                 (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
                 (ProjectionKind::Ball | ProjectionKind::Solver, _) => {
                     (ActStatus::Projected, String::new())
                 }
-                (ProjectionKind::Expert(r), _) => (ActStatus::Expert, r.clone()),
+                (ProjectionKind::Expert(r) | ProjectionKind::Infeasible(r), _) => {
+                    (ActStatus::Expert, r.clone())
+                }
             };
             metrics.reply(match status {
                 ActStatus::Policy => "policy",

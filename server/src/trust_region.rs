@@ -9,9 +9,12 @@
 //! into the ball and the box (when a_e is inside the box, clamping never leaves
 //! the ball), so the bound holds exactly, not to solver tolerance.
 //!
-//! An expert action outside the velocity box certifies nothing: the reply is
-//! that action clamped into the box (what the robot can execute), marked as
-//! the expert's, with its reason. A non-finite expert action is a stop.
+//! An expert action outside the velocity box is answered with that action
+//! clamped into the box (what the robot can execute), marked as the
+//! expert's, with its reason, when the clamped action is within eps_max of
+//! it; farther out no action is certified and executable, and the projection
+//! says so (`Infeasible`: the server replies with an error). A non-finite
+//! expert action is a stop.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -36,6 +39,10 @@ pub enum ProjectionKind {
     Solver,
     /// The expert's action, with the reason.
     Expert(String),
+    /// No action is both executable and certified: the expert's action is
+    /// farther than eps_max outside the velocity box. The caller answers
+    /// with an error (the robot falls back to its own clamped expert).
+    Infeasible(String),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -108,15 +115,25 @@ impl TrustRegion {
             };
         }
         if !self.in_box(e) {
-            // The robot cannot execute it: hand back the nearest command it can.
+            // The robot cannot execute it: the nearest command it can, when
+            // that is still within eps_max of the expert.
             let c = self.clamp(e);
+            let d = norm(c, e);
+            let what = format!(
+                "the expert action ({:.3}, {:.3}) is outside the velocity limits",
+                e[0], e[1]
+            );
             return Projection {
                 action: c,
-                kind: ProjectionKind::Expert(format!(
-                    "the expert action ({:.3}, {:.3}) is outside the velocity limits: clamped",
-                    e[0], e[1]
-                )),
-                deviation: norm(c, e),
+                deviation: d,
+                kind: if d <= self.eps_max {
+                    ProjectionKind::Expert(format!("{what}: clamped"))
+                } else {
+                    ProjectionKind::Infeasible(format!(
+                        "{what} by {d:.3}, more than eps_max {}: no certified action exists",
+                        self.eps_max
+                    ))
+                },
             };
         }
         if !(raw[0].is_finite() && raw[1].is_finite()) {
@@ -255,11 +272,14 @@ mod tests {
         let p = tr.project([f64::NAN, 0.0], [0.3, 0.1]);
         assert_eq!(p.action, [0.3, 0.1]);
         assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("not finite")));
-        // An expert the robot cannot execute comes back clamped into its limits.
-        let p = tr.project([0.3, 0.0], [5.0, -2.0]);
+        // An expert the robot cannot execute comes back clamped into its
+        // limits while that stays certified, and is refused beyond.
+        let p = tr.project([0.3, 0.0], [1.2, -1.8]);
         assert!(matches!(p.kind, ProjectionKind::Expert(ref r) if r.contains("clamped")));
         assert_eq!(p.action, [tr.high[0], tr.low[1]]);
-        assert!((p.deviation - (4.0f64.powi(2) + 0.5f64.powi(2)).sqrt()).abs() < 1e-12);
+        assert!(p.deviation <= tr.eps_max);
+        let p = tr.project([0.3, 0.0], [5.0, -2.0]);
+        assert!(matches!(p.kind, ProjectionKind::Infeasible(ref r) if r.contains("no certified")));
         let p = tr.project([0.3, 0.0], [f64::NAN, 0.0]);
         assert_eq!(p.action, [0.0, 0.0]);
         assert!(TrustRegion::new(0.0, VelocityLimits::PAPER).is_err());
