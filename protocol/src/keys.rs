@@ -23,7 +23,10 @@ pub fn episodes(run: &str) -> String {
     format!("{PREFIX}/eval/{run}/episodes")
 }
 
-/// Liveliness tokens: role is `server`, `worker` or `robot`.
+/// The roles that hold liveliness tokens.
+pub const ROLES: [&str; 3] = ["server", "worker", "robot"];
+
+/// Liveliness tokens: role is one of [`ROLES`].
 pub fn alive(role: &str, id: &str) -> String {
     format!("{PREFIX}/alive/{role}/{id}")
 }

@@ -8,7 +8,9 @@ use anyhow::{Result, anyhow};
 use clap::Parser;
 use protocol::{Message, ObservationLayout, VelocityLimits, keys};
 use robot_agent::{Agent, AgentConfig, Mode};
-use std::sync::mpsc::{RecvTimeoutError, channel};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{RecvTimeoutError, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -61,6 +63,9 @@ enum Event {
     Sensor(&'static str, Vec<u8>, Instant),
 }
 
+/// Sensor messages queued for the decision loop at most.
+const EVENT_QUEUE: usize = 256;
+
 fn main() {
     node::init_logging();
     if let Err(e) = run(Cli::parse()) {
@@ -104,19 +109,23 @@ fn run(cli: Cli) -> Result<()> {
     }
     let session = node::open(&cli.zenoh.endpoints(node::Side::Connect))?;
     let _token = node::alive(&session, "robot", &cli.robot)?;
-    let (tx, rx) = channel::<Event>();
+    // Bounded: under a flood (or a stalled loop) sensor messages are dropped
+    // and counted; the newest keep coming, and stale ones would only be
+    // judged stale anyway.
+    let (tx, rx) = sync_channel::<Event>(EVENT_QUEUE);
+    let dropped = Arc::new(AtomicU64::new(0));
     let mut subs = Vec::new();
     for topic in keys::ROBOT_SENSORS {
         let tx = tx.clone();
+        let dropped = dropped.clone();
         subs.push(
             session
                 .declare_subscriber(keys::robot(&cli.robot, topic))
                 .callback(move |s| {
-                    let _ = tx.send(Event::Sensor(
-                        topic,
-                        s.payload().to_bytes().to_vec(),
-                        Instant::now(),
-                    ));
+                    let ev = Event::Sensor(topic, s.payload().to_bytes().to_vec(), Instant::now());
+                    if let Err(TrySendError::Full(_)) = tx.try_send(ev) {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
                 })
                 .wait()
                 .map_err(|e| anyhow!("subscriber {topic}: {e}"))?,
@@ -223,12 +232,13 @@ fn run(cli: Cli) -> Result<()> {
         if last_summary.elapsed() > Duration::from_secs(10) {
             let c = &agent.counts;
             tracing::info!(
-                "so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
+                "so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages, {} dropped (queue full)",
                 c.policy,
                 c.projected,
                 c.fallback,
                 c.stop,
-                c.bad_sensor_messages
+                c.bad_sensor_messages,
+                dropped.load(Ordering::Relaxed)
             );
             last_summary = Instant::now();
         }

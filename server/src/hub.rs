@@ -154,6 +154,10 @@ pub struct Hub {
     _episodes: zenoh::pubsub::Subscriber<()>,
 }
 
+/// Episode records queued for the learner loop at most (it drains them every
+/// iteration; more are dropped and counted).
+const EPISODE_QUEUE: usize = 4096;
+
 fn declare_error(what: &'static str, key: String) -> impl FnOnce(zenoh::Error) -> HubError {
     move |source| HubError::Node(node::NodeError::Declare { what, key, source })
 }
@@ -186,7 +190,8 @@ impl Hub {
             ..Default::default()
         });
         let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(cfg.queue_batches);
-        let (etx, erx) = std::sync::mpsc::channel::<EpisodeLine>();
+        // Bounded: a flood of episode records is dropped and counted, not queued.
+        let (etx, erx) = std::sync::mpsc::sync_channel::<EpisodeLine>(EPISODE_QUEUE);
         *state.training.lock().expect("training lock") = Some(TrainingInfo {
             run: cfg.run.clone(),
             method: cfg.method.name().into(),
@@ -234,11 +239,12 @@ impl Hub {
             .wait()
             .map_err(declare_error("the actor queryable", key))?;
         let key = keys::episodes(&cfg.run);
+        let counted = state.clone();
         let episodes = session
             .declare_subscriber(key.clone())
             .callback(move |s| match Message::decode(&s.payload().to_bytes()) {
                 Ok(Message::EpisodeRecord(e)) => {
-                    let _ = etx.send(EpisodeLine {
+                    let sent = etx.try_send(EpisodeLine {
                         worker: Some(e.worker),
                         episode: e.episode,
                         seed: e.seed,
@@ -248,6 +254,9 @@ impl Hub {
                         episode_return: e.episode_return,
                         collisions: e.collisions as usize,
                     });
+                    if let Err(std::sync::mpsc::TrySendError::Full(_)) = sent {
+                        counted.metrics.episodes_dropped.inc();
+                    }
                 }
                 Ok(other) => {
                     tracing::warn!("ignoring a {:?} on the episodes key", other.kind())

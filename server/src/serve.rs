@@ -21,7 +21,7 @@ use protocol::{
 };
 use sim_worker::policy::{InferError, OnnxPolicy, PolicyError, PolicyOutput, PolicySession};
 use std::collections::HashMap;
-use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -45,6 +45,13 @@ pub struct ServeConfig {
     pub default_limits: VelocityLimits,
     /// A radius tighter than the cards' to project onto (None: each card's).
     pub eps_max: Option<f64>,
+    /// Act queries waiting per model at most; more are answered 503 and
+    /// counted (`tether_act_dropped{reason="queue_full"}`).
+    pub queue: usize,
+    /// An act query that waited longer than this when its batch runs is
+    /// answered 503 instead of run: its robot has fallen back already
+    /// (`tether_act_dropped{reason="stale"}`).
+    pub max_age: Duration,
 }
 
 impl ServeConfig {
@@ -69,6 +76,8 @@ impl Default for ServeConfig {
             http: None,
             training: None,
             default_limits: VelocityLimits::PAPER,
+            queue: 256,
+            max_age: Duration::from_millis(250),
             eps_max: None,
         }
     }
@@ -118,7 +127,8 @@ struct Pending {
 
 struct Served {
     version: u32,
-    tx: Sender<Pending>,
+    /// Bounded ([`ServeConfig::queue`]): a full queue answers 503.
+    tx: SyncSender<Pending>,
 }
 
 /// The trust region a model's card certifies: its eps_max, inside the robot's
@@ -168,6 +178,7 @@ struct Batcher {
     region: TrustRegion,
     max_batch: usize,
     max_delay: Duration,
+    max_age: Duration,
     state: Arc<ServerState>,
 }
 
@@ -179,6 +190,7 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
         region,
         max_batch,
         max_delay,
+        max_age,
         state,
     } = b;
     let metrics = &state.metrics;
@@ -192,6 +204,28 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
                 Ok(p) => batch.push(p),
                 Err(_) => break,
             }
+        }
+        // Answer what waited too long without running it: its robot has
+        // fallen back already, and running it would delay the rest.
+        let (batch, stale): (Vec<Pending>, Vec<Pending>) = batch
+            .into_iter()
+            .partition(|p| p.received.elapsed() <= max_age);
+        for p in stale {
+            metrics.dropped("stale");
+            metrics.error(503);
+            let waited = p.received.elapsed().as_millis();
+            error_reply(
+                &p.query,
+                p.request.request_id,
+                503,
+                format!(
+                    "stale: waited {waited} ms, more than {} ms",
+                    max_age.as_millis()
+                ),
+            );
+        }
+        if batch.is_empty() {
+            continue;
         }
         metrics.batch_size.observe(batch.len() as f64);
         let mut obs = Vec::with_capacity(batch.len() * obs_dim);
@@ -286,7 +320,7 @@ fn refresh(
         })();
         match loaded {
             Ok((policy, region, session)) => {
-                let (tx, rx) = channel();
+                let (tx, rx) = sync_channel(cfg.queue.max(1));
                 let b = Batcher {
                     name: name.clone(),
                     version,
@@ -294,6 +328,7 @@ fn refresh(
                     region: region.clone(),
                     max_batch: cfg.max_batch.max(1),
                     max_delay: cfg.max_delay,
+                    max_age: cfg.max_age,
                     state: state.clone(),
                 };
                 std::thread::Builder::new()
@@ -506,10 +541,18 @@ fn handle_query(
         request,
         received,
     };
-    if let Err(std::sync::mpsc::SendError(p)) = served.tx.send(pending) {
-        drop(m);
-        let id = p.request.request_id;
-        state.metrics.error(503);
-        error_reply(&p.query, id, 503, format!("model {name} is reloading"));
-    }
+    let (p, why) = match served.tx.try_send(pending) {
+        Ok(()) => return,
+        Err(TrySendError::Full(p)) => {
+            state.metrics.dropped("queue_full");
+            (
+                p,
+                format!("model {name} is overloaded: {} queries queued", cfg.queue),
+            )
+        }
+        Err(TrySendError::Disconnected(p)) => (p, format!("model {name} is reloading")),
+    };
+    drop(m);
+    state.metrics.error(503);
+    error_reply(&p.query, p.request.request_id, 503, why);
 }

@@ -24,6 +24,12 @@ pub struct RoleLabel {
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct ReasonLabel {
+    /// queue_full or stale.
+    pub reason: &'static str,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct CodeLabel {
     pub code: u16,
 }
@@ -34,8 +40,15 @@ pub struct Metrics {
     pub act_queries: Counter,
     /// Replies by status: policy (inside), projected, expert (fallback).
     pub act_replies: Family<StatusLabel, Counter>,
-    /// Error replies by code (400, 404, 409, 503).
+    /// Error replies by code (400, 404, 409, 422, 503).
     pub act_errors: Family<CodeLabel, Counter>,
+    /// Act queries answered 503 without running: queue_full, stale.
+    pub act_dropped: Family<ReasonLabel, Counter>,
+    /// Liveliness tokens ignored: a role that is not one of
+    /// `protocol::keys::ROLES`, or an id that is not a valid name.
+    pub alive_ignored: Counter,
+    /// Episode records dropped because the hub's queue was full.
+    pub episodes_dropped: Counter,
     /// Seconds from a query's arrival to its reply being sent.
     pub act_latency: Histogram,
     /// The same latencies summed (µs) and counted, for the live view's mean
@@ -63,6 +76,9 @@ impl Default for Metrics {
             act_queries: Counter::default(),
             act_replies: Family::default(),
             act_errors: Family::default(),
+            act_dropped: Family::default(),
+            alive_ignored: Counter::default(),
+            episodes_dropped: Counter::default(),
             // 20 µs .. ~0.65 s
             act_latency: Histogram::new(exponential_buckets(20e-6, 2.0, 16)),
             act_latency_sum_us: Counter::default(),
@@ -88,6 +104,21 @@ impl Default for Metrics {
             "act_errors",
             "act error replies by code",
             m.act_errors.clone(),
+        );
+        registry.register(
+            "act_dropped",
+            "act queries answered 503 without running, by reason (queue_full, stale)",
+            m.act_dropped.clone(),
+        );
+        registry.register(
+            "alive_ignored",
+            "liveliness tokens of unknown roles or invalid ids, ignored",
+            m.alive_ignored.clone(),
+        );
+        registry.register(
+            "episodes_dropped",
+            "episode records dropped: the hub's queue was full",
+            m.episodes_dropped.clone(),
         );
         registry.register(
             "act_latency_seconds",
@@ -178,6 +209,18 @@ impl Metrics {
     pub fn errors(&self, code: u16) -> u64 {
         self.act_errors.get_or_create(&CodeLabel { code }).get()
     }
+
+    pub fn dropped(&self, reason: &'static str) {
+        self.act_dropped
+            .get_or_create(&ReasonLabel { reason })
+            .inc();
+    }
+
+    pub fn drops(&self, reason: &'static str) -> u64 {
+        self.act_dropped
+            .get_or_create(&ReasonLabel { reason })
+            .get()
+    }
 }
 
 /// One model as `/readyz` reports it.
@@ -217,7 +260,14 @@ pub struct ServerState {
 }
 
 impl ServerState {
+    /// Records a liveliness token; one of an unknown role or with an
+    /// invalid id is ignored and counted (names from the network must not
+    /// grow the metric labels or the live view without bound).
     pub fn set_alive(&self, role: &str, id: &str, alive: bool) {
+        if !protocol::keys::ROLES.contains(&role) || !protocol::keys::valid_name(id) {
+            self.metrics.alive_ignored.inc();
+            return;
+        }
         let mut a = self.alive.lock().expect("alive lock");
         let set = a.entry(role.to_string()).or_default();
         if alive {
@@ -242,5 +292,29 @@ impl ServerState {
                 .expect("training lock")
                 .as_ref()
                 .is_some_and(|t| !t.finished)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn liveliness_of_unknown_roles_or_bad_ids_is_ignored_and_counted() {
+        let st = ServerState::default();
+        st.set_alive("robot", "r1", true);
+        for (role, id) in [
+            ("attacker", "x"),
+            ("robot", "a/b"),
+            ("robot", ""),
+            ("worker", &"w".repeat(65)),
+        ] {
+            st.set_alive(role, id, true);
+        }
+        let alive = st.alive.lock().unwrap();
+        assert_eq!(alive.keys().collect::<Vec<_>>(), ["robot"]);
+        assert_eq!(alive["robot"].len(), 1);
+        assert_eq!(st.metrics.alive_ignored.get(), 4);
+        assert!(!st.metrics.encode().contains("attacker"));
     }
 }

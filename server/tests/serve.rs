@@ -302,3 +302,55 @@ fn an_eps_max_override_must_be_tighter_than_the_card() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An act query that waited longer than --act-max-age-ms when its batch runs
+/// is answered 503 (stale) instead of being run; at 0 ms that is every query.
+#[test]
+fn stale_act_queries_are_answered_503_without_running() {
+    let dir = std::env::temp_dir().join(format!("tether-serve-stale-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _server = Server(
+        Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--listen", &endpoint, "--models"])
+            .arg(&dir)
+            .args([
+                "--duration-s",
+                "60",
+                "--http",
+                "off",
+                "--act-max-age-ms",
+                "0",
+            ])
+            .spawn()
+            .unwrap(),
+    );
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    let dim = NetConfig::default().obs_dim();
+    let t0 = Instant::now();
+    let error = loop {
+        let replies = session
+            .get(keys::act("rl_oe"))
+            .payload(request(7, vec![1.0; dim], [0.3, 0.0]))
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if let Ok(r) = replies.recv()
+            && let Ok(sample) = r.result()
+        {
+            match Message::decode(&sample.payload().to_bytes()).unwrap() {
+                Message::ErrorReply(e) if e.code == 503 && e.message.starts_with("stale") => {
+                    break e;
+                }
+                Message::ErrorReply(e) if e.code == 404 => {} // not loaded yet
+                other => panic!("a stale query was answered: {other:?}"),
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no reply in 30 s");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(error.request_id, 7);
+    assert!(error.message.contains("more than 0 ms"), "{error:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

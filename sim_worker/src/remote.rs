@@ -599,12 +599,13 @@ impl Body {
             publisher(waypoint)?,
             publisher(expert)?,
         );
-        let (tx, rx) = std::sync::mpsc::channel::<protocol::Twist>();
+        // Each command with its arrival time.
+        let (tx, rx) = std::sync::mpsc::channel::<(protocol::Twist, Instant)>();
         let _cmd = session
             .declare_subscriber(k(keys::ROBOT_COMMAND))
             .callback(move |s| match Message::decode(&s.payload().to_bytes()) {
                 Ok(Message::Twist(t)) => {
-                    let _ = tx.send(t);
+                    let _ = tx.send((t, Instant::now()));
                 }
                 Ok(other) => tracing::warn!("ignoring a {:?} on cmd_vel", other.kind()),
                 Err(e) => tracing::warn!("malformed cmd_vel: {e}"),
@@ -619,6 +620,7 @@ impl Body {
         let mut expert = cfg.expert.build_with(&cfg.world.planners);
         let mut report = BodyReport::default();
         let mut seq = 0u64;
+        let mut previous_step: Option<Instant> = None;
         let put = |p: &zenoh::pubsub::Publisher<'_>, m: Message| -> Result<(), BodyError> {
             p.put(m.encode()?).wait().map_err(BodyError::Publish)
         };
@@ -664,14 +666,21 @@ impl Body {
                 )?;
                 // The command for this step: the one carrying this seq, before
                 // the period ends; or an unsequenced stop (seq 0: the agent
-                // lost its planner, or is shutting down), which holds now.
+                // lost its planner, or is shutting down) that came since the
+                // previous step began, which holds now.
                 let mut cmd: Option<protocol::Twist> = None;
                 let until = t0 + cfg.period;
+                let since = previous_step.unwrap_or(t0);
+                previous_step = Some(t0);
                 while cmd.is_none() {
                     let left = until.saturating_duration_since(Instant::now());
                     match rx.recv_timeout(left) {
-                        Ok(t) if t.seq == seq => cmd = Some(t),
-                        Ok(t) if t.seq == 0 && t.source == CommandSource::Stop => cmd = Some(t),
+                        Ok((t, _)) if t.seq == seq => cmd = Some(t),
+                        Ok((t, at))
+                            if t.seq == 0 && t.source == CommandSource::Stop && at >= since =>
+                        {
+                            cmd = Some(t)
+                        }
                         Ok(_) => {} // a late answer to an earlier step
                         Err(_) => break,
                     }

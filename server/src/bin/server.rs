@@ -84,6 +84,14 @@ enum Cmd {
         /// served (the default: the card's own radius).
         #[arg(long)]
         eps_max: Option<f64>,
+        /// Act queries waiting per model at most; more are answered 503
+        /// (overloaded) and counted.
+        #[arg(long, default_value_t = 256)]
+        act_queue: usize,
+        /// An act query that waited longer than this (ms) when its batch runs
+        /// is answered 503 (stale) and counted: its robot has fallen back.
+        #[arg(long, default_value_t = 250)]
+        act_max_age_ms: u64,
         /// Stop after this many seconds (tests, benchmarks); default: run until killed.
         #[arg(long)]
         duration_s: Option<f64>,
@@ -369,6 +377,8 @@ fn run(cli: Cli) -> Result<()> {
             models,
             max_batch,
             max_delay_us,
+            act_queue,
+            act_max_age_ms,
             eps_max,
             duration_s,
             http,
@@ -416,6 +426,8 @@ fn run(cli: Cli) -> Result<()> {
                 max_delay: std::time::Duration::from_micros(max_delay_us),
                 eps_max,
                 http,
+                queue: act_queue,
+                max_age: std::time::Duration::from_millis(act_max_age_ms),
                 training,
                 ..Default::default()
             };
