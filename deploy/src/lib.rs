@@ -118,7 +118,9 @@ pub fn router_config(d: &Deployment, files: &Path) -> Value {
         "listen": { "endpoints": [d.listen()] },
         "connect": { "endpoints": [] },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
-        "transport": { "link": { "tls": {
+        "transport": { "link": {
+            "rx": { "max_message_size": protocol::MAX_MESSAGE },
+            "tls": {
             "root_ca_certificate": f("ca.pem"),
             "listen_certificate": f("router.pem"),
             "listen_private_key": f("router.key"),
@@ -145,7 +147,9 @@ pub fn client_config(d: &Deployment, role: &Role, files: &Path) -> Value {
         },
         "listen": { "endpoints": [] },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
-        "transport": { "link": { "tls": {
+        "transport": { "link": {
+            "rx": { "max_message_size": protocol::MAX_MESSAGE },
+            "tls": {
             "root_ca_certificate": f("ca.pem".into()),
             "connect_certificate": f(format!("{stem}.pem")),
             "connect_private_key": f(format!("{stem}.key")),

@@ -168,6 +168,11 @@ fn unchecked_config(e: &Endpoints) -> Result<zenoh::Config, NodeError> {
     set(&mut c, "listen/endpoints", list(&e.listen))?;
     set(&mut c, "connect/endpoints", list(&e.connect))?;
     set(&mut c, "connect/exit_on_failure", "false".into())?;
+    set(
+        &mut c,
+        "transport/link/rx/max_message_size",
+        protocol::MAX_MESSAGE.to_string(),
+    )?;
     set(&mut c, "connect/timeout_ms", "1000".into())?;
     set(
         &mut c,
@@ -297,6 +302,13 @@ mod tests {
         assert_eq!(e.connect, vec!["tcp/10.0.0.1:7447"]);
         let l = Cli::parse_from(["x", "--listen", "tcp/127.0.0.1:9000"]).zenoh;
         assert_eq!(l.endpoints(Side::Listen).listen, vec!["tcp/127.0.0.1:9000"]);
+    }
+
+    #[test]
+    fn the_receive_limit_is_the_largest_legitimate_message() {
+        let c = zenoh_config(&Endpoints::listen_on("tcp/127.0.0.1:7447")).unwrap();
+        let v = c.get_json("transport/link/rx/max_message_size").unwrap();
+        assert_eq!(v, protocol::MAX_MESSAGE.to_string());
     }
 
     #[test]

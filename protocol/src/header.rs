@@ -11,6 +11,11 @@ pub const MAX_BATCH: usize = 4096;
 /// Largest string (bytes) and model blob (bytes).
 pub const MAX_STRING: usize = 4096;
 pub const MAX_BLOB: usize = 64 << 20;
+/// Largest message any decoder accepts, and every process's zenoh receive
+/// limit (zenoh's default is 1 GiB). Room for the largest legitimate ones: an
+/// actor of up to [`MAX_BLOB`] and a batch of [`MAX_BATCH`] transitions at the
+/// paper's observation (2 × 2885 floats each: 94.5 MB).
+pub const MAX_MESSAGE: usize = 128 << 20;
 
 /// Message kinds (the header's `kind` byte).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

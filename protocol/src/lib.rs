@@ -12,7 +12,7 @@ pub mod model_card;
 pub mod observation;
 mod wire;
 
-pub use header::{Kind, MAGIC, MAX_BATCH, MAX_BLOB, MAX_OBS, MAX_STRING, VERSION};
+pub use header::{Kind, MAGIC, MAX_BATCH, MAX_BLOB, MAX_MESSAGE, MAX_OBS, MAX_STRING, VERSION};
 pub use model_card::{ModelCard, PolicyOutput};
 pub use observation::{ObservationLayout, ScanWindow};
 pub use wire::{DecodeError, Reader, Writer};
@@ -465,6 +465,13 @@ impl Message {
     }
 
     pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
+        if bytes.len() > MAX_MESSAGE {
+            return Err(DecodeError::TooLarge {
+                field: "message",
+                len: bytes.len(),
+                max: MAX_MESSAGE,
+            });
+        }
         let (kind, mut r) = Reader::open(bytes)?;
         let m = match kind {
             Kind::ActRequest => Message::ActRequest(ActRequest {

@@ -266,3 +266,19 @@ proptest! {
         let _ = Message::decode(&with_header);
     }
 }
+
+#[test]
+fn a_message_larger_than_the_limit_is_refused_before_decoding() {
+    let mut bytes = Message::Scan(Scan {
+        seq: 1,
+        stamp_us: 2,
+        range_max: 3.5,
+        ranges: vec![1.0; 4],
+    })
+    .encode()
+    .unwrap();
+    assert!(Message::decode(&bytes).is_ok());
+    bytes.resize(protocol::MAX_MESSAGE + 1, 0);
+    let err = Message::decode(&bytes).unwrap_err().to_string();
+    assert!(err.contains("message"), "{err}");
+}
