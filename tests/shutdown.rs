@@ -1,7 +1,7 @@
 //! SIGTERM and SIGINT stop every binary cleanly within 5 s: the server with
 //! its portal, zenoh node and training hub (which saves the run part-way),
 //! a sim worker, the robot agent (which leaves the robot still) and the
-//! simulated body.
+//! simulated body; `serve --train --resume` continues the saved run.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -43,10 +43,9 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     let agent_ep = format!("tcp/127.0.0.1:{}", free_port());
     let (hport, pport) = (free_port(), free_port());
     let budget = 100_000u64;
-    let mut server = Proc::spawn(
-        "server",
-        Command::new(bin("server"))
-            .env("ORT_DYLIB_PATH", &ort)
+    let serve = |name: &str, resume: bool| {
+        let mut c = Command::new(bin("server"));
+        c.env("ORT_DYLIB_PATH", &ort)
             .env("TETHER_ADMIN_PASSWORD", "a long enough password")
             .args(["serve", "--listen", &endpoint])
             .args(["--http", &format!("127.0.0.1:{hport}")])
@@ -62,13 +61,17 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
             .arg("--models-dir")
             .arg(dir.join("models"))
             .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
-            .args(["--updates", &budget.to_string()])
+            .args(["--updates", &budget.to_string(), "--publish-every", "40"])
             .arg("--config")
             .arg(dir.join("train.toml"))
             .arg("--out")
-            .arg(dir.join("run")),
-        &dir,
-    );
+            .arg(dir.join("run"));
+        if resume {
+            c.arg("--resume");
+        }
+        Proc::spawn(name, &mut c, &dir)
+    };
+    let mut server = serve("server", false);
     let limit = Duration::from_secs(120);
     wait_for("the server's model", limit, || {
         readyz(hport).filter(|r| r["models"]["pilot"]["version"] == 1)
@@ -140,5 +143,50 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     assert!(updates > 50 && updates < budget, "{summary}");
     assert!(dir.join("run/checkpoint/meta.json").exists());
     assert!(dir.join("run/model.onnx").exists());
+
+    // `serve --train dist --resume` goes on from the checkpoint: its updates,
+    // replay buffer, records and actor versions continue.
+    let newest = |dir: &std::path::Path| {
+        std::fs::read_dir(dir.join("models/dist"))
+            .unwrap()
+            .flatten()
+            .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+            .max()
+            .unwrap()
+    };
+    let (version0, env_steps0) = (newest(&dir), summary["env_steps"].as_u64().unwrap());
+    let records0 = std::fs::read_to_string(dir.join("run/metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    let mut server = serve("server2", true);
+    let mut worker = Proc::spawn(
+        "worker2",
+        Command::new(bin("sim_worker"))
+            .env("ORT_DYLIB_PATH", &ort)
+            .args(["train", "--run", "dist", "--worker", "w2", "--seed", "2"])
+            .args(["--batch", "32", "--connect", &endpoint]),
+        &dir,
+    );
+    let r = wait_for("the resumed run's updates", limit, || {
+        readyz(hport).filter(|r| r["training"]["updates"].as_u64() > Some(updates + 60))
+    });
+    eprintln!("resumed: {}", r["training"]);
+    stops_cleanly(&mut worker, "TERM");
+    stops_cleanly(&mut server, "INT");
+    let resumed: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
+            .unwrap();
+    assert!(
+        resumed["updates"].as_u64().unwrap() > updates + 60,
+        "{resumed}"
+    );
+    assert!(
+        resumed["env_steps"].as_u64().unwrap() > env_steps0,
+        "{resumed}"
+    );
+    assert!(newest(&dir) > version0, "actor versions did not continue");
+    let records = std::fs::read_to_string(dir.join("run/metrics.jsonl")).unwrap();
+    assert!(records.lines().count() > records0);
     let _ = std::fs::remove_dir_all(&dir);
 }

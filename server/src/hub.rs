@@ -67,6 +67,8 @@ pub struct HubConfig {
     /// The retry delay a refused worker is told.
     pub retry_after: Duration,
     pub train: TrainConfig,
+    /// Continue the run in `out` from its last checkpoint.
+    pub resume: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -97,6 +99,7 @@ impl HubConfig {
             max_owed: 256,
             retry_after: Duration::from_millis(100),
             train: TrainConfig::default(),
+            resume: false,
         }
     }
 
@@ -170,10 +173,37 @@ impl Hub {
         state: Arc<ServerState>,
     ) -> Result<Hub, HubError> {
         cfg.validate()?;
-        let learner = Learner::new(cfg.method, &cfg.train, cfg.seed)?;
         let net = cfg.train.net_for(cfg.method);
+        let dir = RunDir::create(&cfg.out).map_err(TrainError::from)?;
+        // A resumed run goes on from its checkpoint (written every
+        // `checkpoint_every` transitions and on a stop), its actor versions
+        // from the newest one in the repository.
+        let (learner, buffer, start, last_version) = if cfg.resume {
+            if !dir.checkpoint().join("meta.json").exists() {
+                return Err(HubError::Config(format!(
+                    "--resume: no checkpoint in {}",
+                    cfg.out.display()
+                )));
+            }
+            let (learner, at) = Learner::load_checkpoint(cfg.method, &dir.checkpoint(), &net)?;
+            let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())
+                .map_err(TrainError::from)?;
+            let last = models
+                .latest()
+                .into_iter()
+                .find(|m| m.name == cfg.run)
+                .map_or(0, |m| m.version);
+            (learner, buffer, at, last)
+        } else {
+            (
+                Learner::new(cfg.method, &cfg.train, cfg.seed)?,
+                ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.train.buffer),
+                Resumed::default(),
+                0,
+            )
+        };
         let writer = RunWriter::open(
-            RunDir::create(&cfg.out).map_err(TrainError::from)?,
+            dir,
             &cfg.train,
             &RunManifest {
                 method: cfg.method.name().into(),
@@ -183,7 +213,7 @@ impl Hub {
                 source: "zenoh".into(),
                 created_ms: now_ms(),
             },
-            false,
+            cfg.resume,
         )?;
         let shared = Arc::new(Shared {
             accepting: Mutex::new(true),
@@ -266,7 +296,6 @@ impl Hub {
             .wait()
             .map_err(declare_error("the episodes subscriber", key))?;
 
-        let buffer = ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.train.buffer);
         let mut feed = ZenohFeed {
             run: cfg.run.clone(),
             method: cfg.method,
@@ -278,7 +307,7 @@ impl Hub {
             state: state.clone(),
             batches: rx,
             episodes: erx,
-            version: 0,
+            version: last_version,
         };
         let thread_cfg = cfg.clone();
         let thread = std::thread::Builder::new()
@@ -289,7 +318,7 @@ impl Hub {
                     budget: Budget::Updates(cfg.updates),
                     max_owed: cfg.max_owed,
                     publish_every: cfg.publish_every,
-                    first_version: Some(0),
+                    first_version: Some(last_version),
                 };
                 let run = LearnerLoop {
                     method: cfg.method,
@@ -299,7 +328,7 @@ impl Hub {
                     learner,
                     buffer,
                     writer,
-                    start: Resumed::default(),
+                    start,
                     run: Some(cfg.run.clone()),
                 };
                 let r = run.run(&mut feed, &lc, 0.0);

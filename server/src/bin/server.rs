@@ -125,6 +125,10 @@ enum Cmd {
         /// Transition batches queued for the learner before workers are told to wait.
         #[arg(long, default_value_t = 8)]
         queue_batches: usize,
+        /// Continue the training run in --out from its last checkpoint (its
+        /// updates, replay buffer and actor versions go on from there).
+        #[arg(long, requires = "train")]
+        resume: bool,
         /// Also serve the web portal (studies and the operator dashboard, whose
         /// live view then shows this server) at this address, e.g. 127.0.0.1:8090.
         #[arg(long)]
@@ -392,6 +396,7 @@ fn run(cli: Cli) -> Result<()> {
             warmup,
             publish_every,
             queue_batches,
+            resume,
             portal,
             portal_db,
         } => {
@@ -414,6 +419,7 @@ fn run(cli: Cli) -> Result<()> {
                     h.seed = seed;
                     h.publish_every = publish_every;
                     h.queue_batches = queue_batches;
+                    h.resume = resume;
                     h.train = cfg;
                     Some(h)
                 }
