@@ -91,10 +91,18 @@ impl IntoResponse for AppError {
             return Redirect::to("/admin/login").into_response();
         }
         let status = self.status();
-        if status.is_server_error() {
-            tracing::error!("{self}");
-        }
-        let message = self.to_string();
+        // A server error's details (a database message, a path) go to the
+        // log, under a reference the page gives; the client sees only that.
+        let message = if status.is_server_error() {
+            let reference = format!("{:016x}", rand::random::<u64>());
+            tracing::error!(reference, "{self}");
+            format!(
+                "Something went wrong on the server. The operator can find it in the \
+                 server's log under reference {reference}."
+            )
+        } else {
+            self.to_string()
+        };
         let page = ErrorPage {
             code: status.as_u16(),
             reason: status.canonical_reason().unwrap_or("Error"),

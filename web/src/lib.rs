@@ -11,6 +11,7 @@ pub mod auth;
 pub mod dashboard;
 pub mod error;
 pub mod figures;
+pub mod hardening;
 pub mod media;
 pub mod participant;
 pub mod results;
@@ -153,19 +154,22 @@ impl AppState {
 }
 
 /// The whole portal. Every route's body is limited to [`FORM_BODY_LIMIT`]
-/// except the video upload, which has its own limit.
+/// except the video upload, which has its own limit; every response has the
+/// security headers, every request a timeout ([`hardening`]).
 pub fn router(state: AppState) -> Router {
-    Router::new()
+    let app = Router::new()
         .merge(participant::routes())
         .merge(admin::routes(&state))
         .merge(media::routes())
         .merge(dashboard::routes())
+        .merge(hardening::routes())
         .route(
             "/",
             axum::routing::get(|| async { axum::response::Redirect::to("/admin") }),
         )
         .layer(DefaultBodyLimit::max(FORM_BODY_LIMIT))
-        .with_state(state)
+        .with_state(state);
+    hardening::harden(app)
 }
 
 /// Serves the portal on `listener` until `shutdown` resolves.

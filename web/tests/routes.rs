@@ -560,3 +560,76 @@ async fn postgres_uploads_media_and_the_study_flow(pool: PgPool) {
 async fn sqlite_oversized_forms_are_refused(pool: SqlitePool) {
     oversized_forms_are_refused(Portal::new(sqlite(pool)).await).await
 }
+
+/// Every response has the security headers; the portal's scripts are files
+/// (the policy allows no inline script, and no template has one).
+async fn responses_are_hardened(p: Portal) {
+    for uri in ["/admin/login", "/nonexistent", "/static/video.js"] {
+        let r = p.get(uri, "").await;
+        let csp = r.headers[header::CONTENT_SECURITY_POLICY].to_str().unwrap();
+        assert!(
+            csp.contains("script-src 'self'") && !csp.contains("script-src 'self' 'unsafe-inline'"),
+            "{uri}: {csp}"
+        );
+        assert!(csp.contains("frame-ancestors 'none'"), "{csp}");
+        assert_eq!(
+            r.headers[header::X_CONTENT_TYPE_OPTIONS],
+            "nosniff",
+            "{uri}"
+        );
+        assert_eq!(r.headers[header::REFERRER_POLICY], "same-origin", "{uri}");
+        assert_eq!(r.headers[header::X_FRAME_OPTIONS], "DENY", "{uri}");
+    }
+    let js = p.get("/static/video.js", "").await;
+    assert_eq!(js.status, StatusCode::OK);
+    assert!(
+        js.headers[header::CONTENT_TYPE]
+            .to_str()
+            .unwrap()
+            .starts_with("text/javascript")
+    );
+    assert!(js.body.contains("'ended'"), "{}", js.body);
+    assert_eq!(
+        p.get("/static/../Cargo.toml", "").await.status,
+        StatusCode::NOT_FOUND
+    );
+    let templates = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("templates");
+    for e in std::fs::read_dir(templates).unwrap().flatten() {
+        let text = std::fs::read_to_string(e.path()).unwrap();
+        for (i, _) in text.match_indices("<script") {
+            let tag = &text[i..i + text[i..].find('>').unwrap()];
+            assert!(
+                tag.contains("src=\"/static/"),
+                "inline script in {}: {tag}",
+                e.path().display()
+            );
+        }
+    }
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_responses_are_hardened(pool: SqlitePool) {
+    responses_are_hardened(Portal::new(sqlite(pool)).await).await
+}
+
+/// A server error's details go to the log, not to the client.
+#[test]
+fn a_server_error_page_tells_no_internals() {
+    use axum::response::IntoResponse;
+    let res =
+        web::AppError::Internal("error returned from database: no such table: secrets".into())
+            .into_response();
+    assert_eq!(res.status(), StatusCode::INTERNAL_SERVER_ERROR);
+    let body = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap()
+        .block_on(res.into_body().collect())
+        .unwrap()
+        .to_bytes();
+    let body = String::from_utf8_lossy(&body);
+    assert!(
+        !body.contains("secrets") && !body.contains("database"),
+        "{body}"
+    );
+    assert!(body.contains("reference"), "{body}");
+}
