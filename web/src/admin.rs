@@ -50,9 +50,23 @@ async fn login_page(State(state): State<AppState>, jar: CookieJar) -> Result<Res
 /// Login CSRF uses a double-submit cookie (there is no session yet).
 async fn login(
     State(state): State<AppState>,
+    extensions: axum::http::Extensions,
     jar: CookieJar,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
+    let address = extensions
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map_or(crate::login_guard::NO_ADDRESS, |c| c.0.ip());
+    if let Err(crate::login_guard::TooMany(wait)) = state.login.admit(address) {
+        tracing::warn!("login attempts from {address} refused: too many");
+        let secs = wait.as_secs().max(1).to_string();
+        return Ok((
+            axum::http::StatusCode::TOO_MANY_REQUESTS,
+            [(axum::http::header::RETRY_AFTER, secs.clone())],
+            format!("too many login attempts: try again in {secs} s"),
+        )
+            .into_response());
+    }
     let cookie_csrf = jar.get(LOGIN_CSRF_COOKIE).map(|c| c.value().to_string());
     match (cookie_csrf, form.get("csrf")) {
         (Some(a), Some(b)) if auth::same_secret(&a, b) => {}
@@ -62,9 +76,13 @@ async fn login(
             ));
         }
     }
-    let password = form.get("password").map(String::as_str).unwrap_or("");
-    let hash = state.store.admin_password_hash().await?;
-    if !hash.is_some_and(|h| auth::verify_password(password, &h)) {
+    let password = form.get("password").cloned().unwrap_or_default();
+    let right = match state.store.admin_password_hash().await? {
+        Some(h) => state.login.verify(password, h).await,
+        None => false,
+    };
+    if !right {
+        tokio::time::sleep(state.login.failed(address)).await;
         let csrf = random_token(16);
         let jar = jar.add(auth::cookie(LOGIN_CSRF_COOKIE, csrf.clone(), &state));
         let page = LoginPage {
@@ -78,6 +96,7 @@ async fn login(
         )
             .into_response());
     }
+    state.login.succeeded(address);
     let session = auth::start_session(&state).await?;
     let jar = jar.remove(LOGIN_CSRF_COOKIE).add(session);
     Ok((jar, Redirect::to("/admin")).into_response())

@@ -12,6 +12,7 @@ pub mod dashboard;
 pub mod error;
 pub mod figures;
 pub mod hardening;
+pub mod login_guard;
 pub mod media;
 pub mod participant;
 pub mod results;
@@ -38,6 +39,12 @@ pub struct PortalConfig {
     /// localhost as secure origins, so this works on loopback too).
     pub secure_cookies: bool,
     pub session_hours: i64,
+    /// Login attempts per client address per minute (a burst of 5; ten
+    /// times as many over all addresses).
+    pub login_per_minute: u32,
+    /// The delay of a second wrong password from an address, doubling with
+    /// each further one ([`login_guard`]).
+    pub login_base_delay: std::time::Duration,
 }
 
 impl PortalConfig {
@@ -47,6 +54,8 @@ impl PortalConfig {
             max_upload_bytes: 200 * 1024 * 1024,
             secure_cookies: true,
             session_hours: 12,
+            login_per_minute: 10,
+            login_base_delay: std::time::Duration::from_millis(250),
         }
     }
 }
@@ -62,6 +71,7 @@ pub struct Inner {
     studies: std::sync::RwLock<std::collections::HashMap<String, Arc<StudyInfo>>>,
     /// The runs the operator dashboard shows (None: a study-only portal).
     pub runs: Option<Arc<dyn run_source::RunSource>>,
+    pub login: login_guard::LoginGuard,
 }
 
 /// A study with its conditions (by position), its sorted method names and
@@ -144,11 +154,13 @@ impl AppState {
                 let _ = std::fs::remove_file(entry.path());
             }
         }
+        let login = login_guard::LoginGuard::new(config.login_per_minute, config.login_base_delay);
         Ok(AppState(Arc::new(Inner {
             store,
             config,
             studies: Default::default(),
             runs,
+            login,
         })))
     }
 }
@@ -178,7 +190,11 @@ pub async fn serve(
     state: AppState,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown)
-        .await
+    // With each connection's peer address: the login limit is per address.
+    axum::serve(
+        listener,
+        router(state).into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await
 }

@@ -68,6 +68,8 @@ impl Portal {
             std::env::temp_dir().join(format!("tether-routes-{}", survey::store::random_token(6)));
         let mut cfg = PortalConfig::new(dir.join("media"));
         cfg.max_upload_bytes = 4096;
+        // The doubling delay after wrong passwords, kept short here.
+        cfg.login_base_delay = std::time::Duration::from_millis(1);
         web::auth::ensure_admin_password(&store, Some(PASSWORD))
             .await
             .unwrap();
@@ -632,4 +634,44 @@ fn a_server_error_page_tells_no_internals() {
         "{body}"
     );
     assert!(body.contains("reference"), "{body}");
+}
+
+/// Past the burst of attempts, a login is refused with 429 before the
+/// password is checked, the right one too.
+async fn login_attempts_are_limited(p: Portal) {
+    let page = p.get("/admin/login", "").await;
+    let (csrf, _) = page.cookie("tether_login_csrf").unwrap();
+    let cookie = format!("tether_login_csrf={csrf}");
+    let attempt = |password: &'static str| {
+        let (cookie, csrf) = (cookie.clone(), csrf.clone());
+        let p = &p;
+        async move {
+            p.post_form(
+                "/admin/login",
+                &cookie,
+                &[("csrf", &csrf), ("password", password)],
+            )
+            .await
+        }
+    };
+    for _ in 0..5 {
+        assert_eq!(attempt("wrong").await.status, StatusCode::UNAUTHORIZED);
+    }
+    let r = attempt("wrong").await;
+    assert_eq!(r.status, StatusCode::TOO_MANY_REQUESTS, "{}", r.body);
+    let retry: u64 = r.headers[header::RETRY_AFTER]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((1..=60).contains(&retry), "{retry}");
+    assert_eq!(
+        attempt(PASSWORD).await.status,
+        StatusCode::TOO_MANY_REQUESTS
+    );
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_login_attempts_are_limited(pool: SqlitePool) {
+    login_attempts_are_limited(Portal::new(sqlite(pool)).await).await
 }
