@@ -50,15 +50,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
             .args(["serve", "--listen", &endpoint])
             .args(["--http", &format!("127.0.0.1:{hport}")])
             .args(["--portal", &format!("127.0.0.1:{pport}")])
-            .arg("--database")
-            .arg(format!("sqlite://{}", dir.join("portal.db").display()))
-            .arg("--media")
-            .arg(dir.join("media"))
-            .arg("--runs")
-            .arg(dir.join("runs"))
             .arg("--models")
-            .arg(dir.join("models"))
-            .arg("--models-dir")
             .arg(dir.join("models"))
             .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
             .args(["--updates", &budget.to_string(), "--publish-every", "40"])
@@ -66,6 +58,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
             .arg(dir.join("train.toml"))
             .arg("--out")
             .arg(dir.join("run"));
+        portal_data_args(&mut c, &dir);
         if resume {
             c.arg("--resume");
         }

@@ -25,23 +25,32 @@ use acl::Role;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 
-/// What a deployment is made of.
-#[derive(Debug, Clone)]
+/// What a deployment is made of (also `tether certs`' options).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Deployment {
-    /// How clients reach the router (IP addresses or DNS names): the router's
-    /// certificate is valid for each, and clients connect to the first.
+    /// How clients reach the router (IP or DNS name; repeat for each): the
+    /// router's certificate is valid for each, and clients connect to the first.
+    #[arg(long = "router-host", required = true)]
     pub router_hosts: Vec<String>,
     /// The router's TLS port.
+    #[arg(long, default_value_t = 7447)]
     pub port: u16,
     /// Where the router listens (default `tls/0.0.0.0:{port}`).
+    #[arg(long)]
     pub listen: Option<String>,
-    /// Robot ids: each gets a body and an agent certificate.
+    /// A robot id (repeat for each): each gets a body and an agent certificate.
+    #[arg(long = "robot")]
     pub robots: Vec<String>,
-    /// Host names of the portal's HTTPS certificate (besides localhost).
+    /// A host name of the portal's HTTPS certificate, besides localhost
+    /// (repeat for each).
+    #[arg(long = "portal-host")]
     pub portal_hosts: Vec<String>,
-    /// Certificate lifetime.
+    /// Certificate lifetime (days).
+    #[arg(long, default_value_t = 365)]
     pub days: u32,
-    /// Where each host keeps its files (default: the output directory).
+    /// Where each host keeps its files, as written in the configurations
+    /// (default: the output directory).
+    #[arg(long)]
     pub install_dir: Option<PathBuf>,
 }
 

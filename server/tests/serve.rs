@@ -62,6 +62,33 @@ fn request(id: u64, obs: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
     .unwrap()
 }
 
+/// Asks `model` (every 200 ms, at most 30 s) until `accept` takes a reply:
+/// the server may still be loading the model.
+fn first_reply<T>(
+    session: &zenoh::Session,
+    model: &str,
+    payload: Vec<u8>,
+    mut accept: impl FnMut(Message) -> Option<T>,
+) -> T {
+    let t0 = Instant::now();
+    loop {
+        let replies = session
+            .get(keys::act(model))
+            .payload(payload.clone())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        if let Ok(r) = replies.recv()
+            && let Ok(sample) = r.result()
+            && let Some(v) = accept(Message::decode(&sample.payload().to_bytes()).unwrap())
+        {
+            return v;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no reply in 30 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
 #[test]
 fn the_server_certifies_every_reply_and_survives_bad_input() {
     let ort = std::env::var("ORT_DYLIB_PATH").unwrap_or_default();
@@ -244,23 +271,15 @@ fn an_eps_max_override_must_be_tighter_than_the_card() {
     let (_tight, endpoint) = serve("0.25");
     let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     let dim = NetConfig::default().obs_dim();
-    let t0 = Instant::now();
-    let reply = loop {
-        let replies = session
-            .get(keys::act("rl_oe"))
-            .payload(request(1, vec![1.0; dim], [0.3, 0.0]))
-            .timeout(Duration::from_millis(500))
-            .wait()
-            .unwrap();
-        if let Ok(r) = replies.recv()
-            && let Ok(sample) = r.result()
-            && let Ok(Message::ActReply(a)) = Message::decode(&sample.payload().to_bytes())
-        {
-            break a;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no reply in 30 s");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let reply = first_reply(
+        &session,
+        "rl_oe",
+        request(1, vec![1.0; dim], [0.3, 0.0]),
+        |m| match m {
+            Message::ActReply(a) => Some(a),
+            _ => None,
+        },
+    );
     assert_eq!(reply.eps_max, 0.25);
     assert!(reply.deviation <= 0.25 + 1e-9, "{reply:?}");
 
@@ -328,28 +347,16 @@ fn stale_act_queries_are_answered_503_without_running() {
     );
     let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     let dim = NetConfig::default().obs_dim();
-    let t0 = Instant::now();
-    let error = loop {
-        let replies = session
-            .get(keys::act("rl_oe"))
-            .payload(request(7, vec![1.0; dim], [0.3, 0.0]))
-            .timeout(Duration::from_millis(500))
-            .wait()
-            .unwrap();
-        if let Ok(r) = replies.recv()
-            && let Ok(sample) = r.result()
-        {
-            match Message::decode(&sample.payload().to_bytes()).unwrap() {
-                Message::ErrorReply(e) if e.code == 503 && e.message.starts_with("stale") => {
-                    break e;
-                }
-                Message::ErrorReply(e) if e.code == 404 => {} // not loaded yet
-                other => panic!("a stale query was answered: {other:?}"),
-            }
-        }
-        assert!(t0.elapsed() < Duration::from_secs(30), "no reply in 30 s");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let error = first_reply(
+        &session,
+        "rl_oe",
+        request(7, vec![1.0; dim], [0.3, 0.0]),
+        |m| match m {
+            Message::ErrorReply(e) if e.code == 503 && e.message.starts_with("stale") => Some(e),
+            Message::ErrorReply(e) if e.code == 404 => None, // not loaded yet
+            other => panic!("a stale query was answered: {other:?}"),
+        },
+    );
     assert_eq!(error.request_id, 7);
     assert!(error.message.contains("more than 0 ms"), "{error:?}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -155,8 +155,14 @@ pub fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
 /// and the given admin password (add arguments, then spawn).
 pub fn portal_command(dir: &std::path::Path, port: u16, password: &str) -> Command {
     let mut cmd = Command::new(bin("server"));
-    cmd.args(["portal", "--listen", &format!("127.0.0.1:{port}")])
-        .arg("--database")
+    cmd.args(["portal", "--listen", &format!("127.0.0.1:{port}")]);
+    portal_data_args(&mut cmd, dir).env("TETHER_ADMIN_PASSWORD", password);
+    cmd
+}
+
+/// The portal's data in `dir`: its SQLite file, videos, runs and models.
+pub fn portal_data_args<'c>(cmd: &'c mut Command, dir: &std::path::Path) -> &'c mut Command {
+    cmd.arg("--database")
         .arg(format!("sqlite://{}", dir.join("portal.db").display()))
         .arg("--media")
         .arg(dir.join("media"))
@@ -164,8 +170,6 @@ pub fn portal_command(dir: &std::path::Path, port: u16, password: &str) -> Comma
         .arg(dir.join("runs"))
         .arg("--models-dir")
         .arg(dir.join("models"))
-        .env("TETHER_ADMIN_PASSWORD", password);
-    cmd
 }
 
 /// Waits until the portal on `port` serves its login page.

@@ -21,26 +21,8 @@ enum Command {
         /// Output directory (keep ca.key off the hosts).
         #[arg(long)]
         out: PathBuf,
-        /// How clients reach the router (IP or DNS name); repeat for each.
-        #[arg(long = "router-host", required = true)]
-        router_hosts: Vec<String>,
-        #[arg(long, default_value_t = 7447)]
-        port: u16,
-        /// Where the router listens (default tls/0.0.0.0:PORT).
-        #[arg(long)]
-        listen: Option<String>,
-        /// A robot id; repeat for each.
-        #[arg(long = "robot")]
-        robots: Vec<String>,
-        /// A host name for the portal's HTTPS certificate; repeat for each.
-        #[arg(long = "portal-host")]
-        portal_hosts: Vec<String>,
-        #[arg(long, default_value_t = 365)]
-        days: u32,
-        /// Where each host keeps its files, as written in the configurations
-        /// (default: --out).
-        #[arg(long)]
-        install_dir: Option<PathBuf>,
+        #[command(flatten)]
+        deployment: deploy::Deployment,
     },
     /// Run the zenoh router of a deployment until SIGINT or SIGTERM. Refuses a
     /// configuration that is not a router with access control on, unless
@@ -57,26 +39,8 @@ enum Command {
 fn main() -> Result<()> {
     node::init_logging();
     match Cli::parse().command {
-        Command::Certs {
-            out,
-            router_hosts,
-            port,
-            listen,
-            robots,
-            portal_hosts,
-            days,
-            install_dir,
-        } => {
-            let d = deploy::Deployment {
-                router_hosts,
-                port,
-                listen,
-                robots,
-                portal_hosts,
-                days,
-                install_dir,
-            };
-            let w = deploy::write_deployment(&d, &out)?;
+        Command::Certs { out, deployment } => {
+            let w = deploy::write_deployment(&deployment, &out)?;
             if w.reused_ca {
                 println!("reused the CA in {}", out.display());
             }
