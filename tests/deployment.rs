@@ -24,10 +24,6 @@ const W2: usize = 3;
 const ROBOT: usize = 4;
 const INTRUDER: usize = 5;
 
-fn report(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
 #[test]
 fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
     let lan = match Lan::new(&["router", "server", "w1", "w2", "robot", "intruder"]) {
@@ -67,34 +63,19 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
         &dir,
     );
     write_model(&dir.join("models"), "pilot", 3);
-    std::fs::write(
-        dir.join("train.toml"),
-        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
-    )
-    .unwrap();
+    write_short_run_config(&dir);
     // Enough updates (~50/s here) to outlast the robot's 12 s drive: the
     // server exits when its run is over.
     let total_updates = 1200u64;
     let hport = free_port();
-    let mut server = Proc::spawn(
-        "server",
-        lan.command(SERVER, &bin("server"))
-            .env("ORT_DYLIB_PATH", &ort)
-            .arg("serve")
-            .arg("--zenoh-config")
-            .arg(cfg("server"))
-            .args(["--http", &format!("127.0.0.1:{hport}")])
-            .arg("--models")
-            .arg(dir.join("models"))
-            .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
-            .args(["--updates", &total_updates.to_string()])
-            .args(["--publish-every", "40", "--queue-batches", "2"])
-            .arg("--config")
-            .arg(dir.join("train.toml"))
-            .arg("--out")
-            .arg(dir.join("run")),
-        &dir,
-    );
+    let mut cmd = lan.command(SERVER, &bin("server"));
+    cmd.env("ORT_DYLIB_PATH", &ort)
+        .arg("serve")
+        .arg("--zenoh-config")
+        .arg(cfg("server"))
+        .args(["--http", &format!("127.0.0.1:{hport}")])
+        .args(["--queue-batches", "2"]);
+    let mut server = Proc::spawn("server", hub_args(&mut cmd, &dir, total_updates), &dir);
     let ready = |lan: &Lan| lan.run_in(SERVER, move || readyz(hport));
     let limit = Duration::from_secs(240);
     wait_for("the server to load the model", limit, || {
@@ -201,7 +182,7 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
 
     let status = body.wait_exit(Duration::from_secs(steps * period_ms / 1000 + 60));
     assert!(status.success(), "body: {}", body.log_text());
-    let b = report(&dir.join("body.json"));
+    let b = read_json(&dir.join("body.json"));
     let sources: String = b["sources"]
         .as_array()
         .unwrap()
@@ -230,7 +211,7 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
     // (version u32::MAX) never reached the workers.
     let status = server.wait_exit(limit);
     assert!(status.success(), "server: {}", server.log_text());
-    let summary = report(&dir.join("run/summary.json"));
+    let summary = read_json(&dir.join("run/summary.json"));
     assert_eq!(
         summary["updates"].as_u64(),
         Some(total_updates),
@@ -239,7 +220,7 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
     for (w, name) in [(&mut w1, "w1"), (&mut w2, "w2")] {
         let status = w.wait_exit(Duration::from_secs(60));
         assert!(status.success(), "{name}: {}", w.log_text());
-        let r = report(&dir.join(format!("{name}.json")));
+        let r = read_json(&dir.join(format!("{name}.json")));
         assert_eq!(r["finished_by_server"], true, "{name}: {r}");
         let last = r["last_actor_version"].as_u64().unwrap();
         assert!(last >= 1 && last < u64::from(u32::MAX), "{name}: {r}");

@@ -148,8 +148,7 @@ fn a_seeded_evaluation_of_the_planners_is_unchanged() {
         .status()
         .unwrap();
     assert!(status.success(), "sim_worker eval failed: {status}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let summary: serde_json::Value = read_json(&summary);
     check_golden(
         "eval_dwa_teb.json",
         serde_json::json!({

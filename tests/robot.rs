@@ -74,8 +74,7 @@ fn the_agent_falls_back_to_the_expert_while_the_server_is_down() {
     let _server2 = start_server("server2");
     let status = body.wait_exit(Duration::from_secs(steps * period_ms / 1000 + 30));
     assert!(status.success(), "body: {}", body.log_text());
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("body.json")).unwrap()).unwrap();
+    let r = read_json(&dir.join("body.json"));
     let sources: Vec<&str> = r["sources"]
         .as_array()
         .unwrap()

@@ -68,8 +68,7 @@ fn committed_evaluations_come_out_again() {
         if !dir.join("eval.json").exists() {
             continue;
         }
-        let manifest: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap();
+        let manifest: serde_json::Value = read_json(&dir.join("eval.json"));
         let baseline = manifest["baseline"].as_str().unwrap();
         let seed = manifest["seed"].as_u64().unwrap().to_string();
         let out = temp_dir("shipped-eval");

@@ -34,11 +34,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     let ort = ort_dylib();
     let dir = temp_dir("shutdown");
     write_model(&dir.join("models"), "pilot", 3);
-    std::fs::write(
-        dir.join("train.toml"),
-        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
-    )
-    .unwrap();
+    write_short_run_config(&dir);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let agent_ep = format!("tcp/127.0.0.1:{}", free_port());
     let (hport, pport) = (free_port(), free_port());
@@ -49,15 +45,8 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
             .env("TETHER_ADMIN_PASSWORD", "a long enough password")
             .args(["serve", "--listen", &endpoint])
             .args(["--http", &format!("127.0.0.1:{hport}")])
-            .args(["--portal", &format!("127.0.0.1:{pport}")])
-            .arg("--models")
-            .arg(dir.join("models"))
-            .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
-            .args(["--updates", &budget.to_string(), "--publish-every", "40"])
-            .arg("--config")
-            .arg(dir.join("train.toml"))
-            .arg("--out")
-            .arg(dir.join("run"));
+            .args(["--portal", &format!("127.0.0.1:{pport}")]);
+        hub_args(&mut c, &dir, budget);
         portal_data_args(&mut c, &dir);
         if resume {
             c.arg("--resume");
@@ -110,8 +99,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     );
     std::thread::sleep(Duration::from_millis(500));
     stops_cleanly(&mut body, "TERM");
-    let b: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("body.json")).unwrap()).unwrap();
+    let b = read_json(&dir.join("body.json"));
     assert!(b["stop"].as_u64().unwrap() >= 1, "{b}");
     assert!(
         b["policy"].as_u64().unwrap() + b["projected"].as_u64().unwrap() > 0,
@@ -119,8 +107,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     );
 
     stops_cleanly(&mut worker, "TERM");
-    let w: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("w1.json")).unwrap()).unwrap();
+    let w = read_json(&dir.join("w1.json"));
     assert!(w["transitions_acked"].as_u64().unwrap() > 0, "{w}");
 
     // The server, portal and hub together; the run is saved part-way.
@@ -129,9 +116,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
         http_get(pport, "/admin/login").is_none(),
         "the portal outlived its server"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
-            .unwrap();
+    let summary = read_json(&dir.join("run/summary.json"));
     let updates = summary["updates"].as_u64().unwrap();
     assert!(updates > 50 && updates < budget, "{summary}");
     assert!(dir.join("run/checkpoint/meta.json").exists());
@@ -167,9 +152,7 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     eprintln!("resumed: {}", r["training"]);
     stops_cleanly(&mut worker, "TERM");
     stops_cleanly(&mut server, "INT");
-    let resumed: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
-            .unwrap();
+    let resumed = read_json(&dir.join("run/summary.json"));
     assert!(
         resumed["updates"].as_u64().unwrap() > updates + 60,
         "{resumed}"

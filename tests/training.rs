@@ -34,32 +34,17 @@ fn training_goes_on_when_a_worker_dies() {
     let ort = ort_dylib();
     let dir = temp_dir("training");
     // A short run: small warm-up, frequent actor versions and monitoring.
-    std::fs::write(
-        dir.join("train.toml"),
-        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
-    )
-    .unwrap();
+    write_short_run_config(&dir);
     let zport = free_port();
     let hport = free_port();
     let endpoint = format!("tcp/127.0.0.1:{zport}");
     let total_updates = 600u64;
-    let mut server = Proc::spawn(
-        "server",
-        Command::new(bin("server"))
-            .env("ORT_DYLIB_PATH", &ort)
-            .args(["serve", "--listen", &endpoint])
-            .args(["--http", &format!("127.0.0.1:{hport}")])
-            .arg("--models")
-            .arg(dir.join("models"))
-            .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
-            .args(["--updates", &total_updates.to_string()])
-            .args(["--publish-every", "40", "--queue-batches", "2"])
-            .arg("--config")
-            .arg(dir.join("train.toml"))
-            .arg("--out")
-            .arg(dir.join("run")),
-        &dir,
-    );
+    let mut cmd = Command::new(bin("server"));
+    cmd.env("ORT_DYLIB_PATH", &ort)
+        .args(["serve", "--listen", &endpoint])
+        .args(["--http", &format!("127.0.0.1:{hport}")])
+        .args(["--queue-batches", "2"]);
+    let mut server = Proc::spawn("server", hub_args(&mut cmd, &dir, total_updates), &dir);
     let worker = |name: &str, seed: &str| {
         Proc::spawn(
             name,
@@ -125,17 +110,14 @@ fn training_goes_on_when_a_worker_dies() {
     );
     let status = c.wait_exit(limit);
     assert!(status.success(), "wc: {}", c.log_text());
-    let wc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("wc.json")).unwrap()).unwrap();
+    let wc = read_json(&dir.join("wc.json"));
     assert!(wc["actor_versions_seen"].as_u64().unwrap() >= 1, "{wc}");
     assert_eq!(wc["transitions_acked"].as_u64(), Some(64), "{wc}");
 
     // The run finishes by itself; the server saves it and exits cleanly.
     let status = server.wait_exit(limit);
     assert!(status.success(), "server: {status}\n{}", server.log_text());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
-            .unwrap();
+    let summary = read_json(&dir.join("run/summary.json"));
     assert_eq!(
         summary["updates"].as_u64(),
         Some(total_updates),
@@ -182,8 +164,7 @@ fn training_goes_on_when_a_worker_dies() {
     // The surviving worker learns that the run is over and stops by itself.
     let status = a.wait_exit(Duration::from_secs(60));
     assert!(status.success(), "wa: {status}\n{}", a.log_text());
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("wa.json")).unwrap()).unwrap();
+    let report = read_json(&dir.join("wa.json"));
     assert_eq!(report["finished_by_server"], true, "{report}");
     assert!(
         report["actor_versions_seen"].as_u64().unwrap() >= 1,

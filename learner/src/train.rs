@@ -38,6 +38,30 @@ pub fn check_method(method: Method, expert: PlannerKind) -> Result<(), TrainErro
     Ok(())
 }
 
+/// What a run starts from: with `resume` and a checkpoint in `dir`, its
+/// learner, replay buffer and progress; otherwise new ones. `server train`
+/// and the distributed hub both start here.
+pub fn starting_point(
+    method: Method,
+    cfg: &TrainConfig,
+    seed: u64,
+    dir: &RunDir,
+    resume: bool,
+) -> Result<(Learner, ReplayBuffer, Resumed), TrainError> {
+    let net = cfg.net_for(method);
+    if resume && dir.checkpoint().exists() {
+        let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
+        let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())?;
+        Ok((learner, buffer, at))
+    } else {
+        Ok((
+            Learner::new(method, cfg, seed)?,
+            ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.buffer),
+            Resumed::default(),
+        ))
+    }
+}
+
 /// Run (or resume) a training run; writes config.toml, run.json,
 /// metrics.jsonl, episodes.jsonl, checkpoint/, replay.bin, model.onnx and
 /// summary.json to `out`. `progress` hears the step count and a status line.
@@ -58,18 +82,7 @@ pub fn train(
     cfg.validate()?;
     check_method(method, expert)?;
     let dir = RunDir::create(out)?;
-    let net = cfg.net_for(method);
-    let (learner, buffer, start) = if resume && dir.checkpoint().exists() {
-        let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
-        let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())?;
-        (learner, buffer, at)
-    } else {
-        (
-            Learner::new(method, &cfg, seed)?,
-            ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.buffer),
-            Resumed::default(),
-        )
-    };
+    let (learner, buffer, start) = starting_point(method, &cfg, seed, &dir, resume)?;
     let writer = RunWriter::open(
         dir,
         &cfg,

@@ -28,9 +28,8 @@ use learner::config::TrainConfig;
 use learner::learner_loop::{
     Arrival, Budget, Feed, LearnerLoop, LoopConfig, LoopStatus, Next, PooledTransition,
 };
-use learner::method::{Learner, Method, Resumed};
+use learner::method::{Learner, Method};
 use learner::nets::NetConfig;
-use learner::replay::ReplayBuffer;
 use learner::run::{EpisodeLine, MetricsRecord, RunWriter};
 use protocol::{ActorVersion, ErrorReply, Message, TrainAck, TransitionBatch, keys};
 use sim_worker::planner::PlannerKind;
@@ -178,29 +177,22 @@ impl Hub {
         // A resumed run goes on from its checkpoint (written every
         // `checkpoint_every` transitions and on a stop), its actor versions
         // from the newest one in the repository.
-        let (learner, buffer, start, last_version) = if cfg.resume {
-            if !dir.checkpoint().join("meta.json").exists() {
-                return Err(HubError::Config(format!(
-                    "--resume: no checkpoint in {}",
-                    cfg.out.display()
-                )));
-            }
-            let (learner, at) = Learner::load_checkpoint(cfg.method, &dir.checkpoint(), &net)?;
-            let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())
-                .map_err(TrainError::from)?;
-            let last = models
+        if cfg.resume && !dir.checkpoint().join("meta.json").exists() {
+            return Err(HubError::Config(format!(
+                "--resume: no checkpoint in {}",
+                cfg.out.display()
+            )));
+        }
+        let (learner, buffer, start) =
+            learner::train::starting_point(cfg.method, &cfg.train, cfg.seed, &dir, cfg.resume)?;
+        let last_version = if cfg.resume {
+            models
                 .latest()
                 .into_iter()
                 .find(|m| m.name == cfg.run)
-                .map_or(0, |m| m.version);
-            (learner, buffer, at, last)
+                .map_or(0, |m| m.version)
         } else {
-            (
-                Learner::new(cfg.method, &cfg.train, cfg.seed)?,
-                ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.train.buffer),
-                Resumed::default(),
-                0,
-            )
+            0
         };
         let writer = RunWriter::open(
             dir,

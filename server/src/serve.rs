@@ -13,7 +13,7 @@
 //! - Malformed queries get an `ErrorReply`; nothing a client sends stops the server.
 
 use crate::hub::{Hub, HubConfig, HubError};
-use crate::state::{ModelInfo, ServerState};
+use crate::state::{Metrics, ModelInfo, ServerState};
 use crate::trust_region::{ProjectionKind, RegionError, TrustRegion};
 use artifacts::ModelRepository;
 use protocol::{
@@ -159,7 +159,9 @@ fn reply_message(query: &Query, m: &Message) {
     }
 }
 
-fn error_reply(query: &Query, request_id: u64, code: u16, message: String) {
+/// Answers with an error, counted by its code.
+fn error_reply(metrics: &Metrics, query: &Query, request_id: u64, code: u16, message: String) {
+    metrics.error(code);
     reply_message(
         query,
         &Message::ErrorReply(ErrorReply {
@@ -207,23 +209,20 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
         }
         // Answer what waited too long without running it: its robot has
         // fallen back already, and running it would delay the rest.
-        let (batch, stale): (Vec<Pending>, Vec<Pending>) = batch
-            .into_iter()
-            .partition(|p| p.received.elapsed() <= max_age);
-        for p in stale {
+        batch.retain(|p| {
+            let waited = p.received.elapsed();
+            if waited <= max_age {
+                return true;
+            }
             metrics.dropped("stale");
-            metrics.error(503);
-            let waited = p.received.elapsed().as_millis();
-            error_reply(
-                &p.query,
-                p.request.request_id,
-                503,
-                format!(
-                    "stale: waited {waited} ms, more than {} ms",
-                    max_age.as_millis()
-                ),
+            let message = format!(
+                "stale: waited {} ms, more than {} ms",
+                waited.as_millis(),
+                max_age.as_millis()
             );
-        }
+            error_reply(metrics, &p.query, p.request.request_id, 503, message);
+            false
+        });
         if batch.is_empty() {
             continue;
         }
@@ -252,8 +251,7 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
             };
             let proj = region.project(raw, e);
             if let ProjectionKind::Infeasible(why) = &proj.kind {
-                metrics.error(422);
-                error_reply(&p.query, p.request.request_id, 422, why.clone());
+                error_reply(metrics, &p.query, p.request.request_id, 422, why.clone());
                 continue;
             }
             let (status, reason) = match (&proj.kind, &outputs) {
@@ -503,10 +501,7 @@ fn handle_query(
         .map(|p| p.to_bytes().to_vec())
         .unwrap_or_default();
     let received = Instant::now();
-    let fail = |code: u16, id: u64, msg: String| {
-        state.metrics.error(code);
-        error_reply(&query, id, code, msg);
-    };
+    let fail = |code: u16, id: u64, msg: String| error_reply(&state.metrics, &query, id, code, msg);
     let request = match Message::decode(&bytes) {
         Ok(Message::ActRequest(r)) => r,
         Ok(other) => {
@@ -553,6 +548,5 @@ fn handle_query(
         Err(TrySendError::Disconnected(p)) => (p, format!("model {name} is reloading")),
     };
     drop(m);
-    state.metrics.error(503);
-    error_reply(&p.query, p.request.request_id, 503, why);
+    error_reply(&state.metrics, &p.query, p.request.request_id, 503, why);
 }

@@ -115,26 +115,13 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
         (0..dim).map(|_| rng.random_range(0.1..3.5)).collect()
     };
 
-    // Wait for the server to come up (bounded).
-    let t0 = Instant::now();
-    loop {
-        let replies = session
-            .get(keys::act("rl_oe"))
-            .payload(request(0, obs(&mut rng), [0.3, 0.0]))
-            .timeout(Duration::from_millis(500))
-            .wait()
-            .unwrap();
-        if let Ok(r) = replies.recv()
-            && r.result().is_ok()
-        {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "server did not answer within 30 s"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    // Wait for the server to come up (bounded): any reply will do.
+    first_reply(
+        &session,
+        "rl_oe",
+        request(0, obs(&mut rng), [0.3, 0.0]),
+        Some,
+    );
 
     // Random and adversarial requests: every reply is within eps_max of the expert.
     let mut projected = 0;

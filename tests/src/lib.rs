@@ -179,6 +179,37 @@ pub fn wait_for_portal(port: u16) {
     });
 }
 
+/// A JSON file a binary wrote (a report, a summary).
+pub fn read_json(path: &std::path::Path) -> serde_json::Value {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Writes `dir/train.toml`: a short run's learner settings (small warm-up,
+/// frequent monitoring) for [`hub_args`].
+pub fn write_short_run_config(dir: &std::path::Path) {
+    std::fs::write(
+        dir.join("train.toml"),
+        "warmup_steps = 128\nlog_every = 25\n[td3]\nbatch = 64\n",
+    )
+    .unwrap();
+}
+
+/// `serve`'s arguments for a distributed TD3+OE run `dist` against DWA of
+/// `updates` updates in `dir` (models in `dir/models`, the run in `dir/run`,
+/// an actor version every 40 updates).
+pub fn hub_args<'c>(cmd: &'c mut Command, dir: &std::path::Path, updates: u64) -> &'c mut Command {
+    cmd.arg("--models")
+        .arg(dir.join("models"))
+        .args(["--train", "dist", "--method", "td3oe", "--expert", "dwa"])
+        .args(["--updates", &updates.to_string(), "--publish-every", "40"])
+        .arg("--config")
+        .arg(dir.join("train.toml"))
+        .arg("--out")
+        .arg(dir.join("run"))
+}
+
 /// /readyz as JSON (any status), None while the server is not up.
 pub fn readyz(port: u16) -> Option<serde_json::Value> {
     let (_, body) = http_get(port, "/readyz")?;
