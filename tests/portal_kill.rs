@@ -46,6 +46,7 @@ fn acknowledged_ratings_survive_a_killed_server() {
                     bytes: 1,
                     original_name: "x.webm".into(),
                     uploaded_ms: now_ms(),
+                    duration_ms: Some(0),
                 })
                 .await
                 .unwrap();
@@ -65,8 +66,14 @@ fn acknowledged_ratings_survive_a_killed_server() {
             .add_participants(&study.id, PARTICIPANTS)
             .await
             .unwrap();
+        // Consented, and every video's page served (a duration of 0): the
+        // watch-time rule lets each form through.
+        let conditions = store.conditions(&study.id).await.unwrap();
         for p in &parts {
             store.consent(&p.token).await.unwrap();
+            for c in &conditions {
+                store.record_view(&p.token, &c.id).await.unwrap();
+            }
         }
         store.close().await;
         (study.id, parts)

@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use survey::store::{SqliteSync, Store};
 use web::auth::{AdminPassword, ensure_admin_password};
-use web::{AppState, PortalConfig};
+use web::{AppState, EarlyRatings, PortalConfig};
 
 #[derive(Debug, Clone)]
 pub struct PortalOptions {
@@ -31,6 +31,22 @@ pub struct PortalOptions {
     pub runs: Option<PathBuf>,
     /// The model repository whose versions the dashboard lists.
     pub models: Option<PathBuf>,
+    /// A session without a request for this long is over.
+    pub session_idle: std::time::Duration,
+    /// What a rating posted before its video could have ended gets.
+    pub early_ratings: EarlyRatings,
+    /// Serve HTTPS with this certificate chain and key (PEM).
+    pub tls: Option<PortalTls>,
+    /// Serve plain HTTP on an address other than loopback (behind a reverse
+    /// proxy on another host that terminates TLS, or a trusted network).
+    pub insecure_http: bool,
+}
+
+/// The portal's own TLS: a PEM certificate chain and its PEM private key.
+#[derive(Debug, Clone)]
+pub struct PortalTls {
+    pub cert: PathBuf,
+    pub key: PathBuf,
 }
 
 impl PortalOptions {
@@ -47,6 +63,10 @@ impl PortalOptions {
             admin_password: None,
             runs: None,
             models: None,
+            session_idle: PortalConfig::new(PathBuf::new()).session_idle,
+            early_ratings: EarlyRatings::Refuse,
+            tls: None,
+            insecure_http: false,
         }
     }
 }
@@ -103,6 +123,8 @@ async fn open_store(opts: &PortalOptions) -> Result<(Store, PortalConfig)> {
     let mut cfg = PortalConfig::new(opts.media.clone());
     cfg.max_upload_bytes = opts.max_upload_bytes;
     cfg.secure_cookies = opts.secure_cookies;
+    cfg.session_idle = opts.session_idle;
+    cfg.early_ratings = opts.early_ratings;
     Ok((store, cfg))
 }
 
@@ -136,6 +158,14 @@ pub fn run_with(
             }
             AdminPassword::Existing => {}
         }
+        for problem in web::media::backfill_durations(&state)
+            .await
+            .map_err(|e| anyhow::anyhow!("reading the videos' durations: {e}"))?
+        {
+            tracing::warn!(
+                "video without a readable duration (watch time checked by page serving only): {problem}"
+            );
+        }
         for path in &opts.import {
             let v = web::media::import_file(&state, path)
                 .await
@@ -147,17 +177,21 @@ pub fn run_with(
                 v.media_type
             );
         }
-        if !opts.listen.ip().is_loopback() {
-            tracing::warn!(
-                "listening on {}, not loopback; put TLS in front of it",
-                opts.listen
-            );
-        }
+        // Read before binding: a bad certificate fails the start, not a client.
+        let tls = match &opts.tls {
+            Some(t) => Some(
+                web::tls::server_config(&t.cert, &t.key)
+                    .context("the portal's --tls-cert / --tls-key")?,
+            ),
+            None => None,
+        };
+        check_listen(opts.listen, tls.is_some(), opts.insecure_http)?;
         let listener = tokio::net::TcpListener::bind(opts.listen)
             .await
             .with_context(|| format!("binding {}", opts.listen))?;
         println!(
-            "portal: http://{}/admin ({} database {}){}",
+            "portal: {}://{}/admin ({} database {}){}",
+            if tls.is_some() { "https" } else { "http" },
             listener.local_addr()?,
             state.store.backend(),
             opts.database,
@@ -166,13 +200,34 @@ pub fn run_with(
                 None => String::new(),
             }
         );
-        web::serve(listener, state.clone(), shutdown).await?;
+        match tls {
+            Some(config) => web::tls::serve_tls(listener, state.clone(), config, shutdown).await?,
+            None => web::serve(listener, state.clone(), shutdown).await?,
+        }
         if let Some(i) = indexer {
             i.abort();
         }
         state.store.close().await;
         Ok(())
     })
+}
+
+/// The portal's network rule: plain HTTP only on loopback (a reverse proxy
+/// on the same host terminates TLS), HTTPS anywhere; plain HTTP elsewhere
+/// only with `--insecure-http`, and then with a warning.
+pub fn check_listen(listen: SocketAddr, tls: bool, insecure_http: bool) -> Result<()> {
+    if tls || listen.ip().is_loopback() {
+        return Ok(());
+    }
+    if !insecure_http {
+        bail!(
+            "the portal would serve plain HTTP on {listen}, reachable from the network: give it \
+             --tls-cert and --tls-key, or listen on 127.0.0.1 behind a reverse proxy that \
+             terminates TLS, or pass --insecure-http to accept plain HTTP there"
+        );
+    }
+    tracing::warn!("serving plain HTTP on {listen} (--insecure-http): logins travel in clear");
+    Ok(())
 }
 
 pub async fn shutdown_signal() {

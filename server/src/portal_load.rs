@@ -112,19 +112,14 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         .database
         .clone()
         .unwrap_or_else(|| format!("sqlite://{}", dir.join("portal.db").display()));
-    let state = crate::portal::open(&crate::portal::PortalOptions {
-        listen: "127.0.0.1:0".parse().expect("address"),
+    let mut portal = crate::portal::PortalOptions::new(
+        "127.0.0.1:0".parse().expect("address"),
         database,
-        media: dir.join("media"),
-        sqlite_sync: opts.sqlite_sync,
-        max_upload_bytes: 1 << 20,
-        secure_cookies: true,
-        import: vec![],
-        admin_password: None,
-        runs: None,
-        models: None,
-    })
-    .await?;
+        dir.join("media"),
+    );
+    portal.sqlite_sync = opts.sqlite_sync;
+    portal.max_upload_bytes = 1 << 20;
+    let state = crate::portal::open(&portal).await?;
     let store = state.store.clone();
     // A study of `videos` conditions over two methods (the files are not
     // needed to submit ratings).
@@ -138,6 +133,7 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
                 bytes: 1,
                 original_name: format!("load-{i}.webm"),
                 uploaded_ms: now_ms(),
+                duration_ms: Some(0),
             })
             .await?;
         let method = if i % 2 == 0 { "dwa" } else { "td3oe" };
@@ -153,8 +149,14 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         })
         .await?;
     let parts = store.add_participants(&study.id, opts.participants).await?;
+    // Consented, and every video's page served (a duration of 0): the
+    // watch-time rule lets each form through, and the figure is the submission's.
+    let study_conditions = store.conditions(&study.id).await?;
     for p in &parts {
         store.consent(&p.token).await?;
+        for c in &study_conditions {
+            store.record_view(&p.token, &c.id).await?;
+        }
     }
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
     let addr = listener.local_addr()?;

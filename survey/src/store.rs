@@ -79,6 +79,9 @@ pub struct Video {
     pub bytes: i64,
     pub original_name: String,
     pub uploaded_ms: i64,
+    /// Playing time read from the container at import (None: not readable,
+    /// or imported before durations were read).
+    pub duration_ms: Option<i64>,
 }
 
 impl Video {
@@ -139,7 +142,14 @@ pub struct Session {
     pub csrf: String,
     pub created_ms: i64,
     pub expires_ms: i64,
+    /// The last request seen (moved at most once per [`SESSION_TOUCH_MS`]).
+    pub last_seen_ms: i64,
 }
+
+/// How stale a session's `last_seen_ms` may get before a request moves it
+/// (or a tenth of the idle timeout, if shorter): an idle timeout of minutes
+/// needs no write per request.
+pub const SESSION_TOUCH_MS: i64 = 60_000;
 
 /// A stored rating with everything the CSV export lists.
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
@@ -156,6 +166,32 @@ pub struct ExportRow {
     pub first_ms: i64,
     pub updated_ms: i64,
     pub revisions: i64,
+    /// When the portal first served this participant the video's page.
+    pub video_served_ms: Option<i64>,
+    pub video_duration_ms: Option<i64>,
+}
+
+impl ExportRow {
+    /// Whether the form was posted before the video could have played to
+    /// its end since its page was served (see [`watched_enough`]).
+    pub fn early(&self) -> bool {
+        !watched_enough(self.video_served_ms, self.video_duration_ms, self.first_ms)
+    }
+}
+
+/// Slack on the watch-time rule: container durations and the clock are
+/// rounded, and a browser may report `ended` a frame early.
+pub const WATCH_SLACK_MS: i64 = 500;
+
+/// The server-side watch-time rule: a rating posted at `posted_ms` counts
+/// as watched if the video's page was served at least the video's duration
+/// before (less [`WATCH_SLACK_MS`]). Never served: not watched. Duration
+/// unknown: served is all that can be checked.
+pub fn watched_enough(served_ms: Option<i64>, duration_ms: Option<i64>, posted_ms: i64) -> bool {
+    match served_ms {
+        None => false,
+        Some(served) => posted_ms - served + WATCH_SLACK_MS >= duration_ms.unwrap_or(0),
+    }
 }
 
 /// The key of the optional attention-check item (stored with the ratings,
@@ -417,27 +453,48 @@ impl Store {
         Ok(on_pool!(&self.pool, p => sqlx::query_scalar(q).fetch_optional(p).await?))
     }
 
-    /// Sets the admin password hash (replacing any previous one).
+    /// Sets the admin password hash (replacing any previous one) and ends
+    /// every session, in one transaction: a changed password locks out
+    /// whoever held a session under the old one.
     pub async fn set_admin_password_hash(&self, hash: &str) -> Result<(), StoreError> {
         let q = "INSERT INTO admin (id, password_hash, created_ms) VALUES (1, $1, $2)
                  ON CONFLICT (id) DO UPDATE SET password_hash = excluded.password_hash";
-        on_pool!(&self.write, p => { sqlx::query(q).bind(hash).bind(now_ms()).execute(p).await?; });
+        on_pool!(&self.write, p => {
+            let mut tx = p.begin().await?;
+            sqlx::query(q).bind(hash).bind(now_ms()).execute(&mut *tx).await?;
+            sqlx::query("DELETE FROM sessions").execute(&mut *tx).await?;
+            tx.commit().await?;
+        });
         Ok(())
     }
 
     pub async fn create_session(&self, s: &Session) -> Result<(), StoreError> {
-        let q = "INSERT INTO sessions (token_sha256, csrf, created_ms, expires_ms) VALUES ($1, $2, $3, $4)";
+        let q = "INSERT INTO sessions (token_sha256, csrf, created_ms, expires_ms, last_seen_ms) VALUES ($1, $2, $3, $4, $5)";
         on_pool!(&self.write, p => { sqlx::query(q)
-            .bind(&s.token_sha256).bind(&s.csrf).bind(s.created_ms).bind(s.expires_ms)
+            .bind(&s.token_sha256).bind(&s.csrf).bind(s.created_ms).bind(s.expires_ms).bind(s.last_seen_ms)
             .execute(p).await?; });
         Ok(())
     }
 
-    /// The session if it exists and has not expired.
-    pub async fn session(&self, token_sha256: &str) -> Result<Option<Session>, StoreError> {
-        let q = "SELECT * FROM sessions WHERE token_sha256 = $1 AND expires_ms > $2";
-        Ok(on_pool!(&self.pool, p => sqlx::query_as::<_, Session>(q)
-            .bind(token_sha256).bind(now_ms()).fetch_optional(p).await?))
+    /// The session if it exists, has not expired and has seen a request in
+    /// the last `idle_ms`; a live one's `last_seen_ms` moves to now (written
+    /// only when older than [`SESSION_TOUCH_MS`] or a tenth of `idle_ms`).
+    pub async fn session(
+        &self,
+        token_sha256: &str,
+        idle_ms: i64,
+    ) -> Result<Option<Session>, StoreError> {
+        let now = now_ms();
+        let q = "SELECT * FROM sessions WHERE token_sha256 = $1 AND expires_ms > $2 AND last_seen_ms > $3";
+        let found = on_pool!(&self.pool, p => sqlx::query_as::<_, Session>(q)
+            .bind(token_sha256).bind(now).bind(now - idle_ms).fetch_optional(p).await?);
+        if let Some(s) = &found
+            && now - s.last_seen_ms >= SESSION_TOUCH_MS.min(idle_ms / 10)
+        {
+            let q = "UPDATE sessions SET last_seen_ms = $1 WHERE token_sha256 = $2";
+            on_pool!(&self.write, p => { sqlx::query(q).bind(now).bind(token_sha256).execute(p).await?; });
+        }
+        Ok(found)
     }
 
     pub async fn delete_session(&self, token_sha256: &str) -> Result<(), StoreError> {
@@ -450,12 +507,51 @@ impl Store {
 
     /// Records a video; the same content uploaded twice is one row.
     pub async fn insert_video(&self, v: &Video) -> Result<(), StoreError> {
-        let q = "INSERT INTO videos (sha256, media_type, bytes, original_name, uploaded_ms)
-                 VALUES ($1, $2, $3, $4, $5) ON CONFLICT (sha256) DO NOTHING";
+        let q = "INSERT INTO videos (sha256, media_type, bytes, original_name, uploaded_ms, duration_ms)
+                 VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (sha256) DO NOTHING";
         on_pool!(&self.write, p => { sqlx::query(q)
             .bind(&v.sha256).bind(&v.media_type).bind(v.bytes).bind(&v.original_name).bind(v.uploaded_ms)
+            .bind(v.duration_ms)
             .execute(p).await?; });
         Ok(())
+    }
+
+    /// Records a video's playing time (for rows stored before it was read).
+    pub async fn set_video_duration(
+        &self,
+        sha256: &str,
+        duration_ms: i64,
+    ) -> Result<(), StoreError> {
+        let q = "UPDATE videos SET duration_ms = $1 WHERE sha256 = $2";
+        on_pool!(&self.write, p => { sqlx::query(q).bind(duration_ms).bind(sha256).execute(p).await?; });
+        Ok(())
+    }
+
+    // ---- watch time ----
+
+    /// Records that the portal served the participant the page of
+    /// `condition_id` now, unless it already had (the first time counts).
+    pub async fn record_view(&self, token: &str, condition_id: &str) -> Result<(), StoreError> {
+        let q = "INSERT INTO video_views (participant_token, condition_id, first_served_ms)
+                 VALUES ($1, $2, $3) ON CONFLICT (participant_token, condition_id) DO NOTHING";
+        on_pool!(&self.write, p => { sqlx::query(q).bind(token).bind(condition_id).bind(now_ms()).execute(p).await?; });
+        Ok(())
+    }
+
+    /// When the participant's page of `condition_id` was first served, and
+    /// the video's duration: (None, _) if it never was.
+    pub async fn watch_times(
+        &self,
+        token: &str,
+        condition_id: &str,
+    ) -> Result<(Option<i64>, Option<i64>), StoreError> {
+        let q = "SELECT v.first_served_ms, d.duration_ms FROM conditions c
+                 JOIN videos d ON d.sha256 = c.video_sha256
+                 LEFT JOIN video_views v ON v.condition_id = c.id AND v.participant_token = $1
+                 WHERE c.id = $2";
+        let row: Option<(Option<i64>, Option<i64>)> = on_pool!(&self.pool, p => sqlx::query_as(q)
+            .bind(token).bind(condition_id).fetch_optional(p).await?);
+        Ok(row.unwrap_or((None, None)))
     }
 
     pub async fn video(&self, sha256: &str) -> Result<Option<Video>, StoreError> {
@@ -711,10 +807,14 @@ impl Store {
     pub async fn export(&self, study_id: &str) -> Result<Vec<ExportRow>, StoreError> {
         let q = "SELECT r.participant_token AS participant, p.number AS participant_number,
                         c.video_sha256, c.id AS condition_id, c.method, c.scenario, r.item, r.rating,
-                        r.order_position, r.first_ms, r.updated_ms, r.revisions
+                        r.order_position, r.first_ms, r.updated_ms, r.revisions,
+                        w.first_served_ms AS video_served_ms, d.duration_ms AS video_duration_ms
                  FROM ratings r
                  JOIN participants p ON p.token = r.participant_token
                  JOIN conditions c ON c.id = r.condition_id
+                 JOIN videos d ON d.sha256 = c.video_sha256
+                 LEFT JOIN video_views w ON w.participant_token = r.participant_token
+                                        AND w.condition_id = r.condition_id
                  WHERE p.study_id = $1
                  ORDER BY p.number, r.order_position, r.item";
         Ok(

@@ -14,6 +14,7 @@ async fn many_forms_at_once_one_refused(store: Store) {
             bytes: 1,
             original_name: "v.mp4".into(),
             uploaded_ms: now_ms(),
+            duration_ms: Some(0),
         })
         .await
         .unwrap();

@@ -14,6 +14,7 @@ async fn video(store: &Store, n: u8) -> String {
             bytes: 1000,
             original_name: format!("v{n}.webm"),
             uploaded_ms: now_ms(),
+            duration_ms: Some(0),
         })
         .await
         .unwrap();

@@ -1,4 +1,4 @@
-//! Admin pages: login/logout, the home page (videos and studies), video
+//! Admin pages: login/logout, changing the password, the home page (videos and studies), video
 //! upload, study creation, a study's page (its videos, participant links and
 //! their progress, adding participants). Every page needs a session
 //! ([`Admin`]); every POST checks the session's CSRF token.
@@ -23,6 +23,7 @@ pub fn routes(state: &AppState) -> Router<AppState> {
     Router::new()
         .route("/admin/login", get(login_page).post(login))
         .route("/admin/logout", post(logout))
+        .route("/admin/password", post(change_password))
         .route("/admin", get(home))
         .route(
             "/admin/videos",
@@ -114,6 +115,57 @@ async fn logout(
         .delete_session(&admin.session.token_sha256)
         .await?;
     Ok((jar.remove(SESSION_COOKIE), Redirect::to("/admin/login")).into_response())
+}
+
+/// The shortest admin password accepted (here and from TETHER_ADMIN_PASSWORD).
+pub const MIN_PASSWORD_LEN: usize = 8;
+
+/// A new admin password: the current one, the new one twice. On success
+/// every session ends (this one too) and this browser gets a new one.
+async fn change_password(
+    State(state): State<AppState>,
+    admin: Admin,
+    extensions: axum::http::Extensions,
+    jar: CookieJar,
+    Form(form): Form<BTreeMap<String, String>>,
+) -> Result<Response, AppError> {
+    admin.check_form(&form)?;
+    let field = |k: &str| form.get(k).cloned().unwrap_or_default();
+    let (current, new) = (field("current"), field("new"));
+    if new.chars().count() < MIN_PASSWORD_LEN {
+        return Err(FormError(format!(
+            "the new password must have at least {MIN_PASSWORD_LEN} characters"
+        ))
+        .into());
+    }
+    if new != field("confirm") {
+        return Err(FormError("the new password and its confirmation differ".into()).into());
+    }
+    // The current password is checked like a login: limited, delayed, on the pool.
+    let address = extensions
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map_or(crate::login_guard::NO_ADDRESS, |c| c.0.ip());
+    if state.login.admit(address).is_err() {
+        return Err(AppError::Forbidden(
+            "too many password attempts: try again later".into(),
+        ));
+    }
+    let right = match state.store.admin_password_hash().await? {
+        Some(h) => state.login.verify(current, h).await,
+        None => false,
+    };
+    if !right {
+        tokio::time::sleep(state.login.failed(address)).await;
+        return Err(AppError::Forbidden("the current password is wrong".into()));
+    }
+    state.login.succeeded(address);
+    let hash = tokio::task::spawn_blocking(move || auth::hash_password(&new))
+        .await
+        .map_err(|e| AppError::Internal(format!("hashing the password: {e}")))??;
+    state.store.set_admin_password_hash(&hash).await?;
+    tracing::info!("admin password changed from {address}; every session ended");
+    let session = auth::start_session(&state).await?;
+    Ok((jar.add(session), Redirect::to("/admin")).into_response())
 }
 
 pub struct StudyRow {

@@ -2,7 +2,10 @@
 //! `TETHER_ADMIN_PASSWORD` or generated and printed once), sessions in the
 //! database keyed by the SHA-256 of a random cookie token (HttpOnly, Secure,
 //! SameSite=Strict), and a CSRF token per session that every admin form
-//! carries and every admin POST checks.
+//! carries and every admin POST checks. A session ends at its expiry
+//! (`PortalConfig::session_hours`), after `PortalConfig::session_idle`
+//! without a request, at logout, and for everyone when the admin password
+//! changes (`Store::set_admin_password_hash` deletes every session).
 
 use crate::{AppError, AppState};
 use argon2::Argon2;
@@ -54,10 +57,11 @@ pub async fn ensure_admin_password(
     from_env: Option<&str>,
 ) -> Result<AdminPassword, AppError> {
     if let Some(p) = from_env {
-        if p.len() < 8 {
-            return Err(AppError::BadRequest(
-                "TETHER_ADMIN_PASSWORD must have at least 8 characters".into(),
-            ));
+        if p.chars().count() < crate::admin::MIN_PASSWORD_LEN {
+            return Err(AppError::BadRequest(format!(
+                "TETHER_ADMIN_PASSWORD must have at least {} characters",
+                crate::admin::MIN_PASSWORD_LEN
+            )));
         }
         store.set_admin_password_hash(&hash_password(p)?).await?;
         return Ok(AdminPassword::FromEnvironment);
@@ -107,6 +111,7 @@ pub async fn start_session(state: &AppState) -> Result<Cookie<'static>, StoreErr
             csrf: random_token(16),
             created_ms: now,
             expires_ms: now + hours * 3_600_000,
+            last_seen_ms: now,
         })
         .await?;
     Ok(cookie(SESSION_COOKIE, token, state))
@@ -149,9 +154,10 @@ impl FromRequestParts<AppState> for Admin {
             .get(SESSION_COOKIE)
             .map(|c| c.value().to_string())
             .ok_or(AppError::LoginRequired)?;
+        let idle_ms = state.config.session_idle.as_millis() as i64;
         let session = state
             .store
-            .session(&sha256_hex(&token))
+            .session(&sha256_hex(&token), idle_ms)
             .await?
             .ok_or(AppError::LoginRequired)?;
         Ok(Admin { session })

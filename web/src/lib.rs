@@ -17,6 +17,7 @@ pub mod media;
 pub mod participant;
 pub mod results;
 pub mod run_source;
+pub mod tls;
 
 pub use error::AppError;
 
@@ -29,6 +30,28 @@ use survey::store::Store;
 /// Form posts are small: 64 KiB is far above a page of ratings.
 pub const FORM_BODY_LIMIT: usize = 64 * 1024;
 
+/// The server-side watch-time rule's verdict on a rating posted before the
+/// video could have played to its end since its page was served
+/// (`survey::store::watched_enough`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EarlyRatings {
+    /// 409, nothing stored: the participant is asked to watch to the end.
+    Refuse,
+    /// Stored; the CSV's `early` column says so.
+    Flag,
+}
+
+impl std::str::FromStr for EarlyRatings {
+    type Err = String;
+    fn from_str(s: &str) -> Result<EarlyRatings, String> {
+        match s {
+            "refuse" => Ok(EarlyRatings::Refuse),
+            "flag" => Ok(EarlyRatings::Flag),
+            other => Err(format!("{other:?}: expected refuse or flag")),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct PortalConfig {
     /// Where uploaded and rendered videos live (`<sha256>.<ext>`).
@@ -39,6 +62,11 @@ pub struct PortalConfig {
     /// localhost as secure origins, so this works on loopback too).
     pub secure_cookies: bool,
     pub session_hours: i64,
+    /// A session without a request for this long is over.
+    pub session_idle: std::time::Duration,
+    /// What a rating posted before its video could have played to the end
+    /// gets ([`EarlyRatings`]).
+    pub early_ratings: EarlyRatings,
     /// Login attempts per client address per minute (a burst of 5; ten
     /// times as many over all addresses).
     pub login_per_minute: u32,
@@ -54,6 +82,8 @@ impl PortalConfig {
             max_upload_bytes: 200 * 1024 * 1024,
             secure_cookies: true,
             session_hours: 12,
+            session_idle: std::time::Duration::from_secs(30 * 60),
+            early_ratings: EarlyRatings::Refuse,
             login_per_minute: 10,
             login_base_delay: std::time::Duration::from_millis(250),
         }

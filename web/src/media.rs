@@ -142,17 +142,87 @@ impl Incoming {
             )
         })?;
         self.file.sync_all()?;
+        let tmp_path = self.tmp.0.clone().expect("finish runs once");
+        let duration = read_duration(&tmp_path, media_type).map_err(|e| {
+            AppError::UnsupportedMediaType(format!(
+                "the video's duration could not be read from its container ({e}); \
+                 the portal needs it to check that participants watch to the end"
+            ))
+        })?;
         let video = Video {
             sha256: hex::encode(self.hasher.finalize_reset()),
             media_type: media_type.into(),
             bytes: self.bytes as i64,
             original_name: sanitize_name(original_name),
             uploaded_ms: now_ms(),
+            duration_ms: Some(duration.as_millis() as i64),
         };
         let tmp = self.tmp.0.take().expect("finish runs once");
         std::fs::rename(&tmp, state.config.media_dir.join(video.file_name()))?;
         Ok(video)
     }
+}
+
+/// A video's playing time from its container: MP4's movie header (`mvhd`:
+/// duration / timescale), WebM's segment info (Duration, in its timestamp
+/// scale). The parsers run on uploaded bytes and some assert on malformed
+/// input, so a panic inside them is an unreadable file, not a crash.
+pub fn read_duration(
+    path: &std::path::Path,
+    media_type: &str,
+) -> Result<std::time::Duration, String> {
+    let read = || -> Result<std::time::Duration, String> {
+        match media_type {
+            "video/mp4" => {
+                let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+                let size = f.metadata().map_err(|e| e.to_string())?.len();
+                let r = mp4::Mp4Reader::read_header(std::io::BufReader::new(f), size)
+                    .map_err(|e| e.to_string())?;
+                let (d, scale) = (r.moov.mvhd.duration, r.moov.mvhd.timescale);
+                if scale == 0 {
+                    return Err("its movie header has a timescale of 0".into());
+                }
+                Ok(std::time::Duration::from_secs_f64(d as f64 / scale as f64))
+            }
+            "video/webm" => matroska::get_from::<_, matroska::Info>(path)
+                .map_err(|e| e.to_string())?
+                .and_then(|info| info.duration)
+                .ok_or_else(|| "its segment info has no Duration".into()),
+            other => Err(format!("{other} is not a video type the portal serves")),
+        }
+    };
+    match std::panic::catch_unwind(read) {
+        Ok(Ok(d)) if d.as_secs_f64().is_finite() && d.as_secs() < 24 * 3600 => Ok(d),
+        Ok(Ok(d)) => Err(format!("a duration of {d:?} is not a video's")),
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err("the container is malformed".into()),
+    }
+}
+
+/// Fills in the playing time of videos stored before durations were read;
+/// returns the videos whose file could not be read (they keep none).
+pub async fn backfill_durations(state: &AppState) -> Result<Vec<String>, AppError> {
+    let mut unreadable = Vec::new();
+    for v in state.store.videos().await? {
+        if v.duration_ms.is_some() {
+            continue;
+        }
+        let path = state.config.media_dir.join(v.file_name());
+        let media_type = v.media_type.clone();
+        let read = tokio::task::spawn_blocking(move || read_duration(&path, &media_type))
+            .await
+            .map_err(|e| AppError::Internal(e.to_string()))?;
+        match read {
+            Ok(d) => {
+                state
+                    .store
+                    .set_video_duration(&v.sha256, d.as_millis() as i64)
+                    .await?
+            }
+            Err(e) => unreadable.push(format!("{} ({}): {e}", v.sha256, v.original_name)),
+        }
+    }
+    Ok(unreadable)
 }
 
 /// The uploader's file name, kept for display only: printable, short.
@@ -208,5 +278,59 @@ mod tests {
         assert_eq!(sniff_media_type(b"<html><script>"), None);
         assert_eq!(sniff_media_type(b"\x89PNG\r\n\x1a\n....."), None);
         assert_eq!(sanitize_name("../../x\n.webm"), "x.webm");
+    }
+
+    /// Real files from ffmpeg (which `scripts/services.sh` installs): a
+    /// 1.5-second test pattern in both containers, as `sim_worker render`
+    /// writes them; then the same files cut short, and bytes that only look
+    /// like a container: an error each, never a panic.
+    #[test]
+    fn durations_are_read_from_real_files_and_bad_ones_are_errors() {
+        let dir = std::env::temp_dir().join(format!("tether-durations-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (ext, media_type, codec) in [
+            (
+                "webm",
+                "video/webm",
+                ["-c:v", "libvpx-vp9", "-deadline", "realtime"],
+            ),
+            (
+                "mp4",
+                "video/mp4",
+                ["-c:v", "libx264", "-preset", "ultrafast"],
+            ),
+        ] {
+            let path = dir.join(format!("t.{ext}"));
+            let out = std::process::Command::new("ffmpeg")
+                .args(["-hide_banner", "-loglevel", "error", "-y", "-f", "lavfi"])
+                .args(["-i", "testsrc=duration=1.5:size=64x48:rate=10"])
+                .args(codec)
+                .args(["-pix_fmt", "yuv420p"])
+                .arg(&path)
+                .output()
+                .expect("ffmpeg (scripts/services.sh installs it)");
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let d = read_duration(&path, media_type).unwrap();
+            assert!((d.as_secs_f64() - 1.5).abs() < 0.05, "{ext}: {d:?}");
+            let bytes = std::fs::read(&path).unwrap();
+            let cut = dir.join(format!("cut.{ext}"));
+            for len in [bytes.len() / 2, 40, 12] {
+                std::fs::write(&cut, &bytes[..len]).unwrap();
+                // Half a WebM still holds its header's Duration; the rest fail.
+                if let Ok(d) = read_duration(&cut, media_type) {
+                    assert!(ext == "webm" && len > 40, "{ext} cut at {len}: {d:?}");
+                }
+            }
+            let mut junk = bytes[..16.min(bytes.len())].to_vec();
+            junk.extend(std::iter::repeat_n(0xFF, 4000));
+            std::fs::write(&cut, &junk).unwrap();
+            assert!(read_duration(&cut, media_type).is_err(), "{ext} junk");
+            assert!(read_duration(&path, "video/ogg").is_err());
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -5,6 +5,12 @@
 //! indicator, and a thank-you page. Coming back to the link resumes at the
 //! first video not yet fully rated; earlier videos can be revisited and their
 //! ratings changed until the last one is submitted.
+//!
+//! Watch time is checked by the server too, not only by the page's script:
+//! the first time a video's page is served is recorded, and a form posted
+//! sooner after it than the video's duration (read from the file at import)
+//! is refused with 409 or stored and flagged (`PortalConfig::early_ratings`;
+//! `survey::store::watched_enough` is the rule). The CSV has both times.
 
 use crate::error::FormError;
 use crate::{AppError, AppState};
@@ -232,6 +238,7 @@ async fn video_page(
         .video(&cond.video_sha256)
         .await?
         .ok_or_else(|| AppError::Internal("a study video is missing".into()))?;
+    state.store.record_view(&token, &cond.id).await?;
     let questions = v
         .items_at(pos)
         .into_iter()
@@ -339,6 +346,19 @@ async fn submit(
         )));
     }
     let ratings = parse_ratings(&form, &v.items_at(pos))?;
+    let (served, duration) = state.store.watch_times(&token, &v.order[pos].id).await?;
+    if !survey::store::watched_enough(served, duration, survey::store::now_ms()) {
+        match state.config.early_ratings {
+            crate::EarlyRatings::Refuse => {
+                return Err(AppError::Conflict(
+                    "please watch the video to its end before rating it".into(),
+                ));
+            }
+            crate::EarlyRatings::Flag => {
+                tracing::info!("an early rating of video {} stored, flagged", pos + 1)
+            }
+        }
+    }
     // Acknowledged (the redirect) only after the transaction has committed.
     state
         .store

@@ -172,7 +172,9 @@ async fn results_json(
 }
 
 /// Every rating, one per line: participant, video, method, scenario, item,
-/// rating, order position, timestamps (ms since the Unix epoch).
+/// rating, order position, timestamps (ms since the Unix epoch), when the
+/// video's page was first served, its duration, and whether the first rating
+/// came before the video could have ended (`early`).
 async fn ratings_csv(
     State(state): State<AppState>,
     _admin: Admin,
@@ -194,9 +196,13 @@ async fn ratings_csv(
         "first_rated_ms",
         "updated_ms",
         "revisions",
+        "video_served_ms",
+        "video_duration_ms",
+        "early",
     ])
     .map_err(|e| AppError::Internal(e.to_string()))?;
     for r in rows {
+        let early = r.early();
         w.write_record([
             r.participant,
             r.participant_number.to_string(),
@@ -210,6 +216,11 @@ async fn ratings_csv(
             r.first_ms.to_string(),
             r.updated_ms.to_string(),
             r.revisions.to_string(),
+            r.video_served_ms.map(|t| t.to_string()).unwrap_or_default(),
+            r.video_duration_ms
+                .map(|t| t.to_string())
+                .unwrap_or_default(),
+            early.to_string(),
         ])
         .map_err(|e| AppError::Internal(e.to_string()))?;
     }

@@ -64,12 +64,18 @@ impl Res {
 
 impl Portal {
     async fn new(store: Store) -> Portal {
+        Portal::with(store, |_| {}).await
+    }
+
+    /// A portal whose configuration `tweak` changes from the tests' defaults.
+    async fn with(store: Store, tweak: impl FnOnce(&mut PortalConfig)) -> Portal {
         let dir =
             std::env::temp_dir().join(format!("tether-routes-{}", survey::store::random_token(6)));
         let mut cfg = PortalConfig::new(dir.join("media"));
         cfg.max_upload_bytes = 4096;
         // The doubling delay after wrong passwords, kept short here.
         cfg.login_base_delay = std::time::Duration::from_millis(1);
+        tweak(&mut cfg);
         web::auth::ensure_admin_password(&store, Some(PASSWORD))
             .await
             .unwrap();
@@ -133,6 +139,10 @@ impl Portal {
 
     /// Logs in; returns the Cookie header value and the session's CSRF token.
     async fn login(&self) -> (String, String) {
+        self.login_with(PASSWORD).await
+    }
+
+    async fn login_with(&self, password: &str) -> (String, String) {
         let page = self.get("/admin/login", "").await;
         let (login_csrf, _) = page.cookie("tether_login_csrf").unwrap();
         let cookie = format!("tether_login_csrf={login_csrf}");
@@ -140,7 +150,7 @@ impl Portal {
             .post_form(
                 "/admin/login",
                 &cookie,
-                &[("csrf", &page.csrf()), ("password", PASSWORD)],
+                &[("csrf", &page.csrf()), ("password", password)],
             )
             .await;
         assert_eq!(res.status, StatusCode::SEE_OTHER, "{}", res.body);
@@ -152,12 +162,31 @@ impl Portal {
     }
 }
 
-/// The first bytes of a WebM file (EBML header, doctype "webm") and a body.
+/// A WebM file of 1 ms (see [`webm_of`]).
 fn webm(tag: u8) -> Vec<u8> {
-    let mut v = vec![0x1A, 0x45, 0xDF, 0xA3, 0x9F, 0x42, 0x86, 0x81, 0x01];
-    v.extend_from_slice(b"\x42\x82\x84webm");
-    v.extend(std::iter::repeat_n(tag, 100));
+    webm_of(tag, 1.0)
+}
+
+/// The smallest WebM the portal takes: the EBML header (doctype "webm"),
+/// then a Segment holding its Info (TimestampScale 1 ms, Duration
+/// `duration_ms`) and a Void element carrying `tag` (one file per tag).
+fn webm_of(tag: u8, duration_ms: f64) -> Vec<u8> {
+    let mut v = vec![0x1A, 0x45, 0xDF, 0xA3, 0x87, 0x42, 0x82, 0x84];
+    v.extend_from_slice(b"webm");
+    v.extend_from_slice(&[0x18, 0x53, 0x80, 0x67, 0x9A]); // Segment, 26 bytes
+    v.extend_from_slice(&[0x15, 0x49, 0xA9, 0x66, 0x92]); // Info, 18 bytes
+    v.extend_from_slice(&[0x2A, 0xD7, 0xB1, 0x83, 0x0F, 0x42, 0x40]); // 1e6 ns
+    v.extend_from_slice(&[0x44, 0x89, 0x88]); // Duration, f64
+    v.extend_from_slice(&duration_ms.to_be_bytes());
+    v.extend_from_slice(&[0xEC, 0x81, tag]); // Void
     v
+}
+
+/// The form of one video, every item rated 3.
+fn all_threes(csrf: &str) -> Vec<(&'static str, String)> {
+    let mut form = vec![("csrf", csrf.to_string())];
+    form.extend(survey::questionnaire::Item::ALL.map(|i| (i.key(), "3".to_string())));
+    form
 }
 
 async fn login_and_csrf_are_enforced(p: Portal) {
@@ -507,7 +536,21 @@ async fn uploads_media_and_the_study_flow(p: Portal) {
     let lines: Vec<&str> = csv.body.lines().collect();
     assert_eq!(lines.len(), 1 + 2 * 2 * 6, "header + every rating once");
     assert!(lines[0].starts_with("participant,participant_number,video_sha256"));
-    let revised = lines.iter().filter(|l| l.ends_with(",1")).count();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let cells = |l: &&str| l.split(',').map(str::to_string).collect::<Vec<_>>();
+    let revised = lines[1..]
+        .iter()
+        .filter(|l| cells(l)[col("revisions")] == "1")
+        .count();
+    assert!(
+        lines[1..]
+            .iter()
+            .all(|l| cells(l)[col("early")] == "false"
+                && !cells(l)[col("video_served_ms")].is_empty()),
+        "every rating came after its page was served: {}",
+        csv.body
+    );
     assert_eq!(
         revised, 6,
         "the resubmitted form's six ratings have one revision"
@@ -674,4 +717,261 @@ async fn login_attempts_are_limited(p: Portal) {
 #[sqlx::test(migrator = "survey::store::MIGRATOR")]
 async fn sqlite_login_attempts_are_limited(pool: SqlitePool) {
     login_attempts_are_limited(Portal::new(sqlite(pool)).await).await
+}
+
+/// A session ends after the idle timeout without a request, and every
+/// session ends when the password changes (the changer gets a new one).
+async fn sessions_idle_out_and_end_with_the_password(p: Portal) {
+    let (a, _) = p.login().await;
+    assert_eq!(p.get("/admin", &a).await.status, StatusCode::OK);
+    // Requests keep it alive past the timeout...
+    for _ in 0..4 {
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+        assert_eq!(p.get("/admin", &a).await.status, StatusCode::OK);
+    }
+    // ...silence ends it.
+    tokio::time::sleep(std::time::Duration::from_millis(1300)).await;
+    let res = p.get("/admin", &a).await;
+    assert_eq!(res.status, StatusCode::SEE_OTHER);
+    assert_eq!(res.location(), "/admin/login");
+
+    let (a, csrf_a) = p.login().await;
+    let (b, _) = p.login().await;
+    let change = |current: &'static str, new: &'static str, confirm: &'static str| {
+        let (a, csrf_a) = (a.clone(), csrf_a.clone());
+        let p = &p;
+        async move {
+            p.post_form(
+                "/admin/password",
+                &a,
+                &[
+                    ("csrf", &csrf_a),
+                    ("current", current),
+                    ("new", new),
+                    ("confirm", confirm),
+                ],
+            )
+            .await
+        }
+    };
+    const NEW: &str = "a new long passphrase";
+    let r = change("wrong", NEW, NEW).await;
+    assert_eq!(r.status, StatusCode::FORBIDDEN, "{}", r.body);
+    assert!(r.body.contains("current password is wrong"), "{}", r.body);
+    let r = change(PASSWORD, NEW, "something else").await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST);
+    assert!(r.body.contains("differ"), "{}", r.body);
+    let r = change(PASSWORD, "short", "short").await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST);
+    let r = p
+        .post_form(
+            "/admin/password",
+            &a,
+            &[("current", PASSWORD), ("new", NEW), ("confirm", NEW)],
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::FORBIDDEN, "no CSRF token");
+    // Nothing so far changed anything: both sessions live.
+    assert_eq!(p.get("/admin", &b).await.status, StatusCode::OK);
+    let r = change(PASSWORD, NEW, NEW).await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER, "{}", r.body);
+    let (fresh, _) = r.cookie("tether_session").expect("a new session");
+    for old in [&a, &b] {
+        assert_eq!(p.get("/admin", old).await.location(), "/admin/login");
+    }
+    let fresh = format!("tether_session={fresh}");
+    assert_eq!(p.get("/admin", &fresh).await.status, StatusCode::OK);
+    // The old password no longer logs in; the new one does.
+    let page = p.get("/admin/login", "").await;
+    let (login_csrf, _) = page.cookie("tether_login_csrf").unwrap();
+    let r = p
+        .post_form(
+            "/admin/login",
+            &format!("tether_login_csrf={login_csrf}"),
+            &[("csrf", &page.csrf()), ("password", PASSWORD)],
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::UNAUTHORIZED);
+    p.login_with(NEW).await;
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_sessions_idle_out_and_end_with_the_password(pool: SqlitePool) {
+    let p = Portal::with(sqlite(pool), |c| {
+        c.session_idle = std::time::Duration::from_secs(1);
+        // Seven password checks in a row: more than the login limit's burst.
+        c.login_per_minute = 6000;
+    })
+    .await;
+    sessions_idle_out_and_end_with_the_password(p).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn postgres_sessions_idle_out_and_end_with_the_password(pool: PgPool) {
+    let p = Portal::with(postgres(pool), |c| {
+        c.session_idle = std::time::Duration::from_secs(1);
+        // Seven password checks in a row: more than the login limit's burst.
+        c.login_per_minute = 6000;
+    })
+    .await;
+    sessions_idle_out_and_end_with_the_password(p).await
+}
+
+/// A study of one 2-second video with one consented participant: its link
+/// token and CSRF token.
+async fn one_video_study(p: &Portal, cookie: &str, csrf: &str) -> (String, String, String) {
+    let r = p
+        .upload(cookie, Some(csrf), "two.webm", &webm_of(7, 2000.0))
+        .await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER, "{}", r.body);
+    let video = p.state.store.videos().await.unwrap().remove(0);
+    assert_eq!(
+        video.duration_ms,
+        Some(2000),
+        "read from the file at upload"
+    );
+    let r = p
+        .post_form(
+            "/admin/studies",
+            cookie,
+            &[
+                ("csrf", csrf),
+                ("name", "watch"),
+                ("videos", &format!("dwa, corridor, {}", video.sha256)),
+                ("baseline", "dwa"),
+                ("seed", "1"),
+            ],
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER, "{}", r.body);
+    let study_url = r.location().to_string();
+    let study_id = study_url.rsplit('/').next().unwrap().to_string();
+    p.post_form(
+        &format!("{study_url}/participants"),
+        cookie,
+        &[("csrf", csrf), ("count", "1")],
+    )
+    .await;
+    let t = p.state.store.participants(&study_id).await.unwrap()[0]
+        .token
+        .clone();
+    let c = p.get(&format!("/s/{t}"), "").await.csrf();
+    let r = p
+        .post_form(
+            &format!("/s/{t}/consent"),
+            "",
+            &[("csrf", &c), ("consent", "yes")],
+        )
+        .await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER);
+    (study_url, t, c)
+}
+
+fn form_ref<'a>(form: &'a [(&'static str, String)]) -> Vec<(&'a str, &'a str)> {
+    form.iter().map(|(a, b)| (*a, b.as_str())).collect()
+}
+
+/// The server checks watch time: a form posted before the video's page was
+/// served, or sooner after it than the video lasts, is refused and stores
+/// nothing; after the video's duration it is taken.
+async fn early_ratings_are_refused(p: Portal) {
+    let (cookie, csrf) = p.login().await;
+    let (_, t, c) = one_video_study(&p, &cookie, &csrf).await;
+    let form = all_threes(&c);
+    let r = p
+        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
+        .await;
+    assert_eq!(r.status, StatusCode::CONFLICT, "never served: {}", r.body);
+    assert!(r.body.contains("watch the video to its end"), "{}", r.body);
+    assert_eq!(
+        p.get(&format!("/s/{t}/v/0"), "").await.status,
+        StatusCode::OK
+    );
+    let r = p
+        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
+        .await;
+    assert_eq!(
+        r.status,
+        StatusCode::CONFLICT,
+        "served just now: {}",
+        r.body
+    );
+    assert!(p.state.store.ratings_of(&t).await.unwrap().is_empty());
+    // Serving the page again does not restart the clock; 2 s less the slack.
+    tokio::time::sleep(std::time::Duration::from_millis(800)).await;
+    assert_eq!(
+        p.get(&format!("/s/{t}/v/0"), "").await.status,
+        StatusCode::OK
+    );
+    tokio::time::sleep(std::time::Duration::from_millis(
+        (2000 - survey::store::WATCH_SLACK_MS + 100 - 800) as u64,
+    ))
+    .await;
+    let r = p
+        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
+        .await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER, "{}", r.body);
+    assert_eq!(p.state.store.ratings_of(&t).await.unwrap().len(), 6);
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_early_ratings_are_refused(pool: SqlitePool) {
+    early_ratings_are_refused(Portal::new(sqlite(pool)).await).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn postgres_early_ratings_are_refused(pool: PgPool) {
+    early_ratings_are_refused(Portal::new(postgres(pool)).await).await
+}
+
+/// With `early_ratings = Flag` an early form is stored and the CSV says
+/// so, with the time the page was served and the video's duration.
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_early_ratings_are_flagged_when_so_configured(pool: SqlitePool) {
+    let p = Portal::with(sqlite(pool), |c| c.early_ratings = web::EarlyRatings::Flag).await;
+    let (cookie, csrf) = p.login().await;
+    let (study_url, t, c) = one_video_study(&p, &cookie, &csrf).await;
+    assert_eq!(
+        p.get(&format!("/s/{t}/v/0"), "").await.status,
+        StatusCode::OK
+    );
+    let form = all_threes(&c);
+    let r = p
+        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
+        .await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER, "{}", r.body);
+    let csv = p.get(&format!("{study_url}/ratings.csv"), &cookie).await;
+    let lines: Vec<&str> = csv.body.lines().collect();
+    assert_eq!(lines.len(), 7, "{}", csv.body);
+    let header: Vec<&str> = lines[0].split(',').collect();
+    for l in &lines[1..] {
+        let row: std::collections::BTreeMap<&str, &str> =
+            header.iter().copied().zip(l.split(',')).collect();
+        assert_eq!(row["early"], "true", "{l}");
+        assert_eq!(row["video_duration_ms"], "2000");
+        let served: i64 = row["video_served_ms"].parse().unwrap();
+        let rated: i64 = row["first_rated_ms"].parse().unwrap();
+        assert!((0..2000).contains(&(rated - served)), "{l}");
+    }
+}
+
+/// A video whose container has no readable duration is refused at upload
+/// (the watch-time rule needs it), leaving no file behind.
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_videos_without_a_duration_are_refused(pool: SqlitePool) {
+    let p = Portal::new(sqlite(pool)).await;
+    let (cookie, csrf) = p.login().await;
+    // The EBML header alone: sniffed as WebM, but no segment, no Duration.
+    let mut bare = vec![0x1A, 0x45, 0xDF, 0xA3, 0x87, 0x42, 0x82, 0x84];
+    bare.extend_from_slice(b"webm");
+    bare.extend_from_slice(&[0xEC, 0x81, 0x01]);
+    let r = p.upload(&cookie, Some(&csrf), "bare.webm", &bare).await;
+    assert_eq!(r.status, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{}", r.body);
+    assert!(r.body.contains("duration"), "{}", r.body);
+    assert!(p.state.store.videos().await.unwrap().is_empty());
+    let left: Vec<_> = std::fs::read_dir(&p.state.config.media_dir)
+        .unwrap()
+        .flatten()
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }

@@ -27,9 +27,25 @@ struct Cli {
     cmd: Cmd,
 }
 
-/// Where the portal keeps its data.
+/// Where the portal keeps its data, and how it serves.
 #[derive(clap::Args, Clone)]
 struct PortalDbArgs {
+    /// Serve HTTPS with this PEM certificate chain (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Serve plain HTTP on an address other than loopback (refused otherwise).
+    #[arg(long)]
+    insecure_http: bool,
+    /// Minutes without a request after which an admin session is over.
+    #[arg(long, default_value_t = 30)]
+    session_idle_minutes: u64,
+    /// A rating posted before its video could have played to its end since
+    /// the page was served: refuse (409) or flag (stored; the CSV's `early`).
+    #[arg(long, default_value = "refuse")]
+    early_ratings: web::EarlyRatings,
     /// sqlite://PATH (created on first start) or postgres://USER@HOST/DB.
     #[arg(
         long,
@@ -55,6 +71,16 @@ impl PortalDbArgs {
         o.runs = Some(self.runs.clone());
         o.models = Some(self.models_dir.clone());
         o.admin_password = std::env::var("TETHER_ADMIN_PASSWORD").ok();
+        o.tls = match (&self.tls_cert, &self.tls_key) {
+            (Some(cert), Some(key)) => Some(server::portal::PortalTls {
+                cert: cert.clone(),
+                key: key.clone(),
+            }),
+            _ => None,
+        };
+        o.insecure_http = self.insecure_http;
+        o.session_idle = std::time::Duration::from_secs(self.session_idle_minutes * 60);
+        o.early_ratings = self.early_ratings;
         o
     }
 }
