@@ -5,6 +5,10 @@
 //! asked about (and inside the velocity limits when the expert is); everything
 //! else is an
 //! `ErrorReply`; and the server is still running at the end.
+//!
+//! CI runs 200 cases; `TETHER_ADVERSARIAL_CASES=100000 cargo test -p
+//! system_tests --test adversarial -- --nocapture` runs the long version (the
+//! same seeded case stream, longer).
 
 use proptest::prelude::*;
 use protocol::{ActRequest, Kind, Message, Writer, keys};
@@ -14,6 +18,16 @@ use std::time::Duration;
 use system_tests::*;
 
 const OBS: usize = 4 * 720 + 5;
+
+/// How many cases: 200, or `TETHER_ADVERSARIAL_CASES`.
+fn cases() -> u32 {
+    match std::env::var("TETHER_ADVERSARIAL_CASES") {
+        Ok(v) => v
+            .parse()
+            .unwrap_or_else(|_| panic!("TETHER_ADVERSARIAL_CASES={v:?}: expected a count")),
+        Err(_) => 200,
+    }
+}
 
 struct Live {
     _server: std::sync::Mutex<Proc>,
@@ -33,7 +47,8 @@ fn live() -> &'static Live {
                 .env("ORT_DYLIB_PATH", &ort)
                 .args(["serve", "--listen", &ep, "--http", "off", "--models"])
                 .arg(dir.join("models"))
-                .args(["--duration-s", "120"]),
+                // Long enough for the case count at well under 1 ms each.
+                .args(["--duration-s", &(120 + cases() / 50).to_string()]),
             &dir,
         );
         let session = node::open(&node::Endpoints::connect_to(&ep)).unwrap();
@@ -178,11 +193,12 @@ fn every_reply_is_certified_or_an_error() {
     use std::sync::atomic::{AtomicUsize, Ordering};
     let (acts, errors) = (AtomicUsize::new(0), AtomicUsize::new(0));
     let config = ProptestConfig {
-        cases: 200,
+        cases: cases(),
         ..ProptestConfig::default()
     };
     // A fixed seed: the same cases every run.
     let rng = proptest::test_runner::TestRng::deterministic_rng(config.rng_algorithm);
+    let t0 = std::time::Instant::now();
     let mut runner = proptest::test_runner::TestRunner::new_with_rng(config, rng);
     let result = runner.run(&(case(), 1u64..1_000_000), |(c, id)| {
         let act = check(&c, id)?;
@@ -195,7 +211,11 @@ fn every_reply_is_certified_or_an_error() {
         panic!("{e}");
     }
     let (a, e) = (acts.into_inner(), errors.into_inner());
-    eprintln!("{a} certified replies, {e} error replies");
+    eprintln!(
+        "{} cases: {a} certified replies, {e} error replies, {:.1} s",
+        a + e,
+        t0.elapsed().as_secs_f64()
+    );
     // Both kinds were exercised (a test that only ever saw errors would prove nothing).
     assert!(a >= 40 && e >= 20, "{a} act replies, {e} errors");
 }

@@ -348,3 +348,67 @@ fn stale_act_queries_are_answered_503_without_running() {
     assert!(error.message.contains("more than 0 ms"), "{error:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Past `--act-queue` queries waiting for a model, a query is answered 503
+/// (overloaded) at once instead of queueing without bound; the rest are
+/// certified replies. A burst of 300 gets at a queue of 1 and batches of 4
+/// overflows it while a batch runs.
+#[test]
+fn act_queries_past_the_queue_are_answered_503() {
+    let dir = std::env::temp_dir().join(format!("tether-serve-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _server = Server(
+        Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--listen", &endpoint, "--models"])
+            .arg(&dir)
+            .args(["--duration-s", "60", "--http", "off"])
+            .args([
+                "--act-queue",
+                "1",
+                "--max-batch",
+                "4",
+                "--max-delay-us",
+                "20000",
+            ])
+            .spawn()
+            .unwrap(),
+    );
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    let dim = NetConfig::default().obs_dim();
+    first_reply(
+        &session,
+        "rl_oe",
+        request(0, vec![1.0; dim], [0.3, 0.0]),
+        |m| matches!(m, Message::ActReply(_)).then_some(()),
+    );
+    let pending: Vec<_> = (1..=300u64)
+        .map(|id| {
+            session
+                .get(keys::act("rl_oe"))
+                .payload(request(id, vec![1.0; dim], [0.3, 0.0]))
+                .timeout(Duration::from_secs(10))
+                .wait()
+                .unwrap()
+        })
+        .collect();
+    let (mut acts, mut overloaded) = (0, 0);
+    for replies in pending {
+        let reply = replies.recv().expect("every query is answered");
+        let sample = reply.result().expect("an ok reply");
+        match Message::decode(&sample.payload().to_bytes()).unwrap() {
+            Message::ActReply(_) => acts += 1,
+            Message::ErrorReply(e) if e.code == 503 && e.message.contains("overloaded") => {
+                overloaded += 1
+            }
+            other => panic!("unexpected reply: {other:?}"),
+        }
+    }
+    assert_eq!(acts + overloaded, 300);
+    assert!(
+        overloaded >= 1 && acts >= 1,
+        "{acts} certified, {overloaded} overloaded"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
