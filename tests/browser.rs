@@ -7,6 +7,10 @@
 //! until then), answers the six items with chosen values (the first video
 //! with the mouse, the second with the keyboard only) and finishes; the
 //! admin's results page then shows MOS computed from exactly those ratings.
+//! The participant skips to each video's last 0.3 s rather than watching it
+//! all, which the server's watch-time rule catches: the portal runs with
+//! `--early-ratings flag` (the default refuses such ratings) and the CSV
+//! must mark every rating `early`.
 
 use fantoccini::{ClientBuilder, Locator, key::Key};
 use std::process::Command;
@@ -51,7 +55,7 @@ fn a_participant_completes_a_study_in_headless_chromium() {
 
     let port = free_port();
     let out = portal_command(&dir, port, PASSWORD)
-        .arg("--import")
+        .args(["--early-ratings", "flag", "--import"])
         .args(&videos)
         .stdout(std::process::Stdio::piped())
         .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
@@ -378,6 +382,27 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
             assert!(cell.contains("n = 1"), "{cell}");
         }
     }
+    // The skipped-ahead videos: every rating flagged by the server.
+    let csv = c
+        .execute_async(
+            "const done = arguments[arguments.length - 1];
+             fetch(arguments[0]).then(r => r.text()).then(done, e => done(String(e)));",
+            vec![serde_json::json!(format!("{study_url}/ratings.csv"))],
+        )
+        .await?;
+    let csv = csv.as_str().ok_or("the CSV")?;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().ok_or("a CSV header")?.split(',').collect();
+    let early = header
+        .iter()
+        .position(|h| *h == "early")
+        .ok_or("an early column")?;
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 12, "{csv}");
+    assert!(
+        rows.iter().all(|r| r.split(',').nth(early) == Some("true")),
+        "{csv}"
+    );
     Ok(())
 }
 

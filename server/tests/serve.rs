@@ -309,29 +309,31 @@ fn an_eps_max_override_must_be_tighter_than_the_card() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `server serve` of one model `rl_oe` (version 1) in a fresh directory
+/// named by `tag`, for 60 s, with `extra` arguments: the directory, the
+/// endpoint and the process (killed on drop).
+fn serve_one_model(tag: &str, extra: &[&str]) -> (std::path::PathBuf, String, Server) {
+    let dir = std::env::temp_dir().join(format!("tether-serve-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let server = Server(
+        Command::new(env!("CARGO_BIN_EXE_server"))
+            .args(["serve", "--listen", &endpoint, "--models"])
+            .arg(&dir)
+            .args(["--duration-s", "60", "--http", "off"])
+            .args(extra)
+            .spawn()
+            .unwrap(),
+    );
+    (dir, endpoint, server)
+}
+
 /// An act query that waited longer than --act-max-age-ms when its batch runs
 /// is answered 503 (stale) instead of being run; at 0 ms that is every query.
 #[test]
 fn stale_act_queries_are_answered_503_without_running() {
-    let dir = std::env::temp_dir().join(format!("tether-serve-stale-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    write_model(&dir, "rl_oe", 1, 1);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let _server = Server(
-        Command::new(env!("CARGO_BIN_EXE_server"))
-            .args(["serve", "--listen", &endpoint, "--models"])
-            .arg(&dir)
-            .args([
-                "--duration-s",
-                "60",
-                "--http",
-                "off",
-                "--act-max-age-ms",
-                "0",
-            ])
-            .spawn()
-            .unwrap(),
-    );
+    let (dir, endpoint, _server) = serve_one_model("stale", &["--act-max-age-ms", "0"]);
     let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     let dim = NetConfig::default().obs_dim();
     let error = first_reply(
@@ -355,25 +357,16 @@ fn stale_act_queries_are_answered_503_without_running() {
 /// overflows it while a batch runs.
 #[test]
 fn act_queries_past_the_queue_are_answered_503() {
-    let dir = std::env::temp_dir().join(format!("tether-serve-full-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    write_model(&dir, "rl_oe", 1, 1);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let _server = Server(
-        Command::new(env!("CARGO_BIN_EXE_server"))
-            .args(["serve", "--listen", &endpoint, "--models"])
-            .arg(&dir)
-            .args(["--duration-s", "60", "--http", "off"])
-            .args([
-                "--act-queue",
-                "1",
-                "--max-batch",
-                "4",
-                "--max-delay-us",
-                "20000",
-            ])
-            .spawn()
-            .unwrap(),
+    let (dir, endpoint, _server) = serve_one_model(
+        "full",
+        &[
+            "--act-queue",
+            "1",
+            "--max-batch",
+            "4",
+            "--max-delay-us",
+            "20000",
+        ],
     );
     let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     let dim = NetConfig::default().obs_dim();

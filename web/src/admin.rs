@@ -117,9 +117,6 @@ async fn logout(
     Ok((jar.remove(SESSION_COOKIE), Redirect::to("/admin/login")).into_response())
 }
 
-/// The shortest admin password accepted (here and from TETHER_ADMIN_PASSWORD).
-pub const MIN_PASSWORD_LEN: usize = 8;
-
 /// A new admin password: the current one, the new one twice. On success
 /// every session ends (this one too) and this browser gets a new one.
 async fn change_password(
@@ -132,9 +129,10 @@ async fn change_password(
     admin.check_form(&form)?;
     let field = |k: &str| form.get(k).cloned().unwrap_or_default();
     let (current, new) = (field("current"), field("new"));
-    if new.chars().count() < MIN_PASSWORD_LEN {
+    if new.chars().count() < auth::MIN_PASSWORD_LEN {
         return Err(FormError(format!(
-            "the new password must have at least {MIN_PASSWORD_LEN} characters"
+            "the new password must have at least {} characters",
+            auth::MIN_PASSWORD_LEN
         ))
         .into());
     }

@@ -19,6 +19,10 @@ use survey::store::{Session, Store, StoreError, now_ms, random_token};
 pub const SESSION_COOKIE: &str = "tether_session";
 pub const LOGIN_CSRF_COOKIE: &str = "tether_login_csrf";
 
+/// The shortest admin password accepted (from TETHER_ADMIN_PASSWORD and the
+/// change-password form).
+pub const MIN_PASSWORD_LEN: usize = 8;
+
 pub fn hash_password(password: &str) -> Result<String, AppError> {
     use rand::RngCore;
     let mut salt = [0u8; 16];
@@ -57,10 +61,10 @@ pub async fn ensure_admin_password(
     from_env: Option<&str>,
 ) -> Result<AdminPassword, AppError> {
     if let Some(p) = from_env {
-        if p.chars().count() < crate::admin::MIN_PASSWORD_LEN {
+        if p.chars().count() < MIN_PASSWORD_LEN {
             return Err(AppError::BadRequest(format!(
                 "TETHER_ADMIN_PASSWORD must have at least {} characters",
-                crate::admin::MIN_PASSWORD_LEN
+                MIN_PASSWORD_LEN
             )));
         }
         store.set_admin_password_hash(&hash_password(p)?).await?;
