@@ -10,7 +10,7 @@ use std::net::TcpStream;
 use std::process::Command;
 use std::sync::Arc;
 use std::time::Duration;
-use system_tests::{Proc, bin, free_port, portal_data_args, temp_dir, wait_for};
+use system_tests::{Proc, free_port, temp_dir, wait_for};
 
 /// A CA and a portal certificate for 127.0.0.1 and localhost, written to `dir`.
 fn certificates(dir: &std::path::Path) -> deploy::pki::Pem {
@@ -59,10 +59,7 @@ fn https_get(port: u16, config: rustls::ClientConfig, path: &str) -> Result<Stri
 }
 
 fn portal(dir: &std::path::Path, listen: &str) -> Command {
-    let mut cmd = Command::new(bin("server"));
-    cmd.args(["portal", "--listen", listen]);
-    portal_data_args(&mut cmd, dir).env("TETHER_ADMIN_PASSWORD", "correct horse battery");
-    cmd
+    system_tests::portal_command_on(dir, listen, "correct horse battery")
 }
 
 #[test]

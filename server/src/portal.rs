@@ -12,17 +12,17 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use survey::store::{SqliteSync, Store};
 use web::auth::{AdminPassword, ensure_admin_password};
-use web::{AppState, EarlyRatings, PortalConfig};
+use web::{AppState, PortalConfig};
 
 #[derive(Debug, Clone)]
 pub struct PortalOptions {
     pub listen: SocketAddr,
     /// `sqlite://PATH` (created if missing) or `postgres://...`.
     pub database: String,
-    pub media: PathBuf,
     pub sqlite_sync: SqliteSync,
-    pub max_upload_bytes: usize,
-    pub secure_cookies: bool,
+    /// The web portal's own settings: the media directory, upload limit,
+    /// cookies, sessions, the watch-time verdict, login limits.
+    pub web: PortalConfig,
     /// Video files to add to the library at start (printed with their SHA-256).
     pub import: Vec<PathBuf>,
     /// TETHER_ADMIN_PASSWORD, if set.
@@ -31,10 +31,6 @@ pub struct PortalOptions {
     pub runs: Option<PathBuf>,
     /// The model repository whose versions the dashboard lists.
     pub models: Option<PathBuf>,
-    /// A session without a request for this long is over.
-    pub session_idle: std::time::Duration,
-    /// What a rating posted before its video could have ended gets.
-    pub early_ratings: EarlyRatings,
     /// Serve HTTPS with this certificate chain and key (PEM).
     pub tls: Option<PortalTls>,
     /// Serve plain HTTP on an address other than loopback (behind a reverse
@@ -55,16 +51,12 @@ impl PortalOptions {
         PortalOptions {
             listen,
             database,
-            media,
             sqlite_sync: SqliteSync::Full,
-            max_upload_bytes: 200 * 1024 * 1024,
-            secure_cookies: true,
+            web: PortalConfig::new(media),
             import: Vec::new(),
             admin_password: None,
             runs: None,
             models: None,
-            session_idle: PortalConfig::new(PathBuf::new()).session_idle,
-            early_ratings: EarlyRatings::Refuse,
             tls: None,
             insecure_http: false,
         }
@@ -99,14 +91,14 @@ pub async fn open_with(
         crate::runs::spawn_indexer(runs.clone(), root.clone(), opts.models.clone(), INDEX_EVERY);
     let source = Arc::new(DashboardSource::new(runs, server));
     let state = AppState::with_runs(store, cfg, Some(source))
-        .with_context(|| format!("creating {}", opts.media.display()))?;
+        .with_context(|| format!("creating {}", opts.web.media_dir.display()))?;
     Ok((state, Some(indexer)))
 }
 
 /// Opens the store (creating the SQLite file's directory) and the state.
 pub async fn open(opts: &PortalOptions) -> Result<AppState> {
     let (store, cfg) = open_store(opts).await?;
-    AppState::new(store, cfg).with_context(|| format!("creating {}", opts.media.display()))
+    AppState::new(store, cfg).with_context(|| format!("creating {}", opts.web.media_dir.display()))
 }
 
 /// The study store (creating the SQLite file's directory) and the portal's configuration.
@@ -120,12 +112,7 @@ async fn open_store(opts: &PortalOptions) -> Result<(Store, PortalConfig)> {
     let store = Store::connect(&opts.database, opts.sqlite_sync)
         .await
         .with_context(|| format!("opening the database {}", opts.database))?;
-    let mut cfg = PortalConfig::new(opts.media.clone());
-    cfg.max_upload_bytes = opts.max_upload_bytes;
-    cfg.secure_cookies = opts.secure_cookies;
-    cfg.session_idle = opts.session_idle;
-    cfg.early_ratings = opts.early_ratings;
-    Ok((store, cfg))
+    Ok((store, opts.web.clone()))
 }
 
 pub fn run(opts: PortalOptions) -> Result<()> {

@@ -118,7 +118,7 @@ pub async fn run_load_async(opts: &LoadOptions) -> Result<LoadReport> {
         dir.join("media"),
     );
     portal.sqlite_sync = opts.sqlite_sync;
-    portal.max_upload_bytes = 1 << 20;
+    portal.web.max_upload_bytes = 1 << 20;
     let state = crate::portal::open(&portal).await?;
     let store = state.store.clone();
     // A study of `videos` conditions over two methods (the files are not

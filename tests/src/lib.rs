@@ -154,8 +154,13 @@ pub fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
 /// `server portal` on 127.0.0.1:`port` with its SQLite file and videos in `dir`
 /// and the given admin password (add arguments, then spawn).
 pub fn portal_command(dir: &std::path::Path, port: u16, password: &str) -> Command {
+    portal_command_on(dir, &format!("127.0.0.1:{port}"), password)
+}
+
+/// `server portal` listening on `listen` (any address), as [`portal_command`].
+pub fn portal_command_on(dir: &std::path::Path, listen: &str, password: &str) -> Command {
     let mut cmd = Command::new(bin("server"));
-    cmd.args(["portal", "--listen", &format!("127.0.0.1:{port}")]);
+    cmd.args(["portal", "--listen", listen]);
     portal_data_args(&mut cmd, dir).env("TETHER_ADMIN_PASSWORD", password);
     cmd
 }

@@ -55,9 +55,7 @@ async fn login(
     jar: CookieJar,
     Form(form): Form<BTreeMap<String, String>>,
 ) -> Result<Response, AppError> {
-    let address = extensions
-        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-        .map_or(crate::login_guard::NO_ADDRESS, |c| c.0.ip());
+    let address = crate::login_guard::client_address(&extensions);
     if let Err(crate::login_guard::TooMany(wait)) = state.login.admit(address) {
         tracing::warn!("login attempts from {address} refused: too many");
         let secs = wait.as_secs().max(1).to_string();
@@ -78,12 +76,8 @@ async fn login(
         }
     }
     let password = form.get("password").cloned().unwrap_or_default();
-    let right = match state.store.admin_password_hash().await? {
-        Some(h) => state.login.verify(password, h).await,
-        None => false,
-    };
-    if !right {
-        tokio::time::sleep(state.login.failed(address)).await;
+    let hash = state.store.admin_password_hash().await?;
+    if !state.login.attempt(address, password, hash).await {
         let csrf = random_token(16);
         let jar = jar.add(auth::cookie(LOGIN_CSRF_COOKIE, csrf.clone(), &state));
         let page = LoginPage {
@@ -97,7 +91,6 @@ async fn login(
         )
             .into_response());
     }
-    state.login.succeeded(address);
     let session = auth::start_session(&state).await?;
     let jar = jar.remove(LOGIN_CSRF_COOKIE).add(session);
     Ok((jar, Redirect::to("/admin")).into_response())
@@ -140,23 +133,16 @@ async fn change_password(
         return Err(FormError("the new password and its confirmation differ".into()).into());
     }
     // The current password is checked like a login: limited, delayed, on the pool.
-    let address = extensions
-        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
-        .map_or(crate::login_guard::NO_ADDRESS, |c| c.0.ip());
+    let address = crate::login_guard::client_address(&extensions);
     if state.login.admit(address).is_err() {
         return Err(AppError::Forbidden(
             "too many password attempts: try again later".into(),
         ));
     }
-    let right = match state.store.admin_password_hash().await? {
-        Some(h) => state.login.verify(current, h).await,
-        None => false,
-    };
-    if !right {
-        tokio::time::sleep(state.login.failed(address)).await;
+    let hash = state.store.admin_password_hash().await?;
+    if !state.login.attempt(address, current, hash).await {
         return Err(AppError::Forbidden("the current password is wrong".into()));
     }
-    state.login.succeeded(address);
     let hash = tokio::task::spawn_blocking(move || auth::hash_password(&new))
         .await
         .map_err(|e| AppError::Internal(format!("hashing the password: {e}")))??;

@@ -37,6 +37,14 @@ pub struct TooMany(pub Duration);
 /// The key of a request without a peer address (in-process tests).
 pub const NO_ADDRESS: IpAddr = IpAddr::V4(Ipv4Addr::UNSPECIFIED);
 
+/// The client's address, as the portal serves with `ConnectInfo`
+/// ([`NO_ADDRESS`] without it).
+pub fn client_address(extensions: &axum::http::Extensions) -> IpAddr {
+    extensions
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map_or(NO_ADDRESS, |c| c.0.ip())
+}
+
 impl LoginGuard {
     /// `per_minute` attempts per address (a burst of 5) and ten times that
     /// over all addresses.
@@ -89,6 +97,23 @@ impl LoginGuard {
                 .saturating_mul(1 << (k - 2).min(16))
                 .min(MAX_DELAY),
         }
+    }
+
+    /// One attempt's password check after [`admit`](Self::admit): argon2
+    /// against `hash` (None: no password is set, so nothing matches), and on
+    /// a wrong password the growing delay before returning; a right one
+    /// clears the address's delay.
+    pub async fn attempt(&self, address: IpAddr, password: String, hash: Option<String>) -> bool {
+        let right = match hash {
+            Some(h) => self.verify(password, h).await,
+            None => false,
+        };
+        if right {
+            self.succeeded(address);
+        } else {
+            tokio::time::sleep(self.failed(address)).await;
+        }
+        right
     }
 
     /// A right password clears the address's delay.

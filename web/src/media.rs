@@ -142,8 +142,8 @@ impl Incoming {
             )
         })?;
         self.file.sync_all()?;
-        let tmp_path = self.tmp.0.clone().expect("finish runs once");
-        let duration = read_duration(&tmp_path, media_type).map_err(|e| {
+        let tmp_path = self.tmp.0.as_deref().expect("finish runs once");
+        let duration = read_duration(tmp_path, media_type).map_err(|e| {
             AppError::UnsupportedMediaType(format!(
                 "the video's duration could not be read from its container ({e}); \
                  the portal needs it to check that participants watch to the end"

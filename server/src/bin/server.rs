@@ -79,8 +79,8 @@ impl PortalDbArgs {
             _ => None,
         };
         o.insecure_http = self.insecure_http;
-        o.session_idle = std::time::Duration::from_secs(self.session_idle_minutes * 60);
-        o.early_ratings = self.early_ratings;
+        o.web.session_idle = std::time::Duration::from_secs(self.session_idle_minutes * 60);
+        o.web.early_ratings = self.early_ratings;
         o
     }
 }
@@ -351,8 +351,8 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let mut o = portal_db.options(listen);
             o.sqlite_sync = server::portal::parse_sqlite_sync(&sqlite_sync)?;
-            o.max_upload_bytes = max_upload_mib * 1024 * 1024;
-            o.secure_cookies = !insecure_cookies;
+            o.web.max_upload_bytes = max_upload_mib * 1024 * 1024;
+            o.web.secure_cookies = !insecure_cookies;
             o.import = import;
             server::portal::run(o)
         }
