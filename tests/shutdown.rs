@@ -166,3 +166,80 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     assert!(records.lines().count() > records0);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Transitions the worker's acknowledgement log says the server took.
+fn acknowledged(log: &std::path::Path) -> u64 {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["accepted"].as_u64())
+        .sum()
+}
+
+/// A server killed (SIGKILL) mid-run loses no transition it acknowledged:
+/// the journal holds them, `--resume` replays those past the checkpoint, and
+/// the batch in flight at the kill, sent again, is not stored twice.
+#[test]
+fn a_killed_server_loses_no_acknowledged_transition() {
+    let ort = ort_dylib();
+    let dir = temp_dir("journal");
+    write_model(&dir.join("models"), "pilot", 3);
+    std::fs::write(
+        dir.join("train.toml"),
+        "warmup_steps = 128\nlog_every = 25\ncheckpoint_every = 300\n[td3]\nbatch = 64\n",
+    )
+    .unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let hport = free_port();
+    let serve = |name: &str, resume: bool| {
+        let mut c = Command::new(bin("server"));
+        c.env("ORT_DYLIB_PATH", &ort)
+            .args(["serve", "--listen", &endpoint])
+            .args(["--http", &format!("127.0.0.1:{hport}")]);
+        hub_args(&mut c, &dir, 100_000);
+        if resume {
+            c.arg("--resume");
+        }
+        Proc::spawn(name, &mut c, &dir)
+    };
+    let limit = Duration::from_secs(120);
+    let mut server = serve("server", false);
+    let acks = dir.join("acks.jsonl");
+    let mut worker = Proc::spawn(
+        "worker",
+        Command::new(bin("sim_worker"))
+            .args(["train", "--run", "dist", "--worker", "w1", "--seed", "1"])
+            .args(["--batch", "32", "--connect", &endpoint])
+            .arg("--ack-log")
+            .arg(&acks),
+        &dir,
+    );
+    // Past a checkpoint (300 transitions), with more acknowledged since.
+    wait_for("transitions past the first checkpoint", limit, || {
+        (acknowledged(&acks) >= 500).then_some(())
+    });
+    server.kill();
+    let before_kill = acknowledged(&acks);
+    std::thread::sleep(Duration::from_secs(1));
+    let mut server = serve("server2", true);
+    wait_for("acknowledgements after the restart", limit, || {
+        (acknowledged(&acks) >= before_kill + 200).then_some(())
+    });
+    stops_cleanly(&mut worker, "TERM");
+    stops_cleanly(&mut server, "TERM");
+    let acked = acknowledged(&acks);
+    let meta = read_json(&dir.join("run/checkpoint/meta.json"));
+    let stored = meta["extra"]["env_steps"].as_u64().unwrap();
+    let log = server.log_text();
+    let replay = log
+        .lines()
+        .find(|l| l.contains("journal records past the checkpoint"))
+        .unwrap_or_else(|| panic!("the resumed server did not replay its journal:\n{log}"));
+    eprintln!("acknowledged {acked} (before the kill {before_kill}), stored {stored}; {replay}");
+    assert_eq!(
+        stored, acked,
+        "acknowledged transitions lost or stored twice"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -2,8 +2,8 @@
 //! reads them:
 //!
 //! - [`run_dir`]: a training run's directory (`run.json`, `config.toml`,
-//!   `metrics.jsonl`, `episodes.jsonl`, `checkpoint/`, `replay.bin`,
-//!   `model.onnx`, `summary.json`) and its manifest;
+//!   `metrics.jsonl`, `episodes.jsonl`, `checkpoint/` with its `replay.bin`,
+//!   a hub's `journal/`, `model.onnx`, `summary.json`) and its manifest;
 //! - [`eval_dir`]: an evaluation's directory (`episodes.jsonl`,
 //!   `signals.jsonl`, then `eval.json` last) and its manifest;
 //! - [`models`]: the model repository `ROOT/NAME/VERSION/model.onnx` that the

@@ -8,7 +8,8 @@
 //! | `config.toml` | every setting, reusable with `--config` | at the start |
 //! | `metrics.jsonl` | a monitoring record every `log_every` updates | appended |
 //! | `episodes.jsonl` | one record per finished training episode | appended |
-//! | `checkpoint/`, `replay.bin` | learner state and replay buffer | at checkpoints and the end |
+//! | `checkpoint/` (with `replay.bin`) | learner state and replay buffer, replaced together | at checkpoints and the end |
+//! | `journal/` | a hub's acknowledged transition batches since the checkpoint | before each acknowledgement |
 //! | `model.onnx` | the exported actor | at the end |
 //! | `summary.json` | what the run did | last |
 
@@ -41,7 +42,9 @@ impl RunDir {
     pub const METRICS: &str = "metrics.jsonl";
     pub const EPISODES: &str = "episodes.jsonl";
     pub const CHECKPOINT: &str = "checkpoint";
+    /// Inside the checkpoint directory.
     pub const REPLAY: &str = "replay.bin";
+    pub const JOURNAL: &str = "journal";
     pub const MODEL: &str = "model.onnx";
     pub const SUMMARY: &str = "summary.json";
 
@@ -74,8 +77,12 @@ impl RunDir {
     pub fn checkpoint(&self) -> PathBuf {
         self.file(Self::CHECKPOINT)
     }
+    /// The checkpoint's replay buffer.
     pub fn replay(&self) -> PathBuf {
-        self.file(Self::REPLAY)
+        self.checkpoint().join(Self::REPLAY)
+    }
+    pub fn journal(&self) -> PathBuf {
+        self.file(Self::JOURNAL)
     }
     pub fn model(&self) -> PathBuf {
         self.file(Self::MODEL)

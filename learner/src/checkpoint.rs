@@ -3,7 +3,10 @@
 //! continues exactly where it stopped — for the TD3 learners (TD3+OE, TD3, APPLR)
 //! and for Residual RL (its temperature and third optimiser included). Written to a temporary directory and
 //! renamed into place, so a process killed mid-write leaves the previous
-//! checkpoint intact.
+//! checkpoint intact; the caller's own files (the replay buffer) go into the
+//! same directory ([`Contents`]), so learner and buffer are replaced together.
+//! A process killed between the two renames of the swap leaves only
+//! `NAME.old`, which [`recover_interrupted`] puts back.
 
 use super::adam::Adam;
 use super::agent::{Td3Oe, Td3OeConfig};
@@ -35,6 +38,30 @@ pub enum CheckpointError {
     Learner(#[from] super::agent::LearnerError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+    #[error("checkpoint {path}: writing the caller's files: {source}")]
+    Contents {
+        path: PathBuf,
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+/// The caller's files written into a checkpoint's temporary directory before
+/// it is renamed into place (the replay buffer), so they are replaced with it.
+pub type Contents<'a> = dyn Fn(&Path) -> Result<(), Box<dyn std::error::Error + Send + Sync>> + 'a;
+
+/// No files of the caller's.
+pub fn no_contents(_: &Path) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    Ok(())
+}
+
+/// Puts back a checkpoint whose swap was interrupted: `dir` missing, `dir.old`
+/// (the previous checkpoint, complete) present.
+pub fn recover_interrupted(dir: &Path) -> Result<(), CheckpointError> {
+    let old = dir.with_extension("old");
+    if !dir.exists() && old.join("meta.json").exists() {
+        std::fs::rename(&old, dir).map_err(io(dir))?;
+    }
+    Ok(())
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -137,8 +164,14 @@ struct Saved<'a> {
     meta: Meta,
 }
 
-/// Write a checkpoint to `dir` (replacing any previous one atomically).
-fn write_checkpoint(dir: &Path, saved: Saved) -> Result<(), CheckpointError> {
+/// Write a checkpoint to `dir` (replacing any previous one atomically), with
+/// the caller's `contents`; the metadata last, so a directory with
+/// `meta.json` is complete.
+fn write_checkpoint(
+    dir: &Path,
+    saved: Saved,
+    contents: &Contents<'_>,
+) -> Result<(), CheckpointError> {
     let tmp = dir.with_extension("partial");
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
@@ -152,6 +185,10 @@ fn write_checkpoint(dir: &Path, saved: Saved) -> Result<(), CheckpointError> {
             tmp.join(format!("{stem}_adam.safetensors")),
         )?;
     }
+    contents(&tmp).map_err(|source| CheckpointError::Contents {
+        path: tmp.clone(),
+        source,
+    })?;
     let text = serde_json::to_string_pretty(&saved.meta).expect("metadata serialises");
     std::fs::write(tmp.join("meta.json"), text).map_err(io(&tmp))?;
     if dir.exists() {
@@ -266,6 +303,16 @@ impl Td3Oe {
         dir: &Path,
         extra: serde_json::Value,
     ) -> Result<(), CheckpointError> {
+        self.save_checkpoint_with(dir, extra, &no_contents)
+    }
+
+    /// [`Self::save_checkpoint`] with the caller's files in the same directory.
+    pub fn save_checkpoint_with(
+        &self,
+        dir: &Path,
+        extra: serde_json::Value,
+        contents: &Contents<'_>,
+    ) -> Result<(), CheckpointError> {
         write_checkpoint(
             dir,
             Saved {
@@ -278,6 +325,7 @@ impl Td3Oe {
                     ..Meta::base(&self.net, &self.cfg, self.updates, &self.rng, extra)
                 },
             },
+            contents,
         )
     }
 
@@ -317,6 +365,16 @@ impl ResidualSac {
         dir: &Path,
         extra: serde_json::Value,
     ) -> Result<(), CheckpointError> {
+        self.save_checkpoint_with(dir, extra, &no_contents)
+    }
+
+    /// [`Self::save_checkpoint`] with the caller's files in the same directory.
+    pub fn save_checkpoint_with(
+        &self,
+        dir: &Path,
+        extra: serde_json::Value,
+        contents: &Contents<'_>,
+    ) -> Result<(), CheckpointError> {
         write_checkpoint(
             dir,
             Saved {
@@ -335,6 +393,7 @@ impl ResidualSac {
                     ..Meta::base(&self.net, &self.cfg, self.updates, &self.rng, extra)
                 },
             },
+            contents,
         )
     }
 

@@ -20,6 +20,8 @@ pub enum TrainError {
     Collect(#[source] sim_worker::collector::CollectError),
     #[error("the simulator thread stopped: {0}")]
     Collector(String),
+    #[error("the feed: {0}")]
+    Feed(#[source] Box<dyn std::error::Error + Send + Sync>),
     #[error("publishing actor version {version}: {message}")]
     Publish { version: u32, message: String },
 }

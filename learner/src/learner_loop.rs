@@ -12,7 +12,11 @@
 //! - Every `publish_every` updates the feed publishes the actor (weights for
 //!   the collector, an ONNX version for sim workers); every `log_every` a
 //!   [`MetricsRecord`] is written; every `checkpoint_every` environment steps
-//!   (when nothing is owed) learner and replay buffer are saved.
+//!   learner and replay buffer are saved, with the updates still owed and the
+//!   last journal record they hold, and the feed is told
+//!   ([`Feed::checkpointed`]); a hub also checkpoints every
+//!   `checkpoint_interval`. A busy hub always owes some updates, so a
+//!   checkpoint does not wait for none: the resumed run does them.
 //! - The budget is environment steps (local runs) or updates (a hub); at the
 //!   end the feed is closed, whatever it still holds is stored (not trained
 //!   on), then checkpoint, model and summary are written.
@@ -68,6 +72,9 @@ pub struct Arrival {
     /// Episodes that ended with these transitions (their `env_step` is set
     /// by the loop).
     pub episodes: Vec<EpisodeLine>,
+    /// The feed's journal record of these transitions (a hub journals every
+    /// batch it acknowledges; records arrive in journal order).
+    pub journal: Option<u64>,
 }
 
 /// The feed's answer to "anything new?".
@@ -95,6 +102,10 @@ pub trait Feed {
     /// No more arrivals will be taken: what was accepted but not yet taken,
     /// to be stored; and the source's end (a collector thread's error).
     fn close(&mut self) -> Result<Vec<Arrival>, TrainError>;
+    /// A checkpoint now holds every arrival up to journal record `journal`.
+    fn checkpointed(&mut self, _journal: u64) -> Result<(), TrainError> {
+        Ok(())
+    }
 }
 
 /// When the loop ends.
@@ -114,6 +125,10 @@ pub struct LoopConfig {
     /// The first actor version's number minus one (None: the feed does not
     /// number versions).
     pub first_version: Option<u32>,
+    /// Also checkpoint when this long has passed since the last one (a hub:
+    /// a killed server redoes at most this much learning; None: by
+    /// transitions only, as a local run, whose results do not depend on it).
+    pub checkpoint_interval: Option<std::time::Duration>,
 }
 
 /// The loop's state, as feeds see it.
@@ -125,6 +140,8 @@ pub struct LoopStatus {
     pub buffered: usize,
     pub actor_version: Option<u32>,
     pub by_worker: BTreeMap<String, u64>,
+    /// The last journal record stored.
+    pub journal: u64,
 }
 
 /// What the caller of [`LearnerLoop::run`] provides.
@@ -166,8 +183,9 @@ impl LearnerLoop<'_> {
             buffered: self.buffer.len(),
             actor_version: lc.first_version,
             by_worker: BTreeMap::new(),
+            journal: self.start.journal,
         };
-        let mut owed = 0u64;
+        let mut owed = self.start.owed;
         let mut window = Window::default();
         let mut recent: Vec<EpisodeLine> = Vec::new();
         let every = cfg.checkpoint_every;
@@ -178,6 +196,7 @@ impl LearnerLoop<'_> {
                 .map_or(u64::MAX, |k| (k + 1) * every)
         };
         let mut next_checkpoint = next_after(st.env_steps);
+        let mut last_checkpoint = Instant::now();
         let t0 = Instant::now();
         let mut last_log = Instant::now();
         let (mut steps_at_log, mut updates_at_log) = (st.env_steps, st.updates);
@@ -237,10 +256,16 @@ impl LearnerLoop<'_> {
                 }
             }
             let budget_reached = matches!(lc.budget, Budget::EnvSteps(n) if st.env_steps >= n);
-            if owed == 0 && st.env_steps >= next_checkpoint && !budget_reached {
+            let due = st.env_steps >= next_checkpoint
+                || lc
+                    .checkpoint_interval
+                    .is_some_and(|i| last_checkpoint.elapsed() >= i && st.env_steps > 0);
+            if due && !budget_reached {
                 self.writer
-                    .checkpoint(&self.learner, &self.buffer, self.at(&st))?;
+                    .checkpoint(&self.learner, &self.buffer, self.at(&st, owed))?;
+                feed.checkpointed(st.journal)?;
                 next_checkpoint = next_after(st.env_steps);
+                last_checkpoint = Instant::now();
             }
             st.buffered = self.buffer.len();
             feed.progress(&st, record.as_ref());
@@ -260,7 +285,8 @@ impl LearnerLoop<'_> {
             )));
         }
         self.writer
-            .checkpoint(&self.learner, &self.buffer, self.at(&st))?;
+            .checkpoint(&self.learner, &self.buffer, self.at(&st, owed))?;
+        feed.checkpointed(st.journal)?;
         let onnx = self
             .learner
             .export_onnx(self.method, self.expert, st.env_steps)?;
@@ -286,10 +312,12 @@ impl LearnerLoop<'_> {
         Ok((summary, st))
     }
 
-    fn at(&self, st: &LoopStatus) -> Resumed {
+    fn at(&self, st: &LoopStatus, owed: u64) -> Resumed {
         Resumed {
             env_steps: st.env_steps,
             episodes: st.episodes,
+            journal: st.journal,
+            owed,
         }
     }
 
@@ -320,6 +348,9 @@ impl LearnerLoop<'_> {
             {
                 owed += 1;
             }
+        }
+        if let Some(j) = a.journal {
+            st.journal = st.journal.max(j);
         }
         if let Some((worker, _)) = &a.worker {
             *st.by_worker.entry(worker.clone()).or_default() += a.transitions.len() as u64;

@@ -168,6 +168,7 @@ impl Sink for ChannelSink {
             worker: None,
             transitions: vec![PooledTransition::of(&self.net, t)],
             episodes,
+            journal: None,
         };
         // A send fails only once the learner has stopped taking steps.
         Ok(if self.tx.send(a).is_ok() {

@@ -192,16 +192,32 @@ impl Learner {
 pub struct Resumed {
     pub env_steps: u64,
     pub episodes: u64,
+    /// The last transition journal record the checkpoint holds (a hub's
+    /// runs; 0: none).
+    pub journal: u64,
+    /// Updates owed at the checkpoint (a busy hub's loop owes some): a
+    /// resumed run does them, keeping one update per transition.
+    pub owed: u64,
 }
 
 impl Learner {
     /// Saves weights, targets, optimiser states, update count and RNG to `dir`,
-    /// with the run's progress.
-    pub fn save_checkpoint(&self, dir: &std::path::Path, at: Resumed) -> Result<(), TrainError> {
-        let extra = serde_json::json!({ "env_steps": at.env_steps, "episodes": at.episodes });
+    /// with the run's progress and the caller's `contents` (the replay buffer).
+    pub fn save_checkpoint(
+        &self,
+        dir: &std::path::Path,
+        at: Resumed,
+        contents: &crate::checkpoint::Contents<'_>,
+    ) -> Result<(), TrainError> {
+        let extra = serde_json::json!({
+            "env_steps": at.env_steps,
+            "episodes": at.episodes,
+            "journal": at.journal,
+            "owed": at.owed,
+        });
         match self {
-            Learner::Td3(a) => a.save_checkpoint(dir, extra)?,
-            Learner::Residual(a) => a.save_checkpoint(dir, extra)?,
+            Learner::Td3(a) => a.save_checkpoint_with(dir, extra, contents)?,
+            Learner::Residual(a) => a.save_checkpoint_with(dir, extra, contents)?,
         }
         Ok(())
     }
@@ -225,6 +241,8 @@ impl Learner {
             Resumed {
                 env_steps: get("env_steps"),
                 episodes: get("episodes"),
+                journal: get("journal"),
+                owed: get("owed"),
             },
         ))
     }

@@ -7,7 +7,7 @@
 //!   window's means and maxima of the update figures, the run's progress, the
 //!   certificate's constants, and the episodes that ended in the window;
 //! - `episodes.jsonl`: an [`EpisodeLine`] per finished training episode;
-//! - `checkpoint/` and `replay.bin`: learner and replay buffer;
+//! - `checkpoint/` with its `replay.bin`: learner and replay buffer, replaced together;
 //! - `model.onnx` and `summary.json` ([`TrainSummary`]) at the end.
 
 use crate::agent::Td3OeConfig;
@@ -267,16 +267,18 @@ impl RunWriter {
         Ok(self.episodes.append(e)?)
     }
 
-    /// Learner and replay buffer, as far as the run has got.
+    /// Learner and replay buffer, as far as the run has got: one directory,
+    /// replaced at once, so a kill never pairs a learner with another
+    /// moment's buffer.
     pub fn checkpoint(
         &self,
         learner: &Learner,
         buffer: &ReplayBuffer,
         at: Resumed,
     ) -> Result<(), TrainError> {
-        learner.save_checkpoint(&self.dir.checkpoint(), at)?;
-        buffer.save(&self.dir.replay())?;
-        Ok(())
+        learner.save_checkpoint(&self.dir.checkpoint(), at, &|tmp| {
+            Ok(buffer.save(&tmp.join(RunDir::REPLAY))?)
+        })
     }
 
     /// The exported actor; returns its path.

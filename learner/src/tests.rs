@@ -1087,6 +1087,74 @@ mod checkpoints {
     }
 
     #[test]
+    fn a_run_checkpoint_holds_learner_buffer_and_progress_and_survives_an_interrupted_swap() {
+        use crate::method::{Learner, Method, Resumed};
+        use crate::replay::{ReplayBuffer, Transition};
+        let cfg = crate::config::TrainConfig {
+            net: super::small_cfg(),
+            ..Default::default()
+        };
+        let net = cfg.net_for(Method::Td3oe);
+        let learner = Learner::new(Method::Td3oe, &cfg, 3).unwrap();
+        let mut buffer = ReplayBuffer::new(net.pooled_dim(), 2, 16);
+        let obs = vec![0.25f32; net.pooled_dim()];
+        buffer
+            .push(&Transition {
+                obs: &obs,
+                action: &[0.1, 0.2],
+                expert: [0.0, 0.0],
+                next_expert: [0.0, 0.0],
+                reward: 1.0,
+                next_obs: &obs,
+                done: false,
+            })
+            .unwrap();
+        let run = artifacts::RunDir::create(tmp("run")).unwrap();
+        let writer = crate::run::RunWriter::open(
+            run.clone(),
+            &cfg,
+            &artifacts::RunManifest {
+                method: "td3oe".into(),
+                expert: "dwa".into(),
+                seed: 3,
+                target: 10,
+                source: "zenoh".into(),
+                created_ms: 0,
+            },
+            false,
+        )
+        .unwrap();
+        let at = Resumed {
+            env_steps: 1,
+            episodes: 0,
+            journal: 17,
+            owed: 5,
+        };
+        writer.checkpoint(&learner, &buffer, at).unwrap();
+        // The buffer is inside the checkpoint directory: replaced with it.
+        assert!(run.replay().starts_with(run.checkpoint()));
+        let (_, back) = Learner::load_checkpoint(Method::Td3oe, &run.checkpoint(), &net).unwrap();
+        assert_eq!(back, at);
+        assert_eq!(
+            ReplayBuffer::load(&run.replay(), net.pooled_dim(), 2)
+                .unwrap()
+                .len(),
+            1
+        );
+        // Killed between the swap's two renames: only checkpoint.old is left,
+        // and it is put back.
+        std::fs::rename(run.checkpoint(), run.checkpoint().with_extension("old")).unwrap();
+        assert!(crate::train::has_checkpoint(&run).unwrap());
+        assert_eq!(
+            ReplayBuffer::load(&run.replay(), net.pooled_dim(), 2)
+                .unwrap()
+                .len(),
+            1
+        );
+        std::fs::remove_dir_all(&run.path).ok();
+    }
+
+    #[test]
     fn another_layout_or_a_broken_checkpoint_is_refused() {
         let cfg = super::small_cfg();
         let dir = tmp("layout");

@@ -38,6 +38,13 @@ pub fn check_method(method: Method, expert: PlannerKind) -> Result<(), TrainErro
     Ok(())
 }
 
+/// Whether `dir` holds a complete checkpoint (putting back one whose swap a
+/// kill interrupted).
+pub fn has_checkpoint(dir: &RunDir) -> Result<bool, TrainError> {
+    crate::checkpoint::recover_interrupted(&dir.checkpoint())?;
+    Ok(dir.checkpoint().join("meta.json").exists())
+}
+
 /// What a run starts from: with `resume` and a checkpoint in `dir`, its
 /// learner, replay buffer and progress; otherwise new ones. `server train`
 /// and the distributed hub both start here.
@@ -49,7 +56,7 @@ pub fn starting_point(
     resume: bool,
 ) -> Result<(Learner, ReplayBuffer, Resumed), TrainError> {
     let net = cfg.net_for(method);
-    if resume && dir.checkpoint().exists() {
+    if resume && has_checkpoint(dir)? {
         let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
         let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())?;
         Ok((learner, buffer, at))
@@ -63,7 +70,7 @@ pub fn starting_point(
 }
 
 /// Run (or resume) a training run; writes config.toml, run.json,
-/// metrics.jsonl, episodes.jsonl, checkpoint/, replay.bin, model.onnx and
+/// metrics.jsonl, episodes.jsonl, checkpoint/ (with replay.bin), model.onnx and
 /// summary.json to `out`. `progress` hears the step count and a status line.
 pub fn train(
     req: TrainRequest,
@@ -124,6 +131,7 @@ pub fn train(
         max_owed: 1,
         publish_every: cfg.sync_every,
         first_version: None,
+        checkpoint_interval: None,
     };
     let (summary, _) = run.run(&mut feed, &lc, routes_s)?;
     Ok(summary)

@@ -166,7 +166,12 @@ fn truncation_is_stored_as_bootstrap_and_warmup_noise_is_applied() {
         false,
     )
     .unwrap();
-    let buf = ReplayBuffer::load(&out.join("replay.bin"), cfg.net.pooled_dim(), 2).unwrap();
+    let buf = ReplayBuffer::load(
+        &artifacts::RunDir::new(&out).replay(),
+        cfg.net.pooled_dim(),
+        2,
+    )
+    .unwrap();
     assert_eq!(buf.len(), 300);
     let episodes: Vec<serde_json::Value> = read(&out.join("episodes.jsonl"))
         .lines()
@@ -203,7 +208,12 @@ fn truncation_is_stored_as_bootstrap_and_warmup_noise_is_applied() {
     let mut cfg0 = cfg.clone();
     cfg0.warmup_noise = 0.0;
     run(Method::Td3oe, PlannerKind::Dwa, 120, &quiet, cfg0, false).unwrap();
-    let buf = ReplayBuffer::load(&quiet.join("replay.bin"), cfg.net.pooled_dim(), 2).unwrap();
+    let buf = ReplayBuffer::load(
+        &artifacts::RunDir::new(&quiet).replay(),
+        cfg.net.pooled_dim(),
+        2,
+    )
+    .unwrap();
     for i in 0..buf.len() {
         let (a, e, _, _) = buf.get(i).unwrap();
         assert_eq!([a[0], a[1]], e);
@@ -229,7 +239,12 @@ fn resumed_run_continues(method: Method) {
         second.updates, 200,
         "updates continue from the checkpoint's count"
     );
-    let buf = ReplayBuffer::load(&out.join("replay.bin"), tiny().net.pooled_dim(), 2).unwrap();
+    let buf = ReplayBuffer::load(
+        &artifacts::RunDir::new(&out).replay(),
+        tiny().net.pooled_dim(),
+        2,
+    )
+    .unwrap();
     assert_eq!(
         buf.len(),
         300,

@@ -8,7 +8,13 @@
 //!   and queued for the learner thread. The queue is bounded: when it is full the
 //!   reply is a `TrainAck` with `accepted = 0` and a retry delay, the worker keeps
 //!   its batch and sends it again, so a fast worker slows down instead of filling
-//!   memory, and nothing acknowledged is lost.
+//!   memory.
+//! - A batch is written to the run's transition journal ([`crate::journal`])
+//!   before it is acknowledged; a checkpoint records the last journal record
+//!   it holds. `--resume` replays the records past it, so a server killed at
+//!   any moment loses no acknowledged transition (and resumes without a
+//!   checkpoint from the journal alone). A batch sent again because its
+//!   acknowledgement was lost is acknowledged without being stored twice.
 //! - The learner does one update per ingested transition after the warm-up (the
 //!   update-to-data ratio of Algorithm 1), taking new batches only while it owes
 //!   fewer than `max_owed` updates: that is where the backpressure comes from.
@@ -21,6 +27,7 @@
 //! Unlike `server train`, a distributed run is not repeatable: which worker's
 //! batch arrives first depends on timing.
 
+use crate::journal::{self, Journal, JournalError};
 use crate::state::{ServerState, TrainingInfo};
 use artifacts::{ModelRepository, RunDir, RunManifest, now_ms};
 use learner::TrainError;
@@ -66,8 +73,14 @@ pub struct HubConfig {
     /// The retry delay a refused worker is told.
     pub retry_after: Duration,
     pub train: TrainConfig,
-    /// Continue the run in `out` from its last checkpoint.
+    /// Continue the run in `out` from its last checkpoint and journal.
     pub resume: bool,
+    /// Flush each journal record to the disk before acknowledging it (off:
+    /// acknowledged batches survive a killed server, not a power cut).
+    pub journal_sync: bool,
+    /// Checkpoint at least this often (besides every `checkpoint_every`
+    /// transitions): the learning a killed server has to redo.
+    pub checkpoint_interval: Duration,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -82,6 +95,8 @@ pub enum HubError {
     Thread(#[source] std::io::Error),
     #[error("the learner thread panicked")]
     Panicked,
+    #[error(transparent)]
+    Journal(#[from] JournalError),
 }
 
 impl HubConfig {
@@ -99,6 +114,8 @@ impl HubConfig {
             retry_after: Duration::from_millis(100),
             train: TrainConfig::default(),
             resume: false,
+            journal_sync: true,
+            checkpoint_interval: Duration::from_secs(300),
         }
     }
 
@@ -119,6 +136,9 @@ impl HubConfig {
         if self.publish_every == 0 || self.queue_batches == 0 || self.max_owed == 0 {
             return bad("publish_every, queue_batches and max_owed must be positive".into());
         }
+        if self.checkpoint_interval.is_zero() {
+            return bad("the checkpoint interval must be positive".into());
+        }
         // Updates are owed from the warm-up's end on; they need a full batch.
         if (self.train.warmup_steps as usize) < self.train.td3.batch {
             return bad(format!(
@@ -132,7 +152,6 @@ impl HubConfig {
 }
 
 /// What the zenoh callbacks and the learner thread share.
-#[derive(Default)]
 struct Shared {
     updates: AtomicU64,
     buffered: AtomicU64,
@@ -142,10 +161,16 @@ struct Shared {
     stop: AtomicBool,
     /// Batches waiting for the learner (the queue's length).
     queued: AtomicUsize,
-    /// False once the learner has stopped taking transitions. Checked and
+    gate: Mutex<Gate>,
+}
+
+/// What a batch passes, under one lock, before it is acknowledged.
+struct Gate {
+    /// False once the learner has stopped taking transitions: checked and
     /// acted on under the lock, so no batch is acknowledged after the learner
     /// has drained the queue for the last time.
-    accepting: Mutex<bool>,
+    accepting: bool,
+    journal: Journal,
 }
 
 pub struct Hub {
@@ -175,16 +200,19 @@ impl Hub {
         let net = cfg.train.net_for(cfg.method);
         let dir = RunDir::create(&cfg.out).map_err(TrainError::from)?;
         // A resumed run goes on from its checkpoint (written every
-        // `checkpoint_every` transitions and on a stop), its actor versions
-        // from the newest one in the repository.
-        if cfg.resume && !dir.checkpoint().join("meta.json").exists() {
+        // `checkpoint_every` transitions and on a stop) and the journal's
+        // records past it, its actor versions from the newest one in the
+        // repository.
+        let journal_dir = dir.journal();
+        if cfg.resume && !learner::train::has_checkpoint(&dir)? && !journal_dir.exists() {
             return Err(HubError::Config(format!(
-                "--resume: no checkpoint in {}",
+                "--resume: no checkpoint and no transition journal in {}",
                 cfg.out.display()
             )));
         }
         let (learner, buffer, start) =
             learner::train::starting_point(cfg.method, &cfg.train, cfg.seed, &dir, cfg.resume)?;
+        let journal = Journal::open(&journal_dir, cfg.resume, cfg.journal_sync)?;
         let last_version = if cfg.resume {
             models
                 .latest()
@@ -207,9 +235,43 @@ impl Hub {
             },
             cfg.resume,
         )?;
+        let ingest = IngestCheck {
+            obs_dim: cfg.train.world.observation_dim(),
+            action_dim: net.action_dim(),
+            capacity: cfg.train.buffer as u64,
+            retry_ms: cfg.retry_after.as_millis() as u32,
+            queue_batches: cfg.queue_batches,
+            net: net.clone(),
+        };
+        // What was acknowledged after the checkpoint, for the learner first.
+        let mut replayed = std::collections::VecDeque::new();
+        let n = journal.replay(start.journal, &mut |record, payload| {
+            let mut a = ingest.check(payload).map_err(|e| JournalError::Invalid {
+                record,
+                why: e.to_string(),
+            })?;
+            a.journal = Some(record);
+            replayed.push_back(a);
+            Ok(())
+        })?;
+        if cfg.resume {
+            tracing::info!(
+                "resuming {} at {} transitions: {n} journal records past the checkpoint to replay",
+                cfg.run,
+                start.env_steps
+            );
+        }
         let shared = Arc::new(Shared {
-            accepting: Mutex::new(true),
-            ..Default::default()
+            updates: AtomicU64::new(learner.updates() as u64),
+            buffered: AtomicU64::new(buffer.len() as u64),
+            actor_version: AtomicU32::new(last_version),
+            latest_actor: Mutex::new(None),
+            stop: AtomicBool::new(false),
+            queued: AtomicUsize::new(0),
+            gate: Mutex::new(Gate {
+                accepting: true,
+                journal,
+            }),
         });
         let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(cfg.queue_batches);
         // Bounded: a flood of episode records is dropped and counted, not queued.
@@ -222,14 +284,6 @@ impl Hub {
             ..Default::default()
         });
 
-        let ingest = IngestCheck {
-            obs_dim: cfg.train.world.observation_dim(),
-            action_dim: net.action_dim(),
-            capacity: cfg.train.buffer as u64,
-            retry_ms: cfg.retry_after.as_millis() as u32,
-            queue_batches: cfg.queue_batches,
-            net: net.clone(),
-        };
         let (sh, st) = (shared.clone(), state.clone());
         let key = keys::transitions(&cfg.run);
         let transitions = session
@@ -298,6 +352,7 @@ impl Hub {
             shared: shared.clone(),
             state: state.clone(),
             batches: rx,
+            replayed,
             episodes: erx,
             version: last_version,
         };
@@ -311,6 +366,7 @@ impl Hub {
                     max_owed: cfg.max_owed,
                     publish_every: cfg.publish_every,
                     first_version: Some(last_version),
+                    checkpoint_interval: Some(cfg.checkpoint_interval),
                 };
                 let run = LearnerLoop {
                     method: cfg.method,
@@ -359,7 +415,7 @@ impl Hub {
 
     /// The learner has stopped taking transitions (done, or failed).
     pub fn finished(&self) -> bool {
-        !*self.shared.accepting.lock().expect("gate lock")
+        !self.shared.gate.lock().expect("gate lock").accepting
     }
 
     /// Stop the learner (if it has not finished) and wait for it to save.
@@ -386,6 +442,8 @@ struct ZenohFeed {
     shared: Arc<Shared>,
     state: Arc<ServerState>,
     batches: Receiver<Arrival>,
+    /// Journal records past the checkpoint, taken before any new batch.
+    replayed: std::collections::VecDeque<Arrival>,
     episodes: Receiver<EpisodeLine>,
     version: u32,
 }
@@ -393,7 +451,7 @@ struct ZenohFeed {
 impl ZenohFeed {
     /// Closes the gate: no batch is acknowledged from now on.
     fn shut(&self) {
-        *self.shared.accepting.lock().expect("gate lock") = false;
+        self.shared.gate.lock().expect("gate lock").accepting = false;
     }
 
     fn took(&self, a: &Arrival) {
@@ -408,6 +466,9 @@ impl ZenohFeed {
 
 impl Feed for ZenohFeed {
     fn next(&mut self, wait: bool) -> Result<Next, TrainError> {
+        if let Some(a) = self.replayed.pop_front() {
+            return Ok(Next::Arrival(a));
+        }
         let batch = if wait {
             match self.batches.recv_timeout(Duration::from_millis(100)) {
                 Ok(b) => Some(b),
@@ -499,12 +560,19 @@ impl Feed for ZenohFeed {
     fn close(&mut self) -> Result<Vec<Arrival>, TrainError> {
         // Close the gate, then keep every batch acknowledged so far.
         self.shut();
-        let mut rest: Vec<Arrival> = Vec::new();
+        let mut rest: Vec<Arrival> = self.replayed.drain(..).collect();
         while let Ok(b) = self.batches.try_recv() {
             self.took(&b);
             rest.push(b);
         }
         Ok(rest)
+    }
+
+    fn checkpointed(&mut self, journal: u64) -> Result<(), TrainError> {
+        let mut gate = self.shared.gate.lock().expect("gate lock");
+        gate.journal
+            .checkpointed(journal)
+            .map_err(|e| TrainError::Feed(Box::new(e)))
     }
 }
 
@@ -584,27 +652,51 @@ impl IngestCheck {
                     message: refused.to_string(),
                 })
             }
-            Ok(arrival) => {
+            Ok(mut arrival) => {
                 let n = arrival.transitions.len() as u32;
-                let accepting = sh.accepting.lock().expect("gate lock");
-                if !*accepting {
-                    drop(accepting);
+                let d = journal::digest(&bytes);
+                let mut gate = sh.gate.lock().expect("gate lock");
+                if !gate.accepting {
+                    drop(gate);
                     return reply(q, ack(0, 0, "the run has finished".into()));
                 }
-                // Count first: the learner may take the batch before try_send returns.
-                sh.queued.fetch_add(1, Ordering::AcqRel);
-                match tx.try_send(arrival) {
-                    Ok(()) => {
-                        st.metrics.transitions_ingested.inc_by(n as u64);
-                        ack(n, 0, String::new())
+                if gate.journal.holds(&d) {
+                    // Sent again: its acknowledgement was lost (a restart).
+                    drop(gate);
+                    st.metrics.transition_batches_repeated.inc();
+                    return reply(q, ack(n, 0, "already journaled".into()));
+                }
+                // Only this path (under the gate) adds to the queue, and the
+                // channel never holds more than `queued`: past this check
+                // the send cannot find it full.
+                if sh.queued.load(Ordering::Acquire) >= self.queue_batches {
+                    drop(gate);
+                    return reply(q, busy());
+                }
+                match gate.journal.append(&bytes, d) {
+                    Err(e) => {
+                        tracing::error!("transition batch not acknowledged: {e}");
+                        Message::ErrorReply(ErrorReply {
+                            request_id: 0,
+                            code: 503,
+                            message: "the server could not journal the batch: send again".into(),
+                        })
                     }
-                    Err(TrySendError::Full(_)) => {
-                        sh.queued.fetch_sub(1, Ordering::AcqRel);
-                        busy()
-                    }
-                    Err(TrySendError::Disconnected(_)) => {
-                        sh.queued.fetch_sub(1, Ordering::AcqRel);
-                        ack(0, 0, "the run has stopped".into())
+                    Ok(record) => {
+                        arrival.journal = Some(record);
+                        // Count first: the learner may take the batch before try_send returns.
+                        sh.queued.fetch_add(1, Ordering::AcqRel);
+                        match tx.try_send(arrival) {
+                            Ok(()) => {
+                                st.metrics.transitions_ingested.inc_by(n as u64);
+                                ack(n, 0, String::new())
+                            }
+                            // Journaled all the same: a resumed run takes it.
+                            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                                sh.queued.fetch_sub(1, Ordering::AcqRel);
+                                ack(n, 0, "journaled; the learner has stopped".into())
+                            }
+                        }
                     }
                 }
             }
@@ -650,6 +742,7 @@ impl IngestCheck {
             worker: Some((batch.worker, batch.actor_version)),
             transitions,
             episodes: Vec::new(),
+            journal: None,
         })
     }
 }

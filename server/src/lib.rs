@@ -9,6 +9,7 @@ pub mod bench;
 pub mod dashboard;
 pub mod http;
 pub mod hub;
+pub mod journal;
 pub mod portal;
 pub mod portal_load;
 pub mod quickstart;

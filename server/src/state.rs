@@ -62,6 +62,9 @@ pub struct Metrics {
     pub transition_batches_deferred: Counter,
     /// Batches refused as invalid.
     pub transition_batches_rejected: Counter,
+    /// Batches sent again after their acknowledgement was lost (already in
+    /// the journal: acknowledged, not stored twice).
+    pub transition_batches_repeated: Counter,
     pub learner_updates: Gauge,
     pub replay_size: Gauge,
     pub actor_version: Gauge,
@@ -87,6 +90,7 @@ impl Default for Metrics {
             transitions_ingested: Counter::default(),
             transition_batches_deferred: Counter::default(),
             transition_batches_rejected: Counter::default(),
+            transition_batches_repeated: Counter::default(),
             learner_updates: Gauge::default(),
             replay_size: Gauge::default(),
             actor_version: Gauge::default(),
@@ -144,6 +148,11 @@ impl Default for Metrics {
             "transition_batches_rejected",
             "transition batches refused as invalid",
             m.transition_batches_rejected.clone(),
+        );
+        registry.register(
+            "transition_batches_repeated",
+            "transition batches sent again after a lost acknowledgement (already journaled)",
+            m.transition_batches_repeated.clone(),
         );
         registry.register(
             "learner_updates",

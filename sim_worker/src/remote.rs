@@ -139,6 +139,10 @@ pub struct TrainWorkerConfig {
     pub batch: usize,
     /// How long to keep trying when the server does not answer.
     pub server_timeout: Duration,
+    /// Append a JSON line per acknowledged batch (Unix ms, transitions, the
+    /// learner's updates) here, written as each acknowledgement arrives: a
+    /// record of what the server took that survives the worker being killed.
+    pub ack_log: Option<std::path::PathBuf>,
 }
 
 impl TrainWorkerConfig {
@@ -152,6 +156,7 @@ impl TrainWorkerConfig {
             collector: CollectorConfig::new(1),
             batch: 64,
             server_timeout: Duration::from_secs(120),
+            ack_log: None,
         }
     }
 }
@@ -183,6 +188,11 @@ pub enum WorkerError {
     Node(#[from] node::NodeError),
     #[error(transparent)]
     Collect(#[from] CollectError),
+    #[error("the acknowledgement log {path}: {source}")]
+    AckLog {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// Why a batch could not be delivered.
@@ -194,6 +204,8 @@ pub enum SendError {
     Unexpected(protocol::Kind),
     #[error("malformed ack: {0}")]
     Malformed(#[from] protocol::DecodeError),
+    #[error("writing the acknowledgement log: {0}")]
+    AckLog(#[source] std::io::Error),
     #[error("no learner answered for {} s: {last}", .after.as_secs())]
     Silent {
         after: Duration,
@@ -252,8 +264,22 @@ impl TrainWorker {
             seen: 0,
             stop,
         };
+        let ack_log = match &cfg.ack_log {
+            Some(path) => Some(
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(path)
+                    .map_err(|source| WorkerError::AckLog {
+                        path: path.clone(),
+                        source,
+                    })?,
+            ),
+            None => None,
+        };
         let mut sink = BatchSink {
             cfg,
+            ack_log,
             session: &session,
             pending: Vec::with_capacity(cfg.batch),
             report: TrainWorkerReport::default(),
@@ -395,6 +421,7 @@ impl Behaviour for ActorBehaviour<'_> {
 /// backpressure), episode records published as they end.
 struct BatchSink<'a> {
     cfg: &'a TrainWorkerConfig,
+    ack_log: Option<std::fs::File>,
     session: &'a zenoh::Session,
     pending: Vec<WireTransition>,
     report: TrainWorkerReport,
@@ -470,6 +497,17 @@ impl BatchSink<'_> {
                 Ok(reply) => match Message::decode(&reply)? {
                     Message::TrainAck(a) if a.accepted > 0 => {
                         self.report.transitions_acked += a.accepted as u64;
+                        if let Some(f) = &mut self.ack_log {
+                            use std::io::Write;
+                            let line = serde_json::json!({
+                                "unix_ms": now_us() / 1000,
+                                "accepted": a.accepted,
+                                "updates": a.updates,
+                            });
+                            // One write per line: a kill leaves whole lines.
+                            f.write_all(format!("{line}\n").as_bytes())
+                                .map_err(SendError::AckLog)?;
+                        }
                         return Ok(Sent::Accepted(a));
                     }
                     Message::TrainAck(a) if a.retry_after_ms > 0 => {
@@ -540,6 +578,9 @@ pub struct BodyReport {
     pub step_unix_ms: Vec<u64>,
     /// Largest ||cmd - expert|| among policy/projected commands.
     pub max_deviation: f64,
+    /// Commands received outside the robot's velocity limits (the body
+    /// clamps them before executing).
+    pub outside_limits: u64,
 }
 
 pub struct Body {
@@ -705,6 +746,11 @@ impl Body {
                     "stop" => report.stop += 1,
                     "planner" => report.planner += 1,
                     _ => report.none += 1,
+                }
+                let (low, high) = (cfg.world.robot.action_low(), cfg.world.robot.action_high());
+                let inside = |x: f64, lo: f64, hi: f64| x >= lo - 1e-9 && x <= hi + 1e-9;
+                if !(inside(twist.v, low.v, high.v) && inside(twist.w, low.w, high.w)) {
+                    report.outside_limits += 1;
                 }
                 if matches!(source, "policy" | "projected") {
                     let d = ((twist.v - a_e.v).powi(2) + (twist.w - a_e.w).powi(2)).sqrt();

@@ -13,14 +13,14 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// `target/<profile>/<name>`, found from this test executable's path.
+/// `target/<profile>/<name>`, found from this executable's path (a test in
+/// `target/<profile>/deps/`, or a binary of this crate beside the others).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
-    // target/<profile>/deps/<test>-<hash>
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target/<profile>");
+    let mut dir = exe.parent().expect("target/<profile>");
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir = dir.parent().expect("target/<profile>");
+    }
     let p = dir.join(name);
     assert!(
         p.exists(),

@@ -151,10 +151,15 @@ enum Cmd {
         /// Transition batches queued for the learner before workers are told to wait.
         #[arg(long, default_value_t = 8)]
         queue_batches: usize,
-        /// Continue the training run in --out from its last checkpoint (its
-        /// updates, replay buffer and actor versions go on from there).
+        /// Continue the training run in --out from its last checkpoint and
+        /// transition journal (its updates, replay buffer and actor versions go
+        /// on from there).
         #[arg(long, requires = "train")]
         resume: bool,
+        /// Checkpoint the training run at least this often (seconds), besides
+        /// every `checkpoint_every` transitions: what a killed server relearns.
+        #[arg(long, default_value_t = 300.0)]
+        checkpoint_s: f64,
         /// Also serve the web portal (studies and the operator dashboard, whose
         /// live view then shows this server) at this address, e.g. 127.0.0.1:8090.
         #[arg(long)]
@@ -423,6 +428,7 @@ fn run(cli: Cli) -> Result<()> {
             publish_every,
             queue_batches,
             resume,
+            checkpoint_s,
             portal,
             portal_db,
         } => {
@@ -446,6 +452,8 @@ fn run(cli: Cli) -> Result<()> {
                     h.publish_every = publish_every;
                     h.queue_batches = queue_batches;
                     h.resume = resume;
+                    h.checkpoint_interval = std::time::Duration::try_from_secs_f64(checkpoint_s)
+                        .with_context(|| format!("--checkpoint-s {checkpoint_s}"))?;
                     h.train = cfg;
                     Some(h)
                 }

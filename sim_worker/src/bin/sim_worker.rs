@@ -209,6 +209,9 @@ enum Cmd {
         /// Write what the worker did as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Append a JSON line per batch the server acknowledged (survives a kill).
+        #[arg(long)]
+        ack_log: Option<PathBuf>,
     },
     /// Be a simulated robot: publish scan, odometry, waypoint and the expert's
     /// command under tether/robot/ROBOT/, execute the cmd_vel that comes back
@@ -271,6 +274,7 @@ fn run(cli: Cli) -> Result<()> {
             net,
             world,
             report,
+            ack_log,
         } => {
             let (map, cfg) = world.load()?;
             let mut c = sim_worker::remote::TrainWorkerConfig::new(
@@ -287,6 +291,7 @@ fn run(cli: Cli) -> Result<()> {
             c.expert = expert;
             c.batch = batch;
             c.world = cfg;
+            c.ack_log = ack_log;
             let w = sim_worker::remote::TrainWorker::new(c, map)?;
             let signals = node::shutdown::stop_on_signals()?;
             let r = w.run(&|| signals.stopped())?;
