@@ -10,10 +10,11 @@
 //! - no acknowledged transition lost: the transitions the workers' logs say
 //!   were acknowledged, against those the run's final checkpoint holds.
 //!
-//! It is a command, not a test: `cargo run --release -p system_tests --bin soak
-//! -- --robots 32 --minutes 10 --server-kills 10 --worker-kills 2` after
-//! `cargo build --release -p server -p sim_worker -p robot_agent --bins`, with
-//! `ORT_DYLIB_PATH` set (`source scripts/venv.sh`). It exits 1 when a figure
+//! It is a command, not a test: `cargo build -p server -p sim_worker -p
+//! robot_agent -p system_tests --bins`, then `target/debug/soak --robots 32
+//! --minutes 10 --server-kills 10 --worker-kills 2` with `ORT_DYLIB_PATH` set
+//! (`source scripts/venv.sh`); it runs the binaries beside itself, so a
+//! `--release` build of all four works the same way. It exits 1 when a figure
 //! breaks its rule. Processes are on loopback and stop with it.
 
 use clap::Parser;
