@@ -167,16 +167,6 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Transitions the worker's acknowledgement log says the server took.
-fn acknowledged(log: &std::path::Path) -> u64 {
-    std::fs::read_to_string(log)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["accepted"].as_u64())
-        .sum()
-}
-
 /// A server killed (SIGKILL) mid-run loses no transition it acknowledged:
 /// the journal holds them, `--resume` replays those past the checkpoint, and
 /// the batch in flight at the kill, sent again, is not stored twice.

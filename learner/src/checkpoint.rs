@@ -297,17 +297,9 @@ fn restore_rng(meta: &Meta, dir: &Path) -> Result<ChaCha8Rng, CheckpointError> {
 }
 
 impl Td3Oe {
-    /// Write a checkpoint to `dir` (replacing any previous one atomically).
+    /// Write a checkpoint to `dir` (replacing any previous one atomically),
+    /// with the caller's `extra` state and files (`contents`).
     pub fn save_checkpoint(
-        &self,
-        dir: &Path,
-        extra: serde_json::Value,
-    ) -> Result<(), CheckpointError> {
-        self.save_checkpoint_with(dir, extra, &no_contents)
-    }
-
-    /// [`Self::save_checkpoint`] with the caller's files in the same directory.
-    pub fn save_checkpoint_with(
         &self,
         dir: &Path,
         extra: serde_json::Value,
@@ -359,17 +351,9 @@ impl Td3Oe {
 }
 
 impl ResidualSac {
-    /// Write a checkpoint to `dir` (replacing any previous one atomically).
+    /// Write a checkpoint to `dir` (replacing any previous one atomically),
+    /// with the caller's `extra` state and files (`contents`).
     pub fn save_checkpoint(
-        &self,
-        dir: &Path,
-        extra: serde_json::Value,
-    ) -> Result<(), CheckpointError> {
-        self.save_checkpoint_with(dir, extra, &no_contents)
-    }
-
-    /// [`Self::save_checkpoint`] with the caller's files in the same directory.
-    pub fn save_checkpoint_with(
         &self,
         dir: &Path,
         extra: serde_json::Value,

@@ -216,8 +216,8 @@ impl Learner {
             "owed": at.owed,
         });
         match self {
-            Learner::Td3(a) => a.save_checkpoint_with(dir, extra, contents)?,
-            Learner::Residual(a) => a.save_checkpoint_with(dir, extra, contents)?,
+            Learner::Td3(a) => a.save_checkpoint(dir, extra, contents)?,
+            Learner::Residual(a) => a.save_checkpoint(dir, extra, contents)?,
         }
         Ok(())
     }

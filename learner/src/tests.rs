@@ -1067,7 +1067,11 @@ mod checkpoints {
             first.update(b).unwrap();
         }
         first
-            .save_checkpoint(&dir, serde_json::json!({"env_steps": 1234}))
+            .save_checkpoint(
+                &dir,
+                serde_json::json!({"env_steps": 1234}),
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         drop(first);
         let (mut resumed, extra) = Td3Oe::load_checkpoint(&dir, Some(&cfg)).unwrap();
@@ -1080,7 +1084,11 @@ mod checkpoints {
         assert_eq!(got, expected[3..].to_vec());
         // A second save replaces the first in place.
         resumed
-            .save_checkpoint(&dir, serde_json::Value::Null)
+            .save_checkpoint(
+                &dir,
+                serde_json::Value::Null,
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         assert_eq!(Td3Oe::load_checkpoint(&dir, None).unwrap().0.updates, 8);
         std::fs::remove_dir_all(&dir).ok();
@@ -1160,7 +1168,11 @@ mod checkpoints {
         let dir = tmp("layout");
         Td3Oe::new(Td3OeConfig::default(), cfg.clone(), 1)
             .unwrap()
-            .save_checkpoint(&dir, serde_json::Value::Null)
+            .save_checkpoint(
+                &dir,
+                serde_json::Value::Null,
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         let other = crate::nets::NetConfig {
             gru_hidden: 16,
@@ -1172,7 +1184,11 @@ mod checkpoints {
         let dir2 = tmp("layout2");
         Td3Oe::new(Td3OeConfig::default(), other, 1)
             .unwrap()
-            .save_checkpoint(&dir2, serde_json::Value::Null)
+            .save_checkpoint(
+                &dir2,
+                serde_json::Value::Null,
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         std::fs::copy(dir.join("meta.json"), dir2.join("meta.json")).unwrap();
         let e = Td3Oe::load_checkpoint(&dir2, None).err().unwrap();
@@ -1224,7 +1240,11 @@ mod checkpoints {
             first.update(b).unwrap();
         }
         first
-            .save_checkpoint(&dir, serde_json::json!({"env_steps": 77}))
+            .save_checkpoint(
+                &dir,
+                serde_json::json!({"env_steps": 77}),
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         drop(first);
         let (mut resumed, extra) = ResidualSac::load_checkpoint(&dir, Some(&cfg)).unwrap();
@@ -1244,7 +1264,11 @@ mod checkpoints {
         let td3_dir = tmp("resume-residual-td3");
         Td3Oe::new(tcfg.clone(), cfg.clone(), 1)
             .unwrap()
-            .save_checkpoint(&td3_dir, serde_json::Value::Null)
+            .save_checkpoint(
+                &td3_dir,
+                serde_json::Value::Null,
+                &crate::checkpoint::no_contents,
+            )
             .unwrap();
         let e = ResidualSac::load_checkpoint(&td3_dir, None)
             .err()

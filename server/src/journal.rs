@@ -109,11 +109,7 @@ fn segments(dir: &Path) -> Result<Vec<(u64, PathBuf)>, JournalError> {
 /// Reads `path`'s records in order; `tail_may_tear`: a record cut short or
 /// damaged at the very end is cut off the file (the newest segment at open),
 /// otherwise an error. Returns the last record number read.
-fn scan(
-    path: &Path,
-    tail_may_tear: bool,
-    f: &mut Visit<'_>,
-) -> Result<Option<u64>, JournalError> {
+fn scan(path: &Path, tail_may_tear: bool, f: &mut Visit<'_>) -> Result<Option<u64>, JournalError> {
     let mut bytes = Vec::new();
     File::open(path)
         .and_then(|mut file| file.read_to_end(&mut bytes))
@@ -230,11 +226,7 @@ impl Journal {
     }
 
     /// Calls `f` with every record after `after`, oldest first.
-    pub fn replay(
-        &self,
-        after: u64,
-        f: &mut Visit<'_>,
-    ) -> Result<u64, JournalError> {
+    pub fn replay(&self, after: u64, f: &mut Visit<'_>) -> Result<u64, JournalError> {
         let mut n = 0;
         for (_, path) in segments(&self.dir)? {
             scan(&path, false, &mut |record, payload| {

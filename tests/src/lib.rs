@@ -230,3 +230,14 @@ pub fn write_model(models: &std::path::Path, name: &str, seed: u64) {
         .store(name, 1, &agent.export_onnx("td3oe", "dwa", 1).unwrap(), 0)
         .unwrap();
 }
+
+/// Transitions a worker's acknowledgement log (`sim_worker train --ack-log`)
+/// says the server took (a line cut short by a kill counts nothing).
+pub fn acknowledged(log: &std::path::Path) -> u64 {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["accepted"].as_u64())
+        .sum()
+}

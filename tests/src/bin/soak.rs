@@ -258,7 +258,7 @@ fn main() {
         f.body(&read_json(&dir.join(format!("body-r{i}.json"))));
     }
     for k in 0..a.workers {
-        f.acked += acked(&dir.join(format!("acks-w{k}.jsonl")));
+        f.acked += acknowledged(&dir.join(format!("acks-w{k}.jsonl")));
     }
     let meta = read_json(&dir.join("run/checkpoint/meta.json"));
     f.stored = meta["extra"]["env_steps"].as_u64().expect("env_steps");
@@ -360,16 +360,6 @@ impl Figures {
             ),
         ]
     }
-}
-
-/// Transitions the worker's acknowledgement log holds.
-fn acked(path: &Path) -> u64 {
-    std::fs::read_to_string(path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["accepted"].as_u64())
-        .sum()
 }
 
 /// The journal records a resumed server's log says it replayed.
