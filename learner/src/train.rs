@@ -58,7 +58,12 @@ pub fn starting_point(
     let net = cfg.net_for(method);
     if resume && has_checkpoint(dir)? {
         let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
-        let buffer = ReplayBuffer::load(&dir.replay(), net.pooled_dim(), net.action_dim())?;
+        // Runs checkpointed before the buffer moved into checkpoint/ keep it
+        // beside it.
+        let replay = Some(dir.replay())
+            .filter(|p| p.exists())
+            .unwrap_or_else(|| dir.file(RunDir::REPLAY));
+        let buffer = ReplayBuffer::load(&replay, net.pooled_dim(), net.action_dim())?;
         Ok((learner, buffer, at))
     } else {
         Ok((

@@ -25,6 +25,8 @@
 //!   too ([`protocol::observation`]); a pose jump larger than `reset_jump`
 //!   restarts the scan window (a new episode, a relocalisation).
 
+pub mod ros2;
+
 use protocol::observation::{BeamCount, ObservationLayout, ScanWindow, waypoint_features};
 use protocol::{
     ActReply, ActRequest, ActStatus, CommandSource, Message, Odometry, Scan, Twist, VelocityLimits,

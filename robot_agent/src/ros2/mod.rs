@@ -1,0 +1,6 @@
+//! ROS 2 on zenoh as rmw_zenoh puts it on the wire: the messages in CDR
+//! ([`msgs`]); the key expressions, attachments, liveliness tokens and type
+//! hashes around them ([`keys`]).
+
+pub mod keys;
+pub mod msgs;
