@@ -1159,6 +1159,11 @@ mod checkpoints {
                 .len(),
             1
         );
+        // A run checkpointed before the buffer moved into checkpoint/.
+        std::fs::rename(run.replay(), run.file(artifacts::RunDir::REPLAY)).unwrap();
+        let (_, old_layout, at_old) =
+            crate::train::starting_point(Method::Td3oe, &cfg, 3, &run, true).unwrap();
+        assert_eq!((old_layout.len(), at_old), (1, at));
         std::fs::remove_dir_all(&run.path).ok();
     }
 
