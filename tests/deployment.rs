@@ -199,9 +199,13 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
     // Mostly on the served model; a step whose reply missed the agent's
     // deadline (a loaded machine) falls back to the expert, as designed.
     let certified = b["policy"].as_u64().unwrap() + b["projected"].as_u64().unwrap();
+    // A server that died here is named with its signal: zenoh-link-tls
+    // reads and writes one rustls connection from two tasks at once
+    // (eclipse-zenoh/zenoh#2557), which can corrupt it under TLS traffic.
     assert!(
         certified * 2 >= steps,
-        "the robot was not on the served model: {b}"
+        "the robot was not on the served model (server: {:?}): {b}",
+        server.child.try_wait()
     );
     // The forged command (-0.2, 1.5) is far from any expert command the
     // robot saw; what it executed stayed in the certified radius.
@@ -210,7 +214,7 @@ fn a_deployment_over_mutual_tls_trains_drives_and_refuses_intruders() {
     // Training ran to its budget through the router; the forged actor
     // (version u32::MAX) never reached the workers.
     let status = server.wait_exit(limit);
-    assert!(status.success(), "server: {}", server.log_text());
+    assert!(status.success(), "server {status}: {}", server.log_text());
     let summary = read_json(&dir.join("run/summary.json"));
     assert_eq!(
         summary["updates"].as_u64(),

@@ -7,7 +7,9 @@
 //! `range_max`, infinite or NaN) as `range_max`; then v (m/s), w (rad/s); then
 //! sin and cos of the waypoint's bearing in the robot frame and its distance
 //! (m). While the window fills (an episode's start) the oldest scan is
-//! repeated.
+//! repeated. Beam i of a scan of n beams points at heading + [`beam_angle`]
+//! (i, n) = -pi + i 2pi/n: counter-clockwise from straight behind, ROS's
+//! `angle_min = -pi`.
 
 use std::collections::VecDeque;
 
@@ -83,6 +85,12 @@ pub fn waypoint_features(pose: [f64; 3], waypoint: [f64; 2]) -> [f32; 3] {
         bearing.cos() as f32,
         (dx * dx + dy * dy).sqrt() as f32,
     ]
+}
+
+/// The direction of beam `i` of a `beams`-beam 360° scan, relative to the
+/// robot's heading (counter-clockwise, from -pi).
+pub fn beam_angle(i: usize, beams: usize) -> f64 {
+    -std::f64::consts::PI + i as f64 * std::f64::consts::TAU / beams as f64
 }
 
 /// An angle wrapped into (-pi, pi].

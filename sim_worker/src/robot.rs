@@ -138,9 +138,9 @@ impl Default for LidarConfig {
 }
 
 impl LidarConfig {
-    /// Beam i points at heading + angle(i), angle(i) = -pi + i * 2pi / beams (ROS angle_min = -pi).
+    /// Beam i points at heading + the observation's beam angle (ROS angle_min = -pi).
     pub fn beam_angle(&self, i: usize) -> f64 {
-        -std::f64::consts::PI + i as f64 * std::f64::consts::TAU / self.beams as f64
+        protocol::observation::beam_angle(i, self.beams)
     }
 }
 
