@@ -7,18 +7,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use system_tests::*;
 
-fn signal(p: &Proc, sig: &str) {
-    let status = Command::new("kill")
-        .args([&format!("-{sig}"), &p.child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
-
 /// Sends `sig`, then waits at most 5 s for a clean exit.
 fn stops_cleanly(p: &mut Proc, sig: &str) {
     let t0 = Instant::now();
-    signal(p, sig);
+    p.signal(sig);
     let status = p.wait_exit(Duration::from_secs(5));
     assert!(
         status.success(),

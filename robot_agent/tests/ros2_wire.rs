@@ -3,7 +3,6 @@
 //! messages to CDR and computes REP 2011 hashes), run from the project's
 //! `.venv` (`TETHER_PYTHON`, set by `scripts/venv.sh`).
 
-use robot_agent::ros2::keys::Typed;
 use robot_agent::ros2::msgs::*;
 use std::collections::BTreeMap;
 
@@ -87,10 +86,7 @@ fn pose(x: f64, y: f64, qz: f64, qw: f64) -> Pose {
     }
 }
 
-fn check<T: Typed + std::fmt::Debug + PartialEq>(
-    theirs: &BTreeMap<String, (String, String)>,
-    m: &T,
-) {
+fn check<T: RosMessage>(theirs: &BTreeMap<String, (String, String)>, m: &T) {
     let (cdr, hash) = &theirs[T::TYPE];
     let ours = m.to_cdr();
     assert_eq!(&hex(&ours), cdr, "{}: CDR bytes differ", T::TYPE);

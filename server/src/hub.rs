@@ -212,7 +212,6 @@ impl Hub {
         }
         let (learner, buffer, start) =
             learner::train::starting_point(cfg.method, &cfg.train, cfg.seed, &dir, cfg.resume)?;
-        let journal = Journal::open(&journal_dir, cfg.resume, cfg.journal_sync)?;
         let last_version = if cfg.resume {
             models
                 .latest()
@@ -245,15 +244,21 @@ impl Hub {
         };
         // What was acknowledged after the checkpoint, for the learner first.
         let mut replayed = std::collections::VecDeque::new();
-        let n = journal.replay(start.journal, &mut |record, payload| {
-            let mut a = ingest.check(payload).map_err(|e| JournalError::Invalid {
-                record,
-                why: e.to_string(),
-            })?;
-            a.journal = Some(record);
-            replayed.push_back(a);
-            Ok(())
-        })?;
+        let (journal, n) = Journal::open(
+            &journal_dir,
+            cfg.resume,
+            cfg.journal_sync,
+            start.journal,
+            &mut |record, payload| {
+                let mut a = ingest.check(payload).map_err(|e| JournalError::Invalid {
+                    record,
+                    why: e.to_string(),
+                })?;
+                a.journal = Some(record);
+                replayed.push_back(a);
+                Ok(())
+            },
+        )?;
         if cfg.resume {
             tracing::info!(
                 "resuming {} at {} transitions: {n} journal records past the checkpoint to replay",

@@ -177,8 +177,16 @@ fn create_segment(dir: &Path, first: u64) -> Result<(File, PathBuf), JournalErro
 impl Journal {
     /// Opens the journal in `dir`: a new one (anything there is removed)
     /// unless `resume`, when the records there are checked, their digests
-    /// remembered and appending goes on after the newest.
-    pub fn open(dir: &Path, resume: bool, sync: bool) -> Result<Journal, JournalError> {
+    /// remembered, those after `after` handed to `replay` oldest first (in
+    /// the same pass), and appending goes on after the newest. Returns the
+    /// journal and how many records were replayed.
+    pub fn open(
+        dir: &Path,
+        resume: bool,
+        sync: bool,
+        after: u64,
+        replay: &mut Visit<'_>,
+    ) -> Result<(Journal, u64), JournalError> {
         if !resume && dir.exists() {
             std::fs::remove_dir_all(dir).map_err(io(dir))?;
         }
@@ -197,12 +205,16 @@ impl Journal {
             }
         }
         let segs = segments(dir)?;
-        let mut next = 1u64;
+        let (mut next, mut replayed) = (1u64, 0u64);
         for (i, (first, path)) in segs.iter().enumerate() {
             next = next.max(*first);
             let newest = i + 1 == segs.len();
-            let last = scan(path, newest, &mut |_, payload| {
+            let last = scan(path, newest, &mut |record, payload| {
                 recent.push_back(digest(payload));
+                if record > after {
+                    replayed += 1;
+                    replay(record, payload)?;
+                }
                 Ok(())
             })?;
             if let Some(l) = last {
@@ -214,7 +226,7 @@ impl Journal {
         }
         let (segment, segment_path) = create_segment(dir, next)?;
         let recent_set = recent.iter().copied().collect();
-        Ok(Journal {
+        let journal = Journal {
             dir: dir.to_path_buf(),
             segment,
             segment_path,
@@ -222,22 +234,8 @@ impl Journal {
             sync,
             recent,
             recent_set,
-        })
-    }
-
-    /// Calls `f` with every record after `after`, oldest first.
-    pub fn replay(&self, after: u64, f: &mut Visit<'_>) -> Result<u64, JournalError> {
-        let mut n = 0;
-        for (_, path) in segments(&self.dir)? {
-            scan(&path, false, &mut |record, payload| {
-                if record > after {
-                    n += 1;
-                    f(record, payload)?;
-                }
-                Ok(())
-            })?;
-        }
-        Ok(n)
+        };
+        Ok((journal, replayed))
     }
 
     /// Whether a record with this digest is among the newest [`RECENT`].
@@ -248,13 +246,15 @@ impl Journal {
     /// Appends a record (flushed to the disk when the journal syncs); its number.
     pub fn append(&mut self, payload: &[u8], d: BatchDigest) -> Result<u64, JournalError> {
         let record = self.next;
-        let mut buf = Vec::with_capacity(HEADER + payload.len());
-        buf.extend_from_slice(&record.to_le_bytes());
-        buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        buf.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
-        buf.extend_from_slice(payload);
+        let mut header = [0u8; HEADER];
+        header[..8].copy_from_slice(&record.to_le_bytes());
+        header[8..12].copy_from_slice(&(payload.len() as u32).to_le_bytes());
+        header[12..].copy_from_slice(&crc32fast::hash(payload).to_le_bytes());
         let path = &self.segment_path;
-        self.segment.write_all(&buf).map_err(io(path))?;
+        // Header and payload as they are (a kill between the two writes
+        // leaves a torn record, which the next open cuts off).
+        self.segment.write_all(&header).map_err(io(path))?;
+        self.segment.write_all(payload).map_err(io(path))?;
         if self.sync {
             self.segment.sync_data().map_err(io(path))?;
         }
@@ -289,18 +289,6 @@ impl Journal {
         }
         Ok(())
     }
-
-    /// Bytes the journal holds on disk.
-    pub fn bytes(&self) -> u64 {
-        segments(&self.dir)
-            .map(|s| {
-                s.iter()
-                    .filter_map(|(_, p)| std::fs::metadata(p).ok())
-                    .map(|m| m.len())
-                    .sum()
-            })
-            .unwrap_or(0)
-    }
 }
 
 #[cfg(test)]
@@ -313,28 +301,36 @@ mod tests {
         d
     }
 
-    fn records(j: &Journal, after: u64) -> Vec<(u64, Vec<u8>)> {
+    /// Opens `d` (resuming), with the records after `after` it replays.
+    fn reopen(d: &Path, after: u64) -> (Journal, Vec<(u64, Vec<u8>)>) {
         let mut v = Vec::new();
-        j.replay(after, &mut |r, p| {
+        let (j, n) = Journal::open(d, true, false, after, &mut |r, p| {
             v.push((r, p.to_vec()));
             Ok(())
         })
         .unwrap();
-        v
+        assert_eq!(n as usize, v.len());
+        (j, v)
+    }
+
+    /// A new journal in `d`.
+    fn fresh(d: &Path, sync: bool) -> Journal {
+        Journal::open(d, false, sync, 0, &mut |_, _| Ok(()))
+            .unwrap()
+            .0
     }
 
     #[test]
     fn records_past_the_checkpoint_come_back_after_a_restart() {
         let d = tmp("restart");
-        let mut j = Journal::open(&d, false, true).unwrap();
+        let mut j = fresh(&d, true);
         for i in 0..5u8 {
             assert_eq!(j.append(&[i; 10], digest(&[i; 10])).unwrap(), i as u64 + 1);
         }
         j.checkpointed(3).unwrap();
         j.append(b"six", digest(b"six")).unwrap();
         drop(j);
-        let j = Journal::open(&d, true, true).unwrap();
-        let got = records(&j, 3);
+        let (j, got) = reopen(&d, 3);
         assert_eq!(
             got,
             vec![(4, vec![3; 10]), (5, vec![4; 10]), (6, b"six".to_vec())]
@@ -351,7 +347,7 @@ mod tests {
     #[test]
     fn a_checkpoint_deletes_the_segments_it_holds() {
         let d = tmp("delete");
-        let mut j = Journal::open(&d, false, false).unwrap();
+        let mut j = fresh(&d, false);
         j.append(b"a", digest(b"a")).unwrap();
         j.append(b"b", digest(b"b")).unwrap();
         j.checkpointed(1).unwrap(); // record 2 is not held: its segment stays
@@ -359,10 +355,10 @@ mod tests {
         j.append(b"c", digest(b"c")).unwrap();
         j.checkpointed(3).unwrap();
         assert_eq!(segments(&d).unwrap().len(), 1);
-        assert!(records(&j, 0).is_empty());
-        // The digests outlive their segments.
+        // Nothing left to replay, and the digests outlive their segments.
         drop(j);
-        let j = Journal::open(&d, true, false).unwrap();
+        let (j, replayed) = reopen(&d, 0);
+        assert!(replayed.is_empty());
         assert!(j.holds(&digest(b"a")) && j.holds(&digest(b"c")));
         std::fs::remove_dir_all(&d).unwrap();
     }
@@ -370,7 +366,7 @@ mod tests {
     #[test]
     fn a_record_torn_by_a_kill_is_cut_off_and_damage_elsewhere_is_an_error() {
         let d = tmp("torn");
-        let mut j = Journal::open(&d, false, false).unwrap();
+        let mut j = fresh(&d, false);
         j.append(b"whole", digest(b"whole")).unwrap();
         j.append(b"torn record", digest(b"torn record")).unwrap();
         let seg = j.segment_path.clone();
@@ -382,8 +378,8 @@ mod tests {
             .unwrap()
             .set_len(len - 3)
             .unwrap();
-        let mut j = Journal::open(&d, true, false).unwrap();
-        assert_eq!(records(&j, 0), vec![(1, b"whole".to_vec())]);
+        let (mut j, got) = reopen(&d, 0);
+        assert_eq!(got, vec![(1, b"whole".to_vec())]);
         // The torn record's number is reused only if it never got written.
         assert_eq!(j.append(b"next", digest(b"next")).unwrap(), 2);
         drop(j);
@@ -391,7 +387,9 @@ mod tests {
         let mut bytes = std::fs::read(&seg).unwrap();
         bytes[HEADER + 1] ^= 0xff;
         std::fs::write(&seg, bytes).unwrap();
-        let e = Journal::open(&d, true, false).err().expect("refused");
+        let e = Journal::open(&d, true, false, 0, &mut |_, _| Ok(()))
+            .err()
+            .expect("refused");
         assert!(e.to_string().contains("checksum mismatch"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
     }
@@ -399,12 +397,13 @@ mod tests {
     #[test]
     fn a_new_run_starts_an_empty_journal() {
         let d = tmp("fresh");
-        let mut j = Journal::open(&d, false, false).unwrap();
+        let mut j = fresh(&d, false);
         j.append(b"old run", digest(b"old run")).unwrap();
         drop(j);
-        let j = Journal::open(&d, false, false).unwrap();
-        assert!(records(&j, 0).is_empty());
+        let j = fresh(&d, false);
         assert!(!j.holds(&digest(b"old run")));
+        drop(j);
+        assert!(reopen(&d, 0).1.is_empty());
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

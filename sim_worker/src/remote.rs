@@ -747,9 +747,7 @@ impl Body {
                     "planner" => report.planner += 1,
                     _ => report.none += 1,
                 }
-                let (low, high) = (cfg.world.robot.action_low(), cfg.world.robot.action_high());
-                let inside = |x: f64, lo: f64, hi: f64| x >= lo - 1e-9 && x <= hi + 1e-9;
-                if !(inside(twist.v, low.v, high.v) && inside(twist.w, low.w, high.w)) {
+                if !cfg.world.robot.limits().contains([twist.v, twist.w], 1e-9) {
                     report.outside_limits += 1;
                 }
                 if matches!(source, "policy" | "projected") {

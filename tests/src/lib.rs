@@ -68,6 +68,15 @@ impl Proc {
         let _ = self.child.wait();
     }
 
+    /// Sends `sig` ("TERM", "INT", ...) to the process.
+    pub fn signal(&self, sig: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{sig}"), &self.child.id().to_string()])
+            .status()
+            .expect("kill(1)");
+        assert!(status.success(), "kill -{sig} {}", self.name);
+    }
+
     pub fn alive(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
     }

@@ -21,35 +21,6 @@
 
 use super::msgs::RosMessage;
 
-/// A type's RIHS01 hash (REP 2011), as ROS 2 Jazzy's typesupport computes it.
-/// Constants rather than computed: the hash is SHA-256 over the type's whole
-/// nested description in canonical JSON, which would need every dependency's
-/// `.msg` here. `tests/ros2_wire.rs` holds each to an independent computation.
-pub trait Typed: RosMessage {
-    const HASH: &'static str;
-}
-
-impl Typed for super::msgs::LaserScan {
-    const HASH: &'static str =
-        "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828";
-}
-impl Typed for super::msgs::Odometry {
-    const HASH: &'static str =
-        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0";
-}
-impl Typed for super::msgs::Path {
-    const HASH: &'static str =
-        "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b";
-}
-impl Typed for super::msgs::Twist {
-    const HASH: &'static str =
-        "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a";
-}
-impl Typed for super::msgs::TwistStamped {
-    const HASH: &'static str =
-        "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64";
-}
-
 /// `pkg/msg/Name` as DDS names it: `pkg::msg::dds_::Name_`.
 pub fn dds_type_name(ros_type: &str) -> String {
     let mut parts: Vec<&str> = ros_type.split('/').collect();
@@ -98,7 +69,7 @@ pub fn fully_qualified(namespace: &str, topic: &str) -> Result<String, NameError
 }
 
 /// The zenoh key of a topic of type `T` (its fully qualified name).
-pub fn topic_key<T: Typed>(domain: u32, fq_topic: &str) -> String {
+pub fn topic_key<T: RosMessage>(domain: u32, fq_topic: &str) -> String {
     format!(
         "{domain}/{}/{}/{}",
         fq_topic.trim_matches('/'),
@@ -261,7 +232,7 @@ impl GraphNode {
     }
 
     /// A publisher's or subscription's token on `fq_topic`.
-    pub fn entity_token<T: Typed>(
+    pub fn entity_token<T: RosMessage>(
         &self,
         entity_id: u32,
         kind: EntityKind,

@@ -23,8 +23,6 @@ use serde_big_array::BigArray;
 
 /// CDR, little-endian (the encapsulation rmw_zenoh's publishers write).
 pub const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
-/// CDR, big-endian: valid CDR, which a reader must be able to tell apart.
-pub const CDR_BE: [u8; 4] = [0x00, 0x00, 0x00, 0x00];
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CdrError {
@@ -42,6 +40,12 @@ pub enum CdrError {
 pub trait RosMessage: Serialize + for<'de> Deserialize<'de> {
     /// `package/msg/Name`.
     const TYPE: &'static str;
+    /// Its RIHS01 hash (REP 2011), as ROS 2 Jazzy's typesupport computes it.
+    /// Constants rather than computed: the hash is SHA-256 over the type's
+    /// whole nested description in canonical JSON, which would need every
+    /// dependency's `.msg` here. `tests/ros2_wire.rs` holds each to an
+    /// independent computation.
+    const HASH: &'static str;
 
     /// The CDR bytes rmw_zenoh publishes: header, then the message.
     fn to_cdr(&self) -> Vec<u8> {
@@ -89,16 +93,6 @@ pub struct Time {
     pub nanosec: u32,
 }
 
-impl Time {
-    /// From microseconds since the Unix epoch.
-    pub fn from_us(us: u64) -> Time {
-        Time {
-            sec: (us / 1_000_000) as i32,
-            nanosec: ((us % 1_000_000) * 1000) as u32,
-        }
-    }
-}
-
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
     pub stamp: Time,
@@ -121,6 +115,8 @@ pub struct LaserScan {
 
 impl RosMessage for LaserScan {
     const TYPE: &'static str = "sensor_msgs/msg/LaserScan";
+    const HASH: &'static str =
+        "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828";
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -138,6 +134,8 @@ pub struct Twist {
 
 impl RosMessage for Twist {
     const TYPE: &'static str = "geometry_msgs/msg/Twist";
+    const HASH: &'static str =
+        "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a";
 }
 
 impl Twist {
@@ -166,6 +164,8 @@ pub struct TwistStamped {
 
 impl RosMessage for TwistStamped {
     const TYPE: &'static str = "geometry_msgs/msg/TwistStamped";
+    const HASH: &'static str =
+        "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64";
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -256,6 +256,8 @@ pub struct Odometry {
 
 impl RosMessage for Odometry {
     const TYPE: &'static str = "nav_msgs/msg/Odometry";
+    const HASH: &'static str =
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0";
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -272,6 +274,8 @@ pub struct Path {
 
 impl RosMessage for Path {
     const TYPE: &'static str = "nav_msgs/msg/Path";
+    const HASH: &'static str =
+        "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b";
 }
 
 #[cfg(test)]

@@ -62,11 +62,6 @@ fn unix_ms() -> u64 {
         .as_millis() as u64
 }
 
-fn sigterm(p: &Proc) {
-    // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
-}
-
 struct Setup {
     dir: PathBuf,
     checkpoint_s: f64,
@@ -236,12 +231,12 @@ fn main() {
     }
     // A clean stop: the hub takes what it acknowledged and checkpoints.
     for w in &workers {
-        sigterm(w);
+        w.signal("TERM");
     }
     for w in &mut workers {
         w.wait_exit(Duration::from_secs(60));
     }
-    sigterm(&server);
+    server.signal("TERM");
     let st = server.wait_exit(Duration::from_secs(120));
     assert!(
         st.success(),
