@@ -72,10 +72,14 @@ fn the_crate_graph_is_the_documented_one() {
         ("protocol", &[][..]),
         ("stats", &[]),
         ("artifacts", &["protocol"]),
-        ("node", &["protocol"]),
-        ("sim_worker", &["protocol", "stats", "artifacts", "node"]),
+        ("ros2_wire", &[]),
+        ("node", &["protocol", "ros2_wire"]),
+        (
+            "sim_worker",
+            &["protocol", "stats", "artifacts", "node", "ros2_wire"],
+        ),
         ("learner", &["sim_worker", "protocol", "artifacts"]),
-        ("robot_agent", &["protocol", "node"]),
+        ("robot_agent", &["protocol", "node", "ros2_wire"]),
         ("deploy", &["protocol", "node"]),
         ("survey", &["stats", "artifacts"]),
         ("web", &["survey"]),
@@ -120,7 +124,7 @@ fn the_crate_graph_is_the_documented_one() {
 fn the_arrows_that_must_never_exist_do_not() {
     let io = ["zenoh", "tokio", "axum", "sqlx"];
     let learning = ["candle-core", "ort"];
-    for krate in ["protocol", "stats", "artifacts"] {
+    for krate in ["protocol", "stats", "artifacts", "ros2_wire"] {
         let t = tree(krate);
         for bad in io.iter().chain(&learning) {
             assert!(!t.contains(*bad), "{krate} reaches {bad}");

@@ -9,6 +9,7 @@
 //! [`security::check`] refuses any link another host could reach that is not
 //! mutually authenticated TLS, unless `--insecure-network` waives it.
 
+pub mod ros2;
 pub mod security;
 pub mod shutdown;
 

@@ -10,6 +10,7 @@ mod header;
 pub mod keys;
 pub mod model_card;
 pub mod observation;
+pub mod waypoint;
 mod wire;
 
 pub use header::{Kind, MAGIC, MAX_BATCH, MAX_BLOB, MAX_MESSAGE, MAX_OBS, MAX_STRING, VERSION};

@@ -4,6 +4,8 @@
 //! every change of mode with its reason. Every decision is the sans-IO
 //! [`Agent`]'s; this file only moves bytes and reads the clock.
 
+mod ros2_node;
+
 use anyhow::{Result, anyhow};
 use clap::Parser;
 use protocol::{Message, ObservationLayout, VelocityLimits, keys};
@@ -55,6 +57,8 @@ struct Cli {
     /// Stop after this many seconds (tests); default: run until killed.
     #[arg(long)]
     duration_s: Option<f64>,
+    #[command(flatten)]
+    ros: ros2_node::RosArgs,
 }
 
 enum Event {
@@ -106,6 +110,14 @@ fn run(cli: Cli) -> Result<()> {
     };
     if !cfg.limits.is_valid() {
         return Err(anyhow!("--low must be below --high"));
+    }
+    if cli.ros.ros2 {
+        return ros2_node::run(
+            cfg,
+            cli.ros,
+            cli.zenoh.endpoints(node::Side::Connect),
+            cli.duration_s,
+        );
     }
     let session = node::open(&cli.zenoh.endpoints(node::Side::Connect))?;
     let _token = node::alive(&session, "robot", &cli.robot)?;
@@ -217,41 +229,15 @@ fn run(cli: Cli) -> Result<()> {
             publish(stop);
         }
         if agent.mode != last_mode {
-            match &agent.mode {
-                Mode::Policy => {
-                    tracing::info!("using the policy's certified commands")
-                }
-                Mode::Fallback(r) => {
-                    tracing::warn!("falling back to the expert's command: {r}")
-                }
-                Mode::Stop(r) => tracing::warn!("zero velocity: {r}"),
-                Mode::Starting => {}
-            }
+            log_mode(&agent.mode);
             last_mode = agent.mode.clone();
         }
         if last_summary.elapsed() > Duration::from_secs(10) {
-            let c = &agent.counts;
-            tracing::info!(
-                "so far {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages, {} dropped (queue full)",
-                c.policy,
-                c.projected,
-                c.fallback,
-                c.stop,
-                c.bad_sensor_messages,
-                dropped.load(Ordering::Relaxed)
-            );
+            log_counts("so far", &agent.counts, dropped.load(Ordering::Relaxed));
             last_summary = Instant::now();
         }
     }
-    let c = &agent.counts;
-    tracing::info!(
-        "stopping: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages",
-        c.policy,
-        c.projected,
-        c.fallback,
-        c.stop,
-        c.bad_sensor_messages
-    );
+    log_counts("stopping", &agent.counts, dropped.load(Ordering::Relaxed));
     drop(subs);
     drop(cmd_pub);
     // Closing flushes what is queued, the last stop command included.
@@ -260,6 +246,28 @@ fn run(cli: Cli) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("closing the session: {e}"))?;
     Ok(())
+}
+
+/// A change of mode, with its reason.
+fn log_mode(mode: &Mode) {
+    match mode {
+        Mode::Policy => tracing::info!("using the policy's certified commands"),
+        Mode::Fallback(r) => tracing::warn!("falling back to the expert's command: {r}"),
+        Mode::Stop(r) => tracing::warn!("zero velocity: {r}"),
+        Mode::Starting => {}
+    }
+}
+
+fn log_counts(when: &str, c: &robot_agent::Counts, dropped: u64) {
+    tracing::info!(
+        "{when}: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages, {} dropped (queue full)",
+        c.policy,
+        c.projected,
+        c.fallback,
+        c.stop,
+        c.bad_sensor_messages,
+        dropped
+    );
 }
 
 /// One act query with the deadline: the first reply's payload.

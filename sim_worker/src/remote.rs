@@ -555,6 +555,20 @@ pub struct BodyConfig {
     pub period: Duration,
     /// Stop after this many control steps in all (None: after `episodes`).
     pub max_steps: Option<u64>,
+    /// Play a ROS 2 robot under Nav2 (rmw_zenoh's keys and CDR) rather than
+    /// Tether's robot keys.
+    pub ros: Option<RosBody>,
+}
+
+/// The body as a ROS 2 robot: what it publishes is `ros2_wire::nav2`'s
+/// interface, as a Nav2 robot's LiDAR driver, base and navigation stack
+/// would: `scan`, `odom`, the global `plan` (the path ahead of the robot, in
+/// the odometry frame) and the expert's command on `cmd_vel_nav`; it
+/// executes `cmd_vel`.
+#[derive(Debug, Clone)]
+pub struct RosBody {
+    pub interface: ros2_wire::nav2::Interface,
+    pub node: String,
 }
 
 /// What the body executed, step by step and in total.
@@ -581,6 +595,16 @@ pub struct BodyReport {
     /// Commands received outside the robot's velocity limits (the body
     /// clamps them before executing).
     pub outside_limits: u64,
+    /// ROS mode: commands received on cmd_vel (a ROS Twist says nothing of
+    /// its source), malformed ones, and the largest ||cmd - expert|| of
+    /// those not zero (a stop is the agent's own choice).
+    pub ros: u64,
+    pub ros_malformed: u64,
+    /// Per step answered: from the end of the step's publication (the
+    /// expert's command last) to its command's arrival, in µs.
+    pub command_latency_us: Vec<u64>,
+    /// ROS mode: the agent's last `/diagnostics` values.
+    pub agent_diagnostics: std::collections::BTreeMap<String, String>,
 }
 
 pub struct Body {
@@ -621,50 +645,18 @@ impl Body {
     pub fn run(&self, stop: &dyn Fn() -> bool) -> Result<BodyReport, BodyError> {
         let cfg = &self.cfg;
         let session = node::open(&cfg.endpoints)?;
-        let k = |t: &str| keys::robot(&cfg.robot, t);
-        let publisher = |t: &str| {
-            let key = k(t);
-            session
-                .declare_publisher(key.clone())
-                .wait()
-                .map_err(|source| node::NodeError::Declare {
-                    what: "a publisher",
-                    key,
-                    source,
-                })
-        };
-        let [scan, odom, waypoint, expert] = keys::ROBOT_SENSORS;
-        let (scan_p, odom_p, wp_p, expert_p) = (
-            publisher(scan)?,
-            publisher(odom)?,
-            publisher(waypoint)?,
-            publisher(expert)?,
-        );
         // Each command with its arrival time.
-        let (tx, rx) = std::sync::mpsc::channel::<(protocol::Twist, Instant)>();
-        let _cmd = session
-            .declare_subscriber(k(keys::ROBOT_COMMAND))
-            .callback(move |s| match Message::decode(&s.payload().to_bytes()) {
-                Ok(Message::Twist(t)) => {
-                    let _ = tx.send((t, Instant::now()));
-                }
-                Ok(other) => tracing::warn!("ignoring a {:?} on cmd_vel", other.kind()),
-                Err(e) => tracing::warn!("malformed cmd_vel: {e}"),
-            })
-            .wait()
-            .map_err(|source| node::NodeError::Declare {
-                what: "the cmd_vel subscriber",
-                key: k("cmd_vel"),
-                source,
-            })?;
+        let (tx, rx) = std::sync::mpsc::channel::<(Command, Instant)>();
+        let diagnostics = Arc::new(Mutex::new(std::collections::BTreeMap::new()));
+        let mut link = match &cfg.ros {
+            None => Link::tether(&session, &cfg.robot, tx)?,
+            Some(ros) => Link::ros(&session, ros, tx, diagnostics.clone())?,
+        };
         let mut world = World::new(self.map.clone(), cfg.world.clone())?;
         let mut expert = cfg.expert.build_with(&cfg.world.planners);
         let mut report = BodyReport::default();
         let mut seq = 0u64;
         let mut previous_step: Option<Instant> = None;
-        let put = |p: &zenoh::pubsub::Publisher<'_>, m: Message| -> Result<(), BodyError> {
-            p.put(m.encode()?).wait().map_err(BodyError::Publish)
-        };
         let mut ep = 0u64;
         'episodes: while report.episodes < cfg.episodes {
             let seed = cfg.seed + ep;
@@ -689,36 +681,38 @@ impl Body {
                 let expert_out = world.expert(expert.as_mut());
                 let a_e = expert_out.cmd;
                 let stamp_us = now_us();
-                let [scan, odom, waypoint] = world.sensor_messages(seq, stamp_us);
-                put(&scan_p, scan)?;
-                put(&odom_p, odom)?;
-                put(&wp_p, waypoint)?;
-                // The expert's command last: the agent acts when it arrives.
-                put(
-                    &expert_p,
-                    Message::Twist(protocol::Twist {
-                        seq,
-                        stamp_us,
-                        v: a_e.v,
-                        w: a_e.w,
-                        source: CommandSource::Planner,
-                        reason: String::new(),
-                    }),
-                )?;
+                // Commands that came after the previous step's period are
+                // not this step's (a stop among them, in Tether's keys, is).
+                let late: Vec<_> = rx.try_iter().collect();
+                link.publish_step(&world, seq, stamp_us, a_e)?;
+                let sent = Instant::now();
                 // The command for this step: the one carrying this seq, before
                 // the period ends; or an unsequenced stop (seq 0: the agent
                 // lost its planner, or is shutting down) that came since the
                 // previous step began, which holds now.
-                let mut cmd: Option<protocol::Twist> = None;
+                let mut cmd: Option<Command> = None;
                 let until = t0 + cfg.period;
                 let since = previous_step.unwrap_or(t0);
                 previous_step = Some(t0);
+                for (t, at) in late {
+                    if t.seq == Some(0) && t.source == Some(CommandSource::Stop) && at >= since {
+                        cmd = Some(t);
+                    }
+                }
                 while cmd.is_none() {
                     let left = until.saturating_duration_since(Instant::now());
                     match rx.recv_timeout(left) {
-                        Ok((t, _)) if t.seq == seq => cmd = Some(t),
+                        // ROS: the first command after the expert's.
+                        Ok((t, at)) if t.seq.is_none() || t.seq == Some(seq) => {
+                            report
+                                .command_latency_us
+                                .push(at.saturating_duration_since(sent).as_micros() as u64);
+                            cmd = Some(t)
+                        }
                         Ok((t, at))
-                            if t.seq == 0 && t.source == CommandSource::Stop && at >= since =>
+                            if t.seq == Some(0)
+                                && t.source == Some(CommandSource::Stop)
+                                && at >= since =>
                         {
                             cmd = Some(t)
                         }
@@ -730,11 +724,12 @@ impl Body {
                     Some(t) => (
                         Twist::new(t.v, t.w),
                         match t.source {
-                            CommandSource::Policy => "policy",
-                            CommandSource::Projected => "projected",
-                            CommandSource::Fallback => "fallback",
-                            CommandSource::Stop => "stop",
-                            CommandSource::Planner => "planner",
+                            Some(CommandSource::Policy) => "policy",
+                            Some(CommandSource::Projected) => "projected",
+                            Some(CommandSource::Fallback) => "fallback",
+                            Some(CommandSource::Stop) => "stop",
+                            Some(CommandSource::Planner) => "planner",
+                            None => "ros",
                         },
                     ),
                     None => (Twist::ZERO, "none"),
@@ -745,12 +740,14 @@ impl Body {
                     "fallback" => report.fallback += 1,
                     "stop" => report.stop += 1,
                     "planner" => report.planner += 1,
+                    "ros" => report.ros += 1,
                     _ => report.none += 1,
                 }
                 if !cfg.world.robot.limits().contains([twist.v, twist.w], 1e-9) {
                     report.outside_limits += 1;
                 }
-                if matches!(source, "policy" | "projected") {
+                let is_zero = twist.v == 0.0 && twist.w == 0.0;
+                if matches!(source, "policy" | "projected") || (source == "ros" && !is_zero) {
                     let d = ((twist.v - a_e.v).powi(2) + (twist.w - a_e.w).powi(2)).sqrt();
                     report.max_deviation = report.max_deviation.max(d);
                 }
@@ -767,6 +764,338 @@ impl Body {
                 }
             }
         }
+        report.ros_malformed = link.malformed();
+        report.agent_diagnostics = diagnostics.lock().map(|d| d.clone()).unwrap_or_default();
         Ok(report)
     }
+}
+
+/// A command the body received: Tether's carry a step and a source, ROS's
+/// neither.
+#[derive(Debug, Clone)]
+struct Command {
+    seq: Option<u64>,
+    source: Option<CommandSource>,
+    v: f64,
+    w: f64,
+}
+
+/// How the body talks to its agent.
+enum Link {
+    Tether(Box<TetherLink>),
+    Ros(Box<RosLink>),
+}
+
+struct TetherLink {
+    scan: zenoh::pubsub::Publisher<'static>,
+    odom: zenoh::pubsub::Publisher<'static>,
+    waypoint: zenoh::pubsub::Publisher<'static>,
+    expert: zenoh::pubsub::Publisher<'static>,
+    _cmd: zenoh::pubsub::Subscriber<()>,
+}
+
+struct RosLink {
+    interface: ros2_wire::nav2::Interface,
+    scan: node::ros2::RosPublisher,
+    odom: node::ros2::RosPublisher,
+    plan: node::ros2::RosPublisher,
+    expert: node::ros2::RosPublisher,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    _node: zenoh::liveliness::LivelinessToken,
+    malformed: Arc<AtomicU64>,
+}
+
+fn declare_err(what: &'static str, key: String) -> impl FnOnce(zenoh::Error) -> node::NodeError {
+    move |source| node::NodeError::Declare { what, key, source }
+}
+
+impl Link {
+    fn tether(
+        session: &zenoh::Session,
+        robot: &str,
+        tx: std::sync::mpsc::Sender<(Command, Instant)>,
+    ) -> Result<Link, BodyError> {
+        let publisher = |t: &str| {
+            let key = keys::robot(robot, t);
+            session
+                .declare_publisher(key.clone())
+                .wait()
+                .map_err(declare_err("a publisher", key))
+        };
+        let [scan, odom, waypoint, expert] = keys::ROBOT_SENSORS;
+        let key = keys::robot(robot, keys::ROBOT_COMMAND);
+        let cmd = session
+            .declare_subscriber(key.clone())
+            .callback(move |s| match Message::decode(&s.payload().to_bytes()) {
+                Ok(Message::Twist(t)) => {
+                    let c = Command {
+                        seq: Some(t.seq),
+                        source: Some(t.source),
+                        v: t.v,
+                        w: t.w,
+                    };
+                    let _ = tx.send((c, Instant::now()));
+                }
+                Ok(other) => tracing::warn!("ignoring a {:?} on cmd_vel", other.kind()),
+                Err(e) => tracing::warn!("malformed cmd_vel: {e}"),
+            })
+            .wait()
+            .map_err(declare_err("the cmd_vel subscriber", key))?;
+        Ok(Link::Tether(Box::new(TetherLink {
+            scan: publisher(scan)?,
+            odom: publisher(odom)?,
+            waypoint: publisher(waypoint)?,
+            expert: publisher(expert)?,
+            _cmd: cmd,
+        })))
+    }
+
+    fn ros(
+        session: &zenoh::Session,
+        ros: &RosBody,
+        tx: std::sync::mpsc::Sender<(Command, Instant)>,
+        diagnostics: Arc<Mutex<std::collections::BTreeMap<String, String>>>,
+    ) -> Result<Link, BodyError> {
+        use ros2_wire::keys::GraphNode;
+        use ros2_wire::msgs::{
+            DiagnosticArray, LaserScan, Odometry, Path, RosMessage, Twist as RosTwist, TwistStamped,
+        };
+        use ros2_wire::nav2::{COMMAND_QOS, ODOM_QOS, PLAN_QOS, SCAN_QOS};
+        let i = ros.interface.clone();
+        let graph = GraphNode {
+            domain: i.domain,
+            zid: session.zid().to_string(),
+            node_id: 0,
+            enclave: "/".into(),
+            namespace: i.namespace.clone(),
+            name: ros.node.clone(),
+        };
+        let n = &i.names;
+        let pubs = (
+            node::ros2::RosPublisher::declare::<LaserScan>(
+                session,
+                &graph,
+                1,
+                &n.scan,
+                i.scan_key(),
+                SCAN_QOS,
+            )?,
+            node::ros2::RosPublisher::declare::<Odometry>(
+                session,
+                &graph,
+                2,
+                &n.odom,
+                i.odom_key(),
+                ODOM_QOS,
+            )?,
+            node::ros2::RosPublisher::declare::<Path>(
+                session,
+                &graph,
+                3,
+                &n.plan,
+                i.plan_key(),
+                PLAN_QOS,
+            )?,
+            if i.stamped {
+                node::ros2::RosPublisher::declare::<TwistStamped>(
+                    session,
+                    &graph,
+                    4,
+                    &n.expert,
+                    i.expert_key(),
+                    COMMAND_QOS,
+                )?
+            } else {
+                node::ros2::RosPublisher::declare::<RosTwist>(
+                    session,
+                    &graph,
+                    4,
+                    &n.expert,
+                    i.expert_key(),
+                    COMMAND_QOS,
+                )?
+            },
+        );
+        let malformed = Arc::new(AtomicU64::new(0));
+        let mut subs = Vec::new();
+        let (iface, bad) = (i.clone(), malformed.clone());
+        let key = i.command_key();
+        subs.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |s| {
+                    let ok = s
+                        .attachment()
+                        .map(|a| ros2_wire::keys::Attachment::decode(&a.to_bytes()).is_ok())
+                        .unwrap_or(false);
+                    match iface.decode_velocity(&s.payload().to_bytes()) {
+                        Ok((v, w)) if ok => {
+                            let c = Command {
+                                seq: None,
+                                source: None,
+                                v,
+                                w,
+                            };
+                            let _ = tx.send((c, Instant::now()));
+                        }
+                        Ok(_) => {
+                            bad.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("cmd_vel without rmw_zenoh's attachment");
+                        }
+                        Err(e) => {
+                            bad.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!("malformed cmd_vel: {e}");
+                        }
+                    }
+                })
+                .wait()
+                .map_err(declare_err("the cmd_vel subscriber", key))?,
+        );
+        {
+            // The agent's state, for the report.
+            let key = i.diagnostics_key();
+            subs.push(
+                session
+                    .declare_subscriber(key.clone())
+                    .callback(move |s| {
+                        if let Ok(d) = DiagnosticArray::from_cdr(&s.payload().to_bytes())
+                            && let Some(st) = d.status.first()
+                            && let Ok(mut m) = diagnostics.lock()
+                        {
+                            *m = st
+                                .values
+                                .iter()
+                                .map(|kv| (kv.key.clone(), kv.value.clone()))
+                                .collect();
+                            m.insert("message".into(), st.message.clone());
+                        }
+                    })
+                    .wait()
+                    .map_err(declare_err("the diagnostics subscriber", key))?,
+            );
+        }
+        let node_token = node::ros2::declare_token(session, &graph.token())?;
+        Ok(Link::Ros(Box::new(RosLink {
+            interface: i,
+            scan: pubs.0,
+            odom: pubs.1,
+            plan: pubs.2,
+            expert: pubs.3,
+            _subs: subs,
+            _node: node_token,
+            malformed,
+        })))
+    }
+
+    fn malformed(&self) -> u64 {
+        match self {
+            Link::Tether(_) => 0,
+            Link::Ros(r) => r.malformed.load(Ordering::Relaxed),
+        }
+    }
+
+    /// This step's sensors, then the expert's command last: the agent acts
+    /// when it arrives.
+    fn publish_step(
+        &mut self,
+        world: &World,
+        seq: u64,
+        stamp_us: u64,
+        a_e: Twist,
+    ) -> Result<(), BodyError> {
+        match self {
+            Link::Tether(t) => {
+                let put = |p: &zenoh::pubsub::Publisher<'_>, m: Message| -> Result<(), BodyError> {
+                    p.put(m.encode()?).wait().map_err(BodyError::Publish)
+                };
+                let [s, o, w] = world.sensor_messages(seq, stamp_us);
+                put(&t.scan, s)?;
+                put(&t.odom, o)?;
+                put(&t.waypoint, w)?;
+                put(
+                    &t.expert,
+                    Message::Twist(protocol::Twist {
+                        seq,
+                        stamp_us,
+                        v: a_e.v,
+                        w: a_e.w,
+                        source: CommandSource::Planner,
+                        reason: String::new(),
+                    }),
+                )
+            }
+            Link::Ros(r) => {
+                let [s, o, plan_msg] = ros_messages(world, stamp_us);
+                r.scan.put(s).map_err(BodyError::Publish)?;
+                r.odom.put(o).map_err(BodyError::Publish)?;
+                r.plan.put(plan_msg).map_err(BodyError::Publish)?;
+                let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
+                let expert = r
+                    .interface
+                    .encode_velocity(a_e.v, a_e.w, stamp, "base_link");
+                r.expert.put(expert).map_err(BodyError::Publish)
+            }
+        }
+    }
+}
+
+/// The world's sensors as a Nav2 robot publishes them: its LiDAR as a
+/// LaserScan (its beams over 360° from -pi, as protocol's observation lays
+/// them out), odometry in the `odom` frame (the simulator's pose is exact:
+/// map and odom coincide), and the global path from the robot's closest
+/// point on, as Nav2's planner publishes a plan from the robot's pose.
+fn ros_messages(world: &World, stamp_us: u64) -> [Vec<u8>; 3] {
+    use ros2_wire::msgs::{
+        Header, LaserScan, Odometry, Path, PoseStamped, Quaternion, RosMessage, Twist as RosTwist,
+    };
+    let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
+    let header = |frame: &str| Header {
+        stamp,
+        frame_id: frame.into(),
+    };
+    let [scan, odom, _] = world.sensor_messages(0, stamp_us);
+    let (Message::Scan(scan), Message::Odometry(odom)) = (scan, odom) else {
+        unreachable!("sensor_messages gives a scan, then odometry")
+    };
+    let n = scan.ranges.len();
+    let inc = std::f64::consts::TAU / n as f64;
+    let laser = LaserScan {
+        header: header("base_scan"),
+        angle_min: protocol::observation::beam_angle(0, n) as f32,
+        angle_max: protocol::observation::beam_angle(n - 1, n) as f32,
+        angle_increment: inc as f32,
+        time_increment: 0.0,
+        scan_time: 0.0,
+        range_min: 0.0,
+        range_max: scan.range_max,
+        ranges: scan.ranges,
+        intensities: vec![],
+    };
+    let mut o = Odometry {
+        header: header("odom"),
+        child_frame_id: "base_link".into(),
+        ..Default::default()
+    };
+    o.pose.pose.position.x = odom.pose[0];
+    o.pose.pose.position.y = odom.pose[1];
+    o.pose.pose.orientation = Quaternion::yaw(odom.pose[2]);
+    o.twist.twist = RosTwist::planar(odom.velocity[0], odom.velocity[1]);
+    let plan = Path {
+        header: header("odom"),
+        poses: world
+            .planner_input()
+            .path
+            .iter()
+            .map(|p| {
+                let mut s = PoseStamped {
+                    header: header("odom"),
+                    ..Default::default()
+                };
+                s.pose.position.x = p.x;
+                s.pose.position.y = p.y;
+                s
+            })
+            .collect(),
+    };
+    [laser.to_cdr(), o.to_cdr(), plan.to_cdr()]
 }

@@ -11,6 +11,7 @@ use crate::planner::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::robot::{Disc, Pose2, Robot, Twist, cast_scan};
 use crate::scenario::{Crowd, EpisodeSpec};
 use protocol::observation::{ScanWindow, waypoint_features};
+use protocol::waypoint::{self, WaypointRule};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -22,11 +23,6 @@ pub use crate::config::{
 
 /// rotate_recovery's rotational speed (rad/s): ROS's `max_rotational_vel`.
 pub const ROTATE_RECOVERY_SPEED: f64 = 1.0;
-
-/// The authors' waypoint rule: a turn between these angles (degrees)...
-pub const WAYPOINT_TURN_DEGREES: [f64; 2] = [30.0, 150.0];
-/// ...at points farther than this (m).
-pub const WAYPOINT_TURN_MIN_DIST: f64 = 0.5;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -563,54 +559,29 @@ impl World {
         }
     }
 
+    /// The waypoint by protocol's one rule (the robot agent's too).
     fn compute_waypoint(&self) -> V2 {
-        let p = self.robot.pose.pos();
         let e = &self.cfg.episode;
-        let ahead = &self.path[self.path_index..];
-        if !e.waypoint_turn {
-            return ahead
-                .iter()
-                .find(|q| (**q - p).length() >= e.waypoint_lookahead)
-                .copied()
-                .unwrap_or(self.goal);
-        }
-        // The authors' rule: the first point farther than the lookahead, or
-        // where the path turns by 30°–150° between the way to its halfway
-        // point and on from there.
-        for (i, q) in ahead.iter().enumerate() {
-            let dist = (*q - p).length();
-            if dist > e.waypoint_lookahead {
-                return *q;
-            }
-            if dist > WAYPOINT_TURN_MIN_DIST {
-                // The authors index the halfway point of the first i + 1 points.
-                let mid = ahead[i.div_ceil(2)];
-                let (a, b) = (mid - p, *q - mid);
-                let m = a.length() * b.length();
-                if m > 0.0 {
-                    let angle = (a.dot(b) / m).clamp(-1.0, 1.0).acos().to_degrees();
-                    if WAYPOINT_TURN_DEGREES[0] < angle && angle < WAYPOINT_TURN_DEGREES[1] {
-                        return *q;
-                    }
-                }
-            }
-        }
-        ahead.last().copied().unwrap_or(self.goal)
+        let rule = WaypointRule {
+            lookahead: e.waypoint_lookahead,
+            turn: e.waypoint_turn,
+        };
+        let p = self.robot.pose.pos();
+        let w = waypoint::choose(
+            &self.path[self.path_index..],
+            p.into(),
+            rule,
+            self.goal.into(),
+        );
+        V2::new(w[0], w[1])
     }
 
     /// Advance the closest-point index along the path (monotonically, in a window).
     fn track_path(&mut self) -> f64 {
-        let p = self.robot.pose.pos();
-        let end = (self.path_index + 60).min(self.path.len());
-        let mut best = (f64::INFINITY, self.path_index);
-        for i in self.path_index..end {
-            let d = (self.path[i] - p).length();
-            if d < best.0 {
-                best = (d, i);
-            }
-        }
-        self.path_index = best.1;
-        best.0
+        let (index, distance) =
+            waypoint::track(&self.path, self.path_index, self.robot.pose.pos().into());
+        self.path_index = index;
+        distance
     }
 
     /// Whether scan obstacles sit on the path within the LiDAR's range.

@@ -1,8 +1,7 @@
-//! ROS 2 on zenoh as rmw_zenoh puts it on the wire: the messages in CDR,
-//! with their type hashes ([`msgs`]); the key expressions, attachments and
-//! liveliness tokens around them ([`keys`]); a LaserScan of any scanner as the model's
-//! scan ([`scan`]).
+//! The agent on a ROS 2 robot: the wire is `ros2_wire`'s (CDR messages,
+//! rmw_zenoh's keys, attachments and graph tokens); here, a LaserScan of any
+//! scanner as the model's scan ([`scan`]); the agent between Nav2 and the
+//! base, sans-IO ([`adapter`]).
 
-pub mod keys;
-pub mod msgs;
+pub mod adapter;
 pub mod scan;

@@ -17,8 +17,8 @@
 //!   within half an increment, a field of view over 360°) is refused with the
 //!   reason: the robot then falls back, it does not act on a guess.
 
-use super::msgs::LaserScan;
 use protocol::observation::{beam_angle, wrap_angle};
+use ros2_wire::msgs::LaserScan;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ScanError {

@@ -238,6 +238,17 @@ enum Cmd {
         /// Write the executed commands and totals as JSON.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Play a ROS 2 robot under Nav2: scan, odom, plan and cmd_vel_nav
+        /// out, cmd_vel in, on rmw_zenoh's keys (ros2_wire/ROS2.md).
+        #[arg(long)]
+        ros2: bool,
+        #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0)]
+        ros_domain: u32,
+        #[arg(long, default_value = "/")]
+        ros_namespace: String,
+        /// Velocity commands as geometry_msgs/TwistStamped.
+        #[arg(long)]
+        stamped: bool,
     },
 }
 
@@ -315,8 +326,25 @@ fn run(cli: Cli) -> Result<()> {
             net,
             world,
             report,
+            ros2,
+            ros_domain,
+            ros_namespace,
+            stamped,
         } => {
             let (map, cfg) = world.load()?;
+            let ros = if ros2 {
+                Some(sim_worker::remote::RosBody {
+                    interface: ros2_wire::nav2::Interface::new(
+                        ros_domain,
+                        &ros_namespace,
+                        &ros2_wire::nav2::Topics::default(),
+                        stamped,
+                    )?,
+                    node: "tether_sim_body".into(),
+                })
+            } else {
+                None
+            };
             let b = sim_worker::remote::Body::new(
                 sim_worker::remote::BodyConfig {
                     robot,
@@ -327,13 +355,14 @@ fn run(cli: Cli) -> Result<()> {
                     episodes,
                     period: std::time::Duration::from_millis(period_ms),
                     max_steps,
+                    ros,
                 },
                 map,
             )?;
             let signals = node::shutdown::stop_on_signals()?;
             let r = b.run(&|| signals.stopped())?;
             tracing::info!(
-                "{} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} none",
+                "{} steps, {} episodes ({} reached); commands: {} policy, {} projected, {} fallback, {} stop, {} over ROS, {} none",
                 r.steps,
                 r.episodes,
                 r.reached,
@@ -341,6 +370,7 @@ fn run(cli: Cli) -> Result<()> {
                 r.projected,
                 r.fallback,
                 r.stop,
+                r.ros,
                 r.none
             );
             write_json(&report, &r)

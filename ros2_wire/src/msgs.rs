@@ -13,6 +13,7 @@
 //! | `geometry_msgs/msg/TwistStamped` | `Header header, Twist twist` |
 //! | `nav_msgs/msg/Odometry` | `Header header, string child_frame_id, PoseWithCovariance pose, TwistWithCovariance twist` (each `float64[36] covariance` after its pose or twist) |
 //! | `nav_msgs/msg/Path` | `Header header, PoseStamped[] poses` (`Header, Pose{Point position, Quaternion orientation}`) |
+//! | `diagnostic_msgs/msg/DiagnosticArray` | `Header header, DiagnosticStatus[] status` (`byte level, string name, message, hardware_id, KeyValue[] values`; `string key, value`) |
 //!
 //! The encoding is `cdr-encoding`'s (serde, plain CDR, RustDDS's); this
 //! module adds the encapsulation header and refuses what a robot must not
@@ -43,7 +44,7 @@ pub trait RosMessage: Serialize + for<'de> Deserialize<'de> {
     /// Its RIHS01 hash (REP 2011), as ROS 2 Jazzy's typesupport computes it.
     /// Constants rather than computed: the hash is SHA-256 over the type's
     /// whole nested description in canonical JSON, which would need every
-    /// dependency's `.msg` here. `tests/ros2_wire.rs` holds each to an
+    /// dependency's `.msg` here. `tests/against_rosbags.rs` holds each to an
     /// independent computation.
     const HASH: &'static str;
 
@@ -276,6 +277,42 @@ impl RosMessage for Path {
     const TYPE: &'static str = "nav_msgs/msg/Path";
     const HASH: &'static str =
         "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b";
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyValue {
+    pub key: String,
+    pub value: String,
+}
+
+/// One component's state: `level` is [`DiagnosticStatus::OK`] .. `STALE`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticStatus {
+    pub level: u8,
+    pub name: String,
+    pub message: String,
+    pub hardware_id: String,
+    pub values: Vec<KeyValue>,
+}
+
+impl DiagnosticStatus {
+    pub const OK: u8 = 0;
+    pub const WARN: u8 = 1;
+    pub const ERROR: u8 = 2;
+    pub const STALE: u8 = 3;
+}
+
+/// What `/diagnostics` carries (rqt_robot_monitor, diagnostic_aggregator).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DiagnosticArray {
+    pub header: Header,
+    pub status: Vec<DiagnosticStatus>,
+}
+
+impl RosMessage for DiagnosticArray {
+    const TYPE: &'static str = "diagnostic_msgs/msg/DiagnosticArray";
+    const HASH: &'static str =
+        "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e";
 }
 
 #[cfg(test)]

@@ -19,7 +19,7 @@
 //!   rmw_zenoh's default (reliable, volatile, keep-last 42, infinite times).
 //! - A publisher's GID is the XXH3-128 of its liveliness token, low half first.
 
-use super::msgs::RosMessage;
+use crate::msgs::RosMessage;
 
 /// `pkg/msg/Name` as DDS names it: `pkg::msg::dds_::Name_`.
 pub fn dds_type_name(ros_type: &str) -> String {
@@ -43,6 +43,12 @@ fn valid_segments(name: &str) -> bool {
                 && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
                 && !s.starts_with(|c: char| c.is_ascii_digit())
         })
+}
+
+/// A ROS node name: `[A-Za-z_][A-Za-z0-9_]*`.
+pub fn valid_node_name(name: &str) -> bool {
+    name.starts_with(|c: char| c.is_ascii_alphabetic() || c == '_')
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
 }
 
 /// A topic's fully qualified name: absolute names stay, relative ones go
@@ -258,7 +264,7 @@ pub fn gid_of(token: &str) -> [u8; 16] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ros2::msgs::{LaserScan, Twist};
+    use crate::msgs::{LaserScan, Twist};
 
     const ZID: &str = "8b20917502ee955ac4476e0266340d5c";
 

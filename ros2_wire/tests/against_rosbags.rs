@@ -3,7 +3,7 @@
 //! messages to CDR and computes REP 2011 hashes), run from the project's
 //! `.venv` (`TETHER_PYTHON`, set by `scripts/venv.sh`).
 
-use robot_agent::ros2::msgs::*;
+use ros2_wire::msgs::*;
 use std::collections::BTreeMap;
 
 /// Each message built the same way on both sides.
@@ -35,6 +35,9 @@ msgs = {
       twist=T['geometry_msgs/msg/TwistWithCovariance'](twist=twist, covariance=cov)),
   'nav_msgs/msg/Path': T['nav_msgs/msg/Path'](header=header('map'), poses=[
       T['geometry_msgs/msg/PoseStamped'](header=header('map'), pose=pose(float(i), 0.5 * i, 0.0, 1.0)) for i in range(3)]),
+  'diagnostic_msgs/msg/DiagnosticArray': T['diagnostic_msgs/msg/DiagnosticArray'](header=header(''), status=[
+      T['diagnostic_msgs/msg/DiagnosticStatus'](level=1, name='tether: robot_agent', message='falling back', hardware_id='r1',
+        values=[T['diagnostic_msgs/msg/KeyValue'](key='policy', value='12'), T['diagnostic_msgs/msg/KeyValue'](key='mode', value='fallback')])]),
 }
 out = {name: {'cdr': bytes(ts.serialize_cdr(m, name)).hex(), 'hash': ts.hash_rihs01(name)} for name, m in msgs.items()}
 json.dump(out, sys.stdout)
@@ -160,6 +163,24 @@ fn cdr_bytes_and_type_hashes_match_rosbags() {
                     pose: pose(i as f64, 0.5 * i as f64, 0.0, 1.0),
                 })
                 .collect(),
+        },
+    );
+    check(
+        &theirs,
+        &DiagnosticArray {
+            header: header(""),
+            status: vec![DiagnosticStatus {
+                level: DiagnosticStatus::WARN,
+                name: "tether: robot_agent".into(),
+                message: "falling back".into(),
+                hardware_id: "r1".into(),
+                values: [("policy", "12"), ("mode", "fallback")]
+                    .map(|(k, v)| KeyValue {
+                        key: k.into(),
+                        value: v.into(),
+                    })
+                    .to_vec(),
+            }],
         },
     );
 }

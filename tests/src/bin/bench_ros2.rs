@@ -1,0 +1,275 @@
+//! What the ROS 2 path costs, against Tether's own robot messages, measured
+//! in one run side by side:
+//!
+//! 1. **End to end**: the simulated body at `--period-ms` (10 Hz by default)
+//!    drives the agent and the policy server (the shipped RL+OE actor), once
+//!    on Tether's robot keys and once as a Nav2 robot (`--ros2`: LaserScan,
+//!    Odometry, Path and Twist in CDR on rmw_zenoh's keys), in alternating
+//!    rounds. The figure is the time from the body's last publication of a
+//!    step (the expert's command) to the command's arrival, percentiles
+//!    over every step, beside the control period.
+//! 2. **The agent's own work per step**, in this process: decoding a step's
+//!    messages and making the observation's inputs, Tether's binary messages
+//!    against the ROS ones (CDR decoding, the LaserScan resampled to 720
+//!    beams, the waypoint chosen from a 60-point plan, the Twist encoded).
+//!
+//! A command, not a test: `cargo build -p server -p sim_worker -p
+//! robot_agent -p system_tests --bins`, `source scripts/venv.sh`, then
+//! `target/debug/bench_ros2` (a `--release` build of all four works the same
+//! way). Processes are on loopback and stop with it.
+
+use clap::Parser;
+use protocol::waypoint::{self, WaypointRule};
+use protocol::{CommandSource, Message};
+use robot_agent::ros2::scan::resample;
+use ros2_wire::msgs::{LaserScan, Odometry, Path, PoseStamped, Quaternion, RosMessage, Twist};
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::{Duration, Instant};
+use system_tests::*;
+
+#[derive(Parser)]
+#[command(about = "The ROS 2 path's cost against Tether's robot messages")]
+struct Args {
+    #[arg(long, default_value_t = 100)]
+    period_ms: u64,
+    /// Steps per round and mode.
+    #[arg(long, default_value_t = 300)]
+    steps: u64,
+    #[arg(long, default_value_t = 2)]
+    rounds: usize,
+    /// In-process iterations of the per-step work.
+    #[arg(long, default_value_t = 20000)]
+    iterations: usize,
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/table1/models/td3oe_dwa_seed1.onnx"))]
+    model: PathBuf,
+}
+
+fn pct(v: &mut [u64], p: f64) -> f64 {
+    v.sort_unstable();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((v.len() - 1) as f64 * p).round() as usize;
+    v[i] as f64
+}
+
+fn round(dir: &std::path::Path, server_ep: &str, ros: bool, a: &Args, tag: &str) -> Vec<u64> {
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let mut agent_cmd = Command::new(bin("robot_agent"));
+    agent_cmd
+        .args(["--robot", "r1", "--model", "pilot", "--connect", server_ep])
+        .args(["--deadline-ms", &(a.period_ms * 6 / 10).to_string()]);
+    if ros {
+        agent_cmd.args(["--ros2", "--ros-listen", &ep]);
+    } else {
+        agent_cmd.args(["--listen", &ep]);
+    }
+    let _agent = Proc::spawn(&format!("agent_{tag}"), &mut agent_cmd, dir);
+    std::thread::sleep(Duration::from_secs(2));
+    let report = dir.join(format!("body_{tag}.json"));
+    let mut body_cmd = Command::new(bin("sim_worker"));
+    body_cmd
+        .args([
+            "body",
+            "--connect",
+            &ep,
+            "--period-ms",
+            &a.period_ms.to_string(),
+        ])
+        .args(["--max-steps", &a.steps.to_string(), "--episodes", "100"])
+        .arg("--report")
+        .arg(&report);
+    if ros {
+        body_cmd.arg("--ros2");
+    }
+    let mut body = Proc::spawn(&format!("body_{tag}"), &mut body_cmd, dir);
+    let st = body.wait_exit(Duration::from_millis(a.steps * a.period_ms * 3 + 30_000));
+    assert!(st.success(), "{}", body.log_text());
+    let r = read_json(&report);
+    let none = r["none"].as_u64().unwrap();
+    eprintln!("{tag}: {} steps, {} without a command", r["steps"], none);
+    r["command_latency_us"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .collect()
+}
+
+/// One step's messages as a robot publishes them: a 720-beam scan,
+/// odometry, a 60-point plan, the expert's command.
+fn per_step_work(iterations: usize) -> (f64, f64) {
+    let ranges: Vec<f32> = (0..720).map(|i| 0.5 + (i % 37) as f32 * 0.1).collect();
+    let tether_msgs: Vec<Vec<u8>> = vec![
+        Message::Scan(protocol::Scan {
+            seq: 1,
+            stamp_us: 0,
+            range_max: 3.5,
+            ranges: ranges.clone(),
+        })
+        .encode()
+        .unwrap(),
+        Message::Odometry(protocol::Odometry {
+            seq: 1,
+            stamp_us: 0,
+            pose: [1.0, 2.0, 0.3],
+            velocity: [0.5, 0.1],
+        })
+        .encode()
+        .unwrap(),
+        Message::Waypoint(protocol::Waypoint {
+            seq: 1,
+            stamp_us: 0,
+            position: [4.0, 2.0],
+        })
+        .encode()
+        .unwrap(),
+        Message::Twist(protocol::Twist {
+            seq: 1,
+            stamp_us: 0,
+            v: 0.5,
+            w: 0.1,
+            source: CommandSource::Planner,
+            reason: String::new(),
+        })
+        .encode()
+        .unwrap(),
+    ];
+    let n = ranges.len();
+    let inc = std::f32::consts::TAU / n as f32;
+    let scan = LaserScan {
+        angle_min: -std::f32::consts::PI,
+        angle_max: -std::f32::consts::PI + (n as f32 - 1.0) * inc,
+        angle_increment: inc,
+        range_max: 3.5,
+        ranges,
+        ..Default::default()
+    }
+    .to_cdr();
+    let mut odom = Odometry::default();
+    odom.pose.pose.position.x = 1.0;
+    odom.pose.pose.orientation = Quaternion::yaw(0.3);
+    let odom = odom.to_cdr();
+    let plan = Path {
+        poses: (0..60)
+            .map(|i| {
+                let mut p = PoseStamped::default();
+                p.pose.position.x = 1.0 + 0.1 * i as f64;
+                p
+            })
+            .collect(),
+        ..Default::default()
+    }
+    .to_cdr();
+    let twist = Twist::planar(0.5, 0.1).to_cdr();
+
+    let t = Instant::now();
+    let mut sink = 0.0f64;
+    for _ in 0..iterations {
+        for m in &tether_msgs {
+            if let Ok(Message::Scan(s)) = Message::decode(m) {
+                sink += s.ranges[7] as f64;
+            }
+        }
+        let out = Message::Twist(protocol::Twist {
+            seq: 1,
+            stamp_us: 0,
+            v: 0.4,
+            w: 0.0,
+            source: CommandSource::Policy,
+            reason: String::new(),
+        })
+        .encode()
+        .unwrap();
+        sink += out.len() as f64;
+    }
+    let tether = t.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+    let t = Instant::now();
+    for _ in 0..iterations {
+        let s = LaserScan::from_cdr(&scan).unwrap();
+        let r = resample(&s, 720, 3.5).unwrap();
+        let o = Odometry::from_cdr(&odom).unwrap();
+        let p = Path::from_cdr(&plan).unwrap();
+        let points: Vec<[f64; 2]> = p
+            .poses
+            .iter()
+            .map(|q| [q.pose.position.x, q.pose.position.y])
+            .collect();
+        let pos = [o.pose.pose.position.x, o.pose.pose.position.y];
+        let (i, _) = waypoint::track(&points, 0, pos);
+        let wp = waypoint::choose(&points[i..], pos, WaypointRule::PAPER, points[59]);
+        let e = Twist::from_cdr(&twist).unwrap();
+        let out = Twist::planar(e.linear.x, e.angular.z).to_cdr();
+        sink += r[7] as f64 + wp[0] + out.len() as f64;
+    }
+    let ros = t.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+    std::hint::black_box(sink);
+    (tether, ros)
+}
+
+fn main() {
+    let a = Args::parse();
+    let dir = temp_dir("bench_ros2");
+    let models = dir.join("models/pilot/1");
+    std::fs::create_dir_all(&models).expect("models");
+    std::fs::copy(&a.model, models.join("model.onnx")).expect("the model");
+    let server_ep = format!("tcp/127.0.0.1:{}", free_port());
+    let hport = free_port();
+    let _server = Proc::spawn(
+        "server",
+        Command::new(bin("server"))
+            .env("ORT_DYLIB_PATH", ort_dylib())
+            .args(["serve", "--listen", &server_ep])
+            .args(["--http", &format!("127.0.0.1:{hport}")])
+            .arg("--models")
+            .arg(dir.join("models")),
+        &dir,
+    );
+    wait_for(
+        "the server to load the model",
+        Duration::from_secs(60),
+        || readyz(hport).filter(|r| r["models"]["pilot"]["version"] == 1),
+    );
+    let (mut tether, mut ros) = (Vec::new(), Vec::new());
+    for k in 0..a.rounds {
+        tether.extend(round(&dir, &server_ep, false, &a, &format!("tether{k}")));
+        ros.extend(round(&dir, &server_ep, true, &a, &format!("ros{k}")));
+    }
+    let (tw, rw) = per_step_work(a.iterations);
+    println!(
+        "command latency, body's last publication to the command's arrival (µs), {} steps per mode at a {} ms period:",
+        tether.len().min(ros.len()),
+        a.period_ms
+    );
+    println!("| path | p50 | p90 | p99 | max |");
+    println!("|---|---|---|---|---|");
+    let row = |name: &str, v: &mut Vec<u64>| -> [f64; 4] {
+        let q = [pct(v, 0.5), pct(v, 0.9), pct(v, 0.99), pct(v, 1.0)];
+        println!(
+            "| {name} | {:.0} | {:.0} | {:.0} | {:.0} |",
+            q[0], q[1], q[2], q[3]
+        );
+        q
+    };
+    let t = row("Tether's robot keys", &mut tether);
+    let r = row("ROS 2 (rmw_zenoh CDR)", &mut ros);
+    println!(
+        "| ROS − Tether | {:+.0} | {:+.0} | {:+.0} | |",
+        r[0] - t[0],
+        r[1] - t[1],
+        r[2] - t[2]
+    );
+    println!(
+        "the agent's per-step work in one process (decode, resample, waypoint, encode), {} iterations: Tether {tw:.1} µs, ROS {rw:.1} µs, ROS − Tether {:+.1} µs",
+        a.iterations,
+        rw - tw
+    );
+    println!(
+        "p99 within the {} ms period: Tether {}, ROS {}",
+        a.period_ms,
+        t[2] < (a.period_ms * 1000) as f64,
+        r[2] < (a.period_ms * 1000) as f64
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
