@@ -36,3 +36,25 @@ fn without_a_robot_it_publishes_stop_and_exits_when_asked() {
     assert!(err.contains("zero velocity: no expert command"), "{err}");
     assert!(err.contains("stopping:"), "{err}");
 }
+
+#[test]
+fn bad_ros_arguments_are_refused_before_anything_starts() {
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_robot_agent"))
+            .args(["--model", "m", "--ros2", "--duration-s", "0.1"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let err = run(&["--ros-namespace", "/robot 1"]);
+    assert!(err.contains("ROS name"), "{err}");
+    let err = run(&["--cmd-topic", "~/cmd_vel"]);
+    assert!(err.contains("private names"), "{err}");
+    let err = run(&["--ros-node", "1agent"]);
+    assert!(err.contains("--ros-node"), "{err}");
+    // rmw_zenoh's links are plain TCP: off loopback only when asked.
+    let err = run(&["--ros-connect", "tcp/192.0.2.1:7447"]);
+    assert!(err.contains("ROS session"), "{err}");
+}

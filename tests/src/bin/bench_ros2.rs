@@ -72,6 +72,8 @@ fn round(dir: &std::path::Path, server_ep: &str, ros: bool, a: &Args, tag: &str)
     body_cmd
         .args([
             "body",
+            "--robot",
+            "r1",
             "--connect",
             &ep,
             "--period-ms",
