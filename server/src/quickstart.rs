@@ -1,15 +1,23 @@
 //! `server quickstart`: the whole system from one command, on embedded
 //! defaults (an SQLite file, zenoh on loopback, in-process workers).
 //!
+//! What it compares is the real result: the RL+OE actor trained to the
+//! paper's budget (1e5 steps, seed 1, committed under docs/table1/models:
+//! seed 1 was chosen before any result was seen) against DWA. Its own short
+//! training only shows the machinery, and is labelled so.
+//!
 //! Stages, each with its own progress bar:
 //! 1. train TD3+OE with DWA as the online expert for a short budget (the
 //!    learner and the simulator on separate threads, as `server train`);
-//! 2. evaluate it and DWA over the same seeded episodes (`eval.json` +
-//!    episodes + signals, as `sim_worker eval --out`);
-//! 3. render the study's three scenarios for both to WebM (ffmpeg);
+//! 2. evaluate DWA, the shipped actor and the short run's actor over the
+//!    same seeded episodes (`eval.json` + episodes + signals, as `sim_worker
+//!    eval --out`);
+//! 3. render the study's three scenarios for DWA and the shipped actor to
+//!    WebM (ffmpeg);
 //! 4. open the portal database, index the runs, import the videos, create a
 //!    demo study with one participant link;
-//! 5. serve: the zenoh policy server with the trained model, a demo robot
+//! 5. serve: the zenoh policy server with both actors, a demo robot on the
+//!    shipped one
 //!    driving the hospital through it over zenoh (so the live view has
 //!    something to show), and the portal with the dashboard, until Ctrl-C.
 //!
@@ -44,8 +52,11 @@ pub const SCENARIOS: [&str; 3] = [
 /// The run names the quick start writes.
 pub const TRAIN_RUN: &str = "td3oe_dwa_quick";
 pub const EVAL_RUN: &str = "eval_quick";
-/// The served model's name (`tether/policy/td3oe_quick/act`).
-pub const MODEL: &str = "td3oe_quick";
+/// The shipped actor's name in the evaluation and on the server
+/// (`tether/policy/td3oe/act`).
+pub const MODEL: &str = "td3oe";
+/// The short run's actor, served too.
+pub const QUICK_MODEL: &str = "td3oe_quick";
 const MARKER: &str = ".tether-quickstart";
 
 #[derive(Debug, Clone, clap::Args)]
@@ -53,11 +64,16 @@ pub struct QuickstartOptions {
     /// Where everything goes (replaced if it is a previous quick start's).
     #[arg(long, default_value = "demo")]
     pub dir: PathBuf,
-    /// Environment steps of training (one update per step after the warm-up).
-    #[arg(long, default_value_t = 6000)]
+    /// The RL+OE actor compared with DWA: an exported actor with its model
+    /// card (default: the committed 1e5-step actor, seed 1).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/table1/models/td3oe_dwa_seed1.onnx"))]
+    pub actor: PathBuf,
+    /// Environment steps of the short training run that shows the machinery
+    /// (one update per step after the warm-up).
+    #[arg(long, default_value_t = 3000)]
     pub steps: u64,
     /// Noisy-expert warm-up steps (no updates).
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 1000)]
     pub warmup: u64,
     /// Paired evaluation episodes per method.
     #[arg(long, default_value_t = 30)]
@@ -180,11 +196,16 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         summary.updates, summary.episodes, summary.updates_per_s
     ));
     stages.push(("train", t.elapsed().as_secs_f64()));
-    let model = summary.model.clone();
+    let quick_model = summary.model.clone();
+    let model = opts.actor.clone();
+    let shipped = std::fs::read(&model)
+        .with_context(|| format!("the shipped actor {} (--actor)", model.display()))?;
     let models = ModelRepository::new(dir.join("models"));
-    models.store(MODEL, 1, &std::fs::read(&model)?, 0)?;
+    models.store(MODEL, 1, &shipped, 0)?;
+    models.store(QUICK_MODEL, 1, &std::fs::read(&quick_model)?, 0)?;
 
-    // 2. Evaluate TD3+OE and DWA over the same seeded episodes.
+    // 2. Evaluate DWA, the shipped actor and the short run's over the same
+    //    seeded episodes.
     let t = Instant::now();
     let ecfg = EvalConfig {
         episodes: opts.episodes,
@@ -196,16 +217,19 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         world: world.clone(),
         keep_signals: true,
     };
-    let policy = OnnxPolicy::load("td3oe", &model, world.observation_layout())?;
+    let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
+        .with_context(|| format!("loading the shipped actor {}", model.display()))?;
+    let quick = OnnxPolicy::load(QUICK_MODEL, &quick_model, world.observation_layout())?;
     let params = world.planners.clone();
-    let b = bar(2 * opts.episodes as u64, "evaluate", "episodes");
+    let b = bar(3 * opts.episodes as u64, "evaluate", "episodes");
     let evaluation = eval::evaluate_methods(
         &map,
         &ecfg,
         PlannerKind::Dwa,
         vec![
             MethodSpec::planner(PlannerKind::Dwa, &params),
-            MethodSpec::onnx("td3oe", &model, policy.clone(), &params, PlannerKind::Dwa)?,
+            MethodSpec::onnx(MODEL, &model, policy.clone(), &params, PlannerKind::Dwa)?,
+            MethodSpec::onnx(QUICK_MODEL, &quick_model, quick, &params, PlannerKind::Dwa)?,
         ],
         &|_| b.inc(1),
     )?;
@@ -401,8 +425,13 @@ async fn portal_and_serve(
 fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {
     println!();
     println!(
-        "Table I (quick start: {} training steps, {} paired episodes, seed {}):",
-        opts.steps, opts.episodes, opts.seed
+        "Table I (quick start, {} paired episodes, seed {}): DWA; {MODEL}, the RL+OE actor \
+         trained to the paper's 1e5 steps ({}); {QUICK_MODEL}, this run's {}-step training, \
+         which only shows the machinery (far too short to learn):",
+        opts.episodes,
+        opts.seed,
+        opts.actor.display(),
+        opts.steps
     );
     print!("{}", r.table);
     println!();
@@ -412,7 +441,7 @@ fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {
     println!();
     println!("Dashboard:        {}", r.dashboard_url);
     println!(
-        "Compare:          {}/compare?rows={EVAL_RUN}/dwa,{EVAL_RUN}/td3oe&baseline={EVAL_RUN}/dwa",
+        "Compare:          {}/compare?rows={EVAL_RUN}/dwa,{EVAL_RUN}/{MODEL},{EVAL_RUN}/{QUICK_MODEL}&baseline={EVAL_RUN}/dwa",
         r.dashboard_url
     );
     println!("Training curves:  {}/runs/{TRAIN_RUN}", r.dashboard_url);
