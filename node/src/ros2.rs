@@ -52,6 +52,25 @@ impl RosPublisher {
         })
     }
 
+    /// A velocity command publisher: `geometry_msgs/Twist`, or
+    /// `TwistStamped` when `stamped`, with the commands' QoS.
+    pub fn declare_velocity(
+        session: &zenoh::Session,
+        node: &GraphNode,
+        entity_id: u32,
+        fq_topic: &str,
+        key: &str,
+        stamped: bool,
+    ) -> Result<RosPublisher, NodeError> {
+        use ros2_wire::msgs::{Twist, TwistStamped};
+        let qos = ros2_wire::nav2::COMMAND_QOS;
+        if stamped {
+            Self::declare::<TwistStamped>(session, node, entity_id, fq_topic, key.into(), qos)
+        } else {
+            Self::declare::<Twist>(session, node, entity_id, fq_topic, key.into(), qos)
+        }
+    }
+
     /// One sample with its attachment (sequence from 1, source time now).
     pub fn put(&mut self, payload: Vec<u8>) -> Result<(), zenoh::Error> {
         let attachment = Attachment {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, anyhow};
 use node::ros2::{RosPublisher, declare_token, unix_ns};
 use robot_agent::ros2::adapter::{Input, RosAgent, RosConfig};
 use robot_agent::{Agent, AgentConfig};
-use ros2_wire::keys::{EntityKind, GraphNode};
+use ros2_wire::keys::EntityKind;
 use ros2_wire::msgs::{
     DiagnosticArray, LaserScan, Odometry, Path, RosMessage, Twist, TwistStamped,
 };
@@ -127,14 +127,7 @@ pub fn run(
     .context("the ROS session")?;
 
     // The graph: the node, its four subscriptions and two publishers.
-    let graph = GraphNode {
-        domain: iface.domain,
-        zid: ros_session.zid().to_string(),
-        node_id: 0,
-        enclave: "/".into(),
-        namespace: iface.namespace.clone(),
-        name: ros.ros_node.clone(),
-    };
+    let graph = iface.graph_node(ros_session.zid().to_string(), &ros.ros_node);
     let n = &iface.names;
     let sub = EntityKind::Subscription;
     let expert_token = if iface.stamped {
@@ -182,25 +175,14 @@ pub fn run(
     subscribe(iface.odom_key(), Some(Input::Odometry))?;
     subscribe(iface.plan_key(), Some(Input::Plan))?;
     subscribe(iface.expert_key(), None)?;
-    let mut cmd_pub = if iface.stamped {
-        RosPublisher::declare::<TwistStamped>(
-            &ros_session,
-            &graph,
-            5,
-            &n.command,
-            iface.command_key(),
-            COMMAND_QOS,
-        )?
-    } else {
-        RosPublisher::declare::<Twist>(
-            &ros_session,
-            &graph,
-            5,
-            &n.command,
-            iface.command_key(),
-            COMMAND_QOS,
-        )?
-    };
+    let mut cmd_pub = RosPublisher::declare_velocity(
+        &ros_session,
+        &graph,
+        5,
+        &n.command,
+        &iface.command_key(),
+        iface.stamped,
+    )?;
     let mut diag_pub = RosPublisher::declare::<DiagnosticArray>(
         &ros_session,
         &graph,

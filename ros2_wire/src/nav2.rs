@@ -16,7 +16,7 @@
 //! ([`check_hash`]), so a publisher of another type version is counted and
 //! refused rather than silently unheard.
 
-use crate::keys::{NameError, Qos, fully_qualified, topic_key};
+use crate::keys::{GraphNode, NameError, Qos, fully_qualified, topic_key};
 use crate::msgs::{
     CdrError, DiagnosticArray, Header, LaserScan, Odometry, Path, RosMessage, Time, Twist,
     TwistStamped,
@@ -117,6 +117,19 @@ impl Interface {
     pub fn command_key(&self) -> String {
         self.velocity_key(&self.names.command)
     }
+    /// The graph node `name` (node id 0, the default enclave) of the
+    /// session `zid` in this interface's domain and namespace.
+    pub fn graph_node(&self, zid: String, name: &str) -> GraphNode {
+        GraphNode {
+            domain: self.domain,
+            zid,
+            node_id: 0,
+            enclave: "/".into(),
+            namespace: self.namespace.clone(),
+            name: name.into(),
+        }
+    }
+
     /// The velocity type's name and hash (for graph tokens).
     pub fn velocity_type(&self) -> (&'static str, &'static str) {
         if self.stamped {

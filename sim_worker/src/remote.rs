@@ -856,20 +856,10 @@ impl Link {
         tx: std::sync::mpsc::Sender<(Command, Instant)>,
         diagnostics: Arc<Mutex<std::collections::BTreeMap<String, String>>>,
     ) -> Result<Link, BodyError> {
-        use ros2_wire::keys::GraphNode;
-        use ros2_wire::msgs::{
-            DiagnosticArray, LaserScan, Odometry, Path, RosMessage, Twist as RosTwist, TwistStamped,
-        };
-        use ros2_wire::nav2::{COMMAND_QOS, ODOM_QOS, PLAN_QOS, SCAN_QOS};
+        use ros2_wire::msgs::{DiagnosticArray, LaserScan, Odometry, Path, RosMessage};
+        use ros2_wire::nav2::{ODOM_QOS, PLAN_QOS, SCAN_QOS};
         let i = ros.interface.clone();
-        let graph = GraphNode {
-            domain: i.domain,
-            zid: session.zid().to_string(),
-            node_id: 0,
-            enclave: "/".into(),
-            namespace: i.namespace.clone(),
-            name: ros.node.clone(),
-        };
+        let graph = i.graph_node(session.zid().to_string(), &ros.node);
         let n = &i.names;
         let pubs = (
             node::ros2::RosPublisher::declare::<LaserScan>(
@@ -896,25 +886,14 @@ impl Link {
                 i.plan_key(),
                 PLAN_QOS,
             )?,
-            if i.stamped {
-                node::ros2::RosPublisher::declare::<TwistStamped>(
-                    session,
-                    &graph,
-                    4,
-                    &n.expert,
-                    i.expert_key(),
-                    COMMAND_QOS,
-                )?
-            } else {
-                node::ros2::RosPublisher::declare::<RosTwist>(
-                    session,
-                    &graph,
-                    4,
-                    &n.expert,
-                    i.expert_key(),
-                    COMMAND_QOS,
-                )?
-            },
+            node::ros2::RosPublisher::declare_velocity(
+                session,
+                &graph,
+                4,
+                &n.expert,
+                &i.expert_key(),
+                i.stamped,
+            )?,
         );
         let malformed = Arc::new(AtomicU64::new(0));
         let mut subs = Vec::new();
