@@ -489,6 +489,12 @@ async fn images_loaded(c: &fantoccini::Client, at_least: usize) -> R<()> {
 
 async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     let base = format!("http://127.0.0.1:{port}");
+    // The front page, before any login, says the same.
+    c.goto(&format!("{base}/")).await?;
+    let front = c.find(Locator::Id("welcome")).await?.text().await?;
+    if !front.contains("td3oe_dwa_seed1") {
+        return Err(format!("the front page: {front}").into());
+    }
     log_in(c, &format!("{base}/ops")).await?;
     // The dashboard: the training run, the evaluation's rows.
     c.goto(&format!("{base}/ops")).await?;
@@ -500,6 +506,12 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
         .await?;
     if !runs.contains("td3oe_dwa_quick") || !runs.contains("td3oe") {
         return Err(format!("the training run is not listed: {runs}").into());
+    }
+    // It says what the user is looking at: the shipped actor, and the short
+    // run as the machinery only.
+    let welcome = c.find(Locator::Id("welcome")).await?.text().await?;
+    if !welcome.contains("1e5") || !welcome.contains("machinery") {
+        return Err(format!("the dashboard's welcome: {welcome}").into());
     }
     for sel in [
         "input[name=rows][value='eval_quick/dwa']",

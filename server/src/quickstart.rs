@@ -323,6 +323,7 @@ async fn portal_and_serve(
     popts.runs = Some(dir.join("runs"));
     popts.models = Some(dir.join("models"));
     popts.admin_password = opts.admin_password.clone();
+    popts.web.welcome = Some(welcome(&opts));
     let server_state = Arc::new(ServerState::default());
     b.set_message("database and run index");
     let (state, indexer) = open_with(&popts, Some(server_state.clone())).await?;
@@ -420,6 +421,26 @@ async fn portal_and_serve(
     }
     state.store.close().await;
     Ok(report)
+}
+
+/// What the quick start's portal shows, on its front page and dashboard.
+fn welcome(opts: &QuickstartOptions) -> String {
+    let actor = opts
+        .actor
+        .file_name()
+        .map(|f| f.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    format!(
+        "This is Tether's quick start. Its Table I (the evaluation {EVAL_RUN}) compares DWA with \
+         {MODEL}, the RL+OE actor trained with DWA as its online expert to the paper's budget \
+         of 1e5 steps ({actor}, seed 1), over the same {} seeded episodes. The demo robot on \
+         the live view drives with {MODEL}, and the demo study's videos show it against DWA.\n\n\
+         The training run {TRAIN_RUN} and its actor {QUICK_MODEL} are this quick start's own \
+         {}-step training: they show the machinery (training curves, export, serving), not a \
+         result, because the run is far too short to learn. docs/RESULTS.md has every method \
+         over several seeds.",
+        opts.episodes, opts.steps
+    )
 }
 
 fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {

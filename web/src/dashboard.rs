@@ -64,6 +64,8 @@ fn ms_to_utc(ms: &i64) -> String {
 #[template(path = "ops_dashboard.html")]
 struct DashboardPage {
     csrf: String,
+    /// The portal's welcome, if it has one: what these runs are.
+    welcome: Vec<String>,
     training: Vec<RunSummary>,
     evals: Vec<RunSummary>,
     live: LiveView,
@@ -81,6 +83,12 @@ async fn dashboard(State(state): State<AppState>, admin: Admin) -> Result<Respon
     let (training, evals) = runs.into_iter().partition(|r| r.kind == "train");
     let page = DashboardPage {
         csrf: admin.session.csrf,
+        welcome: state
+            .config
+            .welcome
+            .as_deref()
+            .map(crate::paragraphs)
+            .unwrap_or_default(),
         training,
         evals,
         live: src.live().await,

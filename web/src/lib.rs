@@ -73,6 +73,10 @@ pub struct PortalConfig {
     /// The delay of a second wrong password from an address, doubling with
     /// each further one ([`login_guard`]).
     pub login_base_delay: std::time::Duration,
+    /// What this portal shows, for the page at `/` and the top of the
+    /// dashboard: paragraphs of plain text (the quick start says what its
+    /// table compares). None: `/` goes to the admin login.
+    pub welcome: Option<String>,
 }
 
 impl PortalConfig {
@@ -84,6 +88,7 @@ impl PortalConfig {
             session_hours: 12,
             session_idle: std::time::Duration::from_secs(30 * 60),
             early_ratings: EarlyRatings::Refuse,
+            welcome: None,
             login_per_minute: 10,
             login_base_delay: std::time::Duration::from_millis(250),
         }
@@ -205,13 +210,42 @@ pub fn router(state: AppState) -> Router {
         .merge(media::routes())
         .merge(dashboard::routes())
         .merge(hardening::routes())
-        .route(
-            "/",
-            axum::routing::get(|| async { axum::response::Redirect::to("/admin") }),
-        )
+        .route("/", axum::routing::get(welcome))
         .layer(DefaultBodyLimit::max(FORM_BODY_LIMIT))
         .with_state(state);
     hardening::harden(app)
+}
+
+#[derive(askama::Template)]
+#[template(path = "welcome.html")]
+struct WelcomePage {
+    paragraphs: Vec<String>,
+}
+
+/// The configured welcome (public: it says what the portal shows, nothing
+/// more), or the admin login.
+async fn welcome(
+    axum::extract::State(state): axum::extract::State<AppState>,
+) -> Result<axum::response::Response, AppError> {
+    use askama::Template;
+    use axum::response::IntoResponse;
+    match &state.config.welcome {
+        None => Ok(axum::response::Redirect::to("/admin").into_response()),
+        Some(text) => {
+            let page = WelcomePage {
+                paragraphs: paragraphs(text),
+            };
+            Ok(axum::response::Html(page.render()?).into_response())
+        }
+    }
+}
+
+/// Plain text split at blank lines.
+pub fn paragraphs(text: &str) -> Vec<String> {
+    text.split("\n\n")
+        .map(|p| p.split_whitespace().collect::<Vec<_>>().join(" "))
+        .filter(|p| !p.is_empty())
+        .collect()
 }
 
 /// Serves the portal on `listener` until `shutdown` resolves.

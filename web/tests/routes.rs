@@ -657,6 +657,34 @@ async fn sqlite_responses_are_hardened(pool: SqlitePool) {
     responses_are_hardened(Portal::new(sqlite(pool)).await).await
 }
 
+/// `/` goes to the admin login, or, with a welcome configured, says what
+/// the portal shows (escaped, paragraph by paragraph), publicly.
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn the_front_page_is_the_login_or_the_welcome(pool: SqlitePool) {
+    let p = Portal::new(sqlite(pool.clone())).await;
+    let r = p.get("/", "").await;
+    assert_eq!(r.status, StatusCode::SEE_OTHER);
+    assert_eq!(r.location(), "/admin");
+    drop(p);
+    let p = Portal::with(sqlite(pool), |c| {
+        c.welcome = Some("Table I compares DWA\nwith <b>RL+OE</b>.\n\nThe second paragraph.".into())
+    })
+    .await;
+    let r = p.get("/", "").await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert!(
+        r.body
+            .contains("<p>Table I compares DWA with &#60;b&#62;RL+OE&#60;/b&#62;.</p>"),
+        "{}",
+        r.body
+    );
+    assert!(
+        r.body.contains("<p>The second paragraph.</p>"),
+        "{}",
+        r.body
+    );
+}
+
 /// A server error's details go to the log, not to the client.
 #[test]
 fn a_server_error_page_tells_no_internals() {
