@@ -2,7 +2,8 @@
 //! - a Python process plays the robot as rmw_zenoh puts it on zenoh
 //!   (tests/ros2_robot.py: eclipse-zenoh and rosbags, no Tether code); the
 //!   agent's certified Twists on cmd_vel stay within eps_max of Nav2's
-//!   cmd_vel_nav, become cmd_vel_nav itself when the server is killed, and
+//!   cmd_vel_nav (its plan in the map frame, brought into odom through /tf),
+//!   become cmd_vel_nav itself when the server is killed, and
 //!   the robot's bad inputs are refused and counted without a panic; the ROS
 //!   graph shows the agent's node and publisher;
 //! - the simulated body plays a Nav2 robot (`sim_worker body --ros2`) and the
@@ -137,6 +138,8 @@ fn a_python_ros2_robot_gets_certified_twists_and_the_expert_when_the_server_dies
     assert!(n("bad_cdr") >= 1, "{d}");
     assert!(n("wrong_type_hash") >= 1, "{d}");
     assert!(n("no_attachment") >= 1, "{d}");
+    // Every plan (in the map frame) came through the map -> odom transform.
+    assert_eq!(n("plan_frame"), 0, "{d}");
     assert!(n("fallback") >= 20, "{d}");
     assert_eq!(d["mode"], "stop", "{d}");
     assert_eq!(d["level"], 2, "{d}");

@@ -1,6 +1,7 @@
 """A ROS 2 robot as rmw_zenoh puts it on zenoh, in plain Python (eclipse-zenoh
 and rosbags from PyPI, no Tether code): it publishes a 360-beam LaserScan,
-odometry, a global plan and Nav2's controller output on cmd_vel_nav at
+odometry, a global plan in the map frame with the map -> odom transform on
+/tf, and Nav2's controller output on cmd_vel_nav at
 --rate Hz, with rmw_zenoh's attachment on every sample, and executes the
 Twist it gets back on cmd_vel. It also sends the bad inputs a robot can
 produce (a scan with no beams, one whose angles do not describe its beams,
@@ -96,15 +97,38 @@ def odometry(now, x, y, yaw, v, w):
     )
 
 
+# The odometry frame's pose in the map, as localisation would publish it on
+# /tf: Nav2 plans in "map", and the agent must bring the plan into "odom".
+MAP_ODOM = (5.0, -3.0, 0.3)
+
+
+def to_map(x, y):
+    ox, oy, oyaw = MAP_ODOM
+    return (ox + math.cos(oyaw) * x - math.sin(oyaw) * y, oy + math.sin(oyaw) * x + math.cos(oyaw) * y)
+
+
+def tf_map_odom(now):
+    ox, oy, oyaw = MAP_ODOM
+    t = T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=ox, y=oy, z=0.0),
+        rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(oyaw / 2), w=math.cos(oyaw / 2)),
+    )
+    return T["tf2_msgs/msg/TFMessage"](
+        transforms=[T["geometry_msgs/msg/TransformStamped"](header=header("map", now), child_frame_id="odom", transform=t)]
+    )
+
+
 def plan(now, x, y):
+    """200 points straight along odom's +x from (x, y), in the map frame."""
     poses = []
     for i in range(200):
+        mx, my = to_map(x + 0.05 * i, y)
         p = T["geometry_msgs/msg/Pose"](
-            position=T["geometry_msgs/msg/Point"](x=x + 0.05 * i, y=y, z=0.0),
+            position=T["geometry_msgs/msg/Point"](x=mx, y=my, z=0.0),
             orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
         )
-        poses.append(T["geometry_msgs/msg/PoseStamped"](header=header("odom", now), pose=p))
-    return T["nav_msgs/msg/Path"](header=header("odom", now), poses=poses)
+        poses.append(T["geometry_msgs/msg/PoseStamped"](header=header("map", now), pose=p))
+    return T["nav_msgs/msg/Path"](header=header("map", now), poses=poses)
 
 
 def twist(v, w):
@@ -137,6 +161,7 @@ def main():
     scan_pub = Publisher(session, key(d, "scan", SCAN))
     odom_pub = Publisher(session, key(d, "odom", ODOM))
     plan_pub = Publisher(session, key(d, "plan", PATH))
+    tf_pub = Publisher(session, key(d, "tf", "tf2_msgs/msg/TFMessage"))
     expert_pub = Publisher(session, key(d, "cmd_vel_nav", TWIST))
     other_version = Publisher(
         session, f"{d}/scan/{dds(SCAN)}/RIHS01_" + "0" * 64
@@ -192,6 +217,7 @@ def main():
             graph = [str(r.ok.key_expr) for r in session.liveliness().get(f"@ros2_lv/{d}/**") if r.ok]
         scan_pub.put(TS.serialize_cdr(laser(now), SCAN))
         odom_pub.put(TS.serialize_cdr(odometry(now, x, y, yaw, v, w), ODOM))
+        tf_pub.put(TS.serialize_cdr(tf_map_odom(now), "tf2_msgs/msg/TFMessage"))
         if t0 >= next_plan:
             plan_pub.put(TS.serialize_cdr(plan(now, x, y), PATH))
             next_plan += 1.0

@@ -9,11 +9,11 @@ use robot_agent::ros2::adapter::{Input, RosAgent, RosConfig};
 use robot_agent::{Agent, AgentConfig};
 use ros2_wire::keys::EntityKind;
 use ros2_wire::msgs::{
-    DiagnosticArray, LaserScan, Odometry, Path, RosMessage, Twist, TwistStamped,
+    DiagnosticArray, LaserScan, Odometry, Path, RosMessage, TfMessage, Twist, TwistStamped,
 };
 use ros2_wire::nav2::{
-    COMMAND_QOS, DIAGNOSTICS_QOS, Interface, ODOM_QOS, PLAN_QOS, SCAN_QOS, Topics, any_hash,
-    time_from_ns,
+    COMMAND_QOS, DIAGNOSTICS_QOS, Interface, ODOM_QOS, PLAN_QOS, SCAN_QOS, TF_QOS, Topics,
+    any_hash, time_from_ns,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -54,6 +54,10 @@ pub struct RosArgs {
     pub odom_topic: String,
     #[arg(long, default_value = "plan")]
     pub plan_topic: String,
+    /// Transforms: a plan in another frame than the odometry's (Nav2's
+    /// map) is brought into it with the newest transform between the two.
+    #[arg(long, default_value = "/tf")]
+    pub tf_topic: String,
     /// The expert: Nav2's controller output, remapped from cmd_vel.
     #[arg(long, default_value = "cmd_vel_nav")]
     pub expert_topic: String,
@@ -97,6 +101,7 @@ pub fn run(
         scan: ros.scan_topic.clone(),
         odom: ros.odom_topic.clone(),
         plan: ros.plan_topic.clone(),
+        tf: ros.tf_topic.clone(),
         expert: ros.expert_topic.clone(),
         command: ros.cmd_topic.clone(),
         diagnostics: ros.diagnostics_topic.clone(),
@@ -140,6 +145,7 @@ pub fn run(
         graph.entity_token::<LaserScan>(1, sub, &n.scan, SCAN_QOS),
         graph.entity_token::<Odometry>(2, sub, &n.odom, ODOM_QOS),
         graph.entity_token::<Path>(3, sub, &n.plan, PLAN_QOS),
+        graph.entity_token::<TfMessage>(7, sub, &n.tf, TF_QOS),
         expert_token,
     ];
 
@@ -174,6 +180,7 @@ pub fn run(
     subscribe(iface.scan_key(), Some(Input::Scan))?;
     subscribe(iface.odom_key(), Some(Input::Odometry))?;
     subscribe(iface.plan_key(), Some(Input::Plan))?;
+    subscribe(iface.tf_key(), Some(Input::Tf))?;
     subscribe(iface.expert_key(), None)?;
     let mut cmd_pub = RosPublisher::declare_velocity(
         &ros_session,

@@ -13,6 +13,7 @@
 //! | `geometry_msgs/msg/TwistStamped` | `Header header, Twist twist` |
 //! | `nav_msgs/msg/Odometry` | `Header header, string child_frame_id, PoseWithCovariance pose, TwistWithCovariance twist` (each `float64[36] covariance` after its pose or twist) |
 //! | `nav_msgs/msg/Path` | `Header header, PoseStamped[] poses` (`Header, Pose{Point position, Quaternion orientation}`) |
+//! | `tf2_msgs/msg/TFMessage` | `TransformStamped[] transforms` (`Header header, string child_frame_id, Transform{Vector3 translation, Quaternion rotation}`) |
 //! | `diagnostic_msgs/msg/DiagnosticArray` | `Header header, DiagnosticStatus[] status` (`byte level, string name, message, hardware_id, KeyValue[] values`; `string key, value`) |
 //!
 //! The encoding is `cdr-encoding`'s (serde, plain CDR, RustDDS's); this
@@ -277,6 +278,32 @@ impl RosMessage for Path {
     const TYPE: &'static str = "nav_msgs/msg/Path";
     const HASH: &'static str =
         "RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b";
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// The pose of `child_frame_id` in `header.frame_id`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// What `/tf` and `/tf_static` carry.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+impl RosMessage for TfMessage {
+    const TYPE: &'static str = "tf2_msgs/msg/TFMessage";
+    const HASH: &'static str =
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087";
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

@@ -6,6 +6,7 @@
 //! | `scan` | `sensor_msgs/msg/LaserScan` | the robot's LiDAR driver | best effort, depth 5 (ROS's sensor-data profile) |
 //! | `odom` | `nav_msgs/msg/Odometry` | the base | reliable, depth 10 |
 //! | `plan` | `nav_msgs/msg/Path` | Nav2's planner server | reliable, depth 1 |
+//! | `/tf` | `tf2_msgs/msg/TFMessage` | localisation (map → odom) and the base | reliable, depth 100 (tf2's listener) |
 //! | `cmd_vel_nav` | `geometry_msgs/msg/Twist` or `TwistStamped` | Nav2's controller server (remapped from `cmd_vel`): the expert | reliable, depth 1 |
 //! | `cmd_vel` | the same type as `cmd_vel_nav` | the agent: the certified command, for the base | reliable, depth 1 |
 //! | `/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | the agent: its mode and counts | reliable, depth 10 |
@@ -18,8 +19,8 @@
 
 use crate::keys::{GraphNode, NameError, Qos, fully_qualified, topic_key};
 use crate::msgs::{
-    CdrError, DiagnosticArray, Header, LaserScan, Odometry, Path, RosMessage, Time, Twist,
-    TwistStamped,
+    CdrError, DiagnosticArray, Header, LaserScan, Odometry, Path, RosMessage, TfMessage, Time,
+    Twist, TwistStamped,
 };
 
 /// The topic names, as given (relative or absolute).
@@ -28,6 +29,9 @@ pub struct Topics {
     pub scan: String,
     pub odom: String,
     pub plan: String,
+    /// The transforms: a plan in another frame than the odometry's is
+    /// brought into it through a transform here.
+    pub tf: String,
     /// The expert's command: Nav2's controller output, remapped here.
     pub expert: String,
     /// The certified command, for the base.
@@ -42,6 +46,7 @@ impl Default for Topics {
             scan: "scan".into(),
             odom: "odom".into(),
             plan: "plan".into(),
+            tf: "/tf".into(),
             expert: "cmd_vel_nav".into(),
             command: "cmd_vel".into(),
             diagnostics: "/diagnostics".into(),
@@ -52,6 +57,7 @@ impl Default for Topics {
 pub const SCAN_QOS: Qos = Qos::sensor_data(5);
 pub const ODOM_QOS: Qos = Qos::reliable(10);
 pub const PLAN_QOS: Qos = Qos::reliable(1);
+pub const TF_QOS: Qos = Qos::reliable(100);
 pub const COMMAND_QOS: Qos = Qos::reliable(1);
 pub const DIAGNOSTICS_QOS: Qos = Qos::reliable(10);
 
@@ -84,6 +90,7 @@ impl Interface {
                 scan: fq(&topics.scan)?,
                 odom: fq(&topics.odom)?,
                 plan: fq(&topics.plan)?,
+                tf: fq(&topics.tf)?,
                 expert: fq(&topics.expert)?,
                 command: fq(&topics.command)?,
                 diagnostics: fq(&topics.diagnostics)?,
@@ -100,6 +107,9 @@ impl Interface {
     }
     pub fn plan_key(&self) -> String {
         topic_key::<Path>(self.domain, &self.names.plan)
+    }
+    pub fn tf_key(&self) -> String {
+        topic_key::<TfMessage>(self.domain, &self.names.tf)
     }
     pub fn diagnostics_key(&self) -> String {
         topic_key::<DiagnosticArray>(self.domain, &self.names.diagnostics)

@@ -35,6 +35,10 @@ msgs = {
       twist=T['geometry_msgs/msg/TwistWithCovariance'](twist=twist, covariance=cov)),
   'nav_msgs/msg/Path': T['nav_msgs/msg/Path'](header=header('map'), poses=[
       T['geometry_msgs/msg/PoseStamped'](header=header('map'), pose=pose(float(i), 0.5 * i, 0.0, 1.0)) for i in range(3)]),
+  'tf2_msgs/msg/TFMessage': T['tf2_msgs/msg/TFMessage'](transforms=[
+      T['geometry_msgs/msg/TransformStamped'](header=header('map'), child_frame_id='odom',
+        transform=T['geometry_msgs/msg/Transform'](translation=V(1.5, -0.5, 0.0),
+          rotation=T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.3428978074554514, w=0.9393727128473789)))]),
   'diagnostic_msgs/msg/DiagnosticArray': T['diagnostic_msgs/msg/DiagnosticArray'](header=header(''), status=[
       T['diagnostic_msgs/msg/DiagnosticStatus'](level=1, name='tether: robot_agent', message='falling back', hardware_id='r1',
         values=[T['diagnostic_msgs/msg/KeyValue'](key='policy', value='12'), T['diagnostic_msgs/msg/KeyValue'](key='mode', value='fallback')])]),
@@ -180,6 +184,28 @@ fn cdr_bytes_and_type_hashes_match_rosbags() {
                         value: v.into(),
                     })
                     .to_vec(),
+            }],
+        },
+    );
+    check(
+        &theirs,
+        &TfMessage {
+            transforms: vec![TransformStamped {
+                header: header("map"),
+                child_frame_id: "odom".into(),
+                transform: Transform {
+                    translation: Vector3 {
+                        x: 1.5,
+                        y: -0.5,
+                        z: 0.0,
+                    },
+                    rotation: Quaternion {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.3428978074554514,
+                        w: 0.9393727128473789,
+                    },
+                },
             }],
         },
     );

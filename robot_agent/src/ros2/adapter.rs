@@ -12,10 +12,12 @@
 //!   heading: no tf); one the resampling refuses is refused;
 //! - odometry gives the pose (x, y, yaw) and (v, w) = (twist.linear.x,
 //!   twist.angular.z); a non-finite one is refused;
-//! - the plan must be in the odometry's frame (`header.frame_id` equal to
-//!   the odometry's; the agent does not read `tf`); a plan in another frame
-//!   or with a non-finite point is refused, and an empty plan clears the
-//!   plan held;
+//! - a plan in the odometry's frame is taken as it is; a plan in another
+//!   frame (Nav2's `map`) is brought into the odometry's through the newest
+//!   transform between the two on `/tf` (a direct edge, either way round:
+//!   Nav2's localisation publishes map → odom), in the plane (x, y, yaw); a
+//!   plan with no such transform, or with a non-finite point, is refused;
+//!   an empty plan clears the plan held;
 //! - at each expert command (`cmd_vel_nav`) the waypoint is chosen from the
 //!   plan held, with the odometry's position, by protocol's one rule (the
 //!   simulator's): the closest point tracked forward from the previous one
@@ -39,7 +41,7 @@ use protocol::{CommandSource, Odometry as TetherOdometry, Scan, Twist as TetherT
 use ros2_wire::keys::{Attachment, AttachmentError};
 use ros2_wire::msgs::{
     CdrError, DiagnosticArray, DiagnosticStatus, Header, KeyValue, LaserScan, Odometry, Path,
-    RosMessage, Time, Twist, TwistStamped,
+    RosMessage, TfMessage, Time, Twist, TwistStamped,
 };
 use ros2_wire::nav2::{HashMismatch, Interface, check_hash};
 use std::time::Duration;
@@ -51,6 +53,7 @@ pub enum Input {
     Scan,
     Odometry,
     Plan,
+    Tf,
 }
 
 impl Input {
@@ -59,6 +62,7 @@ impl Input {
             Input::Scan => "scan",
             Input::Odometry => "odom",
             Input::Plan => "plan",
+            Input::Tf => "tf",
         }
     }
 }
@@ -78,7 +82,7 @@ pub enum RosInputError {
     #[error("{0} is not finite")]
     NotFinite(&'static str),
     #[error(
-        "plan in frame {plan:?} but odometry in {odom:?}: publish the plan in the odometry frame (the agent does not read tf)"
+        "plan in frame {plan:?} but odometry in {odom:?}, and no transform between the two on /tf yet (a direct edge either way round)"
     )]
     PlanFrame { plan: String, odom: String },
 }
@@ -122,7 +126,24 @@ pub struct RosAgent {
     odom_frame: Option<String>,
     position: Option<[f64; 2]>,
     plan: Option<HeldPlan>,
+    /// The newest planar transform (x, y, yaw) of each (parent, child) pair
+    /// seen on /tf: the child's pose in the parent.
+    transforms: std::collections::HashMap<(String, String), [f64; 3]>,
     seq: u64,
+}
+
+/// `p` in the child frame of `t` (the child's pose in the parent), given `p`
+/// in the parent.
+fn into_child(t: [f64; 3], p: [f64; 2]) -> [f64; 2] {
+    let (s, c) = t[2].sin_cos();
+    let (dx, dy) = (p[0] - t[0], p[1] - t[1]);
+    [c * dx + s * dy, -s * dx + c * dy]
+}
+
+/// `p` in the parent frame of `t`, given `p` in the child.
+fn into_parent(t: [f64; 3], p: [f64; 2]) -> [f64; 2] {
+    let (s, c) = t[2].sin_cos();
+    [t[0] + c * p[0] - s * p[1], t[1] + s * p[0] + c * p[1]]
 }
 
 impl RosAgent {
@@ -134,6 +155,7 @@ impl RosAgent {
             odom_frame: None,
             position: None,
             plan: None,
+            transforms: std::collections::HashMap::new(),
             seq: 0,
         }
     }
@@ -219,20 +241,26 @@ impl RosAgent {
                 );
                 Ok(())
             }
+            Input::Tf => {
+                let tf: TfMessage = self.check(key, payload, attachment)?;
+                for t in &tf.transforms {
+                    let (tr, q) = (t.transform.translation, t.transform.rotation);
+                    let planar = [tr.x, tr.y, q.to_yaw()];
+                    if !planar.iter().all(|x| x.is_finite()) {
+                        return Err(self.refuse(RosInputError::NotFinite("a transform")));
+                    }
+                    self.transforms.insert(
+                        (t.header.frame_id.clone(), t.child_frame_id.clone()),
+                        planar,
+                    );
+                }
+                Ok(())
+            }
             Input::Plan => {
                 let path: Path = self.check(key, payload, attachment)?;
                 if path.poses.is_empty() {
                     self.plan = None;
                     return Ok(());
-                }
-                if let Some(odom) = &self.odom_frame
-                    && *odom != path.header.frame_id
-                {
-                    let e = RosInputError::PlanFrame {
-                        plan: path.header.frame_id.clone(),
-                        odom: odom.clone(),
-                    };
-                    return Err(self.refuse(e));
                 }
                 let points: Vec<[f64; 2]> = path
                     .poses
@@ -242,6 +270,25 @@ impl RosAgent {
                 if !points.iter().flatten().all(|x| x.is_finite()) {
                     return Err(self.refuse(RosInputError::NotFinite("a plan point")));
                 }
+                let frame = &path.header.frame_id;
+                let points = match &self.odom_frame {
+                    Some(odom) if odom != frame => {
+                        let down = self.transforms.get(&(frame.clone(), odom.clone()));
+                        let up = self.transforms.get(&(odom.clone(), frame.clone()));
+                        match (down, up) {
+                            (Some(t), _) => points.iter().map(|p| into_child(*t, *p)).collect(),
+                            (None, Some(t)) => points.iter().map(|p| into_parent(*t, *p)).collect(),
+                            (None, None) => {
+                                let e = RosInputError::PlanFrame {
+                                    plan: frame.clone(),
+                                    odom: odom.clone(),
+                                };
+                                return Err(self.refuse(e));
+                            }
+                        }
+                    }
+                    _ => points,
+                };
                 self.plan = Some(HeldPlan {
                     points,
                     index: 0,
@@ -649,7 +696,7 @@ mod tests {
                 ms(1),
             )
             .unwrap_err();
-        assert!(e.to_string().contains("does not read tf"), "{e}");
+        assert!(e.to_string().contains("no transform"), "{e}");
         // A TwistStamped's hash where Twist is configured.
         let e = r
             .on_expert(
@@ -682,6 +729,82 @@ mod tests {
             )
             .unwrap();
         assert!(r.agent.begin_step(&e, ms(2)).is_ok());
+    }
+
+    #[test]
+    fn a_plan_in_the_map_frame_comes_through_the_newest_transform() {
+        let mut r = ros_agent(false);
+        feed(&mut r, ms(0));
+        let i = r.cfg.interface.clone();
+        // The odometry frame's origin at (1, 2) in the map, turned by 90°:
+        // map (1, 3) is odom (1, 0).
+        let tf = |x: f64, y: f64, yaw: f64, parent: &str, child: &str| {
+            let mut t = ros2_wire::msgs::TransformStamped {
+                header: header(parent),
+                child_frame_id: child.into(),
+                ..Default::default()
+            };
+            t.transform.translation.x = x;
+            t.transform.translation.y = y;
+            t.transform.rotation = Quaternion::yaw(yaw);
+            TfMessage {
+                transforms: vec![t],
+            }
+            .to_cdr()
+        };
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        r.on_sensor(
+            Input::Tf,
+            &i.tf_key(),
+            &tf(1.0, 2.0, half_pi, "map", "odom"),
+            Some(&att()),
+            ms(1),
+        )
+        .unwrap();
+        // Straight "north" in the map from the odom origin: straight ahead (+x) in odom.
+        let north: Vec<[f64; 2]> = (0..=100).map(|k| [1.0, 2.0 + 0.1 * k as f64]).collect();
+        r.on_sensor(
+            Input::Plan,
+            &i.plan_key(),
+            &plan("map", &north).to_cdr(),
+            Some(&att()),
+            ms(2),
+        )
+        .unwrap();
+        let w = r.waypoint(ms(2)).unwrap();
+        assert!((w[0] - 3.1).abs() < 1e-9 && w[1].abs() < 1e-9, "{w:?}");
+        // The edge given the other way round (map's pose in odom) works too.
+        let mut r = ros_agent(false);
+        feed(&mut r, ms(0));
+        r.on_sensor(
+            Input::Tf,
+            &i.tf_key(),
+            &tf(-2.0, 1.0, -half_pi, "odom", "map"),
+            Some(&att()),
+            ms(1),
+        )
+        .unwrap();
+        r.on_sensor(
+            Input::Plan,
+            &i.plan_key(),
+            &plan("map", &north).to_cdr(),
+            Some(&att()),
+            ms(2),
+        )
+        .unwrap();
+        let w = r.waypoint(ms(2)).unwrap();
+        assert!((w[0] - 3.1).abs() < 1e-9 && w[1].abs() < 1e-9, "{w:?}");
+        // A non-finite transform is refused.
+        let e = r
+            .on_sensor(
+                Input::Tf,
+                &i.tf_key(),
+                &tf(f64::NAN, 0.0, 0.0, "map", "odom"),
+                Some(&att()),
+                ms(3),
+            )
+            .unwrap_err();
+        assert_eq!(e, RosInputError::NotFinite("a transform"));
     }
 
     #[test]
