@@ -436,9 +436,10 @@ fn welcome(opts: &QuickstartOptions) -> String {
          of 1e5 steps ({actor}, seed 1), over the same {} seeded episodes. The demo robot on \
          the live view drives with {MODEL}, and the demo study's videos show it against DWA.\n\n\
          The training run {TRAIN_RUN} and its actor {QUICK_MODEL} are this quick start's own \
-         {}-step training: they show the machinery (training curves, export, serving), not a \
-         result, because the run is far too short to learn. docs/RESULTS.md has every method \
-         over several seeds.",
+         {}-step training: they show the machinery (training curves, export, serving). A run \
+         this short is not the paper's result: its actor stays close to DWA, which it \
+         imitates, and it is not compared over seeds. docs/RESULTS.md has every method over \
+         several seeds.",
         opts.episodes, opts.steps
     )
 }
@@ -448,7 +449,7 @@ fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {
     println!(
         "Table I (quick start, {} paired episodes, seed {}): DWA; {MODEL}, the RL+OE actor \
          trained to the paper's 1e5 steps ({}); {QUICK_MODEL}, this run's {}-step training, \
-         which only shows the machinery (far too short to learn):",
+         which shows the machinery, not the paper's budget:",
         opts.episodes,
         opts.seed,
         opts.actor.display(),
