@@ -41,9 +41,13 @@ fn latency(mut v: Vec<f64>, wall: f64) -> Latency {
 
 #[derive(Debug, Serialize)]
 pub struct ActBench {
-    /// A bare zenoh get/reply (16-byte reply) to another session over loopback:
-    /// the floor every act round trip sits on.
+    /// A bare zenoh get/reply to another session over loopback, with the
+    /// query and the reply of an act's sizes: the floor every act round trip
+    /// sits on.
     pub bare_get: Latency,
+    /// The bytes of an act query and of its reply (the bare get's too).
+    pub query_bytes: usize,
+    pub reply_bytes: usize,
     /// One client, one query at a time.
     pub act_sequential: Latency,
     /// `clients` threads querying at once (the batcher's case).
@@ -94,10 +98,25 @@ pub fn bench_act(
         })
     };
     let echo = open(vec![echo_ep.clone()], vec![])?;
+    // An act reply's size, for the bare reference's reply.
+    let reply_bytes = Message::ActReply(protocol::ActReply {
+        request_id: 1,
+        status: ActStatus::Projected,
+        reason: String::new(),
+        model: "bench".into(),
+        model_version: 1,
+        certified: [0.5, 0.1],
+        raw: [0.6, 0.2],
+        deviation: 0.1,
+        eps_max: 1.0,
+    })
+    .encode()
+    .expect("a valid reply")
+    .len();
     let _q = echo
         .declare_queryable("tether/bench/echo")
-        .callback(|q| {
-            let _ = q.reply(q.key_expr().clone(), vec![0u8; 16]).wait();
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), vec![0u8; reply_bytes]).wait();
         })
         .wait()
         .map_err(|e| anyhow!("the echo queryable: {e}"))?;
@@ -128,7 +147,8 @@ pub fn bench_act(
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    let payload = vec![0u8; 1500];
+    let query_bytes = request(&mut rng, 0).len();
+    let payload = vec![0u8; query_bytes];
     let mut bare = Vec::with_capacity(queries);
     let t = Instant::now();
     for _ in 0..queries {
@@ -189,6 +209,8 @@ pub fn bench_act(
     let _ = std::fs::remove_dir_all(&dir);
     Ok(ActBench {
         bare_get,
+        query_bytes,
+        reply_bytes,
         act_sequential,
         act_concurrent,
         clients,

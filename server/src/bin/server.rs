@@ -271,7 +271,8 @@ enum Cmd {
         json: Option<PathBuf>,
     },
     /// Act round trips through a server on loopback (in this process): a bare
-    /// zenoh get/reply for reference, sequential act queries, concurrent clients.
+    /// zenoh get/reply of the same sizes for reference, sequential act
+    /// queries, concurrent clients.
     BenchAct {
         #[arg(long, default_value_t = 2000)]
         queries: usize,
@@ -626,7 +627,10 @@ fn run(cli: Cli) -> Result<()> {
                     l.n, l.p50_us, l.p90_us, l.p99_us, l.max_us, l.per_s
                 )
             };
-            row("bare zenoh get (1.5 KB)", &b.bare_get);
+            row(
+                &format!("bare get ({} B, {} B)", b.query_bytes, b.reply_bytes),
+                &b.bare_get,
+            );
             row("act, sequential", &b.act_sequential);
             row(&format!("act, {} clients", b.clients), &b.act_concurrent);
             println!(
