@@ -5,7 +5,7 @@
 
 use crate::NodeError;
 use ros2_wire::keys::{Attachment, EntityKind, GraphNode, Qos, gid_of};
-use ros2_wire::msgs::RosMessage;
+use ros2_wire::msgs::RosType;
 use zenoh::Wait;
 
 /// Nanoseconds since the Unix epoch (the attachment's source time).
@@ -24,17 +24,18 @@ pub struct RosPublisher {
 }
 
 impl RosPublisher {
-    /// A publisher of `T` on `key` (the topic's rmw_zenoh key), entity
+    /// A publisher of `ty` on `key` (the topic's rmw_zenoh key), entity
     /// `entity_id` of `node`, then its token.
-    pub fn declare<T: RosMessage>(
+    pub fn declare(
         session: &zenoh::Session,
         node: &GraphNode,
         entity_id: u32,
         fq_topic: &str,
         key: String,
+        ty: RosType,
         qos: Qos,
     ) -> Result<RosPublisher, NodeError> {
-        let token = node.entity_token::<T>(entity_id, EntityKind::Publisher, fq_topic, qos);
+        let token = node.entity_token_of(entity_id, EntityKind::Publisher, fq_topic, ty, qos);
         let publisher = session
             .declare_publisher(key.clone())
             .wait()
@@ -50,25 +51,6 @@ impl RosPublisher {
             gid: gid_of(&token),
             sequence: 1,
         })
-    }
-
-    /// A velocity command publisher: `geometry_msgs/Twist`, or
-    /// `TwistStamped` when `stamped`, with the commands' QoS.
-    pub fn declare_velocity(
-        session: &zenoh::Session,
-        node: &GraphNode,
-        entity_id: u32,
-        fq_topic: &str,
-        key: &str,
-        stamped: bool,
-    ) -> Result<RosPublisher, NodeError> {
-        use ros2_wire::msgs::{Twist, TwistStamped};
-        let qos = ros2_wire::nav2::COMMAND_QOS;
-        if stamped {
-            Self::declare::<TwistStamped>(session, node, entity_id, fq_topic, key.into(), qos)
-        } else {
-            Self::declare::<Twist>(session, node, entity_id, fq_topic, key.into(), qos)
-        }
     }
 
     /// One sample with its attachment (sequence from 1, source time now).

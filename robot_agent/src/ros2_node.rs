@@ -9,7 +9,7 @@ use robot_agent::ros2::adapter::{Input, RosAgent, RosConfig};
 use robot_agent::{Agent, AgentConfig};
 use ros2_wire::keys::EntityKind;
 use ros2_wire::msgs::{
-    DiagnosticArray, LaserScan, Odometry, Path, RosMessage, TfMessage, Twist, TwistStamped,
+    DiagnosticArray, LaserScan, Odometry, Path, RosMessage, TfMessage, ros_type,
 };
 use ros2_wire::nav2::{
     COMMAND_QOS, DIAGNOSTICS_QOS, Interface, ODOM_QOS, PLAN_QOS, SCAN_QOS, TF_QOS, Topics,
@@ -89,8 +89,6 @@ enum Event {
     Expert(String, Vec<u8>, Option<Vec<u8>>, Instant),
 }
 
-const EVENT_QUEUE: usize = 256;
-
 pub fn run(
     cfg: AgentConfig,
     ros: RosArgs,
@@ -131,25 +129,21 @@ pub fn run(
     })
     .context("the ROS session")?;
 
-    // The graph: the node, its four subscriptions and two publishers.
+    // The graph: the node, its five subscriptions and two publishers.
     let graph = iface.graph_node(ros_session.zid().to_string(), &ros.ros_node);
     let n = &iface.names;
     let sub = EntityKind::Subscription;
-    let expert_token = if iface.stamped {
-        graph.entity_token::<TwistStamped>(4, sub, &n.expert, COMMAND_QOS)
-    } else {
-        graph.entity_token::<Twist>(4, sub, &n.expert, COMMAND_QOS)
-    };
+    let velocity = iface.velocity_type();
     let tokens = [
         graph.token(),
         graph.entity_token::<LaserScan>(1, sub, &n.scan, SCAN_QOS),
         graph.entity_token::<Odometry>(2, sub, &n.odom, ODOM_QOS),
         graph.entity_token::<Path>(3, sub, &n.plan, PLAN_QOS),
         graph.entity_token::<TfMessage>(7, sub, &n.tf, TF_QOS),
-        expert_token,
+        graph.entity_token_of(4, sub, &n.expert, velocity, COMMAND_QOS),
     ];
 
-    let (tx, rx) = sync_channel::<Event>(EVENT_QUEUE);
+    let (tx, rx) = sync_channel::<Event>(crate::EVENT_QUEUE);
     let dropped = Arc::new(AtomicU64::new(0));
     let mut subs = Vec::new();
     let mut subscribe = |key: String, input: Option<Input>| -> Result<()> {
@@ -182,20 +176,22 @@ pub fn run(
     subscribe(iface.plan_key(), Some(Input::Plan))?;
     subscribe(iface.tf_key(), Some(Input::Tf))?;
     subscribe(iface.expert_key(), None)?;
-    let mut cmd_pub = RosPublisher::declare_velocity(
+    let mut cmd_pub = RosPublisher::declare(
         &ros_session,
         &graph,
         5,
         &n.command,
-        &iface.command_key(),
-        iface.stamped,
+        iface.command_key(),
+        velocity,
+        COMMAND_QOS,
     )?;
-    let mut diag_pub = RosPublisher::declare::<DiagnosticArray>(
+    let mut diag_pub = RosPublisher::declare(
         &ros_session,
         &graph,
         6,
         &n.diagnostics,
         iface.diagnostics_key(),
+        ros_type::<DiagnosticArray>(),
         DIAGNOSTICS_QOS,
     )?;
     // Tokens after their entities, as rmw_zenoh declares them.

@@ -19,7 +19,7 @@
 //!   rmw_zenoh's default (reliable, volatile, keep-last 42, infinite times).
 //! - A publisher's GID is the XXH3-128 of its liveliness token, low half first.
 
-use crate::msgs::RosMessage;
+use crate::msgs::{RosMessage, RosType, ros_type};
 
 /// `pkg/msg/Name` as DDS names it: `pkg::msg::dds_::Name_`.
 pub fn dds_type_name(ros_type: &str) -> String {
@@ -76,11 +76,16 @@ pub fn fully_qualified(namespace: &str, topic: &str) -> Result<String, NameError
 
 /// The zenoh key of a topic of type `T` (its fully qualified name).
 pub fn topic_key<T: RosMessage>(domain: u32, fq_topic: &str) -> String {
+    topic_key_of(domain, fq_topic, ros_type::<T>())
+}
+
+/// [`topic_key`] for a type chosen at run time.
+pub fn topic_key_of(domain: u32, fq_topic: &str, ty: RosType) -> String {
     format!(
         "{domain}/{}/{}/{}",
         fq_topic.trim_matches('/'),
-        dds_type_name(T::TYPE),
-        T::HASH
+        dds_type_name(ty.name),
+        ty.hash
     )
 }
 
@@ -245,12 +250,24 @@ impl GraphNode {
         fq_topic: &str,
         qos: Qos,
     ) -> String {
+        self.entity_token_of(entity_id, kind, fq_topic, ros_type::<T>(), qos)
+    }
+
+    /// [`GraphNode::entity_token`] for a type chosen at run time.
+    pub fn entity_token_of(
+        &self,
+        entity_id: u32,
+        kind: EntityKind,
+        fq_topic: &str,
+        ty: RosType,
+        qos: Qos,
+    ) -> String {
         format!(
             "{}/{}/{}/{}/{}",
             self.prefix(entity_id, kind),
             mangle(fq_topic),
-            mangle(&dds_type_name(T::TYPE)),
-            mangle(T::HASH),
+            mangle(&dds_type_name(ty.name)),
+            mangle(ty.hash),
             qos.token()
         )
     }

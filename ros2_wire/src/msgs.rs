@@ -38,6 +38,23 @@ pub enum CdrError {
     Trailing { kind: &'static str, extra: usize },
 }
 
+/// A message type's name and hash, for what is chosen at run time (Twist or
+/// TwistStamped): keys, tokens and hash checks take it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RosType {
+    /// `package/msg/Name`.
+    pub name: &'static str,
+    pub hash: &'static str,
+}
+
+/// `T`'s name and hash.
+pub fn ros_type<T: RosMessage>() -> RosType {
+    RosType {
+        name: T::TYPE,
+        hash: T::HASH,
+    }
+}
+
 /// A message type: its ROS name and how it is encoded.
 pub trait RosMessage: Serialize + for<'de> Deserialize<'de> {
     /// `package/msg/Name`.

@@ -17,10 +17,10 @@
 //! ([`check_hash`]), so a publisher of another type version is counted and
 //! refused rather than silently unheard.
 
-use crate::keys::{GraphNode, NameError, Qos, fully_qualified, topic_key};
+use crate::keys::{GraphNode, NameError, Qos, fully_qualified, topic_key, topic_key_of};
 use crate::msgs::{
-    CdrError, DiagnosticArray, Header, LaserScan, Odometry, Path, RosMessage, TfMessage, Time,
-    Twist, TwistStamped,
+    CdrError, DiagnosticArray, Header, LaserScan, Odometry, Path, RosMessage, RosType, TfMessage,
+    Time, Twist, TwistStamped, ros_type,
 };
 
 /// The topic names, as given (relative or absolute).
@@ -115,11 +115,7 @@ impl Interface {
         topic_key::<DiagnosticArray>(self.domain, &self.names.diagnostics)
     }
     fn velocity_key(&self, fq: &str) -> String {
-        if self.stamped {
-            topic_key::<TwistStamped>(self.domain, fq)
-        } else {
-            topic_key::<Twist>(self.domain, fq)
-        }
+        topic_key_of(self.domain, fq, self.velocity_type())
     }
     pub fn expert_key(&self) -> String {
         self.velocity_key(&self.names.expert)
@@ -140,12 +136,12 @@ impl Interface {
         }
     }
 
-    /// The velocity type's name and hash (for graph tokens).
-    pub fn velocity_type(&self) -> (&'static str, &'static str) {
+    /// The velocity commands' type: Twist, or TwistStamped when stamped.
+    pub fn velocity_type(&self) -> RosType {
         if self.stamped {
-            (TwistStamped::TYPE, TwistStamped::HASH)
+            ros_type::<TwistStamped>()
         } else {
-            (Twist::TYPE, Twist::HASH)
+            ros_type::<Twist>()
         }
     }
 
@@ -169,13 +165,18 @@ impl Interface {
 
     /// (v, w) of a velocity command in this interface's type.
     pub fn decode_velocity(&self, bytes: &[u8]) -> Result<(f64, f64), CdrError> {
-        let t = if self.stamped {
-            TwistStamped::from_cdr(bytes)?.twist
-        } else {
-            Twist::from_cdr(bytes)?
-        };
-        Ok((t.linear.x, t.angular.z))
+        velocity_from_cdr(self.stamped, bytes)
     }
+}
+
+/// (v, w) of a Twist, or of a TwistStamped when `stamped`.
+pub fn velocity_from_cdr(stamped: bool, bytes: &[u8]) -> Result<(f64, f64), CdrError> {
+    let t = if stamped {
+        TwistStamped::from_cdr(bytes)?.twist
+    } else {
+        Twist::from_cdr(bytes)?
+    };
+    Ok((t.linear.x, t.angular.z))
 }
 
 /// The key with `*` for its type hash: every publisher of the topic and
@@ -198,15 +199,20 @@ pub struct HashMismatch {
 
 /// Whether a sample's key carries `T`'s type hash (its last chunk).
 pub fn check_hash<T: RosMessage>(key: &str) -> Result<(), HashMismatch> {
+    check_hash_of(key, ros_type::<T>())
+}
+
+/// [`check_hash`] for a type chosen at run time.
+pub fn check_hash_of(key: &str, ty: RosType) -> Result<(), HashMismatch> {
     let got = key.rsplit('/').next().unwrap_or_default();
-    if got == T::HASH {
+    if got == ty.hash {
         return Ok(());
     }
     Err(HashMismatch {
         key: key.into(),
         got: got.into(),
-        want: T::HASH,
-        ty: T::TYPE,
+        want: ty.hash,
+        ty: ty.name,
     })
 }
 

@@ -650,7 +650,13 @@ impl Body {
         let diagnostics = Arc::new(Mutex::new(std::collections::BTreeMap::new()));
         let mut link = match &cfg.ros {
             None => Link::tether(&session, &cfg.robot, tx)?,
-            Some(ros) => Link::ros(&session, ros, tx, diagnostics.clone())?,
+            Some(ros) => Link::ros(
+                &session,
+                ros,
+                cfg.world.lidar.max_range as f32,
+                tx,
+                diagnostics.clone(),
+            )?,
         };
         let mut world = World::new(self.map.clone(), cfg.world.clone())?;
         let mut expert = cfg.expert.build_with(&cfg.world.planners);
@@ -796,6 +802,8 @@ struct TetherLink {
 
 struct RosLink {
     interface: ros2_wire::nav2::Interface,
+    /// The LiDAR's range (the LaserScan's range_max).
+    range_max: f32,
     scan: node::ros2::RosPublisher,
     odom: node::ros2::RosPublisher,
     plan: node::ros2::RosPublisher,
@@ -853,47 +861,23 @@ impl Link {
     fn ros(
         session: &zenoh::Session,
         ros: &RosBody,
+        range_max: f32,
         tx: std::sync::mpsc::Sender<(Command, Instant)>,
         diagnostics: Arc<Mutex<std::collections::BTreeMap<String, String>>>,
     ) -> Result<Link, BodyError> {
-        use ros2_wire::msgs::{DiagnosticArray, LaserScan, Odometry, Path, RosMessage};
-        use ros2_wire::nav2::{ODOM_QOS, PLAN_QOS, SCAN_QOS};
+        use ros2_wire::msgs::{DiagnosticArray, LaserScan, Odometry, Path, RosMessage, ros_type};
+        use ros2_wire::nav2::{COMMAND_QOS, ODOM_QOS, PLAN_QOS, SCAN_QOS};
         let i = ros.interface.clone();
         let graph = i.graph_node(session.zid().to_string(), &ros.node);
         let n = &i.names;
+        let declare = |id, fq: &str, key, ty, qos| {
+            node::ros2::RosPublisher::declare(session, &graph, id, fq, key, ty, qos)
+        };
         let pubs = (
-            node::ros2::RosPublisher::declare::<LaserScan>(
-                session,
-                &graph,
-                1,
-                &n.scan,
-                i.scan_key(),
-                SCAN_QOS,
-            )?,
-            node::ros2::RosPublisher::declare::<Odometry>(
-                session,
-                &graph,
-                2,
-                &n.odom,
-                i.odom_key(),
-                ODOM_QOS,
-            )?,
-            node::ros2::RosPublisher::declare::<Path>(
-                session,
-                &graph,
-                3,
-                &n.plan,
-                i.plan_key(),
-                PLAN_QOS,
-            )?,
-            node::ros2::RosPublisher::declare_velocity(
-                session,
-                &graph,
-                4,
-                &n.expert,
-                &i.expert_key(),
-                i.stamped,
-            )?,
+            declare(1, &n.scan, i.scan_key(), ros_type::<LaserScan>(), SCAN_QOS)?,
+            declare(2, &n.odom, i.odom_key(), ros_type::<Odometry>(), ODOM_QOS)?,
+            declare(3, &n.plan, i.plan_key(), ros_type::<Path>(), PLAN_QOS)?,
+            declare(4, &n.expert, i.expert_key(), i.velocity_type(), COMMAND_QOS)?,
         );
         let malformed = Arc::new(AtomicU64::new(0));
         let mut subs = Vec::new();
@@ -956,6 +940,7 @@ impl Link {
         let node_token = node::ros2::declare_token(session, &graph.token())?;
         Ok(Link::Ros(Box::new(RosLink {
             interface: i,
+            range_max,
             scan: pubs.0,
             odom: pubs.1,
             plan: pubs.2,
@@ -1004,11 +989,11 @@ impl Link {
                 )
             }
             Link::Ros(r) => {
-                let [s, o, plan_msg] = ros_messages(world, stamp_us);
+                let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
+                let [s, o, plan_msg] = ros_messages(world, r.range_max, stamp);
                 r.scan.put(s).map_err(BodyError::Publish)?;
                 r.odom.put(o).map_err(BodyError::Publish)?;
                 r.plan.put(plan_msg).map_err(BodyError::Publish)?;
-                let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
                 let expert = r
                     .interface
                     .encode_velocity(a_e.v, a_e.w, stamp, "base_link");
@@ -1023,46 +1008,41 @@ impl Link {
 /// them out), odometry in the `odom` frame (the simulator's pose is exact:
 /// map and odom coincide), and the global path from the robot's closest
 /// point on, as Nav2's planner publishes a plan from the robot's pose.
-fn ros_messages(world: &World, stamp_us: u64) -> [Vec<u8>; 3] {
+fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> [Vec<u8>; 3] {
     use ros2_wire::msgs::{
         Header, LaserScan, Odometry, Path, PoseStamped, Quaternion, RosMessage, Twist as RosTwist,
     };
-    let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
     let header = |frame: &str| Header {
         stamp,
         frame_id: frame.into(),
     };
-    let [scan, odom, _] = world.sensor_messages(0, stamp_us);
-    let (Message::Scan(scan), Message::Odometry(odom)) = (scan, odom) else {
-        unreachable!("sensor_messages gives a scan, then odometry")
-    };
-    let n = scan.ranges.len();
-    let inc = std::f64::consts::TAU / n as f64;
+    let ranges = world.scan();
+    let n = ranges.len();
     let laser = LaserScan {
         header: header("base_scan"),
         angle_min: protocol::observation::beam_angle(0, n) as f32,
         angle_max: protocol::observation::beam_angle(n - 1, n) as f32,
-        angle_increment: inc as f32,
+        angle_increment: (std::f64::consts::TAU / n as f64) as f32,
         time_increment: 0.0,
         scan_time: 0.0,
         range_min: 0.0,
-        range_max: scan.range_max,
-        ranges: scan.ranges,
+        range_max,
+        ranges: ranges.to_vec(),
         intensities: vec![],
     };
+    let robot = world.planner_input();
     let mut o = Odometry {
         header: header("odom"),
         child_frame_id: "base_link".into(),
         ..Default::default()
     };
-    o.pose.pose.position.x = odom.pose[0];
-    o.pose.pose.position.y = odom.pose[1];
-    o.pose.pose.orientation = Quaternion::yaw(odom.pose[2]);
-    o.twist.twist = RosTwist::planar(odom.velocity[0], odom.velocity[1]);
+    o.pose.pose.position.x = robot.pose.x;
+    o.pose.pose.position.y = robot.pose.y;
+    o.pose.pose.orientation = Quaternion::yaw(robot.pose.theta);
+    o.twist.twist = RosTwist::planar(robot.vel.v, robot.vel.w);
     let plan = Path {
         header: header("odom"),
-        poses: world
-            .planner_input()
+        poses: robot
             .path
             .iter()
             .map(|p| {

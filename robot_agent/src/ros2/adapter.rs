@@ -41,9 +41,9 @@ use protocol::{CommandSource, Odometry as TetherOdometry, Scan, Twist as TetherT
 use ros2_wire::keys::{Attachment, AttachmentError};
 use ros2_wire::msgs::{
     CdrError, DiagnosticArray, DiagnosticStatus, Header, KeyValue, LaserScan, Odometry, Path,
-    RosMessage, TfMessage, Time, Twist, TwistStamped,
+    RosMessage, RosType, TfMessage, Time, ros_type,
 };
-use ros2_wire::nav2::{HashMismatch, Interface, check_hash};
+use ros2_wire::nav2::{HashMismatch, Interface, check_hash_of, velocity_from_cdr};
 use std::time::Duration;
 
 /// Which of the agent's sensor subscriptions a sample came on (the
@@ -180,10 +180,23 @@ impl RosAgent {
         payload: &[u8],
         attachment: Option<&[u8]>,
     ) -> Result<T, RosInputError> {
+        self.check_as(key, payload, attachment, ros_type::<T>(), T::from_cdr)
+    }
+
+    /// The attachment, `ty`'s hash on the key, then `decode`; refused (and
+    /// counted) at the first that fails.
+    fn check_as<R>(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+        ty: RosType,
+        decode: impl FnOnce(&[u8]) -> Result<R, CdrError>,
+    ) -> Result<R, RosInputError> {
         let checked = (|| {
             Attachment::decode(attachment.ok_or(AttachmentError::Missing)?)?;
-            check_hash::<T>(key)?;
-            Ok(T::from_cdr(payload)?)
+            check_hash_of(key, ty)?;
+            Ok(decode(payload)?)
         })();
         checked.map_err(|e| self.refuse(e))
     }
@@ -328,13 +341,13 @@ impl RosAgent {
         attachment: Option<&[u8]>,
         now: Duration,
     ) -> Result<TetherTwist, RosInputError> {
-        let (v, w) = if self.cfg.interface.stamped {
-            let t: TwistStamped = self.check(key, payload, attachment)?;
-            (t.twist.linear.x, t.twist.angular.z)
-        } else {
-            let t: Twist = self.check(key, payload, attachment)?;
-            (t.linear.x, t.angular.z)
-        };
+        let (stamped, ty) = (
+            self.cfg.interface.stamped,
+            self.cfg.interface.velocity_type(),
+        );
+        let (v, w) = self.check_as(key, payload, attachment, ty, |b| {
+            velocity_from_cdr(stamped, b)
+        })?;
         if let Some(wp) = self.waypoint(now) {
             self.agent.on_waypoint(wp, now);
         }
@@ -411,7 +424,7 @@ mod tests {
     use crate::AgentConfig;
     use protocol::observation::ObservationLayout;
     use protocol::{ActReply, ActStatus, Message};
-    use ros2_wire::msgs::{PoseStamped, Quaternion};
+    use ros2_wire::msgs::{PoseStamped, Quaternion, Twist, TwistStamped};
     use ros2_wire::nav2::{Topics, any_hash};
 
     fn ms(n: u64) -> Duration {
@@ -436,6 +449,17 @@ mod tests {
                 hardware_id: "r1".into(),
             },
         )
+    }
+
+    /// A sample on `key` with a good attachment, at `now`.
+    fn send(
+        r: &mut RosAgent,
+        input: Input,
+        key: &str,
+        cdr: Vec<u8>,
+        now: Duration,
+    ) -> Result<(), RosInputError> {
+        r.on_sensor(input, key, &cdr, Some(&att()), now)
     }
 
     fn att() -> Vec<u8> {
@@ -503,27 +527,20 @@ mod tests {
 
     fn feed(r: &mut RosAgent, now: Duration) {
         let i = r.cfg.interface.clone();
-        r.on_sensor(
-            Input::Scan,
-            &i.scan_key(),
-            &laser(720).to_cdr(),
-            Some(&att()),
-            now,
-        )
-        .unwrap();
-        r.on_sensor(
+        send(r, Input::Scan, &i.scan_key(), laser(720).to_cdr(), now).unwrap();
+        send(
+            r,
             Input::Odometry,
             &i.odom_key(),
-            &odom(0.0, 0.0, 0.0).to_cdr(),
-            Some(&att()),
+            odom(0.0, 0.0, 0.0).to_cdr(),
             now,
         )
         .unwrap();
-        r.on_sensor(
+        send(
+            r,
             Input::Plan,
             &i.plan_key(),
-            &plan("odom", &straight()).to_cdr(),
-            Some(&att()),
+            plan("odom", &straight()).to_cdr(),
             now,
         )
         .unwrap();
@@ -586,42 +603,42 @@ mod tests {
         feed(&mut r, ms(0));
         let i = r.cfg.interface.clone();
         assert!((r.waypoint(ms(0)).unwrap()[0] - 3.1).abs() < 1e-9);
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Odometry,
             &i.odom_key(),
-            &odom(2.0, 0.1, 0.0).to_cdr(),
-            Some(&att()),
+            odom(2.0, 0.1, 0.0).to_cdr(),
             ms(100),
         )
         .unwrap();
         // (5.0, 0) is already 3.0017 m from (2.0, 0.1).
         assert!((r.waypoint(ms(100)).unwrap()[0] - 5.0).abs() < 1e-9);
         // Near the end: the plan's last point.
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Odometry,
             &i.odom_key(),
-            &odom(8.0, 0.0, 0.0).to_cdr(),
-            Some(&att()),
+            odom(8.0, 0.0, 0.0).to_cdr(),
             ms(200),
         )
         .unwrap();
         assert!((r.waypoint(ms(200)).unwrap()[0] - 10.0).abs() < 1e-9);
         assert_eq!(r.waypoint(ms(1001)), None, "older than plan_stale_after");
         // An empty plan clears it.
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Plan,
             &i.plan_key(),
-            &plan("odom", &straight()).to_cdr(),
-            Some(&att()),
+            plan("odom", &straight()).to_cdr(),
             ms(1100),
         )
         .unwrap();
         assert!(r.waypoint(ms(1100)).is_some());
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Plan,
             &i.plan_key(),
-            &plan("odom", &[]).to_cdr(),
-            Some(&att()),
+            plan("odom", &[]).to_cdr(),
             ms(1200),
         )
         .unwrap();
@@ -657,45 +674,33 @@ mod tests {
             .unwrap_err();
         assert!(matches!(e, RosInputError::Cdr(_)), "{e}");
         // Zero beams; angle fields that do not describe the beams.
-        let e = r
-            .on_sensor(
-                Input::Scan,
-                &i.scan_key(),
-                &laser(0).to_cdr(),
-                Some(&att()),
-                ms(1),
-            )
-            .unwrap_err();
+        let e = send(&mut r, Input::Scan, &i.scan_key(), laser(0).to_cdr(), ms(1)).unwrap_err();
         assert!(matches!(e, RosInputError::Scan(ScanError::Empty)), "{e}");
         let mut m = laser(720);
         m.angle_increment *= 2.0;
-        let e = r
-            .on_sensor(Input::Scan, &i.scan_key(), &m.to_cdr(), Some(&att()), ms(1))
-            .unwrap_err();
+        let e = send(&mut r, Input::Scan, &i.scan_key(), m.to_cdr(), ms(1)).unwrap_err();
         assert!(
             matches!(e, RosInputError::Scan(ScanError::Mismatch { .. })),
             "{e}"
         );
         // NaN odometry; a plan in the map frame.
-        let e = r
-            .on_sensor(
-                Input::Odometry,
-                &i.odom_key(),
-                &odom(f64::NAN, 0.0, 0.0).to_cdr(),
-                Some(&att()),
-                ms(1),
-            )
-            .unwrap_err();
+        let e = send(
+            &mut r,
+            Input::Odometry,
+            &i.odom_key(),
+            odom(f64::NAN, 0.0, 0.0).to_cdr(),
+            ms(1),
+        )
+        .unwrap_err();
         assert_eq!(e, RosInputError::NotFinite("odometry"));
-        let e = r
-            .on_sensor(
-                Input::Plan,
-                &i.plan_key(),
-                &plan("map", &straight()).to_cdr(),
-                Some(&att()),
-                ms(1),
-            )
-            .unwrap_err();
+        let e = send(
+            &mut r,
+            Input::Plan,
+            &i.plan_key(),
+            plan("map", &straight()).to_cdr(),
+            ms(1),
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("no transform"), "{e}");
         // A TwistStamped's hash where Twist is configured.
         let e = r
@@ -763,11 +768,11 @@ mod tests {
         .unwrap();
         // Straight "north" in the map from the odom origin: straight ahead (+x) in odom.
         let north: Vec<[f64; 2]> = (0..=100).map(|k| [1.0, 2.0 + 0.1 * k as f64]).collect();
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Plan,
             &i.plan_key(),
-            &plan("map", &north).to_cdr(),
-            Some(&att()),
+            plan("map", &north).to_cdr(),
             ms(2),
         )
         .unwrap();
@@ -784,11 +789,11 @@ mod tests {
             ms(1),
         )
         .unwrap();
-        r.on_sensor(
+        send(
+            &mut r,
             Input::Plan,
             &i.plan_key(),
-            &plan("map", &north).to_cdr(),
-            Some(&att()),
+            plan("map", &north).to_cdr(),
             ms(2),
         )
         .unwrap();

@@ -8,10 +8,11 @@
 //!    rounds. The figure is the time from the body's last publication of a
 //!    step (the expert's command) to the command's arrival, percentiles
 //!    over every step, beside the control period.
-//! 2. **The agent's own work per step**, in this process: decoding a step's
-//!    messages and making the observation's inputs, Tether's binary messages
-//!    against the ROS ones (CDR decoding, the LaserScan resampled to 720
-//!    beams, the waypoint chosen from a 60-point plan, the Twist encoded).
+//! 2. **The agent's own work per step**, in this process, through the
+//!    agent's code: Tether's binary messages into its decision core, against
+//!    the ROS ones through the ROS adapter (attachment and hash checks, CDR
+//!    decoding, the LaserScan resampled to 720 beams, the waypoint chosen
+//!    from a 60-point plan, the Twist encoded).
 //!
 //! A command, not a test: `cargo build -p server -p sim_worker -p
 //! robot_agent -p system_tests --bins`, `source scripts/venv.sh`, then
@@ -19,10 +20,13 @@
 //! way). Processes are on loopback and stop with it.
 
 use clap::Parser;
-use protocol::waypoint::{self, WaypointRule};
+use protocol::waypoint::WaypointRule;
 use protocol::{CommandSource, Message};
-use robot_agent::ros2::scan::resample;
+use robot_agent::ros2::adapter::{Input, RosAgent, RosConfig};
+use robot_agent::{Agent, AgentConfig};
+use ros2_wire::keys::Attachment;
 use ros2_wire::msgs::{LaserScan, Odometry, Path, PoseStamped, Quaternion, RosMessage, Twist};
+use ros2_wire::nav2::{Interface, Topics};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -99,44 +103,42 @@ fn round(dir: &std::path::Path, server_ep: &str, ros: bool, a: &Args, tag: &str)
         .collect()
 }
 
-/// One step's messages as a robot publishes them: a 720-beam scan,
-/// odometry, a 60-point plan, the expert's command.
+/// One step's messages as a robot publishes them (a 720-beam scan,
+/// odometry, a waypoint or a 60-point plan, the expert's command) through
+/// the agent's own code: Tether's messages decoded into [`Agent`], the ROS
+/// ones through [`RosAgent`] (attachment and hash checks, CDR, the scan
+/// resampled, the waypoint chosen), then the command encoded. The plan comes
+/// every step here (Nav2 sends it at 1 Hz): an upper bound.
 fn per_step_work(iterations: usize) -> (f64, f64) {
     let ranges: Vec<f32> = (0..720).map(|i| 0.5 + (i % 37) as f32 * 0.1).collect();
-    let tether_msgs: Vec<Vec<u8>> = vec![
-        Message::Scan(protocol::Scan {
+    let encode = |m: Message| m.encode().expect("a valid message");
+    let expert = protocol::Twist {
+        seq: 1,
+        stamp_us: 0,
+        v: 0.5,
+        w: 0.1,
+        source: CommandSource::Planner,
+        reason: String::new(),
+    };
+    let tether_msgs = [
+        encode(Message::Scan(protocol::Scan {
             seq: 1,
             stamp_us: 0,
             range_max: 3.5,
             ranges: ranges.clone(),
-        })
-        .encode()
-        .unwrap(),
-        Message::Odometry(protocol::Odometry {
+        })),
+        encode(Message::Odometry(protocol::Odometry {
             seq: 1,
             stamp_us: 0,
-            pose: [1.0, 2.0, 0.3],
+            pose: [1.0, 0.0, 0.3],
             velocity: [0.5, 0.1],
-        })
-        .encode()
-        .unwrap(),
-        Message::Waypoint(protocol::Waypoint {
+        })),
+        encode(Message::Waypoint(protocol::Waypoint {
             seq: 1,
             stamp_us: 0,
             position: [4.0, 2.0],
-        })
-        .encode()
-        .unwrap(),
-        Message::Twist(protocol::Twist {
-            seq: 1,
-            stamp_us: 0,
-            v: 0.5,
-            w: 0.1,
-            source: CommandSource::Planner,
-            reason: String::new(),
-        })
-        .encode()
-        .unwrap(),
+        })),
+        encode(Message::Twist(expert.clone())),
     ];
     let n = ranges.len();
     let inc = std::f32::consts::TAU / n as f32;
@@ -165,49 +167,62 @@ fn per_step_work(iterations: usize) -> (f64, f64) {
     }
     .to_cdr();
     let twist = Twist::planar(0.5, 0.1).to_cdr();
+    let att = Attachment {
+        sequence: 1,
+        timestamp_ns: 0,
+        gid: [1; 16],
+    }
+    .encode();
+    let now = Duration::from_millis(1);
 
+    let mut agent = Agent::new(AgentConfig::new("r1", "m"));
     let t = Instant::now();
-    let mut sink = 0.0f64;
+    let mut sink = 0usize;
     for _ in 0..iterations {
         for m in &tether_msgs {
-            if let Ok(Message::Scan(s)) = Message::decode(m) {
-                sink += s.ranges[7] as f64;
+            match Message::decode(m) {
+                Ok(Message::Scan(s)) => agent.on_scan(s, now).expect("720 beams"),
+                Ok(Message::Odometry(o)) => agent.on_odometry(o, now),
+                Ok(Message::Waypoint(w)) => agent.on_waypoint(w.position, now),
+                Ok(Message::Twist(e)) => sink += e.seq as usize,
+                other => panic!("the benchmark's own messages decode: {other:?}"),
             }
         }
-        let out = Message::Twist(protocol::Twist {
-            seq: 1,
-            stamp_us: 0,
-            v: 0.4,
-            w: 0.0,
-            source: CommandSource::Policy,
-            reason: String::new(),
-        })
-        .encode()
-        .unwrap();
-        sink += out.len() as f64;
+        sink += encode(Message::Twist(expert.clone())).len();
     }
     let tether = t.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+
+    let iface = Interface::new(0, "/", &Topics::default(), false).expect("Nav2's names");
+    let mut ros = RosAgent::new(
+        Agent::new(AgentConfig::new("r1", "m")),
+        RosConfig {
+            interface: iface.clone(),
+            rule: WaypointRule::PAPER,
+            plan_stale_after: Duration::from_secs(3),
+            base_frame: "base_link".into(),
+            hardware_id: "r1".into(),
+        },
+    );
+    let keys = [
+        (Input::Scan, iface.scan_key(), &scan),
+        (Input::Odometry, iface.odom_key(), &odom),
+        (Input::Plan, iface.plan_key(), &plan),
+    ];
+    let expert_key = iface.expert_key();
     let t = Instant::now();
     for _ in 0..iterations {
-        let s = LaserScan::from_cdr(&scan).unwrap();
-        let r = resample(&s, 720, 3.5).unwrap();
-        let o = Odometry::from_cdr(&odom).unwrap();
-        let p = Path::from_cdr(&plan).unwrap();
-        let points: Vec<[f64; 2]> = p
-            .poses
-            .iter()
-            .map(|q| [q.pose.position.x, q.pose.position.y])
-            .collect();
-        let pos = [o.pose.pose.position.x, o.pose.pose.position.y];
-        let (i, _) = waypoint::track(&points, 0, pos);
-        let wp = waypoint::choose(&points[i..], pos, WaypointRule::PAPER, points[59]);
-        let e = Twist::from_cdr(&twist).unwrap();
-        let out = Twist::planar(e.linear.x, e.angular.z).to_cdr();
-        sink += r[7] as f64 + wp[0] + out.len() as f64;
+        for (input, key, payload) in &keys {
+            ros.on_sensor(*input, key, payload, Some(&att), now)
+                .expect("the benchmark's own samples are good");
+        }
+        let e = ros
+            .on_expert(&expert_key, &twist, Some(&att), now)
+            .expect("a good expert command");
+        sink += ros.command(&e, ros2_wire::msgs::Time::default()).len();
     }
-    let ros = t.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+    let ros_us = t.elapsed().as_secs_f64() * 1e6 / iterations as f64;
     std::hint::black_box(sink);
-    (tether, ros)
+    (tether, ros_us)
 }
 
 fn main() {
@@ -263,7 +278,7 @@ fn main() {
         r[2] - t[2]
     );
     println!(
-        "the agent's per-step work in one process (decode, resample, waypoint, encode), {} iterations: Tether {tw:.1} µs, ROS {rw:.1} µs, ROS − Tether {:+.1} µs",
+        "the agent's per-step work in one process (its own code: decode, checks, resample, waypoint, encode), {} iterations: Tether {tw:.1} µs, ROS {rw:.1} µs, ROS − Tether {:+.1} µs",
         a.iterations,
         rw - tw
     );
