@@ -776,6 +776,9 @@ impl Body {
     }
 }
 
+/// How often the body, as a Nav2 robot, publishes its plan (s, simulated).
+const PLAN_PERIOD_S: f64 = 1.0;
+
 /// A command the body received: Tether's carry a step and a source, ROS's
 /// neither.
 #[derive(Debug, Clone)]
@@ -804,6 +807,8 @@ struct RosLink {
     interface: ros2_wire::nav2::Interface,
     /// The LiDAR's range (the LaserScan's range_max).
     range_max: f32,
+    /// When (simulated time) the last plan was published.
+    plan_at: Option<f64>,
     scan: node::ros2::RosPublisher,
     odom: node::ros2::RosPublisher,
     plan: node::ros2::RosPublisher,
@@ -941,6 +946,7 @@ impl Link {
         Ok(Link::Ros(Box::new(RosLink {
             interface: i,
             range_max,
+            plan_at: None,
             scan: pubs.0,
             odom: pubs.1,
             plan: pubs.2,
@@ -990,10 +996,20 @@ impl Link {
             }
             Link::Ros(r) => {
                 let stamp = ros2_wire::nav2::time_from_ns(stamp_us as i64 * 1000);
-                let [s, o, plan_msg] = ros_messages(world, r.range_max, stamp);
+                let [s, o] = ros_messages(world, r.range_max, stamp);
                 r.scan.put(s).map_err(BodyError::Publish)?;
                 r.odom.put(o).map_err(BodyError::Publish)?;
-                r.plan.put(plan_msg).map_err(BodyError::Publish)?;
+                // The plan at Nav2's rate (its default behaviour tree replans
+                // at 1 Hz), in simulated time; again at each episode's start.
+                let t = world.time();
+                if r.plan_at
+                    .is_none_or(|at| t < at || t - at >= PLAN_PERIOD_S - 1e-9)
+                {
+                    r.plan
+                        .put(plan_message(world, stamp))
+                        .map_err(BodyError::Publish)?;
+                    r.plan_at = Some(t);
+                }
                 let expert = r
                     .interface
                     .encode_velocity(a_e.v, a_e.w, stamp, "base_link");
@@ -1005,13 +1021,10 @@ impl Link {
 
 /// The world's sensors as a Nav2 robot publishes them: its LiDAR as a
 /// LaserScan (its beams over 360° from -pi, as protocol's observation lays
-/// them out), odometry in the `odom` frame (the simulator's pose is exact:
-/// map and odom coincide), and the global path from the robot's closest
-/// point on, as Nav2's planner publishes a plan from the robot's pose.
-fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> [Vec<u8>; 3] {
-    use ros2_wire::msgs::{
-        Header, LaserScan, Odometry, Path, PoseStamped, Quaternion, RosMessage, Twist as RosTwist,
-    };
+/// them out) and odometry in the `odom` frame (the simulator's pose is
+/// exact: map and odom coincide).
+fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> [Vec<u8>; 2] {
+    use ros2_wire::msgs::{Header, LaserScan, Odometry, Quaternion, RosMessage, Twist as RosTwist};
     let header = |frame: &str| Header {
         stamp,
         frame_id: frame.into(),
@@ -1040,14 +1053,26 @@ fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> 
     o.pose.pose.position.y = robot.pose.y;
     o.pose.pose.orientation = Quaternion::yaw(robot.pose.theta);
     o.twist.twist = RosTwist::planar(robot.vel.v, robot.vel.w);
-    let plan = Path {
-        header: header("odom"),
-        poses: robot
+    [laser.to_cdr(), o.to_cdr()]
+}
+
+/// The global path from the robot's closest point on, in `odom`, as Nav2's
+/// planner publishes a plan from the robot's pose.
+fn plan_message(world: &World, stamp: ros2_wire::msgs::Time) -> Vec<u8> {
+    use ros2_wire::msgs::{Header, Path, PoseStamped, RosMessage};
+    let header = Header {
+        stamp,
+        frame_id: "odom".into(),
+    };
+    Path {
+        header: header.clone(),
+        poses: world
+            .planner_input()
             .path
             .iter()
             .map(|p| {
                 let mut s = PoseStamped {
-                    header: header("odom"),
+                    header: header.clone(),
                     ..Default::default()
                 };
                 s.pose.position.x = p.x;
@@ -1055,6 +1080,6 @@ fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> 
                 s
             })
             .collect(),
-    };
-    [laser.to_cdr(), o.to_cdr(), plan.to_cdr()]
+    }
+    .to_cdr()
 }
