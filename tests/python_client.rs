@@ -56,3 +56,64 @@ fn the_python_example_gets_a_certified_action() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("'error': 404"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `server bench-act` runs every party as its own process: the bare zenoh
+/// echo, Tether's server and the Python reference (server/src/bench/act_peer.py),
+/// each answering every query of one sequential and one concurrent phase with
+/// a decodable reply; the server's CPU per act is measured from its threads.
+#[test]
+fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
+    let ort = ort_dylib();
+    let python = std::env::var("TETHER_PYTHON").expect("TETHER_PYTHON (use bash scripts/test.sh)");
+    let dir = temp_dir("bench-act");
+    write_model(&dir.join("models"), "bench", 5);
+    let out = Command::new(bin("server"))
+        .env("ORT_DYLIB_PATH", &ort)
+        .env("TETHER_PYTHON", &python)
+        .args(["bench-act", "--queries", "60", "--clients", "3"])
+        .arg("--model")
+        .arg(dir.join("models/bench/1/model.onnx"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap();
+    let phases = json["phases"].as_array().unwrap();
+    let seen: Vec<(String, u64)> = phases
+        .iter()
+        .map(|p| {
+            (
+                p["name"].as_str().unwrap().to_string(),
+                p["clients"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let want = [
+        ("bare get", 1),
+        ("tether", 1),
+        ("python", 1),
+        ("tether", 3),
+        ("python", 3),
+    ];
+    assert_eq!(
+        seen,
+        want.map(|(n, k)| (n.to_string(), k)).to_vec(),
+        "{stdout}"
+    );
+    for p in phases {
+        assert_eq!(p["errors"], 0, "{p}");
+        assert_eq!(p["latency"]["n"], 60, "{p}");
+        let cpu = p["server_cpu_us"].as_f64().unwrap();
+        assert!(cpu > 0.0 && cpu.is_finite(), "{p}");
+    }
+    // Tether's server reports its batches; 60 queries were run in some.
+    assert!(phases[1]["mean_batch"].as_f64().unwrap() >= 1.0);
+    assert_eq!(json["query_bytes"], 11_576);
+    assert!(json["per_core_vs_python"].as_f64().unwrap() > 0.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,6 +1,6 @@
 //! ONNX export of a trained actor, written from Rust with standard ONNX ops only
 //! (opset 17): observation [N, H*beams + 5] in, action [N, 2] out. The sector
-//! min-pool, the unfolded convolutions, the GRU (unrolled over the window), the
+//! min-pool, the unfolded convolutions, the GRU (ONNX's GRU operator), the
 //! embeddings and the tanh-scaled head are spelled out node by node, so the file
 //! runs in onnxruntime from Rust (`ort`) or Python unchanged.
 //!
@@ -103,16 +103,6 @@ impl Graph {
         t.data_type = DataType::INT64 as i32;
         t.dims = vec![data.len() as i64];
         t.raw_data = data.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.inits.push(t);
-        name
-    }
-
-    fn scalar_i64(&mut self, hint: &str, v: i64) -> String {
-        let name = self.fresh(hint);
-        let mut t = TensorProto::new();
-        t.name = name.clone();
-        t.data_type = DataType::INT64 as i32;
-        t.raw_data = v.to_le_bytes().to_vec();
         self.inits.push(t);
         name
     }
@@ -221,67 +211,44 @@ fn encoder_graph(g: &mut Graph, enc: &Encoder, cfg: &NetConfig) -> Result<String
     let x = g.relu(&x);
     let seq = g.reshape(&x, &[-1, h, cfg.scan_features as i64]); // [N, H, F]
 
-    // GRU unrolled over the window, candle's gate order (r, z, n) and
-    // n = tanh(W_in x + b_in + r * (W_hn h + b_hn)).
-    let gru = enc.gru_weights()?;
+    // The GRU as ONNX's one GRU node (a single kernel in onnxruntime, where
+    // unrolled it was ~15 nodes per frame, each paying the runtime's per-node
+    // cost). candle's GRU is n = tanh(W_in x + b_in + r * (W_hn h + b_hn)),
+    // ONNX's `linear_before_reset = 1`; h' = z h + (1 - z) n in both. ONNX
+    // orders the gates (z, r, h) where candle has (r, z, n): the weight rows
+    // and biases are reordered.
+    let (w_ih, w_hh, b_ih, b_hh) = enc.gru_weights()?;
     let hid = cfg.gru_hidden;
-    let w_ih = g.tensor_init("gru_w_ih", &gru.0)?;
-    let w_hh = g.tensor_init("gru_w_hh", &gru.1)?;
-    let b_ih = g.tensor_init("gru_b_ih", &gru.2)?;
-    let b_hh = g.tensor_init("gru_b_hh", &gru.3)?;
-    let one = g.f32_init("one", &[1], &[1.0]);
-    let mut state: Option<String> = None;
-    for t in 0..cfg.history {
-        let ti = g.scalar_i64("t", t as i64);
-        let xt = g.node("Gather", &[&seq, &ti], vec![attr_int("axis", 1)], "x_t"); // [N, F]
-        let gi = g.node(
-            "Gemm",
-            &[&xt, &w_ih, &b_ih],
-            vec![attr_int("transB", 1)],
-            "gi",
-        ); // [N, 3G]
-        let gh = match &state {
-            Some(hp) => g.node(
-                "Gemm",
-                &[hp, &w_hh, &b_hh],
-                vec![attr_int("transB", 1)],
-                "gh",
-            ),
-            None => b_hh.clone(), // h_0 = 0: W_hh h_0 + b_hh = b_hh (broadcast)
-        };
-        let part = |g: &mut Graph, x: &str, k: usize| {
-            if state.is_none() && x == b_hh {
-                // b_hh is 1-D: slice along axis 0.
-                let s = g.i64_init("start", &[(k * hid) as i64]);
-                let e = g.i64_init("end", &[((k + 1) * hid) as i64]);
-                let a = g.i64_init("axis", &[0]);
-                g.node("Slice", &[x, &s, &e, &a], vec![], "gate")
-            } else {
-                g.slice1(x, k * hid, (k + 1) * hid)
-            }
-        };
-        let (ir, iz, inn) = (part(g, &gi, 0), part(g, &gi, 1), part(g, &gi, 2));
-        let (hr, hz, hn) = (part(g, &gh, 0), part(g, &gh, 1), part(g, &gh, 2));
-        let r = g.node("Add", &[&ir, &hr], vec![], "r_in");
-        let r = g.node("Sigmoid", &[&r], vec![], "r");
-        let z = g.node("Add", &[&iz, &hz], vec![], "z_in");
-        let z = g.node("Sigmoid", &[&z], vec![], "z");
-        let rh = g.node("Mul", &[&r, &hn], vec![], "r_hn");
-        let nn = g.node("Add", &[&inn, &rh], vec![], "n_in");
-        let nn = g.node("Tanh", &[&nn], vec![], "n");
-        // h' = z h + (1 - z) n
-        let omz = g.node("Sub", &[&one, &z], vec![], "one_minus_z");
-        let keep = g.node("Mul", &[&omz, &nn], vec![], "new_part");
-        let next = match &state {
-            Some(hp) => {
-                let zh = g.node("Mul", &[&z, hp], vec![], "z_h");
-                g.node("Add", &[&zh, &keep], vec![], "h")
-            }
-            None => keep,
-        };
-        state = Some(next);
-    }
-    let h_t = state.expect("history >= 1");
+    let zrn = |t: &Tensor| -> Result<Vec<f32>, ExportError> {
+        let v = t.flatten_all()?.to_vec1::<f32>()?;
+        let rows = v.len() / (3 * hid); // values per gate
+        let gate = |k: usize| v[k * rows * hid..(k + 1) * rows * hid].to_vec();
+        Ok([gate(1), gate(0), gate(2)].concat())
+    };
+    let features = cfg.scan_features;
+    let w = g.f32_init("gru_w", &[1, 3 * hid, features], &zrn(&w_ih)?);
+    let r = g.f32_init("gru_r", &[1, 3 * hid, hid], &zrn(&w_hh)?);
+    let bias = [zrn(&b_ih)?, zrn(&b_hh)?].concat();
+    let bias = g.f32_init("gru_b", &[1, 6 * hid], &bias);
+    let seq_t = g.node(
+        "Transpose",
+        &[&seq],
+        vec![attr_ints("perm", &[1, 0, 2])],
+        "seq_first",
+    ); // [H, N, F]
+    let mut gru = NodeProto::new();
+    gru.op_type = "GRU".into();
+    gru.name = g.fresh("gru");
+    gru.input = vec![seq_t, w, r, bias];
+    let h_last = g.fresh("gru_h");
+    // Y (every step's state) is not needed: only Y_h, the last.
+    gru.output = vec![String::new(), h_last.clone()];
+    gru.attribute = vec![
+        attr_int("hidden_size", hid as i64),
+        attr_int("linear_before_reset", 1),
+    ];
+    g.nodes.push(gru);
+    let h_t = g.reshape(&h_last, &[-1, hid as i64]); // [1, N, G] -> [N, G]
 
     // Embeddings and the head.
     let v = g.linear(&vel, enc.vel(), "vel")?;
@@ -452,10 +419,10 @@ impl super::agent::Td3Oe {
     ) -> Result<Vec<u8>, ExportError> {
         let c = &self.cfg;
         let n = &self.net;
-        let output = if n.action_dim() == 2 {
-            PolicyOutput::Command
-        } else {
-            PolicyOutput::DwaParameters
+        let output = match (n.action_dim(), expert) {
+            (2, _) => PolicyOutput::Command,
+            (_, "teb") => PolicyOutput::TebParameters,
+            _ => PolicyOutput::DwaParameters,
         };
         let card = ModelCard {
             g_max: Some(c.g_max),

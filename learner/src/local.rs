@@ -20,8 +20,8 @@ use sim_worker::collector::{
     Sink, StepState,
 };
 use sim_worker::map::Map;
-use sim_worker::planner::applr::dwa_params_from;
-use sim_worker::planner::{Dwa, DwaParams, LocalPlanner, PlannerKind};
+use sim_worker::planner::PlannerKind;
+use sim_worker::planner::applr::TunedPlanner;
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;
@@ -40,32 +40,31 @@ pub struct LearnerBehaviour {
     /// Residual RL's radius: its warm-up actions stay inside it.
     rho: f32,
     /// APPLR's planner, run with the parameters its policy chooses.
-    dwa: Dwa,
-    base_dwa: DwaParams,
+    tuned: TunedPlanner,
 }
 
 impl LearnerBehaviour {
     pub fn new(
         method: Method,
+        expert: PlannerKind,
         cfg: &TrainConfig,
         initial: &Snapshot,
         weights: Receiver<Snapshot>,
         start_step: u64,
     ) -> Result<LearnerBehaviour, TrainError> {
-        let policy = Learner::new(method, cfg, 0)?;
+        let policy = Learner::new(method, expert, cfg, 0)?;
         policy.load_snapshot(initial)?;
         Ok(LearnerBehaviour {
             method,
             policy,
-            net: cfg.net_for(method),
+            net: cfg.net_for(method, expert),
             weights,
             version: start_step.saturating_sub(cfg.warmup_steps) / cfg.sync_every,
             warmup_steps: cfg.warmup_steps,
             policy_lag: cfg.policy_lag,
             sync_every: cfg.sync_every,
             rho: cfg.residual.rho as f32,
-            dwa: Dwa::new(cfg.world.planners.dwa.clone()),
-            base_dwa: cfg.world.planners.dwa.clone(),
+            tuned: TunedPlanner::new(expert, &cfg.world.planners),
         })
     }
 }
@@ -91,7 +90,7 @@ impl Behaviour for LearnerBehaviour {
     }
 
     fn episode_start(&mut self) {
-        self.dwa.reset();
+        self.tuned.reset();
     }
 
     fn act(
@@ -131,9 +130,8 @@ impl Behaviour for LearnerBehaviour {
                     Phase::Warmup => noise.uniform(),
                     Phase::Explore => noise.gaussian(&act(None)?, phase),
                 };
-                self.dwa.params = dwa_params_from(&params, &self.base_dwa);
                 Action {
-                    command: self.dwa.plan(&s.world.planner_input()).cmd,
+                    command: self.tuned.plan_with(&params, &s.world.planner_input()).cmd,
                     stored: params,
                 }
             }
@@ -201,16 +199,22 @@ impl<'p> LocalFeed<'p> {
         initial: Snapshot,
         progress: &'p mut dyn FnMut(u64, &str),
     ) -> Result<LocalFeed<'p>, TrainError> {
-        let net = cfg.net_for(method);
+        let net = cfg.net_for(method, expert);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(256);
         let (wtx, wrx) = std::sync::mpsc::channel();
         let cfg = cfg.clone();
         let thread = std::thread::Builder::new()
             .name("collector".into())
             .spawn(move || -> Result<(), CollectError> {
-                let mut behaviour =
-                    LearnerBehaviour::new(method, &cfg, &initial, wrx, collector.start_step)
-                        .map_err(CollectError::behaviour)?;
+                let mut behaviour = LearnerBehaviour::new(
+                    method,
+                    expert,
+                    &cfg,
+                    &initial,
+                    wrx,
+                    collector.start_step,
+                )
+                .map_err(CollectError::behaviour)?;
                 let mut c = Collector::new(
                     map,
                     cfg.world.clone(),

@@ -24,7 +24,7 @@ pub enum Method {
     Td3,
     /// Expert plus a bounded squashed-Gaussian residual, SAC-trained (Eq. 7–11).
     Residual,
-    /// TD3 choosing DWA's parameters every step.
+    /// TD3 choosing the planner's parameters (DWA's or TEB's) every step.
     Applr,
 }
 
@@ -41,14 +41,15 @@ impl Method {
 
 /// What a method trains: its networks' layout and its learner's settings.
 impl TrainConfig {
-    /// The network layout this method trains (APPLR's actor outputs the 8 DWA parameters).
-    pub fn net_for(&self, method: Method) -> NetConfig {
+    /// The network layout this method trains against `expert` (APPLR's actor
+    /// outputs that planner's 8 parameters).
+    pub fn net_for(&self, method: Method, expert: PlannerKind) -> NetConfig {
         let mut net = self.net.clone();
         let r = &self.world.robot;
         match (method, net.command_box) {
             (Method::Applr, _) => {
-                net.action_low = applr_low();
-                net.action_high = applr_high();
+                net.action_low = applr_low(expert);
+                net.action_high = applr_high(expert);
             }
             (Method::Td3oe | Method::Td3, CommandBox::Symmetric(m)) => {
                 net.action_low = vec![-m, -m];
@@ -92,8 +93,13 @@ pub enum Update {
 }
 
 impl Learner {
-    pub fn new(method: Method, cfg: &TrainConfig, seed: u64) -> Result<Learner, TrainError> {
-        let net = cfg.net_for(method);
+    pub fn new(
+        method: Method,
+        expert: PlannerKind,
+        cfg: &TrainConfig,
+        seed: u64,
+    ) -> Result<Learner, TrainError> {
+        let net = cfg.net_for(method, expert);
         Ok(match method {
             Method::Residual => Learner::Residual(Box::new(ResidualSac::new(
                 cfg.td3.clone(),

@@ -1098,12 +1098,13 @@ mod checkpoints {
     fn a_run_checkpoint_holds_learner_buffer_and_progress_and_survives_an_interrupted_swap() {
         use crate::method::{Learner, Method, Resumed};
         use crate::replay::{ReplayBuffer, Transition};
+        use sim_worker::planner::PlannerKind;
         let cfg = crate::config::TrainConfig {
             net: super::small_cfg(),
             ..Default::default()
         };
-        let net = cfg.net_for(Method::Td3oe);
-        let learner = Learner::new(Method::Td3oe, &cfg, 3).unwrap();
+        let net = cfg.net_for(Method::Td3oe, PlannerKind::Dwa);
+        let learner = Learner::new(Method::Td3oe, PlannerKind::Dwa, &cfg, 3).unwrap();
         let mut buffer = ReplayBuffer::new(net.pooled_dim(), 2, 16);
         let obs = vec![0.25f32; net.pooled_dim()];
         buffer
@@ -1162,7 +1163,8 @@ mod checkpoints {
         // A run checkpointed before the buffer moved into checkpoint/.
         std::fs::rename(run.replay(), run.file(artifacts::RunDir::REPLAY)).unwrap();
         let (_, old_layout, at_old) =
-            crate::train::starting_point(Method::Td3oe, &cfg, 3, &run, true).unwrap();
+            crate::train::starting_point(Method::Td3oe, PlannerKind::Dwa, &cfg, 3, &run, true)
+                .unwrap();
         assert_eq!((old_layout.len(), at_old), (1, at));
         std::fs::remove_dir_all(&run.path).ok();
     }

@@ -28,16 +28,6 @@ pub struct TrainRequest {
     pub map: Arc<Map>,
 }
 
-/// Checks what every run of `method` against `expert` needs.
-pub fn check_method(method: Method, expert: PlannerKind) -> Result<(), TrainError> {
-    if method == Method::Applr && expert != PlannerKind::Dwa {
-        return Err(TrainError::Config(
-            "APPLR tunes DWA's parameters: use --expert dwa".into(),
-        ));
-    }
-    Ok(())
-}
-
 /// Whether `dir` holds a complete checkpoint (putting back one whose swap a
 /// kill interrupted).
 pub fn has_checkpoint(dir: &RunDir) -> Result<bool, TrainError> {
@@ -50,12 +40,13 @@ pub fn has_checkpoint(dir: &RunDir) -> Result<bool, TrainError> {
 /// and the distributed hub both start here.
 pub fn starting_point(
     method: Method,
+    expert: PlannerKind,
     cfg: &TrainConfig,
     seed: u64,
     dir: &RunDir,
     resume: bool,
 ) -> Result<(Learner, ReplayBuffer, Resumed), TrainError> {
-    let net = cfg.net_for(method);
+    let net = cfg.net_for(method, expert);
     if resume && has_checkpoint(dir)? {
         let (learner, at) = Learner::load_checkpoint(method, &dir.checkpoint(), &net)?;
         // Runs checkpointed before the buffer moved into checkpoint/ keep it
@@ -67,7 +58,7 @@ pub fn starting_point(
         Ok((learner, buffer, at))
     } else {
         Ok((
-            Learner::new(method, cfg, seed)?,
+            Learner::new(method, expert, cfg, seed)?,
             ReplayBuffer::new(net.pooled_dim(), net.action_dim(), cfg.buffer),
             Resumed::default(),
         ))
@@ -92,9 +83,8 @@ pub fn train(
         map,
     } = req;
     cfg.validate()?;
-    check_method(method, expert)?;
     let dir = RunDir::create(out)?;
-    let (learner, buffer, start) = starting_point(method, &cfg, seed, &dir, resume)?;
+    let (learner, buffer, start) = starting_point(method, expert, &cfg, seed, &dir, resume)?;
     let writer = RunWriter::open(
         dir,
         &cfg,

@@ -264,39 +264,46 @@ fn residual_and_applr_exports_match_candle() {
     }
     assert!(max_diff <= 1e-5, "residual max diff {max_diff}");
 
-    // APPLR: 8 parameters out, within APPLR's ranges.
+    // APPLR: 8 parameters of DWA or of TEB out, within their ranges, the
+    // card saying which.
+    use sim_worker::planner::PlannerKind;
     let mut net8 = cfg.clone();
-    net8.action_low = sim_worker::planner::applr::applr_low();
-    net8.action_high = sim_worker::planner::applr::applr_high();
-    let cfg8 = Td3OeConfig {
-        expert_term: false,
-        ..Default::default()
-    };
-    let agent = Td3Oe::new(cfg8, net8.clone(), 13).unwrap();
-    let bytes = agent.export_onnx("applr", "dwa", 5).unwrap();
-    let mut s = Session::builder(env)
-        .unwrap()
-        .commit_from_memory(&bytes)
-        .unwrap();
-    assert_eq!(
-        s.metadata().unwrap().custom("output").as_deref(),
-        Some("dwa_parameters")
-    );
-    let x = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs)).unwrap();
-    let out = s.run(ort::inputs![INPUT => x]).unwrap();
-    let (shape, got) = out[OUTPUT].try_extract_tensor::<f32>().unwrap();
-    assert_eq!(
-        shape.iter().copied().collect::<Vec<i64>>(),
-        vec![n as i64, 8]
-    );
-    for i in 0..n {
-        let want = agent.act_pooled(&pooled[i]).unwrap();
-        for j in 0..8 {
-            assert!((want[j] - got[8 * i + j]).abs() <= 1e-5 * want[j].abs().max(1.0));
-            assert!(
-                got[8 * i + j] >= net8.action_low[j] - 1e-6
-                    && got[8 * i + j] <= net8.action_high[j] + 1e-6
-            );
+    for (planner, output) in [
+        (PlannerKind::Dwa, "dwa_parameters"),
+        (PlannerKind::Teb, "teb_parameters"),
+    ] {
+        net8.action_low = sim_worker::planner::applr::applr_low(planner);
+        net8.action_high = sim_worker::planner::applr::applr_high(planner);
+        let cfg8 = Td3OeConfig {
+            expert_term: false,
+            ..Default::default()
+        };
+        let agent = Td3Oe::new(cfg8, net8.clone(), 13).unwrap();
+        let bytes = agent.export_onnx("applr", planner.name(), 5).unwrap();
+        let mut s = Session::builder(env)
+            .unwrap()
+            .commit_from_memory(&bytes)
+            .unwrap();
+        assert_eq!(
+            s.metadata().unwrap().custom("output").as_deref(),
+            Some(output)
+        );
+        let x = ort::value::Tensor::from_array(([n, cfg.obs_dim()], obs.clone())).unwrap();
+        let out = s.run(ort::inputs![INPUT => x]).unwrap();
+        let (shape, got) = out[OUTPUT].try_extract_tensor::<f32>().unwrap();
+        assert_eq!(
+            shape.iter().copied().collect::<Vec<i64>>(),
+            vec![n as i64, 8]
+        );
+        for i in 0..n {
+            let want = agent.act_pooled(&pooled[i]).unwrap();
+            for j in 0..8 {
+                assert!((want[j] - got[8 * i + j]).abs() <= 1e-5 * want[j].abs().max(1.0));
+                assert!(
+                    got[8 * i + j] >= net8.action_low[j] - 1e-6
+                        && got[8 * i + j] <= net8.action_high[j] + 1e-6
+                );
+            }
         }
     }
     // An 8-output actor cannot carry the expert term (it compares commands).

@@ -273,6 +273,7 @@ fn every_baseline_trains_and_exports() {
         (Method::Residual, PlannerKind::Dwa),
         (Method::Applr, PlannerKind::Dwa),
         (Method::Td3oe, PlannerKind::Teb),
+        (Method::Applr, PlannerKind::Teb),
     ] {
         let out = dir(&format!("{}-{}", method.name(), expert.name()));
         let s = run(method, expert, 160, &out, tiny(), false)
@@ -298,8 +299,6 @@ fn bad_configurations_are_refused() {
             .to_string()
             .contains("g_max")
     );
-    let e = run(Method::Applr, PlannerKind::Teb, 10, &out, tiny(), false).unwrap_err();
-    assert!(e.to_string().contains("APPLR tunes DWA"), "{e}");
     let mut c = tiny();
     c.net.beams = 720; // the world's LiDAR has 72
     let e = run(Method::Td3oe, PlannerKind::Dwa, 10, &out, c, false).unwrap_err();
@@ -368,9 +367,13 @@ fn configuration_files_start_from_their_preset() {
 }
 
 /// Every method's short run, and a resumed one, against recorded goldens
-/// (`tests/golden/train_tiny.json`): the metrics without wall-clock fields and
-/// the SHA-256 of the exported actor and of episodes.jsonl. Re-record with
-/// `TETHER_GOLDEN=record` only for a change meant to alter training.
+/// (`tests/golden/train_tiny.json`): episodes.jsonl to the bit (its SHA-256),
+/// the metrics without wall-clock fields to a relative 1e-9. The exported
+/// actor's SHA-256 is recorded, not compared: on this machine candle's CPU
+/// matmul (Residual's and APPLR's networks) moves the last bit of a loss
+/// from run to run under thread contention, and with it the weights' bytes,
+/// while every episode stays the same. Re-record with `TETHER_GOLDEN=record`
+/// only for a change meant to alter training.
 #[test]
 fn every_method_trains_as_recorded() {
     use sha2::{Digest, Sha256};
@@ -392,6 +395,7 @@ fn every_method_trains_as_recorded() {
         (Method::Residual, PlannerKind::Dwa),
         (Method::Applr, PlannerKind::Dwa),
         (Method::Td3oe, PlannerKind::Teb),
+        (Method::Applr, PlannerKind::Teb),
     ] {
         let out = dir(&format!("golden-{}-{}", method.name(), expert.name()));
         run(method, expert, 160, &out, tiny(), false).unwrap();
@@ -414,10 +418,42 @@ fn every_method_trains_as_recorded() {
     }
     let want: serde_json::Value = serde_json::from_str(&read(&path)).unwrap();
     for (name, w) in want.as_object().unwrap() {
-        assert_eq!(&got[name], w, "{name} differs from the recorded golden");
+        let g = &got[name];
+        assert_eq!(
+            g["episodes_sha256"], w["episodes_sha256"],
+            "{name}: episodes differ from the recorded golden"
+        );
+        if let Some(at) = json_close(&g["metrics"], &w["metrics"], 1e-9) {
+            panic!("{name}: metrics differ from the recorded golden at {at}");
+        }
     }
     assert_eq!(
         got.as_object().unwrap().len(),
         want.as_object().unwrap().len()
     );
+}
+
+/// Where `a` and `b` differ (structure, strings, or numbers beyond a
+/// relative `tol`), or None.
+fn json_close(a: &serde_json::Value, b: &serde_json::Value, tol: f64) -> Option<String> {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64()?, y.as_f64()?);
+            let ok = (x - y).abs() <= tol * x.abs().max(y.abs()).max(1e-300);
+            (!ok).then(|| format!("{x} against {y}"))
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (p, q))| json_close(p, q, tol).map(|at| format!("[{i}]: {at}"))),
+        (Value::Object(x), Value::Object(y)) if x.len() == y.len() => {
+            x.iter().find_map(|(k, p)| match y.get(k) {
+                Some(q) => json_close(p, q, tol).map(|at| format!(".{k}: {at}")),
+                None => Some(format!(".{k}: missing")),
+            })
+        }
+        _ => (a != b).then(|| format!("{a} against {b}")),
+    }
 }

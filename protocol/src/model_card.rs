@@ -14,7 +14,7 @@
 //! | `g_max`, `lambda0` | TD3+OE's Lipschitz bound and weight cap |
 //! | `rho` | Residual RL's residual radius |
 //! | `inputs` | the graph's inputs: `obs`, or `obs,expert` |
-//! | `output` | `command` (v, w) or `dwa_parameters` (APPLR's 8) |
+//! | `output` | `command` (v, w), or `dwa_parameters` / `teb_parameters` (APPLR's 8 of that planner) |
 
 use crate::observation::ObservationLayout;
 
@@ -25,6 +25,8 @@ pub enum PolicyOutput {
     Command,
     /// The parameters of a DWA that then plans the command (APPLR).
     DwaParameters,
+    /// The parameters of a TEB that then plans the command (APPLR on TEB).
+    TebParameters,
 }
 
 impl PolicyOutput {
@@ -32,6 +34,7 @@ impl PolicyOutput {
         match self {
             PolicyOutput::Command => "command",
             PolicyOutput::DwaParameters => "dwa_parameters",
+            PolicyOutput::TebParameters => "teb_parameters",
         }
     }
 }
@@ -182,11 +185,12 @@ impl ModelCard {
         let output = match get("output").as_deref() {
             None | Some("command") => PolicyOutput::Command,
             Some("dwa_parameters") => PolicyOutput::DwaParameters,
+            Some("teb_parameters") => PolicyOutput::TebParameters,
             Some(other) => {
                 return Err(CardError::Value {
                     key: "output",
                     value: other.to_string(),
-                    expected: "command or dwa_parameters",
+                    expected: "command, dwa_parameters or teb_parameters",
                 });
             }
         };
@@ -332,7 +336,11 @@ mod tests {
         for (key, value, says) in [
             ("eps_max", "abc", "eps_max"),
             ("eps_max", "-0.5", "positive"),
-            ("output", "torque", "command or dwa_parameters"),
+            (
+                "output",
+                "torque",
+                "command, dwa_parameters or teb_parameters",
+            ),
             ("observation_dim", "12", "does not match"),
             ("action_low", "0,x", "action_low"),
             ("action_high", "1,2,3", "differ in length"),

@@ -146,7 +146,6 @@ impl HubConfig {
                 self.train.warmup_steps, self.train.td3.batch
             ));
         }
-        learner::train::check_method(self.method, self.expert)?;
         Ok(self.train.validate()?)
     }
 }
@@ -197,7 +196,7 @@ impl Hub {
         state: Arc<ServerState>,
     ) -> Result<Hub, HubError> {
         cfg.validate()?;
-        let net = cfg.train.net_for(cfg.method);
+        let net = cfg.train.net_for(cfg.method, cfg.expert);
         let dir = RunDir::create(&cfg.out).map_err(TrainError::from)?;
         // A resumed run goes on from its checkpoint (written every
         // `checkpoint_every` transitions and on a stop) and the journal's
@@ -210,8 +209,9 @@ impl Hub {
                 cfg.out.display()
             )));
         }
-        let (learner, buffer, start) =
-            learner::train::starting_point(cfg.method, &cfg.train, cfg.seed, &dir, cfg.resume)?;
+        let (learner, buffer, start) = learner::train::starting_point(
+            cfg.method, cfg.expert, &cfg.train, cfg.seed, &dir, cfg.resume,
+        )?;
         let last_version = if cfg.resume {
             models
                 .latest()

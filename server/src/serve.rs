@@ -5,8 +5,15 @@
 //!   the highest version of each name is served; a scan every `reload_every`
 //!   picks up new versions, and a version that fails to load is logged and
 //!   skipped (the previous one keeps serving).
-//! - Each model has a batcher thread: concurrent queries are gathered for up to
-//!   `max_delay` or `max_batch` and run as one ONNX call.
+//! - Queries are decoded and checked on the zenoh thread that delivers them
+//!   (the queryable's callback; no hop to a loop of ours). A query that finds
+//!   its model idle, nothing queued and no `max_delay`, is inferred, projected
+//!   and answered right there: one client pays no thread hop. Otherwise it
+//!   joins the model's queue, and the model's runner thread takes what is
+//!   queued as one batch (up to `max_batch`, after waiting up to `max_delay`
+//!   for a fuller one) into one ONNX call. Queries of one zenoh session arrive
+//!   on one link, in order: a burst from a single session is answered one by
+//!   one, bursts from several sessions are batched.
 //! - Every reply is projected onto the trust region of the request's expert action
 //!   (`TrustRegion::project`); a failed inference, a non-finite output or a failed
 //!   solve answers with the expert's action and the reason.
@@ -20,9 +27,8 @@ use protocol::{
     ActReply, ActRequest, ActStatus, ErrorReply, Message, ObservationLayout, VelocityLimits, keys,
 };
 use sim_worker::policy::{InferError, OnnxPolicy, PolicyError, PolicyOutput, PolicySession};
-use std::collections::HashMap;
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
-use std::sync::{Arc, Mutex};
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::query::Query;
@@ -95,8 +101,6 @@ pub enum ServeError {
         #[source]
         source: std::io::Error,
     },
-    #[error("the act queryable closed: {0}")]
-    Closed(String),
 }
 
 /// Why a model version is not served.
@@ -127,8 +131,13 @@ struct Pending {
 
 struct Served {
     version: u32,
-    /// Bounded ([`ServeConfig::queue`]): a full queue answers 503.
-    tx: SyncSender<Pending>,
+    queue: Arc<ActQueue>,
+}
+
+/// A lock that a panic elsewhere does not make unusable: what it guards
+/// (a queue, a session and its buffers) stays consistent between statements.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The trust region a model's card certifies: its eps_max, inside the robot's
@@ -172,44 +181,138 @@ fn error_reply(metrics: &Metrics, query: &Query, request_id: u64, code: u16, mes
     );
 }
 
-/// The batcher of one model version: gather, run once, project, reply.
-struct Batcher {
+/// The act queue of one model version: queries wait here while a batch
+/// runs; its runner thread takes them in batches.
+struct ActQueue {
     name: String,
     version: u32,
-    session: PolicySession,
     region: TrustRegion,
     max_batch: usize,
     max_delay: Duration,
     max_age: Duration,
+    /// Bounded ([`ServeConfig::queue`]): a full queue answers 503.
+    capacity: usize,
     state: Arc<ServerState>,
+    pending: Mutex<VecDeque<Pending>>,
+    /// Signalled at every arrival and at retirement (the runner thread waits on it).
+    arrived: Condvar,
+    /// Held by whoever runs a batch: the runner thread, or a callback
+    /// answering a lone query.
+    runner: Mutex<Runner>,
+    /// Set when a newer version replaces this one or the server stops: the
+    /// runner thread answers what is queued and ends.
+    retired: std::sync::atomic::AtomicBool,
 }
 
-fn batcher(b: Batcher, rx: Receiver<Pending>) {
-    let Batcher {
-        name,
-        version,
-        mut session,
-        region,
-        max_batch,
-        max_delay,
-        max_age,
-        state,
-    } = b;
-    let metrics = &state.metrics;
-    let obs_dim = session.policy.obs_dim;
-    while let Ok(first) = rx.recv() {
-        let mut batch = vec![first];
-        let deadline = Instant::now() + max_delay;
-        while batch.len() < max_batch {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(left) {
-                Ok(p) => batch.push(p),
-                Err(_) => break,
+/// What running a batch needs, reused from batch to batch.
+struct Runner {
+    session: PolicySession,
+    batch: Vec<Pending>,
+    obs: Vec<f32>,
+    experts: Vec<[f32; 2]>,
+}
+
+/// Why a query was not queued.
+enum Refused {
+    Full,
+    /// A newer version took over (or the server is stopping) since the
+    /// query looked its model up.
+    Retired,
+}
+
+impl ActQueue {
+    /// Answer `p` here if the model is idle with nothing queued (and no
+    /// batching delay is asked for); otherwise queue it for the runner thread.
+    /// A query not taken comes back with the reason.
+    fn submit(&self, p: Pending) -> Option<(Pending, Refused)> {
+        let mut q = lock(&self.pending);
+        if q.is_empty()
+            && self.max_delay.is_zero()
+            && let Ok(mut runner) = self.runner.try_lock()
+        {
+            drop(q);
+            runner.batch.clear();
+            runner.batch.push(p);
+            self.run_batch(&mut runner);
+            return None;
+        }
+        if self.retired.load(std::sync::atomic::Ordering::Acquire) {
+            return Some((p, Refused::Retired));
+        }
+        if q.len() >= self.capacity {
+            return Some((p, Refused::Full));
+        }
+        q.push_back(p);
+        drop(q);
+        self.arrived.notify_one();
+        None
+    }
+
+    /// The runner thread: batches of what is queued, until retired.
+    fn run(&self) {
+        use std::sync::atomic::Ordering;
+        loop {
+            {
+                let mut q = lock(&self.pending);
+                while q.is_empty() {
+                    if self.retired.load(Ordering::Acquire) {
+                        return;
+                    }
+                    q = self
+                        .arrived
+                        .wait_timeout(q, Duration::from_secs(1))
+                        .unwrap_or_else(|poisoned| poisoned.into_inner())
+                        .0;
+                }
+            }
+            let mut runner = lock(&self.runner);
+            while self.take_batch(&mut runner.batch) {
+                self.run_batch(&mut runner);
             }
         }
+    }
+
+    fn retire(&self) {
+        self.retired
+            .store(true, std::sync::atomic::Ordering::Release);
+        self.arrived.notify_all();
+    }
+
+    /// Move the next batch into `batch`: what is queued, up to `max_batch`,
+    /// after waiting up to `max_delay` for a full one. False when empty.
+    fn take_batch(&self, batch: &mut Vec<Pending>) -> bool {
+        let mut q = lock(&self.pending);
+        if q.is_empty() {
+            return false;
+        }
+        if !self.max_delay.is_zero() {
+            let deadline = Instant::now() + self.max_delay;
+            while q.len() < self.max_batch {
+                let left = deadline.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                q = self
+                    .arrived
+                    .wait_timeout(q, left)
+                    .unwrap_or_else(|poisoned| poisoned.into_inner())
+                    .0;
+            }
+        }
+        let n = q.len().min(self.max_batch);
+        batch.clear();
+        batch.extend(q.drain(..n));
+        true
+    }
+
+    /// Run one batch: answer the stale, infer the rest in one call, project
+    /// each action, reply.
+    fn run_batch(&self, r: &mut Runner) {
+        let metrics = &self.state.metrics;
+        let max_age = self.max_age;
         // Answer what waited too long without running it: its robot has
         // fallen back already, and running it would delay the rest.
-        batch.retain(|p| {
+        r.batch.retain(|p| {
             let waited = p.received.elapsed();
             if waited <= max_age {
                 return true;
@@ -223,68 +326,77 @@ fn batcher(b: Batcher, rx: Receiver<Pending>) {
             error_reply(metrics, &p.query, p.request.request_id, 503, message);
             false
         });
-        if batch.is_empty() {
-            continue;
+        if r.batch.is_empty() {
+            return;
         }
-        metrics.batch_size.observe(batch.len() as f64);
-        let mut obs = Vec::with_capacity(batch.len() * obs_dim);
-        let experts: Vec<[f32; 2]> = batch.iter().map(|p| p.request.expert).collect();
-        for p in &batch {
-            obs.extend_from_slice(&p.request.observation);
+        let n = r.batch.len();
+        metrics.batch_size.observe(n as f64);
+        r.obs.clear();
+        r.experts.clear();
+        for p in &r.batch {
+            r.obs.extend_from_slice(&p.request.observation);
+            r.experts.push(p.request.expert);
         }
-        let outputs = session.infer_batch(&obs, &experts).and_then(|v| {
+        let outputs = r.session.infer_batch(&r.obs, &r.experts).and_then(|v| {
             // A model that answers with the wrong size is a failed inference, not a panic.
-            if v.len() == 2 * batch.len() {
+            if v.len() == 2 * n {
                 Ok(v)
             } else {
                 Err(InferError::Outputs {
                     values: v.len(),
-                    rows: batch.len(),
+                    rows: n,
                 })
             }
         });
-        for (i, p) in batch.iter().enumerate() {
-            let e = [p.request.expert[0] as f64, p.request.expert[1] as f64];
-            let raw = match &outputs {
-                Ok(v) => [v[2 * i] as f64, v[2 * i + 1] as f64],
-                Err(_) => [f64::NAN, f64::NAN],
-            };
-            let proj = region.project(raw, e);
-            if let ProjectionKind::Infeasible(why) = &proj.kind {
-                error_reply(metrics, &p.query, p.request.request_id, 422, why.clone());
-                continue;
-            }
-            let (status, reason) = match (&proj.kind, &outputs) {
-                (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
-                (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
-                (ProjectionKind::Ball | ProjectionKind::Solver, _) => {
-                    (ActStatus::Projected, String::new())
-                }
-                (ProjectionKind::Expert(r) | ProjectionKind::Infeasible(r), _) => {
-                    (ActStatus::Expert, r.clone())
-                }
-            };
-            metrics.reply(match status {
-                ActStatus::Policy => "policy",
-                ActStatus::Projected => "projected",
-                ActStatus::Expert => "expert",
-            });
-            reply_message(
-                &p.query,
-                &Message::ActReply(ActReply {
-                    request_id: p.request.request_id,
-                    status,
-                    reason,
-                    model: name.clone(),
-                    model_version: version,
-                    certified: proj.action,
-                    raw,
-                    deviation: proj.deviation,
-                    eps_max: region.eps_max,
-                }),
-            );
-            metrics.observe_act_latency(p.received.elapsed().as_secs_f64());
+        for (i, p) in r.batch.drain(..).enumerate() {
+            self.answer(&p, outputs.as_ref().map(|v| [v[2 * i], v[2 * i + 1]]));
         }
+    }
+
+    /// Project one action onto its request's trust region and reply.
+    fn answer(&self, p: &Pending, output: Result<[f32; 2], &InferError>) {
+        let metrics = &self.state.metrics;
+        let region = &self.region;
+        let e = [p.request.expert[0] as f64, p.request.expert[1] as f64];
+        let raw = match output {
+            Ok(a) => [a[0] as f64, a[1] as f64],
+            Err(_) => [f64::NAN, f64::NAN],
+        };
+        let proj = region.project(raw, e);
+        if let ProjectionKind::Infeasible(why) = &proj.kind {
+            error_reply(metrics, &p.query, p.request.request_id, 422, why.clone());
+            return;
+        }
+        let (status, reason) = match (&proj.kind, output) {
+            (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
+            (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
+            (ProjectionKind::Ball | ProjectionKind::Solver, _) => {
+                (ActStatus::Projected, String::new())
+            }
+            (ProjectionKind::Expert(r) | ProjectionKind::Infeasible(r), _) => {
+                (ActStatus::Expert, r.clone())
+            }
+        };
+        metrics.reply(match status {
+            ActStatus::Policy => "policy",
+            ActStatus::Projected => "projected",
+            ActStatus::Expert => "expert",
+        });
+        reply_message(
+            &p.query,
+            &Message::ActReply(ActReply {
+                request_id: p.request.request_id,
+                status,
+                reason,
+                model: self.name.clone(),
+                model_version: self.version,
+                certified: proj.action,
+                raw,
+                deviation: proj.deviation,
+                eps_max: region.eps_max,
+            }),
+        );
+        metrics.observe_act_latency(p.received.elapsed().as_secs_f64());
     }
 }
 
@@ -301,11 +413,11 @@ fn refresh(
         path,
     } in cfg.models.latest()
     {
+        if lock(models)
+            .get(&name)
+            .is_some_and(|s| s.version >= version)
         {
-            let m = models.lock().expect("models lock");
-            if m.get(&name).is_some_and(|s| s.version >= version) {
-                continue;
-            }
+            continue;
         }
         let loaded = (|| -> Result<_, NotServable> {
             let p = OnnxPolicy::load(&name, &path, cfg.layout)?;
@@ -318,21 +430,30 @@ fn refresh(
         })();
         match loaded {
             Ok((policy, region, session)) => {
-                let (tx, rx) = sync_channel(cfg.queue.max(1));
-                let b = Batcher {
+                let queue = Arc::new(ActQueue {
                     name: name.clone(),
                     version,
-                    session,
                     region: region.clone(),
                     max_batch: cfg.max_batch.max(1),
                     max_delay: cfg.max_delay,
                     max_age: cfg.max_age,
+                    capacity: cfg.queue.max(1),
                     state: state.clone(),
-                };
+                    pending: Mutex::new(VecDeque::new()),
+                    arrived: Condvar::new(),
+                    runner: Mutex::new(Runner {
+                        session,
+                        batch: Vec::new(),
+                        obs: Vec::new(),
+                        experts: Vec::new(),
+                    }),
+                    retired: std::sync::atomic::AtomicBool::new(false),
+                });
+                let runner = queue.clone();
                 std::thread::Builder::new()
-                    .name(format!("batcher-{name}-{version}"))
-                    .spawn(move || batcher(b, rx))
-                    .expect("spawn batcher");
+                    .name(format!("act-{name}-{version}"))
+                    .spawn(move || runner.run())
+                    .expect("spawn an act runner");
                 log.push(format!(
                     "serving {name} version {version} ({}, eps_max {})",
                     policy.card.method, region.eps_max
@@ -348,10 +469,9 @@ fn refresh(
                     },
                 );
                 state.metrics.models_loaded.set(infos.len() as i64);
-                models
-                    .lock()
-                    .expect("models lock")
-                    .insert(name, Served { version, tx });
+                if let Some(old) = lock(models).insert(name, Served { version, queue }) {
+                    old.queue.retire();
+                }
             }
             Err(e) => {
                 log.push(format!(
@@ -359,8 +479,7 @@ fn refresh(
                     path.display()
                 ));
                 // Do not retry a broken version every scan: remember it as seen.
-                let mut m = models.lock().expect("models lock");
-                if let Some(s) = m.get_mut(&name) {
+                if let Some(s) = lock(models).get_mut(&name) {
                     s.version = s.version.max(version);
                 }
             }
@@ -411,8 +530,17 @@ pub fn serve_with_state(
         None => None,
     };
     let key = format!("{}/policy/*/act", keys::PREFIX);
-    let queryable = session
+    let acts = ActDispatch {
+        models: models.clone(),
+        obs_dim: cfg.layout.dim(),
+        queue: cfg.queue,
+        state: state.clone(),
+    };
+    // Queries are handled on the zenoh thread that delivers them (see the
+    // module doc): no hop to a loop of ours.
+    let _queryable = session
         .declare_queryable(key.clone())
+        .callback(move |query| acts.handle(query))
         .wait()
         .map_err(|source| node::NodeError::Declare {
             what: "the act queryable",
@@ -442,6 +570,9 @@ pub fn serve_with_state(
                 m.errors(409),
                 m.errors(503),
             );
+            for served in lock(&models).values() {
+                served.queue.retire();
+            }
             return match hub {
                 Some(h) => Ok(h.stop()?),
                 None => Ok(()),
@@ -453,13 +584,7 @@ pub fn serve_with_state(
             }
             last_scan = Instant::now();
         }
-        let query = match queryable.recv_timeout(Duration::from_millis(100)) {
-            Ok(Some(q)) => q,
-            Ok(None) => continue,
-            Err(e) => return Err(ServeError::Closed(e.to_string())),
-        };
-        state.metrics.act_queries.inc();
-        handle_query(query, &models, &cfg, &state);
+        std::thread::sleep(Duration::from_millis(100));
     }
 }
 
@@ -488,65 +613,83 @@ fn watch_liveliness(
         })
 }
 
-fn handle_query(
-    query: Query,
-    models: &Mutex<HashMap<String, Served>>,
-    cfg: &ServeConfig,
-    state: &ServerState,
-) {
-    let key = query.key_expr().as_str().to_string();
-    let name = key.split('/').nth(2).unwrap_or_default().to_string();
-    let bytes = query
-        .payload()
-        .map(|p| p.to_bytes().to_vec())
-        .unwrap_or_default();
-    let received = Instant::now();
-    let fail = |code: u16, id: u64, msg: String| error_reply(&state.metrics, &query, id, code, msg);
-    let request = match Message::decode(&bytes) {
-        Ok(Message::ActRequest(r)) => r,
-        Ok(other) => {
+/// What the act queryable's callback needs: the served models and the
+/// request checks.
+struct ActDispatch {
+    models: Arc<Mutex<HashMap<String, Served>>>,
+    obs_dim: usize,
+    queue: usize,
+    state: Arc<ServerState>,
+}
+
+impl ActDispatch {
+    /// Decode and check one query, then queue it on its model (which may run
+    /// it here and now); every refusal is answered.
+    fn handle(&self, query: Query) {
+        let metrics = &self.state.metrics;
+        metrics.act_queries.inc();
+        let received = Instant::now();
+        let name = query
+            .key_expr()
+            .as_str()
+            .split('/')
+            .nth(2)
+            .unwrap_or_default()
+            .to_string();
+        let fail = |code: u16, id: u64, msg: String| error_reply(metrics, &query, id, code, msg);
+        // The payload's bytes, copied only when zenoh holds them in pieces.
+        let decoded = match query.payload() {
+            Some(p) => Message::decode(&p.to_bytes()),
+            None => Message::decode(&[]),
+        };
+        let request = match decoded {
+            Ok(Message::ActRequest(r)) => r,
+            Ok(other) => {
+                return fail(
+                    400,
+                    0,
+                    format!("expected an ActRequest, got {:?}", other.kind()),
+                );
+            }
+            Err(e) => return fail(400, 0, format!("malformed request: {e}")),
+        };
+        if request.observation.len() != self.obs_dim {
             return fail(
-                400,
-                0,
-                format!("expected an ActRequest, got {:?}", other.kind()),
+                409,
+                request.request_id,
+                format!(
+                    "observation has {} values, the served models take {}",
+                    request.observation.len(),
+                    self.obs_dim
+                ),
             );
         }
-        Err(e) => return fail(400, 0, format!("malformed request: {e}")),
-    };
-    if request.observation.len() != cfg.layout.dim() {
-        return fail(
-            409,
-            request.request_id,
-            format!(
-                "observation has {} values, the served models take {}",
-                request.observation.len(),
-                cfg.layout.dim()
-            ),
-        );
+        let queue = {
+            let m = lock(&self.models);
+            match m.get(&name) {
+                Some(served) => served.queue.clone(),
+                None => {
+                    let known: Vec<&String> = m.keys().collect();
+                    let msg = format!("no model {name:?} (serving {known:?})");
+                    drop(m);
+                    return fail(404, request.request_id, msg);
+                }
+            }
+        };
+        let pending = Pending {
+            query,
+            request,
+            received,
+        };
+        let (p, why) = match queue.submit(pending) {
+            None => return,
+            Some((p, Refused::Full)) => {
+                metrics.dropped("queue_full");
+                let why = format!("model {name} is overloaded: {} queries queued", self.queue);
+                (p, why)
+            }
+            Some((p, Refused::Retired)) => (p, format!("model {name} is reloading")),
+        };
+        error_reply(metrics, &p.query, p.request.request_id, 503, why);
     }
-    let m = models.lock().expect("models lock");
-    let Some(served) = m.get(&name) else {
-        let known: Vec<&String> = m.keys().collect();
-        let msg = format!("no model {name:?} (serving {known:?})");
-        drop(m);
-        return fail(404, request.request_id, msg);
-    };
-    let pending = Pending {
-        query,
-        request,
-        received,
-    };
-    let (p, why) = match served.tx.try_send(pending) {
-        Ok(()) => return,
-        Err(TrySendError::Full(p)) => {
-            state.metrics.dropped("queue_full");
-            (
-                p,
-                format!("model {name} is overloaded: {} queries queued", cfg.queue),
-            )
-        }
-        Err(TrySendError::Disconnected(p)) => (p, format!("model {name} is reloading")),
-    };
-    drop(m);
-    error_reply(&state.metrics, &p.query, p.request.request_id, 503, why);
 }

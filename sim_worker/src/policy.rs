@@ -7,11 +7,12 @@
 //! ([`protocol::model_card`], which `server train` writes):
 //! - `output = command`, input `obs`: the actor's (v, w) (TD3+OE, TD3);
 //! - `output = command`, inputs `obs,expert`: Residual, which needs a_e;
-//! - `output = dwa_parameters`: APPLR, whose 8 parameters drive a DWA.
+//! - `output = dwa_parameters` / `teb_parameters`: APPLR, whose 8 parameters
+//!   drive a DWA or a TEB.
 
 use crate::controller::Controller;
-use crate::planner::applr::{APPLR_PARAMETERS, dwa_params_from};
-use crate::planner::{Dwa, DwaParams, LocalPlanner};
+use crate::planner::applr::{APPLR_PARAMETERS, TEB_PARAMETERS, TunedPlanner};
+use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::world::{Observation, World};
 use ort::session::Session;
@@ -174,6 +175,7 @@ impl OnnxPolicy {
         let want = match output {
             PolicyOutput::Command => 2,
             PolicyOutput::DwaParameters => APPLR_PARAMETERS.len(),
+            PolicyOutput::TebParameters => TEB_PARAMETERS.len(),
         };
         if out.len() != want {
             return Err(bad(format!(
@@ -233,10 +235,10 @@ impl PolicySession {
                 rows: n,
             });
         }
-        let x = ort::value::Tensor::from_array(([n, self.policy.obs_dim], obs.to_vec()))?;
+        // Views of the caller's buffers: onnxruntime reads them in place.
+        let x = ort::value::TensorRef::from_array_view(([n, self.policy.obs_dim], obs))?;
         let outputs = if self.policy.wants_expert {
-            let flat: Vec<f32> = experts.iter().flatten().copied().collect();
-            let e = ort::value::Tensor::from_array(([n, 2usize], flat))?;
+            let e = ort::value::TensorRef::from_array_view(([n, 2usize], experts.as_flattened()))?;
             self.session
                 .run(ort::inputs![INPUT_OBSERVATION => x, INPUT_EXPERT => e])?
         } else {
@@ -250,8 +252,8 @@ impl PolicySession {
 /// A learned policy driving the robot in evaluation.
 pub struct PolicyController {
     session: PolicySession,
-    dwa: Dwa,
-    base_dwa: DwaParams,
+    /// APPLR's planner, run with the parameters the policy outputs.
+    tuned: Option<TunedPlanner>,
     /// For a Residual model built on another planner than the evaluation's
     /// reference: that planner, run here for the model's a_e input.
     own_expert: Option<Box<dyn LocalPlanner>>,
@@ -269,8 +271,11 @@ impl PolicyController {
         };
         Ok(PolicyController {
             session: policy.session()?,
-            dwa: Dwa::new(planners.dwa.clone()),
-            base_dwa: planners.dwa.clone(),
+            tuned: match policy.card.output {
+                PolicyOutput::Command => None,
+                PolicyOutput::DwaParameters => Some(TunedPlanner::new(PlannerKind::Dwa, planners)),
+                PolicyOutput::TebParameters => Some(TunedPlanner::new(PlannerKind::Teb, planners)),
+            },
             own_expert,
         })
     }
@@ -282,7 +287,9 @@ impl Controller for PolicyController {
     }
 
     fn reset(&mut self) {
-        self.dwa.reset();
+        if let Some(t) = self.tuned.as_mut() {
+            t.reset();
+        }
         if let Some(e) = self.own_expert.as_mut() {
             e.reset();
         }
@@ -302,18 +309,15 @@ impl Controller for PolicyController {
             // server does; evaluation records the command it executed.
             _ => return expert,
         };
-        match self.session.policy.card.output {
+        match self.tuned.as_mut() {
+            Some(t) => t.plan_with(&out, &world.planner_input()).cmd,
             // The command the robot executes: an actor whose box is wider than
             // the robot's (the paper's 2 tanh(.)) is clipped as the base clips it,
             // so the similarity and the trace record what was driven.
-            PolicyOutput::Command => world
+            None => world
                 .cfg
                 .robot
                 .clamp(Twist::new(out[0] as f64, out[1] as f64)),
-            PolicyOutput::DwaParameters => {
-                self.dwa.params = dwa_params_from(&out, &self.base_dwa);
-                self.dwa.plan(&world.planner_input()).cmd
-            }
         }
     }
 }

@@ -274,15 +274,54 @@ enum Cmd {
     /// zenoh get/reply of the same sizes for reference, sequential act
     /// queries, concurrent clients.
     BenchAct {
-        #[arg(long, default_value_t = 2000)]
+        /// Queries per phase, split between its clients.
+        #[arg(long, default_value_t = 4000)]
         queries: usize,
-        #[arg(long, default_value_t = 8)]
-        clients: usize,
-        /// The batcher's queueing delay (as `serve --max-delay-us`).
+        /// The concurrent phases' client processes, e.g. 8,64.
+        #[arg(long, value_delimiter = ',', default_value = "8,64")]
+        clients: Vec<usize>,
+        /// The server's queueing delay (as `serve --max-delay-us`).
         #[arg(long, default_value_t = 0)]
         max_delay_us: u64,
+        /// The server's largest batch (as `serve --max-batch`).
+        #[arg(long, default_value_t = 32)]
+        max_batch: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// The exported actor to serve (default: an untrained actor of the
+        /// default networks).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// A Python with eclipse-zenoh and onnxruntime for the reference
+        /// server (scripts/venv.sh sets TETHER_PYTHON); without it, skipped.
+        #[arg(long, env = "TETHER_PYTHON")]
+        python: Option<PathBuf>,
+    },
+    /// One client of `bench-act` (started by it): queries one after another.
+    #[command(hide = true)]
+    BenchActClient {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        key: String,
+        #[arg(long)]
+        queries: usize,
+        #[arg(long)]
+        seed: u64,
+        #[arg(long)]
+        obs_dim: usize,
+        #[arg(long)]
+        bare_bytes: Option<usize>,
+    },
+    /// The bare zenoh queryable of `bench-act` (started by it).
+    #[command(hide = true)]
+    BenchActEcho {
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        key: String,
+        #[arg(long)]
+        reply_bytes: usize,
     },
     /// Time the trust-region projection (inside / closed form / clarabel).
     BenchProjection {
@@ -617,29 +656,87 @@ fn run(cli: Cli) -> Result<()> {
             queries,
             clients,
             max_delay_us,
+            max_batch,
             seed,
+            model,
+            python,
         } => {
-            let delay = std::time::Duration::from_micros(max_delay_us);
-            let b = server::bench::bench_act(queries, clients, delay, seed)?;
-            let row = |name: &str, l: &server::bench::Latency| {
-                println!(
-                    "{name:<28} n {:>6}  p50 {:>8.1} us  p90 {:>8.1} us  p99 {:>8.1} us  max {:>9.1} us  {:>8.0}/s",
-                    l.n, l.p50_us, l.p90_us, l.p99_us, l.max_us, l.per_s
-                )
-            };
-            row(
-                &format!("bare get ({} B, {} B)", b.query_bytes, b.reply_bytes),
-                &b.bare_get,
-            );
-            row("act, sequential", &b.act_sequential);
-            row(&format!("act, {} clients", b.clients), &b.act_concurrent);
+            use server::bench::act;
+            if python.is_none() {
+                println!("no TETHER_PYTHON: the Python reference is skipped");
+            }
+            let b = act::bench_act(&act::ActBenchConfig {
+                queries,
+                clients,
+                max_delay_us,
+                max_batch,
+                seed,
+                model,
+                python,
+            })?;
             println!(
-                "batcher delay {} us, projected share {:.3}",
-                b.max_delay_us, b.projected_share
+                "query {} B, reply {} B, batcher delay {} us; every party its own process on loopback",
+                b.query_bytes, b.reply_bytes, b.max_delay_us
             );
+            println!(
+                "{:<10} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9} {:>13} {:>12} {:>6}",
+                "server",
+                "clients",
+                "n",
+                "p50 us",
+                "p90 us",
+                "p99 us",
+                "per s",
+                "server CPU us",
+                "per core s",
+                "batch"
+            );
+            for p in &b.phases {
+                let l = &p.latency;
+                println!(
+                    "{:<10} {:>7} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.0} {:>13.1} {:>12.0} {:>6}",
+                    p.name,
+                    p.clients,
+                    l.n,
+                    l.p50_us,
+                    l.p90_us,
+                    l.p99_us,
+                    l.per_s,
+                    p.server_cpu_us,
+                    p.per_core_s,
+                    p.mean_batch.map(|m| format!("{m:.1}")).unwrap_or_default(),
+                );
+                if p.errors > 0 {
+                    println!("  {} errors", p.errors);
+                }
+            }
+            println!("act p50 over the bare get's: {:.2}x", b.p50_ratio);
+            if let Some(r) = b.per_core_vs_python {
+                println!("queries per server core, Tether over Python: {r:.1}x");
+            }
             println!("{}", serde_json::to_string(&b)?);
             Ok(())
         }
+        Cmd::BenchActClient {
+            connect,
+            key,
+            queries,
+            seed,
+            obs_dim,
+            bare_bytes,
+        } => server::bench::act::client(&server::bench::act::ClientConfig {
+            connect,
+            key,
+            queries,
+            seed,
+            obs_dim,
+            bare_bytes,
+        }),
+        Cmd::BenchActEcho {
+            listen,
+            key,
+            reply_bytes,
+        } => server::bench::act::echo(&listen, &key, reply_bytes),
         Cmd::BenchProjection { calls, seed } => {
             let b = server::bench::bench_projection(calls, seed);
             println!(
@@ -658,7 +755,7 @@ fn run(cli: Cli) -> Result<()> {
             gru_hidden,
         } => {
             let cfg = load_config(config.as_deref())?;
-            let mut net = cfg.net_for(Method::Td3oe);
+            let mut net = cfg.net_for(Method::Td3oe, PlannerKind::Dwa);
             if let Some(s) = sectors {
                 net.sectors = s;
             }

@@ -4,8 +4,21 @@
 //! (APPLR's Jackal reaches 2 m/s and 3.14 rad/s; ours 1.0 m/s and 1.5 rad/s).
 //! pdist_scale and gdist_scale are dwa_local_planner's path_distance_bias and
 //! goal_distance_bias (costs per metre, as ROS scales them by the resolution).
+//!
+//! The paper runs APPLR on TEB too (Table I, bottom) without naming what it
+//! tunes; APPLR's paper tunes only DWA. [`TEB_PARAMETERS`] is TEB's
+//! counterpart of the same eight roles: the two speed limits, the clearance
+//! (`min_obstacle_dist`, kept below 0.23 m so the map's 0.9 m doors stay
+//! passable for the 0.22 m robot, see `TebParams::validate`), the inflation
+//! distance, and the weights that trade obstacles, time, inflation and
+//! forward driving, each range around teb_local_planner's default.
+//!
+//! [`TunedPlanner`] is the planner APPLR drives, either kind, keeping its state
+//! (TEB's bands, DWA's oscillation flags) while its parameters change.
 
 use super::dwa::DwaParams;
+use super::teb::TebParams;
+use super::{Dwa, LocalPlanner, PlanOutput, PlannerInput, PlannerKind, PlannerParams, Teb};
 
 /// (name, low, high) in the order of the policy's output vector.
 pub const APPLR_PARAMETERS: [(&str, f64, f64); 8] = [
@@ -19,24 +32,121 @@ pub const APPLR_PARAMETERS: [(&str, f64, f64); 8] = [
     ("inflation_radius", 0.1, 0.6),
 ];
 
-pub fn applr_low() -> Vec<f32> {
-    APPLR_PARAMETERS.iter().map(|p| p.1 as f32).collect()
+/// TEB's eight, in the order of the policy's output vector (ROS defaults:
+/// 0.4, 0.3, see `TebParams::default` for the rest).
+pub const TEB_PARAMETERS: [(&str, f64, f64); 8] = [
+    ("max_vel_x", 0.2, 1.0),
+    ("max_vel_theta", 0.3, 1.5),
+    ("min_obstacle_dist", 0.05, 0.2),
+    ("inflation_dist", 0.2, 0.6),
+    ("weight_obstacle", 10.0, 100.0),
+    ("weight_optimaltime", 0.5, 5.0),
+    ("weight_inflation", 0.05, 0.5),
+    ("weight_kinematics_forward_drive", 1.0, 100.0),
+];
+
+/// The parameters APPLR sets on `planner`, with their ranges.
+pub fn parameters(planner: PlannerKind) -> &'static [(&'static str, f64, f64); 8] {
+    match planner {
+        PlannerKind::Dwa => &APPLR_PARAMETERS,
+        PlannerKind::Teb => &TEB_PARAMETERS,
+    }
 }
 
-pub fn applr_high() -> Vec<f32> {
-    APPLR_PARAMETERS.iter().map(|p| p.2 as f32).collect()
+pub fn applr_low(planner: PlannerKind) -> Vec<f32> {
+    parameters(planner).iter().map(|p| p.1 as f32).collect()
+}
+
+pub fn applr_high(planner: PlannerKind) -> Vec<f32> {
+    parameters(planner).iter().map(|p| p.2 as f32).collect()
+}
+
+/// Entry `i` of `v`, clamped to `table`'s range; None when missing or not finite.
+fn entry(table: &[(&str, f64, f64); 8], v: &[f32], i: usize) -> Option<f64> {
+    let (_, lo, hi) = table[i];
+    v.get(i)
+        .filter(|x| x.is_finite())
+        .map(|x| (*x as f64).clamp(lo, hi))
+}
+
+/// `base` with TEB's eight parameters set from `v` (clamped to their ranges).
+/// Non-finite entries keep `base`'s value.
+pub fn teb_params_from(v: &[f32], base: &TebParams) -> TebParams {
+    let mut p = base.clone();
+    let get = |i| entry(&TEB_PARAMETERS, v, i);
+    let fields: [&mut f64; 8] = [
+        &mut p.max_vel_x,
+        &mut p.max_vel_theta,
+        &mut p.min_obstacle_dist,
+        &mut p.inflation_dist,
+        &mut p.weight_obstacle,
+        &mut p.weight_optimaltime,
+        &mut p.weight_inflation,
+        &mut p.weight_kinematics_forward_drive,
+    ];
+    for (i, f) in fields.into_iter().enumerate() {
+        if let Some(x) = get(i) {
+            *f = x;
+        }
+    }
+    p
+}
+
+/// The planner an APPLR policy drives: its parameters are set from the
+/// policy's output before every plan, from the same base each time.
+pub enum TunedPlanner {
+    Dwa { planner: Dwa, base: DwaParams },
+    Teb { planner: Box<Teb>, base: TebParams },
+}
+
+impl TunedPlanner {
+    pub fn new(kind: PlannerKind, params: &PlannerParams) -> TunedPlanner {
+        match kind {
+            PlannerKind::Dwa => TunedPlanner::Dwa {
+                planner: Dwa::new(params.dwa.clone()),
+                base: params.dwa.clone(),
+            },
+            PlannerKind::Teb => TunedPlanner::Teb {
+                planner: Box::new(Teb::new(params.teb.clone())),
+                base: params.teb.clone(),
+            },
+        }
+    }
+
+    pub fn kind(&self) -> PlannerKind {
+        match self {
+            TunedPlanner::Dwa { .. } => PlannerKind::Dwa,
+            TunedPlanner::Teb { .. } => PlannerKind::Teb,
+        }
+    }
+
+    pub fn reset(&mut self) {
+        match self {
+            TunedPlanner::Dwa { planner, .. } => planner.reset(),
+            TunedPlanner::Teb { planner, .. } => planner.reset(),
+        }
+    }
+
+    /// Plan with the parameters `v` (APPLR's action).
+    pub fn plan_with(&mut self, v: &[f32], input: &PlannerInput) -> PlanOutput {
+        match self {
+            TunedPlanner::Dwa { planner, base } => {
+                planner.params = dwa_params_from(v, base);
+                planner.plan(input)
+            }
+            TunedPlanner::Teb { planner, base } => {
+                planner.params = teb_params_from(v, base);
+                planner.plan(input)
+            }
+        }
+    }
 }
 
 /// `base` with the eight parameters set from `v` (clamped to APPLR's ranges;
 /// sample counts rounded). Non-finite entries keep `base`'s value.
 pub fn dwa_params_from(v: &[f32], base: &DwaParams) -> DwaParams {
     let mut p = base.clone();
-    let get = |i: usize| -> Option<f64> {
-        let (_, lo, hi) = APPLR_PARAMETERS[i];
-        v.get(i)
-            .filter(|x| x.is_finite())
-            .map(|x| (*x as f64).clamp(lo, hi))
-    };
+    let get = |i| entry(&APPLR_PARAMETERS, v, i);
     if let Some(x) = get(0) {
         // noetic also bounds |v| by max_vel_trans: APPLR's speed is both.
         p.max_vel_x = x;
@@ -82,5 +192,57 @@ mod tests {
         assert_eq!(p.path_distance_bias, 1.0);
         assert!((p.goal_distance_bias - 1.2).abs() < 1e-6);
         assert_eq!(p.inflation_radius, base.inflation_radius);
+    }
+
+    #[test]
+    fn teb_parameters_are_clamped_and_keep_the_base_where_not_finite() {
+        let base = TebParams::default();
+        let v = [5.0, 0.0, 0.1, f32::NAN, 50.0, 1.0, 0.1, 1000.0];
+        let p = teb_params_from(&v, &base);
+        assert_eq!(p.max_vel_x, 1.0);
+        assert_eq!(p.max_vel_theta, 0.3);
+        assert!((p.min_obstacle_dist - 0.1).abs() < 1e-6);
+        assert_eq!(p.inflation_dist, base.inflation_dist);
+        assert_eq!(p.weight_obstacle, 50.0);
+        assert_eq!(p.weight_kinematics_forward_drive, 100.0);
+        // Everything APPLR does not tune stays the base's.
+        assert_eq!(p.dt_ref, base.dt_ref);
+        assert_eq!(p.max_number_classes, base.max_number_classes);
+    }
+
+    #[test]
+    fn every_teb_range_is_valid_and_keeps_the_doors_passable() {
+        // The widest setting of every range is a valid TEB configuration.
+        let low: Vec<f32> = applr_low(PlannerKind::Teb);
+        let high: Vec<f32> = applr_high(PlannerKind::Teb);
+        for v in [&low, &high] {
+            let p = teb_params_from(v, &TebParams::default());
+            p.validate().expect("a valid TEB");
+        }
+        // The largest clearance still leaves room in a 0.9 m door.
+        let max_clearance = TEB_PARAMETERS[2].2;
+        assert!(0.45 - 0.22 - max_clearance > 0.0);
+    }
+
+    #[test]
+    fn the_tuned_teb_plans_with_the_policys_parameters_over_its_base() {
+        use crate::{EpisodeSpec, World, WorldConfig};
+        let map = std::sync::Arc::new(crate::map::Map::hospital());
+        let cfg = WorldConfig::default();
+        let mut world = World::new(map.clone(), cfg.clone()).expect("a world");
+        let spec = EpisodeSpec::random(&map, 7, 0, cfg.robot.radius).expect("an episode");
+        world.reset(&spec).expect("reset");
+        let mut t = TunedPlanner::new(PlannerKind::Teb, &cfg.planners);
+        assert_eq!(t.kind(), PlannerKind::Teb);
+        let fast = applr_high(PlannerKind::Teb);
+        let a = t.plan_with(&fast, &world.planner_input());
+        let TunedPlanner::Teb { planner, base } = &t else {
+            unreachable!("built as TEB")
+        };
+        // The policy's limits are in force, the base's are kept for the next step.
+        assert_eq!(planner.params.max_vel_x, 1.0);
+        assert_eq!(base.max_vel_x, cfg.planners.teb.max_vel_x);
+        assert!(a.cmd.v.is_finite() && a.cmd.w.is_finite(), "{a:?}");
+        assert!(a.cmd.v <= 1.0 + 1e-9);
     }
 }
