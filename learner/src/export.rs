@@ -15,6 +15,8 @@ use onnx_protobuf::{
     attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
 };
 use protocol::model_card::{ModelCard, PolicyOutput, decimal_of_f32};
+use sim_worker::planner::PlannerKind;
+use sim_worker::planner::applr;
 
 pub const OPSET: i64 = 17;
 /// The graph's inputs and output (the model card names them).
@@ -419,10 +421,12 @@ impl super::agent::Td3Oe {
     ) -> Result<Vec<u8>, ExportError> {
         let c = &self.cfg;
         let n = &self.net;
-        let output = match (n.action_dim(), expert) {
-            (2, _) => PolicyOutput::Command,
-            (_, "teb") => PolicyOutput::TebParameters,
-            _ => PolicyOutput::DwaParameters,
+        // A policy of more than (v, w) is APPLR's, tuning the expert's parameters.
+        let output = if n.action_dim() == 2 {
+            PolicyOutput::Command
+        } else {
+            <PlannerKind as clap::ValueEnum>::from_str(expert, true)
+                .map_or(PolicyOutput::DwaParameters, applr::output_for)
         };
         let card = ModelCard {
             g_max: Some(c.g_max),

@@ -231,7 +231,7 @@ pub enum QueryError {
 pub fn query(
     session: &zenoh::Session,
     key: &str,
-    payload: Vec<u8>,
+    payload: impl Into<zenoh::bytes::ZBytes>,
     deadline: Duration,
 ) -> Result<Vec<u8>, QueryError> {
     let replies = session

@@ -28,6 +28,7 @@ use protocol::{
 };
 use sim_worker::policy::{InferError, OnnxPolicy, PolicyError, PolicyOutput, PolicySession};
 use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -199,9 +200,9 @@ struct ActQueue {
     /// Held by whoever runs a batch: the runner thread, or a callback
     /// answering a lone query.
     runner: Mutex<Runner>,
-    /// Set when a newer version replaces this one or the server stops: the
-    /// runner thread answers what is queued and ends.
-    retired: std::sync::atomic::AtomicBool,
+    /// Set (under the `pending` lock) when a newer version replaces this one
+    /// or the server stops: the runner thread answers what is queued and ends.
+    retired: AtomicBool,
 }
 
 /// What running a batch needs, reused from batch to batch.
@@ -236,7 +237,7 @@ impl ActQueue {
             self.run_batch(&mut runner);
             return None;
         }
-        if self.retired.load(std::sync::atomic::Ordering::Acquire) {
+        if self.retired.load(Ordering::Acquire) {
             return Some((p, Refused::Retired));
         }
         if q.len() >= self.capacity {
@@ -250,7 +251,6 @@ impl ActQueue {
 
     /// The runner thread: batches of what is queued, until retired.
     fn run(&self) {
-        use std::sync::atomic::Ordering;
         loop {
             {
                 let mut q = lock(&self.pending);
@@ -260,9 +260,8 @@ impl ActQueue {
                     }
                     q = self
                         .arrived
-                        .wait_timeout(q, Duration::from_secs(1))
-                        .unwrap_or_else(|poisoned| poisoned.into_inner())
-                        .0;
+                        .wait(q)
+                        .unwrap_or_else(|poisoned| poisoned.into_inner());
                 }
             }
             let mut runner = lock(&self.runner);
@@ -272,9 +271,11 @@ impl ActQueue {
         }
     }
 
+    /// Under the `pending` lock, so the runner thread cannot miss it between
+    /// its check and its wait.
     fn retire(&self) {
-        self.retired
-            .store(true, std::sync::atomic::Ordering::Release);
+        let _q = lock(&self.pending);
+        self.retired.store(true, Ordering::Release);
         self.arrived.notify_all();
     }
 
@@ -331,13 +332,19 @@ impl ActQueue {
         }
         let n = r.batch.len();
         metrics.batch_size.observe(n as f64);
-        r.obs.clear();
         r.experts.clear();
-        for p in &r.batch {
-            r.obs.extend_from_slice(&p.request.observation);
-            r.experts.push(p.request.expert);
-        }
-        let outputs = r.session.infer_batch(&r.obs, &r.experts).and_then(|v| {
+        r.experts.extend(r.batch.iter().map(|p| p.request.expert));
+        // A lone query's observation is the batch: no copy of its 11.5 KB.
+        let obs: &[f32] = if let [p] = r.batch.as_slice() {
+            &p.request.observation
+        } else {
+            r.obs.clear();
+            for p in &r.batch {
+                r.obs.extend_from_slice(&p.request.observation);
+            }
+            &r.obs
+        };
+        let outputs = r.session.infer_batch(obs, &r.experts).and_then(|v| {
             // A model that answers with the wrong size is a failed inference, not a panic.
             if v.len() == 2 * n {
                 Ok(v)
@@ -447,7 +454,7 @@ fn refresh(
                         obs: Vec::new(),
                         experts: Vec::new(),
                     }),
-                    retired: std::sync::atomic::AtomicBool::new(false),
+                    retired: AtomicBool::new(false),
                 });
                 let runner = queue.clone();
                 std::thread::Builder::new()
@@ -533,7 +540,6 @@ pub fn serve_with_state(
     let acts = ActDispatch {
         models: models.clone(),
         obs_dim: cfg.layout.dim(),
-        queue: cfg.queue,
         state: state.clone(),
     };
     // Queries are handled on the zenoh thread that delivers them (see the
@@ -618,7 +624,6 @@ fn watch_liveliness(
 struct ActDispatch {
     models: Arc<Mutex<HashMap<String, Served>>>,
     obs_dim: usize,
-    queue: usize,
     state: Arc<ServerState>,
 }
 
@@ -629,13 +634,8 @@ impl ActDispatch {
         let metrics = &self.state.metrics;
         metrics.act_queries.inc();
         let received = Instant::now();
-        let name = query
-            .key_expr()
-            .as_str()
-            .split('/')
-            .nth(2)
-            .unwrap_or_default()
-            .to_string();
+        let key = query.key_expr().clone();
+        let name = key.as_str().split('/').nth(2).unwrap_or_default();
         let fail = |code: u16, id: u64, msg: String| error_reply(metrics, &query, id, code, msg);
         // The payload's bytes, copied only when zenoh holds them in pieces.
         let decoded = match query.payload() {
@@ -666,7 +666,7 @@ impl ActDispatch {
         }
         let queue = {
             let m = lock(&self.models);
-            match m.get(&name) {
+            match m.get(name) {
                 Some(served) => served.queue.clone(),
                 None => {
                     let known: Vec<&String> = m.keys().collect();
@@ -685,7 +685,10 @@ impl ActDispatch {
             None => return,
             Some((p, Refused::Full)) => {
                 metrics.dropped("queue_full");
-                let why = format!("model {name} is overloaded: {} queries queued", self.queue);
+                let why = format!(
+                    "model {name} is overloaded: {} queries queued",
+                    queue.capacity
+                );
                 (p, why)
             }
             Some((p, Refused::Retired)) => (p, format!("model {name} is reloading")),

@@ -11,8 +11,8 @@
 //!   drive a DWA or a TEB.
 
 use crate::controller::Controller;
-use crate::planner::applr::{APPLR_PARAMETERS, TEB_PARAMETERS, TunedPlanner};
-use crate::planner::{LocalPlanner, PlannerKind};
+use crate::planner::LocalPlanner;
+use crate::planner::applr::{TunedPlanner, parameters, tuned_planner};
 use crate::robot::Twist;
 use crate::world::{Observation, World};
 use ort::session::Session;
@@ -172,11 +172,7 @@ impl OnnxPolicy {
         let out = s
             .infer(&vec![0.0; obs_dim], [0.0, 0.0])
             .map_err(|e| bad(e.to_string()))?;
-        let want = match output {
-            PolicyOutput::Command => 2,
-            PolicyOutput::DwaParameters => APPLR_PARAMETERS.len(),
-            PolicyOutput::TebParameters => TEB_PARAMETERS.len(),
-        };
+        let want = tuned_planner(output).map_or(2, |k| parameters(k).len());
         if out.len() != want {
             return Err(bad(format!(
                 "outputs {} values per observation, a {output:?} model must give {want}",
@@ -271,11 +267,7 @@ impl PolicyController {
         };
         Ok(PolicyController {
             session: policy.session()?,
-            tuned: match policy.card.output {
-                PolicyOutput::Command => None,
-                PolicyOutput::DwaParameters => Some(TunedPlanner::new(PlannerKind::Dwa, planners)),
-                PolicyOutput::TebParameters => Some(TunedPlanner::new(PlannerKind::Teb, planners)),
-            },
+            tuned: tuned_planner(policy.card.output).map(|k| TunedPlanner::new(k, planners)),
             own_expert,
         })
     }

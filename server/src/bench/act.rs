@@ -39,19 +39,29 @@ pub const PYTHON_PEER: &str = include_str!("act_peer.py");
 /// every peer session that gossip is off, which is this benchmark's setup).
 const QUIET: &str = "error";
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ActBenchConfig {
-    /// Queries per phase (split between its clients).
+    /// Queries per phase, split between its clients.
+    #[arg(long, default_value_t = 4000)]
     pub queries: usize,
-    /// The concurrent phases: this many client processes each.
+    /// The concurrent phases' client processes, e.g. 8,64.
+    #[arg(long, value_delimiter = ',', default_value = "8,64")]
     pub clients: Vec<usize>,
-    /// The server's `--max-delay-us` and `--max-batch`.
+    /// The server's queueing delay (as `serve --max-delay-us`).
+    #[arg(long, default_value_t = 0)]
     pub max_delay_us: u64,
+    /// The server's largest batch (as `serve --max-batch`).
+    #[arg(long, default_value_t = 32)]
     pub max_batch: usize,
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The actor to serve (default: an untrained actor of the default networks).
+    /// The exported actor to serve (default: an untrained actor of the
+    /// default networks).
+    #[arg(long)]
     pub model: Option<PathBuf>,
-    /// The Python with eclipse-zenoh and onnxruntime for the reference (None: skipped).
+    /// A Python with eclipse-zenoh and onnxruntime for the reference
+    /// server (scripts/venv.sh sets TETHER_PYTHON); without it, skipped.
+    #[arg(long, env = "TETHER_PYTHON")]
     pub python: Option<PathBuf>,
 }
 
@@ -142,14 +152,20 @@ pub fn echo(listen: &str, key: &str, reply_bytes: usize) -> Result<()> {
 }
 
 /// What one client process sends.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ClientConfig {
+    #[arg(long)]
     pub connect: String,
+    #[arg(long)]
     pub key: String,
+    #[arg(long)]
     pub queries: usize,
+    #[arg(long)]
     pub seed: u64,
+    #[arg(long)]
     pub obs_dim: usize,
     /// Send this many zero bytes instead of act requests (the bare reference).
+    #[arg(long)]
     pub bare_bytes: Option<usize>,
 }
 
@@ -158,10 +174,11 @@ pub struct ClientConfig {
 pub fn client(c: &ClientConfig) -> Result<()> {
     let session = node::open(&node::Endpoints::connect_to(&c.connect))?;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
-    let requests: Vec<Vec<u8>> = match c.bare_bytes {
-        Some(n) => vec![vec![0u8; n]],
+    // Encoded once: each query sends a reference to its bytes, not a copy.
+    let requests: Vec<zenoh::bytes::ZBytes> = match c.bare_bytes {
+        Some(n) => vec![vec![0u8; n].into()],
         None => (0..64)
-            .map(|i| act_request(&mut rng, i, c.obs_dim))
+            .map(|i| act_request(&mut rng, i, c.obs_dim).into())
             .collect(),
     };
     let ask = |i: usize| {
@@ -306,22 +323,47 @@ pub fn process_cpu_ns(pid: u32) -> Result<u64> {
     Ok(total)
 }
 
-/// The server's batches so far: (acts batched, batches), from /metrics.
-fn batches(http: std::net::SocketAddr) -> Result<(f64, f64)> {
-    let mut s = std::net::TcpStream::connect(http)?;
-    s.set_read_timeout(Some(Duration::from_secs(5)))?;
-    write!(s, "GET /metrics HTTP/1.0\r\nHost: {http}\r\n\r\n")?;
-    let mut body = String::new();
-    s.read_to_string(&mut body)?;
-    let value = |name: &str| {
-        body.lines()
-            .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse::<f64>().ok())
-            .with_context(|| format!("/metrics has no {name}"))
-    };
-    Ok((
-        value("tether_act_batch_size_sum")?,
-        value("tether_act_batch_size_count")?,
-    ))
+/// The server's /metrics, read between phases.
+struct MetricsEndpoint {
+    url: String,
+    client: reqwest::Client,
+    rt: tokio::runtime::Runtime,
+}
+
+impl MetricsEndpoint {
+    fn new(http: std::net::SocketAddr) -> Result<MetricsEndpoint> {
+        Ok(MetricsEndpoint {
+            url: format!("http://{http}/metrics"),
+            client: reqwest::Client::builder()
+                .timeout(Duration::from_secs(5))
+                .build()?,
+            rt: tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?,
+        })
+    }
+
+    /// The server's batches so far: (acts batched, batches).
+    fn batches(&self) -> Result<(f64, f64)> {
+        let body = self.rt.block_on(async {
+            self.client
+                .get(&self.url)
+                .send()
+                .await?
+                .error_for_status()?
+                .text()
+                .await
+        })?;
+        let value = |name: &str| {
+            body.lines()
+                .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse::<f64>().ok())
+                .with_context(|| format!("/metrics has no {name}"))
+        };
+        Ok((
+            value("tether_act_batch_size_sum")?,
+            value("tether_act_batch_size_count")?,
+        ))
+    }
 }
 
 fn free_port() -> Result<u16> {
@@ -337,7 +379,7 @@ struct Target<'a> {
     key: &'a str,
     pid: u32,
     bare_bytes: Option<usize>,
-    metrics: Option<std::net::SocketAddr>,
+    metrics: Option<&'a MetricsEndpoint>,
 }
 
 fn phase(
@@ -365,7 +407,7 @@ fn phase(
     for p in &mut parties {
         p.expect_ready()?;
     }
-    let b0 = t.metrics.map(batches).transpose()?;
+    let b0 = t.metrics.map(MetricsEndpoint::batches).transpose()?;
     let cpu0 = process_cpu_ns(t.pid)?;
     let start = Instant::now();
     for p in &mut parties {
@@ -381,7 +423,7 @@ fn phase(
     }
     let wall = start.elapsed().as_secs_f64();
     let cpu = process_cpu_ns(t.pid)? - cpu0;
-    let b1 = t.metrics.map(batches).transpose()?;
+    let b1 = t.metrics.map(MetricsEndpoint::batches).transpose()?;
     let errors = reports.iter().map(|r| r.errors).sum();
     let all: Vec<f64> = reports.into_iter().flat_map(|r| r.latencies_us).collect();
     if all.is_empty() {
@@ -465,13 +507,14 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
         None => None,
     };
 
+    let metrics = MetricsEndpoint::new(http)?;
     let tether = Target {
         name: "tether",
         endpoint: &server_ep,
         key: &act_key,
         pid: server.pid(),
         bare_bytes: None,
-        metrics: Some(http),
+        metrics: Some(&metrics),
     };
     let bare = Target {
         name: "bare get",

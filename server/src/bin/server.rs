@@ -270,49 +270,13 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Act round trips through a server on loopback (in this process): a bare
-    /// zenoh get/reply of the same sizes for reference, sequential act
-    /// queries, concurrent clients.
-    BenchAct {
-        /// Queries per phase, split between its clients.
-        #[arg(long, default_value_t = 4000)]
-        queries: usize,
-        /// The concurrent phases' client processes, e.g. 8,64.
-        #[arg(long, value_delimiter = ',', default_value = "8,64")]
-        clients: Vec<usize>,
-        /// The server's queueing delay (as `serve --max-delay-us`).
-        #[arg(long, default_value_t = 0)]
-        max_delay_us: u64,
-        /// The server's largest batch (as `serve --max-batch`).
-        #[arg(long, default_value_t = 32)]
-        max_batch: usize,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// The exported actor to serve (default: an untrained actor of the
-        /// default networks).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// A Python with eclipse-zenoh and onnxruntime for the reference
-        /// server (scripts/venv.sh sets TETHER_PYTHON); without it, skipped.
-        #[arg(long, env = "TETHER_PYTHON")]
-        python: Option<PathBuf>,
-    },
+    /// Act round trips from client processes to `serve` on loopback, beside
+    /// a bare zenoh get of the same sizes and the Python reference, with the
+    /// serving process's CPU per act.
+    BenchAct(server::bench::act::ActBenchConfig),
     /// One client of `bench-act` (started by it): queries one after another.
     #[command(hide = true)]
-    BenchActClient {
-        #[arg(long)]
-        connect: String,
-        #[arg(long)]
-        key: String,
-        #[arg(long)]
-        queries: usize,
-        #[arg(long)]
-        seed: u64,
-        #[arg(long)]
-        obs_dim: usize,
-        #[arg(long)]
-        bare_bytes: Option<usize>,
-    },
+    BenchActClient(server::bench::act::ClientConfig),
     /// The bare zenoh queryable of `bench-act` (started by it).
     #[command(hide = true)]
     BenchActEcho {
@@ -652,28 +616,12 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Cmd::BenchAct {
-            queries,
-            clients,
-            max_delay_us,
-            max_batch,
-            seed,
-            model,
-            python,
-        } => {
+        Cmd::BenchAct(cfg) => {
             use server::bench::act;
-            if python.is_none() {
+            if cfg.python.is_none() {
                 println!("no TETHER_PYTHON: the Python reference is skipped");
             }
-            let b = act::bench_act(&act::ActBenchConfig {
-                queries,
-                clients,
-                max_delay_us,
-                max_batch,
-                seed,
-                model,
-                python,
-            })?;
+            let b = act::bench_act(&cfg)?;
             println!(
                 "query {} B, reply {} B, batcher delay {} us; every party its own process on loopback",
                 b.query_bytes, b.reply_bytes, b.max_delay_us
@@ -717,21 +665,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::to_string(&b)?);
             Ok(())
         }
-        Cmd::BenchActClient {
-            connect,
-            key,
-            queries,
-            seed,
-            obs_dim,
-            bare_bytes,
-        } => server::bench::act::client(&server::bench::act::ClientConfig {
-            connect,
-            key,
-            queries,
-            seed,
-            obs_dim,
-            bare_bytes,
-        }),
+        Cmd::BenchActClient(c) => server::bench::act::client(&c),
         Cmd::BenchActEcho {
             listen,
             key,

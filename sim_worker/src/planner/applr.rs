@@ -19,6 +19,7 @@
 use super::dwa::DwaParams;
 use super::teb::TebParams;
 use super::{Dwa, LocalPlanner, PlanOutput, PlannerInput, PlannerKind, PlannerParams, Teb};
+use protocol::model_card::PolicyOutput;
 
 /// (name, low, high) in the order of the policy's output vector.
 pub const APPLR_PARAMETERS: [(&str, f64, f64); 8] = [
@@ -50,6 +51,23 @@ pub fn parameters(planner: PlannerKind) -> &'static [(&'static str, f64, f64); 8
     match planner {
         PlannerKind::Dwa => &APPLR_PARAMETERS,
         PlannerKind::Teb => &TEB_PARAMETERS,
+    }
+}
+
+/// What the model card of an APPLR policy tuning `planner` says it outputs.
+pub fn output_for(planner: PlannerKind) -> PolicyOutput {
+    match planner {
+        PlannerKind::Dwa => PolicyOutput::DwaParameters,
+        PlannerKind::Teb => PolicyOutput::TebParameters,
+    }
+}
+
+/// The planner a policy with this output tunes (None: it outputs a command).
+pub fn tuned_planner(output: PolicyOutput) -> Option<PlannerKind> {
+    match output {
+        PolicyOutput::Command => None,
+        PolicyOutput::DwaParameters => Some(PlannerKind::Dwa),
+        PolicyOutput::TebParameters => Some(PlannerKind::Teb),
     }
 }
 
@@ -110,13 +128,6 @@ impl TunedPlanner {
                 planner: Box::new(Teb::new(params.teb.clone())),
                 base: params.teb.clone(),
             },
-        }
-    }
-
-    pub fn kind(&self) -> PlannerKind {
-        match self {
-            TunedPlanner::Dwa { .. } => PlannerKind::Dwa,
-            TunedPlanner::Teb { .. } => PlannerKind::Teb,
         }
     }
 
@@ -233,7 +244,7 @@ mod tests {
         let spec = EpisodeSpec::random(&map, 7, 0, cfg.robot.radius).expect("an episode");
         world.reset(&spec).expect("reset");
         let mut t = TunedPlanner::new(PlannerKind::Teb, &cfg.planners);
-        assert_eq!(t.kind(), PlannerKind::Teb);
+        assert!(matches!(t, TunedPlanner::Teb { .. }));
         let fast = applr_high(PlannerKind::Teb);
         let a = t.plan_with(&fast, &world.planner_input());
         let TunedPlanner::Teb { planner, base } = &t else {
