@@ -23,7 +23,7 @@ printf '[world]\npreset = "tether-v1"\n' > "$DIR/configs/oldworld.toml"
 printf '[net]\nsectors = 180\n' > "$DIR/configs/sectors180.toml"
 
 # method expert seed steps name [config]: Table I's seeds, then the ablations
-# (5e4 steps against DWA, seed 1).
+# (5e4 steps, seed 1; against DWA but the last, which is against TEB).
 JOBS_DEFAULT=$(cat <<'EOF'
 td3oe dwa 1 100000 td3oe_dwa_seed1
 td3oe dwa 1 50000 abl_paper_5e4
@@ -47,6 +47,7 @@ td3 teb 1 100000 td3_teb_seed1
 residual teb 1 100000 residual_teb_seed1
 applr teb 1 100000 applr_teb_seed1
 td3oe dwa 1 50000 abl_sectors180_5e4 sectors180
+td3oe teb 1 50000 abl_teb_gmax2_5e4 gmax2
 EOF
 )
 
@@ -69,10 +70,13 @@ train() {
     done < <(if [ -n "$jobs" ]; then cat "$jobs"; else echo "$JOBS_DEFAULT"; fi)
 }
 
-# --policy NAME=MODEL for every finished run whose name matches the pattern.
+# --policy NAME=MODEL for every finished run whose name matches the pattern
+# and not the optional second one.
 policies() {
-    local pattern=$1
+    local pattern=$1 except=${2:-}
     for d in "$DIR"/runs/$pattern; do
+        # shellcheck disable=SC2053
+        [ -n "$except" ] && [[ $(basename "$d") == $except ]] && continue
         [ -f "$d/model.onnx" ] && printf -- '--policy %s=%s ' "$(basename "$d")" "$d/model.onnx"
     done
 }
@@ -88,8 +92,11 @@ evaluate() {
     $ev --planner teb $(policies '*_teb_seed*') --out "$DIR/evals/table1_teb" \
         --summary-json "$DIR/evals/table1_teb.json"
     # shellcheck disable=SC2046
-    $ev --planner dwa $(policies 'abl_*') --out "$DIR/evals/ablations_dwa" \
+    $ev --planner dwa $(policies 'abl_*' 'abl_teb_*') --out "$DIR/evals/ablations_dwa" \
         --summary-json "$DIR/evals/ablations_dwa.json"
+    # shellcheck disable=SC2046
+    $ev --planner teb $(policies 'abl_teb_*') --out "$DIR/evals/ablations_teb" \
+        --summary-json "$DIR/evals/ablations_teb.json"
 }
 
 table() {
@@ -98,6 +105,7 @@ table() {
     $t seeds --eval "$DIR/evals/table1_dwa" --baseline dwa --paper dwa --json "$DIR/evals/seeds_dwa.json"
     $t seeds --eval "$DIR/evals/table1_teb" --baseline teb --paper teb --json "$DIR/evals/seeds_teb.json"
     $t seeds --eval "$DIR/evals/ablations_dwa" --baseline dwa --json "$DIR/evals/seeds_ablations.json"
+    $t seeds --eval "$DIR/evals/ablations_teb" --baseline teb --json "$DIR/evals/seeds_ablations_teb.json"
 }
 
 case "${1:-}" in
