@@ -23,7 +23,7 @@ printf '[world]\npreset = "tether-v1"\n' > "$DIR/configs/oldworld.toml"
 printf '[net]\nsectors = 180\n' > "$DIR/configs/sectors180.toml"
 
 # method expert seed steps name [config]: Table I's seeds, then the ablations
-# (5e4 steps, seed 1; against DWA but the last, which is against TEB).
+# (5e4 steps, seed 1; against DWA but the last two, which are against TEB).
 JOBS_DEFAULT=$(cat <<'EOF'
 td3oe dwa 1 100000 td3oe_dwa_seed1
 td3oe dwa 1 50000 abl_paper_5e4
@@ -47,6 +47,7 @@ td3 teb 1 100000 td3_teb_seed1
 residual teb 1 100000 residual_teb_seed1
 applr teb 1 100000 applr_teb_seed1
 td3oe dwa 1 50000 abl_sectors180_5e4 sectors180
+td3oe teb 1 50000 abl_teb_paper_5e4
 td3oe teb 1 50000 abl_teb_gmax2_5e4 gmax2
 EOF
 )
