@@ -72,13 +72,13 @@ train() {
 }
 
 # --policy NAME=MODEL for every finished run whose name matches the pattern
-# and not the optional second one.
+# and whose summary says it was trained against the expert.
 policies() {
-    local pattern=$1 except=${2:-}
+    local pattern=$1 expert=$2
     for d in "$DIR"/runs/$pattern; do
-        # shellcheck disable=SC2053
-        [ -n "$except" ] && [[ $(basename "$d") == $except ]] && continue
-        [ -f "$d/model.onnx" ] && printf -- '--policy %s=%s ' "$(basename "$d")" "$d/model.onnx"
+        [ -f "$d/model.onnx" ] && [ -f "$d/summary.json" ] || continue
+        grep -q "\"expert\": \"$expert\"" "$d/summary.json" || continue
+        printf -- '--policy %s=%s ' "$(basename "$d")" "$d/model.onnx"
     done
 }
 
@@ -87,16 +87,16 @@ evaluate() {
     cargo build --release -p sim_worker
     local ev="target/release/sim_worker eval --episodes 100 --seed 1 --threads 1"
     # shellcheck disable=SC2046
-    $ev --planner dwa $(policies '*_dwa_seed*') --out "$DIR/evals/table1_dwa" \
+    $ev --planner dwa $(policies '*_seed*' dwa) --out "$DIR/evals/table1_dwa" \
         --summary-json "$DIR/evals/table1_dwa.json"
     # shellcheck disable=SC2046
-    $ev --planner teb $(policies '*_teb_seed*') --out "$DIR/evals/table1_teb" \
+    $ev --planner teb $(policies '*_seed*' teb) --out "$DIR/evals/table1_teb" \
         --summary-json "$DIR/evals/table1_teb.json"
     # shellcheck disable=SC2046
-    $ev --planner dwa $(policies 'abl_*' 'abl_teb_*') --out "$DIR/evals/ablations_dwa" \
+    $ev --planner dwa $(policies 'abl_*' dwa) --out "$DIR/evals/ablations_dwa" \
         --summary-json "$DIR/evals/ablations_dwa.json"
     # shellcheck disable=SC2046
-    $ev --planner teb $(policies 'abl_teb_*') --out "$DIR/evals/ablations_teb" \
+    $ev --planner teb $(policies 'abl_*' teb) --out "$DIR/evals/ablations_teb" \
         --summary-json "$DIR/evals/ablations_teb.json"
 }
 
