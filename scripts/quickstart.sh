@@ -15,5 +15,6 @@ command -v ffmpeg > /dev/null || need+=(ffmpeg)
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || [ -n "${TETHER_FONT:-}" ] || need+=(fonts-dejavu-core)
 source scripts/apt.sh
 ensure_debian_packages ${need[@]+"${need[@]}"}
-# cargo run: the binary is found wherever CARGO_TARGET_DIR puts it.
-exec cargo run --release -p server -- quickstart "$@"
+# The `quickstart` profile (Cargo.toml): release at opt-level 1, the cheaper
+# cold build. cargo run: the binary is found wherever CARGO_TARGET_DIR puts it.
+exec cargo run --profile quickstart -p server -- quickstart "$@"
