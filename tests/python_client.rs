@@ -95,10 +95,13 @@ fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
         .collect();
     let want = [
         ("bare get", 1),
+        ("bare 1 scan", 1),
         ("tether", 1),
         ("python", 1),
         ("tether", 3),
         ("python", 3),
+        ("bare get", 3),
+        ("bare 1 scan", 3),
     ];
     assert_eq!(
         seen,
@@ -110,10 +113,17 @@ fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
         assert_eq!(p["latency"]["n"], 60, "{p}");
         let cpu = p["server_cpu_us"].as_f64().unwrap();
         assert!(cpu > 0.0 && cpu.is_finite(), "{p}");
+        let steal = &p["steal_pct"];
+        assert!(
+            steal.is_null() || (0.0..=100.0).contains(&steal.as_f64().unwrap()),
+            "{p}"
+        );
     }
     // Tether's server reports its batches; 60 queries were run in some.
-    assert!(phases[1]["mean_batch"].as_f64().unwrap() >= 1.0);
+    assert!(phases[2]["mean_batch"].as_f64().unwrap() >= 1.0);
     assert_eq!(json["query_bytes"], 11_576);
+    // Three of the four 720-beam scans fewer.
+    assert_eq!(json["newest_scan_query_bytes"], 11_576 - 3 * 720 * 4);
     assert!(json["per_core_vs_python"].as_f64().unwrap() > 0.0);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -377,7 +377,7 @@ impl ActQueue {
         let (status, reason) = match (&proj.kind, output) {
             (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
             (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
-            (ProjectionKind::Ball | ProjectionKind::Solver, _) => {
+            (ProjectionKind::Ball | ProjectionKind::BallAndBox, _) => {
                 (ActStatus::Projected, String::new())
             }
             (ProjectionKind::Expert(r) | ProjectionKind::Infeasible(r), _) => {

@@ -4,10 +4,20 @@
 //!
 //! The projection onto the ball alone, `a_e + (a - a_e) min(1, eps / ||a - a_e||)`,
 //! is the answer whenever it lies in the box (it is then feasible and no
-//! feasible point of the smaller set can be closer). Otherwise the problem is a
-//! small SOCP, solved with clarabel. Whatever the solver returns is pulled back
-//! into the ball and the box (when a_e is inside the box, clamping never leaves
-//! the ball), so the bound holds exactly, not to solver tolerance.
+//! feasible point of the smaller set can be closer). Otherwise the box binds
+//! and the problem is a small SOCP. In two dimensions its solution is one of
+//! a few points, found in closed form ([`TrustRegion::ball_and_box`]): the
+//! optimum has a box side active (else it would be the ball's projection), so
+//! it is the projection onto that side's line, a point where the circle meets
+//! the line, or a corner; the nearest feasible candidate is the optimum. This
+//! is hand-written because the conic solver, clarabel
+//! ([`TrustRegion::solve`]), takes ~50 µs for it on the act path, against well
+//! under 1 µs here; clarabel stays the reference it is tested against (the
+//! same point to 1e-4, clarabel's tolerance, on random problems) and timed
+//! beside it (`server bench-projection`). Whatever
+//! either returns is pulled back into the ball and the box (when a_e is inside
+//! the box, clamping never leaves the ball), so the bound holds exactly, not
+//! to a tolerance.
 //!
 //! An expert action outside the velocity box is answered with that action
 //! clamped into the box (what the robot can execute), marked as the
@@ -35,8 +45,8 @@ pub enum ProjectionKind {
     Inside,
     /// Projected onto the ball (the box did not bind).
     Ball,
-    /// Projected onto ball ∩ box by clarabel.
-    Solver,
+    /// Projected onto ball ∩ box: the box binds.
+    BallAndBox,
     /// The expert's action, with the reason.
     Expert(String),
     /// No action is both executable and certified: the expert's action is
@@ -160,17 +170,63 @@ impl TrustRegion {
                 kind: ProjectionKind::Ball,
             };
         }
-        match self.solve(raw, e) {
+        match self.ball_and_box(raw, e) {
             Some(x) => {
                 let x = self.certify(x, e);
                 Projection {
                     action: x,
                     deviation: norm(x, e),
-                    kind: ProjectionKind::Solver,
+                    kind: ProjectionKind::BallAndBox,
                 }
             }
-            None => self.expert(e, "the projection solver did not converge"),
+            None => self.expert(e, "no point of the trust region was found"),
         }
+    }
+
+    /// argmin ||x - p|| over ||x - e|| <= eps, low <= x <= high, for `e` in
+    /// the box and finite `p` outside the region: the nearest feasible point
+    /// among the candidates where a box side is active (see the module doc).
+    /// The region is non-empty (it holds `e`), so its projection exists and is
+    /// a candidate; a feasibility slack of 1e-12 absorbs rounding, and None
+    /// would mean a broken invariant, answered with the expert's action.
+    pub fn ball_and_box(&self, p: [f64; 2], e: [f64; 2]) -> Option<[f64; 2]> {
+        let eps = self.eps_max;
+        let slack = 1e-12 * (1.0 + eps);
+        let feasible = |x: [f64; 2]| {
+            norm(x, e) <= eps + slack
+                && (0..2).all(|i| x[i] >= self.low[i] - slack && x[i] <= self.high[i] + slack)
+        };
+        let mut best: Option<([f64; 2], f64)> = None;
+        let mut consider = |x: [f64; 2]| {
+            let d = norm(x, p);
+            if feasible(x) && best.is_none_or(|(_, b)| d < b) {
+                best = Some((x, d));
+            }
+        };
+        for i in 0..2 {
+            let j = 1 - i;
+            for c in [self.low[i], self.high[i]] {
+                let at = |xj: f64| {
+                    let mut x = [0.0; 2];
+                    x[i] = c;
+                    x[j] = xj;
+                    x
+                };
+                // Only this side active: the projection onto its line.
+                consider(at(p[j]));
+                // This side and the circle: where the circle meets the line.
+                let r2 = eps * eps - (c - e[i]) * (c - e[i]);
+                if r2 >= 0.0 {
+                    let r = r2.sqrt();
+                    consider(at(e[j] - r));
+                    consider(at(e[j] + r));
+                }
+                // Two sides: the corners.
+                consider(at(self.low[j]));
+                consider(at(self.high[j]));
+            }
+        }
+        best.map(|(x, _)| x)
     }
 
     /// Pull a near-feasible point into the ball, then into the box (e is in the box).
@@ -185,7 +241,9 @@ impl TrustRegion {
         self.clamp(x)
     }
 
-    /// min ||x - p||^2 s.t. ||x - e|| <= eps, low <= x <= high, with clarabel:
+    /// The same problem as [`TrustRegion::ball_and_box`] handed to clarabel,
+    /// the closed form's reference:
+    /// min ||x - p||^2 s.t. ||x - e|| <= eps, low <= x <= high:
     /// P = 2I, q = -2p; rows [I; -I] x <= [high; -low] (nonnegative cone of 4) and
     /// (eps, x - e) in the second-order cone of 3 (s = b - A x).
     pub fn solve(&self, p: [f64; 2], e: [f64; 2]) -> Option<[f64; 2]> {
@@ -255,15 +313,26 @@ mod tests {
     }
 
     #[test]
-    fn the_box_binds_and_clarabel_answers() {
+    fn the_box_binds_and_the_closed_form_answers() {
         let tr = region();
         // Expert near the top speed, policy far beyond it: v is capped at 1.0.
         let p = tr.project([3.0, 0.2], [0.9, 0.0]);
-        assert_eq!(p.kind, ProjectionKind::Solver);
+        assert_eq!(p.kind, ProjectionKind::BallAndBox);
         assert!(p.action[0] <= 1.0 && p.deviation <= 0.5);
         assert!((p.action[0] - 1.0).abs() < 1e-4, "{:?}", p.action);
         // The true projection onto {v <= 1} ∩ ball: w as close to 0.2 as possible.
         assert!((p.action[1] - 0.2).abs() < 1e-3, "{:?}", p.action);
+        // A corner: both limits bind and the corner is within the ball.
+        let p = tr.project([3.0, 3.0], [0.9, 1.3]);
+        assert_eq!(p.action, [1.0, 1.5]);
+        // The circle meets a side: v capped at 1.0, w as far as the ball allows.
+        let p = tr.project([3.0, -3.0], [0.9, 0.0]);
+        assert_eq!(p.kind, ProjectionKind::BallAndBox);
+        assert_eq!(p.action[0], 1.0);
+        assert!(
+            (p.action[1] + (0.25f64 - 0.01).sqrt()).abs() < 1e-12,
+            "{p:?}"
+        );
     }
 
     #[test]
@@ -309,6 +378,24 @@ mod tests {
     }
 
     proptest! {
+        /// The projection is clarabel's optimum, wherever the policy's
+        /// action is (inside, the ball binds, the box binds).
+        #[test]
+        fn the_projection_is_clarabels_optimum(
+            p in (-3.0f64..3.0, -4.0f64..4.0),
+            e in (-0.2f64..=1.0, -1.5f64..=1.5),
+            eps in prop_oneof![Just(0.5), 0.01f64..2.0],
+        ) {
+            let tr = TrustRegion::new(eps, VelocityLimits::PAPER).unwrap();
+            let (p, e) = ([p.0, p.1], [e.0, e.1]);
+            let ours = tr.project(p, e).action;
+            let theirs = tr.solve(p, e).expect("clarabel solves it");
+            // The projection is unique (a strictly convex objective): the
+            // same point to clarabel's tolerance, and no farther from p.
+            prop_assert!(norm(ours, theirs) < 1e-4, "ours {:?} clarabel {:?}", ours, theirs);
+            prop_assert!(norm(ours, p) <= norm(theirs, p) + 1e-7, "ours {:?} clarabel {:?}", ours, theirs);
+        }
+
         /// Whatever the policy says, the served action is within eps_max of an
         /// in-limits expert action, and inside the limits.
         #[test]

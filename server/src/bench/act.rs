@@ -17,6 +17,13 @@
 //! clock again when the last is done. CPU per act is that difference over the
 //! acts answered: it includes zenoh's own work in the serving process, which
 //! the echo's figure shows alone.
+//!
+//! The floor runs twice, at 1 client and at the largest client count: with an
+//! act query's size, and with the size of a query carrying only the newest
+//! scan (what a robot would send if the server kept its scan history): the
+//! difference bounds what moving the history server-side can save in zenoh.
+//! Each phase also reports the machine's steal time (`/proc/stat`): on a
+//! shared VM, CPU the hypervisor gave to other guests shows up as run time.
 
 use super::{Latency, latency};
 use anyhow::{Context, Result, anyhow, bail};
@@ -78,11 +85,16 @@ pub struct Phase {
     pub per_core_s: f64,
     /// The mean batch the server ran (Tether only).
     pub mean_batch: Option<f64>,
+    /// Share of the machine's CPU time stolen by the hypervisor over the
+    /// phase (%; None where `/proc/stat` has no steal column).
+    pub steal_pct: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
 pub struct ActBench {
     pub query_bytes: usize,
+    /// A query with only the newest of the observation's scans.
+    pub newest_scan_query_bytes: usize,
     pub reply_bytes: usize,
     pub obs_dim: usize,
     pub max_delay_us: u64,
@@ -306,6 +318,21 @@ impl Drop for Party {
     }
 }
 
+/// The machine's (stolen, total) CPU time in ticks: `/proc/stat`'s first line.
+fn machine_steal() -> Option<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let ticks: Vec<u64> = stat
+        .lines()
+        .next()?
+        .strip_prefix("cpu ")?
+        .split_whitespace()
+        .map(|x| x.parse().ok())
+        .collect::<Option<_>>()?;
+    // user nice system idle iowait irq softirq steal [guest guest_nice]; the
+    // guest columns are already counted in user and nice.
+    Some((*ticks.get(7)?, ticks.iter().take(8).sum()))
+}
+
 /// The CPU time (ns) of every live thread of `pid`.
 pub fn process_cpu_ns(pid: u32) -> Result<u64> {
     let mut total = 0u64;
@@ -408,6 +435,7 @@ fn phase(
         p.expect_ready()?;
     }
     let b0 = t.metrics.map(MetricsEndpoint::batches).transpose()?;
+    let steal0 = machine_steal();
     let cpu0 = process_cpu_ns(t.pid)?;
     let start = Instant::now();
     for p in &mut parties {
@@ -423,6 +451,12 @@ fn phase(
     }
     let wall = start.elapsed().as_secs_f64();
     let cpu = process_cpu_ns(t.pid)? - cpu0;
+    let steal_pct = match (steal0, machine_steal()) {
+        (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
+            Some(100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
+        }
+        _ => None,
+    };
     let b1 = t.metrics.map(MetricsEndpoint::batches).transpose()?;
     let errors = reports.iter().map(|r| r.errors).sum();
     let all: Vec<f64> = reports.into_iter().flat_map(|r| r.latencies_us).collect();
@@ -442,6 +476,7 @@ fn phase(
             (Some((s0, n0)), Some((s1, n1))) if n1 > n0 => Some((s1 - s0) / (n1 - n0)),
             _ => None,
         },
+        steal_pct,
     })
 }
 
@@ -459,14 +494,17 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
     };
     let repo = ModelRepository::new(dir.join("models"));
     let model_path = repo.store("bench", 1, &model_bytes, 0)?;
-    let obs_dim = sim_worker::policy::OnnxPolicy::load(
-        "bench",
-        &model_path,
-        sim_worker::world::WorldConfig::default().observation_layout(),
-    )?
-    .obs_dim;
+    let layout = sim_worker::world::WorldConfig::default().observation_layout();
+    let obs_dim = sim_worker::policy::OnnxPolicy::load("bench", &model_path, layout)?.obs_dim;
     let reply_bytes = reply_bytes();
     let query_bytes = act_request(&mut ChaCha8Rng::seed_from_u64(0), 0, obs_dim).len();
+    let older_scans = (layout.history - 1) * layout.beams;
+    let newest_scan_query_bytes = act_request(
+        &mut ChaCha8Rng::seed_from_u64(0),
+        0,
+        obs_dim.saturating_sub(older_scans),
+    )
+    .len();
     let act_key = keys::act("bench");
     let echo_key = "tether/bench/echo";
 
@@ -524,6 +562,11 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
         bare_bytes: Some(query_bytes),
         metrics: None,
     };
+    let bare_newest_scan = Target {
+        name: "bare 1 scan",
+        bare_bytes: Some(newest_scan_query_bytes),
+        ..bare
+    };
     let py = python.as_ref().map(|p| Target {
         name: "python",
         endpoint: &python_ep,
@@ -536,6 +579,7 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
     let run = |t: &Target, k: usize| phase(&exe, t, k, cfg.queries, obs_dim, cfg.seed);
     // Sequential: the floor, Tether, the reference, in turn.
     phases.push(run(&bare, 1)?);
+    phases.push(run(&bare_newest_scan, 1)?);
     phases.push(run(&tether, 1)?);
     if let Some(p) = &py {
         phases.push(run(p, 1)?);
@@ -545,6 +589,11 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
         if let Some(p) = &py {
             phases.push(run(p, k)?);
         }
+    }
+    // The floor at load, after the rest: its clients are the same processes.
+    if let Some(&k) = cfg.clients.iter().max() {
+        phases.push(run(&bare, k)?);
+        phases.push(run(&bare_newest_scan, k)?);
     }
     drop(python);
     drop(echo);
@@ -561,6 +610,7 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
         .map(|(_, t, p)| t.per_core_s / p.per_core_s);
     Ok(ActBench {
         query_bytes,
+        newest_scan_query_bytes,
         reply_bytes,
         obs_dim,
         max_delay_us: cfg.max_delay_us,

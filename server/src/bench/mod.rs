@@ -37,17 +37,22 @@ pub struct ProjectionBench {
     /// Nanoseconds per `TrustRegion::project` call, by the case it took.
     pub inside_ns: f64,
     pub ball_ns: f64,
-    pub solver_ns: f64,
+    /// The box binds: the closed form.
+    pub ball_and_box_ns: f64,
+    /// The same box-binding calls' problems solved by clarabel, the reference.
+    pub clarabel_ns: f64,
     pub calls: [usize; 3],
 }
 
 /// Time `TrustRegion::project` on random (policy, expert) pairs, split by case:
-/// inside (no projection), ball (closed form), solver (clarabel SOCP).
+/// inside (no projection), ball (closed form), ball and box (the box binds:
+/// the closed form), and, beside it, clarabel on each box-binding problem.
 pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
     let region = TrustRegion::new(0.5, protocol::VelocityLimits::PAPER).expect("valid region");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut sums = [0.0f64; 3];
     let mut counts = [0usize; 3];
+    let mut clarabel_ns = 0.0;
     for _ in 0..calls {
         let e = [rng.random_range(-0.2..1.0), rng.random_range(-1.5..1.5)];
         let raw = [rng.random_range(-1.0..2.0), rng.random_range(-3.0..3.0)];
@@ -57,7 +62,12 @@ pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
         let k = match p.kind {
             ProjectionKind::Inside => 0,
             ProjectionKind::Ball => 1,
-            ProjectionKind::Solver => 2,
+            ProjectionKind::BallAndBox => {
+                let t = Instant::now();
+                std::hint::black_box(region.solve(std::hint::black_box(raw), e));
+                clarabel_ns += t.elapsed().as_nanos() as f64;
+                2
+            }
             ProjectionKind::Expert(_) | ProjectionKind::Infeasible(_) => continue,
         };
         sums[k] += ns;
@@ -67,7 +77,8 @@ pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
     ProjectionBench {
         inside_ns: mean(0),
         ball_ns: mean(1),
-        solver_ns: mean(2),
+        ball_and_box_ns: mean(2),
+        clarabel_ns: clarabel_ns / counts[2].max(1) as f64,
         calls: counts,
     }
 }

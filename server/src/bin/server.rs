@@ -623,11 +623,11 @@ fn run(cli: Cli) -> Result<()> {
             }
             let b = act::bench_act(&cfg)?;
             println!(
-                "query {} B, reply {} B, batcher delay {} us; every party its own process on loopback",
-                b.query_bytes, b.reply_bytes, b.max_delay_us
+                "query {} B (with only the newest scan {} B), reply {} B, batcher delay {} us; every party its own process on loopback",
+                b.query_bytes, b.newest_scan_query_bytes, b.reply_bytes, b.max_delay_us
             );
             println!(
-                "{:<10} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9} {:>13} {:>12} {:>6}",
+                "{:<11} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9} {:>13} {:>12} {:>6} {:>6}",
                 "server",
                 "clients",
                 "n",
@@ -637,12 +637,13 @@ fn run(cli: Cli) -> Result<()> {
                 "per s",
                 "server CPU us",
                 "per core s",
-                "batch"
+                "batch",
+                "steal%"
             );
             for p in &b.phases {
                 let l = &p.latency;
                 println!(
-                    "{:<10} {:>7} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.0} {:>13.1} {:>12.0} {:>6}",
+                    "{:<11} {:>7} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.0} {:>13.1} {:>12.0} {:>6} {:>6}",
                     p.name,
                     p.clients,
                     l.n,
@@ -653,6 +654,7 @@ fn run(cli: Cli) -> Result<()> {
                     p.server_cpu_us,
                     p.per_core_s,
                     p.mean_batch.map(|m| format!("{m:.1}")).unwrap_or_default(),
+                    p.steal_pct.map(|s| format!("{s:.0}")).unwrap_or_default(),
                 );
                 if p.errors > 0 {
                     println!("  {} errors", p.errors);
@@ -674,8 +676,14 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::BenchProjection { calls, seed } => {
             let b = server::bench::bench_projection(calls, seed);
             println!(
-                "TrustRegion::project: inside {:.0} ns ({} calls), closed-form ball {:.0} ns ({}), clarabel SOCP {:.0} ns ({})",
-                b.inside_ns, b.calls[0], b.ball_ns, b.calls[1], b.solver_ns, b.calls[2]
+                "TrustRegion::project: inside {:.0} ns ({} calls), ball {:.0} ns ({}), ball and box {:.0} ns ({}); clarabel on the ball-and-box problems {:.0} ns",
+                b.inside_ns,
+                b.calls[0],
+                b.ball_ns,
+                b.calls[1],
+                b.ball_and_box_ns,
+                b.calls[2],
+                b.clarabel_ns
             );
             Ok(())
         }
