@@ -8,6 +8,9 @@
 //! unless a zenoh configuration file says otherwise. Before a session opens,
 //! [`security::check`] refuses any link another host could reach that is not
 //! mutually authenticated TLS, unless `--insecure-network` waives it.
+//!
+//! zenoh's own threads: [`use_one_runtime_thread`], first thing in a binary's
+//! main, runs all of zenoh's runtimes on one worker thread.
 
 pub mod ros2;
 pub mod security;
@@ -16,6 +19,27 @@ pub mod shutdown;
 use std::path::PathBuf;
 use std::time::Duration;
 use zenoh::Wait;
+
+/// zenoh's runtimes (rx, tx, acc, net) handed over to its app runtime, of
+/// one worker thread: `ZENOH_RUNTIME`'s syntax (the zenoh-runtime crate).
+/// zenoh's default is five runtimes of six threads; a message handled on one
+/// thread is not woken across several, which on two cores halves the CPU a
+/// round trip costs at one client (docs/BENCHMARKS.md, "zenoh's threads").
+/// Callbacks must not block on another zenoh message: Tether's hand theirs to
+/// channels or answer at once.
+pub const ONE_RUNTIME_THREAD: &str = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+
+/// Sets `ZENOH_RUNTIME` to [`ONE_RUNTIME_THREAD`] unless the environment
+/// already names a runtime configuration (which then wins). zenoh reads it
+/// when its first runtime starts, and child processes inherit it; call it
+/// first thing in main, before any thread starts (it writes the environment).
+pub fn use_one_runtime_thread() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // SAFETY: called before any other thread exists (see above), so no
+        // thread reads the environment meanwhile.
+        unsafe { std::env::set_var("ZENOH_RUNTIME", ONE_RUNTIME_THREAD) };
+    }
+}
 
 /// The endpoint a server listens on and its clients connect to by default.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";

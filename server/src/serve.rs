@@ -7,11 +7,12 @@
 //!   skipped (the previous one keeps serving).
 //! - Queries are decoded and checked on the zenoh thread that delivers them
 //!   (the queryable's callback; no hop to a loop of ours). A query that finds
-//!   its model idle, nothing queued and no `max_delay`, is inferred, projected
-//!   and answered right there: one client pays no thread hop. Otherwise it
-//!   joins the model's queue, and the model's runner thread takes what is
-//!   queued as one batch (up to `max_batch`, after waiting up to `max_delay`
-//!   for a fuller one) into one ONNX call. Queries of one zenoh session arrive
+//!   its model idle and nothing queued is inferred, projected and answered
+//!   right there: one client pays no thread hop and no delay. Otherwise (the
+//!   server is under load) it joins the model's queue, and the model's runner
+//!   thread takes what is queued as one batch (up to `max_batch`, after
+//!   waiting up to `max_delay` for a fuller one) into one ONNX call; while it
+//!   waits, arrivals queue behind it. Queries of one zenoh session arrive
 //!   on one link, in order: a burst from a single session is answered one by
 //!   one, bursts from several sessions are batched.
 //! - Every reply is projected onto the trust region of the request's expert action
@@ -222,13 +223,12 @@ enum Refused {
 }
 
 impl ActQueue {
-    /// Answer `p` here if the model is idle with nothing queued (and no
-    /// batching delay is asked for); otherwise queue it for the runner thread.
+    /// Answer `p` here if the model is idle with nothing queued; otherwise
+    /// queue it for the runner thread.
     /// A query not taken comes back with the reason.
     fn submit(&self, p: Pending) -> Option<(Pending, Refused)> {
         let mut q = lock(&self.pending);
         if q.is_empty()
-            && self.max_delay.is_zero()
             && let Ok(mut runner) = self.runner.try_lock()
         {
             drop(q);

@@ -353,8 +353,9 @@ fn stale_act_queries_are_answered_503_without_running() {
 
 /// Past `--act-queue` queries waiting for a model, a query is answered 503
 /// (overloaded) at once instead of queueing without bound; the rest are
-/// certified replies. A burst of 300 gets at a queue of 1 and batches of 4
-/// overflows it while a batch runs.
+/// certified replies. Bursts from four sessions (300 gets) at a queue of 1,
+/// batches of 4 and a 20 ms batching delay overflow it: what finds the model
+/// busy queues, and the batch waiting to fill holds the queue.
 #[test]
 fn act_queries_past_the_queue_are_answered_503() {
     let (dir, endpoint, _server) = serve_one_model(
@@ -368,17 +369,19 @@ fn act_queries_past_the_queue_are_answered_503() {
             "20000",
         ],
     );
-    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    let sessions: Vec<_> = (0..4)
+        .map(|_| node::open(&node::Endpoints::connect_to(&endpoint)).unwrap())
+        .collect();
     let dim = NetConfig::default().obs_dim();
     first_reply(
-        &session,
+        &sessions[0],
         "rl_oe",
         request(0, vec![1.0; dim], [0.3, 0.0]),
         |m| matches!(m, Message::ActReply(_)).then_some(()),
     );
     let pending: Vec<_> = (1..=300u64)
         .map(|id| {
-            session
+            sessions[id as usize % 4]
                 .get(keys::act("rl_oe"))
                 .payload(request(id, vec![1.0; dim], [0.3, 0.0]))
                 .timeout(Duration::from_secs(10))
@@ -403,5 +406,36 @@ fn act_queries_past_the_queue_are_answered_503() {
         overloaded >= 1 && acts >= 1,
         "{acts} certified, {overloaded} overloaded"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The batching delay applies only under load: with `--max-delay-us` at 5 s,
+/// queries from one client, one after another, each find the model idle and
+/// are answered at once (each get gives up after 2 s, so a held query fails).
+#[test]
+fn a_lone_client_is_not_held_for_the_batching_delay() {
+    let (dir, endpoint, _server) = serve_one_model("lone", &["--max-delay-us", "5000000"]);
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    let dim = NetConfig::default().obs_dim();
+    first_reply(
+        &session,
+        "rl_oe",
+        request(0, vec![1.0; dim], [0.3, 0.0]),
+        |m| matches!(m, Message::ActReply(_)).then_some(()),
+    );
+    for id in 1..=5u64 {
+        let replies = session
+            .get(keys::act("rl_oe"))
+            .payload(request(id, vec![1.0; dim], [0.3, 0.0]))
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .unwrap();
+        let reply = replies.recv().expect("a reply within the get's 2 s");
+        let sample = reply.result().expect("an ok reply, not a timeout");
+        match Message::decode(&sample.payload().to_bytes()).unwrap() {
+            Message::ActReply(a) => assert_eq!(a.request_id, id),
+            other => panic!("unexpected reply: {other:?}"),
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

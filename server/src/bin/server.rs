@@ -99,10 +99,11 @@ enum Cmd {
         /// Largest batch of concurrent act queries run as one ONNX call.
         #[arg(long, default_value_t = 32)]
         max_batch: usize,
-        /// How long a batch waits for more queries (microseconds). 0 (greedy):
-        /// run at once with whatever is queued; under load, queries gather while
-        /// the previous batch runs (docs/BENCHMARKS.md: lower latency and higher
-        /// throughput than waiting 500 us).
+        /// Under load, how long a batch waits for more queries (microseconds).
+        /// A query that finds its model idle is answered at once whatever this
+        /// is; one that finds it busy queues, and the batch it joins waits up
+        /// to this long to fill. 0 (greedy): run at once with whatever is
+        /// queued (docs/BENCHMARKS.md has both).
         #[arg(long, default_value_t = 0)]
         max_delay_us: u64,
         /// Project onto this radius instead of each model card's eps_max. Only a
@@ -325,6 +326,7 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
+    node::use_one_runtime_thread();
     node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
@@ -625,6 +627,10 @@ fn run(cli: Cli) -> Result<()> {
             println!(
                 "query {} B (with only the newest scan {} B), reply {} B, batcher delay {} us; every party its own process on loopback",
                 b.query_bytes, b.newest_scan_query_bytes, b.reply_bytes, b.max_delay_us
+            );
+            println!(
+                "every party's ZENOH_RUNTIME: {}",
+                std::env::var("ZENOH_RUNTIME").unwrap_or_default()
             );
             println!(
                 "{:<11} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9} {:>13} {:>12} {:>6} {:>6}",
