@@ -9,8 +9,8 @@
 //! [`security::check`] refuses any link another host could reach that is not
 //! mutually authenticated TLS, unless `--insecure-network` waives it.
 //!
-//! zenoh's own threads: [`use_one_runtime_thread`], first thing in a binary's
-//! main, runs all of zenoh's runtimes on one worker thread.
+//! zenoh's own threads: [`set_zenoh_runtime`], first thing in a binary's
+//! main, runs all of zenoh's runtimes on two worker threads.
 
 pub mod ros2;
 pub mod security;
@@ -21,23 +21,25 @@ use std::time::Duration;
 use zenoh::Wait;
 
 /// zenoh's runtimes (rx, tx, acc, net) handed over to its app runtime, of
-/// one worker thread: `ZENOH_RUNTIME`'s syntax (the zenoh-runtime crate).
-/// zenoh's default is five runtimes of six threads; a message handled on one
-/// thread is not woken across several, which on two cores halves the CPU a
-/// round trip costs at one client (docs/BENCHMARKS.md, "zenoh's threads").
+/// two worker threads: `ZENOH_RUNTIME`'s syntax (the zenoh-runtime crate).
+/// zenoh's default is five runtimes of six threads; a message handled where
+/// it arrives is not woken across several, which on two cores takes a third
+/// or more off the CPU a lone round trip costs (docs/BENCHMARKS.md, "zenoh's
+/// threads"). Two, not one: while one thread answers an act inline, the other
+/// still receives, so the server's queue, batches and load shedding work.
 /// Callbacks must not block on another zenoh message: Tether's hand theirs to
 /// channels or answer at once.
-pub const ONE_RUNTIME_THREAD: &str = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+pub const ZENOH_RUNTIME: &str = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app), app: (worker_threads: 2))";
 
-/// Sets `ZENOH_RUNTIME` to [`ONE_RUNTIME_THREAD`] unless the environment
-/// already names a runtime configuration (which then wins). zenoh reads it
-/// when its first runtime starts, and child processes inherit it; call it
-/// first thing in main, before any thread starts (it writes the environment).
-pub fn use_one_runtime_thread() {
+/// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME`] unless the environment already
+/// names a runtime configuration (which then wins). zenoh reads it when its
+/// first runtime starts, and child processes inherit it; call it first thing
+/// in main, before any thread starts (it writes the environment).
+pub fn set_zenoh_runtime() {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
         // SAFETY: called before any other thread exists (see above), so no
         // thread reads the environment meanwhile.
-        unsafe { std::env::set_var("ZENOH_RUNTIME", ONE_RUNTIME_THREAD) };
+        unsafe { std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME) };
     }
 }
 

@@ -71,7 +71,7 @@ enum Event {
 const EVENT_QUEUE: usize = 256;
 
 fn main() {
-    node::use_one_runtime_thread();
+    node::set_zenoh_runtime();
     node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("robot_agent: error: {e:#}");

@@ -439,3 +439,49 @@ fn a_lone_client_is_not_held_for_the_batching_delay() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The zenoh threads of a serving process, by name without the index
+/// (`app`, `rx`, ...), after one act has been answered.
+fn zenoh_threads(zenoh_runtime: Option<&str>) -> std::collections::BTreeSet<String> {
+    let dir = std::env::temp_dir().join(format!("tether-serve-rt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_model(&dir, "rl_oe", 1, 1);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_server"));
+    cmd.args(["serve", "--listen", &endpoint, "--models"])
+        .arg(&dir)
+        .args(["--duration-s", "60", "--http", "off"])
+        .env_remove("ZENOH_RUNTIME");
+    if let Some(r) = zenoh_runtime {
+        cmd.env("ZENOH_RUNTIME", r);
+    }
+    let server = Server(cmd.spawn().unwrap());
+    let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+    first_reply(
+        &session,
+        "rl_oe",
+        request(0, vec![1.0; NetConfig::default().obs_dim()], [0.3, 0.0]),
+        |m| matches!(m, Message::ActReply(_)).then_some(()),
+    );
+    let pid = server.0.id();
+    let names = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+        .filter_map(|c| Some(c.trim().rsplit_once('-')?.0.to_string()))
+        .filter(|n| ["app", "rx", "tx", "acc", "net"].contains(&n.as_str()))
+        .collect();
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+    names
+}
+
+/// The server runs zenoh's runtimes on its app runtime alone
+/// (`node::ZENOH_RUNTIME`), and an operator's `ZENOH_RUNTIME` wins over it.
+#[test]
+fn the_server_runs_zenoh_on_its_app_threads_unless_told_otherwise() {
+    let ours = zenoh_threads(None);
+    assert_eq!(ours, ["app".to_string()].into(), "{ours:?}");
+    // `()`: zenoh's own defaults, with separate rx and tx runtimes.
+    let theirs = zenoh_threads(Some("()"));
+    assert!(theirs.contains("rx") && theirs.contains("tx"), "{theirs:?}");
+}

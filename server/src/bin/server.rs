@@ -326,7 +326,7 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
-    node::use_one_runtime_thread();
+    node::set_zenoh_runtime();
     node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");

@@ -264,7 +264,7 @@ fn write_json<T: serde::Serialize>(path: &Option<PathBuf>, v: &T) -> Result<()> 
 }
 
 fn main() {
-    node::use_one_runtime_thread();
+    node::set_zenoh_runtime();
     node::init_logging();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
