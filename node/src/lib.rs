@@ -10,7 +10,7 @@
 //! mutually authenticated TLS, unless `--insecure-network` waives it.
 //!
 //! zenoh's own threads: [`set_zenoh_runtime`], first thing in a binary's
-//! main, runs all of zenoh's runtimes on two worker threads.
+//! main, runs zenoh's receiving side on two worker threads.
 
 pub mod ros2;
 pub mod security;
@@ -20,16 +20,18 @@ use std::path::PathBuf;
 use std::time::Duration;
 use zenoh::Wait;
 
-/// zenoh's runtimes (rx, tx, acc, net) handed over to its app runtime, of
-/// two worker threads: `ZENOH_RUNTIME`'s syntax (the zenoh-runtime crate).
+/// zenoh's receiving, accepting and network runtimes (rx, acc, net) handed
+/// over to its app runtime, of two worker threads; its transmit runtime (tx)
+/// stays its own: `ZENOH_RUNTIME`'s syntax (the zenoh-runtime crate).
 /// zenoh's default is five runtimes of six threads; a message handled where
 /// it arrives is not woken across several, which on two cores takes a third
-/// or more off the CPU a lone round trip costs (docs/BENCHMARKS.md, "zenoh's
-/// threads"). Two, not one: while one thread answers an act inline, the other
-/// still receives, so the server's queue, batches and load shedding work.
-/// Callbacks must not block on another zenoh message: Tether's hand theirs to
-/// channels or answer at once.
-pub const ZENOH_RUNTIME: &str = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app), app: (worker_threads: 2))";
+/// off the CPU a lone act costs the server (docs/BENCHMARKS.md, "zenoh's
+/// threads"). Two app threads, not one: while one answers an act inline, the
+/// other still receives, so the server's queue, batches and load shedding
+/// work. tx apart: a callback replying with a large payload (an actor) waits
+/// for tx to drain it, which on the callback's own runtime it did not.
+pub const ZENOH_RUNTIME: &str =
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 2))";
 
 /// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME`] unless the environment already
 /// names a runtime configuration (which then wins). zenoh reads it when its

@@ -475,12 +475,16 @@ fn zenoh_threads(zenoh_runtime: Option<&str>) -> std::collections::BTreeSet<Stri
     names
 }
 
-/// The server runs zenoh's runtimes on its app runtime alone
+/// The server receives on zenoh's app runtime and sends on its tx runtime
 /// (`node::ZENOH_RUNTIME`), and an operator's `ZENOH_RUNTIME` wins over it.
 #[test]
 fn the_server_runs_zenoh_on_its_app_threads_unless_told_otherwise() {
     let ours = zenoh_threads(None);
-    assert_eq!(ours, ["app".to_string()].into(), "{ours:?}");
+    assert_eq!(
+        ours,
+        ["app".to_string(), "tx".to_string()].into(),
+        "{ours:?}"
+    );
     // `()`: zenoh's own defaults, with separate rx and tx runtimes.
     let theirs = zenoh_threads(Some("()"));
     assert!(theirs.contains("rx") && theirs.contains("tx"), "{theirs:?}");
