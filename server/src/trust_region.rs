@@ -221,9 +221,11 @@ impl TrustRegion {
                     consider(at(e[j] - r));
                     consider(at(e[j] + r));
                 }
-                // Two sides: the corners.
-                consider(at(self.low[j]));
-                consider(at(self.high[j]));
+                // Two sides: the corners, each once (from the first axis).
+                if i == 0 {
+                    consider(at(self.low[j]));
+                    consider(at(self.high[j]));
+                }
             }
         }
         best.map(|(x, _)| x)

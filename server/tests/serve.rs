@@ -313,19 +313,27 @@ fn an_eps_max_override_must_be_tighter_than_the_card() {
 /// named by `tag`, for 60 s, with `extra` arguments: the directory, the
 /// endpoint and the process (killed on drop).
 fn serve_one_model(tag: &str, extra: &[&str]) -> (std::path::PathBuf, String, Server) {
+    serve_one_model_with(tag, extra, |_| {})
+}
+
+/// [`serve_one_model`], with the server's command adjusted first (its
+/// environment).
+fn serve_one_model_with(
+    tag: &str,
+    extra: &[&str],
+    adjust: impl FnOnce(&mut Command),
+) -> (std::path::PathBuf, String, Server) {
     let dir = std::env::temp_dir().join(format!("tether-serve-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     write_model(&dir, "rl_oe", 1, 1);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let server = Server(
-        Command::new(env!("CARGO_BIN_EXE_server"))
-            .args(["serve", "--listen", &endpoint, "--models"])
-            .arg(&dir)
-            .args(["--duration-s", "60", "--http", "off"])
-            .args(extra)
-            .spawn()
-            .unwrap(),
-    );
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_server"));
+    cmd.args(["serve", "--listen", &endpoint, "--models"])
+        .arg(&dir)
+        .args(["--duration-s", "60", "--http", "off"])
+        .args(extra);
+    adjust(&mut cmd);
+    let server = Server(cmd.spawn().unwrap());
     (dir, endpoint, server)
 }
 
@@ -443,19 +451,12 @@ fn a_lone_client_is_not_held_for_the_batching_delay() {
 /// The zenoh threads of a serving process, by name without the index
 /// (`app`, `rx`, ...), after one act has been answered.
 fn zenoh_threads(zenoh_runtime: Option<&str>) -> std::collections::BTreeSet<String> {
-    let dir = std::env::temp_dir().join(format!("tether-serve-rt-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    write_model(&dir, "rl_oe", 1, 1);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_server"));
-    cmd.args(["serve", "--listen", &endpoint, "--models"])
-        .arg(&dir)
-        .args(["--duration-s", "60", "--http", "off"])
-        .env_remove("ZENOH_RUNTIME");
-    if let Some(r) = zenoh_runtime {
-        cmd.env("ZENOH_RUNTIME", r);
-    }
-    let server = Server(cmd.spawn().unwrap());
+    let (dir, endpoint, server) = serve_one_model_with("rt", &[], |cmd| {
+        cmd.env_remove("ZENOH_RUNTIME");
+        if let Some(r) = zenoh_runtime {
+            cmd.env("ZENOH_RUNTIME", r);
+        }
+    });
     let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
     first_reply(
         &session,

@@ -497,14 +497,10 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
     let layout = sim_worker::world::WorldConfig::default().observation_layout();
     let obs_dim = sim_worker::policy::OnnxPolicy::load("bench", &model_path, layout)?.obs_dim;
     let reply_bytes = reply_bytes();
-    let query_bytes = act_request(&mut ChaCha8Rng::seed_from_u64(0), 0, obs_dim).len();
-    let older_scans = (layout.history - 1) * layout.beams;
-    let newest_scan_query_bytes = act_request(
-        &mut ChaCha8Rng::seed_from_u64(0),
-        0,
-        obs_dim.saturating_sub(older_scans),
-    )
-    .len();
+    let query_len = |dim| act_request(&mut ChaCha8Rng::seed_from_u64(0), 0, dim).len();
+    let query_bytes = query_len(obs_dim);
+    let newest_scan_query_bytes =
+        query_len(obs_dim.saturating_sub((layout.history - 1) * layout.beams));
     let act_key = keys::act("bench");
     let echo_key = "tether/bench/echo";
 
