@@ -4,7 +4,7 @@
     pip install eclipse-zenoh
     python3 examples/act_client.py --connect tcp/127.0.0.1:7447 --model rl_oe
 
-The message layout is protocol/README.md (little-endian, header "TTHR", version 1).
+The message layout is protocol/README.md (little-endian, header "TTHR", version 2).
 """
 import argparse
 import math
@@ -14,7 +14,8 @@ import sys
 
 import zenoh
 
-MAGIC, VERSION = b"TTHR", 1
+MAGIC, VERSION = b"TTHR", 2
+STATUSES = ["policy", "projected", "expert", "shielded", "shielded_outside", "brake"]
 ACT_REQUEST, ACT_REPLY, ERROR_REPLY = 1, 2, 6
 
 
@@ -22,8 +23,14 @@ def header(kind):
     return MAGIC + struct.pack("<HBB", VERSION, kind, 0)
 
 
-def act_request(request_id, observation, expert, velocity):
-    body = struct.pack("<QI", request_id, len(observation))
+def string(s):
+    b = s.encode("utf-8")
+    return struct.pack("<H", len(b)) + b
+
+
+def act_request(request_id, robot, observation, expert, velocity):
+    body = struct.pack("<Q", request_id) + string(robot)
+    body += struct.pack("<I", len(observation))
     body += struct.pack(f"<{len(observation)}f", *observation)
     body += struct.pack("<4f", *expert, *velocity)
     return header(ACT_REQUEST) + body
@@ -56,7 +63,7 @@ def decode_reply(buf):
     cv, cw, rv, rw, deviation, eps_max = struct.unpack_from("<6d", buf, off)
     return {
         "request_id": request_id,
-        "status": ["policy", "projected", "expert"][status],
+        "status": STATUSES[status],
         "reason": reason,
         "model": model,
         "model_version": model_version,
@@ -88,7 +95,7 @@ def main():
     with zenoh.open(conf) as session:
         replies = session.get(
             f"tether/policy/{args.model}/act",
-            payload=act_request(1, obs, expert, (0.2, 0.0)),
+            payload=act_request(1, "py1", obs, expert, (0.2, 0.0)),
             timeout=5.0,
         )
         for reply in replies:
@@ -99,7 +106,9 @@ def main():
             print(r)
             if "certified" in r:
                 d = math.dist(r["certified"], expert)
-                assert d <= r["eps_max"] + 1e-9, d
+                # Only the safety layer may leave the trust region, and says so.
+                if r["status"] not in ("shielded_outside", "brake"):
+                    assert d <= r["eps_max"] + 1e-9, d
                 answered = True
     if not answered:
         sys.exit(f"no certified action from tether/policy/{args.model}/act at {args.connect}")

@@ -68,6 +68,7 @@ fn encode(id: u64, observation: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
     // well-behaved client would (NaN included).
     let mut w = Writer::new(Kind::ActRequest);
     w.u64(id);
+    w.string("");
     w.f32s(&observation);
     w.f32(expert[0]);
     w.f32(expert[1]);
@@ -77,6 +78,7 @@ fn encode(id: u64, observation: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
         // Same bytes as the library's encoder for valid requests.
         let m = Message::ActRequest(ActRequest {
             request_id: id,
+            robot: String::new(),
             observation,
             expert,
             velocity: [0.0, 0.0],

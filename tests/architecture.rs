@@ -72,14 +72,28 @@ fn the_crate_graph_is_the_documented_one() {
         ("protocol", &[][..]),
         ("stats", &[]),
         ("artifacts", &["protocol"]),
+        ("certificate", &["protocol"]),
         ("ros2_wire", &[]),
         ("node", &["protocol", "ros2_wire"]),
         (
             "sim_worker",
-            &["protocol", "stats", "artifacts", "node", "ros2_wire"],
+            &[
+                "protocol",
+                "stats",
+                "artifacts",
+                "certificate",
+                "node",
+                "ros2_wire",
+            ],
         ),
-        ("learner", &["sim_worker", "protocol", "artifacts"]),
-        ("robot_agent", &["protocol", "node", "ros2_wire"]),
+        (
+            "learner",
+            &["sim_worker", "protocol", "artifacts", "certificate"],
+        ),
+        (
+            "robot_agent",
+            &["protocol", "certificate", "node", "ros2_wire"],
+        ),
         ("deploy", &["protocol", "node"]),
         ("survey", &["stats", "artifacts"]),
         ("web", &["survey"]),
@@ -89,6 +103,7 @@ fn the_crate_graph_is_the_documented_one() {
                 "protocol",
                 "stats",
                 "artifacts",
+                "certificate",
                 "node",
                 "sim_worker",
                 "learner",
@@ -124,7 +139,7 @@ fn the_crate_graph_is_the_documented_one() {
 fn the_arrows_that_must_never_exist_do_not() {
     let io = ["zenoh", "tokio", "axum", "sqlx"];
     let learning = ["candle-core", "ort"];
-    for krate in ["protocol", "stats", "artifacts", "ros2_wire"] {
+    for krate in ["protocol", "stats", "artifacts", "certificate", "ros2_wire"] {
         let t = tree(krate);
         for bad in io.iter().chain(&learning) {
             assert!(!t.contains(*bad), "{krate} reaches {bad}");
@@ -264,6 +279,7 @@ fn no_crate_has_an_import_circle_between_its_files() {
         "protocol",
         "stats",
         "artifacts",
+        "certificate",
         "node",
         "sim_worker",
         "learner",

@@ -7,7 +7,10 @@
 //! Compared exactly: every metrics record without its wall-clock fields, the
 //! SHA-256 of the exported ONNX actor and of episodes.jsonl; the evaluation's
 //! summary (every Table I figure) and the SHA-256 of its episodes.jsonl and
-//! signals.jsonl.
+//! signals.jsonl. The evaluation runs with the safety layer off
+//! (`--no-shield`): what it records since the golden was (contacts by kind
+//! and fault, the metrics' definitions) is checked to be there and left out
+//! of the comparison, so the recorded golden holds the rest bit for bit.
 
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -120,8 +123,52 @@ fn a_short_seeded_training_run_is_unchanged() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// `sim_worker eval --planner dwa,teb --episodes 20 --seed 1` in the
-/// `tether-v1` world.
+/// Fields an evaluation's records carry that the golden predates: each
+/// episode line's contact counts (its last fields), the summary's contacts
+/// per method and its definitions.
+const CONTACT_FIELDS: [&str; 5] = [
+    "contacts_walker",
+    "contacts_wheelchair",
+    "contacts_static",
+    "at_fault_contacts",
+    "at_fault_people",
+];
+
+/// episodes.jsonl without its trailing contact fields, after checking that
+/// every line has them.
+fn episodes_as_recorded(p: &Path) -> Vec<u8> {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut out = String::new();
+    for line in text.lines() {
+        let at = line
+            .find(&format!(",\"{}\":", CONTACT_FIELDS[0]))
+            .unwrap_or_else(|| panic!("an episode without its contacts: {line}"));
+        let tail = &line[at..];
+        for f in CONTACT_FIELDS {
+            assert!(tail.contains(&format!("\"{f}\":")), "{f} in {tail}");
+        }
+        out.push_str(&line[..at]);
+        out.push_str("}\n");
+    }
+    out.into_bytes()
+}
+
+/// The summary without what the golden predates (checked to be there).
+fn summary_as_recorded(mut s: serde_json::Value) -> serde_json::Value {
+    let o = s.as_object_mut().unwrap();
+    assert!(
+        o.remove("definitions").is_some(),
+        "the summary's definitions"
+    );
+    for m in o["methods"].as_array_mut().unwrap() {
+        let c = m.as_object_mut().unwrap().remove("contacts");
+        assert!(c.is_some_and(|c| c["people"].is_u64()), "contacts in {m}");
+    }
+    s
+}
+
+/// `sim_worker eval --planner dwa,teb --episodes 20 --seed 1 --no-shield` in
+/// the `tether-v1` world.
 #[test]
 fn a_seeded_evaluation_of_the_planners_is_unchanged() {
     let dir = temp_dir("golden-eval");
@@ -137,6 +184,7 @@ fn a_seeded_evaluation_of_the_planners_is_unchanged() {
             "20",
             "--seed",
             "1",
+            "--no-shield",
         ])
         .arg("--config")
         .arg(dir.join("world.toml"))
@@ -148,13 +196,13 @@ fn a_seeded_evaluation_of_the_planners_is_unchanged() {
         .status()
         .unwrap();
     assert!(status.success(), "sim_worker eval failed: {status}");
-    let summary: serde_json::Value = read_json(&summary);
+    let summary = summary_as_recorded(read_json(&summary));
     check_golden(
         "eval_dwa_teb.json",
         serde_json::json!({
             "command": "sim_worker eval --planner dwa,teb --episodes 20 --seed 1",
             "summary": summary,
-            "episodes_sha256": sha256_file(&out.join("episodes.jsonl")),
+            "episodes_sha256": hex::encode(Sha256::digest(episodes_as_recorded(&out.join("episodes.jsonl")))),
             "signals_sha256": sha256_file(&out.join("signals.jsonl")),
         }),
     );

@@ -121,9 +121,10 @@ fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
     }
     // Tether's server reports its batches; 60 queries were run in some.
     assert!(phases[2]["mean_batch"].as_f64().unwrap() >= 1.0);
-    assert_eq!(json["query_bytes"], 11_576);
+    // Header, id, an empty robot name, the observation, expert, velocity.
+    assert_eq!(json["query_bytes"], 11_578);
     // Three of the four 720-beam scans fewer.
-    assert_eq!(json["newest_scan_query_bytes"], 11_576 - 3 * 720 * 4);
+    assert_eq!(json["newest_scan_query_bytes"], 11_578 - 3 * 720 * 4);
     assert!(json["per_core_vs_python"].as_f64().unwrap() > 0.0);
     let _ = std::fs::remove_dir_all(&dir);
 }

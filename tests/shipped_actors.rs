@@ -1,7 +1,11 @@
 //! The actors and evaluations committed under docs/table1 are what they say:
 //! every actor loads with its model card, and the first episodes of every
 //! committed evaluation come out again, episode for episode, when
-//! `sim_worker eval` runs the committed actors with the evaluation's seed.
+//! `sim_worker eval` runs the committed actors with the evaluation's seed
+//! and its safety layer (off, `--no-shield`, for those recorded before it
+//! existed). Every field a committed record has must come out the same; an
+//! evaluation recorded before contacts were told apart lacks those fields,
+//! and they are checked to be there now.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -70,6 +74,16 @@ fn committed_evaluations_come_out_again() {
         }
         let manifest: serde_json::Value = read_json(&dir.join("eval.json"));
         let baseline = manifest["baseline"].as_str().unwrap();
+        // The layer's settings as the manifest records them, or none.
+        let shield = match manifest.get("shield") {
+            None => vec!["--no-shield".to_string()],
+            Some(s) => vec![
+                "--shield-margin".to_string(),
+                s["margin"].to_string(),
+                "--shield-dt".to_string(),
+                s["dt"].to_string(),
+            ],
+        };
         let seed = manifest["seed"].as_u64().unwrap().to_string();
         let out = temp_dir("shipped-eval");
         let mut cmd = Command::new(bin("sim_worker"));
@@ -84,6 +98,7 @@ fn committed_evaluations_come_out_again() {
                 "1",
             ])
             .args(["--episodes", &EPISODES.to_string()])
+            .args(&shield)
             .arg("--out")
             .arg(&out);
         for m in manifest["methods"].as_array().unwrap() {
@@ -107,7 +122,17 @@ fn committed_evaluations_come_out_again() {
                 .iter()
                 .find(|c| c["method"] == e["method"] && c["episode"] == e["episode"])
                 .unwrap_or_else(|| panic!("{}: no committed {e}", dir.display()));
-            assert_eq!(e, want, "{}: an episode differs", dir.display());
+            for (k, v) in want.as_object().unwrap() {
+                assert_eq!(
+                    &e[k],
+                    v,
+                    "{}: {k} of {} episode {} differs",
+                    dir.display(),
+                    e["method"],
+                    e["episode"]
+                );
+            }
+            assert!(e["contacts_walker"].is_u64(), "contacts recorded: {e}");
         }
         let _ = std::fs::remove_dir_all(out);
         checked += 1;

@@ -11,6 +11,16 @@ use std::path::{Path, PathBuf};
 pub const EVAL_MANIFEST: &str = "eval.json";
 pub const EVAL_EPISODES: &str = "episodes.jsonl";
 pub const EVAL_SIGNALS: &str = "signals.jsonl";
+pub const EVAL_CONTACTS: &str = "contacts.jsonl";
+
+/// What an evaluation's metrics count, in words, from its own settings: the
+/// tables and pages that show its numbers say these, not a fixed text.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricDefinitions {
+    pub proximity: String,
+    pub stuck: String,
+    pub contacts: String,
+}
 
 /// How one method of an evaluation was driven.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,6 +47,14 @@ pub struct EvalManifest {
     pub methods: Vec<EvalMethod>,
     /// Milliseconds since the Unix epoch.
     pub created_ms: i64,
+    /// What its metrics count (absent from manifests written before they
+    /// were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub definitions: Option<MetricDefinitions>,
+    /// The settings of the safety layer every method drove through (the
+    /// `certificate` crate's `ShieldConfig`; absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield: Option<serde_json::Value>,
 }
 
 /// The paths of one evaluation directory.
@@ -58,22 +76,28 @@ impl EvalDir {
     pub fn signals(&self) -> PathBuf {
         self.path.join(EVAL_SIGNALS)
     }
+    pub fn contacts(&self) -> PathBuf {
+        self.path.join(EVAL_CONTACTS)
+    }
 
     /// Whether `dir` holds an evaluation.
     pub fn holds_eval(dir: &Path) -> bool {
         dir.join(EVAL_MANIFEST).exists()
     }
 
-    /// Writes the episodes, the signals, then the manifest, each atomically.
-    pub fn write<E: Serialize, S: Serialize>(
+    /// Writes the episodes, the signals, the contacts, then the manifest,
+    /// each atomically.
+    pub fn write<E: Serialize, S: Serialize, C: Serialize>(
         &self,
         manifest: &EvalManifest,
         episodes: &[E],
         signals: &[S],
+        contacts: &[C],
     ) -> Result<(), FileError> {
         std::fs::create_dir_all(&self.path).map_err(FileError::io(&self.path))?;
         write_jsonl(&self.episodes(), episodes)?;
         write_jsonl(&self.signals(), signals)?;
+        write_jsonl(&self.contacts(), contacts)?;
         write_json_atomic(&self.manifest(), manifest)
     }
 
@@ -110,8 +134,10 @@ mod tests {
                 model: None,
             }],
             created_ms: 7,
+            definitions: None,
+            shield: None,
         };
-        dir.write(&m, &[1u8, 2], &[3u8]).unwrap();
+        dir.write(&m, &[1u8, 2], &[3u8], &[4u8]).unwrap();
         assert!(EvalDir::holds_eval(&d));
         assert_eq!(dir.read_manifest().unwrap().1, m);
         assert_eq!(

@@ -19,7 +19,7 @@ pub mod models;
 pub mod run_dir;
 
 pub use atomic::{FileError, read_jsonl, write_atomic, write_json_atomic, write_jsonl};
-pub use eval_dir::{EVAL_MANIFEST, EvalManifest, EvalMethod};
+pub use eval_dir::{EVAL_MANIFEST, EvalManifest, EvalMethod, MetricDefinitions};
 pub use models::{ModelRepository, ModelVersion};
 pub use run_dir::{RunDir, RunManifest};
 

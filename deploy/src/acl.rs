@@ -7,7 +7,7 @@
 //!
 //! | role (common name) | may send |
 //! |---|---|
-//! | server (`tether-server`) | queryables and replies on `tether/policy/*/act`, `tether/train/*/transitions`, `tether/train/*/actor`; actors (put on `tether/train/*/actor`); a subscriber on `tether/eval/*/episodes`; its token `tether/alive/server/*`; the liveliness subscriber and query on `tether/alive/**` |
+//! | server (`tether-server`) | queryables and replies on `tether/policy/*/act`, `tether/train/*/transitions`, `tether/train/*/actor`; actors (put on `tether/train/*/actor`); subscribers on `tether/eval/*/episodes` and on every robot's `tether/robot/*/cmd_vel` (the live view's modes); its token `tether/alive/server/*`; the liveliness subscriber and query on `tether/alive/**` |
 //! | worker (`tether-worker`) | queries on `tether/policy/*/act`, `tether/train/*/transitions`, `tether/train/*/actor`; a subscriber on `tether/train/*/actor`; episodes (put on `tether/eval/*/episodes`); its token `tether/alive/worker/*` |
 //! | robot body `{id}` (`tether-robot-{id}`) | its sensors (put on `tether/robot/{id}/{scan,odom,waypoint,expert_cmd}`); a subscriber on its `tether/robot/{id}/cmd_vel` |
 //! | robot agent `{id}` (`tether-agent-{id}`) | its `cmd_vel` (put on `tether/robot/{id}/cmd_vel`); subscribers on its sensors; queries on `tether/policy/*/act`; its token `tether/alive/robot/{id}` |
@@ -115,6 +115,11 @@ fn rules_of(role: &Role) -> Vec<(String, Vec<&'static str>, Vec<String>)> {
                 "hear-episodes",
                 &["declare_subscriber"],
                 vec![keys::episodes(any)],
+            ),
+            r(
+                "watch-commands",
+                &["declare_subscriber"],
+                vec![keys::robot(any, keys::ROBOT_COMMAND)],
             ),
             r(
                 "alive",

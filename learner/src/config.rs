@@ -45,6 +45,12 @@ pub struct TrainConfig {
     pub residual: ResidualConfig,
     pub net: NetConfig,
     pub world: WorldConfig,
+    /// The safety layer between the acting policy and the base during
+    /// training (`[shield]`; absent: none). The replay buffer then stores the
+    /// command the base executed in place of a TD3 or TD3+OE action the
+    /// layer replaced ([`sim_worker::collector::Action::stores_command`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield: Option<certificate::ShieldConfig>,
 }
 
 impl TrainConfig {
@@ -68,6 +74,7 @@ impl TrainConfig {
                 residual: ResidualConfig::default(),
                 net: NetConfig::paper(),
                 world: WorldConfig::preset(Preset::Paper),
+                shield: None,
             },
             Preset::TetherV1 => TrainConfig {
                 preset: p,
@@ -103,6 +110,8 @@ struct Complete {
     residual: ResidualConfig,
     net: NetConfig,
     world: WorldConfig,
+    #[serde(default)]
+    shield: Option<certificate::ShieldConfig>,
 }
 
 impl TryFrom<toml::Table> for TrainConfig {
@@ -138,6 +147,7 @@ impl TryFrom<toml::Table> for TrainConfig {
             residual: c.residual,
             net: c.net,
             world: c.world,
+            shield: c.shield,
         })
     }
 }
@@ -160,6 +170,7 @@ impl TrainConfig {
             start_step,
             start_episode,
             end_step: Some(end_step),
+            shield: self.shield,
         }
     }
 

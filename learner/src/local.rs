@@ -119,11 +119,19 @@ impl Behaviour for LearnerBehaviour {
                 for i in 0..2 {
                     a[i] = a[i].clamp(ae[i] - self.rho, ae[i] + self.rho);
                 }
-                Action::command(a)
+                Action {
+                    stores_command: false,
+                    ..Action::command(a)
+                }
             }
             (Method::Residual, Phase::Explore) => {
                 let xi = noise.standard_normal();
-                Action::command(act(Some(xi))?)
+                // Its log-probability is the residual's: keep it even when
+                // the safety layer replaces the command.
+                Action {
+                    stores_command: false,
+                    ..Action::command(act(Some(xi))?)
+                }
             }
             (Method::Applr, _) => {
                 let params = match phase {
@@ -133,6 +141,7 @@ impl Behaviour for LearnerBehaviour {
                 Action {
                     command: self.tuned.plan_with(&params, &s.world.planner_input()).cmd,
                     stored: params,
+                    stores_command: false,
                 }
             }
         })

@@ -332,7 +332,7 @@ fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
     let mut world = World::new(map.clone(), wc.clone()).unwrap();
     let mut c = PolicyController::new(&policy, &wc.planners, PlannerKind::Dwa).unwrap();
     let mut reference = PlannerKind::Dwa.build();
-    let mut signals = Vec::new();
+    let mut log = sim_worker::eval::EpisodeLog::default();
     let m = run_episode(
         &mut world,
         &spec,
@@ -340,10 +340,11 @@ fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
         &mut c as &mut dyn Controller,
         reference.as_mut(),
         PlannerKind::Dwa,
-        &mut signals,
+        &mut log,
         None,
     )
     .unwrap();
+    let signals = log.signals;
     assert_eq!(m.method, "rl_oe");
     assert!(m.steps > 0 && !signals.is_empty());
     // The commands executed are the model's (candle gives the same for the first step).

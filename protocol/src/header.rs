@@ -2,7 +2,7 @@
 //! decoder enforces.
 
 /// Protocol version carried by every message.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 pub const MAGIC: [u8; 4] = *b"TTHR";
 /// Largest observation a message may carry (floats).
 pub const MAX_OBS: usize = 65_536;

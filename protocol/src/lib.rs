@@ -73,6 +73,42 @@ impl Default for VelocityLimits {
     }
 }
 
+/// A robot's circular footprint and acceleration limits: what the safety
+/// layer simulates a command with. The simulated robot, the server's and the
+/// robot agent's default safety layer start from [`RobotBody::PAPER`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotBody {
+    /// Footprint radius (m), about the LiDAR.
+    pub radius: f64,
+    /// |dv/dt| and |dw/dt| the base holds to while it tracks a command
+    /// (m/s², rad/s²).
+    pub acc: [f64; 2],
+    /// The deceleration it brakes with when told to stop (m/s², rad/s²).
+    pub decel: [f64; 2],
+}
+
+impl RobotBody {
+    /// The paper's Rover-Zero-sized base: radius 0.22 m, 1.5 m/s², 3.0
+    /// rad/s², braking as hard as it accelerates.
+    pub const PAPER: RobotBody = RobotBody {
+        radius: 0.22,
+        acc: [1.5, 3.0],
+        decel: [1.5, 3.0],
+    };
+
+    /// Finite and positive.
+    pub fn is_valid(&self) -> bool {
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        pos(self.radius) && self.acc.iter().chain(&self.decel).all(|&a| pos(a))
+    }
+}
+
+impl Default for RobotBody {
+    fn default() -> Self {
+        RobotBody::PAPER
+    }
+}
+
 /// How an episode ended (the wire code of each in parentheses).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -128,6 +164,9 @@ impl Outcome {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActRequest {
     pub request_id: u64,
+    /// Who asks: a robot's (or sim worker's) name, or empty. The server
+    /// counts its answers per robot by it.
+    pub robot: String,
     /// The flat observation (scans, v, w, sin, cos, distance).
     pub observation: Vec<f32>,
     /// The expert's command in this state (v, w): the trust region's centre.
@@ -146,6 +185,52 @@ pub enum ActStatus {
     Projected = 1,
     /// The expert's action (non-finite policy output, failed solve, no model...).
     Expert = 2,
+    /// The safety layer's: the projection would have brought the robot into
+    /// what the scan shows; the safe command within the trust region nearest
+    /// the policy's action.
+    Shielded = 3,
+    /// The safety layer's, outside the trust region: no command within
+    /// eps_max of the expert is safe; the safe command nearest the expert's.
+    ShieldedOutside = 4,
+    /// The safety layer's: no command is safe; maximal braking (zero
+    /// velocity, tracked at the base's limits).
+    Brake = 5,
+}
+
+impl ActStatus {
+    /// Every status, in wire order.
+    pub const ALL: [ActStatus; 6] = [
+        ActStatus::Policy,
+        ActStatus::Projected,
+        ActStatus::Expert,
+        ActStatus::Shielded,
+        ActStatus::ShieldedOutside,
+        ActStatus::Brake,
+    ];
+
+    /// The status's name in logs, metrics and records.
+    pub fn name(self) -> &'static str {
+        match self {
+            ActStatus::Policy => "policy",
+            ActStatus::Projected => "projected",
+            ActStatus::Expert => "expert",
+            ActStatus::Shielded => "shielded",
+            ActStatus::ShieldedOutside => "shielded_outside",
+            ActStatus::Brake => "brake",
+        }
+    }
+
+    pub fn from_code(c: u8) -> Option<ActStatus> {
+        ActStatus::ALL.get(c as usize).copied()
+    }
+
+    /// The safety layer chose the command.
+    pub fn is_shield(self) -> bool {
+        matches!(
+            self,
+            ActStatus::Shielded | ActStatus::ShieldedOutside | ActStatus::Brake
+        )
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -308,6 +393,27 @@ pub enum CommandSource {
     Fallback = 3,
     /// Zero velocity: the sensors are stale.
     Stop = 4,
+    /// The safety layer's command (the server's, or the agent's own when it
+    /// falls back): the certified or expert command would have reached what
+    /// the scan shows.
+    Shielded = 5,
+    /// Maximal braking by the safety layer: no command was safe.
+    Brake = 6,
+}
+
+impl CommandSource {
+    /// The source's name in logs, metrics and the live view.
+    pub fn name(self) -> &'static str {
+        match self {
+            CommandSource::Planner => "planner",
+            CommandSource::Policy => "policy",
+            CommandSource::Projected => "projected",
+            CommandSource::Fallback => "fallback",
+            CommandSource::Stop => "stop",
+            CommandSource::Shielded => "shielded",
+            CommandSource::Brake => "brake",
+        }
+    }
 }
 
 /// A velocity command (v m/s, w rad/s).
@@ -364,6 +470,7 @@ impl Message {
         match self {
             Message::ActRequest(m) => {
                 w.u64(m.request_id);
+                w.string(&m.robot);
                 w.f32s(&m.observation);
                 w.f32x2(m.expert);
                 w.f32x2(m.velocity);
@@ -477,18 +584,24 @@ impl Message {
         let m = match kind {
             Kind::ActRequest => Message::ActRequest(ActRequest {
                 request_id: r.u64()?,
+                robot: {
+                    let robot = r.string("robot")?;
+                    if !robot.is_empty() && !keys::valid_name(&robot) {
+                        return Err(DecodeError::Invalid(format!(
+                            "robot name {robot:?}: 1-64 characters of [A-Za-z0-9_.-], or empty"
+                        )));
+                    }
+                    robot
+                },
                 observation: r.f32s("observation", MAX_OBS)?,
                 expert: r.f32x2("expert")?,
                 velocity: r.f32x2("velocity")?,
             }),
             Kind::ActReply => {
                 let request_id = r.u64()?;
-                let status = match r.u8()? {
-                    0 => ActStatus::Policy,
-                    1 => ActStatus::Projected,
-                    2 => ActStatus::Expert,
-                    s => return Err(DecodeError::Invalid(format!("act status {s}"))),
-                };
+                let code = r.u8()?;
+                let status = ActStatus::from_code(code)
+                    .ok_or_else(|| DecodeError::Invalid(format!("act status {code}")))?;
                 let reason = r.string("reason")?;
                 let model = r.string("model")?;
                 let model_version = r.u32()?;
@@ -627,6 +740,8 @@ impl Message {
                     2 => CommandSource::Projected,
                     3 => CommandSource::Fallback,
                     4 => CommandSource::Stop,
+                    5 => CommandSource::Shielded,
+                    6 => CommandSource::Brake,
                     s => return Err(DecodeError::Invalid(format!("command source {s}"))),
                 },
                 reason: r.string("reason")?,

@@ -6,6 +6,7 @@ use protocol::*;
 fn request() -> Message {
     Message::ActRequest(ActRequest {
         request_id: 42,
+        robot: "r1".into(),
         observation: vec![1.0, 2.5, 3.5],
         expert: [0.5, -0.25],
         velocity: [0.4, 0.0],
@@ -75,6 +76,7 @@ fn rejections_are_specific() {
     // NaN in the observation.
     let m = Message::ActRequest(ActRequest {
         request_id: 1,
+        robot: String::new(),
         observation: vec![0.0, f32::NAN],
         expert: [0.0; 2],
         velocity: [0.0; 2],
@@ -87,6 +89,7 @@ fn rejections_are_specific() {
     );
     let m = Message::ActRequest(ActRequest {
         request_id: 1,
+        robot: String::new(),
         observation: vec![0.0],
         expert: [f32::INFINITY, 0.0],
         velocity: [0.0; 2],
@@ -95,8 +98,31 @@ fn rejections_are_specific() {
         Message::decode(&m.encode().unwrap()),
         Err(DecodeError::NonFinite { field: "expert" })
     );
-    // A declared observation length far beyond the limit is refused before allocating.
-    let mut v = good[..16].to_vec();
+    // A robot name that is not a name.
+    let m = Message::ActRequest(ActRequest {
+        request_id: 1,
+        robot: "r 1/../x".into(),
+        observation: vec![0.0],
+        expert: [0.0; 2],
+        velocity: [0.0; 2],
+    });
+    assert!(matches!(
+        Message::decode(&m.encode().unwrap()),
+        Err(DecodeError::Invalid(ref why)) if why.contains("robot name")
+    ));
+    // Every status the reply may carry, and no other.
+    for s in ActStatus::ALL {
+        let mut r = reply();
+        if let Message::ActReply(a) = &mut r {
+            a.status = s;
+        }
+        assert_eq!(Message::decode(&r.encode().unwrap()).unwrap(), r);
+        assert_eq!(ActStatus::from_code(s as u8), Some(s));
+    }
+    assert_eq!(ActStatus::from_code(ActStatus::ALL.len() as u8), None);
+    // A declared observation length far beyond the limit is refused before
+    // allocating (header, request id, the robot's name "r1").
+    let mut v = good[..20].to_vec();
     v.extend_from_slice(&u32::MAX.to_le_bytes());
     assert!(matches!(
         Message::decode(&v),
@@ -238,7 +264,7 @@ proptest! {
             truncated: flags & 2 != 0,
         };
         let msgs = vec![
-            Message::ActRequest(ActRequest { request_id: id, observation: obs.clone(), expert: [e.0, e.1], velocity: [e.1, e.0] }),
+            Message::ActRequest(ActRequest { request_id: id, robot: name.clone(), observation: obs.clone(), expert: [e.0, e.1], velocity: [e.1, e.0] }),
             Message::ActReply(ActReply { request_id: id, status: ActStatus::Expert, reason: name.clone(), model: name.clone(), model_version: version, certified: [e.0 as f64, e.1 as f64], raw: [f64::NAN, f64::NAN], deviation: 0.0, eps_max: 0.5 }),
             Message::TransitionBatch(TransitionBatch { worker: name.clone(), actor_version: version, transitions: vec![t; n] }),
             Message::ActorVersion(ActorVersion { run: name.clone(), version, updates: id, onnx: blob }),

@@ -14,6 +14,19 @@
 //!   region), with the reason, until the server answers again; an expert
 //!   command outside the robot's velocity limits is clamped into them first,
 //!   the reason saying so (`fallback`);
+//! - with the safety layer on (the default, [`certificate::shield`]), every
+//!   command the agent publishes is checked against the newest scan and the
+//!   odometry's velocity by the same code the server runs: a certified
+//!   action the check finds unsafe is refused (fallback); a fallback that is
+//!   not safe is replaced by the safe command nearest it
+//!   ([`CommandSource::Shielded`]) or, when none is, by braking
+//!   ([`CommandSource::Brake`]) (`fallback`);
+//! - a reply outside the trust region is accepted only when the server says
+//!   its safety layer chose it (`shielded_outside`, `brake`) and the agent's
+//!   own check agrees: the command is safe (or is the stop) and the expert's
+//!   is not (`finish_step`);
+//! - the scan the check reads is the newest as received: a beam that is not a
+//!   distance (NaN) reads as blocked, never as free space;
 //! - an expert command that is not finite stops the robot: there is no trust
 //!   region without its centre (`begin_step`);
 //! - a scan, odometry or waypoint older than `stale_after` (or never received)
@@ -27,6 +40,7 @@
 
 pub mod ros2;
 
+use certificate::{Certifier, Obstacles, Shield, Situation};
 use protocol::observation::{BeamCount, ObservationLayout, ScanWindow, waypoint_features};
 use protocol::{
     ActReply, ActRequest, ActStatus, CommandSource, Message, Odometry, Scan, Twist, VelocityLimits,
@@ -53,15 +67,28 @@ pub struct AgentConfig {
     pub max_deviation: f64,
     /// The robot's velocity limits: (v, w) outside them is refused too.
     pub limits: VelocityLimits,
+    /// The safety layer the agent checks every command with (None: off),
+    /// over the layout's scans.
+    pub shield: Option<certificate::ShieldConfig>,
+    /// The robot's footprint and acceleration limits, for the safety layer.
+    pub body: protocol::RobotBody,
+    /// How long the robot holds a command before the next (s).
+    pub control_period: f64,
 }
 
 /// The default of [`AgentConfig::max_deviation`]: the paper preset's
 /// certified radius (`system_tests` holds the two equal).
 pub const DEFAULT_MAX_DEVIATION: f64 = 1.0;
 
+/// The paper's control period (s).
+pub const DEFAULT_CONTROL_PERIOD: f64 = 0.5;
+
 impl AgentConfig {
     pub fn new(robot: &str, model: &str) -> Self {
         AgentConfig {
+            shield: Some(certificate::ShieldConfig::default()),
+            body: protocol::RobotBody::PAPER,
+            control_period: DEFAULT_CONTROL_PERIOD,
             robot: robot.into(),
             model: model.into(),
             deadline: Duration::from_millis(100),
@@ -71,6 +98,21 @@ impl AgentConfig {
             max_deviation: DEFAULT_MAX_DEVIATION,
             limits: VelocityLimits::PAPER,
         }
+    }
+
+    /// The safety layer these settings make (None: off).
+    pub fn make_shield(&self) -> Result<Option<Shield>, certificate::ShieldError> {
+        self.shield
+            .map(|c| {
+                Shield::new(
+                    self.body,
+                    c,
+                    self.control_period,
+                    self.layout.beams,
+                    self.layout.range_max as f64,
+                )
+            })
+            .transpose()
     }
 }
 
@@ -89,12 +131,23 @@ pub struct Counts {
     pub projected: u64,
     pub fallback: u64,
     pub stop: u64,
+    /// Commands the safety layer chose: the server's (shielded, outside the
+    /// trust region) or the agent's own on a fallback.
+    pub shielded: u64,
+    /// Maximal braking by the safety layer.
+    pub brake: u64,
     pub bad_sensor_messages: u64,
 }
 
 pub struct Agent {
     pub cfg: AgentConfig,
     scans: ScanWindow,
+    /// The newest scan as received (the safety layer's reading).
+    newest: Vec<f32>,
+    obstacles: Obstacles,
+    /// Over the velocity box with the safety layer; Err: the layer's
+    /// settings are invalid, and every fallback brakes.
+    certifier: Option<Result<Certifier, String>>,
     scan_at: Option<Duration>,
     odom: Option<(Odometry, Duration)>,
     /// The waypoint in the odometry's frame, and when it came.
@@ -108,8 +161,18 @@ pub struct Agent {
 
 impl Agent {
     pub fn new(cfg: AgentConfig) -> Self {
+        let certifier = match cfg.make_shield() {
+            Ok(None) => None,
+            Ok(Some(s)) => {
+                Some(Certifier::new(cfg.limits, None, Some(s)).map_err(|e| e.to_string()))
+            }
+            Err(e) => Some(Err(e.to_string())),
+        };
         Agent {
             scans: ScanWindow::new(cfg.layout),
+            newest: Vec::new(),
+            obstacles: Obstacles::default(),
+            certifier,
             cfg,
             scan_at: None,
             odom: None,
@@ -128,6 +191,7 @@ impl Agent {
             self.counts.bad_sensor_messages += 1;
             return Err(e);
         }
+        self.newest = s.ranges;
         self.scan_at = Some(now);
         Ok(())
     }
@@ -202,6 +266,7 @@ impl Agent {
         self.next_request += 1;
         Ok(ActRequest {
             request_id: self.next_request,
+            robot: self.cfg.robot.clone(),
             observation,
             expert: [expert.v as f32, expert.w as f32],
             velocity: self
@@ -246,6 +311,26 @@ impl Agent {
         }
     }
 
+    /// The safety layer's answer for `c` (a command inside the limits) in
+    /// the newest situation; None when the layer is off.
+    fn shielded(&mut self, c: [f64; 2]) -> Option<Result<certificate::Certified, String>> {
+        let certifier = match self.certifier.as_ref()? {
+            Ok(c) => c,
+            Err(e) => return Some(Err(format!("the safety layer's settings: {e}"))),
+        };
+        let velocity = self
+            .odom
+            .as_ref()
+            .map(|(o, _)| o.velocity)
+            .unwrap_or([0.0; 2]);
+        let situation = Situation::new(&self.newest, velocity);
+        Some(
+            certifier
+                .certify_with(c, c, Some(&situation), &mut self.obstacles)
+                .map_err(|e| e.to_string()),
+        )
+    }
+
     fn fallback(&mut self, expert: &Twist, mut reason: String) -> Twist {
         let e = [expert.v, expert.w];
         if !(e[0].is_finite() && e[1].is_finite()) {
@@ -261,14 +346,39 @@ impl Agent {
                 e[0], e[1]
             );
         }
-        self.counts.fallback += 1;
+        let (mut cmd, mut source) = ([v, w], CommandSource::Fallback);
+        match self.shielded([v, w]) {
+            None => {}
+            Some(Ok(c)) => match c.status {
+                ActStatus::Shielded | ActStatus::ShieldedOutside => {
+                    (cmd, source) = (c.action, CommandSource::Shielded);
+                    reason = format!("{reason}; {}", c.reason);
+                }
+                ActStatus::Brake => {
+                    (cmd, source) = (c.action, CommandSource::Brake);
+                    reason = format!("{reason}; {}", c.reason);
+                }
+                _ => {}
+            },
+            Some(Err(why)) => {
+                (cmd, source) = (self.cfg.limits.clamp([0.0, 0.0]), CommandSource::Brake);
+                reason = format!(
+                    "{reason}; the safety layer cannot read the situation ({why}): braking"
+                );
+            }
+        }
+        match source {
+            CommandSource::Shielded => self.counts.shielded += 1,
+            CommandSource::Brake => self.counts.brake += 1,
+            _ => self.counts.fallback += 1,
+        }
         self.mode = Mode::Fallback(reason.clone());
         Twist {
             seq: expert.seq,
             stamp_us: 0,
-            v,
-            w,
-            source: CommandSource::Fallback,
+            v: cmd[0],
+            w: cmd[1],
+            source,
             reason,
         }
     }
@@ -309,10 +419,14 @@ impl Agent {
         // f32 transport of the expert: allow its rounding. NaN fails too.
         let within = d.partial_cmp(&(bound + 1e-6)).is_some_and(|o| o.is_le());
         if !within {
-            return self.fallback(
-                expert,
-                format!("certified action {d:.4} from the expert, beyond {bound}"),
-            );
+            let outside = matches!(r.status, ActStatus::ShieldedOutside | ActStatus::Brake)
+                && self.cfg.limits.contains(r.certified, 1e-9);
+            if !(outside && self.agrees_outside(expert, &r)) {
+                return self.fallback(
+                    expert,
+                    format!("certified action {d:.4} from the expert, beyond {bound}"),
+                );
+            }
         }
         if !self.cfg.limits.contains(r.certified, 1e-9) {
             return self.fallback(
@@ -326,12 +440,36 @@ impl Agent {
         if r.status == ActStatus::Expert {
             return self.fallback(expert, format!("server fell back: {}", r.reason));
         }
-        let source = if r.status == ActStatus::Projected {
-            self.counts.projected += 1;
-            CommandSource::Projected
-        } else {
-            self.counts.policy += 1;
-            CommandSource::Policy
+        // Defence in depth: the agent's own safety check of what it publishes.
+        if r.status != ActStatus::Brake
+            && let Some(Ok(c)) = self.shielded(r.certified)
+            && c.status.is_shield()
+        {
+            return self.fallback(
+                expert,
+                format!(
+                    "the server's command ({:.3}, {:.3}) is not safe by the agent's check: {}",
+                    r.certified[0], r.certified[1], c.reason
+                ),
+            );
+        }
+        let source = match r.status {
+            ActStatus::Projected => {
+                self.counts.projected += 1;
+                CommandSource::Projected
+            }
+            ActStatus::Shielded | ActStatus::ShieldedOutside => {
+                self.counts.shielded += 1;
+                CommandSource::Shielded
+            }
+            ActStatus::Brake => {
+                self.counts.brake += 1;
+                CommandSource::Brake
+            }
+            ActStatus::Policy | ActStatus::Expert => {
+                self.counts.policy += 1;
+                CommandSource::Policy
+            }
         };
         self.mode = Mode::Policy;
         Twist {
@@ -340,8 +478,25 @@ impl Agent {
             v: r.certified[0],
             w: r.certified[1],
             source,
-            reason: String::new(),
+            reason: r.reason,
         }
+    }
+
+    /// Whether the agent's own safety layer agrees that no command near the
+    /// expert is safe, so that a reply outside the trust region may be
+    /// executed: the expert's command is not safe, and the reply is (or is
+    /// the stop).
+    fn agrees_outside(&mut self, expert: &Twist, r: &ActReply) -> bool {
+        let e = self.cfg.limits.clamp([expert.v, expert.w]);
+        let expert_unsafe = matches!(self.shielded(e), Some(Ok(c)) if c.status.is_shield());
+        let stop = self.cfg.limits.clamp([0.0, 0.0]);
+        let reply_ok = match self.shielded(r.certified) {
+            Some(Ok(c)) => {
+                !c.status.is_shield() || (r.status == ActStatus::Brake && r.certified == stop)
+            }
+            _ => false,
+        };
+        expert_unsafe && reply_ok
     }
 }
 
@@ -633,5 +788,124 @@ mod tests {
         ready(&mut a, ms(0));
         let t = a.shutdown();
         assert_eq!((t.v, t.w, t.source), (0.0, 0.0, CommandSource::Stop));
+    }
+
+    /// An agent whose newest scan shows a wall `d` m straight ahead (beam 2
+    /// of the test layout's 4), its robot moving at `v` m/s.
+    fn facing_a_wall(d: f32, v: f64) -> Agent {
+        let mut a = Agent::new(cfg());
+        a.on_scan(
+            Scan {
+                seq: 1,
+                stamp_us: 0,
+                range_max: 3.5,
+                ranges: vec![3.5, 3.5, d, 3.5],
+            },
+            ms(0),
+        )
+        .unwrap();
+        a.on_odometry(
+            Odometry {
+                seq: 1,
+                stamp_us: 0,
+                pose: [0.0, 0.0, 0.0],
+                velocity: [v, 0.0],
+            },
+            ms(0),
+        );
+        a.on_waypoint([3.0, 0.0], ms(0));
+        a
+    }
+
+    #[test]
+    fn a_fallback_into_a_wall_is_shielded_or_braked() {
+        // No answer; the expert drives on at 0.6 m/s into a wall 0.4 m ahead.
+        let mut a = facing_a_wall(0.4, 0.5);
+        let e = expert(3);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert!(
+            matches!(t.source, CommandSource::Shielded | CommandSource::Brake),
+            "{t:?}"
+        );
+        assert!(t.v < 0.6, "{t:?}");
+        assert!(t.reason.contains("timeout"), "{}", t.reason);
+        assert_eq!(a.counts.shielded + a.counts.brake, 1);
+        // The same with the safety layer off: the expert as it is.
+        let mut c = cfg();
+        c.shield = None;
+        let mut a = Agent::new(c);
+        ready(&mut a, ms(0));
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert_eq!((t.v, t.source), (0.6, CommandSource::Fallback));
+    }
+
+    #[test]
+    fn an_unsafe_certified_action_is_refused_by_the_agents_own_check() {
+        let mut a = facing_a_wall(0.35, 0.5);
+        let e = expert(4);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        // Within eps_max of the expert and the limits, but into the wall.
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, String>(reply(req.request_id, [0.8, 0.0], ActStatus::Policy)),
+        );
+        assert_ne!(t.source, CommandSource::Policy, "{t:?}");
+        assert!(
+            t.reason.contains("not safe by the agent's check"),
+            "{}",
+            t.reason
+        );
+    }
+
+    #[test]
+    fn a_reply_outside_the_trust_region_needs_the_agents_agreement() {
+        let e = expert(5);
+        // The wall is 0.3 m ahead at 0.5 m/s: nothing near the expert is
+        // safe, the server brakes (1.0 from an expert at 0.6: beyond 0.5).
+        let mut a = facing_a_wall(0.3, 0.5);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, String>(reply(req.request_id, [0.0, 0.0], ActStatus::Brake)),
+        );
+        assert_eq!(
+            (t.v, t.w, t.source),
+            (0.0, 0.0, CommandSource::Brake),
+            "{t:?}"
+        );
+        // A clear road: the agent's check finds the expert safe, so a
+        // "shielded outside" reply far from it is refused.
+        let mut a = facing_a_wall(3.4, 0.5);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(
+            &e,
+            &req,
+            Ok::<_, String>(reply(
+                req.request_id,
+                [-0.2, 1.5],
+                ActStatus::ShieldedOutside,
+            )),
+        );
+        assert_eq!(t.source, CommandSource::Fallback, "{t:?}");
+        assert_eq!((t.v, t.w), (0.6, 0.0));
+    }
+
+    #[test]
+    fn a_beam_that_is_not_a_distance_blocks_its_direction() {
+        let mut a = facing_a_wall(f32::NAN, 0.0);
+        // The window reads it as no return, as the observation layout says.
+        let o = a.observation().unwrap();
+        assert_eq!(o[2], 3.5);
+        let e = expert(6);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert!(
+            matches!(t.source, CommandSource::Shielded | CommandSource::Brake),
+            "NaN ahead is not free space: {t:?}"
+        );
     }
 }

@@ -6,7 +6,7 @@
 
 mod ros2_node;
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use protocol::{Message, ObservationLayout, VelocityLimits, keys};
 use robot_agent::{Agent, AgentConfig, Mode};
@@ -57,6 +57,20 @@ struct Cli {
     /// Stop after this many seconds (tests); default: run until killed.
     #[arg(long)]
     duration_s: Option<f64>,
+    /// The safety layer the agent checks every command with.
+    #[command(flatten)]
+    shield: certificate::ShieldArgs,
+    /// How long the robot holds a command (s): the period of the expert's
+    /// commands (the paper's control step, 0.5; Nav2's controller at 20 Hz,
+    /// 0.05).
+    #[arg(long, default_value_t = robot_agent::DEFAULT_CONTROL_PERIOD)]
+    control_period_s: f64,
+    /// The footprint's radius (m) and the base's acceleration limits
+    /// (m/s², rad/s²; it is taken to brake as hard).
+    #[arg(long, default_value_t = protocol::RobotBody::PAPER.radius)]
+    radius: f64,
+    #[arg(long, value_delimiter = ',', default_values_t = protocol::RobotBody::PAPER.acc)]
+    acc: Vec<f64>,
     #[command(flatten)]
     ros: ros2_node::RosArgs,
 }
@@ -98,6 +112,21 @@ fn run(cli: Cli) -> Result<()> {
     if !(cli.max_deviation.is_finite() && cli.max_deviation > 0.0) {
         return Err(anyhow!("--max-deviation must be positive"));
     }
+    let [acc_v, acc_w] = cli.acc[..] else {
+        return Err(anyhow!(
+            "--acc takes two limits, v and w: got {:?}",
+            cli.acc
+        ));
+    };
+    cfg.shield = cli.shield.config();
+    cfg.control_period = cli.control_period_s;
+    cfg.body = protocol::RobotBody {
+        radius: cli.radius,
+        acc: [acc_v, acc_w],
+        decel: [acc_v, acc_w],
+    };
+    cfg.make_shield()
+        .context("the safety layer's settings (--shield-*, --radius, --acc, --control-period-s)")?;
     cfg.max_deviation = cli.max_deviation;
     let pair = |v: &[f64], name: &str| -> Result<[f64; 2]> {
         match v {
@@ -261,11 +290,13 @@ fn log_mode(mode: &Mode) {
 
 fn log_counts(when: &str, c: &robot_agent::Counts, dropped: u64) {
     tracing::info!(
-        "{when}: {} policy, {} projected, {} fallback, {} stop, {} bad sensor messages, {} dropped (queue full)",
+        "{when}: {} policy, {} projected, {} fallback, {} stop, {} shielded, {} braked, {} bad sensor messages, {} dropped (queue full)",
         c.policy,
         c.projected,
         c.fallback,
         c.stop,
+        c.shielded,
+        c.brake,
         c.bad_sensor_messages,
         dropped
     );

@@ -12,8 +12,8 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use web::run_source::{
-    Ci, CompareError, CompareRow, LiveModel, LiveTraining, LiveView, ModelView, RowRef, RunSource,
-    RunSummary, SourceError, TrainingView,
+    Ci, CompareError, CompareRow, ContactsView, Definitions, LiveModel, LiveTraining, LiveView,
+    ModelView, RowRef, RunSource, RunSummary, SourceError, TrainingView,
 };
 
 impl From<crate::runs::RunStoreError> for SourceError {
@@ -89,16 +89,43 @@ async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, SourceErr
     })
 }
 
+/// An evaluation's definitions as its manifest records them.
+fn definitions_of(manifest: &str) -> Option<Definitions> {
+    let m: artifacts::EvalManifest = serde_json::from_str(manifest).ok()?;
+    let d = m.definitions?;
+    Some(Definitions {
+        proximity: d.proximity,
+        stuck: d.stuck,
+        contacts: d.contacts,
+        shield: m
+            .shield
+            .and_then(|v| serde_json::from_value::<certificate::ShieldConfig>(v).ok())
+            .map(|s| sim_worker::eval::shield_description(&s)),
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
 fn compare_row(
     key: &RowRef,
     label: String,
     s: MethodSummary,
     reference: &str,
+    definitions: Option<Definitions>,
     is_baseline: bool,
     rmse_values: Vec<f64>,
     min_ranges: Vec<f64>,
 ) -> CompareRow {
     CompareRow {
+        contacts: s.contacts.map(|c| ContactsView {
+            total: c.counts.total(),
+            people: c.people,
+            at_fault: c.counts.at_fault,
+            at_fault_people: c.counts.at_fault_people,
+            per_km: c.per_km,
+            at_fault_per_km: c.at_fault_per_km,
+        }),
+        shield_changed_pct: s.shield.map(|s| s.changed_pct),
+        definitions,
         key: key.clone(),
         label,
         episodes: s.episodes,
@@ -188,7 +215,7 @@ impl RunSource for DashboardSource {
                     key.run, key.method
                 )));
             }
-            loaded.push((key, run.expert, eps));
+            loaded.push((key, (run.expert, definitions_of(&run.manifest)), eps));
         }
         let base = loaded
             .iter()
@@ -197,7 +224,7 @@ impl RunSource for DashboardSource {
             .ok_or_else(|| CompareError::Unknown("the baseline is not among the rows".into()))?;
         let one_run = rows.iter().all(|r| r.run == rows[0].run);
         let mut out = Vec::with_capacity(loaded.len());
-        for (key, reference, eps) in loaded {
+        for (key, (reference, definitions), eps) in loaded {
             let is_baseline = key == baseline;
             let summary = summarize_method(&eps, (!is_baseline).then_some(base.as_slice()));
             let label = if one_run {
@@ -218,6 +245,7 @@ impl RunSource for DashboardSource {
                 label,
                 summary,
                 &reference,
+                definitions,
                 is_baseline,
                 eps.iter().map(|e| e.rmse).collect(),
                 min_ranges,
@@ -320,9 +348,9 @@ impl RunSource for DashboardSource {
 /// A figure of the compare page.
 type Figure = fn(&[CompareRow]) -> Result<String, web::figures::FigureError>;
 
-/// Figures 4–7 of the evaluations under `runs` (each `eval --out runs/NAME`),
+/// Figures 4–8 of the evaluations under `runs` (each `eval --out runs/NAME`),
 /// drawn as the dashboard's compare page draws them, written to `out` as
-/// fig4.svg .. fig7.svg: the dashboard's store over a scratch SQLite file,
+/// fig4.svg .. fig8.svg: the dashboard's store over a scratch SQLite file,
 /// indexed once. `rows` and `baseline` are `EVAL/METHOD`.
 pub fn write_figures(
     runs: &std::path::Path,
@@ -355,11 +383,12 @@ pub fn write_figures(
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let draw: [(&str, Figure); 4] = [
+        let draw: [(&str, Figure); 5] = [
             ("fig4.svg", web::figures::fig4_steps_proximity),
             ("fig5.svg", web::figures::fig5_rmse),
             ("fig6.svg", web::figures::fig6_obstacle_distance),
             ("fig7.svg", web::figures::fig7_stuck_aborted),
+            ("fig8.svg", web::figures::fig8_contacts),
         ];
         let mut written = Vec::new();
         for (name, f) in draw {

@@ -1,5 +1,5 @@
 //! Tether's server: the zenoh node that hosts policies and certifies every
-//! reply ([`serve`], [`trust_region`]), the training hub that drives the
+//! reply ([`serve`], through the `certificate` crate), the training hub that drives the
 //! learner loop from sim workers over zenoh ([`hub`]), health and metrics
 //! ([`http`], [`state`]), the run store behind the dashboard ([`runs`],
 //! [`dashboard`]), the portal glue ([`portal`]), the quick start
@@ -16,4 +16,3 @@ pub mod quickstart;
 pub mod runs;
 pub mod serve;
 pub mod state;
-pub mod trust_region;

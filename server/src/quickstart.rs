@@ -216,6 +216,7 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         reference: PlannerKind::Dwa,
         world: world.clone(),
         keep_signals: true,
+        shield: Some(certificate::ShieldConfig::default()),
     };
     let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
         .with_context(|| format!("loading the shipped actor {}", model.display()))?;
@@ -264,7 +265,7 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
                 ctrl.as_mut(),
                 reference.as_mut(),
                 PlannerKind::Dwa,
-                &mut Vec::new(),
+                &mut eval::EpisodeLog::default(),
                 Some(&mut trace),
             )?;
             let path = video_dir.join(format!("{method}_{scenario}.webm"));
@@ -541,7 +542,7 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
             &mut ctrl,
             reference.as_mut(),
             PlannerKind::Dwa,
-            &mut Vec::new(),
+            &mut eval::EpisodeLog::default(),
             None,
         )?;
         episode += 1;

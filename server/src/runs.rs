@@ -94,6 +94,15 @@ struct EpisodeRow {
     replans: i64,
     episode_return: f64,
     path_length: f64,
+    contacts_walker: Option<i64>,
+    contacts_wheelchair: Option<i64>,
+    contacts_static: Option<i64>,
+    at_fault_contacts: Option<i64>,
+    at_fault_people: Option<i64>,
+    shield_commands: Option<i64>,
+    shield_shielded: Option<i64>,
+    shield_brakes: Option<i64>,
+    shield_steps: Option<i64>,
 }
 
 impl EpisodeRow {
@@ -117,6 +126,15 @@ impl EpisodeRow {
             path_length: self.path_length,
             proximity_clearance_pct: None,
             stuck_clearance_pct: None,
+            contacts_walker: self.contacts_walker.map(|n| n as usize),
+            contacts_wheelchair: self.contacts_wheelchair.map(|n| n as usize),
+            contacts_static: self.contacts_static.map(|n| n as usize),
+            at_fault_contacts: self.at_fault_contacts.map(|n| n as usize),
+            at_fault_people: self.at_fault_people.map(|n| n as usize),
+            shield_commands: self.shield_commands.map(|n| n as usize),
+            shield_shielded: self.shield_shielded.map(|n| n as usize),
+            shield_brakes: self.shield_brakes.map(|n| n as usize),
+            shield_steps: self.shield_steps.map(|n| n as usize),
         })
     }
 }
@@ -128,7 +146,7 @@ fn outcome_text(e: &EpisodeMetrics) -> String {
         .unwrap_or_default()
 }
 
-/// Rows per multi-row INSERT (14 binds each: far under SQLite's 32766).
+/// Rows per multi-row INSERT (at most 24 binds each: far under SQLite's 32766).
 const INSERT_CHUNK: usize = 500;
 
 #[derive(Clone, Debug)]
@@ -292,7 +310,9 @@ impl RunStore {
             for chunk in episodes.chunks(INSERT_CHUNK) {
                 let mut qb = QueryBuilder::new(
                     "INSERT INTO eval_episodes (run, method, episode, seed, scenario, outcome, steps, \
-                     proximity_pct, stuck_steps, stuck_pct, rmse, collisions, replans, episode_return, path_length) ",
+                     proximity_pct, stuck_steps, stuck_pct, rmse, collisions, replans, episode_return, path_length, \
+                     contacts_walker, contacts_wheelchair, contacts_static, at_fault_contacts, at_fault_people, \
+                     shield_commands, shield_shielded, shield_brakes, shield_steps) ",
                 );
                 qb.push_values(chunk, |mut b, e| {
                     b.push_bind(name)
@@ -310,6 +330,19 @@ impl RunStore {
                         .push_bind(e.replans as i64)
                         .push_bind(e.episode_return)
                         .push_bind(e.path_length);
+                    for n in [
+                        e.contacts_walker,
+                        e.contacts_wheelchair,
+                        e.contacts_static,
+                        e.at_fault_contacts,
+                        e.at_fault_people,
+                        e.shield_commands,
+                        e.shield_shielded,
+                        e.shield_brakes,
+                        e.shield_steps,
+                    ] {
+                        b.push_bind(n.map(|n| n as i64));
+                    }
                 });
                 qb.build().execute(&mut *tx).await?;
             }
@@ -356,7 +389,9 @@ impl RunStore {
         method: &str,
     ) -> Result<Vec<EpisodeMetrics>, RunStoreError> {
         let q = "SELECT method, episode, seed, scenario, outcome, steps, proximity_pct, stuck_steps, \
-                 stuck_pct, rmse, collisions, replans, episode_return, path_length \
+                 stuck_pct, rmse, collisions, replans, episode_return, path_length, \
+                 contacts_walker, contacts_wheelchair, contacts_static, at_fault_contacts, at_fault_people, \
+                 shield_commands, shield_shielded, shield_brakes, shield_steps \
                  FROM eval_episodes WHERE run = $1 AND method = $2 ORDER BY episode";
         let rows: Vec<EpisodeRow> =
             on_pool!(&self.pool, p => sqlx::query_as(q).bind(run).bind(method).fetch_all(p).await?);

@@ -15,17 +15,22 @@
 //!   waits, arrivals queue behind it. Queries of one zenoh session arrive
 //!   on one link, in order: a burst from a single session is answered one by
 //!   one, bursts from several sessions are batched.
-//! - Every reply is projected onto the trust region of the request's expert action
-//!   (`TrustRegion::project`); a failed inference, a non-finite output or a failed
-//!   solve answers with the expert's action and the reason.
+//! - Every reply is certified ([`certificate::Certifier`]): projected onto the
+//!   trust region of the request's expert action, then, with the safety layer
+//!   on (the default), checked against the request's newest scan and moved to
+//!   the nearest safe command when it is not safe; a failed inference or a
+//!   non-finite output answers with the expert's action (itself checked) and
+//!   the reason. The reply's status says which bound acted.
 //! - Malformed queries get an `ErrorReply`; nothing a client sends stops the server.
 
 use crate::hub::{Hub, HubConfig, HubError};
 use crate::state::{Metrics, ModelInfo, ServerState};
-use crate::trust_region::{ProjectionKind, RegionError, TrustRegion};
 use artifacts::ModelRepository;
+use certificate::{
+    Certifier, CertifyError, Obstacles, RegionError, Shield, ShieldConfig, Situation,
+};
 use protocol::{
-    ActReply, ActRequest, ActStatus, ErrorReply, Message, ObservationLayout, VelocityLimits, keys,
+    ActReply, ActRequest, ErrorReply, Message, ObservationLayout, RobotBody, VelocityLimits, keys,
 };
 use sim_worker::policy::{InferError, OnnxPolicy, PolicyError, PolicyOutput, PolicySession};
 use std::collections::{HashMap, VecDeque};
@@ -53,6 +58,14 @@ pub struct ServeConfig {
     pub default_limits: VelocityLimits,
     /// A radius tighter than the cards' to project onto (None: each card's).
     pub eps_max: Option<f64>,
+    /// The safety layer's settings (None: off, the trust region alone).
+    pub shield: Option<ShieldConfig>,
+    /// The robots' footprint and acceleration limits the safety layer
+    /// simulates commands with.
+    pub body: RobotBody,
+    /// How long a robot holds a command before the next (s): the safety
+    /// layer's horizon before braking.
+    pub control_period: f64,
     /// Act queries waiting per model at most; more are answered 503 and
     /// counted (`tether_act_dropped{reason="queue_full"}`).
     pub queue: usize,
@@ -64,11 +77,24 @@ pub struct ServeConfig {
 
 impl ServeConfig {
     /// Settings that cannot serve anything, refused before the node starts.
-    pub fn validate(&self) -> Result<(), RegionError> {
-        if let Some(e) = self.eps_max {
-            TrustRegion::new(e, self.default_limits)?;
-        }
+    pub fn validate(&self) -> Result<(), ServeConfigError> {
+        Certifier::new(self.default_limits, self.eps_max, self.make_shield()?)?;
         Ok(())
+    }
+
+    /// The safety layer these settings ask for, over the models' scans.
+    pub fn make_shield(&self) -> Result<Option<Shield>, certificate::ShieldError> {
+        self.shield
+            .map(|c| {
+                Shield::new(
+                    self.body,
+                    c,
+                    self.control_period,
+                    self.layout.beams,
+                    self.layout.range_max as f64,
+                )
+            })
+            .transpose()
     }
 }
 
@@ -87,8 +113,22 @@ impl Default for ServeConfig {
             queue: 256,
             max_age: Duration::from_millis(250),
             eps_max: None,
+            shield: Some(ShieldConfig::default()),
+            body: RobotBody::PAPER,
+            control_period: sim_worker::world::WorldConfig::default()
+                .episode
+                .control_period,
         }
     }
+}
+
+/// Serving settings that certify nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeConfigError {
+    #[error(transparent)]
+    Region(#[from] RegionError),
+    #[error(transparent)]
+    Shield(#[from] certificate::ShieldError),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -122,6 +162,8 @@ enum NotServable {
     DisjointBox([f64; 2], [f64; 2]),
     #[error(transparent)]
     Region(#[from] RegionError),
+    #[error(transparent)]
+    Shield(#[from] certificate::ShieldError),
 }
 
 /// One pending act query.
@@ -142,10 +184,11 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-/// The trust region a model's card certifies: its eps_max, inside the robot's
-/// limits and the card's action box (an actor whose box is wider than the
-/// robot, as the paper's 2 tanh(.), is projected into what the robot executes).
-fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, NotServable> {
+/// The certificate of a model: the trust region its card certifies (its
+/// eps_max, inside the robot's limits and the card's action box: an actor
+/// whose box is wider than the robot, as the paper's 2 tanh(.), is projected
+/// into what the robot executes), and the safety layer if it is on.
+fn certifier_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<Certifier, NotServable> {
     let certified = policy.card.eps_max.ok_or(NotServable::NoCertificate)?;
     let eps = match cfg.eps_max {
         Some(e) if e > certified => return Err(NotServable::LooserThanCertified { e, certified }),
@@ -158,7 +201,7 @@ fn region_for(policy: &OnnxPolicy, cfg: &ServeConfig) -> Result<TrustRegion, Not
             .ok_or(NotServable::DisjointBox(low, high))?,
         None => cfg.default_limits,
     };
-    Ok(TrustRegion::new(eps, limits)?)
+    Ok(Certifier::new(limits, Some(eps), cfg.make_shield()?)?)
 }
 
 fn reply_message(query: &Query, m: &Message) {
@@ -188,7 +231,9 @@ fn error_reply(metrics: &Metrics, query: &Query, request_id: u64, code: u16, mes
 struct ActQueue {
     name: String,
     version: u32,
-    region: TrustRegion,
+    certifier: Certifier,
+    /// The observation's layout: where the newest scan is.
+    layout: ObservationLayout,
     max_batch: usize,
     max_delay: Duration,
     max_age: Duration,
@@ -212,6 +257,8 @@ struct Runner {
     batch: Vec<Pending>,
     obs: Vec<f32>,
     experts: Vec<[f32; 2]>,
+    /// The safety layer's scan points, reused from request to request.
+    obstacles: Obstacles,
 }
 
 /// Why a query was not queued.
@@ -356,51 +403,63 @@ impl ActQueue {
             }
         });
         for (i, p) in r.batch.drain(..).enumerate() {
-            self.answer(&p, outputs.as_ref().map(|v| [v[2 * i], v[2 * i + 1]]));
+            self.answer(
+                &p,
+                outputs.as_ref().map(|v| [v[2 * i], v[2 * i + 1]]),
+                &mut r.obstacles,
+            );
         }
     }
 
-    /// Project one action onto its request's trust region and reply.
-    fn answer(&self, p: &Pending, output: Result<[f32; 2], &InferError>) {
+    /// Certify one action for its request and reply.
+    fn answer(&self, p: &Pending, output: Result<[f32; 2], &InferError>, obs: &mut Obstacles) {
         let metrics = &self.state.metrics;
-        let region = &self.region;
-        let e = [p.request.expert[0] as f64, p.request.expert[1] as f64];
+        let req = &p.request;
+        let e = [req.expert[0] as f64, req.expert[1] as f64];
         let raw = match output {
             Ok(a) => [a[0] as f64, a[1] as f64],
             Err(_) => [f64::NAN, f64::NAN],
         };
-        let proj = region.project(raw, e);
-        if let ProjectionKind::Infeasible(why) = &proj.kind {
-            error_reply(metrics, &p.query, p.request.request_id, 422, why.clone());
-            return;
-        }
-        let (status, reason) = match (&proj.kind, output) {
-            (_, Err(err)) => (ActStatus::Expert, format!("inference failed: {err}")),
-            (ProjectionKind::Inside, _) => (ActStatus::Policy, String::new()),
-            (ProjectionKind::Ball | ProjectionKind::BallAndBox, _) => {
-                (ActStatus::Projected, String::new())
+        // The newest scan is the window's last (the size was checked on arrival).
+        let beams = self.layout.beams;
+        let newest = (self.layout.history - 1) * beams;
+        let situation = Situation::new(
+            &req.observation[newest..newest + beams],
+            [req.velocity[0] as f64, req.velocity[1] as f64],
+        );
+        let c = match self.certifier.certify_with(raw, e, Some(&situation), obs) {
+            Ok(c) => c,
+            Err(CertifyError::Infeasible(why)) => {
+                error_reply(metrics, &p.query, req.request_id, 422, why);
+                return;
             }
-            (ProjectionKind::Expert(r) | ProjectionKind::Infeasible(r), _) => {
-                (ActStatus::Expert, r.clone())
+            Err(e) => {
+                error_reply(metrics, &p.query, req.request_id, 400, e.to_string());
+                return;
             }
         };
-        metrics.reply(match status {
-            ActStatus::Policy => "policy",
-            ActStatus::Projected => "projected",
-            ActStatus::Expert => "expert",
-        });
+        let reason = match output {
+            Err(err) => format!("inference failed: {err}; {}", c.reason),
+            Ok(_) => c.reason,
+        };
+        metrics.reply(c.status.name());
+        self.state.robot_reply(&self.name, &req.robot, c.status);
         reply_message(
             &p.query,
             &Message::ActReply(ActReply {
-                request_id: p.request.request_id,
-                status,
+                request_id: req.request_id,
+                status: c.status,
                 reason,
                 model: self.name.clone(),
                 model_version: self.version,
-                certified: proj.action,
+                certified: c.action,
                 raw,
-                deviation: proj.deviation,
-                eps_max: region.eps_max,
+                deviation: c.deviation,
+                eps_max: self
+                    .certifier
+                    .region
+                    .as_ref()
+                    .map_or(f64::NAN, |r| r.eps_max),
             }),
         );
         metrics.observe_act_latency(p.received.elapsed().as_secs_f64());
@@ -431,16 +490,19 @@ fn refresh(
             if p.card.output != PolicyOutput::Command {
                 return Err(NotServable::NotACommand);
             }
-            let region = region_for(&p, cfg)?;
+            let certifier = certifier_for(&p, cfg)?;
             let session = p.session()?;
-            Ok((p, region, session))
+            Ok((p, certifier, session))
         })();
         match loaded {
-            Ok((policy, region, session)) => {
+            Ok((policy, certifier, session)) => {
+                let eps_max = certifier.region.as_ref().map_or(f64::NAN, |r| r.eps_max);
+                let shielded = certifier.shield.is_some();
                 let queue = Arc::new(ActQueue {
                     name: name.clone(),
                     version,
-                    region: region.clone(),
+                    certifier,
+                    layout: cfg.layout,
                     max_batch: cfg.max_batch.max(1),
                     max_delay: cfg.max_delay,
                     max_age: cfg.max_age,
@@ -453,6 +515,7 @@ fn refresh(
                         batch: Vec::new(),
                         obs: Vec::new(),
                         experts: Vec::new(),
+                        obstacles: Obstacles::default(),
                     }),
                     retired: AtomicBool::new(false),
                 });
@@ -462,8 +525,9 @@ fn refresh(
                     .spawn(move || runner.run())
                     .expect("spawn an act runner");
                 log.push(format!(
-                    "serving {name} version {version} ({}, eps_max {})",
-                    policy.card.method, region.eps_max
+                    "serving {name} version {version} ({}, eps_max {eps_max}, safety layer {})",
+                    policy.card.method,
+                    if shielded { "on" } else { "off" }
                 ));
                 let mut infos = state.models.lock().expect("models lock");
                 infos.insert(
@@ -471,7 +535,7 @@ fn refresh(
                     ModelInfo {
                         version,
                         method: policy.card.method.clone(),
-                        eps_max: region.eps_max,
+                        eps_max,
                         path: path.display().to_string(),
                     },
                 );
@@ -514,6 +578,7 @@ pub fn serve_with_state(
     let id = format!("{}", session.zid());
     let _token = node::alive(&session, "server", &id)?;
     let _alive = watch_liveliness(&session, state.clone())?;
+    let _commands = watch_commands(&session, state.clone())?;
     let _http = match cfg.http {
         Some(addr) => {
             let h = crate::http::spawn(addr, crate::http::router(state.clone()))
@@ -566,11 +631,12 @@ pub fn serve_with_state(
         if stop() || lingered {
             let m = &state.metrics;
             tracing::info!(
-                "stopping after {} act queries: {} inside, {} projected, {} expert; errors 400 {} 404 {} 409 {} 503 {}",
+                "stopping after {} act queries: {} inside, {} projected, {} expert, {} by the safety layer; errors 400 {} 404 {} 409 {} 503 {}",
                 m.act_queries.get(),
                 m.replies("policy"),
                 m.replies("projected"),
                 m.replies("expert"),
+                m.replies("shielded") + m.replies("shielded_outside") + m.replies("brake"),
                 m.errors(400),
                 m.errors(404),
                 m.errors(409),
@@ -615,6 +681,32 @@ fn watch_liveliness(
         .map_err(|source| node::NodeError::Declare {
             what: "the liveliness subscriber",
             key: keys::alive_all(),
+            source,
+        })
+}
+
+/// Keep each robot's mode (how its agent drove it last) from the commands
+/// the agents publish.
+fn watch_commands(
+    session: &zenoh::Session,
+    state: Arc<ServerState>,
+) -> Result<zenoh::pubsub::Subscriber<()>, node::NodeError> {
+    let key = keys::robot("*", keys::ROBOT_COMMAND);
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            let id = sample.key_expr().as_str().split('/').nth(2).unwrap_or("");
+            if !keys::valid_name(id) {
+                return;
+            }
+            if let Ok(Message::Twist(t)) = Message::decode(&sample.payload().to_bytes()) {
+                state.robot_command(id, t.source);
+            }
+        })
+        .wait()
+        .map_err(|source| node::NodeError::Declare {
+            what: "the robot command subscriber",
+            key,
             source,
         })
 }

@@ -19,6 +19,19 @@ pub struct StatusLabel {
 }
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct RobotLabel {
+    pub model: String,
+    /// The request's robot name, `-` when it gave none, `other` past
+    /// [`MAX_ROBOTS`] distinct names.
+    pub robot: String,
+    pub status: &'static str,
+}
+
+/// Distinct robots the per-robot counts and the live view keep apart: names
+/// come from the network and must not grow the labels without bound.
+pub const MAX_ROBOTS: usize = 256;
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RoleLabel {
     pub role: String,
 }
@@ -38,8 +51,12 @@ pub struct CodeLabel {
 pub struct Metrics {
     registry: Registry,
     pub act_queries: Counter,
-    /// Replies by status: policy (inside), projected, expert (fallback).
+    /// Replies by status: policy (inside), projected, expert (fallback), and
+    /// the safety layer's shielded, shielded_outside, brake.
     pub act_replies: Family<StatusLabel, Counter>,
+    /// The same per model and robot: the safety layer's interventions by
+    /// who they were for.
+    pub act_replies_by_robot: Family<RobotLabel, Counter>,
     /// Error replies by code (400, 404, 409, 422, 503).
     pub act_errors: Family<CodeLabel, Counter>,
     /// Act queries answered 503 without running: queue_full, stale.
@@ -78,6 +95,7 @@ impl Default for Metrics {
         let m = Metrics {
             act_queries: Counter::default(),
             act_replies: Family::default(),
+            act_replies_by_robot: Family::default(),
             act_errors: Family::default(),
             act_dropped: Family::default(),
             alive_ignored: Counter::default(),
@@ -101,8 +119,13 @@ impl Default for Metrics {
         registry.register("act_queries", "act queries received", m.act_queries.clone());
         registry.register(
             "act_replies",
-            "act replies by status (policy, projected, expert)",
+            "act replies by status (policy, projected, expert, shielded, shielded_outside, brake)",
             m.act_replies.clone(),
+        );
+        registry.register(
+            "act_replies_by_robot",
+            "act replies by model, robot and status (the safety layer's interventions per robot)",
+            m.act_replies_by_robot.clone(),
         );
         registry.register(
             "act_errors",
@@ -232,6 +255,21 @@ impl Metrics {
     }
 }
 
+/// What the server answered one robot, for the live view.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RobotActs {
+    pub model: String,
+    /// The status of the newest reply.
+    pub last: &'static str,
+    /// Replies by status, in [`protocol::ActStatus::ALL`]'s order.
+    pub counts: [u64; 6],
+    /// How the robot's agent last drove it (its cmd_vel's source), when the
+    /// server hears its commands.
+    pub mode: Option<&'static str>,
+    /// Commands heard by source, in [`protocol::CommandSource`]'s order.
+    pub commands: [u64; 7],
+}
+
 /// One model as `/readyz` reports it.
 #[derive(Debug, Clone, Serialize)]
 pub struct ModelInfo {
@@ -266,9 +304,49 @@ pub struct ServerState {
     /// role -> ids holding a liveliness token.
     pub alive: Mutex<BTreeMap<String, BTreeSet<String>>>,
     pub training: Mutex<Option<TrainingInfo>>,
+    /// Robots by name (`-`: requests that named none).
+    pub robots: Mutex<BTreeMap<String, RobotActs>>,
 }
 
 impl ServerState {
+    /// The name a robot is kept under: `-` for none, `other` once
+    /// [`MAX_ROBOTS`] names are kept.
+    fn robot_key(robots: &BTreeMap<String, RobotActs>, robot: &str) -> String {
+        let name = if robot.is_empty() { "-" } else { robot };
+        if robots.contains_key(name) || robots.len() < MAX_ROBOTS {
+            name.to_string()
+        } else {
+            "other".to_string()
+        }
+    }
+
+    /// Counts a reply of `model` to `robot`.
+    pub fn robot_reply(&self, model: &str, robot: &str, status: protocol::ActStatus) {
+        let mut robots = self.robots.lock().expect("robots lock");
+        let key = Self::robot_key(&robots, robot);
+        self.metrics
+            .act_replies_by_robot
+            .get_or_create(&RobotLabel {
+                model: model.to_string(),
+                robot: key.clone(),
+                status: status.name(),
+            })
+            .inc();
+        let r = robots.entry(key).or_default();
+        r.model = model.to_string();
+        r.last = status.name();
+        r.counts[status as usize] += 1;
+    }
+
+    /// A command a robot's agent published (its cmd_vel), by source.
+    pub fn robot_command(&self, robot: &str, source: protocol::CommandSource) {
+        let mut robots = self.robots.lock().expect("robots lock");
+        let key = Self::robot_key(&robots, robot);
+        let r = robots.entry(key).or_default();
+        r.mode = Some(source.name());
+        r.commands[source as usize] += 1;
+    }
+
     /// Records a liveliness token; one of an unknown role or with an
     /// invalid id is ignored and counted (names from the network must not
     /// grow the metric labels or the live view without bound).

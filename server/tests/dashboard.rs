@@ -39,6 +39,16 @@ fn temp_dir(tag: &str) -> TempDir {
 }
 
 const METHODS: [&str; 3] = ["dwa", "rl_oe", "applr"];
+
+/// The fixture evaluation's own definitions, which its pages must show.
+static FIXTURE_DEFINITIONS: std::sync::LazyLock<artifacts::MetricDefinitions> =
+    std::sync::LazyLock::new(|| artifacts::MetricDefinitions {
+        proximity: "proximity = % of control steps with min_range < 0.5 m (fixture)".into(),
+        stuck:
+            "stuck = % of control steps with |progress| < 0.01 m and min_range < 0.15 m (fixture)"
+                .into(),
+        contacts: "contacts = one per object touched (fixture)".into(),
+    });
 const EPISODES: usize = 14;
 
 /// A seeded fixture: per method, episodes with outcomes, steps, proximity,
@@ -81,6 +91,15 @@ fn fixture_runs(seed: u64) -> Vec<MethodRun> {
                     path_length: 20.0,
                     proximity_clearance_pct: None,
                     stuck_clearance_pct: None,
+                    contacts_walker: Some((e % 4 == 0 && m > 0) as usize),
+                    contacts_wheelchair: Some((e == 5 && m == 2) as usize),
+                    contacts_static: Some(e % 3 % 2),
+                    at_fault_contacts: Some(e % 3 % 2 + (e % 4 == 0 && m > 0) as usize),
+                    at_fault_people: Some((e % 4 == 0 && m > 0) as usize),
+                    shield_commands: None,
+                    shield_shielded: None,
+                    shield_brakes: None,
+                    shield_steps: None,
                 });
                 for step in 0..5 {
                     let d: f64 = rng.random_range(0.2..3.4);
@@ -104,6 +123,8 @@ fn fixture_runs(seed: u64) -> Vec<MethodRun> {
                         reward: 0.0,
                         stuck: false,
                         collision: false,
+                        requested_v: None,
+                        requested_w: None,
                     });
                 }
             }
@@ -111,6 +132,7 @@ fn fixture_runs(seed: u64) -> Vec<MethodRun> {
                 method: name.to_string(),
                 episodes,
                 signals,
+                contacts: Vec::new(),
             }
         })
         .collect()
@@ -133,6 +155,8 @@ fn write_fixture_eval(root: &Path, name: &str, runs: &[MethodRun]) {
             })
             .collect(),
         created_ms: 1_765_000_000_000,
+        definitions: Some(FIXTURE_DEFINITIONS.clone()),
+        shield: None,
     };
     write_eval_dir(&root.join(name), &manifest, runs).unwrap();
 }
@@ -358,6 +382,26 @@ async fn check_compare_against_reference(d: &Dash) {
         );
         let rmse: Vec<f64> = run.episodes.iter().map(|e| e.rmse).collect();
         close(f("rmse_mean"), mean(&rmse), "rmse mean");
+        // Contacts by kind and fault, and per km (20 m per fixture episode).
+        let sum = |g: fn(&EpisodeMetrics) -> Option<usize>| -> usize {
+            run.episodes.iter().map(|e| g(e).unwrap()).sum()
+        };
+        let people = sum(|e| e.contacts_walker) + sum(|e| e.contacts_wheelchair);
+        let total = people + sum(|e| e.contacts_static);
+        assert_eq!(f("contacts") as usize, total, "{}", run.method);
+        assert_eq!(f("contacts_people") as usize, people, "{}", run.method);
+        assert_eq!(
+            f("at_fault_contacts") as usize,
+            sum(|e| e.at_fault_contacts)
+        );
+        assert_eq!(f("at_fault_people") as usize, sum(|e| e.at_fault_people));
+        let km = 20.0 * EPISODES as f64 / 1000.0;
+        close(f("contacts_per_km"), total as f64 / km, "contacts per km");
+        close(
+            f("at_fault_per_km"),
+            sum(|e| e.at_fault_contacts) as f64 / km,
+            "at-fault contacts per km",
+        );
         if run.method == "dwa" {
             assert_eq!(&rec[2], "1", "dwa is the baseline");
             assert_eq!(
@@ -411,6 +455,25 @@ async fn check_compare_against_reference(d: &Dash) {
     let mut desc = asc.clone();
     desc.reverse();
     assert_eq!(order(&page.body), desc);
+    // Each metric's words are the evaluation's own, not a fixed text.
+    for text in [
+        &FIXTURE_DEFINITIONS.proximity,
+        &FIXTURE_DEFINITIONS.stuck,
+        &FIXTURE_DEFINITIONS.contacts,
+    ] {
+        let html = text
+            .replace('&', "&#38;")
+            .replace('<', "&#60;")
+            .replace('>', "&#62;");
+        assert!(
+            page.body.contains(text.as_str()) || page.body.contains(&html),
+            "the page says {text:?}"
+        );
+    }
+    assert!(
+        !page.body.contains("clearance under"),
+        "no fixed definition of proximity"
+    );
     // The baseline's mean with its CI, as the table prints it.
     let (m, lo, hi) = ci95(&reached(base));
     assert!(
@@ -509,7 +572,7 @@ async fn figures_are_svg_with_one_series_per_method(pool: SqlitePool) {
     index_root(&d.runs, &root.0, None).await.unwrap();
     let q = "rows=evalA/dwa,evalA/rl_oe,evalA/applr&baseline=evalA/dwa";
     let palette: Vec<String> = (0..10).map(web::figures::method_color_hex).collect();
-    for fig in ["fig4", "fig5", "fig6", "fig7"] {
+    for fig in ["fig4", "fig5", "fig6", "fig7", "fig8"] {
         let r = d.get(&format!("/ops/compare/{fig}.svg?{q}")).await;
         assert_eq!(r.status, StatusCode::OK, "{fig}: {}", r.body);
         assert_eq!(r.content_type, "image/svg+xml");
@@ -573,9 +636,9 @@ async fn written_figures_are_the_dashboards(pool: SqlitePool) {
     .await
     .unwrap()
     .unwrap();
-    assert_eq!(written.len(), 4);
+    assert_eq!(written.len(), 5);
     let q = "rows=evalA/dwa,evalA/rl_oe,evalA/applr&baseline=evalA/dwa";
-    for fig in ["fig4", "fig5", "fig6", "fig7"] {
+    for fig in ["fig4", "fig5", "fig6", "fig7", "fig8"] {
         let served = d.get(&format!("/ops/compare/{fig}.svg?{q}")).await;
         assert_eq!(served.status, StatusCode::OK);
         let file = std::fs::read_to_string(out.0.join(format!("{fig}.svg"))).unwrap();

@@ -39,6 +39,26 @@ fn write_model(dir: &Path, name: &str, version: u32, seed: u64) {
         .unwrap();
 }
 
+/// An actor that pushes forward at full speed whatever it sees: its last
+/// layer's weights zero, its v bias saturating the tanh.
+fn write_forward_model(dir: &Path, name: &str) {
+    let agent = Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), 1).unwrap();
+    for (k, v) in agent.vars.data().lock().unwrap().iter() {
+        if k.starts_with("actor.head.l3.") {
+            let t = v.as_tensor();
+            let new = if k.ends_with("bias") {
+                candle_core::Tensor::new(&[20f32, 0.0], t.device()).unwrap()
+            } else {
+                t.zeros_like().unwrap()
+            };
+            v.set(&new).unwrap();
+        }
+    }
+    artifacts::ModelRepository::new(dir)
+        .store(name, 1, &agent.export_onnx("td3oe", "dwa", 1).unwrap(), 0)
+        .unwrap();
+}
+
 fn ask(session: &zenoh::Session, model: &str, payload: Vec<u8>) -> Message {
     let replies = session
         .get(keys::act(model))
@@ -54,6 +74,7 @@ fn ask(session: &zenoh::Session, model: &str, payload: Vec<u8>) -> Message {
 fn request(id: u64, obs: Vec<f32>, expert: [f32; 2]) -> Vec<u8> {
     Message::ActRequest(ActRequest {
         request_id: id,
+        robot: "r1".into(),
         observation: obs,
         expert,
         velocity: [0.0, 0.0],
@@ -147,10 +168,13 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
         let d = ((r.certified[0] - expert[0] as f64).powi(2)
             + (r.certified[1] - expert[1] as f64).powi(2))
         .sqrt();
-        assert!(
-            d <= r.eps_max + 1e-9,
-            "reply {i} is {d} from the expert: {r:?}"
-        );
+        // Only the safety layer leaves the trust region, and it says so.
+        if !matches!(r.status, ActStatus::ShieldedOutside | ActStatus::Brake) {
+            assert!(
+                d <= r.eps_max + 1e-9,
+                "reply {i} is {d} from the expert: {r:?}"
+            );
+        }
         assert!((d - r.deviation).abs() < 1e-9);
         // The paper's actor outputs 2 tanh(.) on both commands: the region is the
         // eps ball inside the robot's limits, not inside the actor's box.
@@ -164,6 +188,7 @@ fn the_server_certifies_every_reply_and_survives_bad_input() {
     // Malformed: NaN in the observation, wrong size, garbage, wrong kind, unknown model.
     let mut w = Writer::new(Kind::ActRequest);
     w.u64(7);
+    w.string("r1");
     let mut bad = vec![0.5f32; dim];
     bad[10] = f32::NAN;
     w.f32s(&bad);
@@ -489,4 +514,73 @@ fn the_server_runs_zenoh_on_its_app_threads_unless_told_otherwise() {
     // `()`: zenoh's own defaults, with separate rx and tx runtimes.
     let theirs = zenoh_threads(Some("()"));
     assert!(theirs.contains("rx") && theirs.contains("tx"), "{theirs:?}");
+}
+
+/// An actor that always pushes forward, asked with a scan showing a wall
+/// 0.3 m ahead while the robot moves at 0.5 m/s: the safety layer brakes and
+/// the reply says so; with a clear road its push is served; with
+/// `--no-shield` the wall is not looked at.
+#[test]
+fn a_policy_pushing_into_a_wall_is_braked_by_the_safety_layer() {
+    let ask_with = |extra: &[&str], tag: &str| -> Vec<protocol::ActReply> {
+        let dir = std::env::temp_dir().join(format!("tether-serve-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        write_forward_model(&dir, "push");
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let _server = Server(
+            Command::new(env!("CARGO_BIN_EXE_server"))
+                .args(["serve", "--listen", &endpoint, "--models"])
+                .arg(&dir)
+                .args(["--duration-s", "60", "--http", "off"])
+                .args(extra)
+                .spawn()
+                .unwrap(),
+        );
+        let session = node::open(&node::Endpoints::connect_to(&endpoint)).unwrap();
+        let layout = protocol::ObservationLayout::PAPER;
+        // A wall across the path 0.3 m ahead in every scan of the window.
+        let wall: Vec<f32> = (0..layout.beams)
+            .map(|i| {
+                let c = protocol::observation::beam_angle(i, layout.beams).cos();
+                if c > 0.3 / 3.5 { (0.3 / c) as f32 } else { 3.5 }
+            })
+            .collect();
+        let observation = |scan: &[f32]| -> Vec<f32> {
+            let mut o: Vec<f32> = (0..layout.history).flat_map(|_| scan.to_vec()).collect();
+            o.extend([0.5, 0.0, 0.0, 1.0, 3.0]);
+            o
+        };
+        let open = vec![3.5f32; layout.beams];
+        let req = |id: u64, scan: &[f32]| -> Vec<u8> {
+            Message::ActRequest(ActRequest {
+                request_id: id,
+                robot: "r7".into(),
+                observation: observation(scan),
+                expert: [0.5, 0.0],
+                velocity: [0.5, 0.0],
+            })
+            .encode()
+            .unwrap()
+        };
+        first_reply(&session, "push", req(0, &open), Some);
+        let out = [req(1, &wall), req(2, &open)]
+            .into_iter()
+            .map(|q| match ask(&session, "push", q) {
+                Message::ActReply(r) => r,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        let _ = std::fs::remove_dir_all(&dir);
+        out
+    };
+    let on = ask_with(&[], "push-on");
+    assert_eq!(on[0].status, ActStatus::Brake, "{:?}", on[0]);
+    assert_eq!(on[0].certified, [0.0, 0.0]);
+    assert!(on[0].reason.contains("braking"), "{}", on[0].reason);
+    assert!(on[0].raw[0] > 1.9, "the actor pushed: {:?}", on[0].raw);
+    assert_eq!(on[1].status, ActStatus::Projected, "{:?}", on[1]);
+    assert_eq!(on[1].certified, [1.0, 0.0]);
+    let off = ask_with(&["--no-shield"], "push-off");
+    assert_eq!(off[0].status, ActStatus::Projected, "{:?}", off[0]);
+    assert_eq!(off[0].certified, [1.0, 0.0]);
 }

@@ -50,6 +50,8 @@ pub struct CollectorConfig {
     pub start_episode: u64,
     /// The step to stop at (None: when the behaviour or the sink says).
     pub end_step: Option<u64>,
+    /// The safety layer between the behaviour and the base (None: off).
+    pub shield: Option<certificate::ShieldConfig>,
 }
 
 impl CollectorConfig {
@@ -62,6 +64,7 @@ impl CollectorConfig {
             start_step: 0,
             start_episode: 0,
             end_step: None,
+            shield: None,
         }
     }
 
@@ -188,6 +191,10 @@ pub struct StepState<'a> {
 pub struct Action {
     pub stored: Vec<f32>,
     pub command: Twist,
+    /// The stored action is the command (TD3, TD3+OE): when the safety layer
+    /// replaces the command, the replacement is stored, since it is what
+    /// produced the reward and the next state.
+    pub stores_command: bool,
 }
 
 impl Action {
@@ -196,6 +203,7 @@ impl Action {
         Action {
             command: Twist::new(a[0] as f64, a[1] as f64),
             stored: a,
+            stores_command: true,
         }
     }
 }
@@ -322,7 +330,8 @@ impl Collector {
         let expert = expert.build_with(&world.planners);
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xc011_ec70 ^ cfg.start_step);
         let noise = Noise::new(rng, low, high, cfg.warmup_noise, cfg.exploration_noise);
-        let world = World::new(map.clone(), world)?;
+        let mut world = World::new(map.clone(), world)?;
+        world.set_shield(cfg.shield)?;
         Ok(Collector {
             map,
             world,
@@ -399,6 +408,11 @@ impl Collector {
                 step += 1;
                 report.steps += 1;
                 collisions += r.collision as usize;
+                let mut stored = action.stored;
+                if action.stores_command && r.command != r.requested {
+                    // What the base executed (the layer's command, in the box).
+                    stored = vec![r.command.v as f32, r.command.w as f32];
+                }
                 tally.count(&self.world.cfg.metrics, &r);
                 let next = self.world.observation().to_vec();
                 let next_ae = self.world.expert(self.expert.as_mut());
@@ -406,7 +420,7 @@ impl Collector {
                 let flow = sink.push(Collected {
                     transition: WireTransition {
                         observation: std::mem::take(&mut obs),
-                        action: action.stored,
+                        action: stored,
                         expert: [a_e.cmd.v as f32, a_e.cmd.w as f32],
                         next_expert: [next_ae.cmd.v as f32, next_ae.cmd.w as f32],
                         reward: r.reward as f32,

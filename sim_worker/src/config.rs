@@ -265,6 +265,23 @@ impl MetricsConfig {
         )
     }
 
+    /// What stuck counts, in words, under `reward`'s R_s condition.
+    pub fn stuck_definition(reward: &RewardConfig) -> String {
+        let p = if reward.stuck_abs_progress {
+            "|progress|"
+        } else {
+            "progress"
+        };
+        let d = match reward.distance {
+            Distance::MinRange => "min_range",
+            Distance::Clearance => "clearance",
+        };
+        format!(
+            "stuck = % of control steps with {p} < {} m and {d} < {} m (R_s's condition)",
+            reward.stuck_progress, reward.stuck_distance
+        )
+    }
+
     /// The distance proximity risk measures in a step.
     pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
         self.distance.of(r.min_range, r.clearance)
@@ -300,6 +317,22 @@ pub struct WorldConfig {
 }
 
 impl WorldConfig {
+    /// What an evaluation in this world counts, in words: its manifest
+    /// carries them, and every table of it says them.
+    pub fn metric_definitions(&self) -> artifacts::MetricDefinitions {
+        artifacts::MetricDefinitions {
+            proximity: self.metrics.proximity_definition(),
+            stuck: MetricsConfig::stuck_definition(&self.reward),
+            contacts: format!(
+                "contacts = one per object touched and contact begun (a person on foot, a person \
+                 in a wheelchair, or the static scene, with the {} m footprint); at fault when the \
+                 robot's velocity had a positive component towards the contact point; per km of \
+                 path driven",
+                self.robot.radius
+            ),
+        }
+    }
+
     pub fn preset(p: Preset) -> WorldConfig {
         match p {
             Preset::Paper => WorldConfig {

@@ -9,7 +9,8 @@ use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::scenario::ScenarioError;
 use crate::world::{
-    Driver, MetricsConfig, Outcome, RewardConfig, SimError, StepResult, World, WorldConfig,
+    Contact, ContactKind, Driver, MetricsConfig, Outcome, RewardConfig, SimError, StepResult,
+    World, WorldConfig,
 };
 pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
 use rayon::prelude::*;
@@ -41,6 +42,12 @@ pub struct StepSignal {
     pub reward: f64,
     pub stuck: bool,
     pub collision: bool,
+    /// The command as the driver gave it, when the safety layer changed it
+    /// (`cmd_v`, `cmd_w` are then the layer's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub requested_v: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub requested_w: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -65,11 +72,116 @@ pub struct EpisodeMetrics {
     pub stuck_clearance_pct: Option<f64>,
     /// RMSE between the command and the reference planner's command.
     pub rmse: f64,
+    /// Steps in which a contact with anything began after a step without one.
     pub collisions: usize,
     /// Global replans (blocked path or deviation).
     pub replans: usize,
     pub episode_return: f64,
     pub path_length: f64,
+    /// Contacts by what was touched, one per object and contact
+    /// ([`crate::world::Contact`]), and those the robot was at fault for
+    /// (absent in records written before contacts were told apart).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contacts_walker: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contacts_wheelchair: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contacts_static: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_fault_contacts: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_fault_people: Option<usize>,
+    /// With the safety layer on: the commands it checked (one per
+    /// controller tick), those it replaced by a safe one, those it replaced
+    /// by braking, and the control steps in which it changed any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_commands: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_shielded: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_brakes: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield_steps: Option<usize>,
+}
+
+/// An episode's contacts counted by kind and fault.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ContactCounts {
+    pub walker: usize,
+    pub wheelchair: usize,
+    #[serde(rename = "static")]
+    pub static_scene: usize,
+    /// The robot's velocity had a positive component towards the contact point.
+    pub at_fault: usize,
+    /// At fault, with a person (on foot or in a wheelchair).
+    pub at_fault_people: usize,
+}
+
+impl ContactCounts {
+    pub fn add(&mut self, c: &Contact) {
+        match c.kind {
+            ContactKind::Walker => self.walker += 1,
+            ContactKind::Wheelchair => self.wheelchair += 1,
+            ContactKind::Static => self.static_scene += 1,
+        }
+        self.at_fault += c.at_fault as usize;
+        self.at_fault_people += (c.at_fault && c.kind.is_person()) as usize;
+    }
+
+    pub fn people(&self) -> usize {
+        self.walker + self.wheelchair
+    }
+
+    pub fn total(&self) -> usize {
+        self.people() + self.static_scene
+    }
+
+    fn merge(&mut self, o: &ContactCounts) {
+        self.walker += o.walker;
+        self.wheelchair += o.wheelchair;
+        self.static_scene += o.static_scene;
+        self.at_fault += o.at_fault;
+        self.at_fault_people += o.at_fault_people;
+    }
+}
+
+impl EpisodeMetrics {
+    /// The episode's contacts by kind and fault, if its record has them.
+    pub fn contacts(&self) -> Option<ContactCounts> {
+        Some(ContactCounts {
+            walker: self.contacts_walker?,
+            wheelchair: self.contacts_wheelchair?,
+            static_scene: self.contacts_static?,
+            at_fault: self.at_fault_contacts?,
+            at_fault_people: self.at_fault_people?,
+        })
+    }
+
+    /// Records `c` as the episode's contacts.
+    pub fn set_contacts(&mut self, c: Option<ContactCounts>) {
+        self.contacts_walker = c.map(|c| c.walker);
+        self.contacts_wheelchair = c.map(|c| c.wheelchair);
+        self.contacts_static = c.map(|c| c.static_scene);
+        self.at_fault_contacts = c.map(|c| c.at_fault);
+        self.at_fault_people = c.map(|c| c.at_fault_people);
+    }
+}
+
+/// One contact of an evaluation (`contacts.jsonl`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ContactRecord {
+    pub method: String,
+    pub episode: usize,
+    pub seed: u64,
+    pub step: usize,
+    pub t: f64,
+    pub kind: ContactKind,
+    pub robot_speed: f64,
+    pub robot_towards: f64,
+    pub closing_speed: f64,
+    pub at_fault: bool,
+    pub x: f64,
+    pub y: f64,
 }
 
 /// The paper's per-episode metrics, step by step: what
@@ -136,7 +248,16 @@ pub struct EpisodeShares {
     pub rmse: f64,
 }
 
-/// Run one episode; `signals` receives every step, `trace` (if any) every state.
+/// What an episode leaves beside its metrics: every step's signals and
+/// every contact.
+#[derive(Debug, Default)]
+pub struct EpisodeLog {
+    pub signals: Vec<StepSignal>,
+    pub contacts: Vec<ContactRecord>,
+}
+
+/// Run one episode; `log` receives every step and contact, `trace` (if any)
+/// every state.
 #[allow(clippy::too_many_arguments)]
 pub fn run_episode(
     world: &mut World,
@@ -145,7 +266,7 @@ pub fn run_episode(
     controller: &mut dyn Controller,
     reference: &mut dyn LocalPlanner,
     reference_kind: PlannerKind,
-    signals: &mut Vec<StepSignal>,
+    log: &mut EpisodeLog,
     mut trace: Option<&mut crate::render::Trace>,
 ) -> Result<EpisodeMetrics, SimError> {
     let mut obs = world.reset(spec)?;
@@ -158,6 +279,9 @@ pub fn run_episode(
     let same = controller.planner_kind() == Some(reference_kind);
     let metrics = world.cfg.metrics.clone();
     let mut tally = EpisodeTally::default();
+    let mut counts = ContactCounts::default();
+    let mut shield = crate::world::ShieldCounts::default();
+    let mut shield_steps = 0;
     let mut path_len = 0.0;
     loop {
         let expert = if same {
@@ -185,7 +309,27 @@ pub fn run_episode(
         let pose = world.robot.pose;
         path_len += (pose.pos() - before).length();
         tally.add(&metrics, &r, cmd, expert);
-        signals.push(StepSignal {
+        shield.add(&r.shield);
+        shield_steps += (r.shield.changed() > 0) as usize;
+        let changed = r.requested != r.command;
+        for c in &r.contacts {
+            counts.add(c);
+            log.contacts.push(ContactRecord {
+                method: method.clone(),
+                episode,
+                seed: spec.seed,
+                step: world.steps,
+                t: world.time(),
+                kind: c.kind,
+                robot_speed: c.robot_speed,
+                robot_towards: c.robot_towards,
+                closing_speed: c.closing_speed,
+                at_fault: c.at_fault,
+                x: c.x,
+                y: c.y,
+            });
+        }
+        log.signals.push(StepSignal {
             method: method.clone(),
             episode,
             seed: spec.seed,
@@ -205,13 +349,15 @@ pub fn run_episode(
             reward: r.reward,
             stuck: r.stuck,
             collision: r.collision,
+            requested_v: changed.then_some(r.requested.v),
+            requested_w: changed.then_some(r.requested.w),
         });
         if r.outcome != Outcome::Running {
             break;
         }
     }
     let shares = tally.shares();
-    Ok(EpisodeMetrics {
+    let mut m = EpisodeMetrics {
         method,
         episode,
         seed: spec.seed,
@@ -230,7 +376,24 @@ pub fn run_episode(
         replans: world.replans,
         episode_return: tally.episode_return,
         path_length: path_len,
-    })
+        contacts_walker: None,
+        contacts_wheelchair: None,
+        contacts_static: None,
+        at_fault_contacts: None,
+        at_fault_people: None,
+        shield_commands: None,
+        shield_shielded: None,
+        shield_brakes: None,
+        shield_steps: None,
+    };
+    m.set_contacts(Some(counts));
+    if world.shielded() {
+        m.shield_commands = Some(shield.commands);
+        m.shield_shielded = Some(shield.shielded);
+        m.shield_brakes = Some(shield.brakes);
+        m.shield_steps = Some(shield_steps);
+    }
+    Ok(m)
 }
 
 /// The episodes of an evaluation: random seeded episodes or one named scenario.
@@ -248,6 +411,8 @@ pub struct EvalConfig {
     pub reference: PlannerKind,
     pub world: WorldConfig,
     pub keep_signals: bool,
+    /// The safety layer between every method and the base (None: off).
+    pub shield: Option<certificate::ShieldConfig>,
 }
 
 /// Episode `i` of an evaluation uses seed `seed + i` for every method (paired).
@@ -290,6 +455,7 @@ pub struct MethodRun {
     pub method: String,
     pub episodes: Vec<EpisodeMetrics>,
     pub signals: Vec<StepSignal>,
+    pub contacts: Vec<ContactRecord>,
 }
 
 /// Run `episodes` paired episodes for one method, in parallel over episodes
@@ -300,7 +466,8 @@ pub fn evaluate(
     make_controller: &(dyn Fn() -> Box<dyn Controller> + Sync),
     progress: &(dyn Fn() + Sync),
 ) -> Result<MethodRun, EvalError> {
-    let results: Vec<Result<(EpisodeMetrics, Vec<StepSignal>), EvalError>> = (0..cfg.episodes)
+    type Episode = (EpisodeMetrics, Vec<StepSignal>, Vec<ContactRecord>);
+    let results: Vec<Result<Episode, EvalError>> = (0..cfg.episodes)
         .into_par_iter()
         .map(|i| {
             let spec = episode_spec(map, cfg, i)
@@ -311,9 +478,10 @@ pub fn evaluate(
                 source,
             };
             let mut world = World::new(map.clone(), cfg.world.clone()).map_err(sim)?;
+            world.set_shield(cfg.shield).map_err(sim)?;
             let mut controller = make_controller();
             let mut reference = cfg.reference.build_with(&cfg.world.planners);
-            let mut signals = Vec::new();
+            let mut log = EpisodeLog::default();
             let m = run_episode(
                 &mut world,
                 &spec,
@@ -321,7 +489,7 @@ pub fn evaluate(
                 controller.as_mut(),
                 reference.as_mut(),
                 cfg.reference,
-                &mut signals,
+                &mut log,
                 None,
             )
             .map_err(sim)?;
@@ -329,26 +497,30 @@ pub fn evaluate(
             Ok((
                 m,
                 if cfg.keep_signals {
-                    signals
+                    log.signals
                 } else {
                     Vec::new()
                 },
+                log.contacts,
             ))
         })
         .collect();
     let mut episodes = Vec::new();
     let mut signals = Vec::new();
+    let mut contacts = Vec::new();
     let mut method = String::new();
     for r in results {
-        let (m, s) = r?;
+        let (m, s, c) = r?;
         method = m.method.clone();
         episodes.push(m);
         signals.extend(s);
+        contacts.extend(c);
     }
     Ok(MethodRun {
         method,
         episodes,
         signals,
+        contacts,
     })
 }
 
@@ -380,6 +552,94 @@ pub struct MethodSummary {
     pub stuck_clearance_pct: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aborts: Option<AbortCounts>,
+    /// Contacts by kind and fault, when every episode's record has them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contacts: Option<ContactSummary>,
+    /// What the safety layer did, when it was on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shield: Option<ShieldSummary>,
+}
+
+/// What the safety layer did over a method's episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShieldSummary {
+    /// Commands it checked (one per controller tick).
+    pub commands: usize,
+    /// Replaced by the nearest safe command.
+    pub shielded: usize,
+    /// Replaced by maximal braking.
+    pub brakes: usize,
+    /// % of the commands it changed.
+    pub changed_pct: f64,
+    /// % of the control steps in which it changed any.
+    pub steps_pct: f64,
+}
+
+impl ShieldSummary {
+    /// Over episodes that all ran with the safety layer (None otherwise).
+    pub fn of(run: &[EpisodeMetrics]) -> Option<ShieldSummary> {
+        if run.is_empty() {
+            return None;
+        }
+        let (mut commands, mut shielded, mut brakes, mut steps, mut all_steps) = (0, 0, 0, 0, 0);
+        for e in run {
+            commands += e.shield_commands?;
+            shielded += e.shield_shielded?;
+            brakes += e.shield_brakes?;
+            steps += e.shield_steps?;
+            all_steps += e.steps;
+        }
+        let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
+        Some(ShieldSummary {
+            commands,
+            shielded,
+            brakes,
+            changed_pct: pct(shielded + brakes, commands),
+            steps_pct: pct(steps, all_steps),
+        })
+    }
+}
+
+/// A method's contacts over its episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactSummary {
+    #[serde(flatten)]
+    pub counts: ContactCounts,
+    /// With people (on foot or in a wheelchair).
+    pub people: usize,
+    /// Episodes with at least one contact the robot was at fault for.
+    pub episodes_at_fault: usize,
+    /// Distance driven over all episodes (km).
+    pub km: f64,
+    /// Contacts of any kind per km driven (None when nothing was driven).
+    pub per_km: Option<f64>,
+    pub at_fault_per_km: Option<f64>,
+}
+
+impl ContactSummary {
+    /// Over episodes whose records all have contacts (None otherwise).
+    pub fn of(run: &[EpisodeMetrics]) -> Option<ContactSummary> {
+        if run.is_empty() {
+            return None;
+        }
+        let mut counts = ContactCounts::default();
+        let mut episodes_at_fault = 0;
+        for e in run {
+            let c = e.contacts()?;
+            counts.merge(&c);
+            episodes_at_fault += (c.at_fault > 0) as usize;
+        }
+        let km = run.iter().map(|e| e.path_length).sum::<f64>() / 1000.0;
+        let per = |n: usize| (km > 0.0).then(|| n as f64 / km);
+        Some(ContactSummary {
+            people: counts.people(),
+            episodes_at_fault,
+            km,
+            per_km: per(counts.total()),
+            at_fault_per_km: per(counts.at_fault),
+            counts,
+        })
+    }
 }
 
 /// Aborted episodes by what ended them.
@@ -439,6 +699,8 @@ pub fn summarize_method(
     };
     let count = |o: Outcome| run.iter().filter(|e| e.outcome == o).count();
     MethodSummary {
+        contacts: ContactSummary::of(run),
+        shield: ShieldSummary::of(run),
         proximity_clearance_pct: extra
             .then(|| {
                 summarize95(
@@ -507,7 +769,7 @@ fn fmt_delta(d: Option<f64>, p: Option<f64>) -> String {
 pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
     let mut out = String::new();
     out.push_str(&format!(
-        "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8} {:>8} {:>8} {:>8} {:>22}\n",
+        "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8} {:>8} {:>8} {:>8} {:>22} {:>8} {:>8} {:>9} {:>10}\n",
         "Method",
         "Steps mean (95% CI)",
         "Δ (p)",
@@ -517,11 +779,17 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
         "Aborted",
         "Timeout",
         "Reached",
-        format!("RMSE vs {reference} (CI)")
+        format!("RMSE vs {reference} (CI)"),
+        "Contacts",
+        "People",
+        "At fault",
+        "Per km",
     ));
     for r in rows {
+        let c = r.contacts.as_ref();
+        let dash = || "—".to_string();
         out.push_str(&format!(
-            "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8.2} {:>8} {:>8} {:>8} {:>22}\n",
+            "{:<10} {:>24} {:>16} {:>22} {:>16} {:>8.2} {:>8} {:>8} {:>8} {:>22} {:>8} {:>8} {:>9} {:>10}\n",
             r.method,
             fmt_ci(&r.steps, 2),
             fmt_delta(r.steps_delta_pct, r.steps_p),
@@ -532,6 +800,10 @@ pub fn format_table(rows: &[MethodSummary], reference: PlannerKind) -> String {
             r.timeouts,
             format!("{}/{}", r.reached, r.episodes),
             fmt_ci(&r.rmse, 2),
+            c.map_or_else(dash, |c| c.counts.total().to_string()),
+            c.map_or_else(dash, |c| c.people.to_string()),
+            c.map_or_else(dash, |c| c.counts.at_fault.to_string()),
+            c.and_then(|c| c.per_km).map_or_else(dash, |k| format!("{k:.2}")),
         ));
     }
     out
@@ -556,7 +828,8 @@ pub fn write_eval_dir(
 ) -> Result<(), artifacts::FileError> {
     let eps: Vec<&EpisodeMetrics> = runs.iter().flat_map(|r| &r.episodes).collect();
     let sig: Vec<&StepSignal> = runs.iter().flat_map(|r| &r.signals).collect();
-    artifacts::eval_dir::EvalDir::new(dir).write(manifest, &eps, &sig)
+    let con: Vec<&ContactRecord> = runs.iter().flat_map(|r| &r.contacts).collect();
+    artifacts::eval_dir::EvalDir::new(dir).write(manifest, &eps, &sig, &con)
 }
 
 /// One method of an evaluation: how its manifest entry names and drives it,
@@ -613,6 +886,15 @@ impl MethodSpec {
     }
 }
 
+/// The safety layer an evaluation ran with, in words (its manifest's).
+pub fn shield_description(s: &certificate::ShieldConfig) -> String {
+    format!(
+        "safety layer on: {} m beyond the footprint, model step {} s; a policy's command held \
+         for the control period, a planner's for one controller tick, then braked",
+        s.margin, s.dt
+    )
+}
+
 /// An evaluation's results: its manifest, every method's episodes and
 /// signals, and Table I's rows (each against the baseline's episodes).
 pub struct Evaluation {
@@ -632,6 +914,9 @@ pub struct EvalSummary {
     pub baseline: String,
     pub reference: String,
     pub methods: Vec<MethodSummary>,
+    /// What the metrics count (absent from summaries written before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub definitions: Option<artifacts::MetricDefinitions>,
 }
 
 /// Runs every method on the same seeded episodes (the baseline first if it
@@ -683,6 +968,10 @@ pub fn evaluate_methods(
         reference: cfg.reference.name().to_string(),
         methods: methods.into_iter().map(|m| m.method).collect(),
         created_ms: artifacts::now_ms(),
+        definitions: Some(cfg.world.metric_definitions()),
+        shield: cfg
+            .shield
+            .map(|s| serde_json::to_value(s).expect("two numbers serialise")),
     };
     Ok(Evaluation {
         manifest,
@@ -706,6 +995,7 @@ impl Evaluation {
             baseline: self.manifest.baseline.clone(),
             reference: self.manifest.reference.clone(),
             methods: self.rows.clone(),
+            definitions: self.manifest.definitions.clone(),
         }
     }
 
@@ -716,6 +1006,10 @@ impl Evaluation {
 
     pub fn signals(&self) -> Vec<&StepSignal> {
         self.runs.iter().flat_map(|r| &r.signals).collect()
+    }
+
+    pub fn contacts(&self) -> Vec<&ContactRecord> {
+        self.runs.iter().flat_map(|r| &r.contacts).collect()
     }
 
     /// The evaluation directory (episodes, signals, then the manifest).

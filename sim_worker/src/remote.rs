@@ -48,6 +48,8 @@ pub struct RemoteStats {
     pub policy: AtomicU64,
     pub projected: AtomicU64,
     pub server_expert: AtomicU64,
+    /// The server's safety layer chose the command.
+    pub shielded: AtomicU64,
     pub fallback: AtomicU64,
 }
 
@@ -82,6 +84,7 @@ impl RemotePolicy {
         self.next_id += 1;
         let req = Message::ActRequest(ActRequest {
             request_id: self.next_id,
+            robot: String::new(),
             observation: obs.to_vec(),
             expert: [expert.v as f32, expert.w as f32],
             velocity: [velocity.v as f32, velocity.w as f32],
@@ -94,6 +97,9 @@ impl RemotePolicy {
                     ActStatus::Policy => &self.stats.policy,
                     ActStatus::Projected => &self.stats.projected,
                     ActStatus::Expert => &self.stats.server_expert,
+                    ActStatus::Shielded | ActStatus::ShieldedOutside | ActStatus::Brake => {
+                        &self.stats.shielded
+                    }
                 }
                 .fetch_add(1, Ordering::Relaxed);
                 Ok(Twist::new(r.certified[0], r.certified[1]))
@@ -583,6 +589,9 @@ pub struct BodyReport {
     pub projected: u64,
     pub fallback: u64,
     pub stop: u64,
+    /// The safety layer's commands (the server's or the agent's own).
+    pub shielded: u64,
+    pub brake: u64,
     pub planner: u64,
     pub none: u64,
     /// Per step: the source executed ("policy", ..., "none"), in order.
@@ -729,14 +738,7 @@ impl Body {
                 let (twist, source) = match &cmd {
                     Some(t) => (
                         Twist::new(t.v, t.w),
-                        match t.source {
-                            Some(CommandSource::Policy) => "policy",
-                            Some(CommandSource::Projected) => "projected",
-                            Some(CommandSource::Fallback) => "fallback",
-                            Some(CommandSource::Stop) => "stop",
-                            Some(CommandSource::Planner) => "planner",
-                            None => "ros",
-                        },
+                        t.source.map_or("ros", CommandSource::name),
                     ),
                     None => (Twist::ZERO, "none"),
                 };
@@ -745,6 +747,8 @@ impl Body {
                     "projected" => report.projected += 1,
                     "fallback" => report.fallback += 1,
                     "stop" => report.stop += 1,
+                    "shielded" => report.shielded += 1,
+                    "brake" => report.brake += 1,
                     "planner" => report.planner += 1,
                     "ros" => report.ros += 1,
                     _ => report.none += 1,

@@ -56,13 +56,14 @@ pub struct RobotConfig {
 impl Default for RobotConfig {
     fn default() -> Self {
         let limits = protocol::VelocityLimits::PAPER;
+        let body = protocol::RobotBody::PAPER;
         RobotConfig {
-            radius: 0.22,
+            radius: body.radius,
             max_v: limits.high[0],
             min_v: limits.low[0],
             max_w: limits.high[1],
-            acc_v: 1.5,
-            acc_w: 3.0,
+            acc_v: body.acc[0],
+            acc_w: body.acc[1],
         }
     }
 }
@@ -73,6 +74,16 @@ impl RobotConfig {
         protocol::VelocityLimits {
             low: [self.min_v, -self.max_w],
             high: [self.max_v, self.max_w],
+        }
+    }
+
+    /// The footprint and acceleration limits as the safety layer takes them:
+    /// this base brakes as hard as it accelerates (one limit both ways).
+    pub fn body(&self) -> protocol::RobotBody {
+        protocol::RobotBody {
+            radius: self.radius,
+            acc: [self.acc_v, self.acc_w],
+            decel: [self.acc_v, self.acc_w],
         }
     }
 
@@ -265,6 +276,15 @@ mod tests {
         let i0 = ((0.0 - pose.theta + std::f64::consts::PI) / (std::f64::consts::TAU / 720.0))
             .round() as usize;
         assert!((out[i0] - 0.7).abs() < 0.01, "{}", out[i0]);
+    }
+
+    /// The simulated robot is the one the server's box and safety layer and
+    /// the agent assume by default.
+    #[test]
+    fn the_default_robot_is_the_protocols() {
+        let r = RobotConfig::default();
+        assert_eq!(r.limits(), protocol::VelocityLimits::PAPER);
+        assert_eq!(r.body(), protocol::RobotBody::PAPER);
     }
 
     #[test]

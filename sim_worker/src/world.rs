@@ -2,6 +2,7 @@
 //! paper's observation, reward and termination.
 
 use crate::costmap::LocalCostmap;
+use crate::geometry::wrap_angle;
 use crate::geometry::{V2, v2};
 use crate::grid::{AstarScratch, PlanQuery};
 use crate::map::{Map, PedKind};
@@ -99,9 +100,113 @@ pub struct StepResult {
     pub collision: bool,
     /// The fastest the robot was closing in on anything it touched (m/s).
     pub approach_speed: f64,
-    /// The command the step began with, as given (before the robot's limits):
-    /// a driving planner's first call, in the state the step starts from.
+    /// The contacts that began during this step, one per object touched
+    /// (a pedestrian, or the static scene) that was not touched the step before.
+    pub contacts: Vec<Contact>,
+    /// The command the step began with (before the robot's limits): a
+    /// driving planner's first call, in the state the step starts from, as
+    /// the safety layer passed it on.
     pub command: Twist,
+    /// That command as the driver gave it, before the safety layer.
+    pub requested: Twist,
+    /// What the safety layer did this step (all zero without one).
+    pub shield: ShieldCounts,
+}
+
+/// Commands the safety layer saw in a step, and what it did with them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ShieldCounts {
+    /// Commands checked (one per controller tick).
+    pub commands: usize,
+    /// Replaced by a safe command (shielded, or outside a trust region).
+    pub shielded: usize,
+    /// Replaced by maximal braking: nothing was safe.
+    pub brakes: usize,
+}
+
+impl ShieldCounts {
+    pub fn changed(&self) -> usize {
+        self.shielded + self.brakes
+    }
+
+    pub fn add(&mut self, o: &ShieldCounts) {
+        self.commands += o.commands;
+        self.shielded += o.shielded;
+        self.brakes += o.brakes;
+    }
+}
+
+/// The robot base's safety layer ([`certificate::shield`]): every command the
+/// robot executes passes it first, a policy's held for the control period, a
+/// planner's for one controller tick.
+#[derive(Debug, Clone)]
+pub struct BaseShield {
+    /// Over the velocity box (no trust region: the world knows no model's).
+    step: certificate::Certifier,
+    tick: certificate::Certifier,
+    obstacles: certificate::Obstacles,
+}
+
+/// What the robot touched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactKind {
+    /// A person on foot.
+    Walker,
+    /// A person in a wheelchair.
+    Wheelchair,
+    /// A wall, a door frame, furniture: the static scene.
+    Static,
+}
+
+impl ContactKind {
+    pub fn is_person(self) -> bool {
+        !matches!(self, ContactKind::Static)
+    }
+}
+
+impl From<PedKind> for ContactKind {
+    fn from(k: PedKind) -> ContactKind {
+        match k {
+            PedKind::Walker => ContactKind::Walker,
+            PedKind::Wheelchair => ContactKind::Wheelchair,
+        }
+    }
+}
+
+/// One contact, as it began: the first physics substep in which the robot's
+/// footprint touched the object.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Contact {
+    pub kind: ContactKind,
+    /// |v| of the robot then (m/s).
+    pub robot_speed: f64,
+    /// The robot's velocity along the direction to the contact point (m/s):
+    /// positive when it was moving into it.
+    pub robot_towards: f64,
+    /// How fast the two were closing in (m/s): the robot's velocity minus
+    /// the pedestrian's, along the contact normal (the robot's alone for the
+    /// static scene).
+    pub closing_speed: f64,
+    /// The robot was at fault: its velocity had a positive component towards
+    /// the contact point ([`AT_FAULT_SPEED`]). Otherwise it was hit while
+    /// stopped or moving away.
+    pub at_fault: bool,
+    /// The contact point, world frame.
+    pub x: f64,
+    pub y: f64,
+}
+
+/// The robot's speed towards a contact point above which the contact is the
+/// robot's fault (m/s): positive, up to float noise.
+pub const AT_FAULT_SPEED: f64 = 1e-9;
+
+/// What the robot can touch, one identity per pedestrian and one for the
+/// whole static scene (sliding along a wall into a door frame is one contact).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Touchable {
+    Scene,
+    Pedestrian(usize),
 }
 
 /// Who commands the robot through one control step.
@@ -137,6 +242,8 @@ pub struct World {
     since_replan: usize,
     blocked_streak: usize,
     in_contact: bool,
+    /// What the robot touched during the last step.
+    touching: Vec<Touchable>,
     positions: Vec<V2>,
     /// Scan layer of the global costmap (extra cost per planning cell).
     scan_cost: Vec<f32>,
@@ -147,6 +254,10 @@ pub struct World {
     move_base: MoveBase,
     /// Seconds left of a rotate recovery.
     rotation_left: f64,
+    /// The newest scan cast (the local costmap's too), and where from.
+    sensed: Vec<f32>,
+    sensed_pose: Pose2,
+    shield: Option<BaseShield>,
 }
 
 impl World {
@@ -210,15 +321,108 @@ impl World {
             since_replan: 0,
             blocked_streak: 0,
             in_contact: false,
+            touching: Vec::new(),
             positions: Vec::new(),
             scan_cost: vec![0.0; n],
             scan_cells: Vec::new(),
             time: 0.0,
             move_base: MoveBase::new(cfg.move_base.clone(), cfg.robot.radius),
             rotation_left: 0.0,
+            sensed: vec![0.0; beams],
+            sensed_pose: Pose2::default(),
+            shield: None,
             map,
             cfg,
         })
+    }
+
+    /// The safety layer of this world's robot with these settings, holding
+    /// commands for `period` seconds.
+    pub fn shield_for(
+        cfg: &WorldConfig,
+        shield: certificate::ShieldConfig,
+        period: f64,
+    ) -> Result<certificate::Shield, certificate::ShieldError> {
+        certificate::Shield::new(
+            cfg.robot.body(),
+            shield,
+            period,
+            cfg.lidar.beams,
+            cfg.lidar.max_range,
+        )
+    }
+
+    /// Put the safety layer between every driver and the base (None: off,
+    /// the commands go to the base as given).
+    pub fn set_shield(
+        &mut self,
+        shield: Option<certificate::ShieldConfig>,
+    ) -> Result<(), SimError> {
+        let bad = |e: certificate::ShieldError| SimError::Config(e.to_string());
+        self.shield = match shield {
+            None => None,
+            Some(c) => {
+                let tick = self.cfg.episode.control_period / self.controller_ticks() as f64;
+                let make = |period| -> Result<certificate::Certifier, SimError> {
+                    let s = Self::shield_for(&self.cfg, c, period).map_err(bad)?;
+                    certificate::Certifier::new(self.cfg.robot.limits(), None, Some(s))
+                        .map_err(|e| SimError::Config(e.to_string()))
+                };
+                Some(BaseShield {
+                    step: make(self.cfg.episode.control_period)?,
+                    tick: make(tick.max(c.dt))?,
+                    obstacles: certificate::Obstacles::default(),
+                })
+            }
+        };
+        Ok(())
+    }
+
+    /// Whether a safety layer stands between the drivers and the base.
+    pub fn shielded(&self) -> bool {
+        self.shield.is_some()
+    }
+
+    /// `cmd` through the safety layer, held for a whole control step
+    /// (`whole`) or a controller tick: the command the base gets, and what
+    /// the layer did.
+    fn through_shield(&mut self, cmd: Twist, whole: bool) -> (Twist, ShieldCounts) {
+        let Some(sh) = self.shield.as_mut() else {
+            return (cmd, ShieldCounts::default());
+        };
+        // The newest scan, from where it was cast, in the robot's frame now.
+        let (p, s) = (self.robot.pose, self.sensed_pose);
+        let (sn, cs) = (-p.theta).sin_cos();
+        let (dx, dy) = (s.x - p.x, s.y - p.y);
+        let situation = certificate::Situation {
+            ranges: &self.sensed,
+            velocity: [self.robot.vel.v, self.robot.vel.w],
+            scan_pose: [
+                cs * dx - sn * dy,
+                sn * dx + cs * dy,
+                wrap_angle(s.theta - p.theta),
+            ],
+        };
+        let certifier = if whole { &sh.step } else { &sh.tick };
+        let c = certifier
+            .certify_with(
+                cmd.as_array(),
+                cmd.as_array(),
+                Some(&situation),
+                &mut sh.obstacles,
+            )
+            .expect("the world's scan has the shield's beams and a finite velocity");
+        let mut counts = ShieldCounts {
+            commands: 1,
+            ..ShieldCounts::default()
+        };
+        use protocol::ActStatus;
+        match c.status {
+            ActStatus::Brake => counts.brakes += 1,
+            ActStatus::Shielded | ActStatus::ShieldedOutside => counts.shielded += 1,
+            _ => {}
+        }
+        (Twist::new(c.action[0], c.action[1]), counts)
     }
 
     fn plan_query_for(cfg: &WorldConfig) -> PlanQuery {
@@ -278,6 +482,7 @@ impl World {
         self.since_replan = 0;
         self.blocked_streak = 0;
         self.in_contact = false;
+        self.touching.clear();
         self.positions = vec![s];
         self.time = 0.0;
         self.move_base.reset();
@@ -470,6 +675,9 @@ impl World {
     fn sense(&mut self) -> Vec<f32> {
         let scan = self.cast();
         self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+        self.sensed.clear();
+        self.sensed.extend_from_slice(&scan);
+        self.sensed_pose = self.robot.pose;
         scan
     }
 
@@ -778,8 +986,12 @@ impl World {
         let prev_wp = self.waypoint;
         let mut contact_now = false;
         let mut approach: f64 = 0.0;
+        // Each object touched this step, with its contact as it began.
+        let mut touched: Vec<(Touchable, Contact)> = Vec::new();
         let mut gave_up = None;
         let mut first = None;
+        let mut requested = None;
+        let mut shield = ShieldCounts::default();
         let mut since_costmap = 0.0;
         for tick in 0..ticks {
             let (cmd, valid) = match &mut driver {
@@ -809,6 +1021,9 @@ impl World {
                     }
                 }
             };
+            requested.get_or_insert(cmd);
+            let (cmd, counts) = self.through_shield(cmd, ticks == 1);
+            shield.add(&counts);
             first.get_or_insert(cmd);
             let cmd = self.cfg.robot.clamp(cmd);
             let (from, to) = (tick * substeps / ticks, (tick + 1) * substeps / ticks);
@@ -827,8 +1042,8 @@ impl World {
                     dt,
                 );
                 self.robot.integrate(&self.cfg.robot, cmd, dt);
-                let (touched, closing) = self.resolve_contacts();
-                contact_now |= touched;
+                let (any, closing) = self.resolve_contacts(&mut touched);
+                contact_now |= any;
                 approach = approach.max(closing);
                 self.time += dt;
             }
@@ -838,6 +1053,7 @@ impl World {
             }
         }
         let command = first.expect("at least one tick");
+        let requested = requested.expect("at least one tick");
         self.update_goals();
         let collision = contact_now && !self.in_contact;
         let severe =
@@ -846,6 +1062,12 @@ impl World {
             self.collisions += 1;
         }
         self.in_contact = contact_now;
+        let contacts = touched
+            .iter()
+            .filter(|(what, _)| !self.touching.contains(what))
+            .map(|(_, c)| *c)
+            .collect();
+        self.touching = touched.iter().map(|(what, _)| *what).collect();
 
         let scan = self.sense();
         self.scans
@@ -937,7 +1159,10 @@ impl World {
             stuck,
             collision,
             approach_speed: approach,
+            contacts,
             command,
+            requested,
+            shield,
         })
     }
 
@@ -1009,30 +1234,66 @@ impl World {
     /// robot steps back out of it; only when a wall stops the pedestrian does the
     /// robot give way by the rest of the overlap.
     /// Returns whether anything touched, and the fastest approach: the speed
-    /// at which the robot was closing in on what it touched (m/s).
-    fn resolve_contacts(&mut self) -> (bool, f64) {
+    /// at which the robot was closing in on what it touched (m/s). Each
+    /// object touched for the first time this step is added to `touched`
+    /// with its contact.
+    fn resolve_contacts(&mut self, touched: &mut Vec<(Touchable, Contact)>) -> (bool, f64) {
         let r = self.cfg.robot.radius;
         let th = self.robot.pose.theta;
-        let u = v2(th.cos(), th.sin()) * self.robot.vel.v;
-        // How fast the robot was closing in on a wall that pushed it back by `push`.
+        let speed = self.robot.vel.v;
+        let u = v2(th.cos(), th.sin()) * speed;
+        let mut note = |what: Touchable, kind: ContactKind, n: V2, closing: f64, at: V2| {
+            if touched.iter().any(|(w, _)| *w == what) {
+                return;
+            }
+            let towards = u.dot(n);
+            touched.push((
+                what,
+                Contact {
+                    kind,
+                    robot_speed: speed.abs(),
+                    robot_towards: towards,
+                    closing_speed: closing,
+                    at_fault: towards > AT_FAULT_SPEED,
+                    x: at.x,
+                    y: at.y,
+                },
+            ));
+        };
+        // How fast the robot was closing in on a wall that pushed it back by
+        // `push`, and the direction from the robot to the wall.
         let into_wall = |push: V2| {
             let l = push.length();
-            if l > 1e-12 { -u.dot(push / l) } else { 0.0 }
+            if l > 1e-12 {
+                (-u.dot(push / l), -push / l)
+            } else {
+                (0.0, V2::ZERO)
+            }
         };
         let start = self.robot.pose.pos();
-        let (mut p, mut touched) = self.map.scene.resolve_disc(start, r);
+        let (mut p, mut any) = self.map.scene.resolve_disc(start, r);
         let mut approach: f64 = 0.0;
-        if touched {
-            approach = approach.max(into_wall(p - start));
+        if any {
+            let (closing, n) = into_wall(p - start);
+            approach = approach.max(closing);
+            note(Touchable::Scene, ContactKind::Static, n, closing, p + n * r);
         }
-        for ped in &mut self.peds {
+        for (i, ped) in self.peds.iter_mut().enumerate() {
             let d = ped.pos - p;
             let dist = d.length();
             let min = r + ped.radius;
             if dist < min {
-                touched = true;
+                any = true;
                 let n = if dist > 1e-9 { d / dist } else { V2::X };
-                approach = approach.max((u - ped.vel).dot(n));
+                let closing = (u - ped.vel).dot(n);
+                approach = approach.max(closing);
+                note(
+                    Touchable::Pedestrian(i),
+                    ped.kind.into(),
+                    n,
+                    closing,
+                    p + n * r,
+                );
                 ped.pos += n * (min - dist);
                 // A body pressed against the robot stops pushing into it.
                 let into = ped.vel.dot(n);
@@ -1049,12 +1310,14 @@ impl World {
         }
         let (q, t2) = self.map.scene.resolve_disc(p, r);
         if t2 {
-            approach = approach.max(into_wall(q - p));
+            let (closing, n) = into_wall(q - p);
+            approach = approach.max(closing);
+            note(Touchable::Scene, ContactKind::Static, n, closing, q + n * r);
         }
-        touched |= t2;
+        any |= t2;
         self.robot.pose.x = q.x;
         self.robot.pose.y = q.y;
-        (touched, approach)
+        (any, approach)
     }
 
     pub fn time(&self) -> f64 {

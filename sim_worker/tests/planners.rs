@@ -29,7 +29,7 @@ fn planner_episode(
 ) -> (EpisodeMetrics, Vec<eval::StepSignal>) {
     let mut ctrl = PlannerController::new(kind);
     let mut reference = kind.build();
-    let mut signals = Vec::new();
+    let mut log = eval::EpisodeLog::default();
     let m = eval::run_episode(
         w,
         spec,
@@ -37,11 +37,11 @@ fn planner_episode(
         &mut ctrl,
         reference.as_mut(),
         kind,
-        &mut signals,
+        &mut log,
         None,
     )
     .unwrap();
-    (m, signals)
+    (m, log.signals)
 }
 
 fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f64) {
@@ -163,6 +163,15 @@ fn ep(
         path_length: 0.0,
         proximity_clearance_pct: None,
         stuck_clearance_pct: None,
+        contacts_walker: None,
+        contacts_wheelchair: None,
+        contacts_static: None,
+        at_fault_contacts: None,
+        at_fault_people: None,
+        shield_commands: None,
+        shield_shielded: None,
+        shield_brakes: None,
+        shield_steps: None,
     }
 }
 

@@ -190,7 +190,10 @@ fn hand_step(min_range: f64, progress: f64, stuck: bool, reward: f64) -> StepRes
         stuck,
         collision: false,
         approach_speed: 0.0,
+        contacts: Vec::new(),
         command: Twist::ZERO,
+        requested: Twist::ZERO,
+        shield: Default::default(),
     }
 }
 

@@ -330,6 +330,7 @@ fn paired_evaluation_runs_every_method_on_the_same_episodes() {
         reference: PlannerKind::Dwa,
         world: WorldConfig::default(),
         keep_signals: true,
+        shield: None,
     };
     let make =
         || -> Box<dyn eval::Controller> { Box::new(PlannerController::new(PlannerKind::Dwa)) };

@@ -363,6 +363,10 @@ pub fn fmt_delta(d: &Option<f64>, p: &Option<f64>) -> String {
 struct ComparePage {
     query: CompareQuery,
     rows: Vec<CompareRow>,
+    /// Each distinct set of definitions among the rows' evaluations, with
+    /// the evaluations that use it; last, those whose manifests record none.
+    definitions: Vec<(Definitions, String)>,
+    undefined: String,
     colors: Vec<(String, String)>,
     figure_query: String,
     csv_query: String,
@@ -379,6 +383,24 @@ impl ComparePage {
     fn sort_link(&self, key: &str) -> String {
         let desc = self.query.sort.name() == key && !self.query.desc;
         format!("/ops/compare?{}", self.query.with_sort(key, desc))
+    }
+    /// A contact count of a row: `total`, `people` or `at_fault`.
+    fn count(&self, c: &Option<ContactsView>, what: &str) -> String {
+        c.as_ref().map_or("—".into(), |c| {
+            match what {
+                "people" => c.people,
+                "at_fault" => c.at_fault,
+                _ => c.total,
+            }
+            .to_string()
+        })
+    }
+    fn per_km(&self, c: &Option<ContactsView>) -> String {
+        c.and_then(|c| c.per_km)
+            .map_or("—".into(), |k| format!("{k:.2}"))
+    }
+    fn pct(&self, p: &Option<f64>) -> String {
+        p.map_or("off".into(), |p| format!("{p:.2}"))
     }
     fn arrow(&self, key: &str) -> &'static str {
         match (self.query.sort.name() == key, self.query.desc) {
@@ -402,8 +424,27 @@ async fn compare_page(
         .map(|(i, r)| (r.label.clone(), figures::method_color_hex(i)))
         .collect();
     let figure_query = q.with_sort("", false);
+    let mut definitions: Vec<(Definitions, String)> = Vec::new();
+    let mut undefined: Vec<String> = Vec::new();
+    for r in &in_order {
+        let run = r.key.run.clone();
+        match &r.definitions {
+            Some(d) => match definitions.iter_mut().find(|(e, _)| e == d) {
+                Some((_, runs)) if !runs.split(", ").any(|x| x == run) => {
+                    runs.push_str(", ");
+                    runs.push_str(&run);
+                }
+                Some(_) => {}
+                None => definitions.push((d.clone(), run)),
+            },
+            None if !undefined.contains(&run) => undefined.push(run),
+            None => {}
+        }
+    }
     let page = ComparePage {
         csv_query: q.with_sort(q.sort.name(), q.desc),
+        definitions,
+        undefined: undefined.join(", "),
         query: q,
         rows: sorted,
         colors,
@@ -444,6 +485,13 @@ pub fn compare_csv_text(rows: &[CompareRow]) -> Result<String, AppError> {
         "rmse_ci_high",
         "rmse_reference",
         "collisions",
+        "contacts",
+        "contacts_people",
+        "at_fault_contacts",
+        "at_fault_people",
+        "contacts_per_km",
+        "at_fault_per_km",
+        "shield_changed_pct",
     ];
     let internal = |e: csv::Error| AppError::Internal(e.to_string());
     w.write_record(header).map_err(internal)?;
@@ -474,6 +522,14 @@ pub fn compare_csv_text(rows: &[CompareRow]) -> Result<String, AppError> {
             c(&r.rmse, |c| c.high),
             r.rmse_reference.clone(),
             r.collisions.to_string(),
+            r.contacts.map_or(String::new(), |c| c.total.to_string()),
+            r.contacts.map_or(String::new(), |c| c.people.to_string()),
+            r.contacts.map_or(String::new(), |c| c.at_fault.to_string()),
+            r.contacts
+                .map_or(String::new(), |c| c.at_fault_people.to_string()),
+            opt(r.contacts.and_then(|c| c.per_km)),
+            opt(r.contacts.and_then(|c| c.at_fault_per_km)),
+            opt(r.shield_changed_pct),
         ])
         .map_err(internal)?;
     }
@@ -514,6 +570,7 @@ async fn compare_figure(
         "fig5.svg" => figures::fig5_rmse,
         "fig6.svg" => figures::fig6_obstacle_distance,
         "fig7.svg" => figures::fig7_stuck_aborted,
+        "fig8.svg" => figures::fig8_contacts,
         other => return Err(AppError::NotFound(format!("no figure {other:?}"))),
     };
     let q = CompareQuery::parse(raw.as_deref())?;

@@ -242,6 +242,40 @@ pub fn fig7_stuck_aborted(rows: &[CompareRow]) -> Result<String, FigureError> {
     )
 }
 
+/// Fig. 8 (Tether's, beside the paper's): contacts with people per 100
+/// episodes and at-fault contacts per km driven, per method (rows whose
+/// episodes do not record contacts are drawn at 0 and labelled so).
+pub fn fig8_contacts(rows: &[CompareRow]) -> Result<String, FigureError> {
+    let label = |r: &CompareRow| match r.contacts {
+        Some(_) => r.label.clone(),
+        None => format!("{} (not recorded)", r.label),
+    };
+    let people = rows
+        .iter()
+        .map(|r| {
+            let per100 = r
+                .contacts
+                .map_or(0.0, |c| 100.0 * c.people as f64 / r.episodes.max(1) as f64);
+            (label(r), per100, None)
+        })
+        .collect();
+    let fault = rows
+        .iter()
+        .map(|r| {
+            let per_km = r.contacts.and_then(|c| c.at_fault_per_km).unwrap_or(0.0);
+            (label(r), per_km, None)
+        })
+        .collect();
+    two_panels(
+        "Contacts with people",
+        "per 100 episodes",
+        people,
+        "At-fault contacts",
+        "per km",
+        fault,
+    )
+}
+
 /// Fractions of `values` in `bins` equal bins over `[lo, hi]` (values outside
 /// are counted in the end bins).
 pub fn histogram_fractions(values: &[f64], lo: f64, hi: f64, bins: usize) -> Vec<f64> {

@@ -77,6 +77,30 @@ impl RowRef {
     }
 }
 
+/// What an evaluation's metrics count, in its own words (its manifest's).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize)]
+pub struct Definitions {
+    pub proximity: String,
+    pub stuck: String,
+    pub contacts: String,
+    /// The safety layer it ran with, if any.
+    pub shield: Option<String>,
+}
+
+/// Contacts over a row's episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ContactsView {
+    pub total: usize,
+    /// With people (on foot or in a wheelchair).
+    pub people: usize,
+    /// The robot's velocity had a positive component towards the contact point.
+    pub at_fault: usize,
+    pub at_fault_people: usize,
+    /// Per km of path driven.
+    pub per_km: Option<f64>,
+    pub at_fault_per_km: Option<f64>,
+}
+
 /// One row of Table I, with the per-episode values the figures draw.
 #[derive(Debug, Clone, Serialize)]
 pub struct CompareRow {
@@ -96,6 +120,12 @@ pub struct CompareRow {
     /// The planner the RMSE is measured against (the evaluation's reference).
     pub rmse_reference: String,
     pub collisions: usize,
+    /// Contacts by kind and fault (None: its episodes do not record them).
+    pub contacts: Option<ContactsView>,
+    /// % of the commands the safety layer changed (None: it was off).
+    pub shield_changed_pct: Option<f64>,
+    /// Its evaluation's definitions (None: its manifest predates them).
+    pub definitions: Option<Definitions>,
     /// Against the baseline row: delta % of the means and Welch's p.
     pub steps_delta_pct: Option<f64>,
     pub steps_p: Option<f64>,

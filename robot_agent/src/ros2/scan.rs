@@ -4,14 +4,19 @@
 //! `range_max`.
 //!
 //! - A return is valid when it is finite and within the scanner's own
-//!   `[range_min, range_max]`; anything else (inf, NaN, out of range) is no
-//!   return, which the observation writes as its `range_max`.
+//!   `[range_min, range_max]`. +inf or beyond `range_max` is no return
+//!   (REP 117: nothing in range), written as the observation's `range_max`.
+//!   NaN, -inf or below `range_min` is not a distance (an error, or too close
+//!   to measure): a model beam with only such returns is NaN, which the
+//!   observation reads as no return and the safety layer as blocked
+//!   ([`certificate::shield`]), never as free space.
 //! - Each source beam falls in the model beam nearest its direction; a model
 //!   beam with several takes the nearest obstacle (the conservative choice for
 //!   a denser scanner).
 //! - A model beam with no source beam of its own (a sparser scanner) takes
 //!   the nearest source beam's value if that beam is within one source
-//!   increment; outside the scanner's field of view it is no return.
+//!   increment; outside the scanner's field of view nothing was seen, and it
+//!   is NaN as well.
 //! - A scan whose angle fields do not describe its beams (zero beams, a zero
 //!   or non-finite increment, `angle_max` not `angle_min + (n-1) increment`
 //!   within half an increment, a field of view over 360°) is refused with the
@@ -84,24 +89,39 @@ pub fn resample(scan: &LaserScan, beams: usize, range_max: f32) -> Result<Vec<f3
         let k = ((wrap_angle(a) + std::f64::consts::PI) / step).round() as usize;
         k % beams
     };
+    // A valid return, no return (range_max), or not a distance (NaN).
     let value = |r: f32| -> f32 {
         if r.is_finite() && r >= scan.range_min && r <= scan.range_max {
             r.min(range_max)
-        } else {
+        } else if r == f32::INFINITY || r > scan.range_max {
             range_max
+        } else {
+            f32::NAN
         }
     };
-    let mut out = vec![f32::NAN; beams];
+    // A beam's values merged: the nearest return if any; else NaN if any
+    // is not a distance (unknown is not free); else no return.
+    let merge = |a: f32, b: f32| {
+        let hit = |x: f32| x < range_max;
+        match (hit(a), hit(b)) {
+            (true, true) => a.min(b),
+            (true, false) => a,
+            (false, true) => b,
+            _ if a.is_nan() || b.is_nan() => f32::NAN,
+            _ => range_max,
+        }
+    };
+    let mut out: Vec<Option<f32>> = vec![None; beams];
     for (j, &r) in scan.ranges.iter().enumerate() {
         let k = nearest(scan.angle_min as f64 + j as f64 * inc);
         let v = value(r);
-        out[k] = if out[k].is_nan() { v } else { out[k].min(v) };
+        out[k] = Some(out[k].map_or(v, |o| merge(o, v)));
     }
     // Model beams no source beam fell in: the nearest source beam, if the
     // scanner looks that way (within half an increment of its first or last).
-    for (k, o) in out.iter_mut().enumerate() {
-        if !o.is_nan() {
-            continue;
+    let out = out.into_iter().enumerate().map(|(k, o)| {
+        if let Some(o) = o {
+            return o;
         }
         let offset = wrap_angle(beam_angle(k, beams) - scan.angle_min as f64);
         // Offsets along the scan's direction, in source increments.
@@ -117,13 +137,13 @@ pub fn resample(scan: &LaserScan, beams: usize, range_max: f32) -> Result<Vec<f3
         };
         let j = along.round();
         let within = j >= 0.0 && (j as usize) < n;
-        *o = if within {
+        if within {
             value(scan.ranges[j as usize])
         } else {
-            range_max
-        };
-    }
-    Ok(out)
+            f32::NAN
+        }
+    });
+    Ok(out.collect())
 }
 
 #[cfg(test)]
@@ -165,14 +185,34 @@ mod tests {
         ranges[200] = f32::NAN;
         ranges[399] = 0.05; // below range_min
         ranges[400] = 12.0; // beyond range_max
+        ranges[499] = 12.0;
+        ranges[500] = f32::INFINITY;
+        ranges[599] = f32::NAN;
         let s = scan(-PI + inc / 4.0, inc, ranges);
         let out = resample(&s, 720, 3.5).unwrap();
         assert_eq!(out.len(), 720);
         assert_eq!(out[0], 1.0);
         assert_eq!(out[1], 0.3);
-        assert_eq!(out[100], 3.5);
-        assert_eq!(out[200], 3.5);
+        // No return beside "not a distance": unknown, not free.
+        assert!(out[100].is_nan());
+        // Too close to measure beside beyond range: unknown too.
+        assert!(out[200].is_nan());
+        // Beyond range and +inf: no return.
+        assert_eq!(out[250], 3.5);
+        // NaN beside a return: the return.
         assert_eq!(out[300], 1.0);
+        // A beam with only a NaN, only a -inf, only a too-close return: NaN,
+        // which the observation reads as no return and the safety layer as
+        // blocked; a beam with only +inf: no return.
+        let mut ranges = vec![1.0f32; 720];
+        ranges[10] = f32::NAN;
+        ranges[11] = f32::NEG_INFINITY;
+        ranges[12] = 0.01;
+        ranges[13] = f32::INFINITY;
+        let s = scan(-PI, std::f32::consts::TAU / 720.0, ranges);
+        let out = resample(&s, 720, 3.5).unwrap();
+        assert!(out[10].is_nan() && out[11].is_nan() && out[12].is_nan());
+        assert_eq!(out[13], 3.5);
     }
 
     #[test]
@@ -183,9 +223,9 @@ mod tests {
         let out = resample(&s, 720, 3.5).unwrap();
         // Model beam 360 points straight ahead, 0 straight behind.
         assert_eq!(out[360], 1.2);
-        assert_eq!(out[0], 3.5);
+        assert!(out[0].is_nan(), "behind it, nothing was seen");
         assert_eq!(out[90], 1.2); // -135°: the first beam
-        assert_eq!(out[88], 3.5); // -136°: outside the view
+        assert!(out[88].is_nan()); // -136°: outside the view
         let seen = out.iter().filter(|&&r| r == 1.2).count();
         assert!((541..=543).contains(&seen), "{seen}");
         // A clockwise scanner (negative increment) is the same scan.
@@ -197,7 +237,8 @@ mod tests {
         };
         // The same scan but for a tie half an increment past either edge.
         let cw_out = resample(&cw, 720, 3.5).unwrap();
-        let differ: Vec<usize> = (0..720).filter(|&k| cw_out[k] != out[k]).collect();
+        let same = |a: f32, b: f32| a == b || (a.is_nan() && b.is_nan());
+        let differ: Vec<usize> = (0..720).filter(|&k| !same(cw_out[k], out[k])).collect();
         assert!(differ.iter().all(|k| [89, 631].contains(k)), "{differ:?}");
     }
 

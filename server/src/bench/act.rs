@@ -137,6 +137,7 @@ pub fn act_request(rng: &mut ChaCha8Rng, id: u64, dim: usize) -> Vec<u8> {
     let observation: Vec<f32> = (0..dim).map(|_| rng.random_range(0.2..1.0)).collect();
     Message::ActRequest(ActRequest {
         request_id: id,
+        robot: String::new(),
         observation,
         expert: [rng.random_range(0.0..1.0), rng.random_range(-1.0..1.0)],
         velocity: [0.3, 0.0],

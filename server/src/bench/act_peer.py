@@ -22,7 +22,7 @@ import numpy as np
 import onnxruntime as ort
 import zenoh
 
-MAGIC, VERSION = b"TTHR", 1
+MAGIC, VERSION = b"TTHR", 2
 ACT_REQUEST, ACT_REPLY, ERROR_REPLY = 1, 2, 6
 LOW, HIGH = (-0.2, -1.5), (1.0, 1.5)  # protocol::VelocityLimits::PAPER
 
@@ -66,9 +66,13 @@ def main():
         if buf[:4] != MAGIC or buf[6] != ACT_REQUEST:
             query.reply_err(b"not an ActRequest")
             return
-        request_id, n = struct.unpack_from("<QI", buf, 8)
-        obs = np.frombuffer(buf, dtype="<f4", count=n, offset=20).reshape(1, n)
-        expert = struct.unpack_from("<2f", buf, 20 + 4 * n)
+        (request_id,) = struct.unpack_from("<Q", buf, 8)
+        (robot_len,) = struct.unpack_from("<H", buf, 16)
+        off = 18 + robot_len
+        (n,) = struct.unpack_from("<I", buf, off)
+        off += 4
+        obs = np.frombuffer(buf, dtype="<f4", count=n, offset=off).reshape(1, n)
+        expert = struct.unpack_from("<2f", buf, off + 4 * n)
         feeds = {"obs": obs}
         if wants_expert:
             feeds["expert"] = np.array([expert], dtype=np.float32)

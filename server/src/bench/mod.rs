@@ -3,7 +3,7 @@
 
 pub mod act;
 
-use crate::trust_region::{ProjectionKind, TrustRegion};
+use certificate::{ProjectionKind, TrustRegion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -81,4 +81,144 @@ pub fn bench_projection(calls: usize, seed: u64) -> ProjectionBench {
         clarabel_ns: clarabel_ns / counts[2].max(1) as f64,
         calls: counts,
     }
+}
+
+/// Nanoseconds per call over a set of calls, and the tail.
+#[derive(Debug, Serialize)]
+pub struct CallTimes {
+    pub n: usize,
+    pub mean_ns: f64,
+    pub p50_ns: f64,
+    pub p99_ns: f64,
+    pub max_ns: f64,
+}
+
+fn call_times(mut v: Vec<f64>) -> CallTimes {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let q = |p: f64| {
+        if v.is_empty() {
+            0.0
+        } else {
+            stats::quantile_sorted(&v, p)
+        }
+    };
+    CallTimes {
+        n: v.len(),
+        mean_ns: v.iter().sum::<f64>() / v.len().max(1) as f64,
+        p50_ns: q(0.5),
+        p99_ns: q(0.99),
+        max_ns: v.last().copied().unwrap_or(0.0),
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct ShieldBench {
+    /// Situations recorded from DWA episodes in the hospital (scan, velocity,
+    /// a_e), each asked with a policy action a_e + N(0, spread²) per axis.
+    pub situations: usize,
+    pub beams: usize,
+    /// Today's certificate alone: the trust region's projection.
+    pub projection: CallTimes,
+    /// The trust region and the safety layer (reading the scan included).
+    pub shielded: CallTimes,
+    /// The shielded calls whose projection was safe (one check), and those
+    /// where the layer searched.
+    pub shielded_safe: CallTimes,
+    pub shielded_search: CallTimes,
+    /// Answers by status name.
+    pub statuses: std::collections::BTreeMap<String, usize>,
+}
+
+/// The shielded projection beside today's on the same requests: situations
+/// recorded along DWA's episodes in the hospital (the paper world, 720
+/// beams), with policy actions scattered around the expert's command by
+/// `spread` per axis, eps_max 1.0 (the paper preset's card).
+pub fn bench_shield(
+    situations: usize,
+    spread: f64,
+    seed: u64,
+) -> Result<ShieldBench, sim_worker::world::SimError> {
+    use certificate::{Certifier, Obstacles, ShieldConfig, Situation};
+    use sim_worker::planner::PlannerKind;
+    use sim_worker::world::{Driver, World, WorldConfig};
+    let cfg = WorldConfig::default();
+    let map = std::sync::Arc::new(sim_worker::Map::hospital());
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut recorded: Vec<(Vec<f32>, [f64; 2], [f64; 2])> = Vec::with_capacity(situations);
+    let mut episode = 0;
+    while recorded.len() < situations {
+        let spec = sim_worker::EpisodeSpec::random(
+            &map,
+            seed * 1000 + episode,
+            cfg.crowd.count,
+            cfg.robot.radius,
+        )
+        .map_err(|e| sim_worker::world::SimError::Config(e.to_string()))?;
+        episode += 1;
+        let mut w = World::new(map.clone(), cfg.clone())?;
+        w.reset(&spec)?;
+        let mut dwa = PlannerKind::Dwa.build_with(&cfg.planners);
+        while recorded.len() < situations {
+            let e = w.expert(dwa.as_mut()).cmd;
+            recorded.push((
+                w.scan().to_vec(),
+                [w.robot.vel.v, w.robot.vel.w],
+                [e.v, e.w],
+            ));
+            let r = w.step_with(Driver::Planner(dwa.as_mut()))?;
+            if r.outcome != sim_worker::Outcome::Running {
+                break;
+            }
+        }
+    }
+    let normal = rand_distr::Normal::new(0.0, spread.max(1e-9)).expect("a positive spread");
+    let raws: Vec<[f64; 2]> = recorded
+        .iter()
+        .map(|(_, _, e)| {
+            [
+                e[0] + rand_distr::Distribution::sample(&normal, &mut rng),
+                e[1] + rand_distr::Distribution::sample(&normal, &mut rng),
+            ]
+        })
+        .collect();
+    let limits = cfg.robot.limits();
+    let shield = World::shield_for(&cfg, ShieldConfig::default(), cfg.episode.control_period)
+        .expect("the default shield");
+    let plain = Certifier::new(limits, Some(1.0), None).expect("a valid region");
+    let shielded = Certifier::new(limits, Some(1.0), Some(shield)).expect("a valid region");
+    let mut obstacles = Obstacles::default();
+    let (mut t_plain, mut t_all, mut t_safe, mut t_search) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut statuses = std::collections::BTreeMap::new();
+    for ((scan, v0, e), raw) in recorded.iter().zip(&raws) {
+        let t = Instant::now();
+        let p = std::hint::black_box(plain.project(std::hint::black_box(*raw), *e));
+        t_plain.push(t.elapsed().as_nanos() as f64);
+        let situation = Situation::new(scan, *v0);
+        let t = Instant::now();
+        let c = std::hint::black_box(shielded.certify_with(
+            std::hint::black_box(*raw),
+            *e,
+            Some(&situation),
+            &mut obstacles,
+        ));
+        let ns = t.elapsed().as_nanos() as f64;
+        t_all.push(ns);
+        let (Ok(p), Ok(c)) = (p, c) else { continue };
+        if c.action == p.action && c.status == p.status {
+            t_safe.push(ns);
+        } else {
+            t_search.push(ns);
+        }
+        *statuses.entry(c.status.name().to_string()).or_insert(0) += 1;
+    }
+    Ok(ShieldBench {
+        situations: recorded.len(),
+        beams: cfg.lidar.beams,
+        projection: call_times(t_plain),
+        shielded: call_times(t_all),
+        shielded_safe: call_times(t_safe),
+        shielded_search: call_times(t_search),
+        statuses,
+    })
 }

@@ -111,6 +111,8 @@ enum Cmd {
         /// served (the default: the card's own radius).
         #[arg(long)]
         eps_max: Option<f64>,
+        #[command(flatten)]
+        shield: certificate::ShieldArgs,
         /// Act queries waiting per model at most; more are answered 503
         /// (overloaded) and counted.
         #[arg(long, default_value_t = 256)]
@@ -208,8 +210,9 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Figures 4–7 of evaluations (`sim_worker eval --out RUNS/NAME`) as SVG
-    /// files, drawn as the dashboard's compare page draws them.
+    /// Figures 4–8 of evaluations (`sim_worker eval --out RUNS/NAME`) as SVG
+    /// files, drawn as the dashboard's compare page draws them (Fig. 8, the
+    /// contacts, is Tether's own).
     Figures {
         /// The directory holding the evaluations.
         #[arg(long, default_value = "runs")]
@@ -294,6 +297,16 @@ enum Cmd {
         calls: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Situations from DWA's episodes for the shielded projection beside
+        /// today's (0: skip it).
+        #[arg(long, default_value_t = 20_000)]
+        situations: usize,
+        /// Std of the policy actions around the expert's, per axis.
+        #[arg(long, default_value_t = 0.3)]
+        spread: f64,
+        /// Write the figures as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Time TD3+OE updates (default networks) on a replay buffer of random transitions.
     BenchUpdate {
@@ -421,6 +434,7 @@ fn run(cli: Cli) -> Result<()> {
             act_queue,
             act_max_age_ms,
             eps_max,
+            shield,
             duration_s,
             http,
             train,
@@ -471,6 +485,7 @@ fn run(cli: Cli) -> Result<()> {
                 max_batch,
                 max_delay: std::time::Duration::from_micros(max_delay_us),
                 eps_max,
+                shield: shield.config(),
                 http,
                 queue: act_queue,
                 max_age: std::time::Duration::from_millis(act_max_age_ms),
@@ -679,7 +694,13 @@ fn run(cli: Cli) -> Result<()> {
             key,
             reply_bytes,
         } => server::bench::act::echo(&listen, &key, reply_bytes),
-        Cmd::BenchProjection { calls, seed } => {
+        Cmd::BenchProjection {
+            calls,
+            seed,
+            situations,
+            spread,
+            json,
+        } => {
             let b = server::bench::bench_projection(calls, seed);
             println!(
                 "TrustRegion::project: inside {:.0} ns ({} calls), ball {:.0} ns ({}), ball and box {:.0} ns ({}); clarabel on the ball-and-box problems {:.0} ns",
@@ -691,6 +712,36 @@ fn run(cli: Cli) -> Result<()> {
                 b.calls[2],
                 b.clarabel_ns
             );
+            let shield = (situations > 0)
+                .then(|| server::bench::bench_shield(situations, spread, seed))
+                .transpose()?;
+            if let Some(s) = &shield {
+                let line = |name: &str, t: &server::bench::CallTimes| {
+                    println!(
+                        "  {name:<34} {:>7} calls  mean {:>8.0} ns  p50 {:>8.0} ns  p99 {:>8.0} ns  max {:>9.0} ns",
+                        t.n, t.mean_ns, t.p50_ns, t.p99_ns, t.max_ns
+                    )
+                };
+                println!(
+                    "certify on {} situations of DWA's episodes ({} beams), policy = a_e + N(0, {spread}²):",
+                    s.situations, s.beams
+                );
+                line("trust region alone (today)", &s.projection);
+                line("with the safety layer", &s.shielded);
+                line("  of which the projection was safe", &s.shielded_safe);
+                line("  of which the layer searched", &s.shielded_search);
+                println!("  statuses: {:?}", s.statuses);
+            }
+            if let Some(p) = json {
+                std::fs::write(
+                    &p,
+                    serde_json::to_string_pretty(&serde_json::json!({
+                        "projection": b,
+                        "shield": shield,
+                    }))?,
+                )
+                .with_context(|| format!("writing {}", p.display()))?;
+            }
             Ok(())
         }
         Cmd::BenchUpdate {

@@ -113,6 +113,9 @@ enum Cmd {
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// The safety layer between every method and the robot's base.
+        #[command(flatten)]
+        shield: certificate::ShieldArgs,
     },
     /// Measure control steps per second on one core and TEB's time per call.
     Bench {
@@ -392,6 +395,7 @@ fn run(cli: Cli) -> Result<()> {
             format,
             summary_json,
             threads,
+            shield,
         } => {
             if planner.is_empty() {
                 bail!("--planner needs at least one planner");
@@ -434,6 +438,7 @@ fn run(cli: Cli) -> Result<()> {
                 reference,
                 world: cfg,
                 keep_signals: out.is_some(),
+                shield: shield.config(),
             };
             let mut order = planner.clone();
             if !order.contains(&baseline) {
@@ -496,13 +501,19 @@ fn run(cli: Cli) -> Result<()> {
                 let n =
                     |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
                 tracing::info!(
-                    "remote {name}: {} inside, {} projected, {} server fallbacks, {} no answer (expert executed)",
+                    "remote {name}: {} inside, {} projected, {} by the safety layer, {} server fallbacks, {} no answer (expert executed)",
                     n(&stats.policy),
                     n(&stats.projected),
+                    n(&stats.shielded),
                     n(&stats.server_expert),
                     n(&stats.fallback)
                 );
-                if n(&stats.policy) + n(&stats.projected) + n(&stats.server_expert) == 0 {
+                if n(&stats.policy)
+                    + n(&stats.projected)
+                    + n(&stats.shielded)
+                    + n(&stats.server_expert)
+                    == 0
+                {
                     bail!(
                         "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
                         net.connect
@@ -519,16 +530,30 @@ fn run(cli: Cli) -> Result<()> {
                 reference
             );
             print!("{}", evaluation.table());
+            let d = ecfg.world.metric_definitions();
             println!(
-                "Steps over episodes that reached the goal; {}; p: Welch's t-test.",
-                ecfg.world.metrics.proximity_definition()
+                "Steps over episodes that reached the goal; {}; {}; {}; p: Welch's t-test.",
+                d.proximity, d.stuck, d.contacts
             );
+            match &ecfg.shield {
+                Some(s) => println!("{}.", eval::shield_description(s)),
+                None => println!("safety layer off (--no-shield)."),
+            }
+            for r in &evaluation.rows {
+                if let Some(s) = &r.shield {
+                    println!(
+                        "  {}: the safety layer changed {:.2}% of {} commands ({} shielded, {} braked), in {:.2}% of the steps",
+                        r.method, s.changed_pct, s.commands, s.shielded, s.brakes, s.steps_pct
+                    );
+                }
+            }
             if let Some(dir) = out {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
                 if format == Format::Csv {
                     eval::write_csv(&dir.join("episodes.csv"), &evaluation.episodes())?;
                     eval::write_csv(&dir.join("signals.csv"), &evaluation.signals())?;
+                    eval::write_csv(&dir.join("contacts.csv"), &evaluation.contacts())?;
                 } else {
                     evaluation.write_dir(&dir)?;
                 }
@@ -643,7 +668,7 @@ fn run(cli: Cli) -> Result<()> {
                 ctrl.as_mut(),
                 reference.as_mut(),
                 planner,
-                &mut Vec::new(),
+                &mut eval::EpisodeLog::default(),
                 Some(&mut trace),
             )?;
             let mut wrote = Vec::new();

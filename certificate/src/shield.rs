@@ -1,0 +1,1033 @@
+//! The safety layer: whether a velocity command keeps the robot's footprint
+//! off every point of the newest scan, and the safe command nearest a target.
+//!
+//! # The model
+//!
+//! A command `c = (v, w)` is *safe* in a situation (the newest scan, the
+//! robot's velocity `v0`) when the robot, tracking `c` from `v0` for one
+//! control period and then braking to a stop, keeps its footprint (a disc of
+//! the body's radius plus the margin) off every point the scan returned,
+//! with the world held still. The motion is the base's zero-order hold, the
+//! one the simulator integrates: every `dt` each velocity component moves
+//! towards its target by at most `acc · dt` (while tracking) or `decel · dt`
+//! (while braking), and the robot then drives the exact arc of the new
+//! velocity for `dt`. The horizon ends when both components are zero.
+//!
+//! Each point `p` of the scan (robot frame) must stay at least
+//! `need(p) = min(radius + margin, |p|)` from the footprint's centre over
+//! the whole horizon: a point already inside the margin (the robot was
+//! pushed, or starts close) may not be approached further, so moving away
+//! or turning in place stays allowed. The footprint must also stay inside
+//! the disc the scan saw (`range_max`): beyond it nothing is known.
+//!
+//! # Reading a scan
+//!
+//! Ranges are read as ROS's REP 117 defines them: a finite range below
+//! `range_max` is a point; `range_max` or more (+inf included) is "no
+//! return within range". A range that is not a distance (NaN, negative,
+//! -inf: "too close to measure" or an error) is never free space: it reads
+//! as a point at the footprint's edge along its beam, so the robot may not
+//! move towards that side at all (it may turn in place or move away).
+//!
+//! # Checking one command, in closed form
+//!
+//! Each `dt` of the horizon is an arc (a segment when it does not turn).
+//! The distance from a point to an arc is the distance to its circle when
+//! the point's direction from the circle's centre lies within the arc's
+//! span, else the distance to the nearer end ([`distance_to_arc`]). The check
+//! is exact for the model; bounding discs of each arc and a bounding box of
+//! the whole horizon skip the points that cannot be near it. parry2d (the
+//! distance from a point to a densely sampled polyline of the same arcs) is
+//! the reference it is tested against.
+//!
+//! # Searching the safe set
+//!
+//! The safe set is not convex (a wall ahead rules out a band of speeds, a
+//! door frame one side of the turn rates), so the nearest safe command is
+//! searched, not solved for ([`Shield::nearest_safe`]): candidates in the
+//! allowed region (the projection of the target, points along the segments
+//! from it to the region's centre and to the stop, scaled-down versions of
+//! it, rings around the centre and a grid of the box) are checked in order
+//! of their distance to the target; the first safe one is the nearest
+//! candidate, and a bisection on the segment from it towards the target's
+//! projection moves it to the safe set's boundary there. What is returned is
+//! always checked safe and inside the region: the certificate is exact; the
+//! optimality is the candidates' (the test against a dense grid bounds the
+//! gap).
+
+use crate::trust_region::TrustRegion;
+use protocol::{RobotBody, VelocityLimits};
+
+/// Tolerance of the clearance check (m): rounding, not a margin.
+const TOL: f64 = 1e-7;
+
+/// What may be configured of the safety layer; the body and the period come
+/// from the robot and its control loop.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShieldConfig {
+    /// Kept free beyond the footprint (m).
+    pub margin: f64,
+    /// The model's time step (s): the base's zero-order hold.
+    pub dt: f64,
+}
+
+impl Default for ShieldConfig {
+    fn default() -> Self {
+        ShieldConfig {
+            margin: DEFAULT_MARGIN,
+            dt: DEFAULT_DT,
+        }
+    }
+}
+
+/// The safety layer's flags, the same in every binary that certifies.
+#[cfg(feature = "cli")]
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct ShieldArgs {
+    /// Without the safety layer: the trust region (or the velocity box) alone,
+    /// as before the layer existed.
+    #[arg(long)]
+    pub no_shield: bool,
+    /// Free space the safety layer keeps beyond the footprint (m).
+    #[arg(long, default_value_t = DEFAULT_MARGIN)]
+    pub shield_margin: f64,
+    /// The safety layer's model step (s): the base's zero-order hold.
+    #[arg(long, default_value_t = DEFAULT_DT)]
+    pub shield_dt: f64,
+}
+
+#[cfg(feature = "cli")]
+impl ShieldArgs {
+    /// The settings asked for (None: off).
+    pub fn config(&self) -> Option<ShieldConfig> {
+        (!self.no_shield).then_some(ShieldConfig {
+            margin: self.shield_margin,
+            dt: self.shield_dt,
+        })
+    }
+}
+
+/// The default margin beyond the footprint (m): well inside the 0.23 m a
+/// 0.9 m door leaves each side of a 0.44 m robot, and more than a 0.5°
+/// beam's gap at the range where it matters (9 mm at 1 m).
+pub const DEFAULT_MARGIN: f64 = 0.03;
+/// The default model step (s): the simulator's physics step.
+pub const DEFAULT_DT: f64 = 0.05;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShieldError {
+    #[error("the robot body {0:?} must have a positive radius and positive limits")]
+    Body(RobotBody),
+    #[error("the shield's margin must be >= 0 and finite, got {0}")]
+    Margin(f64),
+    #[error("the shield's dt must be > 0 and finite, got {0}")]
+    Dt(f64),
+    #[error("the control period must be >= dt ({dt}) and finite, got {period}")]
+    Period { period: f64, dt: f64 },
+    #[error("range_max must be > 0 and finite, got {0}")]
+    RangeMax(f64),
+    #[error("a scan of {got} ranges, the safety layer reads {want}")]
+    ScanSize { got: usize, want: usize },
+    #[error("the robot's velocity ({0}, {1}) is not finite")]
+    Velocity(f64, f64),
+    #[error("the scan pose {0:?} is not finite")]
+    ScanPose([f64; 3]),
+}
+
+/// What the safety layer knows of the robot's situation when a command is
+/// chosen.
+#[derive(Debug, Clone, Copy)]
+pub struct Situation<'a> {
+    /// The newest scan: ranges in metres, beam `i` at
+    /// [`protocol::observation::beam_angle`]`(i, n)` from the sensor's x axis.
+    pub ranges: &'a [f32],
+    /// The robot's velocity now (v, w).
+    pub velocity: [f64; 2],
+    /// Where the sensor was when it took the scan, in the robot's frame now
+    /// (x, y, theta): zero when the scan is this instant's.
+    pub scan_pose: [f64; 3],
+}
+
+impl<'a> Situation<'a> {
+    pub fn new(ranges: &'a [f32], velocity: [f64; 2]) -> Self {
+        Situation {
+            ranges,
+            velocity,
+            scan_pose: [0.0; 3],
+        }
+    }
+}
+
+/// The safety layer of one robot and control loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shield {
+    pub body: RobotBody,
+    pub cfg: ShieldConfig,
+    /// How long a command is held before the robot would brake (s).
+    pub period: f64,
+    /// The scans' range (m) and beam count.
+    pub range_max: f64,
+    beams: usize,
+    /// Each beam's direction (cos, sin).
+    directions: Vec<[f64; 2]>,
+}
+
+/// One arc of the horizon: from `p0` with heading `th0`, driven at (v, w)
+/// for `dt`, to `p1`; `mid`/`reach` bound it by a disc.
+#[derive(Debug, Clone, Copy)]
+struct Arc {
+    p0: [f64; 2],
+    p1: [f64; 2],
+    th0: f64,
+    v: f64,
+    w: f64,
+    mid: [f64; 2],
+    reach: f64,
+}
+
+/// A command's whole horizon.
+#[derive(Debug, Clone)]
+pub struct Horizon {
+    arcs: Vec<Arc>,
+    /// Bounding box of every arc (min x, min y, max x, max y).
+    bounds: [f64; 4],
+    /// The farthest the centre gets from where it starts.
+    farthest: f64,
+}
+
+impl Horizon {
+    /// Where the centre ends up (robot frame now).
+    pub fn end(&self) -> [f64; 2] {
+        self.arcs.last().map_or([0.0; 2], |a| a.p1)
+    }
+
+    /// Time the horizon lasts (s), at `dt` per arc.
+    pub fn len(&self) -> usize {
+        self.arcs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.arcs.is_empty()
+    }
+}
+
+/// The points a scan returned, in the robot's frame now, each with the
+/// clearance it needs.
+#[derive(Debug, Clone, Default)]
+pub struct Obstacles {
+    points: Vec<[f64; 2]>,
+    need: Vec<f64>,
+}
+
+impl Obstacles {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+    /// The points (robot frame now).
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.points
+    }
+}
+
+pub(crate) fn hypot(a: [f64; 2]) -> f64 {
+    a[0].hypot(a[1])
+}
+
+pub(crate) fn sub(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    [a[0] - b[0], a[1] - b[1]]
+}
+
+pub(crate) fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[1] - a[1] * b[0]
+}
+
+pub(crate) fn dot(a: [f64; 2], b: [f64; 2]) -> f64 {
+    a[0] * b[0] + a[1] * b[1]
+}
+
+/// One zero-order-hold step of a velocity component towards `target` at
+/// `rate`: the simulator's base.
+fn approach(x: f64, target: f64, step: f64) -> f64 {
+    x + (target - x).clamp(-step, step)
+}
+
+/// The exact arc the centre drives from `p` with heading `th` at (v, w) for
+/// `dt`: the simulator's integration.
+fn drive(p: [f64; 2], th: f64, v: f64, w: f64, dt: f64) -> ([f64; 2], f64) {
+    if w.abs() > 1e-9 {
+        let th2 = th + w * dt;
+        (
+            [
+                p[0] + v / w * (th2.sin() - th.sin()),
+                p[1] - v / w * (th2.cos() - th.cos()),
+            ],
+            th2,
+        )
+    } else {
+        ([p[0] + v * th.cos() * dt, p[1] + v * th.sin() * dt], th)
+    }
+}
+
+/// Distance from `q` to the segment `a`–`b`.
+fn distance_to_segment(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = sub(b, a);
+    let l2 = dot(ab, ab);
+    let t = if l2 > 0.0 {
+        (dot(sub(q, a), ab) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    hypot(sub(q, [a[0] + ab[0] * t, a[1] + ab[1] * t]))
+}
+
+/// The exact distance from `q` to the arc driven from `p0` (heading `th0`)
+/// at (v, w) for `dt`, ending at `p1`: the distance to its circle where
+/// `q`'s direction from the circle's centre lies within the arc's span,
+/// else to the nearer end. An arc that turns by less than 1e-6 rad is its
+/// chord (the two differ by under ℓ·1e-6/8, far below the check's tolerance).
+pub fn distance_to_arc(
+    q: [f64; 2],
+    p0: [f64; 2],
+    th0: f64,
+    v: f64,
+    w: f64,
+    dt: f64,
+    p1: [f64; 2],
+) -> f64 {
+    let turn = w * dt;
+    if turn.abs() < 1e-6 || v == 0.0 {
+        return distance_to_segment(q, p0, p1);
+    }
+    let rho = v / w;
+    let c = [p0[0] - rho * th0.sin(), p0[1] + rho * th0.cos()];
+    let (a, b, d) = (sub(p0, c), sub(p1, c), sub(q, c));
+    let ends = hypot(sub(q, p0)).min(hypot(sub(q, p1)));
+    let dn = hypot(d);
+    if dn == 0.0 {
+        return rho.abs();
+    }
+    // The span from a to b, turning the way the robot turns (|turn| < pi
+    // here: one dt of the base).
+    let within = if turn.abs() < std::f64::consts::PI {
+        // Between a and b on the short way round: cross products only.
+        let s = cross(a, b).signum();
+        cross(a, d) * s >= 0.0 && cross(d, b) * s >= 0.0 && dot(d, [a[0] + b[0], a[1] + b[1]]) > 0.0
+    } else {
+        // The radial vector turns by `turn` from a: d's angle from a, that way.
+        let phi = (cross(a, d).atan2(dot(a, d)) * w.signum()).rem_euclid(std::f64::consts::TAU);
+        phi <= turn.abs()
+    };
+    if within {
+        (dn - rho.abs()).abs().min(ends)
+    } else {
+        ends
+    }
+}
+
+impl Shield {
+    /// The safety layer of `body`, holding each command for `period`, over
+    /// scans of `beams` ranges up to `range_max`.
+    pub fn new(
+        body: RobotBody,
+        cfg: ShieldConfig,
+        period: f64,
+        beams: usize,
+        range_max: f64,
+    ) -> Result<Shield, ShieldError> {
+        if !body.is_valid() {
+            return Err(ShieldError::Body(body));
+        }
+        if !(cfg.margin.is_finite() && cfg.margin >= 0.0) {
+            return Err(ShieldError::Margin(cfg.margin));
+        }
+        if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
+            return Err(ShieldError::Dt(cfg.dt));
+        }
+        if !(period.is_finite() && period >= cfg.dt) {
+            return Err(ShieldError::Period { period, dt: cfg.dt });
+        }
+        if !(range_max.is_finite() && range_max > 0.0) {
+            return Err(ShieldError::RangeMax(range_max));
+        }
+        let directions = (0..beams)
+            .map(|i| {
+                let (s, c) = protocol::observation::beam_angle(i, beams).sin_cos();
+                [c, s]
+            })
+            .collect();
+        Ok(Shield {
+            body,
+            cfg,
+            period,
+            range_max,
+            beams,
+            directions,
+        })
+    }
+
+    /// The same shield holding commands for another period (a planner's
+    /// controller tick).
+    pub fn with_period(&self, period: f64) -> Result<Shield, ShieldError> {
+        if !(period.is_finite() && period >= self.cfg.dt) {
+            return Err(ShieldError::Period {
+                period,
+                dt: self.cfg.dt,
+            });
+        }
+        Ok(Shield {
+            period,
+            ..self.clone()
+        })
+    }
+
+    /// The footprint with its margin (m).
+    pub fn keep_out(&self) -> f64 {
+        self.body.radius + self.cfg.margin
+    }
+
+    /// Arcs the command is held for.
+    fn hold_steps(&self) -> usize {
+        ((self.period / self.cfg.dt).round() as usize).max(1)
+    }
+
+    /// The horizon of command `c` from velocity `v0`: held for the period,
+    /// then braked to a stop (see the module doc).
+    pub fn horizon(&self, v0: [f64; 2], c: [f64; 2]) -> Horizon {
+        let dt = self.cfg.dt;
+        let acc = self.body.acc;
+        let dec = self.body.decel;
+        let mut arcs = Vec::with_capacity(32);
+        let mut vel = v0;
+        let (mut p, mut th) = ([0.0, 0.0], 0.0);
+        let mut bounds = [0.0f64; 4];
+        let mut farthest: f64 = 0.0;
+        let mut push = |vel: [f64; 2], p: &mut [f64; 2], th: &mut f64| {
+            let (p1, th1) = drive(*p, *th, vel[0], vel[1], dt);
+            let len = vel[0].abs() * dt;
+            // The arc lies within len/2 of its chord's midpoint, plus its
+            // sagitta (len·|turn|/8).
+            let mid = [(p[0] + p1[0]) / 2.0, (p[1] + p1[1]) / 2.0];
+            let reach = len / 2.0 + len * (vel[1] * dt).abs() / 8.0 + 1e-12;
+            bounds[0] = bounds[0].min(mid[0] - reach);
+            bounds[1] = bounds[1].min(mid[1] - reach);
+            bounds[2] = bounds[2].max(mid[0] + reach);
+            bounds[3] = bounds[3].max(mid[1] + reach);
+            farthest = farthest.max(hypot(mid) + reach);
+            arcs.push(Arc {
+                p0: *p,
+                p1,
+                th0: *th,
+                v: vel[0],
+                w: vel[1],
+                mid,
+                reach,
+            });
+            *p = p1;
+            *th = th1;
+        };
+        for _ in 0..self.hold_steps() {
+            vel = [
+                approach(vel[0], c[0], acc[0] * dt),
+                approach(vel[1], c[1], acc[1] * dt),
+            ];
+            push(vel, &mut p, &mut th);
+        }
+        // Braking: at most this many steps bring both components to zero.
+        let steps = (vel[0].abs() / (dec[0] * dt)).max(vel[1].abs() / (dec[1] * dt));
+        for _ in 0..(steps.ceil() as usize).min(100_000) {
+            if vel == [0.0, 0.0] {
+                break;
+            }
+            vel = [
+                approach(vel[0], 0.0, dec[0] * dt),
+                approach(vel[1], 0.0, dec[1] * dt),
+            ];
+            if vel[0] != 0.0 {
+                push(vel, &mut p, &mut th);
+            }
+        }
+        Horizon {
+            arcs,
+            bounds,
+            farthest,
+        }
+    }
+
+    /// The scan's points in the robot's frame now, each with the clearance
+    /// it needs, read as the module doc says; only those the footprint could
+    /// reach within any horizon from this velocity inside `limits` are kept.
+    pub fn obstacles(
+        &self,
+        situation: &Situation,
+        limits: &VelocityLimits,
+    ) -> Result<Obstacles, ShieldError> {
+        let mut out = Obstacles::default();
+        self.obstacles_into(situation, limits, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Shield::obstacles`] into a buffer that is reused.
+    pub fn obstacles_into(
+        &self,
+        situation: &Situation,
+        limits: &VelocityLimits,
+        out: &mut Obstacles,
+    ) -> Result<(), ShieldError> {
+        let Situation {
+            ranges,
+            velocity: v0,
+            scan_pose,
+        } = *situation;
+        if ranges.len() != self.beams {
+            return Err(ShieldError::ScanSize {
+                got: ranges.len(),
+                want: self.beams,
+            });
+        }
+        if !(v0[0].is_finite() && v0[1].is_finite()) {
+            return Err(ShieldError::Velocity(v0[0], v0[1]));
+        }
+        if !scan_pose.iter().all(|x| x.is_finite()) {
+            return Err(ShieldError::ScanPose(scan_pose));
+        }
+        out.points.clear();
+        out.need.clear();
+        let r = self.body.radius;
+        let keep = self.keep_out();
+        // The farthest any horizon from v0 inside the box can take the
+        // centre: at most the larger of |v0| and the box's speed, for the
+        // hold and then the braking steps.
+        let vpeak = v0[0]
+            .abs()
+            .max(limits.low[0].abs())
+            .max(limits.high[0].abs());
+        let wpeak = v0[1]
+            .abs()
+            .max(limits.low[1].abs())
+            .max(limits.high[1].abs());
+        let brake = (vpeak / self.body.decel[0]).max(wpeak / self.body.decel[1]);
+        let reach = vpeak * (self.hold_steps() as f64 * self.cfg.dt + brake + self.cfg.dt);
+        let far = reach + keep;
+        let (ps, pc) = scan_pose[2].sin_cos();
+        let max = self.range_max as f32;
+        for (i, &range) in ranges.iter().enumerate() {
+            let d = if range.is_nan() || range < 0.0 {
+                // Not a distance: a point at the footprint's edge.
+                r
+            } else if range >= max {
+                continue;
+            } else {
+                range as f64
+            };
+            if d > far + hypot([scan_pose[0], scan_pose[1]]) {
+                continue;
+            }
+            let [c, s] = self.directions[i];
+            let (sx, sy) = (d * c, d * s);
+            let p = [
+                scan_pose[0] + pc * sx - ps * sy,
+                scan_pose[1] + ps * sx + pc * sy,
+            ];
+            let d0 = hypot(p);
+            if d0 > far {
+                continue;
+            }
+            out.points.push(p);
+            out.need.push(keep.min(d0));
+        }
+        Ok(())
+    }
+
+    /// Whether command `c` from velocity `v0` is safe among `obstacles`.
+    pub fn is_safe(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2]) -> bool {
+        let h = self.horizon(v0, c);
+        self.horizon_is_safe(obstacles, &h)
+    }
+
+    /// Whether the footprint's centre keeps every point's clearance over `h`
+    /// and the footprint stays inside the scanned disc.
+    pub fn horizon_is_safe(&self, obstacles: &Obstacles, h: &Horizon) -> bool {
+        let keep = self.keep_out();
+        if h.farthest + keep > self.range_max {
+            return false;
+        }
+        let dt = self.cfg.dt;
+        let [x0, y0, x1, y1] = h.bounds;
+        for (q, &need) in obstacles.points.iter().zip(&obstacles.need) {
+            if q[0] < x0 - need || q[0] > x1 + need || q[1] < y0 - need || q[1] > y1 + need {
+                continue;
+            }
+            let limit = need - TOL;
+            for a in &h.arcs {
+                if hypot(sub(*q, a.mid)) - a.reach >= limit {
+                    continue;
+                }
+                if distance_to_arc(*q, a.p0, a.th0, a.v, a.w, dt, a.p1) < limit {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// The safe command inside `region` nearest `target`, or None when no
+    /// candidate there is safe (see the module doc for the search).
+    pub fn nearest_safe(
+        &self,
+        obstacles: &Obstacles,
+        v0: [f64; 2],
+        target: [f64; 2],
+        region: &Region,
+    ) -> Option<[f64; 2]> {
+        let start = region.project(target);
+        if self.is_safe(obstacles, v0, start) {
+            return Some(start);
+        }
+        let mut candidates = region.candidates(start);
+        let dist = |c: &[f64; 2]| hypot(sub(*c, target));
+        candidates.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
+        let mut found = candidates
+            .into_iter()
+            .find(|c| self.is_safe(obstacles, v0, *c))?;
+        // Closer in around it, in shrinking steps (the candidates are
+        // ~0.2 apart); then towards the projection to the safe set's boundary.
+        for step in [0.1, 0.05, 0.025, 0.0125] {
+            // A few moves at each step while they gain.
+            for _ in 0..3 {
+                let mut best = dist(&found);
+                let before = found;
+                for k in 0..12 {
+                    let (s, c) = (k as f64 * std::f64::consts::TAU / 12.0).sin_cos();
+                    let x = region.project([before[0] + step * c, before[1] + step * s]);
+                    let d = dist(&x);
+                    if d < best && self.is_safe(obstacles, v0, x) {
+                        (found, best) = (x, d);
+                    }
+                }
+                if found == before {
+                    break;
+                }
+            }
+        }
+        let (mut safe, mut unsafe_) = (found, start);
+        for _ in 0..BISECTIONS {
+            let mid = [(safe[0] + unsafe_[0]) / 2.0, (safe[1] + unsafe_[1]) / 2.0];
+            if self.is_safe(obstacles, v0, mid) {
+                safe = mid;
+            } else {
+                unsafe_ = mid;
+            }
+        }
+        Some(safe)
+    }
+}
+
+/// Halvings of the last step towards the target: 1/64 of the step.
+const BISECTIONS: usize = 6;
+
+/// Where a command may lie: the trust region (a ball around the expert's
+/// command, inside the velocity box) or the box alone.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Region {
+    Ball {
+        region: TrustRegion,
+        centre: [f64; 2],
+    },
+    Box(VelocityLimits),
+}
+
+impl Region {
+    fn limits(&self) -> VelocityLimits {
+        match self {
+            Region::Ball { region, .. } => VelocityLimits {
+                low: region.low,
+                high: region.high,
+            },
+            Region::Box(b) => *b,
+        }
+    }
+
+    /// The nearest point of the region (the centre must be inside the box).
+    pub fn project(&self, p: [f64; 2]) -> [f64; 2] {
+        match self {
+            Region::Ball { region, centre } => region.project(p, *centre).action,
+            Region::Box(b) => b.clamp(p),
+        }
+    }
+
+    pub fn contains(&self, p: [f64; 2]) -> bool {
+        match self {
+            Region::Ball { region, centre } => {
+                hypot(sub(p, *centre)) <= region.eps_max + 1e-12
+                    && (0..2).all(|i| p[i] >= region.low[i] && p[i] <= region.high[i])
+            }
+            Region::Box(b) => b.contains(p, 0.0),
+        }
+    }
+
+    /// The search's candidates for a target whose projection is `start`.
+    fn candidates(&self, start: [f64; 2]) -> Vec<[f64; 2]> {
+        let b = self.limits();
+        let stop = b.clamp([0.0, 0.0]);
+        let mut out = Vec::with_capacity(96);
+        let mut segment = |from: [f64; 2], to: [f64; 2], n: usize| {
+            for k in 1..=n {
+                let t = k as f64 / n as f64;
+                out.push([
+                    from[0] + (to[0] - from[0]) * t,
+                    from[1] + (to[1] - from[1]) * t,
+                ]);
+            }
+        };
+        // Slower along the same turn, then towards the stop and the centre.
+        segment(start, [0.0, start[1]], 8);
+        segment(start, stop, 8);
+        if let Region::Ball { centre, .. } = self {
+            segment(start, *centre, 8);
+        }
+        match self {
+            Region::Ball { region, centre } => {
+                // Rings around the centre, pulled into the box.
+                for ring in [1.0 / 3.0, 2.0 / 3.0, 1.0] {
+                    let r = region.eps_max * ring;
+                    for k in 0..16 {
+                        let (s, c) = (k as f64 * std::f64::consts::TAU / 16.0).sin_cos();
+                        out.push(b.clamp([centre[0] + r * c, centre[1] + r * s]));
+                    }
+                }
+            }
+            Region::Box(_) => {}
+        }
+        // A grid of the box.
+        for i in 0..=8 {
+            for j in 0..=8 {
+                out.push([
+                    b.low[0] + (b.high[0] - b.low[0]) * i as f64 / 8.0,
+                    b.low[1] + (b.high[1] - b.low[1]) * j as f64 / 8.0,
+                ]);
+            }
+        }
+        out.retain(|c| self.contains(*c));
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parry2d_f64::math::{Pose, Vector};
+    use parry2d_f64::query::PointQuery;
+    use parry2d_f64::shape::Polyline;
+    use proptest::prelude::*;
+
+    const BEAMS: usize = 720;
+    const RANGE_MAX: f64 = 3.5;
+
+    fn shield() -> Shield {
+        Shield::new(
+            RobotBody::PAPER,
+            ShieldConfig::default(),
+            0.5,
+            BEAMS,
+            RANGE_MAX,
+        )
+        .unwrap()
+    }
+
+    fn limits() -> VelocityLimits {
+        VelocityLimits::PAPER
+    }
+
+    use crate::scenes::scan;
+
+    fn safe(sh: &Shield, ranges: &[f32], v0: [f64; 2], c: [f64; 2]) -> bool {
+        let obs = sh
+            .obstacles(&Situation::new(ranges, v0), &limits())
+            .unwrap();
+        sh.is_safe(&obs, v0, c)
+    }
+
+    #[test]
+    fn a_wall_ahead_at_speed_leaves_only_braking_or_turning_away() {
+        let sh = shield();
+        // A wall across the path 0.8 m ahead, the robot at 0.8 m/s: held
+        // for 0.5 s then braked it would go 0.59 m, 0.04 m too far.
+        let wall = scan(&[([0.8, -3.0], [0.8, 3.0])], &[]);
+        let v0 = [0.8, 0.0];
+        assert!(!safe(&sh, &wall, v0, [1.0, 0.0]), "full speed into it");
+        assert!(!safe(&sh, &wall, v0, [0.8, 0.0]), "holding speed");
+        assert!(safe(&sh, &wall, v0, [0.0, 0.0]), "braking now stops short");
+        // The same wall 0.3 m ahead at 0.5 m/s: not even braking is safe.
+        let close = scan(&[([0.3, -3.0], [0.3, 3.0])], &[]);
+        assert!(!safe(&sh, &close, [0.5, 0.0], [0.0, 0.0]));
+        // Stopped, backing away is safe, going on is not.
+        assert!(safe(&sh, &close, [0.0, 0.0], [-0.2, 0.0]));
+        assert!(!safe(&sh, &close, [0.0, 0.0], [0.3, 0.0]));
+        assert!(
+            safe(&sh, &close, [0.0, 0.0], [0.0, 1.5]),
+            "turning in place"
+        );
+    }
+
+    #[test]
+    fn a_corridor_the_robot_fits_is_safe_at_full_speed() {
+        let sh = shield();
+        for width in [1.8, 1.4, 0.9] {
+            let h = width / 2.0;
+            let corridor = scan(&[([-3.0, h], [3.5, h]), ([-3.0, -h], [3.5, -h])], &[]);
+            // Centred, heading down it, already at full speed.
+            assert!(
+                safe(&sh, &corridor, [1.0, 0.0], [1.0, 0.0]),
+                "a {width} m corridor"
+            );
+        }
+        // A 0.9 m door frame straight ahead (posts either side of the gap).
+        let door = scan(
+            &[([0.8, 0.45], [0.8, 2.0]), ([0.8, -0.45], [0.8, -2.0])],
+            &[],
+        );
+        assert!(safe(&sh, &door, [0.6, 0.0], [0.6, 0.0]));
+        // A door whose right post ends on the robot's path: straight on
+        // clips it, braking does not.
+        let off = scan(
+            &[([0.55, 0.0], [0.55, -2.0]), ([0.55, 0.9], [0.55, 2.0])],
+            &[],
+        );
+        assert!(!safe(&sh, &off, [0.6, 0.0], [0.6, 0.0]));
+        assert!(safe(&sh, &off, [0.6, 0.0], [0.0, 0.0]));
+    }
+
+    #[test]
+    fn a_person_beside_a_door_is_avoided_and_the_door_stays_open() {
+        let sh = shield();
+        // A door 1.2 m ahead, a person 0.6 m ahead to the left (0.3 m body).
+        let scene = scan(
+            &[([1.2, 0.5], [1.2, 3.0]), ([1.2, -0.5], [1.2, -3.0])],
+            &[([0.6, 0.45], 0.3)],
+        );
+        let v0 = [0.5, 0.0];
+        assert!(
+            !safe(&sh, &scene, v0, [0.6, 1.0]),
+            "turning into the person"
+        );
+        assert!(safe(&sh, &scene, v0, [0.3, -0.3]), "slowing, bearing right");
+        // The nearest safe command to "straight on, left" is not into them.
+        let obs = sh
+            .obstacles(&Situation::new(&scene, v0), &limits())
+            .unwrap();
+        let c = sh
+            .nearest_safe(&obs, v0, [0.6, 1.0], &Region::Box(limits()))
+            .unwrap();
+        assert!(sh.is_safe(&obs, v0, c));
+        let d = |a: [f64; 2]| hypot(sub(a, [0.6, 1.0]));
+        assert!(d(c) > 0.0 && d(c) <= d([0.3, -0.3]), "{c:?}");
+    }
+
+    #[test]
+    fn unreadable_ranges_block_their_direction_and_no_return_is_free() {
+        let sh = shield();
+        let free = vec![RANGE_MAX as f32; BEAMS];
+        assert!(safe(&sh, &free, [0.5, 0.0], [1.0, 0.0]));
+        let mut inf = free.clone();
+        inf.iter_mut().for_each(|r| *r = f32::INFINITY);
+        assert!(safe(&sh, &inf, [0.5, 0.0], [1.0, 0.0]), "+inf is no return");
+        // Beam 360 points straight ahead.
+        for bad in [f32::NAN, -1.0, f32::NEG_INFINITY] {
+            let mut s = free.clone();
+            s[BEAMS / 2] = bad;
+            assert!(!safe(&sh, &s, [0.0, 0.0], [0.5, 0.0]), "{bad} ahead");
+            assert!(
+                safe(&sh, &s, [0.0, 0.0], [-0.2, 0.0]),
+                "{bad}: backing away"
+            );
+            assert!(
+                safe(&sh, &s, [0.0, 0.0], [0.0, 1.0]),
+                "{bad}: turning in place"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error_naming_it() {
+        let sh = shield();
+        let s = vec![1.0f32; BEAMS - 1];
+        assert_eq!(
+            sh.obstacles(&Situation::new(&s, [0.0, 0.0]), &limits())
+                .unwrap_err(),
+            ShieldError::ScanSize {
+                got: BEAMS - 1,
+                want: BEAMS
+            }
+        );
+        let s = vec![1.0f32; BEAMS];
+        assert!(matches!(
+            sh.obstacles(&Situation::new(&s, [f64::NAN, 0.0]), &limits()),
+            Err(ShieldError::Velocity(..))
+        ));
+        let mut sit = Situation::new(&s, [0.0, 0.0]);
+        sit.scan_pose = [0.0, f64::INFINITY, 0.0];
+        assert!(matches!(
+            sh.obstacles(&sit, &limits()),
+            Err(ShieldError::ScanPose(_))
+        ));
+        let cfg = ShieldConfig::default();
+        let body = RobotBody::PAPER;
+        assert!(
+            Shield::new(body, cfg, 0.01, BEAMS, 3.5).is_err(),
+            "period < dt"
+        );
+        assert!(
+            Shield::new(
+                body,
+                ShieldConfig {
+                    margin: -0.1,
+                    ..cfg
+                },
+                0.5,
+                BEAMS,
+                3.5
+            )
+            .is_err()
+        );
+        assert!(
+            Shield::new(
+                RobotBody {
+                    radius: 0.0,
+                    ..body
+                },
+                cfg,
+                0.5,
+                BEAMS,
+                3.5
+            )
+            .is_err()
+        );
+        assert!(Shield::new(body, cfg, 0.5, BEAMS, f64::NAN).is_err());
+    }
+
+    /// The arc's points, densely: the simulator's integration at dt / n.
+    fn dense(p0: [f64; 2], th0: f64, v: f64, w: f64, dt: f64, n: usize) -> Vec<Vector> {
+        (0..=n)
+            .map(|k| {
+                let (p, _) = drive(p0, th0, v, w, dt * k as f64 / n as f64);
+                Vector::new(p[0], p[1])
+            })
+            .collect()
+    }
+
+    proptest! {
+        /// The closed form is parry2d's distance to a polyline of 2000
+        /// points along the same arc (which is within its chords' sagitta,
+        /// under 1e-9 m here).
+        #[test]
+        fn the_arc_distance_is_parry2ds(
+            q in (-2.0f64..2.0, -2.0f64..2.0),
+            th0 in -3.2f64..3.2,
+            v in -1.0f64..1.5,
+            w in prop_oneof![Just(0.0), Just(1e-8), -3.0f64..3.0],
+            dt in prop_oneof![Just(0.05), 0.01f64..1.5],
+        ) {
+            let p0 = [0.1, -0.2];
+            let (p1, _) = drive(p0, th0, v, w, dt);
+            let ours = distance_to_arc([q.0, q.1], p0, th0, v, w, dt, p1);
+            let line = Polyline::new(dense(p0, th0, v, w, dt, 2000), None);
+            let theirs = line.distance_to_point(&Pose::IDENTITY, Vector::new(q.0, q.1), true);
+            prop_assert!((ours - theirs).abs() < 1e-6, "ours {} parry2d {}", ours, theirs);
+        }
+
+        /// A horizon is safe exactly when no densely sampled position of it
+        /// comes nearer a point than that point's clearance (parry2d's
+        /// polyline distance), up to the sampling's resolution.
+        #[test]
+        fn the_check_is_the_dense_replays(
+            pts in prop::collection::vec((-1.5f64..1.5, -1.5f64..1.5), 1..12),
+            v0 in (-0.2f64..1.0, -1.5f64..1.5),
+            c in (-0.2f64..1.0, -1.5f64..1.5),
+        ) {
+            let sh = shield();
+            let mut ranges = vec![RANGE_MAX as f32; BEAMS];
+            for (x, y) in &pts {
+                let i = (((y.atan2(*x) + std::f64::consts::PI) / std::f64::consts::TAU
+                    * BEAMS as f64).round() as usize) % BEAMS;
+                ranges[i] = ranges[i].min(x.hypot(*y) as f32);
+            }
+            let (v0, c) = ([v0.0, v0.1], [c.0, c.1]);
+            let obs = sh.obstacles(&Situation::new(&ranges, v0), &limits()).unwrap();
+            let h = sh.horizon(v0, c);
+            let mut worst = f64::INFINITY;
+            for a in &h.arcs {
+                let line = Polyline::new(dense(a.p0, a.th0, a.v, a.w, sh.cfg.dt, 200), None);
+                for (q, need) in obs.points.iter().zip(&obs.need) {
+                    let d = line.distance_to_point(&Pose::IDENTITY, Vector::new(q[0], q[1]), true);
+                    worst = worst.min(d - need);
+                }
+            }
+            let ours = sh.horizon_is_safe(&obs, &h);
+            // Clear cases must agree; within 1e-6 of the boundary either is right.
+            if worst > 1e-6 {
+                prop_assert!(ours, "dense replay clears by {}", worst);
+            }
+            if worst < -1e-6 {
+                prop_assert!(!ours, "dense replay misses by {}", -worst);
+            }
+        }
+
+        /// The search's answer is safe, inside the region, and no farther
+        /// from the target than the best of a dense grid of the region by
+        /// more than the candidates' spacing.
+        #[test]
+        fn the_nearest_safe_command_is_near_the_dense_grids(
+            discs in prop::collection::vec(((-1.2f64..1.5, -1.2f64..1.2), 0.1f64..0.4), 1..4),
+            v0 in (0.0f64..1.0, -1.0f64..1.0),
+            target in (-0.5f64..2.0, -2.0f64..2.0),
+            e in (-0.2f64..1.0, -1.5f64..1.5),
+            eps in prop_oneof![Just(1.0), Just(0.5)],
+        ) {
+            let sh = shield();
+            let ds: Vec<([f64; 2], f64)> = discs
+                .iter()
+                .filter(|((x, y), r)| x.hypot(*y) > r + sh.body.radius + 0.01)
+                .map(|((x, y), r)| ([*x, *y], *r))
+                .collect();
+            let ranges = scan(&[], &ds);
+            let v0 = [v0.0, v0.1];
+            let obs = sh.obstacles(&Situation::new(&ranges, v0), &limits()).unwrap();
+            let region = Region::Ball {
+                region: TrustRegion::new(eps, limits()).unwrap(),
+                centre: [e.0, e.1],
+            };
+            let target = [target.0, target.1];
+            let ours = sh.nearest_safe(&obs, v0, target, &region);
+            let mut best: Option<f64> = None;
+            for i in 0..=60 {
+                for j in 0..=60 {
+                    let c = [
+                        -0.2 + 1.2 * i as f64 / 60.0,
+                        -1.5 + 3.0 * j as f64 / 60.0,
+                    ];
+                    if region.contains(c) && sh.is_safe(&obs, v0, c) {
+                        let d = hypot(sub(c, target));
+                        best = Some(best.map_or(d, |b: f64| b.min(d)));
+                    }
+                }
+            }
+            match (ours, best) {
+                (Some(c), Some(b)) => {
+                    prop_assert!(sh.is_safe(&obs, v0, c));
+                    prop_assert!(region.contains(c), "{:?}", c);
+                    let d = hypot(sub(c, target));
+                    prop_assert!(d <= b + 0.05, "ours {} from the target, the grid's best {}", d, b);
+                }
+                (Some(c), None) => {
+                    prop_assert!(sh.is_safe(&obs, v0, c) && region.contains(c));
+                }
+                (None, Some(b)) => prop_assert!(false, "the grid found a safe command {} away", b),
+                (None, None) => {}
+            }
+        }
+    }
+}
