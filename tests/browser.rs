@@ -532,7 +532,12 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     if rows.len() != 2 || !table.contains("(baseline)") || !table.contains("td3oe") {
         return Err(format!("the compare table: {table}").into());
     }
-    images_loaded(c, 4).await?;
+    images_loaded(c, 5).await?;
+    // The metrics' words are the evaluation's own (the paper preset's).
+    let definitions = c.find(Locator::Id("definitions")).await?.text().await?;
+    if !definitions.contains("min_range < 0.5 m") || definitions.contains("clearance under") {
+        return Err(format!("the compare page defines: {definitions}").into());
+    }
     // Sorting by steps (a header link) keeps both rows.
     c.find(Locator::Css("th a[href*='sort=steps']"))
         .await?
@@ -567,11 +572,22 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
             Ok(e) => e.text().await.unwrap_or_default(),
             Err(_) => String::new(),
         };
-        if alive.contains("robot") && !served.contains(" 0 / 0 / 0") {
+        // Its own row, with the mode the server last answered it in.
+        let robots = match c.find(Locator::Id("robots")).await {
+            Ok(e) => e.text().await.unwrap_or_default(),
+            Err(_) => String::new(),
+        };
+        if alive.contains("robot")
+            && !served.contains(" 0 / 0 / 0")
+            && robots.contains(server::quickstart::DEMO_ROBOT)
+        {
             break;
         }
         if t0.elapsed() > Duration::from_secs(60) {
-            return Err(format!("live view: alive {alive:?}, serving {served:?}").into());
+            return Err(format!(
+                "live view: alive {alive:?}, serving {served:?}, robots {robots:?}"
+            )
+            .into());
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
     }

@@ -82,6 +82,10 @@ fn committed_evaluations_come_out_again() {
                 s["margin"].to_string(),
                 "--shield-dt".to_string(),
                 s["dt"].to_string(),
+                "--shield-margin-speed".to_string(),
+                s["margin_speed"].to_string(),
+                "--shield-floor".to_string(),
+                s["floor"].to_string(),
             ],
         };
         let seed = manifest["seed"].as_u64().unwrap().to_string();

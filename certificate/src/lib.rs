@@ -14,7 +14,11 @@
 //!    the ball holds no safe command, the safe command of the box nearest
 //!    a_e ([`ActStatus::ShieldedOutside`]: the safety bound wins over the
 //!    distance bound, and says so); if nothing is safe, maximal braking
-//!    ([`ActStatus::Brake`]).
+//!    ([`ActStatus::Brake`]). One exception to "nearest": when the nearest
+//!    safe command would not drive on ([`STILL`]) where the policy asked to,
+//!    and the expert's command moves the robot (drives or turns) safely, the
+//!    expert's is served (a policy pressing into a wall would otherwise be
+//!    held there for good, or turned back and forth in front of it).
 //!
 //! Every answer says which bound acted (its status) and why (its reason).
 //! Without a shield the answer is the projection's, bit for bit.
@@ -61,6 +65,12 @@ pub struct Certifier {
     pub region: Option<TrustRegion>,
     pub shield: Option<Shield>,
 }
+
+/// Slower than this in both v (m/s) and w (rad/s), a command leaves the
+/// robot where it is.
+pub const STILL: [f64; 2] = [0.02, 0.1];
+
+const UNPIN: &str = "the nearest safe command would not drive on, the expert's moves the robot safely: the expert's";
 
 fn norm(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
@@ -189,10 +199,8 @@ impl Certifier {
                 format!("{}; ", projected.reason)
             };
             format!(
-                "{before}({:.3}, {:.3}) would bring the footprint within {:.2} m of the scan: {what}",
-                projected.action[0],
-                projected.action[1],
-                shield.keep_out()
+                "{before}({:.3}, {:.3}) would not keep the footprint and its margin (up to {} m) off the scan: {what}",
+                projected.action[0], projected.action[1], shield.cfg.margin
             )
         };
         let done = |action: [f64; 2], status: ActStatus, reason: String| Certified {
@@ -202,12 +210,27 @@ impl Certifier {
             deviation: norm(action, e),
         };
         let in_box = self.limits.clamp(e);
+        // The nearest safe command would not drive on where the policy asked
+        // to, and the expert's moves the robot (drives or turns) safely: the
+        // expert's. A policy pressing on into a wall is otherwise held in
+        // front of it for good, or turned back and forth there (move_base
+        // hands a stuck controller to its recoveries likewise).
+        let still = |a: [f64; 2]| a[0].abs() < STILL[0] && a[1].abs() < STILL[1];
+        let pinned = |a: [f64; 2]| {
+            a[0].abs() < STILL[0]
+                && target[0].abs() >= STILL[0]
+                && !still(in_box)
+                && shield.is_safe(obstacles, v0, in_box)
+        };
         if let Some(region) = &self.region {
             let ball = Region::Ball {
                 region: region.clone(),
                 centre: e,
             };
             if let Some(a) = shield.nearest_safe(obstacles, v0, target, &ball) {
+                if pinned(a) {
+                    return Ok(done(in_box, ActStatus::Shielded, why(UNPIN)));
+                }
                 return Ok(done(
                     a,
                     ActStatus::Shielded,
@@ -226,6 +249,9 @@ impl Certifier {
         } else if let Some(a) =
             shield.nearest_safe(obstacles, v0, target, &Region::Box(self.limits))
         {
+            if pinned(a) {
+                return Ok(done(in_box, ActStatus::Shielded, why(UNPIN)));
+            }
             return Ok(done(
                 a,
                 ActStatus::Shielded,
@@ -316,9 +342,18 @@ mod tests {
     #[test]
     fn a_policy_pushing_into_a_wall_is_braked_with_the_status_saying_so() {
         let c = certifier(Some(shield()));
+        // A wall 0.3 m ahead at 0.5 m/s; the expert turns in place, the
+        // policy pushes on at full speed: the nearest safe command is all
+        // but the stop.
         let wall = scan(&[([0.3, -3.0], [0.3, 3.0])], &[]);
         let s = Situation::new(&wall, [0.5, 0.0]);
-        // The expert turns in place; the policy pushes on at full speed.
+        let r = c.certify([1.0, 0.0], [0.0, 1.0], Some(&s)).unwrap();
+        assert_eq!(r.status, ActStatus::Shielded, "{r:?}");
+        assert!(r.action[0] < 0.05, "{r:?}");
+        assert!(r.reason.contains("nearest safe"), "{}", r.reason);
+        // 0.26 m ahead not even braking is safe: the brake, said so.
+        let wall = scan(&[([0.26, -3.0], [0.26, 3.0])], &[]);
+        let s = Situation::new(&wall, [0.5, 0.0]);
         let r = c.certify([1.0, 0.0], [0.0, 1.0], Some(&s)).unwrap();
         assert_eq!(r.status, ActStatus::Brake, "{r:?}");
         assert_eq!(r.action, [0.0, 0.0]);
@@ -345,6 +380,41 @@ mod tests {
         assert!(sh.is_safe(&obs, [0.0, 0.0], r.action));
         // Slower, not turned away: the nearest safe command to (0.9, 0).
         assert!(r.action[0] > 0.0 && r.action[0] < 0.7, "{:?}", r.action);
+    }
+
+    #[test]
+    fn a_policy_pinning_the_robot_to_a_wall_gives_way_to_the_expert() {
+        // Stopped 0.23 m from a wall ahead; the policy presses on, the
+        // expert backs away.
+        let wall = scan(&[([0.23, -3.0], [0.23, 3.0])], &[]);
+        let s = Situation::new(&wall, [0.0, 0.0]);
+        let sh = shield();
+        let obs = sh.obstacles(&s, &VelocityLimits::PAPER).unwrap();
+        let expert = [-0.2, 0.0];
+        assert!(sh.is_safe(&obs, [0.0, 0.0], expert));
+        assert!(!sh.is_safe(&obs, [0.0, 0.0], [0.5, 0.0]));
+        for c in [
+            certifier(Some(sh.clone())),
+            Certifier::new(VelocityLimits::PAPER, None, Some(sh.clone())).unwrap(),
+        ] {
+            let r = c.certify([0.5, 0.0], expert, Some(&s)).unwrap();
+            assert_eq!((r.status, r.action), (ActStatus::Shielded, expert), "{r:?}");
+            assert!(r.reason.contains("not drive on"), "{}", r.reason);
+        }
+        // An expert turning in place moves the robot on too; one that
+        // stands still does not: then the nearest safe command.
+        let r = certifier(Some(sh.clone()))
+            .certify([0.5, 0.0], [0.0, 0.5], Some(&s))
+            .unwrap();
+        assert_eq!((r.status, r.action), (ActStatus::Shielded, [0.0, 0.5]));
+        let r = certifier(Some(sh))
+            .certify([0.5, 0.0], [0.0, 0.05], Some(&s))
+            .unwrap();
+        assert_eq!(r.status, ActStatus::Shielded);
+        assert!(
+            r.action[0].abs() < STILL[0] && !r.reason.contains("not drive on"),
+            "{r:?}"
+        );
     }
 
     #[test]

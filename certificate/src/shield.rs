@@ -13,12 +13,20 @@
 //! (while braking), and the robot then drives the exact arc of the new
 //! velocity for `dt`. The horizon ends when both components are zero.
 //!
-//! Each point `p` of the scan (robot frame) must stay at least
-//! `need(p) = min(radius + margin, |p|)` from the footprint's centre over
-//! the whole horizon: a point already inside the margin (the robot was
-//! pushed, or starts close) may not be approached further, so moving away
-//! or turning in place stays allowed. The footprint must also stay inside
-//! the disc the scan saw (`range_max`): beyond it nothing is known.
+//! While it drives each arc at speed |v|, the footprint's centre must stay
+//! at least `keep(v) = min(radius + max(floor, margin · min(1, |v| /
+//! margin_speed)), d0)` from every point of the scan (robot frame), `d0`
+//! being the nearest point's distance now. The margin grows with speed, as
+//! Nav2's collision monitor selects larger polygons at higher speeds: at
+//! rest the footprint and `floor` (what a corner between two beams can hide),
+//! the whole margin from `margin_speed` on, so a robot may creep past a door
+//! frame but not rush it. The cap `d0` is what the robot already
+//! has: it never comes nearer anything than it already is (pushed by a
+//! person, or squeezed through a door), so it may drive along a wall it is
+//! closer to than the margin, turn in place or move away, but not close in;
+//! and never nearer than its footprint, so a command found safe touches
+//! nothing in a static world. The footprint must also stay inside the disc
+//! the scan saw (`range_max`): beyond it nothing is known.
 //!
 //! # Reading a scan
 //!
@@ -66,8 +74,13 @@ const TOL: f64 = 1e-7;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShieldConfig {
-    /// Kept free beyond the footprint (m).
+    /// Kept free beyond the footprint at `margin_speed` and above (m).
     pub margin: f64,
+    /// The speed from which the whole margin is kept (m/s); below it, the
+    /// margin shrinks in proportion to the speed, down to `floor`.
+    pub margin_speed: f64,
+    /// The least margin, at any speed (m).
+    pub floor: f64,
     /// The model's time step (s): the base's zero-order hold.
     pub dt: f64,
 }
@@ -76,6 +89,8 @@ impl Default for ShieldConfig {
     fn default() -> Self {
         ShieldConfig {
             margin: DEFAULT_MARGIN,
+            margin_speed: DEFAULT_MARGIN_SPEED,
+            floor: DEFAULT_FLOOR,
             dt: DEFAULT_DT,
         }
     }
@@ -89,9 +104,16 @@ pub struct ShieldArgs {
     /// as before the layer existed.
     #[arg(long)]
     pub no_shield: bool,
-    /// Free space the safety layer keeps beyond the footprint (m).
+    /// Free space the safety layer keeps beyond the footprint at
+    /// --shield-margin-speed and above (m); in proportion to the speed below.
     #[arg(long, default_value_t = DEFAULT_MARGIN)]
     pub shield_margin: f64,
+    /// The speed from which the whole margin is kept (m/s).
+    #[arg(long, default_value_t = DEFAULT_MARGIN_SPEED)]
+    pub shield_margin_speed: f64,
+    /// The least margin, at any speed (m).
+    #[arg(long, default_value_t = DEFAULT_FLOOR)]
+    pub shield_floor: f64,
     /// The safety layer's model step (s): the base's zero-order hold.
     #[arg(long, default_value_t = DEFAULT_DT)]
     pub shield_dt: f64,
@@ -103,15 +125,24 @@ impl ShieldArgs {
     pub fn config(&self) -> Option<ShieldConfig> {
         (!self.no_shield).then_some(ShieldConfig {
             margin: self.shield_margin,
+            margin_speed: self.shield_margin_speed,
+            floor: self.shield_floor,
             dt: self.shield_dt,
         })
     }
 }
 
-/// The default margin beyond the footprint (m): well inside the 0.23 m a
-/// 0.9 m door leaves each side of a 0.44 m robot, and more than a 0.5°
-/// beam's gap at the range where it matters (9 mm at 1 m).
-pub const DEFAULT_MARGIN: f64 = 0.03;
+/// The default margin beyond the footprint at full speed (m): well inside
+/// the 0.23 m a 0.9 m door leaves each side of a 0.44 m robot, and more than
+/// a 0.5° beam's gap at the range where it matters (9 mm at 1 m). DWA, as
+/// ROS ships it, passes door frames 1–3 cm off its footprint, slowly: a
+/// margin kept at every speed would stop it there (docs/RESULTS.md).
+pub const DEFAULT_MARGIN: f64 = 0.05;
+/// The speed of the whole margin (m/s): the paper robot's top speed.
+pub const DEFAULT_MARGIN_SPEED: f64 = 1.0;
+/// The default least margin (m): a convex corner between two beams 0.5°
+/// apart at 0.5 m hides up to ~4 mm; DWA keeps at least 1 cm.
+pub const DEFAULT_FLOOR: f64 = 0.005;
 /// The default model step (s): the simulator's physics step.
 pub const DEFAULT_DT: f64 = 0.05;
 
@@ -121,6 +152,10 @@ pub enum ShieldError {
     Body(RobotBody),
     #[error("the shield's margin must be >= 0 and finite, got {0}")]
     Margin(f64),
+    #[error("the shield's margin_speed must be > 0 and finite, got {0}")]
+    MarginSpeed(f64),
+    #[error("the shield's floor must be >= 0 and at most its margin, got {0}")]
+    Floor(f64),
     #[error("the shield's dt must be > 0 and finite, got {0}")]
     Dt(f64),
     #[error("the control period must be >= dt ({dt}) and finite, got {period}")]
@@ -212,12 +247,12 @@ impl Horizon {
     }
 }
 
-/// The points a scan returned, in the robot's frame now, each with the
-/// clearance it needs.
+/// The points a scan returned, in the robot's frame now, and the nearest's
+/// distance (the cap on the clearance kept).
 #[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     points: Vec<[f64; 2]>,
-    need: Vec<f64>,
+    nearest: f64,
 }
 
 impl Obstacles {
@@ -230,6 +265,10 @@ impl Obstacles {
     /// The points (robot frame now).
     pub fn points(&self) -> &[[f64; 2]] {
         &self.points
+    }
+    /// The nearest point's distance now (m; infinite without a point).
+    pub fn nearest(&self) -> f64 {
+        self.nearest
     }
 }
 
@@ -344,6 +383,12 @@ impl Shield {
         if !(cfg.margin.is_finite() && cfg.margin >= 0.0) {
             return Err(ShieldError::Margin(cfg.margin));
         }
+        if !(cfg.margin_speed.is_finite() && cfg.margin_speed > 0.0) {
+            return Err(ShieldError::MarginSpeed(cfg.margin_speed));
+        }
+        if !(cfg.floor.is_finite() && cfg.floor >= 0.0 && cfg.floor <= cfg.margin) {
+            return Err(ShieldError::Floor(cfg.floor));
+        }
         if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
             return Err(ShieldError::Dt(cfg.dt));
         }
@@ -384,9 +429,16 @@ impl Shield {
         })
     }
 
-    /// The footprint with its margin (m).
+    /// The footprint with its whole margin (m): the most any point is kept off.
     pub fn keep_out(&self) -> f64 {
         self.body.radius + self.cfg.margin
+    }
+
+    /// The clearance kept while driving at speed `v` among `obstacles`.
+    pub fn keep_at(&self, obstacles: &Obstacles, v: f64) -> f64 {
+        let scale = (v.abs() / self.cfg.margin_speed).min(1.0);
+        let margin = (self.cfg.margin * scale).max(self.cfg.floor);
+        (self.body.radius + margin).min(obstacles.nearest)
     }
 
     /// Arcs the command is held for.
@@ -495,7 +547,6 @@ impl Shield {
             return Err(ShieldError::ScanPose(scan_pose));
         }
         out.points.clear();
-        out.need.clear();
         let r = self.body.radius;
         let keep = self.keep_out();
         // The farthest any horizon from v0 inside the box can take the
@@ -514,6 +565,7 @@ impl Shield {
         let far = reach + keep;
         let (ps, pc) = scan_pose[2].sin_cos();
         let max = self.range_max as f32;
+        let mut nearest = f64::INFINITY;
         for (i, &range) in ranges.iter().enumerate() {
             let d = if range.is_nan() || range < 0.0 {
                 // Not a distance: a point at the footprint's edge.
@@ -537,8 +589,9 @@ impl Shield {
                 continue;
             }
             out.points.push(p);
-            out.need.push(keep.min(d0));
+            nearest = nearest.min(d0);
         }
+        out.nearest = nearest;
         Ok(())
     }
 
@@ -556,13 +609,14 @@ impl Shield {
             return false;
         }
         let dt = self.cfg.dt;
+        let need = self.keep_at(obstacles, self.cfg.margin_speed);
         let [x0, y0, x1, y1] = h.bounds;
-        for (q, &need) in obstacles.points.iter().zip(&obstacles.need) {
+        for q in &obstacles.points {
             if q[0] < x0 - need || q[0] > x1 + need || q[1] < y0 - need || q[1] > y1 + need {
                 continue;
             }
-            let limit = need - TOL;
             for a in &h.arcs {
+                let limit = self.keep_at(obstacles, a.v) - TOL;
                 if hypot(sub(*q, a.mid)) - a.reach >= limit {
                     continue;
                 }
@@ -761,9 +815,13 @@ mod tests {
         assert!(!safe(&sh, &wall, v0, [1.0, 0.0]), "full speed into it");
         assert!(!safe(&sh, &wall, v0, [0.8, 0.0]), "holding speed");
         assert!(safe(&sh, &wall, v0, [0.0, 0.0]), "braking now stops short");
-        // The same wall 0.3 m ahead at 0.5 m/s: not even braking is safe.
+        // A wall 0.3 m ahead at 0.5 m/s: braking stops 0.23 m off it, which
+        // at the last arcs' low speed is enough; 0.26 m ahead it is not.
         let close = scan(&[([0.3, -3.0], [0.3, 3.0])], &[]);
-        assert!(!safe(&sh, &close, [0.5, 0.0], [0.0, 0.0]));
+        assert!(safe(&sh, &close, [0.5, 0.0], [0.0, 0.0]));
+        assert!(!safe(&sh, &close, [0.5, 0.0], [0.3, 0.0]));
+        let closer = scan(&[([0.26, -3.0], [0.26, 3.0])], &[]);
+        assert!(!safe(&sh, &closer, [0.5, 0.0], [0.0, 0.0]));
         // Stopped, backing away is safe, going on is not.
         assert!(safe(&sh, &close, [0.0, 0.0], [-0.2, 0.0]));
         assert!(!safe(&sh, &close, [0.0, 0.0], [0.3, 0.0]));
@@ -961,9 +1019,9 @@ mod tests {
             let mut worst = f64::INFINITY;
             for a in &h.arcs {
                 let line = Polyline::new(dense(a.p0, a.th0, a.v, a.w, sh.cfg.dt, 200), None);
-                for (q, need) in obs.points.iter().zip(&obs.need) {
+                for q in &obs.points {
                     let d = line.distance_to_point(&Pose::IDENTITY, Vector::new(q[0], q[1]), true);
-                    worst = worst.min(d - need);
+                    worst = worst.min(d - sh.keep_at(&obs, a.v));
                 }
             }
             let ours = sh.horizon_is_safe(&obs, &h);

@@ -168,6 +168,7 @@ impl Sink for ChannelSink {
                 steps: e.steps,
                 episode_return: e.episode_return,
                 collisions: e.collisions,
+                shielded_steps: e.shielded_steps,
             })
             .into_iter()
             .collect();

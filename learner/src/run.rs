@@ -37,6 +37,10 @@ pub struct EpisodeLine {
     pub steps: usize,
     pub episode_return: f64,
     pub collisions: usize,
+    /// With the safety layer in the loop: the steps in which it replaced
+    /// the acting command.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shielded_steps: Option<usize>,
 }
 
 /// Where a run is, for its monitoring record.

@@ -8,12 +8,13 @@
 use crate::runs::{RunRow, RunStore};
 use crate::state::ServerState;
 use sim_worker::eval::{MethodSummary, summarize_method};
-use std::collections::VecDeque;
+use crate::state::RobotActs;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use web::run_source::{
-    Ci, CompareError, CompareRow, ContactsView, Definitions, LiveModel, LiveTraining, LiveView,
-    ModelView, RowRef, RunSource, RunSummary, SourceError, TrainingView,
+    Ci, CompareError, CompareRow, ContactsView, Definitions, LiveModel, LiveRobot, LiveTraining,
+    LiveView, ModelView, RowRef, RunSource, RunSummary, SourceError, TrainingView,
 };
 
 impl From<crate::runs::RunStoreError> for SourceError {
@@ -25,12 +26,14 @@ impl From<crate::runs::RunStoreError> for SourceError {
 /// Rates on the live view are measured over about this long.
 const RATE_WINDOW: Duration = Duration::from_secs(5);
 
-#[derive(Clone, Copy)]
+#[derive(Clone)]
 struct Sample {
     at: Instant,
     queries: u64,
     latency_sum: f64,
     latency_count: u64,
+    /// Each robot's counts (replies by status, commands by source).
+    robots: BTreeMap<String, RobotActs>,
 }
 
 pub struct DashboardSource {
@@ -264,28 +267,32 @@ impl RunSource for DashboardSource {
             queries: m.act_queries.get(),
             latency_sum: m.act_latency_sum_us.get() as f64 * 1e-6,
             latency_count: m.act_latency_n.get(),
+            robots: s.robots.lock().expect("robots lock").clone(),
         };
-        let (rate, latency) = {
+        let (rate, latency, robots) = {
             let mut q = self.samples.lock().expect("samples lock");
             while q.len() > 1 && q[1].at.elapsed() >= RATE_WINDOW {
                 q.pop_front();
             }
-            let rates = q.front().copied().and_then(|old| {
-                let dt = now.at.duration_since(old.at).as_secs_f64();
-                (dt > 0.2).then(|| {
-                    let n = now.latency_count.saturating_sub(old.latency_count);
-                    (
-                        now.queries.saturating_sub(old.queries) as f64 / dt,
-                        (n > 0).then(|| 1e3 * (now.latency_sum - old.latency_sum) / n as f64),
-                    )
-                })
+            let old = q.front().cloned();
+            let dt = old
+                .as_ref()
+                .map_or(0.0, |o| now.at.duration_since(o.at).as_secs_f64());
+            let rates = old.as_ref().filter(|_| dt > 0.2).map(|old| {
+                let n = now.latency_count.saturating_sub(old.latency_count);
+                (
+                    now.queries.saturating_sub(old.queries) as f64 / dt,
+                    (n > 0).then(|| 1e3 * (now.latency_sum - old.latency_sum) / n as f64),
+                )
             });
+            let robots = live_robots(&now.robots, old.as_ref().map(|o| &o.robots), dt);
             if q.back()
                 .is_none_or(|b| b.at.elapsed() >= Duration::from_millis(500))
             {
                 q.push_back(now);
             }
-            rates.unwrap_or((0.0, None))
+            let (rate, latency) = rates.unwrap_or((0.0, None));
+            (rate, latency, robots)
         };
         let (inside, projected, expert) = (
             m.replies("policy"),
@@ -319,6 +326,10 @@ impl RunSource for DashboardSource {
             replies_inside: inside,
             replies_projected: projected,
             replies_expert: expert,
+            replies_shielded: m.replies("shielded")
+                + m.replies("shielded_outside")
+                + m.replies("brake"),
+            robots,
             projection_share: (inside + projected > 0)
                 .then(|| projected as f64 / (inside + projected) as f64),
             training: s
@@ -343,6 +354,49 @@ impl RunSource for DashboardSource {
                 }),
         }
     }
+}
+
+/// The live view's row per robot: its counts now against `old` (the oldest
+/// sample in the rate window, `dt` seconds before).
+fn live_robots(
+    now: &BTreeMap<String, RobotActs>,
+    old: Option<&BTreeMap<String, RobotActs>>,
+    dt: f64,
+) -> Vec<LiveRobot> {
+    now.iter()
+        .map(|(name, r)| {
+            let before = old.and_then(|o| o.get(name)).cloned().unwrap_or_default();
+            let d_replies: Vec<u64> = (0..6)
+                .map(|i| r.counts[i].saturating_sub(before.counts[i]))
+                .collect();
+            let d_commands: Vec<u64> = (0..7)
+                .map(|i| r.commands[i].saturating_sub(before.commands[i]))
+                .collect();
+            let share = |part: u64, all: u64| (all > 0).then(|| part as f64 / all as f64);
+            let replies: u64 = d_replies.iter().sum();
+            let shielded: u64 = protocol::ActStatus::ALL
+                .iter()
+                .filter(|s| s.is_shield())
+                .map(|s| d_replies[*s as usize])
+                .sum();
+            use protocol::CommandSource as C;
+            let commands: u64 = d_commands.iter().sum();
+            let fallbacks = d_commands[C::Fallback as usize] + d_commands[C::Stop as usize];
+            LiveRobot {
+                robot: name.clone(),
+                model: r.model.clone(),
+                mode: r.mode.unwrap_or(r.last).to_string(),
+                acts_per_s: if dt > 0.2 { replies as f64 / dt } else { 0.0 },
+                shielded_share: share(shielded, replies),
+                fallback_share: share(fallbacks, commands),
+                replies: protocol::ActStatus::ALL
+                    .iter()
+                    .map(|s| (s.name().to_string(), r.counts[*s as usize]))
+                    .filter(|(_, n)| *n > 0)
+                    .collect(),
+            }
+        })
+        .collect()
 }
 
 /// A figure of the compare page.

@@ -334,6 +334,7 @@ impl Hub {
                         steps: e.steps as usize,
                         episode_return: e.episode_return,
                         collisions: e.collisions as usize,
+                        shielded_steps: None,
                     });
                     if let Err(std::sync::mpsc::TrySendError::Full(_)) = sent {
                         counted.metrics.episodes_dropped.inc();

@@ -512,10 +512,13 @@ impl Controller for Paced {
     }
 }
 
+/// The demo robot's name on the network and the live view.
+pub const DEMO_ROBOT: &str = "demo-robot";
+
 /// Drives seeded hospital episodes through the served model until `stop`.
 fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
     let session = node::open(&node::Endpoints::connect_to(endpoint))?;
-    let _token = node::alive(&session, "robot", "demo-robot")?;
+    let _token = node::alive(&session, "robot", DEMO_ROBOT)?;
     let map = Arc::new(Map::hospital());
     let world_cfg = sim_worker::world::WorldConfig::default();
     let stats = Arc::new(sim_worker::remote::RemoteStats::default());
@@ -529,12 +532,15 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
         )?;
         let mut w = sim_worker::World::new(map.clone(), world_cfg.clone())?;
         let mut reference = PlannerKind::Dwa.build_with(&world_cfg.planners);
-        let mut ctrl = Paced(sim_worker::remote::RemotePolicy::new(
-            MODEL,
-            session.clone(),
-            Duration::from_millis(200),
-            stats.clone(),
-        ));
+        let mut ctrl = Paced(
+            sim_worker::remote::RemotePolicy::new(
+                MODEL,
+                session.clone(),
+                Duration::from_millis(200),
+                stats.clone(),
+            )
+            .as_robot(DEMO_ROBOT),
+        );
         eval::run_episode(
             &mut w,
             &spec,

@@ -790,8 +790,37 @@ async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
             st.metrics.reply(status);
         }
     }
+    // Robot r1 asked model m four times: policy, then the safety layer
+    // braked it three times; its agent published a fallback after them.
+    // Robot r3 was never answered, only heard stopping.
+    use protocol::{ActStatus, CommandSource};
+    st.robot_reply("m", "r1", ActStatus::Policy);
+    for _ in 0..3 {
+        st.robot_reply("m", "r1", ActStatus::Brake);
+    }
+    st.robot_command("r1", CommandSource::Brake);
+    st.robot_command("r1", CommandSource::Fallback);
+    st.robot_command("r3", CommandSource::Stop);
     tokio::time::sleep(std::time::Duration::from_millis(300)).await;
     let live = source.live().await;
+    let names: Vec<&str> = live.robots.iter().map(|r| r.robot.as_str()).collect();
+    assert_eq!(names, ["r1", "r3"]);
+    let r1 = &live.robots[0];
+    assert_eq!((r1.model.as_str(), r1.mode.as_str()), ("m", "fallback"));
+    assert_eq!(r1.shielded_share, Some(0.75));
+    assert_eq!(r1.fallback_share, Some(0.5));
+    assert!(r1.acts_per_s > 0.0, "{r1:?}");
+    assert_eq!(
+        r1.replies,
+        vec![("policy".to_string(), 1), ("brake".to_string(), 3)]
+    );
+    assert_eq!(live.robots[1].mode, "stop");
+    // The per-robot counts are Prometheus's too.
+    let text = st.metrics.encode();
+    assert!(
+        text.contains("tether_act_replies_by_robot_total{model=\"m\",robot=\"r1\",status=\"brake\"} 3"),
+        "{text}"
+    );
     assert_eq!(
         live.alive,
         vec![
@@ -845,4 +874,8 @@ async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
         "{body}"
     );
     assert!(body.contains("25.0%"), "the projection share");
+    assert!(
+        body.contains("<tr data-robot=\"r1\"><td><code>r1</code></td><td>m</td><td class=\"mode\">fallback</td>"),
+        "a row for r1 with its mode: {body}"
+    );
 }

@@ -247,6 +247,8 @@ pub struct EpisodeEnd {
     pub steps: usize,
     pub episode_return: f64,
     pub collisions: usize,
+    /// With the safety layer on: the steps in which it replaced the command.
+    pub shielded_steps: Option<usize>,
     /// % of steps closer to an obstacle than the metrics' threshold.
     pub proximity_pct: f64,
     pub stuck_pct: f64,
@@ -374,6 +376,7 @@ impl Collector {
             let mut a_e = self.world.expert(self.expert.as_mut());
             let mut tally = EpisodeTally::default();
             let mut collisions = 0usize;
+            let mut shielded_steps = 0usize;
             loop {
                 if cfg.end_step.is_some_and(|e| step >= e) {
                     break 'episodes;
@@ -397,7 +400,7 @@ impl Collector {
                 )?;
                 let r = match self
                     .world
-                    .step_reporting(robot.clamp(action.command), a_e.ok)
+                    .step_beside(robot.clamp(action.command), a_e.cmd, a_e.ok)
                 {
                     Ok(r) => r,
                     Err(err) => {
@@ -409,6 +412,7 @@ impl Collector {
                 report.steps += 1;
                 collisions += r.collision as usize;
                 let mut stored = action.stored;
+                shielded_steps += (r.shield.changed() > 0) as usize;
                 if action.stores_command && r.command != r.requested {
                     // What the base executed (the layer's command, in the box).
                     stored = vec![r.command.v as f32, r.command.w as f32];
@@ -438,6 +442,7 @@ impl Collector {
                             steps: tally.steps,
                             episode_return: tally.episode_return,
                             collisions,
+                            shielded_steps: self.world.shielded().then_some(shielded_steps),
                             proximity_pct: shares.proximity_pct,
                             stuck_pct: shares.stuck_pct,
                         }

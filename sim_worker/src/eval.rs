@@ -297,7 +297,10 @@ pub fn run_episode(
                 let cmd = controller.act(world, &obs, expert.map_or(Twist::ZERO, |e| e.cmd));
                 // The expert move_base supervises: the reference planner.
                 let valid = expert.is_none_or(|e| e.ok);
-                world.step_reporting(cmd, valid)?
+                match expert {
+                    Some(e) => world.step_beside(cmd, e.cmd, valid)?,
+                    None => world.step_reporting(cmd, valid)?,
+                }
             }
         };
         let cmd = r.command;
@@ -889,9 +892,10 @@ impl MethodSpec {
 /// The safety layer an evaluation ran with, in words (its manifest's).
 pub fn shield_description(s: &certificate::ShieldConfig) -> String {
     format!(
-        "safety layer on: {} m beyond the footprint, model step {} s; a policy's command held \
-         for the control period, a planner's for one controller tick, then braked",
-        s.margin, s.dt
+        "safety layer on: {} m beyond the footprint from {} m/s, less when slower (at least {} m), \
+         model step {} s; a policy's command held for the control period, a planner's for one \
+         controller tick, then braked",
+        s.margin, s.margin_speed, s.floor, s.dt
     )
 }
 

@@ -60,6 +60,8 @@ pub struct RemotePolicy {
     pub session: zenoh::Session,
     pub deadline: Duration,
     pub stats: Arc<RemoteStats>,
+    /// The robot's name its requests carry (empty: none).
+    pub robot: String,
     next_id: u64,
 }
 
@@ -75,7 +77,16 @@ impl RemotePolicy {
             session,
             deadline,
             stats,
+            robot: String::new(),
             next_id: 1,
+        }
+    }
+
+    /// The same, asking as robot `robot`.
+    pub fn as_robot(self, robot: &str) -> Self {
+        RemotePolicy {
+            robot: robot.to_string(),
+            ..self
         }
     }
 
@@ -84,7 +95,7 @@ impl RemotePolicy {
         self.next_id += 1;
         let req = Message::ActRequest(ActRequest {
             request_id: self.next_id,
-            robot: String::new(),
+            robot: self.robot.clone(),
             observation: obs.to_vec(),
             expert: [expert.v as f32, expert.w as f32],
             velocity: [velocity.v as f32, velocity.w as f32],

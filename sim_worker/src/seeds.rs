@@ -17,7 +17,7 @@
 //!
 //! [`PAPER_DWA`] and [`PAPER_TEB`] are the paper's Table I, printed beside.
 
-use crate::eval::EpisodeMetrics;
+use crate::eval::{ContactSummary, EpisodeMetrics, ShieldSummary};
 use protocol::Outcome;
 use serde::{Deserialize, Serialize};
 use stats::{Summary, paired_t_test, summarize95, welch_t_test};
@@ -76,6 +76,13 @@ pub struct SeedRow {
     pub reached: Vec<usize>,
     pub collisions: Vec<usize>,
     pub rmse: Option<OverSeeds>,
+    /// Per seed: contacts by kind and fault and per km (None for an
+    /// evaluation recorded before contacts were told apart), and what the
+    /// safety layer did (None: it was off).
+    #[serde(default)]
+    pub contacts: Vec<Option<ContactSummary>>,
+    #[serde(default)]
+    pub shield: Vec<Option<ShieldSummary>>,
 }
 
 /// Why a table cannot be made.
@@ -290,6 +297,8 @@ fn row(
             .map(|r| r.iter().map(|e| e.collisions).sum())
             .collect(),
         rmse: over_seeds(&per(|e| Some(e.rmse))),
+        contacts: eps.iter().map(|r| ContactSummary::of(r)).collect(),
+        shield: eps.iter().map(|r| ShieldSummary::of(r)).collect(),
     }
 }
 
@@ -491,6 +500,41 @@ pub fn format_seed_table(rows: &[SeedRow], paper: Option<&[PaperRow]>) -> String
             join(&r.collisions),
             fmt_over(&r.rmse),
         ));
+        if r.contacts.iter().all(Option::is_some) && !r.contacts.is_empty() {
+            let c: Vec<&ContactSummary> = r.contacts.iter().flatten().collect();
+            let km: f64 = c.iter().map(|c| c.km).sum();
+            let fault: usize = c.iter().map(|c| c.counts.at_fault).sum();
+            out.push_str(&format!(
+                "  contacts   with people {}  at fault {} (with people {})  per km {}  at fault per km {} (pooled over seeds: {})\n",
+                join(&c.iter().map(|c| c.people).collect::<Vec<_>>()),
+                join(&c.iter().map(|c| c.counts.at_fault).collect::<Vec<_>>()),
+                join(&c.iter().map(|c| c.counts.at_fault_people).collect::<Vec<_>>()),
+                c.iter()
+                    .map(|c| c.per_km.map_or("—".into(), |k| format!("{k:.2}")))
+                    .collect::<Vec<_>>()
+                    .join("/"),
+                c.iter()
+                    .map(|c| c.at_fault_per_km.map_or("—".into(), |k| format!("{k:.2}")))
+                    .collect::<Vec<_>>()
+                    .join("/"),
+                if km > 0.0 {
+                    format!("{:.2}", fault as f64 / km)
+                } else {
+                    "—".into()
+                },
+            ));
+        }
+        if r.shield.iter().all(Option::is_some) && !r.shield.is_empty() {
+            out.push_str(&format!(
+                "  safety layer changed % of commands {}\n",
+                r.shield
+                    .iter()
+                    .flatten()
+                    .map(|s| format!("{:.2}", s.changed_pct))
+                    .collect::<Vec<_>>()
+                    .join("/")
+            ));
+        }
     }
     if let Some(p) = paper {
         out.push_str("The paper's Table I:\n");

@@ -212,8 +212,14 @@ enum Touchable {
 /// Who commands the robot through one control step.
 pub enum Driver<'a> {
     /// One command held for the whole period (a policy's), and whether the
-    /// expert move_base supervises had a valid one in the state it starts from.
-    Command { cmd: Twist, expert_valid: bool },
+    /// expert move_base supervises had a valid one in the state it starts
+    /// from; the expert's command there, when known (the safety layer's
+    /// way out when the nearest safe command would stand still).
+    Command {
+        cmd: Twist,
+        expert_valid: bool,
+        expert: Option<Twist>,
+    },
     /// A local planner as move_base runs it: called at the controller
     /// frequency on the latest local costmap (refreshed at its own update
     /// frequency), a recovery behaviour's command while one runs.
@@ -384,9 +390,14 @@ impl World {
     }
 
     /// `cmd` through the safety layer, held for a whole control step
-    /// (`whole`) or a controller tick: the command the base gets, and what
-    /// the layer did.
-    fn through_shield(&mut self, cmd: Twist, whole: bool) -> (Twist, ShieldCounts) {
+    /// (`whole`) or a controller tick, beside the expert's command when it is
+    /// known: the command the base gets, and what the layer did.
+    fn through_shield(
+        &mut self,
+        cmd: Twist,
+        whole: bool,
+        expert: Option<Twist>,
+    ) -> (Twist, ShieldCounts) {
         let Some(sh) = self.shield.as_mut() else {
             return (cmd, ShieldCounts::default());
         };
@@ -407,7 +418,7 @@ impl World {
         let c = certifier
             .certify_with(
                 cmd.as_array(),
-                cmd.as_array(),
+                expert.map_or(cmd.as_array(), |e| self.cfg.robot.clamp(e).as_array()),
                 Some(&situation),
                 &mut sh.obstacles,
             )
@@ -953,7 +964,26 @@ impl World {
         cmd: Twist,
         expert_valid: bool,
     ) -> Result<StepResult, SimError> {
-        self.step_with(Driver::Command { cmd, expert_valid })
+        self.step_with(Driver::Command {
+            cmd,
+            expert_valid,
+            expert: None,
+        })
+    }
+
+    /// [`World::step_reporting`] with the expert's command in this state,
+    /// for the safety layer.
+    pub fn step_beside(
+        &mut self,
+        cmd: Twist,
+        expert: Twist,
+        expert_valid: bool,
+    ) -> Result<StepResult, SimError> {
+        self.step_with(Driver::Command {
+            cmd,
+            expert_valid,
+            expert: Some(expert),
+        })
     }
 
     /// Local-planner calls per control step: move_base's controller frequency
@@ -995,7 +1025,9 @@ impl World {
         let mut since_costmap = 0.0;
         for tick in 0..ticks {
             let (cmd, valid) = match &mut driver {
-                Driver::Command { cmd, expert_valid } => (*cmd, *expert_valid),
+                Driver::Command {
+                    cmd, expert_valid, ..
+                } => (*cmd, *expert_valid),
                 Driver::Planner(planner) => {
                     if tick > 0 {
                         // The local costmap at its own update rate, the
@@ -1022,7 +1054,11 @@ impl World {
                 }
             };
             requested.get_or_insert(cmd);
-            let (cmd, counts) = self.through_shield(cmd, ticks == 1);
+            let expert = match &driver {
+                Driver::Command { expert, .. } => *expert,
+                Driver::Planner(_) => None,
+            };
+            let (cmd, counts) = self.through_shield(cmd, ticks == 1, expert);
             shield.add(&counts);
             first.get_or_insert(cmd);
             let cmd = self.cfg.robot.clamp(cmd);

@@ -155,9 +155,36 @@ pub struct LiveView {
     pub replies_inside: u64,
     pub replies_projected: u64,
     pub replies_expert: u64,
+    /// Replies the safety layer chose (shielded, outside the trust region,
+    /// braking).
+    pub replies_shielded: u64,
+    /// One row per robot the server answered or heard commanded.
+    pub robots: Vec<LiveRobot>,
     /// Projected / (inside + projected) over all replies so far.
     pub projection_share: Option<f64>,
     pub training: Option<LiveTraining>,
+}
+
+/// One robot on the live view.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveRobot {
+    pub robot: String,
+    /// The model it asked last ("" if it asked none).
+    pub model: String,
+    /// How its agent drove it last (policy, projected, shielded, fallback,
+    /// stop, brake), or, when its commands are not heard, the status of the
+    /// server's last reply to it.
+    pub mode: String,
+    /// Replies to it per second over the last seconds.
+    pub acts_per_s: f64,
+    /// Of its replies over the same window: the share the safety layer
+    /// chose, and the share that fell back to the expert.
+    pub shielded_share: Option<f64>,
+    /// Of the commands its agent published over the window: the share that
+    /// were fallbacks or stops.
+    pub fallback_share: Option<f64>,
+    /// Its replies so far, by status name.
+    pub replies: Vec<(String, u64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
