@@ -39,4 +39,7 @@ for expert in dwa teb; do
         "$bin/sim_worker" seeds --eval "$OUT/$name" --baseline "$expert" --paper "$expert" \
             --json "$OUT/seeds_$name.json" > "$OUT/seeds_$name.txt"
     done
+    # Each method with the layer off against on, episode by episode.
+    "$bin/sim_worker" paired --a "$OUT/shield_${expert}_off" --b "$OUT/shield_${expert}_on" \
+        --json "$OUT/paired_$expert.json" > "$OUT/paired_$expert.txt"
 done

@@ -73,7 +73,7 @@ pub const STILL: [f64; 2] = [0.02, 0.1];
 const UNPIN: &str = "the nearest safe command would not drive on, the expert's moves the robot safely: the expert's";
 
 fn norm(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
+    shield::hypot([a[0] - b[0], a[1] - b[1]])
 }
 
 impl Certifier {
@@ -186,6 +186,8 @@ impl Certifier {
         if shield.is_safe(obstacles, v0, projected.action) {
             return Ok(projected);
         }
+        obstacles.nearest_first();
+        let obstacles = &*obstacles;
         let finite = raw[0].is_finite() && raw[1].is_finite();
         let target = if finite && projected.status != ActStatus::Expert {
             raw

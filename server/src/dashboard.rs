@@ -6,9 +6,9 @@
 //! command line cannot disagree.
 
 use crate::runs::{RunRow, RunStore};
+use crate::state::RobotActs;
 use crate::state::ServerState;
 use sim_worker::eval::{MethodSummary, summarize_method};
-use crate::state::RobotActs;
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

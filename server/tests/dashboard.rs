@@ -818,7 +818,9 @@ async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
     // The per-robot counts are Prometheus's too.
     let text = st.metrics.encode();
     assert!(
-        text.contains("tether_act_replies_by_robot_total{model=\"m\",robot=\"r1\",status=\"brake\"} 3"),
+        text.contains(
+            "tether_act_replies_by_robot_total{model=\"m\",robot=\"r1\",status=\"brake\"} 3"
+        ),
         "{text}"
     );
     assert_eq!(

@@ -25,6 +25,7 @@ pub mod geometry;
 pub mod grid;
 pub mod map;
 pub mod move_base;
+pub mod paired;
 pub mod pedestrians;
 pub mod planner;
 pub mod policy;

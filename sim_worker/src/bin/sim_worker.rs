@@ -181,6 +181,20 @@ enum Cmd {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Two evaluations of the same methods on the same episodes, episode by
+    /// episode (the safety layer on against off, say): steps, proximity and
+    /// contacts with paired t-tests, reached and aborted, per method.
+    Paired {
+        /// The first evaluation directory (`eval --out`), the reference.
+        #[arg(long)]
+        a: PathBuf,
+        /// The second: every figure is a's, then b's.
+        #[arg(long)]
+        b: PathBuf,
+        /// Write the rows as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Be a worker of a server-hosted training run (`server serve --train RUN`):
     /// run episodes with the newest actor (the noisy expert before the first),
     /// send the transitions, wait when the learner says it is busy.
@@ -692,6 +706,18 @@ fn run(cli: Cli) -> Result<()> {
                 m.replans,
                 wrote.join(", ")
             );
+            Ok(())
+        }
+        Cmd::Paired { a, b, json } => {
+            let eps = sim_worker::seeds::read_evaluations(&[a.clone(), b.clone()])
+                .context("reading the evaluations")?;
+            let rows = sim_worker::paired::compare(&eps[0], &eps[1])?;
+            println!("{} -> {}", a.display(), b.display());
+            print!("{}", sim_worker::paired::format_paired(&rows));
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&rows)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
             Ok(())
         }
         Cmd::Seeds {
