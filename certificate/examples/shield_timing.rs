@@ -165,10 +165,10 @@ fn gaps(sh: &Shield, limits: &VelocityLimits) {
                 }
             }
         }
-        if let (Some(c), Some(b)) = (ours, best) {
-            if region.project(target) != c {
-                gaps.push(d(c) - b);
-            }
+        if let (Some(c), Some(b)) = (ours, best)
+            && region.project(target) != c
+        {
+            gaps.push(d(c) - b);
         }
     }
     gaps.sort_by(|a, b| a.total_cmp(b));

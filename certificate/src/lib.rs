@@ -491,8 +491,12 @@ mod tests {
             let r = c.certify(raw, e, Some(&s)).unwrap();
             prop_assert!(VelocityLimits::PAPER.contains(r.action, 0.0), "{:?}", r);
             let obs = sh.obstacles(&s, &VelocityLimits::PAPER).unwrap();
+            // Safe, or a braking (v = 0) safe but for the slack a new scan's
+            // sampling is allowed; the brake itself when nothing is.
             if r.status != ActStatus::Brake {
-                prop_assert!(sh.is_safe(&obs, v0, r.action), "{:?}", r);
+                let braking = r.action[0] == 0.0
+                    && sh.keeps(&obs, v0, r.action, shield::EMERGENCY_SLACK);
+                prop_assert!(sh.is_safe(&obs, v0, r.action) || braking, "{:?}", r);
             }
             if !matches!(r.status, ActStatus::ShieldedOutside | ActStatus::Brake) {
                 prop_assert!(r.deviation <= 1.0 + 1e-9, "{:?}", r);

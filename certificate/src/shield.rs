@@ -11,7 +11,15 @@
 //! one the simulator integrates: every `dt` each velocity component moves
 //! towards its target by at most `acc · dt` (while tracking) or `decel · dt`
 //! (while braking), and the robot then drives the exact arc of the new
-//! velocity for `dt`. The horizon ends when both components are zero.
+//! velocity for `dt`. After the period the robot brakes: v at its
+//! deceleration limit, w either braked too or held (turning on while it
+//! stops); the command is safe when either braking keeps clear. Either
+//! way the next step has a safe command, in a still world: the braking it
+//! was certified with (the stop, or braking on its turn), which the search
+//! tries first, allowing it half the floor less clearance: the new scan
+//! samples the same surfaces elsewhere, and a command the search put on the
+//! safe set's boundary may find its braking a millimetre short of it. The horizon ends when v is zero (turning in place moves
+//! nothing).
 //!
 //! While it drives each arc at speed |v|, the footprint's centre must stay
 //! at least `keep(v) = min(radius + max(floor, margin · min(1, |v| /
@@ -36,6 +44,14 @@
 //! -inf: "too close to measure" or an error) is never free space: it reads
 //! as a point at the footprint's edge along its beam, so the robot may not
 //! move towards that side at all (it may turn in place or move away).
+//!
+//! What the scan did not see is not free either: the region a scan shows
+//! free is bounded by its readings and the edges between neighbouring
+//! readings (a depth jump behind a door frame, a wall seen edge-on, the
+//! range limit). Points are put along every such edge longer than 5 cm, so
+//! the footprint must stay inside what was seen. Without them a robot
+//! turning round a corner could be certified into a wall the corner hid,
+//! and then find no safe command at the next step.
 //!
 //! # Checking one command, in closed form
 //!
@@ -215,6 +231,14 @@ pub struct Shield {
     beams: usize,
     /// Each beam's direction (cos, sin).
     directions: Vec<[f64; 2]>,
+}
+
+/// How the robot brakes after the control period: v always at its
+/// deceleration limit; w braked as well, or held until v is zero.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Braking {
+    Both,
+    TurnHeld,
 }
 
 /// One arc of the horizon, driven at speed `v` (signed), with what the
@@ -519,6 +543,11 @@ impl Shield {
     /// The horizon of command `c` from velocity `v0`: held for the period,
     /// then braked to a stop (see the module doc).
     pub fn horizon(&self, v0: [f64; 2], c: [f64; 2]) -> Horizon {
+        self.horizon_braking(v0, c, Braking::Both)
+    }
+
+    /// The horizon of command `c` from `v0`, braking as `braking` says.
+    pub fn horizon_braking(&self, v0: [f64; 2], c: [f64; 2], braking: Braking) -> Horizon {
         let dt = self.cfg.dt;
         let acc = self.body.acc;
         let dec = self.body.decel;
@@ -562,7 +591,7 @@ impl Shield {
             b[3] = b[3].max(m[1] + r);
             h.farthest = h.farthest.max(hypot(m) + r);
             let k = h.arcs.len();
-            if k % GROUP == 0 {
+            if k.is_multiple_of(GROUP) {
                 h.groups.push([
                     f64::INFINITY,
                     f64::INFINITY,
@@ -586,16 +615,18 @@ impl Shield {
             ];
             push(vel, &mut h);
         }
-        // Braking: at most this many steps bring both components to zero.
+        // Braking: at most this many steps bring both components to zero
+        // (once v is zero, turning in place moves nothing).
         let steps = (vel[0].abs() / (dec[0] * dt)).max(vel[1].abs() / (dec[1] * dt));
         for _ in 0..(steps.ceil() as usize).min(100_000) {
-            if vel == [0.0, 0.0] {
+            if vel[0] == 0.0 {
                 break;
             }
-            vel = [
-                approach(vel[0], 0.0, dec[0] * dt),
-                approach(vel[1], 0.0, dec[1] * dt),
-            ];
+            let w = match braking {
+                Braking::Both => approach(vel[1], 0.0, dec[1] * dt),
+                Braking::TurnHeld => vel[1],
+            };
+            vel = [approach(vel[0], 0.0, dec[0] * dt), w];
             if vel[0] != 0.0 {
                 push(vel, &mut h);
             }
@@ -648,33 +679,61 @@ impl Shield {
         let (ps, pc) = scan_pose[2].sin_cos();
         let moved = scan_pose != [0.0; 3];
         let beyond = far + hypot([scan_pose[0], scan_pose[1]]);
-        let max = self.range_max as f32;
+        let max = self.range_max;
         let mut nearest = f64::INFINITY;
-        for (i, &range) in ranges.iter().enumerate() {
-            let d = if range.is_nan() || range < 0.0 {
+        // A beam's reading: a distance (range_max for no return).
+        let read = |range: f32| -> f64 {
+            if range.is_nan() || range < 0.0 {
                 // Not a distance: a point at the footprint's edge.
                 r
-            } else if range >= max || range as f64 > beyond {
-                continue;
             } else {
-                range as f64
-            };
-            let [c, s] = self.directions[i];
+                (range as f64).min(max)
+            }
+        };
+        let mut add = |q: [f64; 2], out: &mut Obstacles| {
             let (p, d0) = if moved {
-                let (sx, sy) = (d * c, d * s);
                 let p = [
-                    scan_pose[0] + pc * sx - ps * sy,
-                    scan_pose[1] + ps * sx + pc * sy,
+                    scan_pose[0] + pc * q[0] - ps * q[1],
+                    scan_pose[1] + ps * q[0] + pc * q[1],
                 ];
                 (p, hypot(p))
             } else {
-                ([d * c, d * s], d)
+                (q, hypot(q))
             };
-            if d0 > far {
+            if d0 <= far {
+                out.points.push(p);
+                nearest = nearest.min(d0);
+            }
+        };
+        let n = ranges.len();
+        let point = |i: usize, d: f64| {
+            let [c, s] = self.directions[i];
+            [d * c, d * s]
+        };
+        for i in 0..n {
+            let d = read(ranges[i]);
+            if d < max && d <= beyond {
+                add(point(i, d), out);
+            }
+            // The edge to the next beam's reading, where they are far apart:
+            // a depth jump (what lies behind it was not seen) or a surface
+            // seen edge-on. Points along it close the visible region, so the
+            // footprint cannot slip into what the scan could not see.
+            let j = (i + 1) % n;
+            let dj = read(ranges[j]);
+            if d.min(dj) > beyond {
                 continue;
             }
-            out.points.push(p);
-            nearest = nearest.min(d0);
+            let (a, b) = (point(i, d), point(j, dj));
+            let gap = sub(b, a);
+            let len2 = dot(gap, gap);
+            if len2 > EDGE_STEP * EDGE_STEP {
+                let k = (len2.sqrt() / EDGE_STEP).ceil() as usize;
+                for m in 1..k {
+                    let t = m as f64 / k as f64;
+                    add([a[0] + gap[0] * t, a[1] + gap[1] * t], out);
+                }
+            }
         }
         out.nearest = nearest;
         Ok(())
@@ -682,13 +741,25 @@ impl Shield {
 
     /// Whether command `c` from velocity `v0` is safe among `obstacles`.
     pub fn is_safe(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2]) -> bool {
-        let h = self.horizon(v0, c);
-        self.horizon_is_safe(obstacles, &h)
+        self.keeps(obstacles, v0, c, 0.0)
+    }
+
+    /// [`Shield::is_safe`] with every clearance less `slack`: a braking the
+    /// search returns is safe with [`EMERGENCY_SLACK`].
+    pub fn keeps(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2], slack: f64) -> bool {
+        [Braking::Both, Braking::TurnHeld]
+            .into_iter()
+            .any(|b| self.horizon_keeps(obstacles, &self.horizon_braking(v0, c, b), slack))
     }
 
     /// Whether the footprint's centre keeps every point's clearance over `h`
     /// and the footprint stays inside the scanned disc.
     pub fn horizon_is_safe(&self, obstacles: &Obstacles, h: &Horizon) -> bool {
+        self.horizon_keeps(obstacles, h, 0.0)
+    }
+
+    /// [`Shield::horizon_is_safe`] with every clearance less `slack` (m).
+    fn horizon_keeps(&self, obstacles: &Obstacles, h: &Horizon, slack: f64) -> bool {
         if h.farthest + self.keep_out() > self.range_max {
             return false;
         }
@@ -706,7 +777,7 @@ impl Shield {
                     continue;
                 }
                 for a in &h.arcs[g * GROUP..((g + 1) * GROUP).min(h.arcs.len())] {
-                    let limit = self.keep_at(obstacles, a.v) - TOL;
+                    let limit = self.keep_at(obstacles, a.v) - slack - TOL;
                     let d = sub(*q, a.mid);
                     let far = a.reach + limit;
                     if dot(d, d) >= far * far {
@@ -740,8 +811,15 @@ impl Shield {
         //    the region's centre; each safe end bisected to the safe set's
         //    boundary nearest the projection.
         let mut found: Option<[f64; 2]> = None;
-        for end in region.rays(start) {
-            if region.contains(end) && safe(end) {
+        for (k, end) in region.rays(start, v0[1]).into_iter().enumerate() {
+            // The two brakings first, checked with the slack a new scan's
+            // sampling needs (what was certified last step must stay so).
+            let ok = if k < 2 {
+                self.keeps(obstacles, v0, end, EMERGENCY_SLACK)
+            } else {
+                safe(end)
+            };
+            if region.contains(end) && ok {
                 let c = boundary_between(end, start, &safe);
                 if found.is_none_or(|f| dist(&c) < dist(&f)) {
                     found = Some(c);
@@ -806,6 +884,16 @@ fn boundary_between(
 const REFINE: [f64; 2] = [0.04, 0.012];
 const REFINE_MOVES: usize = 2;
 
+/// How much nearer than its clearance a braking may bring the footprint
+/// (m): the last step's command was certified on another sampling of the
+/// same surfaces, whose nearest points may be a millimetre or so apart;
+/// half the floor, so no braking comes within the footprint.
+pub const EMERGENCY_SLACK: f64 = DEFAULT_FLOOR / 2.0;
+
+/// Spacing of the points put along an edge between two beams' readings
+/// (m): a footprint of 0.225 m slips at most 1.4 mm between two of them.
+const EDGE_STEP: f64 = 0.05;
+
 /// Arcs per bounding box of a horizon.
 const GROUP: usize = 4;
 
@@ -858,11 +946,19 @@ impl Region {
         }
     }
 
-    /// The ends of the search's rays from `start`: slower on the same turn,
-    /// the stop, and the centre of a ball.
-    fn rays(&self, start: [f64; 2]) -> Vec<[f64; 2]> {
+    /// The ends of the search's rays from `start`: the two emergency
+    /// manoeuvres from turn rate `w0` (the stop; braking on the turn the
+    /// robot has), slower on the same turn, and the centre of a ball. The
+    /// manoeuvres come first: when the last command was certified in a
+    /// still world, one of them is safe now (it is that command's braking),
+    /// so the search always finds a safe command then.
+    fn rays(&self, start: [f64; 2], w0: f64) -> Vec<[f64; 2]> {
         let b = self.limits();
-        let mut out = vec![b.clamp([0.0, start[1]]), b.clamp([0.0, 0.0])];
+        let mut out = vec![
+            b.clamp([0.0, 0.0]),
+            b.clamp([0.0, w0]),
+            b.clamp([0.0, start[1]]),
+        ];
         if let Region::Ball { centre, .. } = self {
             out.push(b.clamp(*centre));
         }
@@ -1249,15 +1345,19 @@ mod tests {
                     }
                 }
             }
+            // Safe, or a braking safe but for the slack.
+            let certified = |c: [f64; 2]| {
+                sh.is_safe(&obs, v0, c) || (c[0] == 0.0 && sh.keeps(&obs, v0, c, EMERGENCY_SLACK))
+            };
             match (ours, best) {
                 (Some(c), Some(b)) => {
-                    prop_assert!(sh.is_safe(&obs, v0, c));
+                    prop_assert!(certified(c));
                     prop_assert!(region.contains(c), "{:?}", c);
                     let d = hypot(sub(c, target));
                     prop_assert!(d <= b + 0.2, "ours {} from the target, the grid's best {}", d, b);
                 }
                 (Some(c), None) => {
-                    prop_assert!(sh.is_safe(&obs, v0, c) && region.contains(c));
+                    prop_assert!(certified(c) && region.contains(c));
                 }
                 (None, Some(b)) => prop_assert!(false, "the grid found a safe command {} away", b),
                 (None, None) => {}

@@ -268,7 +268,7 @@ mod tests {
     #[test]
     fn two_evaluations_are_compared_episode_by_episode() {
         let a: Vec<EpisodeMetrics> = (0..4)
-            .map(|i| ep("m", i, 100 + 10 * i, true, (i % 2) as usize))
+            .map(|i| ep("m", i, 100 + 10 * i, true, i % 2))
             .chain([ep("m", 4, 300, true, 1), ep("only_a", 0, 1, true, 0)])
             .collect();
         // B: 5 more steps on 0, 6 on 1, 7 on 2, 8 on 3; episode 4 aborted;

@@ -164,7 +164,9 @@ proptest! {
     /// Random static scenes, velocities and policy actions: whatever the
     /// certifier returns (but the brake, which is offered when nothing is
     /// safe), held for the control period and then braked as the simulated
-    /// base does, never brings the footprint into contact.
+    /// base does (everything, or v on the turn held: the layer certifies
+    /// that one of the two keeps clear), never brings the footprint into
+    /// contact.
     #[test]
     fn a_certified_command_never_touches_a_static_world(
         boxes in prop::collection::vec(
@@ -202,19 +204,34 @@ proptest! {
             .certify([raw.0, raw.1], [expert.0, expert.1], Some(&Situation::new(&ranges, v0)))
             .unwrap();
         prop_assume!(c.status != ActStatus::Brake);
-        let mut body = Robot { pose, vel: Twist::new(v0[0], v0[1]) };
+        // Held for the period, then one of the two brakings the layer
+        // certifies with: everything braked, or v braked on the turn held.
         let cmd = Twist::new(c.action[0], c.action[1]);
-        for k in 0..200 {
-            let command = if k < 10 { cmd } else { Twist::ZERO };
-            body.integrate(&robot, command, 0.05);
-            prop_assert!(
-                !touches(&scene, &people, body.pose.pos(), r),
-                "{:?} from {:?}: contact at {:?} after {} steps",
-                c, v0, body.pose, k + 1
-            );
-            if k >= 10 && body.vel == Twist::ZERO {
-                break;
+        let replay = |turn_held: bool| -> Option<(Pose2, usize)> {
+            let mut body = Robot { pose, vel: Twist::new(v0[0], v0[1]) };
+            for k in 0..200 {
+                let command = if k < 10 {
+                    cmd
+                } else if turn_held {
+                    Twist::new(0.0, body.vel.w)
+                } else {
+                    Twist::ZERO
+                };
+                body.integrate(&robot, command, 0.05);
+                if touches(&scene, &people, body.pose.pos(), r) {
+                    return Some((body.pose, k + 1));
+                }
+                if k >= 10 && body.vel.v == 0.0 {
+                    break;
+                }
             }
-        }
+            None
+        };
+        let (both, held) = (replay(false), replay(true));
+        prop_assert!(
+            both.is_none() || held.is_none(),
+            "{:?} from {:?}: contact braking both at {:?}, on the turn at {:?}",
+            c, v0, both, held
+        );
     }
 }
