@@ -36,10 +36,14 @@ fn shipped_actors_carry_their_cards() {
         if path.extension().and_then(|e| e.to_str()) != Some("onnx") {
             continue;
         }
-        // NAME = METHOD_EXPERT_seedK, as the card says.
+        // NAME = METHOD_EXPERT[_VARIANT]_seedK, as the card says (a variant:
+        // how it was trained, e.g. with the safety layer in the loop).
         let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
-        let (method_expert, _) = stem.rsplit_once("_seed").expect("METHOD_EXPERT_seedK");
-        let (method, expert) = method_expert.rsplit_once('_').unwrap();
+        let (name, _) = stem
+            .rsplit_once("_seed")
+            .expect("METHOD_EXPERT[_VARIANT]_seedK");
+        let mut parts = name.split('_');
+        let (method, expert) = (parts.next().unwrap(), parts.next().unwrap_or(""));
         let card = sim_worker::policy::OnnxPolicy::load(
             &stem,
             &path,

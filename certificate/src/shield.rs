@@ -18,32 +18,42 @@
 //! was certified with (the stop, or braking on its turn), which the search
 //! tries first, allowing it half the floor less clearance: the new scan
 //! samples the same surfaces elsewhere, and a command the search put on the
-//! safe set's boundary may find its braking a millimetre short of it. The horizon ends when v is zero (turning in place moves
-//! nothing).
+//! safe set's boundary may find its braking a millimetre short of it. The
+//! horizon ends when v is zero (turning in place moves nothing).
 //!
 //! While it drives each arc at speed |v|, the footprint's centre must stay
-//! at least `keep(v) = min(radius + max(floor, margin · min(1, |v| /
-//! margin_speed)), d0)` from every point of the scan (robot frame), `d0`
-//! being the nearest point's distance now. The margin grows with speed, as
+//! at least `keep(v, q) = min(radius + max(floor, margin · min(1, |v| /
+//! margin_speed)), d0(q))` from every point `q` of the scan (robot frame),
+//! `d0(q)` being that point's distance now. The margin grows with speed, as
 //! Nav2's collision monitor selects larger polygons at higher speeds: at
 //! rest the footprint and `floor` (what a corner between two beams can hide),
 //! the whole margin from `margin_speed` on, so a robot may creep past a door
-//! frame but not rush it. The cap `d0` is what the robot already
-//! has: it never comes nearer anything than it already is (pushed by a
-//! person, or squeezed through a door), so it may drive along a wall it is
-//! closer to than the margin, turn in place or move away, but not close in;
-//! and never nearer than its footprint, so a command found safe touches
-//! nothing in a static world. The footprint must also stay inside the disc
-//! the scan saw (`range_max`): beyond it nothing is known.
+//! frame but not rush it. The cap `d0(q)` is what the robot already
+//! has from that point: it never comes nearer anything than it already is
+//! (pushed by a person, or squeezed through a door), so it may drive along a
+//! wall it is closer to than the margin, turn in place or move away, but not
+//! close in. The cap is each point's own: a person pressing on the robot's
+//! back does not let it drive nearer the wall ahead, and every other point
+//! keeps the footprint and margin, so a command found safe touches nothing
+//! it was not already touching, in a static world. The footprint must also
+//! stay inside the disc the scan saw (`range_max`): beyond it nothing is
+//! known.
 //!
 //! # Reading a scan
 //!
 //! Ranges are read as ROS's REP 117 defines them: a finite range below
 //! `range_max` is a point; `range_max` or more (+inf included) is "no
-//! return within range". A range that is not a distance (NaN, negative,
-//! -inf: "too close to measure" or an error) is never free space: it reads
-//! as a point at the footprint's edge along its beam, so the robot may not
-//! move towards that side at all (it may turn in place or move away).
+//! return within range"; -inf is "too close to measure" and reads as a
+//! point at the footprint's edge along its beam, so the robot may not move
+//! towards that side at all (it may turn in place or move away). A range
+//! that is not a distance (NaN, negative: an invalid return) is never free
+//! space either. A run of at most [`MAX_INVALID_RUN`] of them between two
+//! readings (a dark or glancing surface, a dropped return) reads as the
+//! nearer of those two, as if the surface went on between them, the same
+//! assumption the edges below make about neighbouring beams; a longer run
+//! (a blinded sensor, a sector the scan did not cover) reads at the
+//! footprint's edge. Without that, one invalid beam ahead, which a real
+//! LiDAR returns every few scans, would stop the robot for good.
 //!
 //! What the scan did not see is not free either: the region a scan shows
 //! free is bounded by its readings and the edges between neighbouring
@@ -352,11 +362,13 @@ impl Horizon {
 }
 
 /// The points a scan returned, in the robot's frame now, and the nearest's
-/// distance (the cap on the clearance kept).
+/// distance.
 #[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     points: Vec<[f64; 2]>,
     nearest: f64,
+    /// Each beam's reading (m), reused between scans.
+    readings: Vec<f64>,
 }
 
 impl Obstacles {
@@ -504,11 +516,17 @@ impl Shield {
         self.body.radius + self.cfg.margin
     }
 
-    /// The clearance kept while driving at speed `v` among `obstacles`.
-    pub fn keep_at(&self, obstacles: &Obstacles, v: f64) -> f64 {
+    /// The clearance kept from a point while driving at speed `v`, before the
+    /// point's own cap (its distance now: [`Shield::keep_from`]).
+    pub fn keep_at(&self, v: f64) -> f64 {
         let scale = (v.abs() / self.cfg.margin_speed).min(1.0);
         let margin = (self.cfg.margin * scale).max(self.cfg.floor);
-        (self.body.radius + margin).min(obstacles.nearest)
+        self.body.radius + margin
+    }
+
+    /// The clearance kept from point `q` (robot frame now) at speed `v`.
+    pub fn keep_from(&self, v: f64, q: [f64; 2]) -> f64 {
+        self.keep_at(v).min(hypot(q))
     }
 
     /// Arcs the command is held for.
@@ -681,15 +699,8 @@ impl Shield {
         let beyond = far + hypot([scan_pose[0], scan_pose[1]]);
         let max = self.range_max;
         let mut nearest = f64::INFINITY;
-        // A beam's reading: a distance (range_max for no return).
-        let read = |range: f32| -> f64 {
-            if range.is_nan() || range < 0.0 {
-                // Not a distance: a point at the footprint's edge.
-                r
-            } else {
-                (range as f64).min(max)
-            }
-        };
+        read_ranges(ranges, r, max, &mut out.readings);
+        let readings = std::mem::take(&mut out.readings);
         let mut add = |q: [f64; 2], out: &mut Obstacles| {
             let (p, d0) = if moved {
                 let p = [
@@ -711,7 +722,7 @@ impl Shield {
             [d * c, d * s]
         };
         for i in 0..n {
-            let d = read(ranges[i]);
+            let d = readings[i];
             if d < max && d <= beyond {
                 add(point(i, d), out);
             }
@@ -720,7 +731,7 @@ impl Shield {
             // seen edge-on. Points along it close the visible region, so the
             // footprint cannot slip into what the scan could not see.
             let j = (i + 1) % n;
-            let dj = read(ranges[j]);
+            let dj = readings[j];
             if d.min(dj) > beyond {
                 continue;
             }
@@ -735,6 +746,7 @@ impl Shield {
                 }
             }
         }
+        out.readings = readings;
         out.nearest = nearest;
         Ok(())
     }
@@ -764,7 +776,7 @@ impl Shield {
             return false;
         }
         // The largest clearance any arc keeps bounds the boxes' tests.
-        let need = self.keep_at(obstacles, self.cfg.margin_speed);
+        let need = self.keep_at(self.cfg.margin_speed);
         let out = |b: &[f64; 4], q: &[f64; 2]| {
             q[0] < b[0] - need || q[0] > b[2] + need || q[1] < b[1] - need || q[1] > b[3] + need
         };
@@ -772,12 +784,17 @@ impl Shield {
             if out(&h.bounds, q) {
                 continue;
             }
+            // The point's own cap: its distance now, when nearer than the
+            // footprint and margin (squared, so the root is taken only then).
+            let d02 = dot(*q, *q);
             for (g, group) in h.groups.iter().enumerate() {
                 if out(group, q) {
                     continue;
                 }
                 for a in &h.arcs[g * GROUP..((g + 1) * GROUP).min(h.arcs.len())] {
-                    let limit = self.keep_at(obstacles, a.v) - slack - TOL;
+                    let kv = self.keep_at(a.v);
+                    let keep = if d02 < kv * kv { d02.sqrt() } else { kv };
+                    let limit = keep - slack - TOL;
                     let d = sub(*q, a.mid);
                     let far = a.reach + limit;
                     if dot(d, d) >= far * far {
@@ -893,6 +910,56 @@ pub const EMERGENCY_SLACK: f64 = DEFAULT_FLOOR / 2.0;
 /// Spacing of the points put along an edge between two beams' readings
 /// (m): a footprint of 0.225 m slips at most 1.4 mm between two of them.
 const EDGE_STEP: f64 = 0.05;
+
+/// The longest run of invalid returns (NaN, negative) read as the nearer of
+/// the readings around it (beams; 1.5° at 720): longer runs read at the
+/// footprint's edge.
+pub const MAX_INVALID_RUN: usize = 3;
+
+/// Every beam's reading into `out` (m, at most `range_max`): REP 117's
+/// meanings, and invalid returns as the module doc says.
+fn read_ranges(ranges: &[f32], radius: f64, range_max: f64, out: &mut Vec<f64>) {
+    let invalid = |x: f32| x.is_nan() || (x < 0.0 && x != f32::NEG_INFINITY);
+    out.clear();
+    out.extend(ranges.iter().map(|&x| {
+        if x == f32::NEG_INFINITY {
+            radius
+        } else if invalid(x) {
+            f64::NAN
+        } else {
+            (x as f64).min(range_max)
+        }
+    }));
+    let n = out.len();
+    if out.iter().all(|d| d.is_nan()) {
+        out.iter_mut().for_each(|d| *d = radius);
+        return;
+    }
+    // Each run of invalid beams (the scan wraps round), from a valid one.
+    let start = (0..n).find(|&i| !out[i].is_nan()).expect("a valid beam");
+    let mut k = 1;
+    while k <= n {
+        let i = (start + k) % n;
+        if !out[i].is_nan() {
+            k += 1;
+            continue;
+        }
+        let run = (k..n)
+            .take_while(|&m| out[(start + m) % n].is_nan())
+            .count();
+        let before = out[(start + k - 1) % n];
+        let after = out[(start + k + run) % n];
+        let d = if run <= MAX_INVALID_RUN {
+            before.min(after)
+        } else {
+            radius
+        };
+        for m in k..k + run {
+            out[(start + m) % n] = d;
+        }
+        k += run;
+    }
+}
 
 /// Arcs per bounding box of a horizon.
 const GROUP: usize = 4;
@@ -1074,6 +1141,36 @@ mod tests {
     }
 
     #[test]
+    fn a_person_pressing_on_the_back_does_not_let_the_robot_into_the_wall_ahead() {
+        let sh = shield();
+        // A wall 0.4 m ahead, and a person's side 0.15 m behind the robot's
+        // centre: inside the footprint, pressing on it.
+        let pressed = scan(
+            &[([0.4, -3.0], [0.4, 3.0]), ([-0.15, -0.2], [-0.15, 0.2])],
+            &[],
+        );
+        let obs = sh
+            .obstacles(&Situation::new(&pressed, [0.0, 0.0]), &limits())
+            .unwrap();
+        assert!(obs.nearest() < 0.16, "{}", obs.nearest());
+        // 0.5 m/s for 0.5 s, then braked, would put the centre about 0.15 m
+        // from the wall: the footprint in it. Only the person's own
+        // clearance is what it is now.
+        assert!(
+            !safe(&sh, &pressed, [0.0, 0.0], [0.5, 0.0]),
+            "into the wall"
+        );
+        assert!(
+            safe(&sh, &pressed, [0.0, 0.0], [0.05, 0.0]),
+            "away from the person, short of the wall"
+        );
+        assert!(
+            !safe(&sh, &pressed, [0.0, 0.0], [-0.1, 0.0]),
+            "into the person"
+        );
+    }
+
+    #[test]
     fn a_corridor_the_robot_fits_is_safe_at_full_speed() {
         let sh = shield();
         for width in [1.8, 1.4, 0.9] {
@@ -1135,20 +1232,47 @@ mod tests {
         let mut inf = free.clone();
         inf.iter_mut().for_each(|r| *r = f32::INFINITY);
         assert!(safe(&sh, &inf, [0.5, 0.0], [1.0, 0.0]), "+inf is no return");
-        // Beam 360 points straight ahead.
-        for bad in [f32::NAN, -1.0, f32::NEG_INFINITY] {
+        // Beam 360 points straight ahead. -inf (too close to measure) and a
+        // run of invalid returns longer than MAX_INVALID_RUN block it.
+        let ahead = BEAMS / 2;
+        let blocked = |bad: f32, run: usize| {
             let mut s = free.clone();
-            s[BEAMS / 2] = bad;
-            assert!(!safe(&sh, &s, [0.0, 0.0], [0.5, 0.0]), "{bad} ahead");
-            assert!(
-                safe(&sh, &s, [0.0, 0.0], [-0.2, 0.0]),
-                "{bad}: backing away"
-            );
-            assert!(
-                safe(&sh, &s, [0.0, 0.0], [0.0, 1.0]),
-                "{bad}: turning in place"
-            );
+            s[ahead - run / 2..ahead - run / 2 + run].fill(bad);
+            s
+        };
+        for s in [
+            blocked(f32::NEG_INFINITY, 1),
+            blocked(f32::NAN, MAX_INVALID_RUN + 1),
+            blocked(-1.0, MAX_INVALID_RUN + 1),
+        ] {
+            assert!(!safe(&sh, &s, [0.0, 0.0], [0.5, 0.0]), "ahead blocked");
+            assert!(safe(&sh, &s, [0.0, 0.0], [-0.2, 0.0]), "backing away");
+            assert!(safe(&sh, &s, [0.0, 0.0], [0.0, 1.0]), "turning in place");
         }
+        // A short run of invalid returns reads as the nearer reading around
+        // it: free among free beams, a wall within a wall.
+        for bad in [f32::NAN, -1.0] {
+            let s = blocked(bad, MAX_INVALID_RUN);
+            assert!(safe(&sh, &s, [0.0, 0.0], [0.5, 0.0]), "{bad} among free");
+            let mut wall = vec![0.4f32; BEAMS];
+            wall[ahead - 1..ahead + 2].fill(bad);
+            let mut at = Obstacles::default();
+            read_ranges(&wall, 0.22, RANGE_MAX, &mut at.readings);
+            assert!(at.readings.iter().all(|&d| d == 0.4f32 as f64), "{bad}");
+        }
+        // Every beam invalid: nothing is known, so nothing but turning.
+        let blind = vec![f32::NAN; BEAMS];
+        assert!(!safe(&sh, &blind, [0.0, 0.0], [0.2, 0.0]));
+        assert!(!safe(&sh, &blind, [0.0, 0.0], [-0.2, 0.0]));
+        assert!(safe(&sh, &blind, [0.0, 0.0], [0.0, 1.0]));
+        // A run across the scan's seam is one run.
+        let mut seam = free.clone();
+        seam[0] = f32::NAN;
+        seam[BEAMS - 1] = f32::NAN;
+        let mut at = Obstacles::default();
+        read_ranges(&seam, 0.22, RANGE_MAX, &mut at.readings);
+        assert_eq!(at.readings[0], RANGE_MAX);
+        assert_eq!(at.readings[BEAMS - 1], RANGE_MAX);
     }
 
     #[test]
@@ -1293,7 +1417,7 @@ mod tests {
                 let line = Polyline::new(pts, None);
                 for q in &obs.points {
                     let d = line.distance_to_point(&Pose::IDENTITY, Vector::new(q[0], q[1]), true);
-                    worst = worst.min(d - sh.keep_at(&obs, a.v));
+                    worst = worst.min(d - sh.keep_from(a.v, *q));
                 }
             }
             let ours = sh.horizon_is_safe(&obs, &h);

@@ -26,7 +26,8 @@
 //!   own check agrees: the command is safe (or is the stop) and the expert's
 //!   is not (`finish_step`);
 //! - the scan the check reads is the newest as received: a beam that is not a
-//!   distance (NaN) reads as blocked, never as free space;
+//!   distance (NaN) is never free space (a lone one reads as the readings
+//!   around it, a run of them as blocked: [`certificate::shield`]);
 //! - an expert command that is not finite stops the robot: there is no trust
 //!   region without its centre (`begin_step`);
 //! - a scan, odometry or waypoint older than `stale_after` (or never received)
@@ -793,13 +794,17 @@ mod tests {
     /// An agent whose newest scan shows a wall `d` m straight ahead (beam 2
     /// of the test layout's 4), its robot moving at `v` m/s.
     fn facing_a_wall(d: f32, v: f64) -> Agent {
+        situated(vec![3.5, 3.5, d, 3.5], v)
+    }
+
+    fn situated(ranges: Vec<f32>, v: f64) -> Agent {
         let mut a = Agent::new(cfg());
         a.on_scan(
             Scan {
                 seq: 1,
                 stamp_us: 0,
                 range_max: 3.5,
-                ranges: vec![3.5, 3.5, d, 3.5],
+                ranges,
             },
             ms(0),
         )
@@ -895,9 +900,10 @@ mod tests {
     }
 
     #[test]
-    fn a_beam_that_is_not_a_distance_blocks_its_direction() {
-        let mut a = facing_a_wall(f32::NAN, 0.0);
-        // The window reads it as no return, as the observation layout says.
+    fn a_beam_that_is_not_a_distance_is_never_free_space() {
+        // A lone NaN among a wall's readings reads as the wall; the window
+        // reads it as no return, as the observation layout says.
+        let mut a = situated(vec![3.5, 0.3, f32::NAN, 0.3], 0.0);
         let o = a.observation().unwrap();
         assert_eq!(o[2], 3.5);
         let e = expert(6);
@@ -905,7 +911,21 @@ mod tests {
         let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
         assert!(
             matches!(t.source, CommandSource::Shielded | CommandSource::Brake),
-            "NaN ahead is not free space: {t:?}"
+            "NaN within a wall is not free space: {t:?}"
         );
+        // Among free beams it reads as them (a dropped return): the expert.
+        let mut a = situated(vec![3.5, 3.5, f32::NAN, 3.5], 0.0);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert_eq!(t.source, CommandSource::Fallback, "{t:?}");
+        // A blind scan blocks every direction.
+        let mut a = situated(vec![f32::NAN; 4], 0.0);
+        let req = a.begin_step(&e, ms(1)).unwrap();
+        let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
+        assert!(
+            matches!(t.source, CommandSource::Shielded | CommandSource::Brake),
+            "a blind scan is not free space: {t:?}"
+        );
+        assert!(t.v.abs() < 1e-9, "{t:?}");
     }
 }

@@ -574,9 +574,20 @@ fn a_policy_pushing_into_a_wall_is_braked_by_the_safety_layer() {
         out
     };
     let on = ask_with(&[], "push-on");
-    assert_eq!(on[0].status, ActStatus::Brake, "{:?}", on[0]);
-    assert_eq!(on[0].certified, [0.0, 0.0]);
-    assert!(on[0].reason.contains("braking"), "{}", on[0].reason);
+    // The stop is safe from 0.5 m/s with 0.08 m to spare: the layer serves
+    // the safe command nearest the actor's push, a crawl that brakes (or the
+    // stop itself, when nothing nearer is safe).
+    assert!(
+        matches!(on[0].status, ActStatus::Shielded | ActStatus::Brake),
+        "{:?}",
+        on[0]
+    );
+    assert!(
+        (0.0..=0.02).contains(&on[0].certified[0]) && on[0].certified[1] == 0.0,
+        "a braking command: {:?}",
+        on[0]
+    );
+    assert!(on[0].reason.contains("off the scan"), "{}", on[0].reason);
     assert!(on[0].raw[0] > 1.9, "the actor pushed: {:?}", on[0].raw);
     assert_eq!(on[1].status, ActStatus::Projected, "{:?}", on[1]);
     assert_eq!(on[1].certified, [1.0, 0.0]);

@@ -8,8 +8,10 @@
 //!   (REP 117: nothing in range), written as the observation's `range_max`.
 //!   NaN, -inf or below `range_min` is not a distance (an error, or too close
 //!   to measure): a model beam with only such returns is NaN, which the
-//!   observation reads as no return and the safety layer as blocked
-//!   ([`certificate::shield`]), never as free space.
+//!   observation reads as no return and the safety layer never as free
+//!   space: a run of a few such beams as the nearer reading around it, a
+//!   longer run as blocked ([`certificate::shield`]; an object too close to
+//!   measure covers many beams at that distance).
 //! - Each source beam falls in the model beam nearest its direction; a model
 //!   beam with several takes the nearest obstacle (the conservative choice for
 //!   a denser scanner).
