@@ -450,6 +450,20 @@ pub fn distance_to_arc(
 }
 
 impl Shield {
+    /// The safety layer `config` asks for (None: off), for `body` commanded
+    /// every `period` s, over scans of `layout`: how the server and the
+    /// robot agent build theirs from their settings.
+    pub fn from_settings(
+        config: Option<ShieldConfig>,
+        body: RobotBody,
+        period: f64,
+        layout: &protocol::ObservationLayout,
+    ) -> Result<Option<Shield>, ShieldError> {
+        config
+            .map(|c| Shield::new(body, c, period, layout.beams, layout.range_max as f64))
+            .transpose()
+    }
+
     /// The safety layer of `body`, holding each command for `period`, over
     /// scans of `beams` ranges up to `range_max`.
     pub fn new(

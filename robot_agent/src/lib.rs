@@ -103,17 +103,7 @@ impl AgentConfig {
 
     /// The safety layer these settings make (None: off).
     pub fn make_shield(&self) -> Result<Option<Shield>, certificate::ShieldError> {
-        self.shield
-            .map(|c| {
-                Shield::new(
-                    self.body,
-                    c,
-                    self.control_period,
-                    self.layout.beams,
-                    self.layout.range_max as f64,
-                )
-            })
-            .transpose()
+        Shield::from_settings(self.shield, self.body, self.control_period, &self.layout)
     }
 }
 

@@ -84,17 +84,7 @@ impl ServeConfig {
 
     /// The safety layer these settings ask for, over the models' scans.
     pub fn make_shield(&self) -> Result<Option<Shield>, certificate::ShieldError> {
-        self.shield
-            .map(|c| {
-                Shield::new(
-                    self.body,
-                    c,
-                    self.control_period,
-                    self.layout.beams,
-                    self.layout.range_max as f64,
-                )
-            })
-            .transpose()
+        Shield::from_settings(self.shield, self.body, self.control_period, &self.layout)
     }
 }
 
