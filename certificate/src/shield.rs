@@ -259,7 +259,12 @@ pub enum Braking {
 struct Arc {
     p0: [f64; 2],
     p1: [f64; 2],
+    /// Its speed: the tests' replay derives the clearance from it anew.
+    #[cfg_attr(not(test), allow(dead_code))]
     v: f64,
+    /// The clearance kept from a point while driving it ([`Shield::keep_at`]
+    /// of `v`, before the point's own cap): set by the horizon.
+    keep: f64,
     /// The turn of the radial vector from `p0` to `p1` (rad, signed).
     turn: f64,
     turning: bool,
@@ -289,6 +294,7 @@ impl Arc {
             p0,
             p1,
             v,
+            keep: 0.0,
             turn,
             turning,
             centre,
@@ -361,12 +367,10 @@ impl Horizon {
     }
 }
 
-/// The points a scan returned, in the robot's frame now, and the nearest's
-/// distance.
+/// The points a scan returned, in the robot's frame now.
 #[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     points: Vec<[f64; 2]>,
-    nearest: f64,
     /// Each beam's reading (m), reused between scans.
     readings: Vec<f64>,
 }
@@ -392,7 +396,10 @@ impl Obstacles {
 
     /// The nearest point's distance now (m; infinite without a point).
     pub fn nearest(&self) -> f64 {
-        self.nearest
+        self.points
+            .iter()
+            .map(|q| hypot(*q))
+            .fold(f64::INFINITY, f64::min)
     }
 }
 
@@ -614,13 +621,18 @@ impl Shield {
             } else {
                 ([p[0] + v * dir[0] * dt, p[1] + v * dir[1] * dt], dir)
             };
-            let arc = Arc::new(p, dir, v, w, dt, p1);
+            let arc = Arc {
+                keep: self.keep_at(v),
+                ..Arc::new(p, dir, v, w, dt, p1)
+            };
             let (m, r) = (arc.mid, arc.reach);
-            let b = &mut h.bounds;
-            b[0] = b[0].min(m[0] - r);
-            b[1] = b[1].min(m[1] - r);
-            b[2] = b[2].max(m[0] + r);
-            b[3] = b[3].max(m[1] + r);
+            let grow = |b: &mut [f64; 4]| {
+                b[0] = b[0].min(m[0] - r);
+                b[1] = b[1].min(m[1] - r);
+                b[2] = b[2].max(m[0] + r);
+                b[3] = b[3].max(m[1] + r);
+            };
+            grow(&mut h.bounds);
             h.farthest = h.farthest.max(hypot(m) + r);
             let k = h.arcs.len();
             if k.is_multiple_of(GROUP) {
@@ -631,11 +643,7 @@ impl Shield {
                     f64::NEG_INFINITY,
                 ]);
             }
-            let g = h.groups.last_mut().expect("a group");
-            g[0] = g[0].min(m[0] - r);
-            g[1] = g[1].min(m[1] - r);
-            g[2] = g[2].max(m[0] + r);
-            g[3] = g[3].max(m[1] + r);
+            grow(h.groups.last_mut().expect("a group"));
             h.arcs.push(arc);
             p = p1;
             dir = dir1;
@@ -712,22 +720,19 @@ impl Shield {
         let moved = scan_pose != [0.0; 3];
         let beyond = far + hypot([scan_pose[0], scan_pose[1]]);
         let max = self.range_max;
-        let mut nearest = f64::INFINITY;
         read_ranges(ranges, r, max, &mut out.readings);
         let readings = std::mem::take(&mut out.readings);
-        let mut add = |q: [f64; 2], out: &mut Obstacles| {
-            let (p, d0) = if moved {
-                let p = [
+        let add = |q: [f64; 2], out: &mut Obstacles| {
+            let p = if moved {
+                [
                     scan_pose[0] + pc * q[0] - ps * q[1],
                     scan_pose[1] + ps * q[0] + pc * q[1],
-                ];
-                (p, hypot(p))
+                ]
             } else {
-                (q, hypot(q))
+                q
             };
-            if d0 <= far {
+            if hypot(p) <= far {
                 out.points.push(p);
-                nearest = nearest.min(d0);
             }
         };
         let n = ranges.len();
@@ -761,7 +766,6 @@ impl Shield {
             }
         }
         out.readings = readings;
-        out.nearest = nearest;
         Ok(())
     }
 
@@ -806,8 +810,11 @@ impl Shield {
                     continue;
                 }
                 for a in &h.arcs[g * GROUP..((g + 1) * GROUP).min(h.arcs.len())] {
-                    let kv = self.keep_at(a.v);
-                    let keep = if d02 < kv * kv { d02.sqrt() } else { kv };
+                    let keep = if d02 < a.keep * a.keep {
+                        d02.sqrt()
+                    } else {
+                        a.keep
+                    };
                     let limit = keep - slack - TOL;
                     let d = sub(*q, a.mid);
                     let far = a.reach + limit;
@@ -934,23 +941,28 @@ pub const MAX_INVALID_RUN: usize = 3;
 /// meanings, and invalid returns as the module doc says.
 fn read_ranges(ranges: &[f32], radius: f64, range_max: f64, out: &mut Vec<f64>) {
     let invalid = |x: f32| x.is_nan() || (x < 0.0 && x != f32::NEG_INFINITY);
+    let mut any_invalid = false;
     out.clear();
     out.extend(ranges.iter().map(|&x| {
         if x == f32::NEG_INFINITY {
             radius
         } else if invalid(x) {
+            any_invalid = true;
             f64::NAN
         } else {
             (x as f64).min(range_max)
         }
     }));
-    let n = out.len();
-    if out.iter().all(|d| d.is_nan()) {
-        out.iter_mut().for_each(|d| *d = radius);
+    if !any_invalid {
         return;
     }
+    let n = out.len();
     // Each run of invalid beams (the scan wraps round), from a valid one.
-    let start = (0..n).find(|&i| !out[i].is_nan()).expect("a valid beam");
+    let Some(start) = (0..n).find(|&i| !out[i].is_nan()) else {
+        // Nothing valid: nothing is known.
+        out.iter_mut().for_each(|d| *d = radius);
+        return;
+    };
     let mut k = 1;
     while k <= n {
         let i = (start + k) % n;

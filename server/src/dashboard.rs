@@ -326,9 +326,11 @@ impl RunSource for DashboardSource {
             replies_inside: inside,
             replies_projected: projected,
             replies_expert: expert,
-            replies_shielded: m.replies("shielded")
-                + m.replies("shielded_outside")
-                + m.replies("brake"),
+            replies_shielded: protocol::ActStatus::ALL
+                .iter()
+                .filter(|s| s.is_shield())
+                .map(|s| m.replies(s.name()))
+                .sum(),
             robots,
             projection_share: (inside + projected > 0)
                 .then(|| projected as f64 / (inside + projected) as f64),
@@ -366,12 +368,14 @@ fn live_robots(
     now.iter()
         .map(|(name, r)| {
             let before = old.and_then(|o| o.get(name)).cloned().unwrap_or_default();
-            let d_replies: Vec<u64> = (0..6)
-                .map(|i| r.counts[i].saturating_sub(before.counts[i]))
-                .collect();
-            let d_commands: Vec<u64> = (0..7)
-                .map(|i| r.commands[i].saturating_sub(before.commands[i]))
-                .collect();
+            let since = |now: &[u64], then: &[u64]| -> Vec<u64> {
+                now.iter()
+                    .zip(then)
+                    .map(|(a, b)| a.saturating_sub(*b))
+                    .collect()
+            };
+            let d_replies = since(&r.counts, &before.counts);
+            let d_commands = since(&r.commands, &before.commands);
             let share = |part: u64, all: u64| (all > 0).then(|| part as f64 / all as f64);
             let replies: u64 = d_replies.iter().sum();
             let shielded: u64 = protocol::ActStatus::ALL

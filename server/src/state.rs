@@ -262,7 +262,7 @@ pub struct RobotActs {
     /// The status of the newest reply.
     pub last: &'static str,
     /// Replies by status, in [`protocol::ActStatus::ALL`]'s order.
-    pub counts: [u64; 6],
+    pub counts: [u64; protocol::ActStatus::ALL.len()],
     /// How the robot's agent last drove it (its cmd_vel's source), when the
     /// server hears its commands.
     pub mode: Option<&'static str>,

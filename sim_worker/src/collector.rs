@@ -398,16 +398,17 @@ impl Collector {
                     phase,
                     &mut self.noise,
                 )?;
-                let r = match self
-                    .world
-                    .step_beside(robot.clamp(action.command), a_e.cmd, a_e.ok)
-                {
-                    Ok(r) => r,
-                    Err(err) => {
-                        tracing::warn!("training episode {seed}: {err}; starting a new one");
-                        continue 'episodes;
-                    }
-                };
+                let r =
+                    match self
+                        .world
+                        .step_beside(robot.clamp(action.command), Some(a_e.cmd), a_e.ok)
+                    {
+                        Ok(r) => r,
+                        Err(err) => {
+                            tracing::warn!("training episode {seed}: {err}; starting a new one");
+                            continue 'episodes;
+                        }
+                    };
                 step += 1;
                 report.steps += 1;
                 collisions += r.collision as usize;

@@ -146,6 +146,39 @@ impl ContactCounts {
 }
 
 impl EpisodeMetrics {
+    /// A reached episode of `steps` steps with every other figure zero and
+    /// every optional one absent: the tests' starting point.
+    #[cfg(test)]
+    pub(crate) fn blank(method: &str, episode: usize, steps: usize) -> EpisodeMetrics {
+        EpisodeMetrics {
+            method: method.into(),
+            episode,
+            seed: 0,
+            name: String::new(),
+            outcome: Outcome::ReachedGoal,
+            steps,
+            proximity_pct: 0.0,
+            stuck_steps: 0,
+            stuck_pct: 0.0,
+            proximity_clearance_pct: None,
+            stuck_clearance_pct: None,
+            rmse: 0.0,
+            collisions: 0,
+            replans: 0,
+            episode_return: 0.0,
+            path_length: 0.0,
+            contacts_walker: None,
+            contacts_wheelchair: None,
+            contacts_static: None,
+            at_fault_contacts: None,
+            at_fault_people: None,
+            shield_commands: None,
+            shield_shielded: None,
+            shield_brakes: None,
+            shield_steps: None,
+        }
+    }
+
     /// The episode's contacts by kind and fault, if its record has them.
     pub fn contacts(&self) -> Option<ContactCounts> {
         Some(ContactCounts {
@@ -297,10 +330,7 @@ pub fn run_episode(
                 let cmd = controller.act(world, &obs, expert.map_or(Twist::ZERO, |e| e.cmd));
                 // The expert move_base supervises: the reference planner.
                 let valid = expert.is_none_or(|e| e.ok);
-                match expert {
-                    Some(e) => world.step_beside(cmd, e.cmd, valid)?,
-                    None => world.step_reporting(cmd, valid)?,
-                }
+                world.step_beside(cmd, expert.map(|e| e.cmd), valid)?
             }
         };
         let cmd = r.command;
@@ -580,17 +610,19 @@ pub struct ShieldSummary {
 
 impl ShieldSummary {
     /// Over episodes that all ran with the safety layer (None otherwise).
-    pub fn of(run: &[EpisodeMetrics]) -> Option<ShieldSummary> {
-        if run.is_empty() {
-            return None;
-        }
+    pub fn of<'a>(run: impl IntoIterator<Item = &'a EpisodeMetrics>) -> Option<ShieldSummary> {
         let (mut commands, mut shielded, mut brakes, mut steps, mut all_steps) = (0, 0, 0, 0, 0);
+        let mut any = false;
         for e in run {
+            any = true;
             commands += e.shield_commands?;
             shielded += e.shield_shielded?;
             brakes += e.shield_brakes?;
             steps += e.shield_steps?;
             all_steps += e.steps;
+        }
+        if !any {
+            return None;
         }
         let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
         Some(ShieldSummary {

@@ -135,9 +135,6 @@ pub fn compare(a: &[EpisodeMetrics], b: &[EpisodeMetrics]) -> Result<Vec<PairedR
         let count = |eps: &[&EpisodeMetrics], f: &dyn Fn(&EpisodeMetrics) -> bool| {
             eps.iter().filter(|e| f(e)).count()
         };
-        let owned = |eps: &[&EpisodeMetrics]| -> Vec<EpisodeMetrics> {
-            eps.iter().map(|e| (*e).clone()).collect()
-        };
         rows.push(PairedRow {
             method: method.to_string(),
             episodes: ea.len(),
@@ -159,7 +156,10 @@ pub fn compare(a: &[EpisodeMetrics], b: &[EpisodeMetrics]) -> Result<Vec<PairedR
                 .zip(eb.iter())
                 .filter(|(x, y)| x.outcome != y.outcome)
                 .count(),
-            shield: (ShieldSummary::of(&owned(ea)), ShieldSummary::of(&owned(eb))),
+            shield: (
+                ShieldSummary::of(ea.iter().copied()),
+                ShieldSummary::of(eb.iter().copied()),
+            ),
         });
     }
     Ok(rows)
@@ -225,35 +225,16 @@ mod tests {
         static_contacts: usize,
     ) -> EpisodeMetrics {
         let mut e = EpisodeMetrics {
-            method: method.into(),
-            episode: i,
             seed: 10 + i as u64,
-            name: String::new(),
             outcome: if reached {
                 Outcome::ReachedGoal
             } else {
                 Outcome::AbortedNoPlan
             },
-            steps,
             proximity_pct: 10.0 + i as f64,
-            stuck_steps: 0,
-            stuck_pct: 0.0,
-            proximity_clearance_pct: None,
-            stuck_clearance_pct: None,
-            rmse: 0.0,
             collisions: static_contacts,
-            replans: 0,
-            episode_return: 0.0,
             path_length: 20.0,
-            contacts_walker: None,
-            contacts_wheelchair: None,
-            contacts_static: None,
-            at_fault_contacts: None,
-            at_fault_people: None,
-            shield_commands: None,
-            shield_shielded: None,
-            shield_brakes: None,
-            shield_steps: None,
+            ..EpisodeMetrics::blank(method, i, steps)
         };
         e.set_contacts(Some(ContactCounts {
             static_scene: static_contacts,

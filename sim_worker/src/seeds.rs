@@ -298,7 +298,7 @@ fn row(
             .collect(),
         rmse: over_seeds(&per(|e| Some(e.rmse))),
         contacts: eps.iter().map(|r| ContactSummary::of(r)).collect(),
-        shield: eps.iter().map(|r| ShieldSummary::of(r)).collect(),
+        shield: eps.iter().map(|r| ShieldSummary::of(r.iter())).collect(),
     }
 }
 
@@ -563,8 +563,6 @@ mod tests {
 
     fn ep(method: &str, i: usize, steps: usize, reached: bool, prox: f64) -> EpisodeMetrics {
         EpisodeMetrics {
-            method: method.into(),
-            episode: i,
             seed: 1,
             name: format!("ep{i}"),
             outcome: if reached {
@@ -572,26 +570,11 @@ mod tests {
             } else {
                 Outcome::AbortedNoPlan
             },
-            steps,
             proximity_pct: prox,
             stuck_steps: steps / 10,
             stuck_pct: 10.0,
-            proximity_clearance_pct: None,
-            stuck_clearance_pct: None,
-            contacts_walker: None,
-            contacts_wheelchair: None,
-            contacts_static: None,
-            at_fault_contacts: None,
-            at_fault_people: None,
-            shield_commands: None,
-            shield_shielded: None,
-            shield_brakes: None,
-            shield_steps: None,
             rmse: 0.1 * i as f64,
-            collisions: 0,
-            replans: 0,
-            episode_return: 0.0,
-            path_length: 0.0,
+            ..EpisodeMetrics::blank(method, i, steps)
         }
     }
 

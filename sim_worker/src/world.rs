@@ -964,25 +964,21 @@ impl World {
         cmd: Twist,
         expert_valid: bool,
     ) -> Result<StepResult, SimError> {
-        self.step_with(Driver::Command {
-            cmd,
-            expert_valid,
-            expert: None,
-        })
+        self.step_beside(cmd, None, expert_valid)
     }
 
-    /// [`World::step_reporting`] with the expert's command in this state,
-    /// for the safety layer.
+    /// [`World::step_reporting`] with the expert's command in this state
+    /// when it is known, for the safety layer.
     pub fn step_beside(
         &mut self,
         cmd: Twist,
-        expert: Twist,
+        expert: Option<Twist>,
         expert_valid: bool,
     ) -> Result<StepResult, SimError> {
         self.step_with(Driver::Command {
             cmd,
             expert_valid,
-            expert: Some(expert),
+            expert,
         })
     }
 
@@ -1024,10 +1020,14 @@ impl World {
         let mut shield = ShieldCounts::default();
         let mut since_costmap = 0.0;
         for tick in 0..ticks {
-            let (cmd, valid) = match &mut driver {
+            // The command, whether the expert had a valid one, and the
+            // expert's command beside a policy's (the safety layer's way out).
+            let (cmd, valid, expert) = match &mut driver {
                 Driver::Command {
-                    cmd, expert_valid, ..
-                } => (*cmd, *expert_valid),
+                    cmd,
+                    expert_valid,
+                    expert,
+                } => (*cmd, *expert_valid, *expert),
                 Driver::Planner(planner) => {
                     if tick > 0 {
                         // The local costmap at its own update rate, the
@@ -1040,7 +1040,7 @@ impl World {
                     }
                     if gave_up.is_some() {
                         // Aborted: move_base publishes zero velocity.
-                        (Twist::ZERO, false)
+                        (Twist::ZERO, false, None)
                     } else {
                         let out = self.expert_at(&mut **planner, tick_period);
                         if !out.cmd.is_finite() {
@@ -1049,15 +1049,11 @@ impl World {
                                 w: out.cmd.w,
                             });
                         }
-                        (out.cmd, out.ok)
+                        (out.cmd, out.ok, None)
                     }
                 }
             };
             requested.get_or_insert(cmd);
-            let expert = match &driver {
-                Driver::Command { expert, .. } => *expert,
-                Driver::Planner(_) => None,
-            };
             let (cmd, counts) = self.through_shield(cmd, ticks == 1, expert);
             shield.add(&counts);
             first.get_or_insert(cmd);

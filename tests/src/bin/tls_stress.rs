@@ -130,28 +130,53 @@ fn payload(n: usize, seed: u64) -> Vec<u8> {
         .collect()
 }
 
-fn server(config: &str, seconds: u64, actor_kb: usize) -> serde_json::Value {
-    let s = session(config);
-    let (acts, batches) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
-    let a = acts.clone();
-    let reply = payload(ACT_REPLY_BYTES, 7);
-    let _act = s
-        .declare_queryable(keys::act(MODEL))
+/// Answers every query on `key` with `reply`, counting them.
+fn answer(
+    s: &zenoh::Session,
+    key: String,
+    reply: Vec<u8>,
+) -> (zenoh::query::Queryable<()>, Arc<AtomicU64>) {
+    let n = Arc::new(AtomicU64::new(0));
+    let counted = n.clone();
+    let queryable = s
+        .declare_queryable(key.clone())
         .callback(move |q| {
-            a.fetch_add(1, Ordering::Relaxed);
+            counted.fetch_add(1, Ordering::Relaxed);
             let _ = q.reply(q.key_expr().clone(), reply.clone()).wait();
         })
         .wait()
-        .expect("the act queryable");
-    let b = batches.clone();
-    let _batches = s
-        .declare_queryable(keys::transitions(RUN))
-        .callback(move |q| {
-            b.fetch_add(1, Ordering::Relaxed);
-            let _ = q.reply(q.key_expr().clone(), vec![1u8; 16]).wait();
-        })
-        .wait()
-        .expect("the transitions queryable");
+        .unwrap_or_else(|e| panic!("the queryable on {key}: {e}"));
+    (queryable, n)
+}
+
+/// Asks `key` with `payload` until `end`, `pause` between queries: the
+/// replies received.
+fn ask(
+    s: &zenoh::Session,
+    key: String,
+    payload: Vec<u8>,
+    timeout: Duration,
+    pause: Duration,
+    end: Instant,
+) -> u64 {
+    let mut answered = 0u64;
+    while Instant::now() < end {
+        let replies = s
+            .get(key.clone())
+            .payload(payload.clone())
+            .timeout(timeout)
+            .wait()
+            .unwrap_or_else(|e| panic!("a query on {key}: {e}"));
+        answered += replies.into_iter().filter(|r| r.result().is_ok()).count() as u64;
+        std::thread::sleep(pause);
+    }
+    answered
+}
+
+fn server(config: &str, seconds: u64, actor_kb: usize) -> serde_json::Value {
+    let s = session(config);
+    let (_act, acts) = answer(&s, keys::act(MODEL), payload(ACT_REPLY_BYTES, 7));
+    let (_batches, batches) = answer(&s, keys::transitions(RUN), vec![1u8; 16]);
     let actor = payload(actor_kb * 1000, 11);
     let t0 = Instant::now();
     let mut actors = 0u64;
@@ -181,38 +206,32 @@ fn worker(config: &str, seconds: u64, batch_kb: usize) -> serde_json::Value {
         .wait()
         .expect("the actor subscriber");
     let end = Instant::now() + Duration::from_secs(seconds);
-    let acts = std::thread::scope(|scope| {
-        let act_loop = scope.spawn(|| {
+    let (act_replies, batches_acked) = std::thread::scope(|scope| {
+        let acts = scope.spawn(|| {
             let query = payload(ACT_QUERY_BYTES, 3);
-            let mut answered = 0u64;
-            while Instant::now() < end {
-                let replies = s
-                    .get(keys::act(MODEL))
-                    .payload(query.clone())
-                    .timeout(Duration::from_secs(5))
-                    .wait()
-                    .expect("an act query");
-                answered += replies.into_iter().filter(|r| r.result().is_ok()).count() as u64;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            answered
+            ask(
+                &s,
+                keys::act(MODEL),
+                query,
+                Duration::from_secs(5),
+                Duration::from_millis(50),
+                end,
+            )
         });
         let batch = payload(batch_kb * 1000, 5);
-        let mut acked = 0u64;
-        while Instant::now() < end {
-            let replies = s
-                .get(keys::transitions(RUN))
-                .payload(batch.clone())
-                .timeout(Duration::from_secs(10))
-                .wait()
-                .expect("a transition batch");
-            acked += replies.into_iter().filter(|r| r.result().is_ok()).count() as u64;
-        }
-        (act_loop.join().unwrap(), acked)
+        let acked = ask(
+            &s,
+            keys::transitions(RUN),
+            batch,
+            Duration::from_secs(10),
+            Duration::ZERO,
+            end,
+        );
+        (acts.join().unwrap(), acked)
     });
     serde_json::json!({
-        "act_replies": acts.0,
-        "batches_acked": acts.1,
+        "act_replies": act_replies,
+        "batches_acked": batches_acked,
         "actors_heard": heard.load(Ordering::Relaxed),
     })
 }
