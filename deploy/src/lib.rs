@@ -35,7 +35,9 @@ pub struct Deployment {
     /// The router's TLS port.
     #[arg(long, default_value_t = 7447)]
     pub port: u16,
-    /// Where the router listens (default `tls/0.0.0.0:{port}`).
+    /// Where the router listens (default `tls/0.0.0.0:{port}`). Clients
+    /// connect with the same link: `tls/`, or `quic/` on loopback in a build
+    /// with QUIC (a comparison, not a deployment: see the network rule).
     #[arg(long)]
     pub listen: Option<String>,
     /// A robot id (repeat for each): each gets a body and an agent certificate.
@@ -95,7 +97,38 @@ impl Deployment {
         if self.days == 0 {
             return Err(DeployError::Invalid("--days must be at least 1".into()));
         }
+        match self.scheme() {
+            "tls" => {}
+            "quic" => {
+                let host = self.connect();
+                let listen = self.listen();
+                for e in [&host, &listen] {
+                    let address = e.split_once('/').map_or("", |(_, a)| a);
+                    if !node::security::is_loopback(address) {
+                        return Err(DeployError::Invalid(format!(
+                            "{e}: QUIC is for comparisons on loopback; a deployment's \
+                             router listens on tls/"
+                        )));
+                    }
+                }
+            }
+            other => {
+                return Err(DeployError::Invalid(format!(
+                    "--listen {}: the router listens on tls/ (plain {other}/ would carry \
+                     the certificates' traffic unencrypted)",
+                    self.listen()
+                )));
+            }
+        }
         Ok(())
+    }
+
+    /// The link the router listens on and clients connect with.
+    fn scheme(&self) -> &str {
+        self.listen
+            .as_deref()
+            .and_then(|l| l.split_once('/'))
+            .map_or("tls", |(scheme, _)| scheme)
     }
 
     fn listen(&self) -> String {
@@ -106,11 +139,12 @@ impl Deployment {
 
     fn connect(&self) -> String {
         let host = &self.router_hosts[0];
+        let scheme = self.scheme();
         // An IPv6 address goes in brackets in a locator.
         if host.parse::<std::net::Ipv6Addr>().is_ok() {
-            format!("tls/[{host}]:{}", self.port)
+            format!("{scheme}/[{host}]:{}", self.port)
         } else {
-            format!("tls/{host}:{}", self.port)
+            format!("{scheme}/{host}:{}", self.port)
         }
     }
 }
@@ -300,6 +334,36 @@ mod tests {
         d.robots = vec!["r 1".into()];
         let err = write_deployment(&d, Path::new("/nonexistent")).unwrap_err();
         assert!(err.to_string().contains("robot id"), "{err}");
+        let mut d = deployment();
+        d.listen = Some("tcp/0.0.0.0:7447".into());
+        let err = write_deployment(&d, Path::new("/nonexistent")).unwrap_err();
+        assert!(err.to_string().contains("listens on tls/"), "{err}");
+        let mut d = deployment();
+        d.listen = Some("quic/0.0.0.0:7447".into());
+        let err = write_deployment(&d, Path::new("/nonexistent")).unwrap_err();
+        assert!(err.to_string().contains("QUIC"), "{err}");
+    }
+
+    #[test]
+    fn clients_connect_with_the_link_the_router_listens_on() {
+        let d = Deployment {
+            router_hosts: vec!["127.0.0.1".into()],
+            port: 7460,
+            listen: Some("quic/127.0.0.1:7460".into()),
+            ..deployment()
+        };
+        d.validate().unwrap();
+        let files = Path::new("/etc/tether");
+        assert_eq!(
+            router_config(&d, files)["listen"]["endpoints"][0],
+            "quic/127.0.0.1:7460"
+        );
+        let c = client_config(&d, &Role::Worker, files);
+        assert_eq!(c["connect"]["endpoints"][0], "quic/127.0.0.1:7460");
+        assert_eq!(
+            client_config(&deployment(), &Role::Worker, files)["connect"]["endpoints"][0],
+            "tls/10.0.0.1:7447"
+        );
     }
 
     /// deploy/example/ is this command's output (README's example):

@@ -7,6 +7,7 @@
 //! | plain (`tcp`, `udp`, `ws`, …) on a loopback address (`127.0.0.0/8`, `::1`, `localhost`) or a Unix socket | always |
 //! | plain on any other address, a wildcard (`0.0.0.0`, `[::]`) or a host name | only with `--insecure-network` |
 //! | `tls` | when mutual TLS is configured: a CA (`root_ca_certificate`), `enable_mtls`, and this side's certificate and key (`listen_*` to listen, `connect_*` to connect) |
+//! | `quic` (only in a build with the `quic` feature) | on loopback, with mutual TLS configured as for `tls`; never off loopback, even with `--insecure-network`: Tether's secure link is `tls` (docs/BENCHMARKS.md, "Secure links under load") |
 //! | any link, with UDP multicast scouting on | only with `--insecure-network` (scouting announces the process and connects to what answers) |
 //!
 //! The endpoints checked are the ones zenoh will use: a configuration file
@@ -41,6 +42,15 @@ pub enum NetworkPolicyError {
          endpoints; turn it off, or pass --insecure-network"
     )]
     MulticastScouting,
+    #[error(
+        "{side} endpoint {endpoint} is QUIC off loopback: Tether deploys on its TLS link \
+         (tls/, measured against QUIC in docs/BENCHMARKS.md), and QUIC is built in only \
+         to compare on loopback. Use tls/ with the same certificates"
+    )]
+    QuicOffLoopback {
+        side: &'static str,
+        endpoint: String,
+    },
     #[error("reading {key} from the zenoh configuration: {message}")]
     Unreadable { key: String, message: String },
 }
@@ -89,8 +99,11 @@ pub fn check(config: &zenoh::Config, insecure: bool) -> Result<Waivers, NetworkP
         (Direction::Connect, "connect/endpoints"),
     ] {
         for endpoint in endpoints(&get(config, key)?, &mode) {
-            if let Err(e) = check_endpoint(&endpoint, dir, &tls) {
-                refuse(e)?;
+            match check_endpoint(&endpoint, dir, &tls) {
+                // Not a network the operator could trust: no waiver.
+                Err(e @ NetworkPolicyError::QuicOffLoopback { .. }) => return Err(e),
+                Err(e) => refuse(e)?,
+                Ok(()) => {}
             }
         }
     }
@@ -187,19 +200,25 @@ fn check_endpoint(endpoint: &str, dir: Direction, tls: &Tls) -> Result<(), Netwo
     // proto/address?metadata#config
     let (proto, rest) = endpoint.split_once('/').unwrap_or(("", endpoint));
     let address = rest.split(['?', '#']).next().unwrap_or_default();
-    match proto {
-        "tls" => {
-            let missing = tls.missing(dir);
-            if missing.is_empty() {
-                Ok(())
-            } else {
-                Err(NetworkPolicyError::TlsIncomplete {
-                    side: dir.name(),
-                    endpoint: endpoint.to_string(),
-                    missing: missing.join(", "),
-                })
-            }
+    let mutual = || {
+        let missing = tls.missing(dir);
+        if missing.is_empty() {
+            Ok(())
+        } else {
+            Err(NetworkPolicyError::TlsIncomplete {
+                side: dir.name(),
+                endpoint: endpoint.to_string(),
+                missing: missing.join(", "),
+            })
         }
+    };
+    match proto {
+        "tls" => mutual(),
+        "quic" if is_loopback(address) => mutual(),
+        "quic" => Err(NetworkPolicyError::QuicOffLoopback {
+            side: dir.name(),
+            endpoint: endpoint.to_string(),
+        }),
         "unixsock-stream" | "unixpipe" => Ok(()),
         _ if is_loopback(address) => Ok(()),
         _ => Err(NetworkPolicyError::PlainOffLoopback {
@@ -210,7 +229,7 @@ fn check_endpoint(endpoint: &str, dir: Direction, tls: &Tls) -> Result<(), Netwo
 }
 
 /// `host:port`, `[v6]:port`: is the host a loopback address?
-fn is_loopback(address: &str) -> bool {
+pub fn is_loopback(address: &str) -> bool {
     let host = match address.rsplit_once(':') {
         Some((h, port)) if port.chars().all(|c| c.is_ascii_digit()) => h,
         _ => address,
@@ -322,6 +341,35 @@ mod tests {
             r#"{ mode: "client", scouting: { multicast: { enabled: false } },
                  connect: { endpoints: ["tls/10.0.0.1:7447"] },
                  transport: { link: { tls: { root_ca_certificate: "ca.pem" } } } }"#,
+        );
+        let err = check(&c, false).unwrap_err().to_string();
+        assert!(err.contains("connect_certificate"), "{err}");
+    }
+
+    #[test]
+    fn quic_is_refused_off_loopback_even_when_waived_and_needs_mtls_on_it() {
+        let mtls = r#"transport: { link: { tls: { root_ca_certificate: "ca.pem", enable_mtls: true,
+                   connect_certificate: "c.pem", connect_private_key: "c.key" } } }"#;
+        let c = config(&format!(
+            r#"{{ mode: "client", scouting: {{ multicast: {{ enabled: false }} }},
+                 connect: {{ endpoints: ["quic/10.0.0.1:7447"] }}, {mtls} }}"#
+        ));
+        for insecure in [false, true] {
+            let err = check(&c, insecure).unwrap_err();
+            assert!(
+                matches!(err, NetworkPolicyError::QuicOffLoopback { .. }),
+                "{err}"
+            );
+            assert!(err.to_string().contains("Use tls/"), "{err}");
+        }
+        let c = config(&format!(
+            r#"{{ mode: "client", scouting: {{ multicast: {{ enabled: false }} }},
+                 connect: {{ endpoints: ["quic/127.0.0.1:7447"] }}, {mtls} }}"#
+        ));
+        assert_eq!(check(&c, false).unwrap(), Waivers::new());
+        let c = config(
+            r#"{ mode: "client", scouting: { multicast: { enabled: false } },
+                 connect: { endpoints: ["quic/127.0.0.1:7447"] } }"#,
         );
         let err = check(&c, false).unwrap_err().to_string();
         assert!(err.contains("connect_certificate"), "{err}");

@@ -44,7 +44,7 @@ pub const PYTHON_PEER: &str = include_str!("act_peer.py");
 
 /// The log filter of the benchmark's processes: errors only (zenoh warns at
 /// every peer session that gossip is off, which is this benchmark's setup).
-const QUIET: &str = "error";
+pub(super) const QUIET: &str = "error";
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ActBenchConfig {
@@ -81,6 +81,10 @@ pub struct Phase {
     pub errors: usize,
     /// CPU time of the serving process per answered query (µs).
     pub server_cpu_us: f64,
+    /// CPU time of the process relaying the queries (a router), per answered
+    /// query (µs); None without one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub relay_cpu_us: Option<f64>,
     /// Queries answered per second of the serving process's CPU.
     pub per_core_s: f64,
     /// The mean batch the server ran (Tether only).
@@ -147,9 +151,9 @@ pub fn act_request(rng: &mut ChaCha8Rng, id: u64, dim: usize) -> Vec<u8> {
 }
 
 /// `server bench-act-echo`: answer every query on `key` with `reply_bytes` zeros.
-pub fn echo(listen: &str, key: &str, reply_bytes: usize) -> Result<()> {
+pub fn echo(net: &node::Endpoints, key: &str, reply_bytes: usize) -> Result<()> {
     use zenoh::Wait;
-    let session = node::open(&node::Endpoints::listen_on(listen))?;
+    let session = node::open(net)?;
     let _q = session
         .declare_queryable(key)
         .callback(move |q| {
@@ -167,8 +171,9 @@ pub fn echo(listen: &str, key: &str, reply_bytes: usize) -> Result<()> {
 /// What one client process sends.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ClientConfig {
-    #[arg(long)]
-    pub connect: String,
+    /// Where the server is (`--connect`, or a deployment's `--zenoh-config`).
+    #[command(flatten)]
+    pub zenoh: node::ZenohArgs,
     #[arg(long)]
     pub key: String,
     #[arg(long)]
@@ -185,7 +190,8 @@ pub struct ClientConfig {
 /// `server bench-act-client`: warm up, print "ready", wait for a line on
 /// stdin, send the queries one after another, print a [`ClientReport`].
 pub fn client(c: &ClientConfig) -> Result<()> {
-    let session = node::open(&node::Endpoints::connect_to(&c.connect))?;
+    let net = c.zenoh.endpoints(node::Side::Connect);
+    let session = node::open(&net)?;
     let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
     // Encoded once: each query sends a reference to its bytes, not a copy.
     let requests: Vec<zenoh::bytes::ZBytes> = match c.bare_bytes {
@@ -205,7 +211,7 @@ pub fn client(c: &ClientConfig) -> Result<()> {
     let t0 = Instant::now();
     while ask(0).is_err() {
         if t0.elapsed() > Duration::from_secs(60) {
-            bail!("{} did not answer on {} within 60 s", c.key, c.connect);
+            bail!("{} did not answer on {net:?} within 60 s", c.key);
         }
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -242,7 +248,7 @@ pub fn client(c: &ClientConfig) -> Result<()> {
 }
 
 /// A process of the benchmark, killed when dropped.
-struct Party {
+pub(super) struct Party {
     child: Child,
     stdin: Option<ChildStdin>,
     /// None for a party whose output is not read (the server's).
@@ -251,7 +257,7 @@ struct Party {
 }
 
 impl Party {
-    fn spawn(mut cmd: Command, what: &str) -> Result<Party> {
+    pub(super) fn spawn(mut cmd: Command, what: &str) -> Result<Party> {
         let mut child = cmd
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
@@ -266,7 +272,7 @@ impl Party {
     }
 
     /// A party whose standard output is discarded.
-    fn spawn_quiet(mut cmd: Command, what: &str) -> Result<Party> {
+    pub(super) fn spawn_quiet(mut cmd: Command, what: &str) -> Result<Party> {
         let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -291,7 +297,7 @@ impl Party {
         Ok(s.trim_end().to_string())
     }
 
-    fn expect_ready(&mut self) -> Result<()> {
+    pub(super) fn expect_ready(&mut self) -> Result<()> {
         let l = self.line()?;
         if l != "ready" {
             bail!("{} printed {l:?}, not ready", self.what);
@@ -306,7 +312,7 @@ impl Party {
         Ok(())
     }
 
-    fn pid(&self) -> u32 {
+    pub(super) fn pid(&self) -> u32 {
         self.child.id()
     }
 }
@@ -352,14 +358,14 @@ pub fn process_cpu_ns(pid: u32) -> Result<u64> {
 }
 
 /// The server's /metrics, read between phases.
-struct MetricsEndpoint {
+pub(super) struct MetricsEndpoint {
     url: String,
     client: reqwest::Client,
     rt: tokio::runtime::Runtime,
 }
 
 impl MetricsEndpoint {
-    fn new(http: std::net::SocketAddr) -> Result<MetricsEndpoint> {
+    pub(super) fn new(http: std::net::SocketAddr) -> Result<MetricsEndpoint> {
         Ok(MetricsEndpoint {
             url: format!("http://{http}/metrics"),
             client: reqwest::Client::builder()
@@ -394,23 +400,32 @@ impl MetricsEndpoint {
     }
 }
 
-fn free_port() -> Result<u16> {
+pub(super) fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .context("a free port")?
         .port())
 }
 
-struct Target<'a> {
-    name: &'a str,
-    endpoint: &'a str,
-    key: &'a str,
-    pid: u32,
-    bare_bytes: Option<usize>,
-    metrics: Option<&'a MetricsEndpoint>,
+pub(super) struct Target<'a> {
+    pub name: &'a str,
+    /// How a client reaches it: `--connect EP` or `--zenoh-config FILE`.
+    pub net: Vec<String>,
+    pub key: &'a str,
+    pub pid: u32,
+    /// A process whose CPU per query is reported beside the server's (a
+    /// router the queries pass through).
+    pub relay: Option<u32>,
+    pub bare_bytes: Option<usize>,
+    pub metrics: Option<&'a MetricsEndpoint>,
 }
 
-fn phase(
+/// `--connect endpoint`, as a [`Target`]'s `net`.
+fn connect(endpoint: &str) -> Vec<String> {
+    vec!["--connect".into(), endpoint.into()]
+}
+
+pub(super) fn phase(
     exe: &Path,
     t: &Target,
     clients: usize,
@@ -422,7 +437,9 @@ fn phase(
     let mut parties = Vec::with_capacity(clients);
     for c in 0..clients {
         let mut cmd = Command::new(exe);
-        cmd.args(["bench-act-client", "--connect", t.endpoint, "--key", t.key])
+        cmd.arg("bench-act-client")
+            .args(&t.net)
+            .args(["--key", t.key])
             .args(["--queries", &per_client.to_string()])
             .args(["--seed", &(seed + c as u64).to_string()])
             .args(["--obs-dim", &obs_dim.to_string()])
@@ -438,6 +455,7 @@ fn phase(
     let b0 = t.metrics.map(MetricsEndpoint::batches).transpose()?;
     let steal0 = machine_steal();
     let cpu0 = process_cpu_ns(t.pid)?;
+    let relay0 = t.relay.map(process_cpu_ns).transpose()?;
     let start = Instant::now();
     for p in &mut parties {
         p.go()?;
@@ -452,6 +470,10 @@ fn phase(
     }
     let wall = start.elapsed().as_secs_f64();
     let cpu = process_cpu_ns(t.pid)? - cpu0;
+    let relay_cpu = match (t.relay, relay0) {
+        (Some(pid), Some(c0)) => Some(process_cpu_ns(pid)? - c0),
+        _ => None,
+    };
     let steal_pct = match (steal0, machine_steal()) {
         (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
             Some(100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
@@ -472,6 +494,7 @@ fn phase(
         latency: latency(all, wall),
         errors,
         server_cpu_us,
+        relay_cpu_us: relay_cpu.map(|c| c as f64 / 1e3 / answered),
         per_core_s: 1e6 / server_cpu_us,
         mean_batch: match (b0, b1) {
             (Some((s0, n0)), Some((s1, n1))) if n1 > n0 => Some((s1 - s0) / (n1 - n0)),
@@ -545,30 +568,34 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
     let metrics = MetricsEndpoint::new(http)?;
     let tether = Target {
         name: "tether",
-        endpoint: &server_ep,
+        net: connect(&server_ep),
         key: &act_key,
         pid: server.pid(),
+        relay: None,
         bare_bytes: None,
         metrics: Some(&metrics),
     };
     let bare = Target {
         name: "bare get",
-        endpoint: &echo_ep,
+        net: connect(&echo_ep),
         key: echo_key,
         pid: echo.pid(),
+        relay: None,
         bare_bytes: Some(query_bytes),
         metrics: None,
     };
     let bare_newest_scan = Target {
         name: "bare 1 scan",
+        net: bare.net.clone(),
         bare_bytes: Some(newest_scan_query_bytes),
         ..bare
     };
     let py = python.as_ref().map(|p| Target {
         name: "python",
-        endpoint: &python_ep,
+        net: connect(&python_ep),
         key: &act_key,
         pid: p.pid(),
+        relay: None,
         bare_bytes: None,
         metrics: None,
     });

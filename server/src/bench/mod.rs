@@ -1,7 +1,9 @@
-//! Benchmarks of the serving path (`server bench-act`, `server bench-projection`),
+//! Benchmarks of the serving path (`server bench-act`, `server bench-links`,
+//! `server bench-projection`),
 //! printed as figures for docs/BENCHMARKS.md. Not tests: nothing here asserts a time.
 
 pub mod act;
+pub mod links;
 
 use certificate::{ProjectionKind, TrustRegion};
 use rand::{Rng, SeedableRng};

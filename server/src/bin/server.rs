@@ -281,11 +281,15 @@ enum Cmd {
     /// One client of `bench-act` (started by it): queries one after another.
     #[command(hide = true)]
     BenchActClient(server::bench::act::ClientConfig),
+    /// Act round trips through `tether router` over plain TCP, the TLS link
+    /// and (in a build with QUIC) the QUIC link, with the server's and the
+    /// router's CPU per act and the time to an answer after a server kill.
+    BenchLinks(server::bench::links::LinkBenchConfig),
     /// The bare zenoh queryable of `bench-act` (started by it).
     #[command(hide = true)]
     BenchActEcho {
-        #[arg(long)]
-        listen: String,
+        #[command(flatten)]
+        zenoh: node::ZenohArgs,
         #[arg(long)]
         key: String,
         #[arg(long)]
@@ -690,10 +694,68 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::BenchActClient(c) => server::bench::act::client(&c),
         Cmd::BenchActEcho {
-            listen,
+            zenoh,
             key,
             reply_bytes,
-        } => server::bench::act::echo(&listen, &key, reply_bytes),
+        } => server::bench::act::echo(&zenoh.endpoints(node::Side::Listen), &key, reply_bytes),
+        Cmd::BenchLinks(cfg) => {
+            let b = server::bench::links::bench_links(&cfg)?;
+            println!(
+                "act query {} B, reply {} B; every party its own process on loopback, through `tether router`",
+                b.query_bytes, b.reply_bytes
+            );
+            println!(
+                "{:<5} {:<9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9} {:>13} {:>13} {:>6}",
+                "link",
+                "server",
+                "clients",
+                "n",
+                "p50 us",
+                "p90 us",
+                "p99 us",
+                "per s",
+                "server CPU us",
+                "router CPU us",
+                "steal%"
+            );
+            for r in &b.rows {
+                let link = serde_json::to_value(r.link)?;
+                let link = link.as_str().unwrap_or_default();
+                for p in &r.phases {
+                    let l = &p.latency;
+                    println!(
+                        "{:<5} {:<9} {:>7} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.0} {:>13.1} {:>13} {:>6}",
+                        link,
+                        p.name,
+                        p.clients,
+                        l.n,
+                        l.p50_us,
+                        l.p90_us,
+                        l.p99_us,
+                        l.per_s,
+                        p.server_cpu_us,
+                        p.relay_cpu_us
+                            .map(|c| format!("{c:.1}"))
+                            .unwrap_or_default(),
+                        p.steal_pct.map(|s| format!("{s:.0}")).unwrap_or_default(),
+                    );
+                    if p.errors > 0 {
+                        println!("  {} errors", p.errors);
+                    }
+                }
+                let k = &r.kill_to_answer_ms;
+                if !k.is_empty() {
+                    let mean = k.iter().sum::<f64>() / k.len() as f64;
+                    let max = k.iter().copied().fold(f64::NAN, f64::max);
+                    println!(
+                        "{link:<5} server SIGKILL to its first answer, restarted at once ({} kills): mean {mean:.0} ms, max {max:.0} ms",
+                        k.len()
+                    );
+                }
+            }
+            println!("{}", serde_json::to_string(&b)?);
+            Ok(())
+        }
         Cmd::BenchProjection {
             calls,
             seed,

@@ -16,6 +16,11 @@
 //! (`source scripts/venv.sh`); it runs the binaries beside itself, so a
 //! `--release` build of all four works the same way. It exits 1 when a figure
 //! breaks its rule. Processes are on loopback and stop with it.
+//!
+//! With `--secure`, every process reaches the others as a deployment does:
+//! through `tether router` (`cargo build -p deploy` too), each with its own
+//! certificate from a fresh `tether certs`, every link mutual TLS under the
+//! router's access control; the router must outlive the run.
 
 use clap::Parser;
 use std::path::{Path, PathBuf};
@@ -53,6 +58,9 @@ struct Args {
     /// Where the processes' logs, reports and the run go (default: a temporary directory).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Every link through a router, mutual TLS with each role's certificate.
+    #[arg(long)]
+    secure: bool,
 }
 
 fn unix_ms() -> u64 {
@@ -68,14 +76,27 @@ struct Setup {
     endpoint: String,
     http: u16,
     ort: String,
+    /// The deployment (`tether certs`) when `--secure`.
+    secure: Option<PathBuf>,
 }
 
 impl Setup {
+    /// How the process of `role` (a file stem of `tether certs`) reaches
+    /// the others: its deployment configuration, or `plain` (loopback TCP).
+    fn net<'c>(&self, cmd: &'c mut Command, role: &str, plain: &[&str]) -> &'c mut Command {
+        match &self.secure {
+            Some(d) => cmd
+                .arg("--zenoh-config")
+                .arg(d.join(format!("{role}.json5"))),
+            None => cmd.args(plain),
+        }
+    }
+
     fn server(&self, resume: bool, n: usize) -> Proc {
         let mut cmd = Command::new(bin("server"));
-        cmd.env("ORT_DYLIB_PATH", &self.ort)
-            .args(["serve", "--listen", &self.endpoint])
-            .args(["--http", &format!("127.0.0.1:{}", self.http)])
+        cmd.env("ORT_DYLIB_PATH", &self.ort).arg("serve");
+        self.net(&mut cmd, "server", &["--listen", &self.endpoint]);
+        cmd.args(["--http", &format!("127.0.0.1:{}", self.http)])
             .arg("--models")
             .arg(self.dir.join("models"))
             .args(["--train", "soak", "--method", "td3oe", "--expert", "dwa"])
@@ -102,11 +123,12 @@ impl Setup {
 
     fn worker(&self, k: usize, incarnation: usize) -> Proc {
         let name = format!("w{k}");
+        let mut cmd = Command::new(bin("sim_worker"));
+        cmd.args(["train", "--run", "soak", "--worker", &name]);
+        self.net(&mut cmd, "worker", &["--connect", &self.endpoint]);
         Proc::spawn(
             &format!("{name}-{incarnation}"),
-            Command::new(bin("sim_worker"))
-                .args(["train", "--run", "soak", "--worker", &name])
-                .args(["--connect", &self.endpoint])
+            cmd
                 // A new seed per incarnation: a restarted worker's batches
                 // are new transitions, not byte-for-byte repeats.
                 .args(["--seed", &(1000 * k + incarnation).to_string()])
@@ -127,12 +149,15 @@ fn main() {
         }
         None => temp_dir("soak"),
     };
+    let secure = a.secure.then(|| dir.join("deployment"));
+    let mut router = secure.as_ref().map(|d| deployment(d, a.robots, &dir));
     let s = Setup {
         endpoint: format!("tcp/127.0.0.1:{}", free_port()),
         http: free_port(),
         ort: ort_dylib(),
         dir: dir.clone(),
         checkpoint_s: a.checkpoint_s,
+        secure,
     };
     let models = dir.join("models/pilot/1");
     std::fs::create_dir_all(&models).expect("models");
@@ -146,12 +171,17 @@ fn main() {
     .expect("train.toml");
     let steps = (a.minutes * 60_000.0 / a.period_ms as f64).round() as u64;
     eprintln!(
-        "soak: {} robots at {} ms for {steps} steps, {} server kills, {} worker kills, {} workers; in {}",
+        "soak: {} robots at {} ms for {steps} steps, {} server kills, {} worker kills, {} workers, {}; in {}",
         a.robots,
         a.period_ms,
         a.server_kills,
         a.worker_kills,
         a.workers,
+        if a.secure {
+            "mutual TLS through a router"
+        } else {
+            "plain TCP on loopback"
+        },
         dir.display()
     );
 
@@ -166,18 +196,24 @@ fn main() {
     for i in 0..a.robots {
         let robot = format!("r{i}");
         let listen = format!("tcp/127.0.0.1:{}", free_port());
-        agents.push(Proc::spawn(
+        let mut agent = Command::new(bin("robot_agent"));
+        agent.args(["--robot", &robot, "--model", "pilot"]);
+        s.net(
+            &mut agent,
             &format!("agent-{robot}"),
-            Command::new(bin("robot_agent"))
-                .args(["--robot", &robot, "--model", "pilot"])
-                .args(["--connect", &s.endpoint, "--listen", &listen]),
-            &dir,
-        ));
+            &["--connect", &s.endpoint, "--listen", &listen],
+        );
+        agents.push(Proc::spawn(&format!("agent-{robot}"), &mut agent, &dir));
+        let mut body = Command::new(bin("sim_worker"));
+        body.args(["body", "--robot", &robot]);
+        s.net(
+            &mut body,
+            &format!("robot-{robot}"),
+            &["--connect", &listen],
+        );
         bodies.push(Proc::spawn(
             &format!("body-{robot}"),
-            Command::new(bin("sim_worker"))
-                .args(["body", "--robot", &robot, "--connect", &listen])
-                .args(["--period-ms", &a.period_ms.to_string()])
+            body.args(["--period-ms", &a.period_ms.to_string()])
                 .args(["--max-steps", &steps.to_string(), "--episodes", "100000"])
                 .args(["--seed", &(7 + 100 * i).to_string()])
                 .arg("--report")
@@ -247,6 +283,7 @@ fn main() {
 
     let mut f = Figures {
         eps_max,
+        router_died: router.as_mut().is_some_and(|r| !r.alive()),
         ..Default::default()
     };
     for i in 0..a.robots {
@@ -289,6 +326,8 @@ struct Figures {
     stored: u64,
     replayed: u64,
     updates: u64,
+    /// `--secure`: the router was gone at the end.
+    router_died: bool,
 }
 
 impl Figures {
@@ -316,6 +355,7 @@ impl Figures {
             // projection centre differs from the body's f64 expert by ~1e-7.
             && self.max_deviation <= self.eps_max + 1e-6
             && self.lost() == 0
+            && !self.router_died
     }
 
     fn report(&self, a: &Args, steps: u64, first_ready: u64, ready: &[u64]) -> Vec<String> {
@@ -353,6 +393,18 @@ impl Figures {
                 "learner updates at the end {} (checkpoint every {} s or 2000 transitions)",
                 self.updates, a.checkpoint_s
             ),
+            if a.secure {
+                format!(
+                    "links: mutual TLS through the router; the router {} (rule: alive)",
+                    if self.router_died {
+                        "died"
+                    } else {
+                        "alive at the end"
+                    }
+                )
+            } else {
+                "links: plain TCP on loopback".to_string()
+            },
         ]
     }
 }
@@ -367,4 +419,42 @@ fn replayed(log: &Path) -> u64 {
             rest.split_whitespace().next()?.parse::<u64>().ok()
         })
         .sum()
+}
+
+/// `tether certs` for a router on loopback and `robots` robots in `d`, and
+/// the router running it.
+fn deployment(d: &Path, robots: usize, logs: &Path) -> Proc {
+    let port = free_port();
+    let mut certs = Command::new(bin("tether"));
+    certs
+        .args([
+            "certs",
+            "--router-host",
+            "127.0.0.1",
+            "--port",
+            &port.to_string(),
+        ])
+        .args(["--listen", &format!("tls/127.0.0.1:{port}")])
+        .arg("--out")
+        .arg(d);
+    for i in 0..robots {
+        certs.args(["--robot", &format!("r{i}")]);
+    }
+    let out = certs.output().expect("tether certs");
+    assert!(
+        out.status.success(),
+        "tether certs: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let router = Proc::spawn(
+        "router",
+        Command::new(bin("tether"))
+            .args(["router", "--config"])
+            .arg(d.join("router.json5")),
+        logs,
+    );
+    wait_for("the router", Duration::from_secs(20), || {
+        std::net::TcpStream::connect(("127.0.0.1", port)).ok()
+    });
+    router
 }

@@ -59,6 +59,10 @@ struct Args {
     /// The router's TLS port on 127.0.0.1.
     #[arg(long, default_value_t = 17447)]
     port: u16,
+    /// The link: `tls`, or `quic` in a build with QUIC (`--features
+    /// node/quic`), with the same certificates and access control.
+    #[arg(long, default_value = "tls", value_parser = ["tls", "quic"])]
+    link: String,
     /// Write the report here too.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
@@ -266,7 +270,7 @@ fn sibling(name: &str) -> std::path::PathBuf {
 fn run(args: &Args) -> serde_json::Value {
     let dir = std::env::temp_dir().join(format!("tls-stress-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let listen = format!("tls/127.0.0.1:{}", args.port);
+    let listen = format!("{}/127.0.0.1:{}", args.link, args.port);
     let status = Command::new(sibling("tether"))
         .args(["certs", "--router-host", "127.0.0.1", "--robot", "r1"])
         .args(["--port", &args.port.to_string(), "--listen", &listen])
@@ -287,9 +291,10 @@ fn run(args: &Args) -> serde_json::Value {
             .spawn()
             .expect("tether router"),
     };
-    // The router listens once its port accepts.
+    // The router listens once its port accepts (QUIC's is UDP: the parties'
+    // connection retries cover its start).
     let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", args.port)).is_err() {
+    while args.link == "tls" && std::net::TcpStream::connect(("127.0.0.1", args.port)).is_err() {
         assert!(Instant::now() < deadline, "the router never listened");
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -395,6 +400,7 @@ fn run(args: &Args) -> serde_json::Value {
     }
     let _ = std::fs::remove_dir_all(&dir);
     serde_json::json!({
+        "link": args.link,
         "seconds": args.seconds,
         "wall_s": t0.elapsed().as_secs_f64(),
         "workers": args.workers,
