@@ -33,7 +33,10 @@
 //! - a scan, odometry or waypoint older than `stale_after` (or never received)
 //!   publishes zero velocity instead;
 //! - no expert command for `stale_after` (the planner is gone) publishes zero
-//!   velocity, once per `stale_after` while it lasts (`tick`);
+//!   velocity, once per `stale_after` while it lasts (`tick`); the silence
+//!   counts from the robot's first message, not the agent's start: an agent
+//!   up before its robot has nothing to stop, and a stop it sent then would
+//!   be taken for the robot's first command (`tick`);
 //! - an agent asked to stop publishes zero velocity last (`shutdown`);
 //! - the observation is assembled by protocol's one function, the simulator's
 //!   too ([`protocol::observation`]); a pose jump larger than `reset_jump`
@@ -143,8 +146,9 @@ pub struct Agent {
     odom: Option<(Odometry, Duration)>,
     /// The waypoint in the odometry's frame, and when it came.
     waypoint: Option<([f64; 2], Duration)>,
-    /// When the last expert command came (the agent's start before the first).
-    last_expert: Duration,
+    /// Since when the planner has been silent: the last expert command, or
+    /// before the first the robot's first message (None: nothing heard yet).
+    silent_since: Option<Duration>,
     pub mode: Mode,
     pub counts: Counts,
     next_request: u64,
@@ -168,7 +172,7 @@ impl Agent {
             scan_at: None,
             odom: None,
             waypoint: None,
-            last_expert: Duration::ZERO,
+            silent_since: None,
             mode: Mode::Starting,
             counts: Counts::default(),
             next_request: 0,
@@ -178,6 +182,7 @@ impl Agent {
     /// A scan arrived at `now`; Err when it cannot be used (it is then ignored,
     /// and the scan goes stale if no good one follows).
     pub fn on_scan(&mut self, s: Scan, now: Duration) -> Result<(), BeamCount> {
+        self.heard_robot(now);
         if let Err(e) = self.scans.push(&s.ranges) {
             self.counts.bad_sensor_messages += 1;
             return Err(e);
@@ -188,6 +193,7 @@ impl Agent {
     }
 
     pub fn on_odometry(&mut self, o: Odometry, now: Duration) {
+        self.heard_robot(now);
         if let Some((prev, _)) = &self.odom {
             let jump = (o.pose[0] - prev.pose[0]).hypot(o.pose[1] - prev.pose[1]);
             if jump > self.cfg.reset_jump {
@@ -205,7 +211,13 @@ impl Agent {
 
     /// The waypoint, in the frame of the odometry's pose.
     pub fn on_waypoint(&mut self, position: [f64; 2], now: Duration) {
+        self.heard_robot(now);
         self.waypoint = Some((position, now));
+    }
+
+    /// The robot is there: the planner's silence counts from its first message.
+    fn heard_robot(&mut self, now: Duration) {
+        self.silent_since.get_or_insert(now);
     }
 
     /// Why the sensors cannot be used at `now`, if they cannot.
@@ -238,7 +250,7 @@ impl Agent {
     /// The request for this control step, or the stop command when the
     /// sensors are stale.
     pub fn begin_step(&mut self, expert: &Twist, now: Duration) -> Result<ActRequest, Twist> {
-        self.last_expert = now;
+        self.silent_since = Some(now);
         if !(expert.v.is_finite() && expert.w.is_finite()) {
             return Err(self.stop(
                 expert.seq,
@@ -270,13 +282,14 @@ impl Agent {
 
     /// Called on every turn of the event loop: the stop command when no
     /// expert command has come for `stale_after` (the planner is gone), then
-    /// again after each further `stale_after` while none comes.
+    /// again after each further `stale_after` while none comes; nothing
+    /// before the robot's first message.
     pub fn tick(&mut self, now: Duration) -> Option<Twist> {
-        let silent = now.saturating_sub(self.last_expert);
+        let silent = now.saturating_sub(self.silent_since?);
         if silent <= self.cfg.stale_after {
             return None;
         }
-        self.last_expert = now;
+        self.silent_since = Some(now);
         Some(self.stop(
             0,
             format!("no expert command for {} ms", silent.as_millis()),
@@ -602,6 +615,23 @@ mod tests {
         assert!(a.tick(ms(1000)).is_none());
         assert!(a.tick(ms(1001)).is_some());
         assert_eq!(a.counts.stop, 3);
+    }
+
+    #[test]
+    fn an_agent_up_before_its_robot_stops_nothing_until_the_robot_speaks() {
+        let mut a = Agent::new(cfg());
+        assert!(
+            a.tick(ms(5000)).is_none(),
+            "no robot heard: nothing to stop"
+        );
+        assert_eq!(a.counts.stop, 0);
+        // The robot's first message starts the count, whatever it is.
+        a.on_odometry(odom(0.0), ms(6000));
+        assert!(a.tick(ms(6300)).is_none());
+        assert!(a.tick(ms(6301)).is_some(), "a robot without its planner");
+        let mut a = Agent::new(cfg());
+        a.on_scan(scan(1, 1.0), ms(9000)).unwrap();
+        assert!(a.tick(ms(9301)).is_some());
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! The binary refuses bad arguments with a clear message, and runs (and stops
-//! by itself) with no server and no robot around: it then holds the robot.
+//! by itself) with no server and no robot around: it then has nothing to
+//! stop, and publishes no command before its robot's first message.
 
 use std::process::Command;
 
@@ -15,7 +16,7 @@ fn bad_names_are_refused() {
 }
 
 #[test]
-fn without_a_robot_it_publishes_stop_and_exits_when_asked() {
+fn without_a_robot_it_commands_nothing_and_exits_when_asked() {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -33,8 +34,13 @@ fn without_a_robot_it_publishes_stop_and_exits_when_asked() {
         .unwrap();
     assert!(out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("zero velocity: no expert command"), "{err}");
-    assert!(err.contains("stopping:"), "{err}");
+    // Seven stale periods without a robot: no watchdog stop (the unit tests
+    // have the robot that speaks and then loses its planner).
+    assert!(!err.contains("zero velocity"), "{err}");
+    assert!(
+        err.contains("stopping: 0 policy, 0 projected, 0 fallback, 0 stop"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -320,6 +320,8 @@ struct Figures {
     stop: u64,
     fallback: u64,
     certified: u64,
+    /// Commands the safety layer chose (shielded) or braked to.
+    shielded: u64,
     outside_limits: u64,
     max_deviation: f64,
     acked: u64,
@@ -338,6 +340,7 @@ impl Figures {
         self.stop += n("stop");
         self.fallback += n("fallback");
         self.certified += n("policy") + n("projected");
+        self.shielded += n("shielded") + n("brake");
         self.outside_limits += n("outside_limits");
         self.max_deviation = self
             .max_deviation
@@ -371,10 +374,11 @@ impl Figures {
                 ready.iter().max().copied().unwrap_or(0)
             ),
             format!(
-                "steps {}: without a command in the period {} (rule: 0); certified {:.1}%, expert fallback {:.1}%, stop {}",
+                "steps {}: without a command in the period {} (rule: 0); certified {:.1}%, safety layer {:.1}%, expert fallback {:.1}%, stop {}",
                 self.steps,
                 self.none,
                 pct(self.certified),
+                pct(self.shielded),
                 pct(self.fallback),
                 self.stop
             ),
