@@ -229,6 +229,21 @@ pub fn bench_links(cfg: &LinkBenchConfig) -> Result<LinkBench> {
             .args(&d.router_args)
             .env("RUST_LOG", QUIET);
         let router = Party::spawn_quiet(router_cmd, "the router")?;
+        // The router is up when a client's session opens (a client's first
+        // connection fails rather than waits, and QUIC's port is UDP).
+        let t0 = Instant::now();
+        let session = loop {
+            match node::open(&node::Endpoints {
+                config_file: Some(d.config("agent-r1")),
+                ..Default::default()
+            }) {
+                Ok(s) => break s,
+                Err(e) if t0.elapsed() > Duration::from_secs(30) => {
+                    bail!("{link:?}: no session through the router within 30 s: {e}")
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(200)),
+            }
+        };
         let http: std::net::SocketAddr = format!("127.0.0.1:{}", free_port()?).parse()?;
         let mut server = server(&exe, &d, &root.join("models"), http)?;
         let mut echo_cmd = Command::new(&exe);
@@ -273,10 +288,6 @@ pub fn bench_links(cfg: &LinkBenchConfig) -> Result<LinkBench> {
         ];
         drop(echo);
 
-        let session = node::open(&node::Endpoints {
-            config_file: Some(d.config("agent-r1")),
-            ..Default::default()
-        })?;
         let mut kill_to_answer_ms = Vec::new();
         for _ in 0..cfg.kills {
             drop(server); // SIGKILL, reaped

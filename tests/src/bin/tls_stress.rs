@@ -116,9 +116,21 @@ fn main() {
     }
 }
 
+/// A client's session through the router, retried for 30 s: a client's
+/// first connection fails rather than waits, and under the hogs a QUIC
+/// handshake can outlast its 1 s timeout.
 fn session(config: &str) -> zenoh::Session {
-    let c = zenoh::Config::from_file(config).unwrap_or_else(|e| panic!("{config}: {e}"));
-    zenoh::open(c).wait().expect("opening the session")
+    let t0 = Instant::now();
+    loop {
+        let c = zenoh::Config::from_file(config).unwrap_or_else(|e| panic!("{config}: {e}"));
+        match zenoh::open(c).wait() {
+            Ok(s) => return s,
+            Err(e) if t0.elapsed() > Duration::from_secs(30) => {
+                panic!("opening the session: {e}")
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+        }
+    }
 }
 
 /// A payload of `n` bytes that compresses to nothing useful.
