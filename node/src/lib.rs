@@ -219,6 +219,22 @@ pub fn open(e: &Endpoints) -> Result<zenoh::Session, NodeError> {
         .map_err(NodeError::Open)
 }
 
+/// [`open`], tried again every 200 ms for up to `limit`: a client's first
+/// connection fails rather than waits, so a client started with its router
+/// (or a slow handshake under load) needs the retry. The last error if none
+/// opened.
+pub fn open_within(e: &Endpoints, limit: Duration) -> Result<zenoh::Session, NodeError> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match open(e) {
+            Err(NodeError::Open(_)) if t0.elapsed() < limit => {
+                std::thread::sleep(Duration::from_millis(200))
+            }
+            other => return other,
+        }
+    }
+}
+
 /// Declares this process's liveliness token `tether/alive/{role}/{id}`; it
 /// lives until dropped (or the process ends).
 pub fn alive(

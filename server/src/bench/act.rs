@@ -504,6 +504,22 @@ pub(super) fn phase(
     })
 }
 
+/// The actor a benchmark serves (`model`, or an untrained actor of the
+/// default networks), stored as model `bench` v1 in a repository at
+/// `dir/models`: its file and its observation's length.
+pub(super) fn store_model(model: Option<&Path>, seed: u64, dir: &Path) -> Result<(PathBuf, usize)> {
+    let model_bytes = match model {
+        Some(p) => std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
+        None => Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), seed)?
+            .export_onnx("td3oe", "dwa", 0)?,
+    };
+    let repo = ModelRepository::new(dir.join("models"));
+    let model_path = repo.store("bench", 1, &model_bytes, 0)?;
+    let layout = sim_worker::world::WorldConfig::default().observation_layout();
+    let obs_dim = sim_worker::policy::OnnxPolicy::load("bench", &model_path, layout)?.obs_dim;
+    Ok((model_path, obs_dim))
+}
+
 /// Run every phase: bare get, Tether and the Python reference, sequential
 /// and with each client count.
 pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
@@ -511,15 +527,8 @@ pub fn bench_act(cfg: &ActBenchConfig) -> Result<ActBench> {
     let dir = std::env::temp_dir().join(format!("tether-bench-act-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
-    let model_bytes = match &cfg.model {
-        Some(p) => std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
-        None => Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), cfg.seed)?
-            .export_onnx("td3oe", "dwa", 0)?,
-    };
-    let repo = ModelRepository::new(dir.join("models"));
-    let model_path = repo.store("bench", 1, &model_bytes, 0)?;
+    let (model_path, obs_dim) = store_model(cfg.model.as_deref(), cfg.seed, &dir)?;
     let layout = sim_worker::world::WorldConfig::default().observation_layout();
-    let obs_dim = sim_worker::policy::OnnxPolicy::load("bench", &model_path, layout)?.obs_dim;
     let reply_bytes = reply_bytes();
     let query_len = |dim| act_request(&mut ChaCha8Rng::seed_from_u64(0), 0, dim).len();
     let query_bytes = query_len(obs_dim);

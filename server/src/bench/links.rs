@@ -28,9 +28,6 @@
 
 use super::act::{self, MetricsEndpoint, Party, Phase, QUIET, Target, free_port, phase};
 use anyhow::{Context, Result, anyhow, bail};
-use artifacts::ModelRepository;
-use learner::agent::{Td3Oe, Td3OeConfig};
-use learner::nets::NetConfig;
 use protocol::{Message, keys};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -203,15 +200,7 @@ pub fn bench_links(cfg: &LinkBenchConfig) -> Result<LinkBench> {
     let root = std::env::temp_dir().join(format!("tether-bench-links-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     std::fs::create_dir_all(&root)?;
-    let model_bytes = match &cfg.model {
-        Some(p) => std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
-        None => Td3Oe::new(Td3OeConfig::default(), NetConfig::default(), cfg.seed)?
-            .export_onnx("td3oe", "dwa", 0)?,
-    };
-    let repo = ModelRepository::new(root.join("models"));
-    let model_path = repo.store("bench", 1, &model_bytes, 0)?;
-    let layout = sim_worker::world::WorldConfig::default().observation_layout();
-    let obs_dim = sim_worker::policy::OnnxPolicy::load("bench", &model_path, layout)?.obs_dim;
+    let (_, obs_dim) = act::store_model(cfg.model.as_deref(), cfg.seed, &root)?;
     let reply_bytes = act::reply_bytes();
     let query = act::act_request(&mut ChaCha8Rng::seed_from_u64(0), 0, obs_dim);
     let act_key = keys::act("bench");
@@ -229,21 +218,15 @@ pub fn bench_links(cfg: &LinkBenchConfig) -> Result<LinkBench> {
             .args(&d.router_args)
             .env("RUST_LOG", QUIET);
         let router = Party::spawn_quiet(router_cmd, "the router")?;
-        // The router is up when a client's session opens (a client's first
-        // connection fails rather than waits, and QUIC's port is UDP).
-        let t0 = Instant::now();
-        let session = loop {
-            match node::open(&node::Endpoints {
+        // The router is up when a client's session opens (QUIC's port is UDP).
+        let session = node::open_within(
+            &node::Endpoints {
                 config_file: Some(d.config("agent-r1")),
                 ..Default::default()
-            }) {
-                Ok(s) => break s,
-                Err(e) if t0.elapsed() > Duration::from_secs(30) => {
-                    bail!("{link:?}: no session through the router within 30 s: {e}")
-                }
-                Err(_) => std::thread::sleep(Duration::from_millis(200)),
-            }
-        };
+            },
+            Duration::from_secs(30),
+        )
+        .with_context(|| format!("{link:?}: no session through the router within 30 s"))?;
         let http: std::net::SocketAddr = format!("127.0.0.1:{}", free_port()?).parse()?;
         let mut server = server(&exe, &d, &root.join("models"), http)?;
         let mut echo_cmd = Command::new(&exe);

@@ -116,21 +116,16 @@ fn main() {
     }
 }
 
-/// A client's session through the router, retried for 30 s: a client's
-/// first connection fails rather than waits, and under the hogs a QUIC
-/// handshake can outlast its 1 s timeout.
+/// A client's session through the router, retried for 30 s (a client's
+/// first connection fails rather than waits; under the hogs a QUIC
+/// handshake can outlast its 1 s timeout).
 fn session(config: &str) -> zenoh::Session {
-    let t0 = Instant::now();
-    loop {
-        let c = zenoh::Config::from_file(config).unwrap_or_else(|e| panic!("{config}: {e}"));
-        match zenoh::open(c).wait() {
-            Ok(s) => return s,
-            Err(e) if t0.elapsed() > Duration::from_secs(30) => {
-                panic!("opening the session: {e}")
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(200)),
-        }
-    }
+    let e = node::Endpoints {
+        config_file: Some(config.into()),
+        ..Default::default()
+    };
+    node::open_within(&e, Duration::from_secs(30))
+        .unwrap_or_else(|err| panic!("opening the session: {err}"))
 }
 
 /// A payload of `n` bytes that compresses to nothing useful.
