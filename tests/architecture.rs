@@ -73,6 +73,7 @@ fn the_crate_graph_is_the_documented_one() {
         ("stats", &[]),
         ("artifacts", &["protocol"]),
         ("certificate", &["protocol"]),
+        ("planners", &["protocol"]),
         ("ros2_wire", &[]),
         ("node", &["protocol", "ros2_wire"]),
         (
@@ -82,13 +83,20 @@ fn the_crate_graph_is_the_documented_one() {
                 "stats",
                 "artifacts",
                 "certificate",
+                "planners",
                 "node",
                 "ros2_wire",
             ],
         ),
         (
             "learner",
-            &["sim_worker", "protocol", "artifacts", "certificate"],
+            &[
+                "sim_worker",
+                "planners",
+                "protocol",
+                "artifacts",
+                "certificate",
+            ],
         ),
         (
             "robot_agent",
@@ -104,6 +112,7 @@ fn the_crate_graph_is_the_documented_one() {
                 "stats",
                 "artifacts",
                 "certificate",
+                "planners",
                 "node",
                 "sim_worker",
                 "learner",
@@ -139,7 +148,14 @@ fn the_crate_graph_is_the_documented_one() {
 fn the_arrows_that_must_never_exist_do_not() {
     let io = ["zenoh", "tokio", "axum", "sqlx"];
     let learning = ["candle-core", "ort"];
-    for krate in ["protocol", "stats", "artifacts", "certificate", "ros2_wire"] {
+    for krate in [
+        "protocol",
+        "stats",
+        "artifacts",
+        "certificate",
+        "planners",
+        "ros2_wire",
+    ] {
         let t = tree(krate);
         for bad in io.iter().chain(&learning) {
             assert!(!t.contains(*bad), "{krate} reaches {bad}");
@@ -280,6 +296,7 @@ fn no_crate_has_an_import_circle_between_its_files() {
         "stats",
         "artifacts",
         "certificate",
+        "planners",
         "node",
         "sim_worker",
         "learner",

@@ -14,9 +14,9 @@ use onnx_protobuf::{
     StringStringEntryProto, TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
     attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
 };
+use planners::PlannerKind;
+use planners::applr;
 use protocol::model_card::{ModelCard, PolicyOutput, decimal_of_f32};
-use sim_worker::planner::PlannerKind;
-use sim_worker::planner::applr;
 
 pub const OPSET: i64 = 17;
 /// The graph's inputs and output (the model card names them).

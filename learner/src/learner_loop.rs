@@ -27,10 +27,10 @@ use crate::method::{Learner, Method, Resumed};
 use crate::nets::{NetConfig, pool_observation};
 use crate::replay::{ReplayBuffer, Transition};
 use crate::run::{EpisodeLine, MetricsRecord, Progress, RunWriter, TrainSummary, Window};
+use planners::PlannerKind;
 use protocol::WireTransition;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sim_worker::planner::PlannerKind;
 use std::collections::BTreeMap;
 use std::time::Instant;
 

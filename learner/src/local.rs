@@ -15,13 +15,13 @@ use crate::learner_loop::{Arrival, Feed, LoopStatus, Next, PooledTransition};
 use crate::method::{Learner, Method, Snapshot};
 use crate::nets::{NetConfig, pool_observation};
 use crate::run::{EpisodeLine, MetricsRecord};
+use planners::PlannerKind;
+use planners::applr::TunedPlanner;
 use sim_worker::collector::{
     Action, Behaviour, CollectError, Collected, Collector, CollectorConfig, Flow, Noise, Phase,
     Sink, StepState,
 };
 use sim_worker::map::Map;
-use sim_worker::planner::PlannerKind;
-use sim_worker::planner::applr::TunedPlanner;
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;

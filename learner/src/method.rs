@@ -9,10 +9,10 @@ use crate::replay::ReplayBuffer;
 use crate::residual::{ResidualSac, ResidualStats};
 use candle_core::Tensor;
 use candle_nn::VarMap;
+use planners::PlannerKind;
+use planners::applr::{applr_high, applr_low};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sim_worker::planner::PlannerKind;
-use sim_worker::planner::applr::{applr_high, applr_low};
 
 /// The trainable methods of Table I.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]

@@ -1098,7 +1098,7 @@ mod checkpoints {
     fn a_run_checkpoint_holds_learner_buffer_and_progress_and_survives_an_interrupted_swap() {
         use crate::method::{Learner, Method, Resumed};
         use crate::replay::{ReplayBuffer, Transition};
-        use sim_worker::planner::PlannerKind;
+        use planners::PlannerKind;
         let cfg = crate::config::TrainConfig {
             net: super::small_cfg(),
             ..Default::default()

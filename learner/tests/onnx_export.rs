@@ -266,14 +266,14 @@ fn residual_and_applr_exports_match_candle() {
 
     // APPLR: 8 parameters of DWA or of TEB out, within their ranges, the
     // card saying which.
-    use sim_worker::planner::PlannerKind;
+    use planners::PlannerKind;
     let mut net8 = cfg.clone();
     for (planner, output) in [
         (PlannerKind::Dwa, "dwa_parameters"),
         (PlannerKind::Teb, "teb_parameters"),
     ] {
-        net8.action_low = sim_worker::planner::applr::applr_low(planner);
-        net8.action_high = sim_worker::planner::applr::applr_high(planner);
+        net8.action_low = planners::applr::applr_low(planner);
+        net8.action_high = planners::applr::applr_high(planner);
         let cfg8 = Td3OeConfig {
             expert_term: false,
             ..Default::default()
@@ -312,8 +312,8 @@ fn residual_and_applr_exports_match_candle() {
 
 #[test]
 fn sim_worker_runs_exported_policies_and_refuses_mismatched_models() {
+    use planners::PlannerKind;
     use sim_worker::eval::{Controller, run_episode};
-    use sim_worker::planner::PlannerKind;
     use sim_worker::policy::{OnnxPolicy, PolicyController};
     use sim_worker::world::{World, WorldConfig};
     // ORT_DYLIB_PATH is what sim_worker's runtime reads too.

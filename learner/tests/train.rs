@@ -6,8 +6,8 @@
 
 use learner::replay::ReplayBuffer;
 use learner::{Method, TrainConfig, TrainError, TrainRequest, train};
+use planners::PlannerKind;
 use sim_worker::map::Map;
-use sim_worker::planner::PlannerKind;
 use sim_worker::world::Preset;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};

@@ -5,9 +5,9 @@
 //! the agent's path, and the two observations must agree bit for bit at every
 //! step, across an episode boundary (a pose jump restarts the agent's window).
 
+use planners::PlannerKind;
 use protocol::Message;
 use robot_agent::{Agent, AgentConfig};
-use sim_worker::planner::PlannerKind;
 use sim_worker::world::{Outcome, World, WorldConfig};
 use sim_worker::{EpisodeSpec, Map};
 use std::sync::Arc;

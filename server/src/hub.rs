@@ -38,8 +38,8 @@ use learner::learner_loop::{
 use learner::method::{Learner, Method};
 use learner::nets::NetConfig;
 use learner::run::{EpisodeLine, MetricsRecord, RunWriter};
+use planners::PlannerKind;
 use protocol::{ActorVersion, ErrorReply, Message, TrainAck, TransitionBatch, keys};
-use sim_worker::planner::PlannerKind;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};

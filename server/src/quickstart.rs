@@ -30,11 +30,11 @@ use anyhow::{Context, Result, bail};
 use artifacts::ModelRepository;
 use indicatif::{ProgressBar, ProgressStyle};
 use learner::{Method, TrainConfig, TrainRequest, train};
+use planners::PlannerKind;
 use sim_worker::eval::{
     self, Controller, EpisodeSource, EvalConfig, MethodSpec, PlannerController,
 };
 use sim_worker::map::Map;
-use sim_worker::planner::PlannerKind;
 use sim_worker::policy::{OnnxPolicy, PolicyController};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

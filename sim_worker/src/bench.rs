@@ -6,9 +6,9 @@
 
 use crate::eval::{Controller, PlannerController};
 use crate::map::Map;
-use crate::planner::{LocalPlanner, PlanOutput, PlannerInput, PlannerKind, Teb};
 use crate::scenario::EpisodeSpec;
 use crate::world::{Driver, Outcome, World, WorldConfig};
+use planners::{LocalPlanner, PlanOutput, PlannerInput, PlannerKind, Teb};
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::Instant;

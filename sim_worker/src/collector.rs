@@ -19,10 +19,10 @@
 
 use crate::eval::EpisodeTally;
 use crate::map::Map;
-use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::world::{Outcome, SimError, World, WorldConfig};
+use planners::{LocalPlanner, PlannerKind};
 use protocol::WireTransition;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -11,10 +11,10 @@
 //!   terminal rewards, the world's own no-plan rule), kept so that the tables
 //!   made with them can be made again.
 
-use crate::move_base::MoveBaseParams;
 use crate::pedestrians::CrowdConfig;
-use crate::planner::PlannerParams;
 use crate::robot::{LidarConfig, RobotConfig};
+use planners::PlannerParams;
+use planners::move_base::MoveBaseParams;
 use protocol::ObservationLayout;
 use serde::{Deserialize, Serialize};
 
@@ -580,7 +580,7 @@ mod tests {
         assert_eq!((d.max_vel_trans, d.min_vel_trans), (0.5, 0.05));
         assert_eq!((d.max_vel_theta, d.min_vel_theta), (1.2, 0.3));
         // min_vel_theta is a magnitude: the window stays symmetric.
-        let dwa = crate::planner::Dwa::new(d.clone());
+        let dwa = planners::Dwa::new(d.clone());
         let (_, _, w_lo, w_hi) = dwa.window(crate::robot::Twist::ZERO, 10.0);
         assert_eq!((w_lo, w_hi), (-1.2, 1.2));
         // Kinetic's names are read as their noetic successors.

@@ -2,9 +2,9 @@
 //! policy ([`crate::policy`]) or a model served over the network
 //! ([`crate::remote`]), all behind [`Controller`].
 
-use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::world::{Observation, World};
+use planners::{LocalPlanner, PlannerKind};
 
 /// Anything that turns an observation into a velocity command.
 pub trait Controller: Send {
@@ -39,7 +39,7 @@ impl PlannerController {
         }
     }
 
-    pub fn with_params(kind: PlannerKind, params: &crate::planner::PlannerParams) -> Self {
+    pub fn with_params(kind: PlannerKind, params: &planners::PlannerParams) -> Self {
         PlannerController {
             kind,
             planner: kind.build_with(params),

@@ -4,7 +4,6 @@
 
 pub use crate::controller::{Controller, PlannerController};
 use crate::map::Map;
-use crate::planner::{LocalPlanner, PlannerKind};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::scenario::ScenarioError;
@@ -13,6 +12,7 @@ use crate::world::{
     World, WorldConfig,
 };
 pub use artifacts::{EVAL_MANIFEST, EvalManifest, EvalMethod};
+use planners::{LocalPlanner, PlannerKind};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use stats::{Summary, summarize95, welch_t_test};
@@ -878,7 +878,7 @@ pub struct MethodSpec {
 
 impl MethodSpec {
     /// A classical planner with these parameters.
-    pub fn planner(kind: PlannerKind, params: &crate::planner::PlannerParams) -> MethodSpec {
+    pub fn planner(kind: PlannerKind, params: &planners::PlannerParams) -> MethodSpec {
         let params = params.clone();
         MethodSpec {
             method: EvalMethod {
@@ -898,7 +898,7 @@ impl MethodSpec {
         name: &str,
         model: &std::path::Path,
         policy: crate::policy::OnnxPolicy,
-        planners: &crate::planner::PlannerParams,
+        planners: &planners::PlannerParams,
         reference: PlannerKind,
     ) -> Result<MethodSpec, crate::policy::PolicyError> {
         // Every episode gets its own session; check once that one opens.

@@ -1,12 +1,10 @@
-//! Tether's simulated world and classical experts.
+//! Tether's simulated world, driven by the classical experts of the
+//! `planners` crate (DWA, TEB, the costmap, A*, move_base's supervision).
 //!
 //! - [`map`]: hospital floor plans (TOML) and ROS map_server maps;
-//! - [`geometry`], [`grid`]: parry2d scene, distance field, A*;
 //! - [`robot`]: differential drive and LiDAR; [`pedestrians`]: social force;
 //! - [`world`]: episodes with the paper's observation, reward and termination;
 //!   [`config`]: its settings and their presets (`paper`, `tether-v1`);
-//!   [`move_base`]: the goal's supervision (patience, recoveries, aborts);
-//! - [`planner`]: DWA and TEB behind [`planner::LocalPlanner`];
 //! - [`collector`]: the one episode collector of training (behaviour, noise,
 //!   sink); [`controller`]: what drives the robot in an episode;
 //! - [`eval`]: paired evaluation and the paper's Table I metrics;
@@ -19,15 +17,10 @@ pub mod bench;
 pub mod collector;
 pub mod config;
 pub mod controller;
-pub mod costmap;
 pub mod eval;
-pub mod geometry;
-pub mod grid;
 pub mod map;
-pub mod move_base;
 pub mod paired;
 pub mod pedestrians;
-pub mod planner;
 pub mod policy;
 #[cfg(feature = "remote")]
 pub mod remote;

@@ -5,10 +5,10 @@
 //! scenarios. A ROS map is an occupancy image; its occupied cells become boxes
 //! (merged row runs) so that both formats feed the same parry2d scene.
 
-use crate::geometry::{StaticScene, StaticShape, V2, v2};
-use crate::grid::Grid;
 pub use crate::pedestrians::PedKind;
 use crate::pedestrians::ped_query;
+use planners::geometry::{StaticScene, StaticShape, V2, v2};
+use planners::grid::Grid;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -187,7 +187,7 @@ pub struct RouteCache {
 
 impl Map {
     /// The planning grid's cost field for `q`, computed once per distinct query.
-    pub fn cost_field(&self, q: &crate::grid::PlanQuery) -> Arc<Vec<f32>> {
+    pub fn cost_field(&self, q: &planners::grid::PlanQuery) -> Arc<Vec<f32>> {
         let key = [
             q.clearance,
             q.inflation_radius,
@@ -204,10 +204,10 @@ impl Map {
     }
 
     /// A* on the planning grid with a cached cost field.
-    pub fn plan_path(&self, a: V2, b: V2, q: &crate::grid::PlanQuery) -> Option<Vec<V2>> {
+    pub fn plan_path(&self, a: V2, b: V2, q: &planners::grid::PlanQuery) -> Option<Vec<V2>> {
         let cost = self.cost_field(q);
         thread_local! {
-            static SCRATCH: std::cell::RefCell<crate::grid::AstarScratch> = Default::default();
+            static SCRATCH: std::cell::RefCell<planners::grid::AstarScratch> = Default::default();
         }
         SCRATCH.with(|s| {
             self.plan.astar_with(

@@ -4,8 +4,8 @@
 //! lambda = 2.0, gamma = 0.35, n = 2, n' = 3, obstacle force with sigma = 0.2.
 //! The robot is one of the agents a pedestrian reacts to.
 
-use crate::geometry::{V2, v2};
-use crate::grid::{Grid, PlanQuery};
+use planners::geometry::{V2, v2};
+use planners::grid::{Grid, PlanQuery};
 use serde::{Deserialize, Serialize};
 
 /// Who walks: a person on foot or in a wheelchair (sizes and speeds differ).

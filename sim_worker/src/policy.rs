@@ -11,11 +11,11 @@
 //!   drive a DWA or a TEB.
 
 use crate::controller::Controller;
-use crate::planner::LocalPlanner;
-use crate::planner::applr::{TunedPlanner, parameters, tuned_planner};
 use crate::robot::Twist;
 use crate::world::{Observation, World};
 use ort::session::Session;
+use planners::LocalPlanner;
+use planners::applr::{TunedPlanner, parameters, tuned_planner};
 use protocol::ObservationLayout;
 use protocol::model_card::{INPUT_EXPERT, INPUT_OBSERVATION, OUTPUT_ACTION};
 pub use protocol::model_card::{ModelCard, PolicyOutput};
@@ -86,7 +86,7 @@ pub struct OnnxPolicy {
     /// The graph takes a_e as its second input (Residual).
     pub wants_expert: bool,
     /// The planner the model was trained against (the card's `expert`).
-    pub expert: Option<crate::planner::PlannerKind>,
+    pub expert: Option<planners::PlannerKind>,
     pub obs_dim: usize,
 }
 
@@ -151,8 +151,8 @@ impl OnnxPolicy {
             other => return Err(bad(format!("unexpected inputs {other:?}"))),
         };
         let expert = match card.expert.as_deref() {
-            Some("dwa") => Some(crate::planner::PlannerKind::Dwa),
-            Some("teb") => Some(crate::planner::PlannerKind::Teb),
+            Some("dwa") => Some(planners::PlannerKind::Dwa),
+            Some("teb") => Some(planners::PlannerKind::Teb),
             _ => None,
         };
         let output = card.output;
@@ -258,8 +258,8 @@ pub struct PolicyController {
 impl PolicyController {
     pub fn new(
         policy: &OnnxPolicy,
-        planners: &crate::planner::PlannerParams,
-        reference: crate::planner::PlannerKind,
+        planners: &planners::PlannerParams,
+        reference: planners::PlannerKind,
     ) -> Result<Self, PolicyError> {
         let own_expert = match policy.expert {
             Some(k) if policy.wants_expert && k != reference => Some(k.build_with(planners)),

@@ -15,11 +15,11 @@ use crate::collector::{
 };
 use crate::controller::Controller;
 use crate::map::Map;
-use crate::planner::PlannerKind;
 use crate::policy::{OnnxPolicy, PolicyOutput, PolicySession};
 use crate::robot::Twist;
 use crate::scenario::EpisodeSpec;
 use crate::world::{Observation, Outcome, SimError, World, WorldConfig};
+use planners::PlannerKind;
 use protocol::{
     ActRequest, ActStatus, CommandSource, EpisodeRecord, Message, TransitionBatch, WireTransition,
     keys,

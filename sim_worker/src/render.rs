@@ -2,9 +2,9 @@
 //! the pedestrians' tracks, as PNG (for debugging, reports and, frame by frame,
 //! the study's videos).
 
-use crate::geometry::V2;
 use crate::map::Map;
 use crate::world::World;
+use planners::geometry::V2;
 use std::path::Path;
 
 /// Positions captured every control step.

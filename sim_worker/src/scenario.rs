@@ -1,10 +1,10 @@
 //! Episode specifications: the study's named scenarios and the seeded random
 //! start/goal sampler (about 30 m apart, across rooms).
 
-use crate::geometry::{V2, v2};
-use crate::grid::PlanQuery;
 use crate::map::{Map, PedKind};
 use crate::robot::Pose2;
+use planners::geometry::{V2, v2};
+use planners::grid::PlanQuery;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

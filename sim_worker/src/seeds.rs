@@ -312,10 +312,10 @@ pub fn read_evaluations(
 }
 
 /// The paper's Table I rows of a planner.
-pub fn paper_rows(planner: crate::planner::PlannerKind) -> &'static [PaperRow] {
+pub fn paper_rows(planner: planners::PlannerKind) -> &'static [PaperRow] {
     match planner {
-        crate::planner::PlannerKind::Dwa => &PAPER_DWA,
-        crate::planner::PlannerKind::Teb => &PAPER_TEB,
+        planners::PlannerKind::Dwa => &PAPER_DWA,
+        planners::PlannerKind::Teb => &PAPER_TEB,
     }
 }
 

@@ -1,16 +1,16 @@
 //! The simulated episode: robot, pedestrians, LiDAR, global planner, and the
 //! paper's observation, reward and termination.
 
-use crate::costmap::LocalCostmap;
-use crate::geometry::wrap_angle;
-use crate::geometry::{V2, v2};
-use crate::grid::{AstarScratch, PlanQuery};
 use crate::map::{Map, PedKind};
-use crate::move_base::{Decision, MoveBase, Recovery, Trigger};
 use crate::pedestrians::{Agent, Pedestrian, ped_query, step_crowd};
-use crate::planner::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::robot::{Disc, Pose2, Robot, Twist, cast_scan};
 use crate::scenario::{Crowd, EpisodeSpec};
+use planners::costmap::LocalCostmap;
+use planners::geometry::wrap_angle;
+use planners::geometry::{V2, v2};
+use planners::grid::{AstarScratch, PlanQuery};
+use planners::move_base::{Decision, MoveBase, Recovery, Trigger};
+use planners::{LocalPlanner, PlanOutput, PlannerInput};
 use protocol::observation::{ScanWindow, waypoint_features};
 use protocol::waypoint::{self, WaypointRule};
 use rand::{Rng, SeedableRng};

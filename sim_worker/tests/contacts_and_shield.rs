@@ -4,8 +4,8 @@
 //! anything.
 
 use certificate::{ActStatus, Certifier, Shield, ShieldConfig, Situation};
+use planners::geometry::{StaticScene, StaticShape, V2, v2};
 use proptest::prelude::*;
-use sim_worker::geometry::{StaticScene, StaticShape, V2, v2};
 use sim_worker::map::{Map, PedKind};
 use sim_worker::robot::{Disc, LidarConfig, Robot, RobotConfig, cast_scan};
 use sim_worker::scenario::{Crowd, EpisodeSpec, ScriptedPed};

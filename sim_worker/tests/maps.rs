@@ -1,7 +1,7 @@
 //! Map formats: the shipped hospital, ROS map_server maps, and bad input.
 
+use planners::geometry::v2;
 use sim_worker::Map;
-use sim_worker::geometry::v2;
 use sim_worker::map::{MapError, MapSpec, parse_pgm};
 use std::path::Path;
 

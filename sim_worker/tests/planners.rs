@@ -1,9 +1,9 @@
 //! DWA and TEB on a known map, and the Table I metrics on fixture episodes.
 
+use planners::geometry::v2;
+use planners::{Dwa, DwaParams, LocalPlanner, PlannerKind, Teb, TebParams};
 use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
-use sim_worker::geometry::v2;
 use sim_worker::map::Map;
-use sim_worker::planner::{Dwa, DwaParams, LocalPlanner, PlannerKind, Teb, TebParams};
 use sim_worker::scenario::{Crowd, EpisodeSpec};
 use sim_worker::world::{Outcome, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
@@ -258,7 +258,7 @@ fn teb_homotopy_classes_go_both_ways_round_an_obstacle_and_keep_the_cheaper() {
     let classes = teb.classes();
     assert!(classes.len() >= 2, "{} classes", classes.len());
     // Where each band crosses the pillar's x: above or below it.
-    let side = |b: &sim_worker::planner::teb::Band| {
+    let side = |b: &planners::teb::Band| {
         let q = b
             .poses
             .iter()
@@ -355,4 +355,28 @@ fn teb_multithreading_changes_no_command() {
     let (serial, _) = drive(false);
     assert!(bands >= 2, "the scenario has more than one class: {bands}");
     assert_eq!(parallel, serial);
+}
+
+/// APPLR's tuned TEB in the hospital world: the policy's limits in force for
+/// the step, the base kept for the next.
+#[test]
+fn the_tuned_teb_plans_with_the_policys_parameters_over_its_base() {
+    use planners::applr::{TunedPlanner, applr_high};
+    let map = std::sync::Arc::new(Map::hospital());
+    let cfg = WorldConfig::default();
+    let mut world = World::new(map.clone(), cfg.clone()).expect("a world");
+    let spec = EpisodeSpec::random(&map, 7, 0, cfg.robot.radius).expect("an episode");
+    world.reset(&spec).expect("reset");
+    let mut t = TunedPlanner::new(PlannerKind::Teb, &cfg.planners);
+    assert!(matches!(t, TunedPlanner::Teb { .. }));
+    let fast = applr_high(PlannerKind::Teb);
+    let a = t.plan_with(&fast, &world.planner_input());
+    let TunedPlanner::Teb { planner, base } = &t else {
+        unreachable!("built as TEB")
+    };
+    // The policy's limits are in force, the base's are kept for the next step.
+    assert_eq!(planner.params.max_vel_x, 1.0);
+    assert_eq!(base.max_vel_x, cfg.planners.teb.max_vel_x);
+    assert!(a.cmd.v.is_finite() && a.cmd.w.is_finite(), "{a:?}");
+    assert!(a.cmd.v <= 1.0 + 1e-9);
 }

@@ -1,8 +1,8 @@
 //! The paper preset's terminations, each with its reward, and the episode
 //! metrics on a hand-made episode.
 
+use planners::geometry::v2;
 use sim_worker::eval::EpisodeTally;
-use sim_worker::geometry::v2;
 use sim_worker::map::{Map, PedKind};
 use sim_worker::scenario::{Crowd, EpisodeSpec, ScriptedPed};
 use sim_worker::world::{MetricsConfig, Outcome, StepResult, World, WorldConfig};

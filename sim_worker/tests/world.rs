@@ -1,10 +1,10 @@
 //! The simulated world: determinism, pedestrians, observation/reward/termination,
 //! and bad input.
 
+use planners::PlannerKind;
+use planners::geometry::v2;
 use sim_worker::eval::{self, PlannerController};
-use sim_worker::geometry::v2;
 use sim_worker::map::{Map, PedKind};
-use sim_worker::planner::PlannerKind;
 use sim_worker::scenario::{Crowd, EpisodeSpec, ScriptedPed};
 use sim_worker::world::{Outcome, SimError, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
@@ -64,7 +64,7 @@ fn random_episodes_are_about_30m_across_rooms() {
             .astar(
                 spec.start.pos(),
                 spec.goal,
-                &sim_worker::grid::PlanQuery {
+                &planners::grid::PlanQuery {
                     clearance: 0.22,
                     inflation_radius: 0.0,
                     cost_scaling: 1.0,

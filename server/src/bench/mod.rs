@@ -141,7 +141,7 @@ pub fn bench_shield(
     seed: u64,
 ) -> Result<ShieldBench, sim_worker::world::SimError> {
     use certificate::{Certifier, Obstacles, ShieldConfig, Situation};
-    use sim_worker::planner::PlannerKind;
+    use planners::PlannerKind;
     use sim_worker::world::{Driver, World, WorldConfig};
     let cfg = WorldConfig::default();
     let map = std::sync::Arc::new(sim_worker::Map::hospital());

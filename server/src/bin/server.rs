@@ -6,8 +6,8 @@ use artifacts::ModelRepository;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use learner::{Method, TrainConfig, TrainRequest, train};
+use planners::PlannerKind;
 use sim_worker::map::Map;
-use sim_worker::planner::PlannerKind;
 use std::path::PathBuf;
 use std::time::Instant;
 

@@ -4,10 +4,10 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use planners::PlannerKind;
 use sim_worker::Map;
 use sim_worker::collector::CollectorConfig;
 use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSpec, PlannerController};
-use sim_worker::planner::PlannerKind;
 use sim_worker::policy::{OnnxPolicy, PolicyController};
 use sim_worker::world::WorldConfig;
 use std::path::PathBuf;

@@ -7,7 +7,7 @@
 use super::{LocalPlanner, PlanOutput, PlannerInput, local_plan};
 use crate::costmap::{DistanceWindow, INSCRIBED, Inflation};
 use crate::geometry::{V2, v2};
-use crate::robot::Twist;
+use crate::kinematics::Twist;
 use serde::{Deserialize, Serialize};
 
 /// dwa_local_planner parameters under their noetic names and meanings, defaults

@@ -29,7 +29,7 @@ use super::banded::BandedSpd;
 use super::homotopy::{self, RoadmapParams, Signature};
 use super::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
-use crate::robot::Twist;
+use crate::kinematics::Twist;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

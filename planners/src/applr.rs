@@ -234,26 +234,4 @@ mod tests {
         let max_clearance = TEB_PARAMETERS[2].2;
         assert!(0.45 - 0.22 - max_clearance > 0.0);
     }
-
-    #[test]
-    fn the_tuned_teb_plans_with_the_policys_parameters_over_its_base() {
-        use crate::{EpisodeSpec, World, WorldConfig};
-        let map = std::sync::Arc::new(crate::map::Map::hospital());
-        let cfg = WorldConfig::default();
-        let mut world = World::new(map.clone(), cfg.clone()).expect("a world");
-        let spec = EpisodeSpec::random(&map, 7, 0, cfg.robot.radius).expect("an episode");
-        world.reset(&spec).expect("reset");
-        let mut t = TunedPlanner::new(PlannerKind::Teb, &cfg.planners);
-        assert!(matches!(t, TunedPlanner::Teb { .. }));
-        let fast = applr_high(PlannerKind::Teb);
-        let a = t.plan_with(&fast, &world.planner_input());
-        let TunedPlanner::Teb { planner, base } = &t else {
-            unreachable!("built as TEB")
-        };
-        // The policy's limits are in force, the base's are kept for the next step.
-        assert_eq!(planner.params.max_vel_x, 1.0);
-        assert_eq!(base.max_vel_x, cfg.planners.teb.max_vel_x);
-        assert!(a.cmd.v.is_finite() && a.cmd.w.is_finite(), "{a:?}");
-        assert!(a.cmd.v <= 1.0 + 1e-9);
-    }
 }

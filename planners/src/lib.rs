@@ -1,19 +1,44 @@
-//! Local planners ("experts"): DWA and TEB behind one trait.
+//! Tether's classical experts, alone: DWA and TEB behind one trait
+//! ([`LocalPlanner`]), TEB's homotopy classes, the local costmap, the static
+//! map's distance field and A*, move_base's supervision of a goal, and APPLR's
+//! mapping from a policy's output to a planner's parameters.
 //!
 //! A planner sees only what a robot has: the local costmap built from its own
-//! scan, the static map, the global path and its odometry.
+//! scan, the static map, the global path and its odometry ([`PlannerInput`]),
+//! and answers a velocity command ([`PlanOutput`]). Nothing here does I/O or
+//! knows the simulator: the simulator, the learner and a robot agent drive
+//! these through that interface, and each planner is tested and benchmarked
+//! on hand-made inputs.
+//!
+//! - [`geometry`]: the static scene (parry2d shapes), rays and nearest points;
+//! - [`grid`]: the occupancy grid's distance field and A*;
+//! - [`costmap`]: the rolling local costmap from a scan, with inflation;
+//! - [`kinematics`]: pose, velocity, footprint and limits, the LiDAR's layout;
+//! - [`dwa`], [`teb`] (with [`homotopy`] and the [`banded`] solver): the
+//!   planners, with ROS's defaults;
+//! - [`move_base`]: patience, recoveries and aborts around a local planner;
+//! - [`applr`]: APPLR's parameter policy's output as DWA or TEB parameters;
+//! - [`corridor`]: a hand-made corridor and a closed loop through it, on which
+//!   the planners are tested and timed alone (`tests/alone.rs`,
+//!   `examples/plan_timing.rs`).
 
+pub mod applr;
 pub mod banded;
+pub mod corridor;
+pub mod costmap;
 pub mod dwa;
+pub mod geometry;
+pub mod grid;
 pub mod homotopy;
+pub mod kinematics;
+pub mod move_base;
 pub mod teb;
 
 use crate::costmap::LocalCostmap;
 use crate::geometry::{StaticScene, V2};
 use crate::grid::Grid;
-use crate::robot::{Pose2, RobotConfig, Twist};
+use crate::kinematics::{Pose2, RobotConfig, Twist};
 
-pub mod applr;
 pub use dwa::{Dwa, DwaParams};
 pub use teb::{Teb, TebParams};
 
@@ -50,9 +75,8 @@ pub trait LocalPlanner: Send {
 }
 
 /// Which classical planner.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum PlannerKind {
     Dwa,

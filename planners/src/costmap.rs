@@ -4,7 +4,7 @@
 
 use crate::geometry::{V2, v2};
 use crate::grid::Grid;
-use crate::robot::{LidarConfig, Pose2};
+use crate::kinematics::{LidarConfig, Pose2};
 
 /// Obstacle points of one scan, bucketed for nearest-point queries.
 #[derive(Debug, Clone)]

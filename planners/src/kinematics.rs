@@ -1,0 +1,130 @@
+//! What a planner knows of the robot: its pose and velocity, its footprint
+//! and limits, and its LiDAR's layout.
+
+use crate::geometry::{V2, v2};
+use serde::{Deserialize, Serialize};
+
+/// A velocity command or measured velocity: linear (m/s), angular (rad/s).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Twist {
+    pub v: f64,
+    pub w: f64,
+}
+
+impl Twist {
+    pub const ZERO: Twist = Twist { v: 0.0, w: 0.0 };
+    pub fn new(v: f64, w: f64) -> Self {
+        Twist { v, w }
+    }
+    pub fn is_finite(&self) -> bool {
+        self.v.is_finite() && self.w.is_finite()
+    }
+    pub fn as_array(&self) -> [f64; 2] {
+        [self.v, self.w]
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose2 {
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+}
+
+impl Pose2 {
+    pub fn new(x: f64, y: f64, theta: f64) -> Self {
+        Pose2 { x, y, theta }
+    }
+    pub fn pos(&self) -> V2 {
+        v2(self.x, self.y)
+    }
+}
+
+/// Footprint and limits of a Rover-Zero-sized differential-drive base.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Circular footprint radius (m).
+    pub radius: f64,
+    pub max_v: f64,
+    pub min_v: f64,
+    pub max_w: f64,
+    /// Acceleration limits the base enforces while tracking a command (m/s^2, rad/s^2).
+    pub acc_v: f64,
+    pub acc_w: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        let limits = protocol::VelocityLimits::PAPER;
+        let body = protocol::RobotBody::PAPER;
+        RobotConfig {
+            radius: body.radius,
+            max_v: limits.high[0],
+            min_v: limits.low[0],
+            max_w: limits.high[1],
+            acc_v: body.acc[0],
+            acc_w: body.acc[1],
+        }
+    }
+}
+
+impl RobotConfig {
+    /// The velocity box as the server and the robot agent take it.
+    pub fn limits(&self) -> protocol::VelocityLimits {
+        protocol::VelocityLimits {
+            low: [self.min_v, -self.max_w],
+            high: [self.max_v, self.max_w],
+        }
+    }
+
+    /// The footprint and acceleration limits as the safety layer takes them:
+    /// this base brakes as hard as it accelerates (one limit both ways).
+    pub fn body(&self) -> protocol::RobotBody {
+        protocol::RobotBody {
+            radius: self.radius,
+            acc: [self.acc_v, self.acc_w],
+            decel: [self.acc_v, self.acc_w],
+        }
+    }
+
+    /// The action box [min, max] for (v, w).
+    pub fn action_low(&self) -> Twist {
+        Twist::new(self.min_v, -self.max_w)
+    }
+    pub fn action_high(&self) -> Twist {
+        Twist::new(self.max_v, self.max_w)
+    }
+    pub fn clamp(&self, t: Twist) -> Twist {
+        Twist::new(
+            t.v.clamp(self.min_v, self.max_v),
+            t.w.clamp(-self.max_w, self.max_w),
+        )
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LidarConfig {
+    pub beams: usize,
+    pub max_range: f64,
+    /// Standard deviation of additive Gaussian range noise (m); 0 disables it.
+    pub noise_std: f64,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        LidarConfig {
+            beams: 720,
+            max_range: 3.5,
+            noise_std: 0.0,
+        }
+    }
+}
+
+impl LidarConfig {
+    /// Beam i points at heading + the observation's beam angle (ROS angle_min = -pi).
+    pub fn beam_angle(&self, i: usize) -> f64 {
+        protocol::observation::beam_angle(i, self.beams)
+    }
+}
