@@ -6,6 +6,9 @@
 #
 #   bash scripts/shield_evals.sh [OUT]    # default OUT: runs/shield
 #
+# SHIELD_EXPERTS (default "dwa teb") names the planners to evaluate against;
+# the trained actor's evaluation is DWA's.
+#
 # OUT/NAME holds each evaluation (eval.json, episodes.jsonl, contacts.jsonl,
 # signals.jsonl), OUT/NAME.summary.json its Table I, OUT/seeds_NAME.json the
 # multi-seed table, OUT/paired_EXPERT.json each method off against on,
@@ -27,7 +30,8 @@ policies() {
     done
 }
 
-for expert in dwa teb; do
+experts=${SHIELD_EXPERTS:-dwa teb}
+for expert in $experts; do
     for setting in on off; do
         name=shield_${expert}_${setting}
         flags=()
@@ -54,7 +58,7 @@ done
 # margin_speed = 1.0, floor = 0.005, dt = 0.05); its model.onnx is committed
 # as docs/table1/models/td3oe_dwa_shielded_seed1.onnx.
 trained="$models/td3oe_dwa_shielded_seed1.onnx"
-if [ -f "$trained" ]; then
+if [ -f "$trained" ] && [[ " $experts " == *" dwa "* ]]; then
     for setting in on off; do
         name=shield_trained_dwa_${setting}
         flags=()

@@ -10,8 +10,16 @@
 pub struct BandedSpd {
     n: usize,
     b: usize,
-    /// Row i holds entries (i, i-b..=i); entry (i, j) sits at i*(b+1) + (i-j).
+    /// Row i holds entries (i, i-b..=i), left to right: entry (i, j) sits at
+    /// i*(b+1) + (j + b - i), the diagonal last. The slots of columns before
+    /// 0 (rows i < b) stay zero, so every dot product below runs over whole,
+    /// contiguous slices without bounds to clip.
     data: Vec<f64>,
+}
+
+/// Sum of the products of two slices of the same length.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 impl BandedSpd {
@@ -34,7 +42,7 @@ impl BandedSpd {
     fn idx(&self, i: usize, j: usize) -> usize {
         let (i, j) = if i >= j { (i, j) } else { (j, i) };
         debug_assert!(i - j <= self.b, "({i}, {j}) outside bandwidth {}", self.b);
-        i * (self.b + 1) + (i - j)
+        i * (self.b + 1) + (j + self.b - i)
     }
 
     pub fn get(&self, i: usize, j: usize) -> f64 {
@@ -54,34 +62,53 @@ impl BandedSpd {
 
     pub fn fill(&mut self, v: f64) {
         self.data.iter_mut().for_each(|x| *x = v);
+        // The slots before column 0 stay zero (see `data`).
+        let w = self.b + 1;
+        for i in 0..self.b.min(self.n) {
+            self.data[i * w..i * w + (self.b - i)].fill(0.0);
+        }
+    }
+
+    /// This matrix's entries into `out` (same size), reusing its storage.
+    pub fn copy_into(&self, out: &mut BandedSpd) {
+        out.n = self.n;
+        out.b = self.b;
+        out.data.clear();
+        out.data.extend_from_slice(&self.data);
     }
 
     /// Factor in place into L (lower, same band). None if not positive definite.
     pub fn cholesky(mut self) -> Option<BandedCholesky> {
+        self.factor().then_some(BandedCholesky { l: self })
+    }
+
+    /// Factor in place into L; false (and the entries spoilt) if the matrix
+    /// is not positive definite.
+    pub fn factor(&mut self) -> bool {
         let (n, b) = (self.n, self.b);
         let w = b + 1;
         for j in 0..n {
-            let k0 = j.saturating_sub(b);
-            let mut d = self.data[j * w];
-            for k in k0..j {
-                let l = self.data[j * w + (j - k)];
-                d -= l * l;
-            }
+            // Row j's slots k = j-b..j (zero before column 0), then the diagonal.
+            let (head, tail) = self.data.split_at_mut(j * w + w);
+            let row_j = &mut head[j * w..];
+            let d = row_j[b] - dot(&row_j[..b], &row_j[..b]);
             if d.is_nan() || d <= 0.0 || !d.is_finite() {
-                return None;
+                return false;
             }
             let d = d.sqrt();
-            self.data[j * w] = d;
+            row_j[b] = d;
+            let row_j = &head[j * w..j * w + b];
             for i in j + 1..(j + b + 1).min(n) {
-                let k0 = i.saturating_sub(b);
-                let mut s = self.data[i * w + (i - j)];
-                for k in k0..j {
-                    s -= self.data[i * w + (i - k)] * self.data[j * w + (j - k)];
-                }
-                self.data[i * w + (i - j)] = s / d;
+                // L[i][j] = (A[i][j] - sum_k L[i][k] L[j][k]) / d over
+                // k = i-b..j: row i's first j+b-i slots, row j's last ones.
+                let off = i - j;
+                let row_i = &mut tail[(i - j - 1) * w..(i - j) * w];
+                let len = b - off;
+                let s = row_i[len] - dot(&row_i[..len], &row_j[off..]);
+                row_i[len] = s / d;
             }
         }
-        Some(BandedCholesky { l: self })
+        true
     }
 }
 
@@ -93,25 +120,30 @@ pub struct BandedCholesky {
 impl BandedCholesky {
     /// Solve A x = rhs.
     pub fn solve(&self, rhs: &[f64]) -> Vec<f64> {
-        let (n, b) = (self.l.n, self.l.b);
-        let w = b + 1;
-        let d = &self.l.data;
         let mut y = rhs.to_vec();
-        for i in 0..n {
-            let mut s = y[i];
-            for k in i.saturating_sub(b)..i {
-                s -= d[i * w + (i - k)] * y[k];
-            }
-            y[i] = s / d[i * w];
-        }
-        for i in (0..n).rev() {
-            let mut s = y[i];
-            for k in i + 1..(i + b + 1).min(n) {
-                s -= d[k * w + (k - i)] * y[k];
-            }
-            y[i] = s / d[i * w];
-        }
+        solve_factored(&self.l, &mut y);
         y
+    }
+}
+
+/// Solve L L^T x = y in place, `l` holding the factor [`BandedSpd::factor`]
+/// left.
+pub fn solve_factored(l: &BandedSpd, y: &mut [f64]) {
+    let (n, b) = (l.n, l.b);
+    let w = b + 1;
+    let d = &l.data;
+    for i in 0..n {
+        // y[k] for k = i-b..i against row i's slots (zero before column 0).
+        let k0 = i.saturating_sub(b);
+        let row = &d[i * w + (k0 + b - i)..i * w + b];
+        y[i] = (y[i] - dot(row, &y[k0..i])) / d[i * w + b];
+    }
+    for i in (0..n).rev() {
+        let mut s = y[i];
+        for k in i + 1..(i + b + 1).min(n) {
+            s -= d[k * w + (i + b - k)] * y[k];
+        }
+        y[i] = s / d[i * w + b];
     }
 }
 

@@ -25,7 +25,7 @@
 //!
 //! The command is taken from the first `control_look_ahead_poses` of the best band.
 
-use super::banded::BandedSpd;
+use super::banded::{BandedSpd, solve_factored};
 use super::homotopy::{self, RoadmapParams, Signature};
 use super::{LocalPlanner, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
@@ -412,8 +412,66 @@ fn penalty_below(var: f64, a: f64, eps: f64) -> f64 {
     if var >= a + eps { 0.0 } else { a + eps - var }
 }
 
+/// The slope of [`penalty_interval`] by `var`.
+fn interval_slope(var: f64, lo: f64, hi: f64, eps: f64) -> f64 {
+    if var < lo + eps {
+        -1.0
+    } else if var <= hi - eps {
+        0.0
+    } else {
+        1.0
+    }
+}
+
+/// The slope of [`penalty_below`] by `var`.
+fn below_slope(var: f64, a: f64, eps: f64) -> f64 {
+    if var >= a + eps { 0.0 } else { -1.0 }
+}
+
 fn fast_sigmoid(x: f64) -> f64 {
     x / (1.0 + x.abs())
+}
+
+/// The derivative of one residual of an edge: by the (x, y, theta) of up to
+/// three consecutive poses and by up to two consecutive time intervals,
+/// slot 0 being the edge's first (see [`Problem::layout`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct Row {
+    pose: [[f64; 3]; 3],
+    dt: [f64; 2],
+}
+
+impl Row {
+    fn scaled(&self, s: f64) -> Row {
+        let mut out = *self;
+        out.pose.iter_mut().flatten().for_each(|v| *v *= s);
+        out.dt.iter_mut().for_each(|v| *v *= s);
+        out
+    }
+
+    /// self += s * other.
+    fn axpy(&mut self, s: f64, other: &Row) {
+        for (a, b) in self
+            .pose
+            .iter_mut()
+            .flatten()
+            .zip(other.pose.iter().flatten())
+        {
+            *a += s * b;
+        }
+        for (a, b) in self.dt.iter_mut().zip(&other.dt) {
+            *a += s * b;
+        }
+    }
+
+    /// The same derivative with every slot one later: segment k+1's rows
+    /// within an edge that starts at segment k.
+    fn shifted(&self) -> Row {
+        Row {
+            pose: [[0.0; 3], self.pose[0], self.pose[1]],
+            dt: [0.0, self.dt[0]],
+        }
+    }
 }
 
 /// The optimisation problem of one outer iteration.
@@ -513,60 +571,151 @@ impl Problem<'_> {
         }));
     }
 
-    /// The pose whose heading variable `v` is, if it is one.
-    fn heading_of(&self, v: usize) -> Option<usize> {
-        (v % 4 == 3).then(|| (v - 1) / 4 + 1)
+    /// The derivative of `dt(x, k)` by its variable: 1, or 0 where the
+    /// floor holds it.
+    fn dt_slope(&self, x: &[f64], k: usize) -> f64 {
+        if x[self.dt_var(k)] > 1e-3 { 1.0 } else { 0.0 }
     }
 
-    fn seg_vel(&self, x: &[f64], trig: &[(f64, f64)], k: usize) -> (f64, f64) {
+    /// Segment k's velocities (v, w) and their derivatives (rows over pose k
+    /// in slot 0, pose k+1 in slot 1 and the segment's interval in dt slot 0).
+    /// v = |b - a| / dt · s(100 (b - a)·(cos θa, sin θa)), s the fast sigmoid
+    /// x / (1 + |x|) whose derivative is 1 / (1 + |x|)²; w = wrap(θb - θa) / dt.
+    fn seg_vel_grad(&self, x: &[f64], trig: &[(f64, f64)], k: usize) -> (f64, f64, Row, Row) {
         let a = self.pose(x, k);
         let b = self.pose(x, k + 1);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let dist = (dx * dx + dy * dy).sqrt();
         let dt = self.dt(x, k);
         let (ca, sa) = trig[k];
-        let sign = fast_sigmoid(100.0 * (dx * ca + dy * sa));
-        (dist / dt * sign, wrap_angle(b[2] - a[2]) / dt)
+        let arg = 100.0 * (dx * ca + dy * sa);
+        let sign = fast_sigmoid(arg);
+        let v = dist / dt * sign;
+        let w = wrap_angle(b[2] - a[2]) / dt;
+        let slope = 1.0 / ((1.0 + arg.abs()) * (1.0 + arg.abs()));
+        let (ux, uy) = if dist > 0.0 {
+            (dx / dist, dy / dist)
+        } else {
+            (0.0, 0.0)
+        };
+        let gx = (ux * sign + dist * slope * 100.0 * ca) / dt;
+        let gy = (uy * sign + dist * slope * 100.0 * sa) / dt;
+        let g_th = dist * slope * 100.0 * (dy * ca - dx * sa) / dt;
+        let ddt = self.dt_slope(x, k);
+        let mut gv = Row::default();
+        gv.pose[0] = [-gx, -gy, g_th];
+        gv.pose[1] = [gx, gy, 0.0];
+        gv.dt[0] = -v / dt * ddt;
+        let mut gw = Row::default();
+        gw.pose[0][2] = -1.0 / dt;
+        gw.pose[1][2] = 1.0 / dt;
+        gw.dt[0] = -w / dt * ddt;
+        (v, w, gv, gw)
     }
 
     /// Weighted residuals (sqrt(weight) * error) of one edge.
     /// `trig` holds the (cos, sin) of each pose's heading in `x`.
     fn residuals(&self, e: &Edge, x: &[f64], trig: &[(f64, f64)], r: &mut [f64; 2]) -> usize {
-        let p = self.p;
+        self.evaluate::<false>(e, x, trig, r, &mut [[0.0; 2]; 12])
+    }
+
+    /// Where an edge's rows ([`Row`]) sit among the variables: its first
+    /// pose and how many pose slots it has, its first interval and how many
+    /// dt slots. [`Problem::edge_vars`] lists the same variables in the
+    /// same order.
+    fn layout(e: &Edge) -> (usize, usize, usize, usize) {
         match *e {
+            Edge::Velocity(k) => (k, 2, k, 1),
+            Edge::Kinematics(k) | Edge::PreferRotDir { seg: k, .. } => (k, 2, 0, 0),
+            Edge::Acceleration(k) => (k, 3, k, 2),
+            Edge::AccelerationStart => (0, 2, 0, 1),
+            Edge::TimeOptimal(k) => (0, 0, k, 1),
+            Edge::Obstacle { pose, .. } | Edge::ViaPoint { pose, .. } => (pose, 1, 0, 0),
+        }
+    }
+
+    /// One edge's residuals into `r` and, with `JAC`, their Jacobian into
+    /// `jac` (`jac[c][row]`, c over [`Problem::edge_vars`]' variables):
+    /// each edge's derivatives in closed form, the penalties' as their
+    /// slopes (-1, 0 or 1: teb's penalties are piecewise linear). Without
+    /// `JAC` (the cost of a trial step) the derivatives are not computed:
+    /// the compiler drops them from that instance.
+    fn evaluate<const JAC: bool>(
+        &self,
+        e: &Edge,
+        x: &[f64],
+        trig: &[(f64, f64)],
+        r: &mut [f64; 2],
+        jac: &mut [[f64; 2]; 12],
+    ) -> usize {
+        let p = self.p;
+        let mut rows = [Row::default(); 2];
+        let nr = match *e {
             Edge::Velocity(k) => {
-                let (v, w) = self.seg_vel(x, trig, k);
-                r[0] = p.weight_max_vel_x.sqrt()
-                    * penalty_interval(v, -p.max_vel_x_backwards, p.max_vel_x, p.penalty_epsilon);
-                r[1] = p.weight_max_vel_theta.sqrt()
-                    * penalty_interval(w, -p.max_vel_theta, p.max_vel_theta, p.penalty_epsilon);
+                let (v, w, gv, gw) = self.seg_vel_grad(x, trig, k);
+                let (cv, cw) = (p.weight_max_vel_x.sqrt(), p.weight_max_vel_theta.sqrt());
+                let (lv, hv) = (-p.max_vel_x_backwards, p.max_vel_x);
+                let (lw, hw) = (-p.max_vel_theta, p.max_vel_theta);
+                let eps = p.penalty_epsilon;
+                r[0] = cv * penalty_interval(v, lv, hv, eps);
+                r[1] = cw * penalty_interval(w, lw, hw, eps);
+                rows[0] = gv.scaled(cv * interval_slope(v, lv, hv, eps));
+                rows[1] = gw.scaled(cw * interval_slope(w, lw, hw, eps));
                 2
             }
             Edge::Acceleration(k) => {
-                let (v1, w1) = self.seg_vel(x, trig, k);
-                let (v2, w2) = self.seg_vel(x, trig, k + 1);
+                let (v1, w1, gv1, gw1) = self.seg_vel_grad(x, trig, k);
+                let (v2, w2, gv2, gw2) = self.seg_vel_grad(x, trig, k + 1);
                 let t = self.dt(x, k) + self.dt(x, k + 1);
+                let gt = Row {
+                    dt: [self.dt_slope(x, k), self.dt_slope(x, k + 1)],
+                    ..Row::default()
+                };
                 let acc = 2.0 * (v2 - v1) / t;
                 let alpha = 2.0 * (w2 - w1) / t;
-                r[0] = p.weight_acc_lim_x.sqrt()
-                    * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
-                r[1] = p.weight_acc_lim_theta.sqrt()
-                    * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
+                // d(2 (u2 - u1) / t) = 2 (du2 - du1) / t - (value / t) dt.
+                let rate = |value: f64, g1: &Row, g2: &Row| {
+                    let mut g = g2.shifted().scaled(2.0 / t);
+                    g.axpy(-2.0 / t, g1);
+                    g.axpy(-value / t, &gt);
+                    g
+                };
+                let (ca, cw) = (p.weight_acc_lim_x.sqrt(), p.weight_acc_lim_theta.sqrt());
+                let eps = p.penalty_epsilon;
+                r[0] = ca * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, eps);
+                r[1] = cw * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, eps);
+                rows[0] = rate(acc, &gv1, &gv2)
+                    .scaled(ca * interval_slope(acc, -p.acc_lim_x, p.acc_lim_x, eps));
+                rows[1] = rate(alpha, &gw1, &gw2)
+                    .scaled(cw * interval_slope(alpha, -p.acc_lim_theta, p.acc_lim_theta, eps));
                 2
             }
             Edge::AccelerationStart => {
-                let (v1, w1) = self.seg_vel(x, trig, 0);
+                let (v1, w1, gv1, gw1) = self.seg_vel_grad(x, trig, 0);
                 let t = self.dt(x, 0);
                 let acc = (v1 - self.v0.v) / t;
                 let alpha = (w1 - self.v0.w) / t;
-                r[0] = p.weight_acc_lim_x.sqrt()
-                    * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, p.penalty_epsilon);
-                r[1] = p.weight_acc_lim_theta.sqrt()
-                    * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, p.penalty_epsilon);
+                let ddt = self.dt_slope(x, 0);
+                // d((u - u0) / t) = du / t - (value / t) dt.
+                let rate = |value: f64, g: &Row| {
+                    let mut out = g.scaled(1.0 / t);
+                    out.dt[0] -= value / t * ddt;
+                    out
+                };
+                let (ca, cw) = (p.weight_acc_lim_x.sqrt(), p.weight_acc_lim_theta.sqrt());
+                let eps = p.penalty_epsilon;
+                r[0] = ca * penalty_interval(acc, -p.acc_lim_x, p.acc_lim_x, eps);
+                r[1] = cw * penalty_interval(alpha, -p.acc_lim_theta, p.acc_lim_theta, eps);
+                rows[0] = rate(acc, &gv1)
+                    .scaled(ca * interval_slope(acc, -p.acc_lim_x, p.acc_lim_x, eps));
+                rows[1] = rate(alpha, &gw1)
+                    .scaled(cw * interval_slope(alpha, -p.acc_lim_theta, p.acc_lim_theta, eps));
                 2
             }
             Edge::TimeOptimal(k) => {
-                r[0] = p.weight_optimaltime.sqrt() * self.dt(x, k);
+                let c = p.weight_optimaltime.sqrt();
+                r[0] = c * self.dt(x, k);
+                rows[0].dt[0] = c * self.dt_slope(x, k);
                 1
             }
             Edge::Kinematics(k) => {
@@ -574,33 +723,80 @@ impl Problem<'_> {
                 let b = self.pose(x, k + 1);
                 let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
                 let ((ca, sa), (cb, sb)) = (trig[k], trig[k + 1]);
+                let (cn, cf) = (
+                    p.weight_kinematics_nh.sqrt(),
+                    p.weight_kinematics_forward_drive.sqrt(),
+                );
                 // Equal angles to the chord at both ends (a circular arc), signed so LM
                 // sees a smooth residual; teb takes its absolute value, same chi^2.
-                r[0] = p.weight_kinematics_nh.sqrt() * ((ca + cb) * dy - (sa + sb) * dx);
-                r[1] = p.weight_kinematics_forward_drive.sqrt()
-                    * penalty_below(dx * ca + dy * sa, 0.0, 0.0);
+                r[0] = cn * ((ca + cb) * dy - (sa + sb) * dx);
+                rows[0].pose[0] = [cn * (sa + sb), -cn * (ca + cb), cn * (-sa * dy - ca * dx)];
+                rows[0].pose[1] = [-cn * (sa + sb), cn * (ca + cb), cn * (-sb * dy - cb * dx)];
+                let ahead = dx * ca + dy * sa;
+                r[1] = cf * penalty_below(ahead, 0.0, 0.0);
+                let s = cf * below_slope(ahead, 0.0, 0.0);
+                rows[1].pose[0] = [-s * ca, -s * sa, s * (dy * ca - dx * sa)];
+                rows[1].pose[1] = [s * ca, s * sa, 0.0];
                 2
             }
             Edge::Obstacle { pose, point } => {
                 let q = self.pose(x, pose);
-                let d = (v2(q[0], q[1]) - point).length() - self.footprint;
-                r[0] = self.weight_obstacle.sqrt()
-                    * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
-                r[1] = p.weight_inflation.sqrt() * penalty_below(d, p.inflation_dist, 0.0);
+                let diff = v2(q[0], q[1]) - point;
+                let n = diff.length();
+                let d = n - self.footprint;
+                let u = if n > 0.0 { diff / n } else { v2(0.0, 0.0) };
+                let (co, ci) = (self.weight_obstacle.sqrt(), p.weight_inflation.sqrt());
+                r[0] = co * penalty_below(d, p.min_obstacle_dist, p.penalty_epsilon);
+                r[1] = ci * penalty_below(d, p.inflation_dist, 0.0);
+                let s0 = co * below_slope(d, p.min_obstacle_dist, p.penalty_epsilon);
+                let s1 = ci * below_slope(d, p.inflation_dist, 0.0);
+                rows[0].pose[0] = [s0 * u.x, s0 * u.y, 0.0];
+                rows[1].pose[0] = [s1 * u.x, s1 * u.y, 0.0];
                 2
             }
             Edge::ViaPoint { pose, point } => {
                 let q = self.pose(x, pose);
-                r[0] = p.weight_viapoint.sqrt() * (v2(q[0], q[1]) - point).length();
+                let diff = v2(q[0], q[1]) - point;
+                let n = diff.length();
+                let c = p.weight_viapoint.sqrt();
+                r[0] = c * n;
+                let u = if n > 0.0 { diff / n } else { v2(0.0, 0.0) };
+                rows[0].pose[0] = [c * u.x, c * u.y, 0.0];
                 1
             }
             Edge::PreferRotDir { seg, sign } => {
                 let (a, b) = (self.pose(x, seg), self.pose(x, seg + 1));
-                r[0] = p.weight_prefer_rotdir.sqrt()
-                    * penalty_below(sign * wrap_angle(b[2] - a[2]), 0.0, 0.0);
+                let turn = sign * wrap_angle(b[2] - a[2]);
+                let c = p.weight_prefer_rotdir.sqrt();
+                r[0] = c * penalty_below(turn, 0.0, 0.0);
+                let s = c * below_slope(turn, 0.0, 0.0) * sign;
+                rows[0].pose[0][2] = -s;
+                rows[0].pose[1][2] = s;
                 1
             }
+        };
+        if JAC {
+            let (first_pose, poses, first_dt, dts) = Self::layout(e);
+            let mut c = 0;
+            for slot in 0..poses {
+                if self.pose_vars(first_pose + slot).is_some() {
+                    for d in 0..3 {
+                        for (row, g) in rows.iter().enumerate().take(nr) {
+                            jac[c][row] = g.pose[slot][d];
+                        }
+                        c += 1;
+                    }
+                }
+            }
+            for slot in 0..dts {
+                debug_assert!(first_dt + slot < self.m);
+                for (row, g) in rows.iter().enumerate().take(nr) {
+                    jac[c][row] = g.dt[slot];
+                }
+                c += 1;
+            }
         }
+        nr
     }
 
     /// teb's computeCurrentCost: the sum of every edge's chi^2, obstacle terms
@@ -635,11 +831,12 @@ impl Problem<'_> {
             .sum()
     }
 
-    /// Gauss–Newton normal equations J^T J and J^T r, with J by central differences
-    /// over each edge's own variables (at most 11).
+    /// Gauss–Newton normal equations J^T J and J^T r, with each edge's
+    /// Jacobian over its own variables (at most 11) in closed form
+    /// ([`Problem::evaluate`]; tested against central differences).
     fn normal_equations(
         &self,
-        x: &mut [f64],
+        x: &[f64],
         trig: &mut Vec<(f64, f64)>,
         h: &mut BandedSpd,
         g: &mut [f64],
@@ -649,52 +846,33 @@ impl Problem<'_> {
         g.iter_mut().for_each(|v| *v = 0.0);
         let mut vars = Vec::with_capacity(12);
         let mut jac = [[0.0f64; 2]; 12];
-        let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
+        let mut active = Vec::with_capacity(12);
+        let mut r0 = [0.0; 2];
         for e in &self.edges {
             self.edge_vars(e, &mut vars);
-            let nr = self.residuals(e, x, trig, &mut r0);
             if vars.is_empty() {
                 continue;
             }
-            for (c, &v) in vars.iter().enumerate() {
-                let step = 1e-6 * (1.0 + x[v].abs());
-                let orig = x[v];
-                let heading = self.heading_of(v);
-                let saved = heading.map(|i| trig[i]);
-                x[v] = orig + step;
-                if let Some(i) = heading {
-                    trig[i] = (x[v].cos(), x[v].sin());
-                }
-                self.residuals(e, x, trig, &mut rp);
-                x[v] = orig - step;
-                if let Some(i) = heading {
-                    trig[i] = (x[v].cos(), x[v].sin());
-                }
-                self.residuals(e, x, trig, &mut rm);
-                x[v] = orig;
-                if let (Some(i), Some(t)) = (heading, saved) {
-                    trig[i] = t;
-                }
-                for k in 0..nr {
-                    jac[c][k] = (rp[k] - rm[k]) / (2.0 * step);
-                }
-            }
-            for (a, &va) in vars.iter().enumerate() {
+            let nr = self.evaluate::<true>(e, x, trig, &mut r0, &mut jac);
+            // Only the variables the edge moves: an inactive penalty (a
+            // velocity within its limits, an obstacle beyond the inflation
+            // distance) has a zero Jacobian and adds nothing.
+            active.clear();
+            active.extend((0..vars.len()).filter(|&c| jac[c][..nr].iter().any(|&j| j != 0.0)));
+            for (i, &a) in active.iter().enumerate() {
+                let va = vars[a];
                 g[va] += jac[a][..nr]
                     .iter()
                     .zip(&r0[..nr])
                     .map(|(j, r)| j * r)
                     .sum::<f64>();
-                for (b, &vb) in vars.iter().enumerate() {
-                    if vb > va {
-                        continue; // lower triangle only; the matrix is symmetric
-                    }
+                for &b in &active[..=i] {
                     let s: f64 = jac[a][..nr]
                         .iter()
                         .zip(&jac[b][..nr])
                         .map(|(x, y)| x * y)
                         .sum();
-                    h.add(va, vb, s);
+                    h.add(va, vars[b], s);
                 }
             }
         }
@@ -992,28 +1170,34 @@ fn optimize_once(
         }
     }
     let mut h = BandedSpd::zeros(n, prob.bandwidth());
+    // The damped matrix of each trial, its step and the candidate: buffers
+    // reused across the iterations.
+    let mut a = BandedSpd::zeros(n, prob.bandwidth());
+    let mut delta = vec![0.0; n];
+    let mut cand = vec![0.0; n];
     let mut g = vec![0.0; n];
     let mut trig = Vec::with_capacity(m + 1);
     let mut cost = prob.cost(&x, &mut trig);
     let mut lambda = 1e-3;
     for _ in 0..p.no_inner_iterations {
-        prob.normal_equations(&mut x, &mut trig, &mut h, &mut g);
+        prob.normal_equations(&x, &mut trig, &mut h, &mut g);
         let mut improved = false;
         for _ in 0..p.lm_max_trials {
-            let mut a = h.clone();
+            h.copy_into(&mut a);
             for i in 0..n {
                 let d = a.get(i, i);
                 a.add(i, i, lambda * (d + 1e-6));
             }
-            let Some(chol) = a.cholesky() else {
+            if !a.factor() {
                 lambda *= 10.0;
                 continue;
-            };
-            let neg_g: Vec<f64> = g.iter().map(|v| -v).collect();
-            let delta = chol.solve(&neg_g);
-            let mut cand = x.clone();
+            }
+            for (d, v) in delta.iter_mut().zip(&g) {
+                *d = -v;
+            }
+            solve_factored(&a, &mut delta);
             for i in 0..n {
-                cand[i] += delta[i];
+                cand[i] = x[i] + delta[i];
             }
             for k in 0..m {
                 let v = prob.dt_var(k);
@@ -1024,7 +1208,7 @@ fn optimize_once(
             }
             let c = prob.cost(&cand, &mut trig);
             if c.is_finite() && c < cost {
-                x = cand;
+                std::mem::swap(&mut x, &mut cand);
                 cost = c;
                 lambda = (lambda / 3.0).max(1e-9);
                 improved = true;
@@ -1567,6 +1751,171 @@ impl LocalPlanner for Teb {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::Rng;
+
+    impl Problem<'_> {
+        /// The pose whose heading variable `v` is, if it is one.
+        fn heading_of(&self, v: usize) -> Option<usize> {
+            (v % 4 == 3).then(|| (v - 1) / 4 + 1)
+        }
+
+        /// One edge's Jacobian by central differences (`jac[c][row]`, c
+        /// over [`Problem::edge_vars`]): the reference the closed forms are
+        /// tested against (and what TEB used before them).
+        fn jacobian_by_differences(
+            &self,
+            e: &Edge,
+            x: &mut [f64],
+            trig: &mut [(f64, f64)],
+            jac: &mut [[f64; 2]; 12],
+        ) -> usize {
+            let mut vars = Vec::with_capacity(12);
+            self.edge_vars(e, &mut vars);
+            let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
+            let nr = self.residuals(e, x, trig, &mut r0);
+            for (c, &v) in vars.iter().enumerate() {
+                let step = 1e-6 * (1.0 + x[v].abs());
+                let orig = x[v];
+                let heading = self.heading_of(v);
+                let saved = heading.map(|i| trig[i]);
+                x[v] = orig + step;
+                if let Some(i) = heading {
+                    trig[i] = (x[v].cos(), x[v].sin());
+                }
+                self.residuals(e, x, trig, &mut rp);
+                x[v] = orig - step;
+                if let Some(i) = heading {
+                    trig[i] = (x[v].cos(), x[v].sin());
+                }
+                self.residuals(e, x, trig, &mut rm);
+                x[v] = orig;
+                if let (Some(i), Some(t)) = (heading, saved) {
+                    trig[i] = t;
+                }
+                for k in 0..nr {
+                    jac[c][k] = (rp[k] - rm[k]) / (2.0 * step);
+                }
+            }
+            nr
+        }
+    }
+
+    /// Every edge's closed-form Jacobian is its central differences', on
+    /// random bands (poses, headings and intervals) with obstacles and
+    /// via-points near them, where the penalties are active and where
+    /// they are not; the goal pose fixed as in a plan.
+    #[test]
+    fn every_edges_jacobian_is_its_central_differences() {
+        let params = TebParams::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut compared = [0usize; 8];
+        let mut nonzero = [0usize; 8];
+        for _ in 0..300 {
+            let m = rng.random_range(3..9);
+            let mut poses: Vec<[f64; 3]> = (0..=m)
+                .map(|i| {
+                    [
+                        0.3 * i as f64 + rng.random_range(-0.1..0.1),
+                        rng.random_range(-0.2..0.2),
+                        rng.random_range(-3.0..3.0),
+                    ]
+                })
+                .collect();
+            // Some bands nearly straight, where the forward-drive and turn
+            // penalties sit on either side of their kinks.
+            if rng.random_bool(0.5) {
+                for q in poses.iter_mut() {
+                    q[2] = rng.random_range(-0.3..0.3);
+                }
+            }
+            let mut edges = vec![Edge::AccelerationStart];
+            for k in 0..m {
+                edges.extend([Edge::Velocity(k), Edge::TimeOptimal(k), Edge::Kinematics(k)]);
+                edges.push(Edge::PreferRotDir {
+                    seg: k,
+                    sign: if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+                });
+                if k + 1 < m {
+                    edges.push(Edge::Acceleration(k));
+                }
+            }
+            for (i, q) in poses.iter().enumerate().take(m).skip(1) {
+                let near = |rng: &mut ChaCha8Rng| {
+                    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let d: f64 = rng.random_range(0.1..0.9);
+                    v2(q[0] + d * a.cos(), q[1] + d * a.sin())
+                };
+                edges.push(Edge::Obstacle {
+                    pose: i,
+                    point: near(&mut rng),
+                });
+                edges.push(Edge::ViaPoint {
+                    pose: i,
+                    point: near(&mut rng),
+                });
+            }
+            let prob = Problem {
+                p: &params,
+                start: poses[0],
+                goal: poses[m],
+                m,
+                v0: Twist::new(rng.random_range(-0.1..0.4), rng.random_range(-0.5..0.5)),
+                footprint: params.footprint(0.225),
+                weight_obstacle: params.weight_obstacle,
+                edges,
+            };
+            let mut x = vec![0.0; prob.n_vars()];
+            for k in 0..m {
+                x[prob.dt_var(k)] = rng.random_range(0.05..0.6);
+                if let Some(o) = prob.pose_vars(k + 1) {
+                    x[o..o + 3].copy_from_slice(&poses[k + 1]);
+                }
+            }
+            let mut trig = Vec::new();
+            prob.trig(&x, &mut trig);
+            let mut vars = Vec::new();
+            for e in &prob.edges {
+                let kind = match e {
+                    Edge::Velocity(_) => 0,
+                    Edge::Acceleration(_) => 1,
+                    Edge::AccelerationStart => 2,
+                    Edge::TimeOptimal(_) => 3,
+                    Edge::Kinematics(_) => 4,
+                    Edge::Obstacle { .. } => 5,
+                    Edge::ViaPoint { .. } => 6,
+                    Edge::PreferRotDir { .. } => 7,
+                };
+                prob.edge_vars(e, &mut vars);
+                let (mut closed, mut numeric) = ([[0.0; 2]; 12], [[0.0; 2]; 12]);
+                let (mut r, mut r_ref) = ([0.0; 2], [0.0; 2]);
+                let nr = prob.evaluate::<true>(e, &x, &trig, &mut r, &mut closed);
+                prob.residuals(e, &x, &trig, &mut r_ref);
+                assert_eq!(r, r_ref, "{e:?}: the residuals are the same either way");
+                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut numeric);
+                for c in 0..vars.len() {
+                    for row in 0..nr {
+                        let (a, b) = (closed[c][row], numeric[c][row]);
+                        assert!(
+                            (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                            "{e:?}, variable {} (column {c}), residual {row}: closed form {a}, central differences {b}",
+                            vars[c]
+                        );
+                        compared[kind] += 1;
+                        nonzero[kind] += usize::from(a != 0.0);
+                    }
+                }
+            }
+        }
+        // Every kind was compared, and not only where its penalty is flat.
+        for kind in 0..8 {
+            assert!(
+                nonzero[kind] * 20 > compared[kind],
+                "edge kind {kind}: {} of {} entries nonzero",
+                nonzero[kind],
+                compared[kind]
+            );
+        }
+    }
 
     /// teb's FailureDetector: commands that alternate their turn with little mean
     /// motion set a preferred turning direction (the robot's current one) once the
