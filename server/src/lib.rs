@@ -3,8 +3,10 @@
 //! learner loop from sim workers over zenoh ([`hub`]), health and metrics
 //! ([`http`], [`state`]), the run store behind the dashboard ([`runs`],
 //! [`dashboard`]), the portal glue ([`portal`]), the quick start
-//! ([`quickstart`]) and the benchmarks ([`bench`], [`portal_load`]).
+//! ([`quickstart`]), the benchmarks ([`bench`], [`portal_load`]) and the
+//! allocator's one setting ([`allocator`]).
 
+pub mod allocator;
 pub mod bench;
 pub mod dashboard;
 pub mod http;

@@ -12,7 +12,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 // candle allocates a fresh buffer for every op's output: glibc's malloc returns
-// the larger ones to the kernel and faults them in again on every update.
+// the larger ones to the kernel and faults them in again on every update, and
+// so does mimalloc unless told to keep them (`server::allocator`).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -335,6 +336,7 @@ enum Cmd {
 }
 
 fn main() {
+    server::allocator::keep_freed_memory();
     // candle's CPU kernels use RAYON_NUM_THREADS threads. One: the learner's
     // parallelism is coarse instead (the critic step on two batch halves in two
     // threads, beside the light simulator thread), which beats candle's per-op
