@@ -412,20 +412,36 @@ fn penalty_below(var: f64, a: f64, eps: f64) -> f64 {
     if var >= a + eps { 0.0 } else { a + eps - var }
 }
 
-/// The slope of [`penalty_interval`] by `var`.
+/// The slope of [`penalty_interval`] by `var`. On a kink itself (a band's
+/// poses that coincide, headings that are equal: exact values TEB's bands
+/// take) the mean of the slopes either side, as central differences (and
+/// g2o's numerical Jacobians in teb_local_planner) see it.
 fn interval_slope(var: f64, lo: f64, hi: f64, eps: f64) -> f64 {
-    if var < lo + eps {
+    let (lo, hi) = (lo + eps, hi - eps);
+    if var < lo {
         -1.0
-    } else if var <= hi - eps {
+    } else if var == lo {
+        -0.5
+    } else if var < hi {
         0.0
+    } else if var == hi {
+        0.5
     } else {
         1.0
     }
 }
 
-/// The slope of [`penalty_below`] by `var`.
+/// The slope of [`penalty_below`] by `var`, on its kink the mean of the
+/// slopes either side (see [`interval_slope`]).
 fn below_slope(var: f64, a: f64, eps: f64) -> f64 {
-    if var >= a + eps { 0.0 } else { -1.0 }
+    let a = a + eps;
+    if var > a {
+        0.0
+    } else if var == a {
+        -0.5
+    } else {
+        -1.0
+    }
 }
 
 fn fast_sigmoid(x: f64) -> f64 {
@@ -1759,22 +1775,24 @@ mod tests {
             (v % 4 == 3).then(|| (v - 1) / 4 + 1)
         }
 
-        /// One edge's Jacobian by central differences (`jac[c][row]`, c
-        /// over [`Problem::edge_vars`]): the reference the closed forms are
-        /// tested against (and what TEB used before them).
+        /// One edge's Jacobian by central differences with steps of
+        /// `step_scale` (1 + |x|) (`jac[c][row]`, c over
+        /// [`Problem::edge_vars`]): the reference the closed forms are
+        /// tested against (TEB used them before, with 1e-6).
         fn jacobian_by_differences(
             &self,
             e: &Edge,
             x: &mut [f64],
             trig: &mut [(f64, f64)],
             jac: &mut [[f64; 2]; 12],
+            step_scale: f64,
         ) -> usize {
             let mut vars = Vec::with_capacity(12);
             self.edge_vars(e, &mut vars);
             let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
             let nr = self.residuals(e, x, trig, &mut r0);
             for (c, &v) in vars.iter().enumerate() {
-                let step = 1e-6 * (1.0 + x[v].abs());
+                let step = step_scale * (1.0 + x[v].abs());
                 let orig = x[v];
                 let heading = self.heading_of(v);
                 let saved = heading.map(|i| trig[i]);
@@ -1822,12 +1840,27 @@ mod tests {
                 })
                 .collect();
             // Some bands nearly straight, where the forward-drive and turn
-            // penalties sit on either side of their kinks.
+            // penalties sit on either side of their kinks; some with poses
+            // on their kinks exactly, as TEB's bands have them: a turn in
+            // place (two poses at one position) and equal headings.
             if rng.random_bool(0.5) {
                 for q in poses.iter_mut() {
                     q[2] = rng.random_range(-0.3..0.3);
                 }
             }
+            let on_kinks = rng.random_bool(0.4);
+            if on_kinks {
+                let i = rng.random_range(1..m);
+                poses[i + 1][0] = poses[i][0];
+                poses[i + 1][1] = poses[i][1];
+                let j = rng.random_range(0..m);
+                poses[j + 1][2] = poses[j][2];
+            }
+            // Where two poses coincide, the speed's sign (the fast sigmoid of
+            // 100 times the forward component) bends sharply and central
+            // differences err by ~100 h / dt: there the closed form must lie
+            // within their own error, estimated from a step ten times
+            // smaller.
             let mut edges = vec![Edge::AccelerationStart];
             for k in 0..m {
                 edges.extend([Edge::Velocity(k), Edge::TimeOptimal(k), Edge::Kinematics(k)]);
@@ -1891,12 +1924,19 @@ mod tests {
                 let nr = prob.evaluate::<true>(e, &x, &trig, &mut r, &mut closed);
                 prob.residuals(e, &x, &trig, &mut r_ref);
                 assert_eq!(r, r_ref, "{e:?}: the residuals are the same either way");
-                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut numeric);
+                let mut finer = [[0.0; 2]; 12];
+                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut numeric, 1e-6);
+                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut finer, 1e-7);
                 for c in 0..vars.len() {
                     for row in 0..nr {
-                        let (a, b) = (closed[c][row], numeric[c][row]);
+                        let (a, b) = (closed[c][row], finer[c][row]);
+                        let own_error = if on_kinks {
+                            2.0 * (numeric[c][row] - b).abs()
+                        } else {
+                            0.0
+                        };
                         assert!(
-                            (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                            (a - b).abs() <= 1e-5 * (1.0 + b.abs()) + own_error,
                             "{e:?}, variable {} (column {c}), residual {row}: closed form {a}, central differences {b}",
                             vars[c]
                         );
