@@ -305,23 +305,108 @@ pub fn query(
 
 /// Sends this process's log to stderr through `tracing`: `RUST_LOG` sets the
 /// filter (default `info` for Tether, `warn` for zenoh, whose crates log
-/// through `tracing` too). Tables and progress bars stay on stdout.
+/// through `tracing` too), less the zenoh warnings [`HarmlessZenohWarnings`]
+/// drops. Tables and progress bars stay on stdout.
 pub fn init_logging() {
     use tracing_subscriber::EnvFilter;
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
     let filter =
         EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
     // A second call (tests that run two binaries' mains) keeps the first.
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(HarmlessZenohWarnings)
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())),
+        )
         .try_init();
+}
+
+/// zenoh's warnings that every Tether process would print at every start
+/// and that say nothing an operator could act on, dropped from the log so
+/// that a warning means something:
+/// - "Gossip is disabled: cannot de-duplicate data traversing region
+///   gateways" (zenoh's peer routing, at session open). Tether turns gossip
+///   off on purpose (explicit endpoints only, [`zenoh_config`]) and has no region
+///   gateways: its processes are clients and peers of one router or of each
+///   other, so there is nothing to de-duplicate.
+pub struct HarmlessZenohWarnings;
+
+/// The messages [`HarmlessZenohWarnings`] drops, as zenoh writes them.
+pub const HARMLESS_ZENOH_WARNINGS: [&str; 1] =
+    ["Gossip is disabled: cannot de-duplicate data traversing region gateways"];
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for HarmlessZenohWarnings {
+    fn event_enabled(
+        &self,
+        event: &tracing::Event<'_>,
+        _: tracing_subscriber::layer::Context<'_, S>,
+    ) -> bool {
+        let meta = event.metadata();
+        if *meta.level() != tracing::Level::WARN || !meta.target().starts_with("zenoh") {
+            return true;
+        }
+        let mut message = MessageField(None);
+        event.record(&mut message);
+        !message
+            .0
+            .is_some_and(|m| HARMLESS_ZENOH_WARNINGS.contains(&m.as_str()))
+    }
+}
+
+/// An event's `message` field, as text.
+struct MessageField(Option<String>);
+
+impl tracing::field::Visit for MessageField {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = Some(format!("{value:?}"));
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use clap::Parser;
+
+    /// The gossip warning zenoh prints at a session's start is dropped; a
+    /// zenoh warning of another text, the same text from another crate, and
+    /// zenoh's errors are kept.
+    #[test]
+    fn only_the_harmless_zenoh_warnings_are_dropped() {
+        use std::sync::{Arc, Mutex};
+        use tracing_subscriber::layer::SubscriberExt;
+        #[derive(Clone, Default)]
+        struct Seen(Arc<Mutex<Vec<String>>>);
+        impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for Seen {
+            fn on_event(
+                &self,
+                event: &tracing::Event<'_>,
+                _: tracing_subscriber::layer::Context<'_, S>,
+            ) {
+                let mut m = MessageField(None);
+                event.record(&mut m);
+                self.0.lock().unwrap().push(m.0.unwrap_or_default());
+            }
+        }
+        let seen = Seen::default();
+        let subscriber = tracing_subscriber::registry()
+            .with(HarmlessZenohWarnings)
+            .with(seen.clone());
+        let gossip = HARMLESS_ZENOH_WARNINGS[0];
+        tracing::subscriber::with_default(subscriber, || {
+            tracing::warn!(target: "zenoh::net::routing::hat::peer", "{gossip}");
+            tracing::warn!(target: "zenoh::net::routing::hat::peer", "a link went down");
+            tracing::warn!(target: "server", "{gossip}");
+            tracing::error!(target: "zenoh::net::routing::hat::peer", "{gossip}");
+        });
+        let seen = seen.0.lock().unwrap().clone();
+        assert_eq!(seen, ["a link went down", gossip, gossip]);
+    }
 
     #[derive(Parser)]
     struct Cli {
