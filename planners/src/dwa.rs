@@ -4,7 +4,7 @@
 //! rollouts with the path, goal, alignment and obstacle terms, and send the best.
 //! Parameter names and defaults are dwa_local_planner's.
 
-use super::{LocalPlanner, PlanOutput, PlannerInput, local_plan};
+use super::{LocalPlanner, ParamError, PlanOutput, PlannerInput, local_plan};
 use crate::costmap::{DistanceWindow, INSCRIBED, Inflation};
 use crate::geometry::{V2, v2};
 use crate::kinematics::Twist;
@@ -96,26 +96,35 @@ impl DwaParams {
     }
 
     /// Values dwa_local_planner would not accept, named.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         if self.max_vel_theta.is_nan() || self.max_vel_theta <= 0.0 {
-            return Err(format!(
-                "planners.dwa.max_vel_theta must be > 0 (the window is \
-                 [-max_vel_theta, max_vel_theta]), got {}",
-                self.max_vel_theta
+            return Err(ParamError::new(
+                "planners.dwa.max_vel_theta",
+                "must be > 0 (the window is [-max_vel_theta, max_vel_theta])",
+                self.max_vel_theta,
             ));
         }
         if self.max_vel_x.is_nan() || self.min_vel_x.is_nan() || self.max_vel_x < self.min_vel_x {
-            return Err(format!(
-                "planners.dwa.max_vel_x {} is below min_vel_x {}",
-                self.max_vel_x, self.min_vel_x
+            return Err(ParamError::new(
+                "planners.dwa.max_vel_x",
+                format!("must be >= min_vel_x ({})", self.min_vel_x),
+                self.max_vel_x,
             ));
         }
-        if self.min_vel_theta.is_nan() || self.min_vel_trans.is_nan() || self.max_vel_trans.is_nan()
-        {
-            return Err("planners.dwa velocities must be numbers".into());
+        let (a, b, c) = (self.min_vel_theta, self.min_vel_trans, self.max_vel_trans);
+        if a.is_nan() || b.is_nan() || c.is_nan() {
+            return Err(ParamError::new(
+                "planners.dwa.min_vel_theta, min_vel_trans, max_vel_trans",
+                "must be numbers",
+                format!("{a}, {b}, {c}"),
+            ));
         }
         if self.vx_samples == 0 || self.vth_samples == 0 {
-            return Err("planners.dwa.vx_samples and vth_samples must be >= 1".into());
+            return Err(ParamError::new(
+                "planners.dwa.vx_samples, vth_samples",
+                "must be >= 1",
+                format!("{}, {}", self.vx_samples, self.vth_samples),
+            ));
         }
         Ok(())
     }

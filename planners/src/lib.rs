@@ -74,6 +74,30 @@ pub trait LocalPlanner: Send {
     fn reset(&mut self);
 }
 
+/// A planner's (or move_base's) parameter its ROS package would not
+/// accept, or with which it could not plan: the key as a world
+/// configuration names it, what it must be, what it was.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} {rule}, got {got}")]
+pub struct ParamError {
+    /// `planners.teb.dt_ref`, `move_base.planner_patience`, ...
+    pub key: String,
+    /// What it must be ("must be > 0").
+    pub rule: String,
+    /// What it was.
+    pub got: String,
+}
+
+impl ParamError {
+    pub fn new(key: impl Into<String>, rule: impl Into<String>, got: impl ToString) -> Self {
+        ParamError {
+            key: key.into(),
+            rule: rule.into(),
+            got: got.to_string(),
+        }
+    }
+}
+
 /// Which classical planner.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
@@ -100,7 +124,7 @@ impl PlannerParams {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         self.dwa.validate()?;
         self.teb.validate()
     }

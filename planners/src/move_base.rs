@@ -80,12 +80,16 @@ impl MoveBaseParams {
         r
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::ParamError> {
         let positive = |name: &str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!("move_base.{name} must be > 0, got {v}"))
+                Err(crate::ParamError::new(
+                    format!("move_base.{name}"),
+                    "must be > 0",
+                    v,
+                ))
             }
         };
         positive("controller_frequency", self.controller_frequency)?;

@@ -27,7 +27,7 @@
 
 use super::banded::{BandedSpd, solve_factored};
 use super::homotopy::{self, RoadmapParams, Signature};
-use super::{LocalPlanner, PlanOutput, PlannerInput};
+use super::{LocalPlanner, ParamError, PlanOutput, PlannerInput};
 use crate::geometry::{V2, v2, wrap_angle};
 use crate::kinematics::Twist;
 use rand::SeedableRng;
@@ -227,7 +227,7 @@ impl TebParams {
     }
 
     /// Values teb_local_planner would not accept (or that cannot plan), named.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ParamError> {
         // (name, value, whether 0 is allowed)
         let bounds = [
             ("dt_ref", self.dt_ref, false),
@@ -258,25 +258,36 @@ impl TebParams {
         ];
         for (name, v, zero_ok) in bounds {
             if v.is_nan() || v < 0.0 || (v == 0.0 && !zero_ok) {
-                let bound = if zero_ok { ">= 0" } else { "> 0" };
-                return Err(format!("planners.teb.{name} must be {bound}, got {v}"));
+                let bound = if zero_ok {
+                    "must be >= 0"
+                } else {
+                    "must be > 0"
+                };
+                return Err(ParamError::new(format!("planners.teb.{name}"), bound, v));
             }
         }
         if let Some(r) = self.footprint_radius
             && (r.is_nan() || r < 0.0)
         {
-            return Err(format!(
-                "planners.teb.footprint_radius must be >= 0, got {r}"
+            return Err(ParamError::new(
+                "planners.teb.footprint_radius",
+                "must be >= 0",
+                r,
             ));
         }
         if self.min_samples < 2 || self.max_samples < self.min_samples {
-            return Err(format!(
-                "planners.teb needs 2 <= min_samples <= max_samples, got {} and {}",
-                self.min_samples, self.max_samples
+            return Err(ParamError::new(
+                "planners.teb.min_samples, max_samples",
+                "must be 2 <= min_samples <= max_samples",
+                format!("{}, {}", self.min_samples, self.max_samples),
             ));
         }
         if self.max_number_classes == 0 || self.lm_max_trials == 0 {
-            return Err("planners.teb.max_number_classes and lm_max_trials must be >= 1".into());
+            return Err(ParamError::new(
+                "planners.teb.max_number_classes, lm_max_trials",
+                "must be >= 1",
+                format!("{}, {}", self.max_number_classes, self.lm_max_trials),
+            ));
         }
         Ok(())
     }

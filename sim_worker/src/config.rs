@@ -408,12 +408,8 @@ impl WorldConfig {
                 e.severe_collision_speed
             ));
         }
-        self.move_base
-            .validate()
-            .map_err(crate::world::SimError::Config)?;
-        self.planners
-            .validate()
-            .map_err(crate::world::SimError::Config)?;
+        self.move_base.validate()?;
+        self.planners.validate()?;
         let f = self.move_base.controller_frequency;
         if f * e.physics_dt > 1.0 + 1e-9 {
             return bad(format!(
@@ -564,8 +560,15 @@ mod tests {
         assert!(e.to_string().contains("max_stepz"), "{e}");
         let mut c = WorldConfig::default();
         c.move_base.controller_frequency = -5.0;
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("controller_frequency must be > 0"), "{e}");
+        let e = c.validate().unwrap_err();
+        let crate::world::SimError::Planner(p) = &e else {
+            panic!("a planner parameter's error: {e:?}")
+        };
+        assert_eq!(p.key, "move_base.controller_frequency");
+        assert_eq!(
+            p.to_string(),
+            "move_base.controller_frequency must be > 0, got -5"
+        );
     }
 
     #[test]
@@ -595,14 +598,16 @@ mod tests {
         let e =
             toml::from_str::<WorldConfig>("[planners.teb]\nmax_number_clases = 4\n").unwrap_err();
         assert!(e.to_string().contains("max_number_clases"), "{e}");
+        let key = |c: &WorldConfig| match c.validate() {
+            Err(crate::world::SimError::Planner(p)) => p.key,
+            other => panic!("a planner parameter's error: {other:?}"),
+        };
         let mut bad = WorldConfig::default();
         bad.planners.dwa.max_vel_theta = -1.0;
-        let e = bad.validate().unwrap_err().to_string();
-        assert!(e.contains("planners.dwa.max_vel_theta must be > 0"), "{e}");
+        assert_eq!(key(&bad), "planners.dwa.max_vel_theta");
         let mut bad = WorldConfig::default();
         bad.planners.teb.max_number_classes = 0;
-        let e = bad.validate().unwrap_err().to_string();
-        assert!(e.contains("max_number_classes"), "{e}");
+        assert_eq!(key(&bad), "planners.teb.max_number_classes, lm_max_trials");
     }
 
     #[test]

@@ -43,6 +43,8 @@ pub enum SimError {
     Ended(Outcome),
     #[error("invalid world configuration: {0}")]
     Config(String),
+    #[error("invalid world configuration")]
+    Planner(#[from] planners::ParamError),
 }
 
 pub use protocol::Outcome;

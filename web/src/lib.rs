@@ -41,13 +41,18 @@ pub enum EarlyRatings {
     Flag,
 }
 
+/// A value of `--early-ratings` that is neither `refuse` nor `flag`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0:?}: expected refuse or flag")]
+pub struct UnknownEarlyRatings(pub String);
+
 impl std::str::FromStr for EarlyRatings {
-    type Err = String;
-    fn from_str(s: &str) -> Result<EarlyRatings, String> {
+    type Err = UnknownEarlyRatings;
+    fn from_str(s: &str) -> Result<EarlyRatings, UnknownEarlyRatings> {
         match s {
             "refuse" => Ok(EarlyRatings::Refuse),
             "flag" => Ok(EarlyRatings::Flag),
-            other => Err(format!("{other:?}: expected refuse or flag")),
+            other => Err(UnknownEarlyRatings(other.to_string())),
         }
     }
 }
@@ -261,4 +266,19 @@ pub async fn serve(
     )
     .with_graceful_shutdown(shutdown)
     .await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn early_ratings_parse_or_name_what_they_got() {
+        assert_eq!("flag".parse(), Ok(EarlyRatings::Flag));
+        assert_eq!("refuse".parse(), Ok(EarlyRatings::Refuse));
+        assert_eq!(
+            "later".parse::<EarlyRatings>(),
+            Err(UnknownEarlyRatings("later".into()))
+        );
+    }
 }

@@ -145,8 +145,9 @@ impl Incoming {
         let tmp_path = self.tmp.0.as_deref().expect("finish runs once");
         let duration = read_duration(tmp_path, media_type).map_err(|e| {
             AppError::UnsupportedMediaType(format!(
-                "the video's duration could not be read from its container ({e}); \
-                 the portal needs it to check that participants watch to the end"
+                "the video's duration could not be read from its container ({:#}); \
+                 the portal needs it to check that participants watch to the end",
+                anyhow::Error::from(e)
             ))
         })?;
         let video = Video {
@@ -163,6 +164,27 @@ impl Incoming {
     }
 }
 
+/// Why a video's playing time could not be read from its container.
+#[derive(Debug, thiserror::Error)]
+pub enum DurationError {
+    #[error("the file could not be read")]
+    Io(#[from] std::io::Error),
+    #[error("its MP4 header is unreadable")]
+    Mp4(#[from] mp4::Error),
+    #[error("its WebM header is unreadable")]
+    Webm(#[from] matroska::MatroskaError),
+    #[error("its movie header has a timescale of 0")]
+    NoTimescale,
+    #[error("its segment info has no Duration")]
+    NoDuration,
+    #[error("{0} is not a video type the portal serves")]
+    NotAVideoType(String),
+    #[error("a duration of {0:?} is not a video's")]
+    Implausible(std::time::Duration),
+    #[error("the container is malformed")]
+    Malformed,
+}
+
 /// A video's playing time from its container: MP4's movie header (`mvhd`:
 /// duration / timescale), WebM's segment info (Duration, in its timestamp
 /// scale). The parsers run on uploaded bytes and some assert on malformed
@@ -170,32 +192,30 @@ impl Incoming {
 pub fn read_duration(
     path: &std::path::Path,
     media_type: &str,
-) -> Result<std::time::Duration, String> {
-    let read = || -> Result<std::time::Duration, String> {
+) -> Result<std::time::Duration, DurationError> {
+    let read = || -> Result<std::time::Duration, DurationError> {
         match media_type {
             "video/mp4" => {
-                let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
-                let size = f.metadata().map_err(|e| e.to_string())?.len();
-                let r = mp4::Mp4Reader::read_header(std::io::BufReader::new(f), size)
-                    .map_err(|e| e.to_string())?;
+                let f = std::fs::File::open(path)?;
+                let size = f.metadata()?.len();
+                let r = mp4::Mp4Reader::read_header(std::io::BufReader::new(f), size)?;
                 let (d, scale) = (r.moov.mvhd.duration, r.moov.mvhd.timescale);
                 if scale == 0 {
-                    return Err("its movie header has a timescale of 0".into());
+                    return Err(DurationError::NoTimescale);
                 }
                 Ok(std::time::Duration::from_secs_f64(d as f64 / scale as f64))
             }
-            "video/webm" => matroska::get_from::<_, matroska::Info>(path)
-                .map_err(|e| e.to_string())?
+            "video/webm" => matroska::get_from::<_, matroska::Info>(path)?
                 .and_then(|info| info.duration)
-                .ok_or_else(|| "its segment info has no Duration".into()),
-            other => Err(format!("{other} is not a video type the portal serves")),
+                .ok_or(DurationError::NoDuration),
+            other => Err(DurationError::NotAVideoType(other.to_string())),
         }
     };
     match std::panic::catch_unwind(read) {
         Ok(Ok(d)) if d.as_secs_f64().is_finite() && d.as_secs() < 24 * 3600 => Ok(d),
-        Ok(Ok(d)) => Err(format!("a duration of {d:?} is not a video's")),
+        Ok(Ok(d)) => Err(DurationError::Implausible(d)),
         Ok(Err(e)) => Err(e),
-        Err(_) => Err("the container is malformed".into()),
+        Err(_) => Err(DurationError::Malformed),
     }
 }
 
@@ -219,7 +239,12 @@ pub async fn backfill_durations(state: &AppState) -> Result<Vec<String>, AppErro
                     .set_video_duration(&v.sha256, d.as_millis() as i64)
                     .await?
             }
-            Err(e) => unreadable.push(format!("{} ({}): {e}", v.sha256, v.original_name)),
+            Err(e) => unreadable.push(format!(
+                "{} ({}): {:#}",
+                v.sha256,
+                v.original_name,
+                anyhow::Error::from(e)
+            )),
         }
     }
     Ok(unreadable)
@@ -328,8 +353,22 @@ mod tests {
             let mut junk = bytes[..16.min(bytes.len())].to_vec();
             junk.extend(std::iter::repeat_n(0xFF, 4000));
             std::fs::write(&cut, &junk).unwrap();
-            assert!(read_duration(&cut, media_type).is_err(), "{ext} junk");
-            assert!(read_duration(&path, "video/ogg").is_err());
+            // Junk is a parser's error (or its panic), named as such.
+            let e = read_duration(&cut, media_type).expect_err("junk");
+            assert!(
+                matches!(
+                    e,
+                    DurationError::Mp4(_)
+                        | DurationError::Webm(_)
+                        | DurationError::Malformed
+                        | DurationError::NoDuration
+                ),
+                "{ext} junk: {e:?}"
+            );
+            assert!(matches!(
+                read_duration(&path, "video/ogg"),
+                Err(DurationError::NotAVideoType(t)) if t == "video/ogg"
+            ));
         }
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -759,12 +759,16 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-fn parse_policy(s: &str) -> std::result::Result<(String, PathBuf), String> {
-    let (name, path) = s
-        .split_once('=')
-        .ok_or_else(|| format!("expected NAME=PATH, got {s:?}"))?;
-    if name.is_empty() || path.is_empty() {
-        return Err(format!("expected NAME=PATH, got {s:?}"));
+/// A `--policy` that is not NAME=PATH.
+#[derive(Debug, thiserror::Error)]
+#[error("expected NAME=PATH, got {0:?}")]
+struct NotNamePath(String);
+
+fn parse_policy(s: &str) -> std::result::Result<(String, PathBuf), NotNamePath> {
+    match s.split_once('=') {
+        Some((name, path)) if !name.is_empty() && !path.is_empty() => {
+            Ok((name.to_string(), PathBuf::from(path)))
+        }
+        _ => Err(NotNamePath(s.to_string())),
     }
-    Ok((name.to_string(), PathBuf::from(path)))
 }
