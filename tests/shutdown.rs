@@ -154,6 +154,14 @@ fn every_binary_stops_cleanly_on_sigterm_and_sigint() {
         "{resumed}"
     );
     assert!(newest(&dir) > version0, "actor versions did not continue");
+    // The transitions per worker count over the whole run: w1's, from before
+    // the restart, are still there beside w2's.
+    let by_worker = &resumed["transitions_by_worker"];
+    assert_eq!(
+        by_worker["w1"], summary["transitions_by_worker"]["w1"],
+        "{resumed}"
+    );
+    assert!(by_worker["w2"].as_u64().unwrap() > 0, "{resumed}");
     let records = std::fs::read_to_string(dir.join("run/metrics.jsonl")).unwrap();
     assert!(records.lines().count() > records0);
     let _ = std::fs::remove_dir_all(&dir);

@@ -182,7 +182,7 @@ impl LearnerLoop<'_> {
             episodes: self.start.episodes,
             buffered: self.buffer.len(),
             actor_version: lc.first_version,
-            by_worker: BTreeMap::new(),
+            by_worker: self.start.by_worker.clone(),
             journal: self.start.journal,
         };
         let mut owed = self.start.owed;
@@ -318,6 +318,7 @@ impl LearnerLoop<'_> {
             episodes: st.episodes,
             journal: st.journal,
             owed,
+            by_worker: st.by_worker.clone(),
         }
     }
 

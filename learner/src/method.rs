@@ -194,7 +194,7 @@ impl Learner {
 }
 
 /// Where a checkpointed run had got to.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Resumed {
     pub env_steps: u64,
     pub episodes: u64,
@@ -204,6 +204,9 @@ pub struct Resumed {
     /// Updates owed at the checkpoint (a busy hub's loop owes some): a
     /// resumed run does them, keeping one update per transition.
     pub owed: u64,
+    /// The transitions each sim worker had sent (distributed runs), so a
+    /// resumed run's summary counts over the whole run.
+    pub by_worker: std::collections::BTreeMap<String, u64>,
 }
 
 impl Learner {
@@ -220,6 +223,7 @@ impl Learner {
             "episodes": at.episodes,
             "journal": at.journal,
             "owed": at.owed,
+            "by_worker": at.by_worker,
         });
         match self {
             Learner::Td3(a) => a.save_checkpoint(dir, extra, contents)?,
@@ -242,6 +246,16 @@ impl Learner {
             (Learner::Td3(Box::new(agent)), extra)
         };
         let get = |k: &str| extra.get(k).and_then(|v| v.as_u64()).unwrap_or(0);
+        // Checkpoints written before the counts were kept have none.
+        let by_worker = match extra.get("by_worker") {
+            None => Default::default(),
+            Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
+                crate::checkpoint::CheckpointError::Meta {
+                    path: dir.to_path_buf(),
+                    message: format!("by_worker: {e}"),
+                }
+            })?,
+        };
         Ok((
             learner,
             Resumed {
@@ -249,6 +263,7 @@ impl Learner {
                 episodes: get("episodes"),
                 journal: get("journal"),
                 owed: get("owed"),
+                by_worker,
             },
         ))
     }

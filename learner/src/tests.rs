@@ -1138,8 +1138,9 @@ mod checkpoints {
             episodes: 0,
             journal: 17,
             owed: 5,
+            by_worker: [("w1".to_string(), 640), ("w2".to_string(), 3)].into(),
         };
-        writer.checkpoint(&learner, &buffer, at).unwrap();
+        writer.checkpoint(&learner, &buffer, at.clone()).unwrap();
         // The buffer is inside the checkpoint directory: replaced with it.
         assert!(run.replay().starts_with(run.checkpoint()));
         let (_, back) = Learner::load_checkpoint(Method::Td3oe, &run.checkpoint(), &net).unwrap();
