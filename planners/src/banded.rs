@@ -77,11 +77,6 @@ impl BandedSpd {
         out.data.extend_from_slice(&self.data);
     }
 
-    /// Factor in place into L (lower, same band). None if not positive definite.
-    pub fn cholesky(mut self) -> Option<BandedCholesky> {
-        self.factor().then_some(BandedCholesky { l: self })
-    }
-
     /// Factor in place into L; false (and the entries spoilt) if the matrix
     /// is not positive definite.
     pub fn factor(&mut self) -> bool {
@@ -109,20 +104,6 @@ impl BandedSpd {
             }
         }
         true
-    }
-}
-
-#[derive(Debug, Clone)]
-pub struct BandedCholesky {
-    l: BandedSpd,
-}
-
-impl BandedCholesky {
-    /// Solve A x = rhs.
-    pub fn solve(&self, rhs: &[f64]) -> Vec<f64> {
-        let mut y = rhs.to_vec();
-        solve_factored(&self.l, &mut y);
-        y
     }
 }
 
@@ -184,7 +165,9 @@ mod tests {
             }
         }
         let rhs: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
-        let x = band.cholesky().expect("SPD").solve(&rhs);
+        assert!(band.factor(), "SPD");
+        let mut x = rhs.clone();
+        solve_factored(&band, &mut x);
         let xd = dense.cholesky().unwrap().solve(&DVector::from_vec(rhs));
         for i in 0..n {
             assert!((x[i] - xd[i]).abs() < 1e-10, "{i}: {} vs {}", x[i], xd[i]);
@@ -197,6 +180,6 @@ mod tests {
         a.add(0, 0, 1.0);
         a.add(1, 0, 2.0);
         a.add(1, 1, 1.0);
-        assert!(a.cholesky().is_none());
+        assert!(!a.factor());
     }
 }

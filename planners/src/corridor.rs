@@ -9,7 +9,7 @@
 //! are wide enough for the 0.225 m footprint.
 
 use crate::costmap::LocalCostmap;
-use crate::geometry::{StaticScene, StaticShape, V2, v2, wrap_angle};
+use crate::geometry::{StaticScene, StaticShape, V2, v2};
 use crate::grid::{Grid, PlanQuery};
 use crate::kinematics::{LidarConfig, Pose2, RobotConfig, Twist};
 use crate::{LocalPlanner, PlannerInput};
@@ -158,26 +158,13 @@ impl Corridor {
         out
     }
 
-    /// One control period: the velocity moves towards `cmd` under the
-    /// acceleration limits in 5 ms steps, each driven as its exact arc.
+    /// One control period: the base's hold ([`RobotConfig::drive`]) in
+    /// 5 ms steps.
     fn advance(&self, mut pose: Pose2, mut vel: Twist, cmd: Twist) -> (Pose2, Twist) {
-        let r = &self.robot;
-        let cmd = r.clamp(cmd);
         let n = 10;
-        let dt = self.period / n as f64;
         for _ in 0..n {
-            vel.v += (cmd.v - vel.v).clamp(-r.acc_v * dt, r.acc_v * dt);
-            vel.w += (cmd.w - vel.w).clamp(-r.acc_w * dt, r.acc_w * dt);
-            let th = pose.theta;
-            if vel.w.abs() > 1e-9 {
-                let th2 = th + vel.w * dt;
-                pose.x += vel.v / vel.w * (th2.sin() - th.sin());
-                pose.y -= vel.v / vel.w * (th2.cos() - th.cos());
-                pose.theta = wrap_angle(th2);
-            } else {
-                pose.x += vel.v * th.cos() * dt;
-                pose.y += vel.v * th.sin() * dt;
-            }
+            self.robot
+                .drive(&mut pose, &mut vel, cmd, self.period / n as f64);
         }
         (pose, vel)
     }

@@ -1,7 +1,7 @@
 //! What a planner knows of the robot: its pose and velocity, its footprint
 //! and limits, and its LiDAR's layout.
 
-use crate::geometry::{V2, v2};
+use crate::geometry::{V2, v2, wrap_angle};
 use serde::{Deserialize, Serialize};
 
 /// A velocity command or measured velocity: linear (m/s), angular (rad/s).
@@ -95,6 +95,27 @@ impl RobotConfig {
     pub fn action_high(&self) -> Twist {
         Twist::new(self.max_v, self.max_w)
     }
+    /// The base's zero-order hold for `dt`: the velocity tracks `cmd`
+    /// under the acceleration limits (and within the box), then the pose
+    /// moves along the exact arc of the new velocity (the straight line for
+    /// a tiny turn rate). The simulator's robot and the corridor drive this.
+    pub fn drive(&self, pose: &mut Pose2, vel: &mut Twist, cmd: Twist, dt: f64) {
+        let dv = (cmd.v - vel.v).clamp(-self.acc_v * dt, self.acc_v * dt);
+        let dw = (cmd.w - vel.w).clamp(-self.acc_w * dt, self.acc_w * dt);
+        *vel = self.clamp(Twist::new(vel.v + dv, vel.w + dw));
+        let th = pose.theta;
+        let (v, w) = (vel.v, vel.w);
+        if w.abs() > 1e-9 {
+            let th2 = th + w * dt;
+            pose.x += v / w * (th2.sin() - th.sin());
+            pose.y -= v / w * (th2.cos() - th.cos());
+            pose.theta = wrap_angle(th2);
+        } else {
+            pose.x += v * th.cos() * dt;
+            pose.y += v * th.sin() * dt;
+        }
+    }
+
     pub fn clamp(&self, t: Twist) -> Twist {
         Twist::new(
             t.v.clamp(self.min_v, self.max_v),

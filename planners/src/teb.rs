@@ -554,39 +554,18 @@ impl Problem<'_> {
         x[self.dt_var(k)].max(1e-3)
     }
 
+    /// An edge's variables, in the order of its Jacobian's columns: the
+    /// variables of the poses [`Problem::layout`] names (fixed poses have
+    /// none), then its intervals.
     fn edge_vars(&self, e: &Edge, out: &mut Vec<usize>) {
         out.clear();
-        let pose = |i: usize, out: &mut Vec<usize>| {
+        let (first_pose, poses, first_dt, dts) = Self::layout(e);
+        for i in first_pose..first_pose + poses {
             if let Some(o) = self.pose_vars(i) {
                 out.extend([o, o + 1, o + 2]);
             }
-        };
-        match *e {
-            Edge::PreferRotDir { seg: k, .. } => {
-                pose(k, out);
-                pose(k + 1, out);
-            }
-            Edge::Velocity(k) | Edge::Kinematics(k) => {
-                pose(k, out);
-                pose(k + 1, out);
-                if matches!(e, Edge::Velocity(_)) {
-                    out.push(self.dt_var(k));
-                }
-            }
-            Edge::Acceleration(k) => {
-                pose(k, out);
-                pose(k + 1, out);
-                pose(k + 2, out);
-                out.push(self.dt_var(k));
-                out.push(self.dt_var(k + 1));
-            }
-            Edge::AccelerationStart => {
-                pose(1, out);
-                out.push(self.dt_var(0));
-            }
-            Edge::TimeOptimal(k) => out.push(self.dt_var(k)),
-            Edge::Obstacle { pose: i, .. } | Edge::ViaPoint { pose: i, .. } => pose(i, out),
         }
+        out.extend((first_dt..first_dt + dts).map(|k| self.dt_var(k)));
     }
 
     /// (cos, sin) of every pose's heading in `x`, start and goal included.
@@ -648,8 +627,7 @@ impl Problem<'_> {
 
     /// Where an edge's rows ([`Row`]) sit among the variables: its first
     /// pose and how many pose slots it has, its first interval and how many
-    /// dt slots. [`Problem::edge_vars`] lists the same variables in the
-    /// same order.
+    /// dt slots ([`Problem::edge_vars`] lists them).
     fn layout(e: &Edge) -> (usize, usize, usize, usize) {
         match *e {
             Edge::Velocity(k) => (k, 2, k, 1),

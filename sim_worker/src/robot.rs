@@ -1,6 +1,6 @@
 //! Differential-drive robot and its LiDAR.
 
-use planners::geometry::{StaticScene, V2, v2, wrap_angle};
+use planners::geometry::{StaticScene, V2, v2};
 pub use planners::kinematics::{LidarConfig, Pose2, RobotConfig, Twist};
 
 #[derive(Debug, Clone)]
@@ -12,21 +12,7 @@ pub struct Robot {
 impl Robot {
     /// Track `cmd` under the acceleration limits for `dt`, then move along the arc.
     pub fn integrate(&mut self, cfg: &RobotConfig, cmd: Twist, dt: f64) {
-        let dv = (cmd.v - self.vel.v).clamp(-cfg.acc_v * dt, cfg.acc_v * dt);
-        let dw = (cmd.w - self.vel.w).clamp(-cfg.acc_w * dt, cfg.acc_w * dt);
-        self.vel = cfg.clamp(Twist::new(self.vel.v + dv, self.vel.w + dw));
-        let th = self.pose.theta;
-        let (v, w) = (self.vel.v, self.vel.w);
-        // Exact unicycle arc (falls back to the straight line for tiny w).
-        if w.abs() > 1e-9 {
-            let th2 = th + w * dt;
-            self.pose.x += v / w * (th2.sin() - th.sin());
-            self.pose.y -= v / w * (th2.cos() - th.cos());
-            self.pose.theta = wrap_angle(th2);
-        } else {
-            self.pose.x += v * th.cos() * dt;
-            self.pose.y += v * th.sin() * dt;
-        }
+        cfg.drive(&mut self.pose, &mut self.vel, cmd, dt);
     }
 }
 
