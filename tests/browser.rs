@@ -90,6 +90,135 @@ fn a_participant_completes_a_study_in_headless_chromium() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The portal's default rule refuses a rating posted before the video could
+/// have played to its end. A participant who skips to the end and submits
+/// lands back on the same video page: the reason is shown, every answer is
+/// still selected, the questions are closed and say when they open; they open
+/// by themselves when the rule allows, and the same answers are then taken.
+#[test]
+fn a_participant_who_rates_too_early_keeps_the_page_and_the_answers() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("browser-early");
+    let video = render(&dir, "dwa");
+    let port = free_port();
+    let child = portal_command(&dir, port, PASSWORD)
+        .arg("--import")
+        .arg(&video)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let mut portal = Proc {
+        name: "portal".into(),
+        child,
+        log: dir.join("portal.log"),
+    };
+    let sha = {
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(portal.child.stdout.take().unwrap()).lines();
+        let sha = loop {
+            let line = lines.next().expect("portal output").unwrap();
+            if let Some(rest) = line.split(" as ").nth(1) {
+                break rest.split_whitespace().next().unwrap().to_string();
+            }
+        };
+        std::thread::spawn(move || for _ in lines {});
+        sha
+    };
+    wait_for_portal(port);
+    let result =
+        Browser::start(&dir, "412,915").run(async |c| rated_too_early(c, port, &sha).await);
+    portal.kill();
+    if let Err(e) = result {
+        panic!("{e}\nportal log:\n{}", portal.log_text());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+async fn rated_too_early(c: &fantoccini::Client, port: u16, sha: &str) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    let (link, study_url) = create_study(c, &base, &format!("dwa, corridor_person, {sha}")).await?;
+    consent(c, &base, &link).await?;
+    wait_for_text(c, "progress-text", "Video 1 of 1").await?;
+    let page_url = c.current_url().await?.to_string();
+    skip_to_the_end(c).await?;
+    let items = Item::ALL.map(|i| i.key());
+    let values = [2u8, 4, 1, 5, 3, 4];
+    for (item, v) in items.iter().zip(&values) {
+        c.find(Locator::Css(&format!("input[name={item}][value='{v}']")))
+            .await?
+            .click()
+            .await?;
+    }
+    c.find(Locator::Id("next")).await?.click().await?;
+    // The same page again, with the reason, closed questions and every answer.
+    let notice = c
+        .wait()
+        .for_element(Locator::Id("notice"))
+        .await?
+        .text()
+        .await?;
+    assert!(notice.contains("watch the video to its end"), "{notice}");
+    assert!(notice.contains("answers are kept"), "{notice}");
+    assert_eq!(c.current_url().await?.as_str(), page_url);
+    wait_for_text(c, "progress-text", "Video 1 of 1").await?;
+    let closed = c
+        .execute(
+            "return document.getElementById('questions').disabled",
+            vec![],
+        )
+        .await?;
+    assert_eq!(
+        closed,
+        serde_json::json!(true),
+        "closed until the rule allows"
+    );
+    let hint = c.find(Locator::Id("hint")).await?.text().await?;
+    assert!(hint.starts_with("The questions open again in "), "{hint}");
+    for (item, v) in items.iter().zip(&values) {
+        let checked = c
+            .execute(
+                "return document.querySelector(arguments[0]).checked",
+                vec![serde_json::json!(format!(
+                    "input[name={item}][value='{v}']"
+                ))],
+            )
+            .await?;
+        assert_eq!(checked, serde_json::json!(true), "{item} kept as {v}");
+    }
+    // They open by themselves, without the video playing again (the
+    // video's length since the page was first served, a minute at most).
+    questions_open(c, Duration::from_secs(90)).await?;
+    c.find(Locator::Id("next")).await?.click().await?;
+    let done = c
+        .wait()
+        .for_element(Locator::Id("done"))
+        .await?
+        .text()
+        .await?;
+    assert!(done.contains("You rated all 1 videos"), "{done}");
+    // Taken as watched: no rating flagged early.
+    let csv = c
+        .execute_async(
+            "const done = arguments[arguments.length - 1];
+             fetch(arguments[0]).then(r => r.text()).then(done, e => done(String(e)));",
+            vec![serde_json::json!(format!("{study_url}/ratings.csv"))],
+        )
+        .await?;
+    let csv = csv.as_str().ok_or("the CSV")?;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().ok_or("a CSV header")?.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 6, "{csv}");
+    for r in &rows {
+        assert_eq!(r[col("early")], "false", "{csv}");
+        // Served twice: the first page and the one the refusal came back as.
+        assert_eq!(r[col("video_serves")], "2", "{csv}");
+    }
+    Ok(())
+}
+
 /// chromedriver and a headless Chromium session (window `w,h`), with the
 /// runtime its client runs on.
 struct Browser {
@@ -199,21 +328,17 @@ async fn log_in(c: &fantoccini::Client, url: &str) -> R<()> {
     Ok(())
 }
 
-async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
-    let base = format!("http://127.0.0.1:{port}");
-    // Admin: log in, create the study, add one participant link.
+/// The admin logs in, creates a study of `videos` (the form's lines) and one
+/// participant link: (the link, the study's page).
+async fn create_study(c: &fantoccini::Client, base: &str, videos: &str) -> R<(String, String)> {
     log_in(c, &format!("{base}/admin")).await?;
     c.find(Locator::Css("input[name=name]"))
         .await?
         .send_keys("Browser study")
         .await?;
-    let lines = format!(
-        "dwa, corridor_person, {}\nteb, corridor_person, {}",
-        shas[0], shas[1]
-    );
     c.find(Locator::Css("textarea[name=videos]"))
         .await?
-        .send_keys(&lines)
+        .send_keys(videos)
         .await?;
     c.find(Locator::Css("input[name=baseline]"))
         .await?
@@ -245,8 +370,11 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
         .await?
         .ok_or("no participant link")?;
     let study_url = c.current_url().await?.to_string();
+    Ok((link, study_url))
+}
 
-    // The participant.
+/// The participant opens the link and consents.
+async fn consent(c: &fantoccini::Client, base: &str, link: &str) -> R<()> {
     c.goto(&format!("{base}{link}")).await?;
     c.find(Locator::Css("input[name=consent]"))
         .await?
@@ -256,6 +384,57 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
         .await?
         .click()
         .await?;
+    Ok(())
+}
+
+/// Jumps to the last 0.3 s of the page's video, plays it (muted, so autoplay
+/// is allowed) and waits for the questions to open.
+async fn skip_to_the_end(c: &fantoccini::Client) -> R<()> {
+    c.execute(
+        "const v = document.getElementById('video'); v.muted = true;
+         const go = () => { v.currentTime = Math.max(0, v.duration - 0.3); v.play(); };
+         if (v.readyState >= 1) go(); else v.addEventListener('loadedmetadata', go);",
+        vec![],
+    )
+    .await?;
+    questions_open(c, Duration::from_secs(30)).await
+}
+
+/// Waits at most `limit` for the questions to be enabled.
+async fn questions_open(c: &fantoccini::Client, limit: Duration) -> R<()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let d = c
+            .execute(
+                "return document.getElementById('questions').disabled",
+                vec![],
+            )
+            .await?;
+        if d == serde_json::json!(false) {
+            return Ok(());
+        }
+        if t0.elapsed() > limit {
+            let state = c
+                .execute(
+                    "const v = document.getElementById('video'); \
+                     return [v.readyState, v.duration, v.currentTime, v.error && v.error.code];",
+                    vec![],
+                )
+                .await?;
+            return Err(format!("the questions never opened (video: {state})").into());
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    let lines = format!(
+        "dwa, corridor_person, {}\nteb, corridor_person, {}",
+        shas[0], shas[1]
+    );
+    let (link, study_url) = create_study(c, &base, &lines).await?;
+    consent(c, &base, &link).await?;
     let items = Item::ALL.map(|i| i.key());
     // (label shown) -> the values this participant gave, by item.
     let mut given: Vec<(String, Vec<u8>)> = Vec::new();
@@ -276,37 +455,8 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
             serde_json::json!(true),
             "questions before the video ended"
         );
-        // Watch to the end (jump near it and play, muted so autoplay is allowed).
-        c.execute(
-            "const v = document.getElementById('video'); v.muted = true;
-             const go = () => { v.currentTime = Math.max(0, v.duration - 0.3); v.play(); };
-             if (v.readyState >= 1) go(); else v.addEventListener('loadedmetadata', go);",
-            vec![],
-        )
-        .await?;
-        let t0 = std::time::Instant::now();
-        loop {
-            let d = c
-                .execute(
-                    "return document.getElementById('questions').disabled",
-                    vec![],
-                )
-                .await?;
-            if d == serde_json::json!(false) {
-                break;
-            }
-            if t0.elapsed() > Duration::from_secs(30) {
-                let state = c
-                    .execute(
-                        "const v = document.getElementById('video'); \
-                         return [v.readyState, v.duration, v.currentTime, v.error && v.error.code];",
-                        vec![],
-                    )
-                    .await?;
-                return Err(format!("the video never ended: {state}").into());
-            }
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        // Watch to the end (jump near it and play).
+        skip_to_the_end(c).await?;
         let values: Vec<u8> = (0..6).map(|j| ((n * 2 + j) % 5 + 1) as u8).collect();
         if n == 0 {
             // With the mouse (a tap on a phone).

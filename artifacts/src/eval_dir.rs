@@ -32,6 +32,10 @@ pub struct EvalMethod {
     /// The model file of an `onnx` method.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
+    /// The seed the model was trained with, as its run recorded it
+    /// ([`crate::training_seed_of`]; absent: not known).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
 }
 
 /// `eval.json`: what an evaluation directory holds, so a run store can index it.
@@ -132,6 +136,7 @@ mod tests {
                 name: "dwa".into(),
                 driver: "planner".into(),
                 model: None,
+                seed: None,
             }],
             created_ms: 7,
             definitions: None,

@@ -21,7 +21,7 @@ pub mod run_dir;
 pub use atomic::{FileError, read_jsonl, write_atomic, write_json_atomic, write_jsonl};
 pub use eval_dir::{EVAL_MANIFEST, EvalManifest, EvalMethod, MetricDefinitions};
 pub use models::{ModelRepository, ModelVersion};
-pub use run_dir::{RunDir, RunManifest};
+pub use run_dir::{RunDir, RunManifest, training_seed_of};
 
 /// Milliseconds since the Unix epoch: the timestamp of every manifest, and
 /// the clock the portal's database stores.

@@ -115,6 +115,25 @@ impl RunDir {
     }
 }
 
+/// The training seed of an exported model, read from its own run: the model
+/// `R/model.onnx` of a run directory R has R's manifest's seed; a model copied
+/// out of its run as `NAME.onnx` beside `NAME.summary.json` (as
+/// docs/table1/models keeps them) has that summary's `seed`. None when
+/// neither says (a file that cannot be read or parsed says nothing).
+pub fn training_seed_of(model: &Path) -> Option<u64> {
+    let read_seed = |p: &Path| -> Option<u64> {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
+        v.get("seed")?.as_u64()
+    };
+    if model.file_name() == Some(std::ffi::OsStr::new(RunDir::MODEL))
+        && let Some(dir) = model.parent()
+        && let Some(seed) = read_seed(&RunDir::new(dir).manifest())
+    {
+        return Some(seed);
+    }
+    read_seed(&model.with_extension(RunDir::SUMMARY))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,6 +163,31 @@ mod tests {
                 .to_string()
                 .contains("run.json")
         );
+        let _ = std::fs::remove_dir_all(d);
+    }
+    #[test]
+    fn a_models_seed_comes_from_its_run_or_the_summary_beside_it() {
+        let d = std::env::temp_dir().join(format!("tether-run-seed-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let run = RunDir::create(d.join("run")).unwrap();
+        assert_eq!(training_seed_of(&run.model()), None);
+        run.write_manifest(&RunManifest {
+            method: "td3".into(),
+            expert: "dwa".into(),
+            seed: 7,
+            target: 10,
+            source: "in-process".into(),
+            created_ms: 0,
+        })
+        .unwrap();
+        assert_eq!(training_seed_of(&run.model()), Some(7));
+        // Copied out of its run: the summary beside it.
+        let copied = d.join("rl.onnx");
+        assert_eq!(training_seed_of(&copied), None);
+        std::fs::write(d.join("rl.summary.json"), r#"{"method":"td3","seed":4}"#).unwrap();
+        assert_eq!(training_seed_of(&copied), Some(4));
+        std::fs::write(d.join("rl.summary.json"), r#"{"method":"td3"}"#).unwrap();
+        assert_eq!(training_seed_of(&copied), None);
         let _ = std::fs::remove_dir_all(d);
     }
 }

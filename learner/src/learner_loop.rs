@@ -296,6 +296,7 @@ impl LearnerLoop<'_> {
             run: self.run.clone(),
             method: self.method,
             expert: self.expert,
+            seed: Some(self.seed),
             env_steps: st.env_steps,
             updates: self.learner.updates(),
             episodes: st.episodes,

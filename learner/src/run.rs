@@ -216,6 +216,10 @@ pub struct TrainSummary {
     pub run: Option<String>,
     pub method: Method,
     pub expert: PlannerKind,
+    /// The run's seed (absent from summaries written before it was kept):
+    /// what an evaluation of the exported model reads as its training seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
     pub env_steps: u64,
     pub updates: usize,
     pub episodes: u64,

@@ -152,6 +152,7 @@ fn write_fixture_eval(root: &Path, name: &str, runs: &[MethodRun]) {
                 name: r.method.clone(),
                 driver: if r.method == "dwa" { "planner" } else { "onnx" }.into(),
                 model: None,
+                seed: None,
             })
             .collect(),
         created_ms: 1_765_000_000_000,

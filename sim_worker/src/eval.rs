@@ -885,6 +885,7 @@ impl MethodSpec {
                 name: kind.name().to_string(),
                 driver: "planner".into(),
                 model: None,
+                seed: None,
             },
             planner: Some(kind),
             make: Box::new(move || Box::new(PlannerController::with_params(kind, &params))),
@@ -909,6 +910,7 @@ impl MethodSpec {
                 name: name.to_string(),
                 driver: "onnx".into(),
                 model: Some(model.display().to_string()),
+                seed: artifacts::training_seed_of(model),
             },
             planner: None,
             make: Box::new(move || {

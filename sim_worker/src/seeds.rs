@@ -2,8 +2,10 @@
 //! the same paired episodes as the baseline, pooled into one row.
 //!
 //! A method evaluated as `NAME_seedK` (`eval --policy rl_oe_seed1=...`) is
-//! seed K of the method NAME; a method without the suffix is one seed of
-//! itself. Per method and metric:
+//! seed K of the method NAME. A method without the suffix is one seed of
+//! itself: the seed its model's run recorded (the evaluation's manifest keeps
+//! it, [`artifacts::training_seed_of`]), or unknown; a planner has none. Per
+//! method and metric:
 //!
 //! - the mean over seeds of each seed's mean, with the 95% t CI over the
 //!   pooled episodes of every seed, and the spread (min, max) of the seeds'
@@ -18,21 +20,62 @@
 //! [`PAPER_DWA`] and [`PAPER_TEB`] are the paper's Table I, printed beside.
 
 use crate::eval::{ContactSummary, EpisodeMetrics, ShieldSummary};
+use artifacts::EvalMethod;
 use protocol::Outcome;
 use serde::{Deserialize, Serialize};
 use stats::{Summary, paired_t_test, summarize95, welch_t_test};
 use std::collections::BTreeMap;
 
-/// The method and seed an evaluated name stands for: `rl_oe_seed2` is seed 2
-/// of `rl_oe`; a name without `_seedK` is its own method, seed 0.
-pub fn method_and_seed(name: &str) -> (String, u32) {
+/// One evaluation directory as the table reads it: its episodes, and how
+/// each method was driven (its manifest's methods; empty when not known).
+#[derive(Debug, Clone, Default)]
+pub struct Evaluated {
+    pub episodes: Vec<EpisodeMetrics>,
+    pub methods: Vec<EvalMethod>,
+}
+
+impl Evaluated {
+    /// Episodes whose manifest is not known: seeds come from names only.
+    pub fn episodes(episodes: Vec<EpisodeMetrics>) -> Evaluated {
+        Evaluated {
+            episodes,
+            methods: Vec::new(),
+        }
+    }
+}
+
+/// The method and training seed an evaluated name stands for, given how the
+/// evaluation drove it (`recorded`): `rl_oe_seed2` is seed 2 of `rl_oe`; a
+/// name without `_seedK` is its own method, with the seed its run recorded
+/// or none (unknown, or a planner).
+pub fn method_and_seed(name: &str, recorded: Option<&EvalMethod>) -> (String, Option<u32>) {
     if let Some((method, seed)) = name.rsplit_once("_seed")
         && !method.is_empty()
         && let Ok(k) = seed.parse::<u32>()
     {
-        return (method.to_string(), k);
+        return (method.to_string(), Some(k));
     }
-    (name.to_string(), 0)
+    let seed = recorded
+        .filter(|m| m.driver != "planner")
+        .and_then(|m| m.seed)
+        .and_then(|s| u32::try_from(s).ok());
+    (name.to_string(), seed)
+}
+
+/// Whether a method is a planner (it has no training seed): as its
+/// evaluation recorded it, or by its name when nothing was recorded.
+fn is_planner(name: &str, recorded: Option<&EvalMethod>) -> bool {
+    match recorded {
+        Some(m) => m.driver == "planner",
+        None => [planners::PlannerKind::Dwa, planners::PlannerKind::Teb]
+            .iter()
+            .any(|k| k.name() == name),
+    }
+}
+
+/// A seed as the table prints it.
+fn seed_name(seed: Option<u32>) -> String {
+    seed.map_or_else(|| "unknown".into(), |k| k.to_string())
 }
 
 /// One metric of one method over its seeds.
@@ -63,7 +106,8 @@ pub struct Versus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SeedRow {
     pub method: String,
-    pub seeds: Vec<u32>,
+    /// The training seeds, in order (None: not known); empty for a planner.
+    pub seeds: Vec<Option<u32>>,
     pub episodes_per_seed: usize,
     pub steps: Option<OverSeeds>,
     pub steps_vs: Option<Versus>,
@@ -95,12 +139,12 @@ pub enum SeedTableError {
     )]
     Unpaired {
         method: String,
-        seed: u32,
+        seed: String,
         got: usize,
         want: usize,
     },
     #[error("{method} seed {seed} appears twice")]
-    DuplicateSeed { method: String, seed: u32 },
+    DuplicateSeed { method: String, seed: String },
     #[error(
         "the baseline's episode {episode} differs between evaluations ({a} vs {b}): they were not the same paired episodes"
     )]
@@ -185,49 +229,63 @@ fn stuck_pct(run: &[EpisodeMetrics]) -> f64 {
 /// or more evaluations of the same paired episodes. Episodes are matched to
 /// the baseline's by their index.
 pub fn seed_table(
-    evaluations: &[Vec<EpisodeMetrics>],
+    evaluations: &[Evaluated],
     baseline: &str,
 ) -> Result<Vec<SeedRow>, SeedTableError> {
     // method -> seed -> episodes (by index), and the baseline's episodes.
-    let mut methods: BTreeMap<String, BTreeMap<u32, Vec<EpisodeMetrics>>> = BTreeMap::new();
+    let mut methods: BTreeMap<String, BTreeMap<Option<u32>, Vec<EpisodeMetrics>>> = BTreeMap::new();
+    let mut planner: BTreeMap<String, bool> = BTreeMap::new();
     let mut base: Option<Vec<EpisodeMetrics>> = None;
+    let mut base_is_planner = true;
     for eval in evaluations {
+        let recorded = |name: &str| eval.methods.iter().find(|m| m.name == name);
         let mut by_name: BTreeMap<&str, Vec<EpisodeMetrics>> = BTreeMap::new();
-        for e in eval {
+        for e in &eval.episodes {
             by_name.entry(&e.method).or_default().push(e.clone());
         }
         for (name, mut eps) in by_name {
             eps.sort_by_key(|e| e.episode);
             if name == baseline {
+                base_is_planner &= is_planner(name, recorded(name));
                 match &base {
                     None => base = Some(eps),
                     Some(b) => same_baseline(b, &eps)?,
                 }
                 continue;
             }
-            let (method, seed) = method_and_seed(name);
+            let (method, seed) = method_and_seed(name, recorded(name));
+            *planner.entry(method.clone()).or_insert(true) &= is_planner(name, recorded(name));
             let seeds = methods.entry(method.clone()).or_default();
             if seeds.insert(seed, eps).is_some() {
-                return Err(SeedTableError::DuplicateSeed { method, seed });
+                return Err(SeedTableError::DuplicateSeed {
+                    method,
+                    seed: seed_name(seed),
+                });
             }
         }
     }
     let base = base.ok_or_else(|| SeedTableError::NoBaseline(baseline.to_string()))?;
-    let mut rows = vec![row(baseline, &[(0, &base[..])], base.len(), None)];
+    let mut rows = vec![row(
+        baseline,
+        base_is_planner,
+        &[(None, &base[..])],
+        base.len(),
+        None,
+    )];
     for (method, seeds) in &methods {
         for (seed, eps) in seeds {
             if eps.len() != base.len() {
                 return Err(SeedTableError::Unpaired {
                     method: method.clone(),
-                    seed: *seed,
+                    seed: seed_name(*seed),
                     got: eps.len(),
                     want: base.len(),
                 });
             }
         }
-        let runs: Vec<(u32, &[EpisodeMetrics])> =
+        let runs: Vec<(Option<u32>, &[EpisodeMetrics])> =
             seeds.iter().map(|(s, e)| (*s, e.as_slice())).collect();
-        rows.push(row(method, &runs, base.len(), Some(&base)));
+        rows.push(row(method, planner[method], &runs, base.len(), Some(&base)));
     }
     Ok(rows)
 }
@@ -258,7 +316,8 @@ fn same_baseline(a: &[EpisodeMetrics], b: &[EpisodeMetrics]) -> Result<(), SeedT
 /// baseline's own row).
 fn row(
     method: &str,
-    runs: &[(u32, &[EpisodeMetrics])],
+    planner: bool,
+    runs: &[(Option<u32>, &[EpisodeMetrics])],
     episodes_per_seed: usize,
     against: Option<&[EpisodeMetrics]>,
 ) -> SeedRow {
@@ -278,7 +337,11 @@ fn row(
     };
     SeedRow {
         method: method.to_string(),
-        seeds: runs.iter().map(|(s, _)| *s).collect(),
+        seeds: if planner {
+            Vec::new()
+        } else {
+            runs.iter().map(|(s, _)| *s).collect()
+        },
         episodes_per_seed,
         steps_vs: against
             .zip(steps.as_ref())
@@ -305,9 +368,15 @@ fn row(
 /// The episodes of each evaluation directory (`eval --out DIR`).
 pub fn read_evaluations(
     dirs: &[std::path::PathBuf],
-) -> Result<Vec<Vec<EpisodeMetrics>>, artifacts::FileError> {
+) -> Result<Vec<Evaluated>, artifacts::FileError> {
     dirs.iter()
-        .map(|d| artifacts::read_jsonl(&artifacts::eval_dir::EvalDir::new(d).episodes()))
+        .map(|d| {
+            let dir = artifacts::eval_dir::EvalDir::new(d);
+            Ok(Evaluated {
+                episodes: artifacts::read_jsonl(&dir.episodes())?,
+                methods: dir.read_manifest()?.1.methods,
+            })
+        })
         .collect()
 }
 
@@ -485,9 +554,19 @@ pub fn format_seed_table(rows: &[SeedRow], paper: Option<&[PaperRow]>) -> String
     let mut out = String::new();
     for r in rows {
         out.push_str(&format!(
-            "{} (seeds {}, {} episodes each)\n  steps      {}  {}\n  proximity% {}  {}\n  stuck% {:.2} ({})  aborted {}  reached {}  collisions {}\n  rmse       {}\n",
+            "{} ({}, {} episodes each)\n  steps      {}  {}\n  proximity% {}  {}\n  stuck% {:.2} ({})  aborted {}  reached {}  collisions {}\n  rmse       {}\n",
             r.method,
-            join(&r.seeds),
+            match r.seeds.as_slice() {
+                [] => "planner".to_string(),
+                [one] => format!("seed {}", seed_name(*one)),
+                many => format!(
+                    "seeds {}",
+                    many.iter()
+                        .map(|s| seed_name(*s))
+                        .collect::<Vec<_>>()
+                        .join("/")
+                ),
+            },
             r.episodes_per_seed,
             fmt_over(&r.steps),
             fmt_vs(&r.steps_vs),
@@ -578,12 +657,63 @@ mod tests {
         }
     }
 
+    fn onnx(name: &str, seed: Option<u64>) -> EvalMethod {
+        EvalMethod {
+            name: name.into(),
+            driver: "onnx".into(),
+            model: Some(format!("{name}.onnx")),
+            seed,
+        }
+    }
+
     #[test]
     fn names_give_method_and_seed() {
-        assert_eq!(method_and_seed("rl_oe_seed3"), ("rl_oe".into(), 3));
-        assert_eq!(method_and_seed("rl_oe"), ("rl_oe".into(), 0));
-        assert_eq!(method_and_seed("x_seedy"), ("x_seedy".into(), 0));
-        assert_eq!(method_and_seed("_seed2"), ("_seed2".into(), 0));
+        assert_eq!(
+            method_and_seed("rl_oe_seed3", None),
+            ("rl_oe".into(), Some(3))
+        );
+        assert_eq!(method_and_seed("rl_oe", None), ("rl_oe".into(), None));
+        assert_eq!(method_and_seed("x_seedy", None), ("x_seedy".into(), None));
+        assert_eq!(method_and_seed("_seed2", None), ("_seed2".into(), None));
+        // Without the suffix, the seed the model's run recorded.
+        let rl = onnx("rl", Some(2));
+        assert_eq!(method_and_seed("rl", Some(&rl)), ("rl".into(), Some(2)));
+        assert_eq!(
+            method_and_seed("rl", Some(&onnx("rl", None))),
+            ("rl".into(), None)
+        );
+    }
+
+    /// A method named without `_seedK` is labelled with the seed its run
+    /// recorded, or "unknown"; a planner is labelled a planner, not seed 0.
+    #[test]
+    fn seeds_come_from_the_runs_and_planners_have_none() {
+        let base: Vec<_> = (0..3).map(|i| ep("dwa", i, 100, true, 40.0)).collect();
+        let rl: Vec<_> = (0..3).map(|i| ep("rl", i, 90, true, 35.0)).collect();
+        let dwa = EvalMethod {
+            name: "dwa".into(),
+            driver: "planner".into(),
+            model: None,
+            seed: None,
+        };
+        let recorded = Evaluated {
+            episodes: base.iter().chain(&rl).cloned().collect(),
+            methods: vec![dwa, onnx("rl", Some(2))],
+        };
+        let rows = seed_table(std::slice::from_ref(&recorded), "dwa").unwrap();
+        assert!(rows[0].seeds.is_empty());
+        assert_eq!(rows[1].seeds, vec![Some(2)]);
+        let text = format_seed_table(&rows, None);
+        assert!(text.contains("dwa (planner, 3 episodes each)"), "{text}");
+        assert!(text.contains("rl (seed 2, 3 episodes each)"), "{text}");
+        assert!(!text.contains("seeds 0"), "{text}");
+        let unknown = Evaluated::episodes(recorded.episodes.clone());
+        let text = format_seed_table(&seed_table(&[unknown], "dwa").unwrap(), None);
+        assert!(
+            text.contains("rl (seed unknown, 3 episodes each)"),
+            "{text}"
+        );
+        assert!(text.contains("dwa (planner, 3 episodes each)"), "{text}");
     }
 
     /// Two seeds against a baseline, by hand: means over seeds, pooled
@@ -601,12 +731,19 @@ mod tests {
         let s2: Vec<_> = (0..4)
             .map(|i| ep("m_seed2", i, 80 + 10 * i, i != 3, 30.0 + i as f64))
             .collect();
-        let rows = seed_table(&[base.iter().chain(&s1).cloned().collect(), s2], "dwa").unwrap();
+        let rows = seed_table(
+            &[
+                Evaluated::episodes(base.iter().chain(&s1).cloned().collect()),
+                Evaluated::episodes(s2),
+            ],
+            "dwa",
+        )
+        .unwrap();
         assert_eq!(rows.len(), 2);
         assert_eq!(rows[0].method, "dwa");
         assert!(rows[0].steps_vs.is_none());
         let m = &rows[1];
-        assert_eq!(m.seeds, vec![1, 2]);
+        assert_eq!(m.seeds, vec![Some(1), Some(2)]);
         let steps = m.steps.as_ref().unwrap();
         // seed means: 105 and 90 (80, 90, 100) -> 97.5; pooled 7 episodes.
         assert_eq!(steps.seed_means, vec![105.0, 90.0]);
@@ -643,22 +780,35 @@ mod tests {
     fn unpaired_or_inconsistent_evaluations_are_refused() {
         let base: Vec<_> = (0..4).map(|i| ep("dwa", i, 100, true, 40.0)).collect();
         let short: Vec<_> = (0..3).map(|i| ep("m_seed1", i, 90, true, 35.0)).collect();
-        let e = seed_table(&[base.iter().chain(&short).cloned().collect()], "dwa").unwrap_err();
+        let e = seed_table(
+            &[Evaluated::episodes(
+                base.iter().chain(&short).cloned().collect(),
+            )],
+            "dwa",
+        )
+        .unwrap_err();
         assert!(
             e.to_string()
                 .contains("evaluated on 3 episodes, the baseline on 4"),
             "{e}"
         );
-        let e = seed_table(std::slice::from_ref(&short), "dwa").unwrap_err();
+        let e = seed_table(&[Evaluated::episodes(short)], "dwa").unwrap_err();
         assert!(matches!(e, SeedTableError::NoBaseline(_)), "{e}");
         let mut other = base.clone();
         other[2].steps = 7;
-        let e = seed_table(&[base.clone(), other], "dwa").unwrap_err();
+        let e = seed_table(
+            &[
+                Evaluated::episodes(base.clone()),
+                Evaluated::episodes(other),
+            ],
+            "dwa",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("episode 2 differs"), "{e}");
         let twice = seed_table(
             &[
-                base.iter().chain(&base_like("m_seed1")).cloned().collect(),
-                base_like("m_seed1"),
+                Evaluated::episodes(base.iter().chain(&base_like("m_seed1")).cloned().collect()),
+                Evaluated::episodes(base_like("m_seed1")),
             ],
             "dwa",
         )

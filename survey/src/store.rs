@@ -168,7 +168,19 @@ pub struct ExportRow {
     pub revisions: i64,
     /// When the portal first served this participant the video's page.
     pub video_served_ms: Option<i64>,
+    /// When it last served it, and how many times.
+    pub video_last_served_ms: Option<i64>,
+    pub video_serves: Option<i64>,
     pub video_duration_ms: Option<i64>,
+}
+
+/// How the portal served one participant one video's page.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, sqlx::FromRow)]
+pub struct VideoView {
+    /// The first serve: the watch-time rule's clock.
+    pub first_served_ms: i64,
+    pub last_served_ms: Option<i64>,
+    pub serves: i64,
 }
 
 impl ExportRow {
@@ -192,6 +204,12 @@ pub fn watched_enough(served_ms: Option<i64>, duration_ms: Option<i64>, posted_m
         None => false,
         Some(served) => posted_ms - served + WATCH_SLACK_MS >= duration_ms.unwrap_or(0),
     }
+}
+
+/// How long after `now_ms` [`watched_enough`] first holds for a page served
+/// at `served_ms` (0: it holds now); None if it was never served.
+pub fn watch_wait_ms(served_ms: Option<i64>, duration_ms: Option<i64>, now_ms: i64) -> Option<i64> {
+    served_ms.map(|served| (served + duration_ms.unwrap_or(0) - WATCH_SLACK_MS - now_ms).max(0))
 }
 
 /// The key of the optional attention-check item (stored with the ratings,
@@ -530,12 +548,29 @@ impl Store {
     // ---- watch time ----
 
     /// Records that the portal served the participant the page of
-    /// `condition_id` now, unless it already had (the first time counts).
+    /// `condition_id` now: the participant's one record of that video keeps
+    /// its first serve (the watch-time rule's clock) and gets this one as its
+    /// last.
     pub async fn record_view(&self, token: &str, condition_id: &str) -> Result<(), StoreError> {
-        let q = "INSERT INTO video_views (participant_token, condition_id, first_served_ms)
-                 VALUES ($1, $2, $3) ON CONFLICT (participant_token, condition_id) DO NOTHING";
-        on_pool!(&self.write, p => { sqlx::query(q).bind(token).bind(condition_id).bind(now_ms()).execute(p).await?; });
+        let q = "INSERT INTO video_views (participant_token, condition_id, first_served_ms, last_served_ms, serves)
+                 VALUES ($1, $2, $3, $4, 1)
+                 ON CONFLICT (participant_token, condition_id) DO UPDATE
+                 SET last_served_ms = excluded.last_served_ms, serves = video_views.serves + 1";
+        let now = now_ms();
+        on_pool!(&self.write, p => { sqlx::query(q).bind(token).bind(condition_id).bind(now).bind(now).execute(p).await?; });
         Ok(())
+    }
+
+    /// The participant's record of `condition_id`'s page (None: never served).
+    pub async fn view(
+        &self,
+        token: &str,
+        condition_id: &str,
+    ) -> Result<Option<VideoView>, StoreError> {
+        let q = "SELECT first_served_ms, last_served_ms, serves FROM video_views
+                 WHERE participant_token = $1 AND condition_id = $2";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as::<_, VideoView>(q)
+            .bind(token).bind(condition_id).fetch_optional(p).await?))
     }
 
     /// When the participant's page of `condition_id` was first served, and
@@ -808,7 +843,8 @@ impl Store {
         let q = "SELECT r.participant_token AS participant, p.number AS participant_number,
                         c.video_sha256, c.id AS condition_id, c.method, c.scenario, r.item, r.rating,
                         r.order_position, r.first_ms, r.updated_ms, r.revisions,
-                        w.first_served_ms AS video_served_ms, d.duration_ms AS video_duration_ms
+                        w.first_served_ms AS video_served_ms, w.last_served_ms AS video_last_served_ms,
+                        w.serves AS video_serves, d.duration_ms AS video_duration_ms
                  FROM ratings r
                  JOIN participants p ON p.token = r.participant_token
                  JOIN conditions c ON c.id = r.condition_id

@@ -254,3 +254,72 @@ async fn sqlite_failed_attention_checks_are_excluded(pool: SqlitePool) {
 async fn postgres_failed_attention_checks_are_excluded(pool: PgPool) {
     failed_attention_checks_are_excluded(Store::from_pool(Pool::Postgres(pool))).await
 }
+
+/// Serving a participant a video's page three times leaves one record: the
+/// first serve stays (the watch-time rule's clock), the last moves, the
+/// serves are counted; the export carries all three.
+async fn one_view_per_participant_and_video(store: Store) {
+    let study = two_by_two(&store).await;
+    let p = &store.add_participants(&study.id, 1).await.unwrap()[0];
+    let c0 = &p.order()[0];
+    assert_eq!(store.view(&p.token, c0).await.unwrap(), None);
+    store.record_view(&p.token, c0).await.unwrap();
+    let first = store.view(&p.token, c0).await.unwrap().unwrap();
+    assert_eq!(first.serves, 1);
+    assert_eq!(first.last_served_ms, Some(first.first_served_ms));
+    for _ in 0..2 {
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        store.record_view(&p.token, c0).await.unwrap();
+    }
+    let v = store.view(&p.token, c0).await.unwrap().unwrap();
+    assert_eq!(v.serves, 3);
+    assert_eq!(v.first_served_ms, first.first_served_ms);
+    assert!(
+        v.last_served_ms.unwrap() >= first.first_served_ms + 10,
+        "{v:?}"
+    );
+    let (served, _) = store.watch_times(&p.token, c0).await.unwrap();
+    assert_eq!(served, Some(first.first_served_ms));
+    // Another video of the same participant is its own record.
+    store.record_view(&p.token, &p.order()[1]).await.unwrap();
+    assert_eq!(store.view(&p.token, c0).await.unwrap().unwrap().serves, 3);
+    store
+        .submit_ratings(&p.token, c0, 0, &[("comfort".to_string(), 3u8)])
+        .await
+        .unwrap();
+    let row = &store.export(&study.id).await.unwrap()[0];
+    assert_eq!(row.video_served_ms, Some(v.first_served_ms));
+    assert_eq!(row.video_last_served_ms, v.last_served_ms);
+    assert_eq!(row.video_serves, Some(3));
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn sqlite_one_view_per_participant_and_video(pool: SqlitePool) {
+    one_view_per_participant_and_video(Store::from_pool(Pool::Sqlite(pool))).await
+}
+
+#[sqlx::test(migrator = "survey::store::MIGRATOR")]
+async fn postgres_one_view_per_participant_and_video(pool: PgPool) {
+    one_view_per_participant_and_video(Store::from_pool(Pool::Postgres(pool))).await
+}
+
+/// The wait the page shows is exactly when the server's rule starts to hold.
+#[test]
+fn the_wait_ends_when_the_watch_time_rule_holds() {
+    use survey::store::{watch_wait_ms, watched_enough};
+    assert_eq!(watch_wait_ms(None, Some(1000), 5), None);
+    for (served, duration, now) in [
+        (1000, Some(2000), 1000),
+        (1000, Some(2000), 2200),
+        (1000, Some(2000), 9000),
+        (1000, None, 1000),
+        (0, Some(400), 0),
+    ] {
+        let wait = watch_wait_ms(Some(served), duration, now).unwrap();
+        assert!(wait >= 0);
+        assert!(watched_enough(Some(served), duration, now + wait));
+        if wait > 0 {
+            assert!(!watched_enough(Some(served), duration, now + wait - 1));
+        }
+    }
+}

@@ -9,8 +9,13 @@
 //! Watch time is checked by the server too, not only by the page's script:
 //! the first time a video's page is served is recorded, and a form posted
 //! sooner after it than the video's duration (read from the file at import)
-//! is refused with 409 or stored and flagged (`PortalConfig::early_ratings`;
-//! `survey::store::watched_enough` is the rule). The CSV has both times.
+//! is refused or stored and flagged (`PortalConfig::early_ratings`;
+//! `survey::store::watched_enough` is the rule). A refused form comes back
+//! as the same video page (status 409) with the reason shown, the answers
+//! kept, and the questions opening by themselves when the rule allows
+//! (`survey::store::watch_wait_ms`, counted down by the page's script). Each
+//! participant has one view record per video: the first serve (the rule's
+//! clock), the last and how many; the CSV has them and the duration.
 
 use crate::error::FormError;
 use crate::{AppError, AppState};
@@ -164,6 +169,20 @@ struct VideoPage<'a> {
     rated: bool,
     questions: Vec<QuestionRow>,
     scale: Vec<ScaleOption>,
+    /// Why the last form was not taken (empty: it was, or none was posted).
+    notice: String,
+    /// After a refused form: in how many ms the questions open (the
+    /// watch-time rule); the page's script opens them then. None: when the
+    /// video ends, as always.
+    opens_in_ms: Option<i64>,
+}
+
+/// A form the watch-time rule refused: the page comes back with it.
+struct Refused {
+    notice: String,
+    /// The answers the form gave, by item.
+    kept: BTreeMap<String, u8>,
+    opens_in_ms: i64,
 }
 
 pub struct ScaleOption {
@@ -232,13 +251,25 @@ async fn video_page(
     {
         return Ok(Redirect::to(&format!("/s/{token}/v/{next}")).into_response());
     }
+    render_video_page(&state, &v, &token, pos, None).await
+}
+
+/// The page of the participant's video at `pos` (checked to exist), recorded
+/// as served; after a refused form, with its reason and answers.
+async fn render_video_page(
+    state: &AppState,
+    v: &Visit,
+    token: &str,
+    pos: usize,
+    refused: Option<Refused>,
+) -> Result<Response, AppError> {
     let cond = &v.order[pos];
     let video = state
         .store
         .video(&cond.video_sha256)
         .await?
         .ok_or_else(|| AppError::Internal("a study video is missing".into()))?;
-    state.store.record_view(&token, &cond.id).await?;
+    state.store.record_view(token, &cond.id).await?;
     let questions = v
         .items_at(pos)
         .into_iter()
@@ -250,10 +281,12 @@ async fn video_page(
                     "To show that you are reading the statements, please select \"Agree\" here.",
                 ),
             };
-            let selected = v
-                .values
-                .get(&(cond.id.clone(), key.to_string()))
-                .copied()
+            let kept = refused
+                .as_ref()
+                .and_then(|r| r.kept.get(key))
+                .map(|&r| i64::from(r));
+            let selected = kept
+                .or_else(|| v.values.get(&(cond.id.clone(), key.to_string())).copied())
                 .unwrap_or(0);
             QuestionRow {
                 key,
@@ -265,7 +298,7 @@ async fn video_page(
         .collect();
     let page = VideoPage {
         study: &v.info.study.name,
-        token: &token,
+        token,
         csrf: &v.participant.csrf,
         label: v.info.label_of(&cond.method),
         video_url: format!("/media/{}", video.file_name()),
@@ -282,8 +315,18 @@ async fn video_page(
                 text,
             })
             .collect(),
+        notice: refused
+            .as_ref()
+            .map(|r| r.notice.clone())
+            .unwrap_or_default(),
+        opens_in_ms: refused.as_ref().map(|r| r.opens_in_ms),
     };
-    Ok(Html(page.render()?).into_response())
+    let status = if refused.is_some() {
+        axum::http::StatusCode::CONFLICT
+    } else {
+        axum::http::StatusCode::OK
+    };
+    Ok((status, Html(page.render()?)).into_response())
 }
 
 /// Parses and checks one video's form: the CSRF token, every expected item
@@ -347,12 +390,23 @@ async fn submit(
     }
     let ratings = parse_ratings(&form, &v.items_at(pos))?;
     let (served, duration) = state.store.watch_times(&token, &v.order[pos].id).await?;
-    if !survey::store::watched_enough(served, duration, survey::store::now_ms()) {
+    let now = survey::store::now_ms();
+    if !survey::store::watched_enough(served, duration, now) {
         match state.config.early_ratings {
             crate::EarlyRatings::Refuse => {
-                return Err(AppError::Conflict(
-                    "please watch the video to its end before rating it".into(),
-                ));
+                // Never served: serving it now starts the clock.
+                let opens_in_ms = survey::store::watch_wait_ms(served, duration, now)
+                    .unwrap_or_else(|| duration.unwrap_or(0) - survey::store::WATCH_SLACK_MS)
+                    .max(0);
+                let refused = Refused {
+                    notice: format!(
+                        "Your answers are kept, but not yet sent: please watch the video to its end before rating it. The questions open again in {} s.",
+                        (opens_in_ms + 999) / 1000
+                    ),
+                    kept: ratings.into_iter().collect(),
+                    opens_in_ms,
+                };
+                return render_video_page(&state, &v, &token, pos, Some(refused)).await;
             }
             crate::EarlyRatings::Flag => {
                 tracing::info!("an early rating of video {} stored, flagged", pos + 1)

@@ -197,6 +197,8 @@ async fn ratings_csv(
         "updated_ms",
         "revisions",
         "video_served_ms",
+        "video_last_served_ms",
+        "video_serves",
         "video_duration_ms",
         "early",
     ])
@@ -217,6 +219,10 @@ async fn ratings_csv(
             r.updated_ms.to_string(),
             r.revisions.to_string(),
             r.video_served_ms.map(|t| t.to_string()).unwrap_or_default(),
+            r.video_last_served_ms
+                .map(|t| t.to_string())
+                .unwrap_or_default(),
+            r.video_serves.map(|n| n.to_string()).unwrap_or_default(),
             r.video_duration_ms
                 .map(|t| t.to_string())
                 .unwrap_or_default(),

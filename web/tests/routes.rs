@@ -899,9 +899,37 @@ fn form_ref<'a>(form: &'a [(&'static str, String)]) -> Vec<(&'a str, &'a str)> {
     form.iter().map(|(a, b)| (*a, b.as_str())).collect()
 }
 
+/// A refused form comes back as the video's page: the reason shown, every
+/// answer kept, the questions closed and opening in the ms returned.
+fn refused_page_keeps_the_answers(body: &str, answer: &str) -> i64 {
+    assert!(body.contains("id=\"notice\""), "{body}");
+    assert!(body.contains("watch the video to its end"), "{body}");
+    assert!(
+        body.contains("<video id=\"video\""),
+        "the video page: {body}"
+    );
+    for item in survey::questionnaire::Item::ALL {
+        let kept = format!(
+            "name=\"{}\" value=\"{answer}\" required checked",
+            item.key()
+        );
+        assert!(body.contains(&kept), "{kept} in {body}");
+    }
+    assert!(body.contains("id=\"questions\" disabled"), "{body}");
+    let ms = body
+        .split("data-opens-in-ms=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .expect("when the questions open");
+    ms.parse().unwrap()
+}
+
 /// The server checks watch time: a form posted before the video's page was
 /// served, or sooner after it than the video lasts, is refused and stores
-/// nothing; after the video's duration it is taken.
+/// nothing; the participant gets the page back with the answers kept and
+/// the wait; after the video's duration the form is taken. The page's serves
+/// are one record with its first and last time; the video file's range
+/// requests are not serves.
 async fn early_ratings_are_refused(p: Portal) {
     let (cookie, csrf) = p.login().await;
     let (_, t, c) = one_video_study(&p, &cookie, &csrf).await;
@@ -910,13 +938,21 @@ async fn early_ratings_are_refused(p: Portal) {
         .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
         .await;
     assert_eq!(r.status, StatusCode::CONFLICT, "never served: {}", r.body);
-    assert!(r.body.contains("watch the video to its end"), "{}", r.body);
-    assert_eq!(
-        p.get(&format!("/s/{t}/v/0"), "").await.status,
-        StatusCode::OK
-    );
+    // Never served: the page it comes back as starts the clock.
+    let wait = refused_page_keeps_the_answers(&r.body, "3");
+    assert_eq!(wait, 2000 - survey::store::WATCH_SLACK_MS);
+    let page = p.get(&format!("/s/{t}/v/0"), "").await;
+    assert_eq!(page.status, StatusCode::OK);
+    assert!(!page.body.contains("id=\"notice\""), "{}", page.body);
+    assert!(!page.body.contains("data-opens-in-ms"), "{}", page.body);
+    let mut twos = all_threes(&c);
+    for (k, v) in twos.iter_mut() {
+        if *k != "csrf" {
+            *v = "2".into();
+        }
+    }
     let r = p
-        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&form))
+        .post_form(&format!("/s/{t}/v/0"), "", &form_ref(&twos))
         .await;
     assert_eq!(
         r.status,
@@ -924,7 +960,37 @@ async fn early_ratings_are_refused(p: Portal) {
         "served just now: {}",
         r.body
     );
+    let wait = refused_page_keeps_the_answers(&r.body, "2");
+    assert!(
+        (0..2000 - survey::store::WATCH_SLACK_MS).contains(&wait),
+        "{wait}"
+    );
     assert!(p.state.store.ratings_of(&t).await.unwrap().is_empty());
+    // The video file, by ranges: no serve of the page.
+    let media = page
+        .body
+        .split("<source src=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .unwrap()
+        .to_string();
+    for range in ["bytes=0-3", "bytes=4-"] {
+        let req = Request::get(&media).header(header::RANGE, range);
+        let res = p.send(req.body(Body::empty()).unwrap()).await;
+        assert_eq!(res.status, StatusCode::PARTIAL_CONTENT);
+    }
+    let cond = p
+        .state
+        .store
+        .participant(&t)
+        .await
+        .unwrap()
+        .unwrap()
+        .order()[0]
+        .clone();
+    let view = p.state.store.view(&t, &cond).await.unwrap().unwrap();
+    assert_eq!(view.serves, 3, "{view:?}");
+    assert!(view.last_served_ms.unwrap() >= view.first_served_ms);
     // Serving the page again does not restart the clock; 2 s less the slack.
     tokio::time::sleep(std::time::Duration::from_millis(800)).await;
     assert_eq!(

@@ -485,6 +485,7 @@ fn run(cli: Cli) -> Result<()> {
                             name: name.clone(),
                             driver: "remote".into(),
                             model: None,
+                            seed: None,
                         },
                         planner: None,
                         make: Box::new(move || {
@@ -711,7 +712,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Paired { a, b, json } => {
             let eps = sim_worker::seeds::read_evaluations(&[a.clone(), b.clone()])
                 .context("reading the evaluations")?;
-            let rows = sim_worker::paired::compare(&eps[0], &eps[1])?;
+            let rows = sim_worker::paired::compare(&eps[0].episodes, &eps[1].episodes)?;
             println!("{} -> {}", a.display(), b.display());
             print!("{}", sim_worker::paired::format_paired(&rows));
             if let Some(p) = json {
