@@ -536,6 +536,61 @@ impl Map {
     }
 }
 
+/// A map as ROS map_server's files: the YAML and the binary PGM it names.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RosMapFiles {
+    pub yaml: String,
+    pub pgm: Vec<u8>,
+}
+
+/// What map_saver writes: occupied 0, free 254, read back in trinary mode
+/// with its default thresholds.
+const ROS_OCCUPIED: u8 = 0;
+const ROS_FREE: u8 = 254;
+
+impl Map {
+    /// The map rasterised for ROS map_server at `resolution` m per pixel, the
+    /// YAML naming `image`. Conservative: a pixel is occupied when any shape
+    /// reaches into its square (tested by the disc through its corners), so
+    /// nothing solid reads as free; a map loaded back from these files
+    /// ([`Map::load_ros`]) has every obstacle, thin walls a pixel thicker.
+    pub fn to_ros(&self, image: &str, resolution: f64) -> Result<RosMapFiles, MapError> {
+        if !(resolution.is_finite() && resolution > 0.0) {
+            return Err(invalid(
+                &self.name,
+                format!("the export's resolution {resolution} must be positive"),
+            ));
+        }
+        let size = self.max - self.min;
+        let (w, h) = (
+            (size.x / resolution).ceil() as usize,
+            (size.y / resolution).ceil() as usize,
+        );
+        let corner = resolution * std::f64::consts::FRAC_1_SQRT_2;
+        let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
+        // Image row 0 is the top of the map (map_server's convention).
+        for row in 0..h {
+            let y = self.min.y + ((h - 1 - row) as f64 + 0.5) * resolution;
+            pgm.extend((0..w).map(|col| {
+                let x = self.min.x + (col as f64 + 0.5) * resolution;
+                if self.scene.disc_collides(v2(x, y), corner) {
+                    ROS_OCCUPIED
+                } else {
+                    ROS_FREE
+                }
+            }));
+        }
+        let yaml = format!(
+            "image: {image}\nresolution: {resolution}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: {}\nfree_thresh: {}\nmode: trinary\n",
+            self.min.x,
+            self.min.y,
+            default_occ(),
+            default_free()
+        );
+        Ok(RosMapFiles { yaml, pgm })
+    }
+}
+
 fn wall_shapes(
     map: &str,
     index: usize,

@@ -164,6 +164,16 @@ enum Cmd {
     },
     /// Load a map, validate it and print what it holds.
     CheckMap { map: PathBuf },
+    /// Write a map as ROS map_server files: DIR/NAME.yaml and DIR/NAME.pgm.
+    ExportMap {
+        map: PathBuf,
+        /// The directory the two files go to (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+        /// Metres per pixel.
+        #[arg(long, default_value_t = 0.05)]
+        resolution: f64,
+    },
     /// Table I over training seeds: methods evaluated as NAME_seedK on the
     /// baseline's paired episodes (`eval --out DIR`, one or more evaluations),
     /// pooled per method (docs/RESULTS.md).
@@ -737,6 +747,25 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(p) = json {
                 artifacts::write_json_atomic(&p, &rows)?;
             }
+            Ok(())
+        }
+        Cmd::ExportMap {
+            map,
+            out,
+            resolution,
+        } => {
+            let m = Map::load(&map)?;
+            let image = format!("{}.pgm", m.name);
+            let files = m.to_ros(&image, resolution)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let yaml = out.join(format!("{}.yaml", m.name));
+            artifacts::write_atomic(&out.join(&image), &files.pgm)?;
+            artifacts::write_atomic(&yaml, files.yaml.as_bytes())?;
+            println!(
+                "wrote {} and {}",
+                yaml.display(),
+                out.join(&image).display()
+            );
             Ok(())
         }
         Cmd::CheckMap { map } => {
