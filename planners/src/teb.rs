@@ -468,6 +468,31 @@ struct Row {
     dt: [f64; 2],
 }
 
+/// A segment's velocities and their derivatives ([`Problem::seg_vel`]).
+#[derive(Debug, Clone, Copy)]
+struct Seg {
+    v: f64,
+    w: f64,
+    gv: Row,
+    gw: Row,
+}
+
+/// What every edge reads of one point ([`Problem::at`]).
+#[derive(Debug, Default)]
+struct At {
+    trig: Vec<(f64, f64)>,
+    segs: Vec<Seg>,
+}
+
+impl At {
+    fn with_capacity(segments: usize) -> At {
+        At {
+            trig: Vec::with_capacity(segments + 1),
+            segs: Vec::with_capacity(segments),
+        }
+    }
+}
+
 impl Row {
     fn scaled(&self, s: f64) -> Row {
         let mut out = *self;
@@ -568,13 +593,22 @@ impl Problem<'_> {
         out.extend((first_dt..first_dt + dts).map(|k| self.dt_var(k)));
     }
 
-    /// (cos, sin) of every pose's heading in `x`, start and goal included.
-    fn trig(&self, x: &[f64], out: &mut Vec<(f64, f64)>) {
-        out.clear();
-        out.extend((0..=self.m).map(|i| {
+    /// What every edge reads of `x`, computed once per point: each pose's
+    /// (cos, sin), start and goal included, and each segment's velocities
+    /// (with `JAC`, their derivatives). A segment's velocities enter its
+    /// velocity edge and the two acceleration edges around it: computed here
+    /// once, not three times, with the same arithmetic.
+    fn at<const JAC: bool>(&self, x: &[f64], out: &mut At) {
+        out.trig.clear();
+        out.trig.extend((0..=self.m).map(|i| {
             let th = self.pose(x, i)[2];
             (th.cos(), th.sin())
         }));
+        out.segs.clear();
+        for k in 0..self.m {
+            let seg = self.seg_vel::<JAC>(x, &out.trig, k);
+            out.segs.push(seg);
+        }
     }
 
     /// The derivative of `dt(x, k)` by its variable: 1, or 0 where the
@@ -587,7 +621,8 @@ impl Problem<'_> {
     /// in slot 0, pose k+1 in slot 1 and the segment's interval in dt slot 0).
     /// v = |b - a| / dt · s(100 (b - a)·(cos θa, sin θa)), s the fast sigmoid
     /// x / (1 + |x|) whose derivative is 1 / (1 + |x|)²; w = wrap(θb - θa) / dt.
-    fn seg_vel_grad(&self, x: &[f64], trig: &[(f64, f64)], k: usize) -> (f64, f64, Row, Row) {
+    /// Without `JAC` the rows are left zero.
+    fn seg_vel<const JAC: bool>(&self, x: &[f64], trig: &[(f64, f64)], k: usize) -> Seg {
         let a = self.pose(x, k);
         let b = self.pose(x, k + 1);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
@@ -598,6 +633,14 @@ impl Problem<'_> {
         let sign = fast_sigmoid(arg);
         let v = dist / dt * sign;
         let w = wrap_angle(b[2] - a[2]) / dt;
+        if !JAC {
+            return Seg {
+                v,
+                w,
+                gv: Row::default(),
+                gw: Row::default(),
+            };
+        }
         let slope = 1.0 / ((1.0 + arg.abs()) * (1.0 + arg.abs()));
         let (ux, uy) = if dist > 0.0 {
             (dx / dist, dy / dist)
@@ -616,13 +659,13 @@ impl Problem<'_> {
         gw.pose[0][2] = -1.0 / dt;
         gw.pose[1][2] = 1.0 / dt;
         gw.dt[0] = -w / dt * ddt;
-        (v, w, gv, gw)
+        Seg { v, w, gv, gw }
     }
 
-    /// Weighted residuals (sqrt(weight) * error) of one edge.
-    /// `trig` holds the (cos, sin) of each pose's heading in `x`.
-    fn residuals(&self, e: &Edge, x: &[f64], trig: &[(f64, f64)], r: &mut [f64; 2]) -> usize {
-        self.evaluate::<false>(e, x, trig, r, &mut [[0.0; 2]; 12])
+    /// Weighted residuals (sqrt(weight) * error) of one edge; `at` is
+    /// [`Problem::at`] of `x`.
+    fn residuals(&self, e: &Edge, x: &[f64], at: &At, r: &mut [f64; 2]) -> usize {
+        self.evaluate::<false>(e, x, at, r, &mut [[0.0; 2]; 12])
     }
 
     /// Where an edge's rows ([`Row`]) sit among the variables: its first
@@ -649,15 +692,16 @@ impl Problem<'_> {
         &self,
         e: &Edge,
         x: &[f64],
-        trig: &[(f64, f64)],
+        at: &At,
         r: &mut [f64; 2],
         jac: &mut [[f64; 2]; 12],
     ) -> usize {
         let p = self.p;
+        let trig = &at.trig;
         let mut rows = [Row::default(); 2];
         let nr = match *e {
             Edge::Velocity(k) => {
-                let (v, w, gv, gw) = self.seg_vel_grad(x, trig, k);
+                let Seg { v, w, gv, gw } = at.segs[k];
                 let (cv, cw) = (p.weight_max_vel_x.sqrt(), p.weight_max_vel_theta.sqrt());
                 let (lv, hv) = (-p.max_vel_x_backwards, p.max_vel_x);
                 let (lw, hw) = (-p.max_vel_theta, p.max_vel_theta);
@@ -669,8 +713,18 @@ impl Problem<'_> {
                 2
             }
             Edge::Acceleration(k) => {
-                let (v1, w1, gv1, gw1) = self.seg_vel_grad(x, trig, k);
-                let (v2, w2, gv2, gw2) = self.seg_vel_grad(x, trig, k + 1);
+                let Seg {
+                    v: v1,
+                    w: w1,
+                    gv: gv1,
+                    gw: gw1,
+                } = at.segs[k];
+                let Seg {
+                    v: v2,
+                    w: w2,
+                    gv: gv2,
+                    gw: gw2,
+                } = at.segs[k + 1];
                 let t = self.dt(x, k) + self.dt(x, k + 1);
                 let gt = Row {
                     dt: [self.dt_slope(x, k), self.dt_slope(x, k + 1)],
@@ -696,7 +750,12 @@ impl Problem<'_> {
                 2
             }
             Edge::AccelerationStart => {
-                let (v1, w1, gv1, gw1) = self.seg_vel_grad(x, trig, 0);
+                let Seg {
+                    v: v1,
+                    w: w1,
+                    gv: gv1,
+                    gw: gw1,
+                } = at.segs[0];
                 let t = self.dt(x, 0);
                 let acc = (v1 - self.v0.v) / t;
                 let alpha = (w1 - self.v0.w) / t;
@@ -807,13 +866,13 @@ impl Problem<'_> {
     /// teb's computeCurrentCost: the sum of every edge's chi^2, obstacle terms
     /// scaled by `selection_obst_cost_scale`, via-points by
     /// `selection_viapoint_cost_scale`.
-    fn selection_cost(&self, x: &[f64], trig: &mut Vec<(f64, f64)>) -> f64 {
-        self.trig(x, trig);
+    fn selection_cost(&self, x: &[f64], at: &mut At) -> f64 {
+        self.at::<false>(x, at);
         let mut r = [0.0; 2];
         self.edges
             .iter()
             .map(|e| {
-                let n = self.residuals(e, x, trig, &mut r);
+                let n = self.residuals(e, x, at, &mut r);
                 let chi2 = r[..n].iter().map(|v| v * v).sum::<f64>();
                 chi2 * match e {
                     Edge::Obstacle { .. } => self.p.selection_obst_cost_scale,
@@ -824,13 +883,13 @@ impl Problem<'_> {
             .sum()
     }
 
-    fn cost(&self, x: &[f64], trig: &mut Vec<(f64, f64)>) -> f64 {
-        self.trig(x, trig);
+    fn cost(&self, x: &[f64], at: &mut At) -> f64 {
+        self.at::<false>(x, at);
         let mut r = [0.0; 2];
         self.edges
             .iter()
             .map(|e| {
-                let n = self.residuals(e, x, trig, &mut r);
+                let n = self.residuals(e, x, at, &mut r);
                 r[..n].iter().map(|v| v * v).sum::<f64>()
             })
             .sum()
@@ -839,14 +898,8 @@ impl Problem<'_> {
     /// Gauss–Newton normal equations J^T J and J^T r, with each edge's
     /// Jacobian over its own variables (at most 11) in closed form
     /// ([`Problem::evaluate`]; tested against central differences).
-    fn normal_equations(
-        &self,
-        x: &[f64],
-        trig: &mut Vec<(f64, f64)>,
-        h: &mut BandedSpd,
-        g: &mut [f64],
-    ) {
-        self.trig(x, trig);
+    fn normal_equations(&self, x: &[f64], at: &mut At, h: &mut BandedSpd, g: &mut [f64]) {
+        self.at::<true>(x, at);
         h.fill(0.0);
         g.iter_mut().for_each(|v| *v = 0.0);
         let mut vars = Vec::with_capacity(12);
@@ -858,7 +911,7 @@ impl Problem<'_> {
             if vars.is_empty() {
                 continue;
             }
-            let nr = self.evaluate::<true>(e, x, trig, &mut r0, &mut jac);
+            let nr = self.evaluate::<true>(e, x, at, &mut r0, &mut jac);
             // Only the variables the edge moves: an inactive penalty (a
             // velocity within its limits, an obstacle beyond the inflation
             // distance) has a zero Jacobian and adds nothing.
@@ -1181,11 +1234,11 @@ fn optimize_once(
     let mut delta = vec![0.0; n];
     let mut cand = vec![0.0; n];
     let mut g = vec![0.0; n];
-    let mut trig = Vec::with_capacity(m + 1);
-    let mut cost = prob.cost(&x, &mut trig);
+    let mut at = At::with_capacity(m);
+    let mut cost = prob.cost(&x, &mut at);
     let mut lambda = 1e-3;
     for _ in 0..p.no_inner_iterations {
-        prob.normal_equations(&x, &mut trig, &mut h, &mut g);
+        prob.normal_equations(&x, &mut at, &mut h, &mut g);
         let mut improved = false;
         for _ in 0..p.lm_max_trials {
             h.copy_into(&mut a);
@@ -1211,7 +1264,7 @@ fn optimize_once(
                     cand[o + 2] = wrap_angle(cand[o + 2]);
                 }
             }
-            let c = prob.cost(&cand, &mut trig);
+            let c = prob.cost(&cand, &mut at);
             if c.is_finite() && c < cost {
                 std::mem::swap(&mut x, &mut cand);
                 cost = c;
@@ -1231,7 +1284,7 @@ fn optimize_once(
             band.poses[k + 1].copy_from_slice(&x[o..o + 3]);
         }
     }
-    selection.then(|| prob.selection_cost(&x, &mut trig))
+    selection.then(|| prob.selection_cost(&x, &mut at))
 }
 
 /// teb's optimizeTEB: the outer iterations, each resizing the band, rebuilding
@@ -1759,11 +1812,6 @@ mod tests {
     use rand::Rng;
 
     impl Problem<'_> {
-        /// The pose whose heading variable `v` is, if it is one.
-        fn heading_of(&self, v: usize) -> Option<usize> {
-            (v % 4 == 3).then(|| (v - 1) / 4 + 1)
-        }
-
         /// One edge's Jacobian by central differences with steps of
         /// `step_scale` (1 + |x|) (`jac[c][row]`, c over
         /// [`Problem::edge_vars`]): the reference the closed forms are
@@ -1772,33 +1820,25 @@ mod tests {
             &self,
             e: &Edge,
             x: &mut [f64],
-            trig: &mut [(f64, f64)],
             jac: &mut [[f64; 2]; 12],
             step_scale: f64,
         ) -> usize {
             let mut vars = Vec::with_capacity(12);
             self.edge_vars(e, &mut vars);
             let (mut r0, mut rp, mut rm) = ([0.0; 2], [0.0; 2], [0.0; 2]);
-            let nr = self.residuals(e, x, trig, &mut r0);
+            let mut at = At::default();
+            self.at::<false>(x, &mut at);
+            let nr = self.residuals(e, x, &at, &mut r0);
             for (c, &v) in vars.iter().enumerate() {
                 let step = step_scale * (1.0 + x[v].abs());
                 let orig = x[v];
-                let heading = self.heading_of(v);
-                let saved = heading.map(|i| trig[i]);
                 x[v] = orig + step;
-                if let Some(i) = heading {
-                    trig[i] = (x[v].cos(), x[v].sin());
-                }
-                self.residuals(e, x, trig, &mut rp);
+                self.at::<false>(x, &mut at);
+                self.residuals(e, x, &at, &mut rp);
                 x[v] = orig - step;
-                if let Some(i) = heading {
-                    trig[i] = (x[v].cos(), x[v].sin());
-                }
-                self.residuals(e, x, trig, &mut rm);
+                self.at::<false>(x, &mut at);
+                self.residuals(e, x, &at, &mut rm);
                 x[v] = orig;
-                if let (Some(i), Some(t)) = (heading, saved) {
-                    trig[i] = t;
-                }
                 for k in 0..nr {
                     jac[c][k] = (rp[k] - rm[k]) / (2.0 * step);
                 }
@@ -1893,8 +1933,8 @@ mod tests {
                     x[o..o + 3].copy_from_slice(&poses[k + 1]);
                 }
             }
-            let mut trig = Vec::new();
-            prob.trig(&x, &mut trig);
+            let mut at = At::default();
+            prob.at::<true>(&x, &mut at);
             let mut vars = Vec::new();
             for e in &prob.edges {
                 let kind = match e {
@@ -1910,12 +1950,12 @@ mod tests {
                 prob.edge_vars(e, &mut vars);
                 let (mut closed, mut numeric) = ([[0.0; 2]; 12], [[0.0; 2]; 12]);
                 let (mut r, mut r_ref) = ([0.0; 2], [0.0; 2]);
-                let nr = prob.evaluate::<true>(e, &x, &trig, &mut r, &mut closed);
-                prob.residuals(e, &x, &trig, &mut r_ref);
+                let nr = prob.evaluate::<true>(e, &x, &at, &mut r, &mut closed);
+                prob.residuals(e, &x, &at, &mut r_ref);
                 assert_eq!(r, r_ref, "{e:?}: the residuals are the same either way");
                 let mut finer = [[0.0; 2]; 12];
-                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut numeric, 1e-6);
-                prob.jacobian_by_differences(e, &mut x, &mut trig, &mut finer, 1e-7);
+                prob.jacobian_by_differences(e, &mut x, &mut numeric, 1e-6);
+                prob.jacobian_by_differences(e, &mut x, &mut finer, 1e-7);
                 for c in 0..vars.len() {
                     for row in 0..nr {
                         let (a, b) = (closed[c][row], finer[c][row]);
