@@ -131,6 +131,13 @@ pub struct LidarConfig {
     pub max_range: f64,
     /// Standard deviation of additive Gaussian range noise (m); 0 disables it.
     pub noise_std: f64,
+    /// Probability that a beam returns nothing (read as `max_range`, as a
+    /// beam that hit nothing); 0 disables it.
+    pub dropout_prob: f64,
+    /// Probability that a beam returns a spurious short range, uniform in
+    /// [0, `spurious_max_range`) (dust, a reflection); 0 disables it.
+    pub spurious_prob: f64,
+    pub spurious_max_range: f64,
 }
 
 impl Default for LidarConfig {
@@ -139,6 +146,9 @@ impl Default for LidarConfig {
             beams: 720,
             max_range: 3.5,
             noise_std: 0.0,
+            dropout_prob: 0.0,
+            spurious_prob: 0.0,
+            spurious_max_range: 0.3,
         }
     }
 }

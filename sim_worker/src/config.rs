@@ -393,6 +393,26 @@ impl WorldConfig {
         if self.lidar.beams == 0 || self.lidar.max_range.is_nan() || self.lidar.max_range <= 0.0 {
             return bad("lidar needs beams > 0 and max_range > 0".into());
         }
+        let l = &self.lidar;
+        if !(l.noise_std >= 0.0 && l.noise_std.is_finite()) {
+            return bad(format!("lidar noise_std {} must be >= 0", l.noise_std));
+        }
+        for (key, p) in [
+            ("dropout_prob", l.dropout_prob),
+            ("spurious_prob", l.spurious_prob),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return bad(format!("lidar {key} {p} must be within [0, 1]"));
+            }
+        }
+        if l.spurious_prob > 0.0
+            && !(l.spurious_max_range > 0.0 && l.spurious_max_range <= l.max_range)
+        {
+            return bad(format!(
+                "lidar spurious_max_range {} must be within (0, max_range {}]",
+                l.spurious_max_range, l.max_range
+            ));
+        }
         if e.history == 0 {
             return bad("history must be at least 1 scan".into());
         }

@@ -16,6 +16,40 @@ impl Robot {
     }
 }
 
+/// The scanner's imperfections on a cast scan, in this order: Gaussian range
+/// noise on each return (`noise_std`, clamped to [0, max_range]), dropouts
+/// (`dropout_prob`: the beam reads max_range, as one that hit nothing) and
+/// spurious short returns (`spurious_prob`: uniform in [0,
+/// spurious_max_range)). Each draws from `rng` only when it is on, so a
+/// scanner without them casts exactly the scan it always did.
+pub fn perturb_scan(cfg: &LidarConfig, scan: &mut [f32], rng: &mut impl rand::Rng) {
+    use rand_distr::Distribution;
+    let max = cfg.max_range as f32;
+    if cfg.noise_std > 0.0 {
+        let noise = rand_distr::Normal::new(0.0, cfg.noise_std).expect("noise_std > 0");
+        for r in scan.iter_mut() {
+            if *r < max {
+                *r = (*r + noise.sample(rng) as f32).clamp(0.0, max);
+            }
+        }
+    }
+    if cfg.dropout_prob > 0.0 {
+        for r in scan.iter_mut() {
+            if rng.random_bool(cfg.dropout_prob) {
+                *r = max;
+            }
+        }
+    }
+    if cfg.spurious_prob > 0.0 {
+        let top = cfg.spurious_max_range.min(cfg.max_range);
+        for r in scan.iter_mut() {
+            if rng.random_bool(cfg.spurious_prob) {
+                *r = rng.random_range(0.0..top) as f32;
+            }
+        }
+    }
+}
+
 /// A disc the LiDAR sees besides the static scene (a pedestrian).
 #[derive(Debug, Clone, Copy)]
 pub struct Disc {

@@ -15,7 +15,6 @@ use protocol::observation::{ScanWindow, waypoint_features};
 use protocol::waypoint::{self, WaypointRule};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use std::sync::Arc;
 
 pub use crate::config::{
@@ -704,15 +703,7 @@ impl World {
             &self.robot.pose,
             &mut scan,
         );
-        if self.cfg.lidar.noise_std > 0.0 {
-            let noise = Normal::new(0.0, self.cfg.lidar.noise_std).expect("noise_std > 0");
-            let max = self.cfg.lidar.max_range as f32;
-            for r in scan.iter_mut() {
-                if *r < max {
-                    *r = (*r + noise.sample(&mut self.rng) as f32).clamp(0.0, max);
-                }
-            }
-        }
+        crate::robot::perturb_scan(&self.cfg.lidar, &mut scan, &mut self.rng);
         scan
     }
 
