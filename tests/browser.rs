@@ -54,16 +54,29 @@ fn a_participant_completes_a_study_in_headless_chromium() {
     let videos = [render(&dir, "dwa"), render(&dir, "teb")];
 
     let port = free_port();
-    let out = portal_command(&dir, port, PASSWORD)
-        .args(["--early-ratings", "flag", "--import"])
-        .args(&videos)
+    let (portal, shas) = portal_importing(&dir, port, &["--early-ratings", "flag"], &videos);
+    in_browser(&dir, portal, async |c| study(c, port, &shas).await);
+}
+
+/// A portal on `port` started with `args`, importing `videos`: the process
+/// and the videos' SHA-256s, once it answers.
+fn portal_importing(
+    dir: &std::path::Path,
+    port: u16,
+    args: &[&str],
+    videos: &[std::path::PathBuf],
+) -> (Proc, Vec<String>) {
+    let child = portal_command(dir, port, PASSWORD)
+        .args(args)
+        .arg("--import")
+        .args(videos)
         .stdout(std::process::Stdio::piped())
         .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
         .spawn()
         .unwrap();
     let mut portal = Proc {
         name: "portal".into(),
-        child: out,
+        child,
         log: dir.join("portal.log"),
     };
     // "imported PATH as SHA (type)" lines, then the server runs.
@@ -72,7 +85,7 @@ fn a_participant_completes_a_study_in_headless_chromium() {
     {
         use std::io::BufRead;
         let mut lines = std::io::BufReader::new(stdout).lines();
-        while shas.len() < 2 {
+        while shas.len() < videos.len() {
             let line = lines.next().expect("portal output").unwrap();
             if let Some(rest) = line.split(" as ").nth(1) {
                 shas.push(rest.split_whitespace().next().unwrap().to_string());
@@ -81,13 +94,34 @@ fn a_participant_completes_a_study_in_headless_chromium() {
         std::thread::spawn(move || for _ in lines {});
     }
     wait_for_portal(port);
+    (portal, shas)
+}
 
-    let result = Browser::start(&dir, "412,915").run(async |c| study(c, port, &shas).await);
+/// Runs `f` in a Chromium session beside `portal`, then stops both; a
+/// failure panics with the portal's log. `dir` is removed on success.
+fn in_browser(
+    dir: &std::path::Path,
+    mut portal: Proc,
+    f: impl AsyncFnOnce(&fantoccini::Client) -> R<()>,
+) {
+    let result = Browser::start(dir, "412,915").run(f);
     portal.kill();
     if let Err(e) = result {
         panic!("{e}\nportal log:\n{}", portal.log_text());
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The text at `url`, fetched by the page (with its cookies).
+async fn fetch_text(c: &fantoccini::Client, url: &str) -> R<String> {
+    let text = c
+        .execute_async(
+            "const done = arguments[arguments.length - 1];
+             fetch(arguments[0]).then(r => r.text()).then(done, e => done(String(e)));",
+            vec![serde_json::json!(url)],
+        )
+        .await?;
+    Ok(text.as_str().ok_or("a text")?.to_string())
 }
 
 /// The portal's default rule refuses a rating posted before the video could
@@ -99,40 +133,12 @@ fn a_participant_completes_a_study_in_headless_chromium() {
 fn a_participant_who_rates_too_early_keeps_the_page_and_the_answers() {
     let _serial = one_at_a_time();
     let dir = temp_dir("browser-early");
-    let video = render(&dir, "dwa");
+    let videos = [render(&dir, "dwa")];
     let port = free_port();
-    let child = portal_command(&dir, port, PASSWORD)
-        .arg("--import")
-        .arg(&video)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::fs::File::create(dir.join("portal.log")).unwrap())
-        .spawn()
-        .unwrap();
-    let mut portal = Proc {
-        name: "portal".into(),
-        child,
-        log: dir.join("portal.log"),
-    };
-    let sha = {
-        use std::io::BufRead;
-        let mut lines = std::io::BufReader::new(portal.child.stdout.take().unwrap()).lines();
-        let sha = loop {
-            let line = lines.next().expect("portal output").unwrap();
-            if let Some(rest) = line.split(" as ").nth(1) {
-                break rest.split_whitespace().next().unwrap().to_string();
-            }
-        };
-        std::thread::spawn(move || for _ in lines {});
-        sha
-    };
-    wait_for_portal(port);
-    let result =
-        Browser::start(&dir, "412,915").run(async |c| rated_too_early(c, port, &sha).await);
-    portal.kill();
-    if let Err(e) = result {
-        panic!("{e}\nportal log:\n{}", portal.log_text());
-    }
-    let _ = std::fs::remove_dir_all(&dir);
+    let (portal, shas) = portal_importing(&dir, port, &[], &videos);
+    in_browser(&dir, portal, async |c| {
+        rated_too_early(c, port, &shas[0]).await
+    });
 }
 
 async fn rated_too_early(c: &fantoccini::Client, port: u16, sha: &str) -> R<()> {
@@ -198,14 +204,7 @@ async fn rated_too_early(c: &fantoccini::Client, port: u16, sha: &str) -> R<()> 
         .await?;
     assert!(done.contains("You rated all 1 videos"), "{done}");
     // Taken as watched: no rating flagged early.
-    let csv = c
-        .execute_async(
-            "const done = arguments[arguments.length - 1];
-             fetch(arguments[0]).then(r => r.text()).then(done, e => done(String(e)));",
-            vec![serde_json::json!(format!("{study_url}/ratings.csv"))],
-        )
-        .await?;
-    let csv = csv.as_str().ok_or("the CSV")?;
+    let csv = fetch_text(c, &format!("{study_url}/ratings.csv")).await?;
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().ok_or("a CSV header")?.split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
@@ -533,14 +532,7 @@ async fn study(c: &fantoccini::Client, port: u16, shas: &[String]) -> R<()> {
         }
     }
     // The skipped-ahead videos: every rating flagged by the server.
-    let csv = c
-        .execute_async(
-            "const done = arguments[arguments.length - 1];
-             fetch(arguments[0]).then(r => r.text()).then(done, e => done(String(e)));",
-            vec![serde_json::json!(format!("{study_url}/ratings.csv"))],
-        )
-        .await?;
-    let csv = csv.as_str().ok_or("the CSV")?;
+    let csv = fetch_text(c, &format!("{study_url}/ratings.csv")).await?;
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().ok_or("a CSV header")?.split(',').collect();
     let early = header

@@ -121,17 +121,18 @@ impl RunDir {
 /// docs/table1/models keeps them) has that summary's `seed`. None when
 /// neither says (a file that cannot be read or parsed says nothing).
 pub fn training_seed_of(model: &Path) -> Option<u64> {
-    let read_seed = |p: &Path| -> Option<u64> {
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
-        v.get("seed")?.as_u64()
-    };
     if model.file_name() == Some(std::ffi::OsStr::new(RunDir::MODEL))
         && let Some(dir) = model.parent()
-        && let Some(seed) = read_seed(&RunDir::new(dir).manifest())
+        && let Ok(Some((_, manifest))) = RunDir::new(dir).read_manifest()
     {
-        return Some(seed);
+        return Some(manifest.seed);
     }
-    read_seed(&model.with_extension(RunDir::SUMMARY))
+    // The summary's type is the learner's; only its seed is read here.
+    let text = std::fs::read_to_string(model.with_extension(RunDir::SUMMARY)).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text)
+        .ok()?
+        .get("seed")?
+        .as_u64()
 }
 
 #[cfg(test)]

@@ -361,6 +361,20 @@ pub struct PlanQuery {
     pub escape_radius: f64,
 }
 
+impl PlanQuery {
+    /// Cells at least `clearance` from every obstacle, all of equal cost: the
+    /// shortest path a disc of that radius can take.
+    pub fn clearance(clearance: f64) -> PlanQuery {
+        PlanQuery {
+            clearance,
+            inflation_radius: 0.0,
+            cost_scaling: 1.0,
+            cost_weight: 0.0,
+            escape_radius: 0.0,
+        }
+    }
+}
+
 const NEIGHBOURS: [(i64, i64, f64); 8] = [
     (1, 0, 1.0),
     (-1, 0, 1.0),

@@ -96,13 +96,7 @@ impl EpisodeSpec {
     ) -> Result<EpisodeSpec, ScenarioError> {
         let (min_dist, max_dist) = (25.0, 35.0);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e7e_5eed_0000_0001);
-        let q = PlanQuery {
-            clearance,
-            inflation_radius: 0.0,
-            cost_scaling: 1.0,
-            cost_weight: 0.0,
-            escape_radius: 0.0,
-        };
+        let q = PlanQuery::clearance(clearance);
         let tries = 40;
         let cost = map.cost_field(&q);
         for _ in 0..tries {

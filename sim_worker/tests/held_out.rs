@@ -7,12 +7,13 @@
 use planners::PlannerKind;
 use planners::geometry::v2;
 use planners::grid::PlanQuery;
-use sim_worker::eval::{self, PlannerController};
 use sim_worker::map::Map;
 use sim_worker::scenario::EpisodeSpec;
 use sim_worker::world::{Outcome, World, WorldConfig};
 use std::path::Path;
 use std::sync::Arc;
+
+mod common;
 
 fn clinic() -> Arc<Map> {
     Arc::new(Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/clinic.toml")).unwrap())
@@ -62,13 +63,7 @@ fn the_clinic_passes_the_footprint_check_and_joins_its_places() {
     let r = cfg.robot.radius;
     World::new(map.clone(), cfg.clone()).expect("the robot's footprint passes its doors");
     assert!(map.door_widths.iter().all(|w| *w > 2.0 * r + 0.3));
-    let q = PlanQuery {
-        clearance: r,
-        inflation_radius: 0.0,
-        cost_scaling: 1.0,
-        cost_weight: 0.0,
-        escape_radius: 0.0,
-    };
+    let q = PlanQuery::clearance(r);
     // Every scenario's start and goal clear of the footprint and joined.
     for name in SCENARIOS {
         let s = map.scenario(name).unwrap();
@@ -141,20 +136,7 @@ fn dwa_drives_the_study_scenarios_in_the_clinic() {
     for name in SCENARIOS {
         let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
         let spec = EpisodeSpec::scenario(&map, name, 1).unwrap();
-        let mut ctrl = PlannerController::new(PlannerKind::Dwa);
-        let mut reference = PlannerKind::Dwa.build();
-        let mut log = eval::EpisodeLog::default();
-        let m = eval::run_episode(
-            &mut w,
-            &spec,
-            0,
-            &mut ctrl,
-            reference.as_mut(),
-            PlannerKind::Dwa,
-            &mut log,
-            None,
-        )
-        .unwrap();
+        let (m, _) = common::planner_episode(&mut w, &spec, PlannerKind::Dwa);
         println!(
             "{name}: {:?} in {} steps, {} collisions",
             m.outcome, m.steps, m.collisions

@@ -2,7 +2,7 @@
 
 use planners::geometry::v2;
 use planners::{Dwa, DwaParams, LocalPlanner, PlannerKind, Teb, TebParams};
-use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
+use sim_worker::eval::{self, EpisodeMetrics};
 use sim_worker::map::Map;
 use sim_worker::scenario::{Crowd, EpisodeSpec};
 use sim_worker::world::{Outcome, World, WorldConfig};
@@ -21,29 +21,6 @@ fn room_with_box() -> Arc<Map> {
     )
 }
 
-/// One episode with `kind` driving, as the planner rows run: metrics and signals.
-fn planner_episode(
-    w: &mut World,
-    spec: &EpisodeSpec,
-    kind: PlannerKind,
-) -> (EpisodeMetrics, Vec<eval::StepSignal>) {
-    let mut ctrl = PlannerController::new(kind);
-    let mut reference = kind.build();
-    let mut log = eval::EpisodeLog::default();
-    let m = eval::run_episode(
-        w,
-        spec,
-        0,
-        &mut ctrl,
-        reference.as_mut(),
-        kind,
-        &mut log,
-        None,
-    )
-    .unwrap();
-    (m, log.signals)
-}
-
 fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f64) {
     let map = room_with_box();
     let mut cfg = WorldConfig::default();
@@ -57,7 +34,7 @@ fn drive(kind: PlannerKind, max_steps: usize) -> (Outcome, usize, usize, f64, f6
         crowd: Crowd::Scripted(vec![]),
         max_steps: None,
     };
-    let (m, signals) = planner_episode(&mut w, &spec, kind);
+    let (m, signals) = common::planner_episode(&mut w, &spec, kind);
     // The straight line is blocked: the robot must have left it by more than the box's half-width.
     let max_offset = signals
         .iter()
@@ -291,7 +268,7 @@ fn dwa_and_teb_reach_the_goal_in_the_named_scenarios() {
         for kind in [PlannerKind::Dwa, PlannerKind::Teb] {
             let spec = EpisodeSpec::scenario(&map, name, 1).unwrap();
             let mut w = World::new(map.clone(), WorldConfig::default()).unwrap();
-            let (m, _) = planner_episode(&mut w, &spec, kind);
+            let (m, _) = common::planner_episode(&mut w, &spec, kind);
             assert_eq!(
                 m.outcome,
                 Outcome::ReachedGoal,

@@ -64,13 +64,7 @@ fn random_episodes_are_about_30m_across_rooms() {
             .astar(
                 spec.start.pos(),
                 spec.goal,
-                &planners::grid::PlanQuery {
-                    clearance: 0.22,
-                    inflation_radius: 0.0,
-                    cost_scaling: 1.0,
-                    cost_weight: 0.0,
-                    escape_radius: 0.0,
-                },
+                &planners::grid::PlanQuery::clearance(0.22),
                 None,
             )
             .unwrap();

@@ -394,10 +394,9 @@ async fn submit(
     if !survey::store::watched_enough(served, duration, now) {
         match state.config.early_ratings {
             crate::EarlyRatings::Refuse => {
-                // Never served: serving it now starts the clock.
-                let opens_in_ms = survey::store::watch_wait_ms(served, duration, now)
-                    .unwrap_or_else(|| duration.unwrap_or(0) - survey::store::WATCH_SLACK_MS)
-                    .max(0);
+                // Never served: the page it comes back as, served now, starts the clock.
+                let opens_in_ms =
+                    survey::store::watch_wait_ms(served.or(Some(now)), duration, now).unwrap_or(0);
                 let refused = Refused {
                     notice: format!(
                         "Your answers are kept, but not yet sent: please watch the video to its end before rating it. The questions open again in {} s.",

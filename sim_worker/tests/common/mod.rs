@@ -1,7 +1,37 @@
-//! Maps the integration tests build: a walled rectangle with whatever is inside.
+//! What the integration tests share: a walled rectangle with whatever is
+//! inside, and a planner driving one episode. Each test binary compiles this
+//! module and uses part of it.
+#![allow(dead_code)]
 
+use planners::PlannerKind;
+use sim_worker::eval::{self, EpisodeMetrics, PlannerController};
 use sim_worker::map::{Map, MapSpec};
+use sim_worker::scenario::EpisodeSpec;
+use sim_worker::world::World;
 use std::sync::Arc;
+
+/// One episode with `kind` driving, as the planner rows run: metrics and signals.
+pub fn planner_episode(
+    w: &mut World,
+    spec: &EpisodeSpec,
+    kind: PlannerKind,
+) -> (EpisodeMetrics, Vec<eval::StepSignal>) {
+    let mut ctrl = PlannerController::new(kind);
+    let mut reference = kind.build();
+    let mut log = eval::EpisodeLog::default();
+    let m = eval::run_episode(
+        w,
+        spec,
+        0,
+        &mut ctrl,
+        reference.as_mut(),
+        kind,
+        &mut log,
+        None,
+    )
+    .unwrap();
+    (m, log.signals)
+}
 
 /// A `width` x `height` room walled on all four sides, with `inside` (more
 /// `[[wall]]` or `[[box]]` tables of the map format) added.
