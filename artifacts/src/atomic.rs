@@ -91,6 +91,15 @@ pub fn write_jsonl<T: Serialize>(path: &Path, rows: &[T]) -> Result<(), FileErro
     })
 }
 
+/// A JSON file read into `T`.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, FileError> {
+    let text = std::fs::read_to_string(path).map_err(FileError::io(path))?;
+    serde_json::from_str(&text).map_err(|source| FileError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// Reads a JSON-lines file whole; blank lines are skipped, a bad line is named
 /// by its number.
 pub fn read_jsonl<T: DeserializeOwned>(path: &Path) -> Result<Vec<T>, FileError> {

@@ -18,7 +18,7 @@ pub mod eval_dir;
 pub mod models;
 pub mod run_dir;
 
-pub use atomic::{FileError, read_jsonl, write_atomic, write_json_atomic, write_jsonl};
+pub use atomic::{FileError, read_json, read_jsonl, write_atomic, write_json_atomic, write_jsonl};
 pub use eval_dir::{EVAL_MANIFEST, EvalManifest, EvalMethod, MetricDefinitions};
 pub use models::{ModelRepository, ModelVersion};
 pub use run_dir::{RunDir, RunManifest, training_seed_of};

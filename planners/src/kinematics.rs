@@ -38,6 +38,21 @@ impl Pose2 {
     pub fn pos(&self) -> V2 {
         v2(self.x, self.y)
     }
+
+    /// The pose after `dt` seconds at speed `v` and turn rate `w`: along
+    /// their exact arc (the straight line for a tiny turn rate).
+    pub fn advance(&mut self, v: f64, w: f64, dt: f64) {
+        let th = self.theta;
+        if w.abs() > 1e-9 {
+            let th2 = th + w * dt;
+            self.x += v / w * (th2.sin() - th.sin());
+            self.y -= v / w * (th2.cos() - th.cos());
+            self.theta = wrap_angle(th2);
+        } else {
+            self.x += v * th.cos() * dt;
+            self.y += v * th.sin() * dt;
+        }
+    }
 }
 
 /// Footprint and limits of a Rover-Zero-sized differential-drive base.
@@ -103,17 +118,7 @@ impl RobotConfig {
         let dv = (cmd.v - vel.v).clamp(-self.acc_v * dt, self.acc_v * dt);
         let dw = (cmd.w - vel.w).clamp(-self.acc_w * dt, self.acc_w * dt);
         *vel = self.clamp(Twist::new(vel.v + dv, vel.w + dw));
-        let th = pose.theta;
-        let (v, w) = (vel.v, vel.w);
-        if w.abs() > 1e-9 {
-            let th2 = th + w * dt;
-            pose.x += v / w * (th2.sin() - th.sin());
-            pose.y -= v / w * (th2.cos() - th.cos());
-            pose.theta = wrap_angle(th2);
-        } else {
-            pose.x += v * th.cos() * dt;
-            pose.y += v * th.sin() * dt;
-        }
+        pose.advance(vel.v, vel.w, dt);
     }
 
     pub fn clamp(&self, t: Twist) -> Twist {
@@ -138,6 +143,35 @@ pub struct LidarConfig {
     /// [0, `spurious_max_range`) (dust, a reflection); 0 disables it.
     pub spurious_prob: f64,
     pub spurious_max_range: f64,
+    /// The physical scanner, when it is not one of `beams` beams over 360°
+    /// (absent: it is). Its fan is cast, perturbed as above, and resampled
+    /// onto the observation's `beams` directions as the robot agent
+    /// resamples a LaserScan ([`protocol::scan::resample`]): outside its
+    /// field of view a beam is NaN (nothing seen, not free).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scanner: Option<ScannerConfig>,
+}
+
+/// A scanner's fan: `beams` beams evenly over `fov_deg` degrees centred on
+/// the robot's heading, both ends included (a 270° scanner of 1440 beams).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScannerConfig {
+    pub fov_deg: f64,
+    pub beams: usize,
+}
+
+impl ScannerConfig {
+    /// The fan as a scan's geometry, measuring up to `range_max` (every
+    /// return from 0 is a distance).
+    pub fn geometry(&self, range_max: f64) -> protocol::scan::ScanGeometry {
+        protocol::scan::ScanGeometry::fan(
+            self.fov_deg.to_radians(),
+            self.beams,
+            0.0,
+            range_max as f32,
+        )
+    }
 }
 
 impl Default for LidarConfig {
@@ -149,6 +183,7 @@ impl Default for LidarConfig {
             dropout_prob: 0.0,
             spurious_prob: 0.0,
             spurious_max_range: 0.3,
+            scanner: None,
         }
     }
 }

@@ -10,6 +10,7 @@ mod header;
 pub mod keys;
 pub mod model_card;
 pub mod observation;
+pub mod scan;
 pub mod waypoint;
 mod wire;
 

@@ -9,12 +9,15 @@ use crate::runs::{RunRow, RunStore};
 use crate::state::RobotActs;
 use crate::state::ServerState;
 use sim_worker::eval::{MethodSummary, summarize_method};
+use sim_worker::suite::SuiteRecord;
+use sim_worker::transfer::{self, Metric, TransferError, TransferTable, transfer_table};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use web::run_source::{
     Ci, CompareError, CompareRow, ContactsView, Definitions, LiveModel, LiveRobot, LiveTraining,
-    LiveView, ModelView, RowRef, RunSource, RunSummary, SourceError, TrainingView,
+    LiveView, ModelView, RowRef, RunSource, RunSummary, SourceError, SuiteSummary, TrainingView,
+    TransferCell, TransferConditionView, TransferRowView, TransferView, VersusView,
 };
 
 impl From<crate::runs::RunStoreError> for SourceError {
@@ -90,6 +93,81 @@ async fn summary_of(store: &RunStore, r: RunRow) -> Result<RunSummary, SourceErr
         updates,
         models,
     })
+}
+
+/// The transfer table as the dashboard draws it: the metrics in
+/// [`Metric::ALL`]'s order, every method of any condition.
+fn transfer_view(suite: &str, t: TransferTable) -> TransferView {
+    let cell = |mean: Option<&transfer::Mean>, change: Option<&transfer::Change>| TransferCell {
+        mean: mean.map(|m| m.mean),
+        half_width: mean.map_or(0.0, |m| m.half_width),
+        delta: change.map(|c| c.delta),
+        p: change.and_then(|c| c.p),
+    };
+    let mut methods: Vec<String> = Vec::new();
+    for c in &t.conditions {
+        for cell in &c.cells {
+            if !methods.contains(&cell.method) {
+                methods.push(cell.method.clone());
+            }
+        }
+    }
+    TransferView {
+        suite: suite.to_string(),
+        reference: t.reference.clone(),
+        focus: t.focus.clone(),
+        methods,
+        metrics: Metric::ALL
+            .iter()
+            .map(|m| (m.key().to_string(), m.name().to_string()))
+            .collect(),
+        higher_is_better: Metric::ALL.iter().map(|m| m.higher_is_better()).collect(),
+        conditions: t
+            .conditions
+            .into_iter()
+            .map(|c| TransferConditionView {
+                is_reference: c.condition == t.reference,
+                name: c.condition,
+                description: c.description,
+                map: c.map,
+                paired: c.paired,
+                rows: c
+                    .cells
+                    .iter()
+                    .map(|r| TransferRowView {
+                        method: r.method.clone(),
+                        seeds: r.seeds,
+                        episodes: r.episodes,
+                        aborted: r.aborted,
+                        steps: cell(r.steps.as_ref(), r.steps_change.as_ref()),
+                        cells: Metric::ALL
+                            .iter()
+                            .map(|m| cell(r.means.get(m), r.changes.get(m)))
+                            .collect(),
+                    })
+                    .collect(),
+                versus: c
+                    .versus
+                    .iter()
+                    .map(|v| VersusView {
+                        other: v.other.clone(),
+                        gaps: Metric::ALL
+                            .iter()
+                            .map(|m| {
+                                let g = v.gap_change.get(m);
+                                TransferCell {
+                                    mean: None,
+                                    half_width: 0.0,
+                                    delta: g.map(|c| c.delta),
+                                    p: g.and_then(|c| c.p),
+                                }
+                            })
+                            .collect(),
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
 }
 
 /// An evaluation's definitions as its manifest records them.
@@ -255,6 +333,69 @@ impl RunSource for DashboardSource {
             ));
         }
         Ok(out)
+    }
+
+    async fn suites(&self) -> Result<Vec<SuiteSummary>, SourceError> {
+        Ok(self
+            .store
+            .suites()
+            .await?
+            .into_iter()
+            .map(|r| SuiteSummary {
+                name: r.name,
+                reference: r.reference,
+                conditions: r.conditions.split(',').map(str::to_string).collect(),
+                created_ms: r.created_ms,
+            })
+            .collect())
+    }
+
+    async fn transfer(
+        &self,
+        suite: &str,
+        focus: Option<&str>,
+    ) -> Result<Option<TransferView>, CompareError> {
+        let Some(row) = self.store.suite(suite).await.map_err(SourceError::from)? else {
+            return Ok(None);
+        };
+        let record: SuiteRecord = serde_json::from_str(&row.manifest).map_err(SourceError::new)?;
+        let mut evaluations = Vec::with_capacity(record.conditions.len());
+        for c in &record.conditions {
+            let run = crate::runs::suite_condition_run(suite, &c.name);
+            let manifest = self
+                .store
+                .run(&run)
+                .await
+                .map_err(SourceError::from)?
+                .map(|r| r.manifest)
+                .unwrap_or_default();
+            let methods = serde_json::from_str::<artifacts::EvalManifest>(&manifest)
+                .map(|m| m.methods)
+                .unwrap_or_default();
+            let mut episodes = Vec::new();
+            for m in self
+                .store
+                .eval_methods(&run)
+                .await
+                .map_err(SourceError::from)?
+            {
+                episodes.extend(
+                    self.store
+                        .episodes(&run, &m)
+                        .await
+                        .map_err(SourceError::from)?,
+                );
+            }
+            evaluations.push(sim_worker::seeds::Evaluated { episodes, methods });
+        }
+        let table = match transfer_table(&record, &evaluations, focus) {
+            Ok(t) => t,
+            Err(e @ TransferError::NoMethod { .. }) => {
+                return Err(CompareError::Unknown(format!("suite {suite}: {e}")));
+            }
+            Err(e) => return Err(SourceError::new(e).into()),
+        };
+        Ok(Some(transfer_view(suite, table)))
     }
 
     async fn live(&self) -> LiveView {

@@ -68,6 +68,19 @@ pub struct RunRow {
     pub updated_ms: i64,
 }
 
+/// One transfer suite as indexed.
+#[derive(Debug, Clone, PartialEq, FromRow, Serialize)]
+pub struct SuiteRow {
+    pub name: String,
+    pub reference: String,
+    /// Its conditions in order, comma-separated.
+    pub conditions: String,
+    pub dir: String,
+    pub manifest: String,
+    pub created_ms: i64,
+    pub updated_ms: i64,
+}
+
 #[derive(Debug, Clone, PartialEq, FromRow, Serialize)]
 pub struct ModelRow {
     pub run: String,
@@ -210,6 +223,39 @@ impl RunStore {
                 .await?;
         });
         Ok(())
+    }
+
+    pub async fn upsert_suite(&self, r: &SuiteRow) -> Result<(), RunStoreError> {
+        let q = "INSERT INTO suites (name, reference, conditions, dir, manifest, created_ms, \
+                 updated_ms) VALUES ($1, $2, $3, $4, $5, $6, $7) \
+                 ON CONFLICT (name) DO UPDATE SET reference = excluded.reference, \
+                 conditions = excluded.conditions, dir = excluded.dir, \
+                 manifest = excluded.manifest, created_ms = excluded.created_ms, \
+                 updated_ms = excluded.updated_ms";
+        on_pool!(&self.pool, p => {
+            sqlx::query(q)
+                .bind(&r.name)
+                .bind(&r.reference)
+                .bind(&r.conditions)
+                .bind(&r.dir)
+                .bind(&r.manifest)
+                .bind(r.created_ms)
+                .bind(r.updated_ms)
+                .execute(p)
+                .await?;
+        });
+        Ok(())
+    }
+
+    /// Every suite, newest first.
+    pub async fn suites(&self) -> Result<Vec<SuiteRow>, RunStoreError> {
+        let q = "SELECT * FROM suites ORDER BY created_ms DESC, name";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as(q).fetch_all(p).await?))
+    }
+
+    pub async fn suite(&self, name: &str) -> Result<Option<SuiteRow>, RunStoreError> {
+        let q = "SELECT * FROM suites WHERE name = $1";
+        Ok(on_pool!(&self.pool, p => sqlx::query_as(q).bind(name).fetch_optional(p).await?))
     }
 
     /// Every run, newest first.
@@ -469,7 +515,9 @@ pub async fn index_root(
         if !protocol::keys::valid_name(&name) {
             continue;
         }
-        let r = if EvalDir::holds_eval(&dir) {
+        let r = if dir.join(sim_worker::suite::SUITE_RECORD).is_file() {
+            index_suite(store, &name, &dir, &mut report).await
+        } else if EvalDir::holds_eval(&dir) {
             index_eval(store, &name, &dir, &mut report).await
         } else if RunDir::holds_run(&dir) {
             index_training(store, &name, &dir, &versions, &mut report).await
@@ -540,6 +588,54 @@ async fn index_eval(
     store.replace_eval(&row, &episodes, &signals).await?;
     store.set_offset(&key, 0, manifest.created_ms).await?;
     report.evals_indexed += 1;
+    Ok(())
+}
+
+/// The run a suite's condition is indexed as: `SUITE.CONDITION`.
+pub fn suite_condition_run(suite: &str, condition: &str) -> String {
+    format!("{suite}.{condition}")
+}
+
+/// A suite's output directory (`sim_worker eval --suite ... --out DIR`):
+/// each condition's evaluation as the run `SUITE.CONDITION`, then the suite
+/// itself (its suite.json as manifest).
+async fn index_suite(
+    store: &RunStore,
+    name: &str,
+    dir: &Path,
+    report: &mut IndexReport,
+) -> Result<(), IndexError> {
+    let path = dir.join(sim_worker::suite::SUITE_RECORD);
+    let text = std::fs::read_to_string(&path).map_err(FileError::io(&path))?;
+    let record: sim_worker::suite::SuiteRecord =
+        serde_json::from_str(&text).map_err(|source| FileError::Json {
+            path: path.clone(),
+            source,
+        })?;
+    for c in &record.conditions {
+        let run = suite_condition_run(name, &c.name);
+        if !protocol::keys::valid_name(&run) {
+            return Err(FileError::Name(run).into());
+        }
+        index_eval(store, &run, &dir.join(&c.name), report).await?;
+    }
+    let created_ms = std::fs::metadata(&path).map_or(0, |m| modified_ms(&m));
+    store
+        .upsert_suite(&SuiteRow {
+            name: name.into(),
+            reference: record.reference.clone(),
+            conditions: record
+                .conditions
+                .iter()
+                .map(|c| c.name.as_str())
+                .collect::<Vec<_>>()
+                .join(","),
+            dir: dir.display().to_string(),
+            manifest: text,
+            created_ms,
+            updated_ms: now_ms(),
+        })
+        .await?;
     Ok(())
 }
 

@@ -882,3 +882,126 @@ async fn the_live_view_shows_the_server_state(pool: SqlitePool) {
         "a row for r1 with its mode: {body}"
     );
 }
+
+/// A suite directory: the fixture as the reference condition, and a
+/// perturbed copy (the same episodes, rl_oe's proximity 3 higher and
+/// applr's 6) as the second; suite.json names both.
+fn write_fixture_suite(root: &Path, name: &str) -> PathBuf {
+    let dir = root.join(name);
+    let reference = fixture_runs(21);
+    let mut perturbed = fixture_runs(21);
+    for r in &mut perturbed {
+        let shift = match r.method.as_str() {
+            "rl_oe" => 3.0,
+            "applr" => 6.0,
+            _ => 0.0,
+        };
+        for e in &mut r.episodes {
+            e.proximity_pct += shift;
+        }
+    }
+    write_fixture_eval(&dir, "as_trained", &reference);
+    write_fixture_eval(&dir, "noisy", &perturbed);
+    let info = |n: &str, d: &str| sim_worker::suite::ConditionInfo {
+        name: n.into(),
+        description: d.into(),
+        map: "hospital".into(),
+        world: vec![],
+    };
+    sim_worker::suite::SuiteRecord {
+        suite: "fixture.toml".into(),
+        reference: "as_trained".into(),
+        conditions: vec![
+            info("as_trained", "as trained"),
+            info("noisy", "a noisier LiDAR"),
+        ],
+    }
+    .write(&dir)
+    .unwrap();
+    dir
+}
+
+#[sqlx::test(migrations = false)]
+async fn the_transfer_view_is_the_transfer_table_of_the_files_sqlite(pool: SqlitePool) {
+    check_transfer(&sqlite_dash(pool).await).await;
+}
+
+#[sqlx::test(migrations = false)]
+async fn the_transfer_view_is_the_transfer_table_of_the_files_postgres(pool: PgPool) {
+    check_transfer(&pg_dash(pool).await).await;
+}
+
+async fn check_transfer(d: &Dash) {
+    let root = temp_dir("runs");
+    let dir = write_fixture_suite(&root.0, "suiteA");
+    let report = index_root(&d.runs, &root.0, None).await.unwrap();
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+    assert_eq!(report.evals_indexed, 2, "each condition is an evaluation");
+    // The dashboard lists it.
+    let home = d.get("/ops").await;
+    assert!(home.body.contains("/ops/transfer/suiteA"), "{}", home.body);
+    assert!(home.body.contains("as_trained, noisy"), "{}", home.body);
+    // The page's numbers are the table the command line prints from the files.
+    let record = sim_worker::suite::SuiteRecord::read(&dir).unwrap();
+    let evals =
+        sim_worker::seeds::read_evaluations(&[dir.join("as_trained"), dir.join("noisy")]).unwrap();
+    let table = sim_worker::transfer::transfer_table(&record, &evals, Some("rl_oe")).unwrap();
+    let r = d.get("/ops/transfer/suiteA?focus=rl_oe").await;
+    assert_eq!(r.status, StatusCode::OK, "{}", r.body);
+    let page = r.body.replace("&#60;", "<").replace("&lt;", "<");
+    let noisy = &table.conditions[1];
+    assert!(noisy.paired);
+    for cell in &noisy.cells {
+        let m = sim_worker::transfer::Metric::Proximity;
+        let c = web::dashboard::fmt_transfer_cell(
+            &web::run_source::TransferCell {
+                mean: cell.means.get(&m).map(|x| x.mean),
+                half_width: cell.means.get(&m).map_or(0.0, |x| x.half_width),
+                delta: cell.changes.get(&m).map(|x| x.delta),
+                p: cell.changes.get(&m).and_then(|x| x.p),
+            },
+            2,
+        );
+        assert!(page.contains(&c), "{}: {c} not on the page", cell.method);
+    }
+    // rl_oe moved by exactly 3, applr by 6: paired, the gap rl_oe - applr
+    // shrank by 3 (rl_oe degraded less), with no variance (p 0).
+    assert!(page.contains("(+3.00, p <0.001)"), "{page}");
+    let v = noisy.versus.iter().find(|v| v.other == "applr").unwrap();
+    let g = v.gap_change[&sim_worker::transfer::Metric::Proximity];
+    assert!((g.delta + 3.0).abs() < 1e-9 && g.paired);
+    assert!(page.contains("-3.00 (p <0.001)"), "{page}");
+    // A figure per metric, one series per method.
+    let palette: Vec<String> = (0..10).map(web::figures::method_color_hex).collect();
+    let fig = d
+        .get("/ops/transfer/suiteA/proximity.svg?focus=rl_oe")
+        .await;
+    assert_eq!(fig.status, StatusCode::OK, "{}", fig.body);
+    assert_eq!(fig.content_type, "image/svg+xml");
+    let (colours, texts) = svg_parts(&fig.body);
+    for (i, m) in METHODS.iter().enumerate() {
+        assert!(texts.iter().any(|t| t == m), "{m} in {texts:?}");
+        assert!(colours.contains(&palette[i]));
+    }
+    // Unknown suites, figures and focus methods are refused by name.
+    assert_eq!(
+        d.get("/ops/transfer/nope").await.status,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(
+        d.get("/ops/transfer/suiteA/colour.svg").await.status,
+        StatusCode::NOT_FOUND
+    );
+    let r = d.get("/ops/transfer/suiteA?focus=ppo").await;
+    assert_eq!(r.status, StatusCode::NOT_FOUND);
+    assert!(
+        r.body.contains("ppo") && r.body.contains("rl_oe"),
+        "{}",
+        r.body
+    );
+    let r = d.get("/ops/transfer/suiteA?colour=red").await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST, "{}", r.body);
+    // Behind the login.
+    let r = d.get_as("/ops/transfer/suiteA", "").await;
+    assert_ne!(r.status, StatusCode::OK);
+}

@@ -237,6 +237,166 @@ impl Default for EpisodeConfig {
     }
 }
 
+/// How the robot's base departs from what its software is told: the
+/// command's latency and the odometry's errors. Off by default (the base
+/// executes each command at once and its odometry is the true pose); on,
+/// they are perturbations of the world that nothing above the base knows
+/// of: the planners, the policy and the safety layer work as configured.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaseConfig {
+    /// The base executes each command this many control periods after it
+    /// was given (until then the one before, from rest at the start).
+    pub command_delay_periods: usize,
+    pub odometry: OdometryConfig,
+}
+
+impl BaseConfig {
+    /// Whether the software's pose is the odometry's, not the true one.
+    pub fn drifts(&self) -> bool {
+        self.odometry != OdometryConfig::default()
+    }
+}
+
+/// The odometry's errors: the pose the robot believes is its wheels'
+/// velocity, scaled by these errors, integrated from the start pose, with a
+/// heading random walk. Contact pushes move the robot, not its odometry.
+/// Everything the robot's software computes (observation, waypoint, global
+/// and local plans, local costmap, safety layer) uses the believed pose;
+/// the LiDAR, contacts and the goal test use the true one.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OdometryConfig {
+    /// Relative error of the measured forward speed (0.02: 2% more than driven).
+    pub v_scale_error: f64,
+    /// Relative error of the measured turn rate.
+    pub w_scale_error: f64,
+    /// Heading random walk (rad per √m driven): a standard deviation of
+    /// `heading_walk * sqrt(d)` after d metres.
+    pub heading_walk: f64,
+}
+
+/// Domain randomisation: per episode, each perturbation named here is drawn
+/// uniformly from its range `[low, high]` (from the episode's seed) and
+/// replaces the configured value for that episode. Absent keys keep the
+/// configured value; an empty table randomises nothing. The safety layer
+/// keeps the configured body (it is told the nominal robot).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizeConfig {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lidar_noise_std: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lidar_dropout_prob: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lidar_spurious_prob: Option<[f64; 2]>,
+    /// Whole control periods, both ends included.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command_delay_periods: Option<[usize; 2]>,
+    /// A factor on both of `[robot]`'s acceleration limits.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub acceleration_scale: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub odometry_v_scale_error: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub odometry_w_scale_error: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub odometry_heading_walk: Option<[f64; 2]>,
+    /// A factor on both ends of the walkers' and the wheelchairs' speed ranges.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedestrian_speed_scale: Option<[f64; 2]>,
+}
+
+impl RandomizeConfig {
+    pub fn is_empty(&self) -> bool {
+        *self == RandomizeConfig::default()
+    }
+
+    /// `nominal` with every randomised value set by `pick`, which is given
+    /// each range in the order of the fields above.
+    fn apply(&self, nominal: &WorldConfig, mut pick: impl FnMut([f64; 2]) -> f64) -> WorldConfig {
+        let mut c = nominal.clone();
+        if let Some(r) = self.lidar_noise_std {
+            c.lidar.noise_std = pick(r);
+        }
+        if let Some(r) = self.lidar_dropout_prob {
+            c.lidar.dropout_prob = pick(r);
+        }
+        if let Some(r) = self.lidar_spurious_prob {
+            c.lidar.spurious_prob = pick(r);
+        }
+        if let Some([lo, hi]) = self.command_delay_periods {
+            // Uniform over the whole periods lo..=hi.
+            let x = pick([lo as f64, hi as f64 + 1.0]);
+            c.base.command_delay_periods = (x.floor() as usize).min(hi);
+        }
+        if let Some(r) = self.acceleration_scale {
+            let k = pick(r);
+            c.robot.acc_v *= k;
+            c.robot.acc_w *= k;
+        }
+        if let Some(r) = self.odometry_v_scale_error {
+            c.base.odometry.v_scale_error = pick(r);
+        }
+        if let Some(r) = self.odometry_w_scale_error {
+            c.base.odometry.w_scale_error = pick(r);
+        }
+        if let Some(r) = self.odometry_heading_walk {
+            c.base.odometry.heading_walk = pick(r);
+        }
+        if let Some(r) = self.pedestrian_speed_scale {
+            let k = pick(r);
+            for v in c.crowd.walker_speed.iter_mut() {
+                *v *= k;
+            }
+            for v in c.crowd.wheelchair_speed.iter_mut() {
+                *v *= k;
+            }
+        }
+        c
+    }
+
+    /// This episode's world: `nominal` with each range drawn from `rng`.
+    pub fn draw(&self, nominal: &WorldConfig, rng: &mut impl rand::Rng) -> WorldConfig {
+        self.apply(nominal, |[lo, hi]| {
+            if hi > lo {
+                rng.random_range(lo..hi)
+            } else {
+                lo
+            }
+        })
+    }
+
+    /// Every range ordered, and the world valid at both ends of all.
+    fn validate(&self, nominal: &WorldConfig) -> Result<(), crate::world::SimError> {
+        let mut bad = None;
+        self.apply(nominal, |[lo, hi]| {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                bad = Some(format!(
+                    "randomize range [{lo}, {hi}] must be finite with low <= high"
+                ));
+            }
+            lo
+        });
+        if let Some(m) = bad {
+            return Err(crate::world::SimError::Config(m));
+        }
+        // The world at every range's low end, then at every high end.
+        let at_ends = |end: usize| {
+            let mut c = self.apply(nominal, |r| r[end]);
+            c.randomize = RandomizeConfig::default();
+            c.validate().map_err(|e| {
+                crate::world::SimError::Config(format!(
+                    "randomize at its {} ends: {e}",
+                    ["low", "high"][end]
+                ))
+            })
+        };
+        at_ends(0)?;
+        at_ends(1)
+    }
+}
+
 /// The evaluation's yardstick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -314,6 +474,10 @@ pub struct WorldConfig {
     pub move_base: MoveBaseParams,
     /// The classical planners' parameters (`[planners.dwa]`, `[planners.teb]`).
     pub planners: PlannerParams,
+    /// The base's latency and odometry errors (none by default).
+    pub base: BaseConfig,
+    /// Perturbations drawn per episode (none by default).
+    pub randomize: RandomizeConfig,
 }
 
 impl WorldConfig {
@@ -345,6 +509,8 @@ impl WorldConfig {
                 metrics: MetricsConfig::default(),
                 move_base: MoveBaseParams::default(),
                 planners: PlannerParams::default(),
+                base: BaseConfig::default(),
+                randomize: RandomizeConfig::default(),
             },
             Preset::TetherV1 => WorldConfig {
                 preset: p,
@@ -413,6 +579,30 @@ impl WorldConfig {
                 l.spurious_max_range, l.max_range
             ));
         }
+        if let Some(sc) = &l.scanner
+            && !(sc.fov_deg > 0.0 && sc.fov_deg <= 360.0 && sc.beams >= 2)
+        {
+            return bad(format!(
+                "lidar.scanner needs fov_deg within (0, 360] and at least 2 beams, got {} \
+                 degrees and {} beams",
+                sc.fov_deg, sc.beams
+            ));
+        }
+        let o = &self.base.odometry;
+        for (key, x) in [
+            ("v_scale_error", o.v_scale_error),
+            ("w_scale_error", o.w_scale_error),
+        ] {
+            if !(x.is_finite() && x.abs() < 1.0) {
+                return bad(format!("base.odometry {key} {x} must be within (-1, 1)"));
+            }
+        }
+        if !(o.heading_walk.is_finite() && o.heading_walk >= 0.0) {
+            return bad(format!(
+                "base.odometry heading_walk {} must be >= 0",
+                o.heading_walk
+            ));
+        }
         if e.history == 0 {
             return bad("history must be at least 1 scan".into());
         }
@@ -427,6 +617,9 @@ impl WorldConfig {
                 "severe_collision_speed must be >= 0 (0: off), got {}",
                 e.severe_collision_speed
             ));
+        }
+        if !self.randomize.is_empty() {
+            self.randomize.validate(self)?;
         }
         self.move_base.validate()?;
         self.planners.validate()?;
@@ -475,6 +668,8 @@ struct Complete {
     metrics: MetricsConfig,
     move_base: MoveBaseParams,
     planners: PlannerParams,
+    base: BaseConfig,
+    randomize: RandomizeConfig,
 }
 
 /// Keys older configurations used (tether-v1's, dwa_local_planner's kinetic
@@ -543,6 +738,8 @@ impl TryFrom<toml::Table> for WorldConfig {
             metrics: c.metrics,
             move_base: c.move_base,
             planners: c.planners,
+            base: c.base,
+            randomize: c.randomize,
         })
     }
 }

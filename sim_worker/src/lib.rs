@@ -28,6 +28,8 @@ pub mod render;
 pub mod robot;
 pub mod scenario;
 pub mod seeds;
+pub mod suite;
+pub mod transfer;
 pub mod world;
 
 pub use map::Map;

@@ -113,6 +113,68 @@ pub fn cast_scan(
     }
 }
 
+/// Cast a scanner's fan from `pose` into `out` (one range per beam of
+/// `fan`, no hit = `max_range`): beam j points at `pose.theta +
+/// fan.angle(j)`. The observation's own 360° scan is [`cast_scan`]'s.
+pub fn cast_fan(
+    fan: &protocol::scan::ScanGeometry,
+    max_range: f64,
+    scene: &StaticScene,
+    discs: &[Disc],
+    pose: &Pose2,
+    out: &mut [f32],
+) {
+    use std::f64::consts::TAU;
+    let origin = pose.pos();
+    let dir = |j: usize| {
+        let a = pose.theta + fan.angle(j);
+        v2(a.cos(), a.sin())
+    };
+    for (j, r) in out.iter_mut().enumerate() {
+        *r = scene.cast_ray(origin, dir(j), max_range) as f32;
+    }
+    let n = out.len() as i64;
+    let step = fan.angle_increment as f64;
+    if step == 0.0 {
+        for d in discs {
+            if let Some(t) = ray_disc(origin, dir(0), d.center, d.radius)
+                && (t as f32) < out[0]
+            {
+                out[0] = t as f32;
+            }
+        }
+        return;
+    }
+    // Discs: only the beams inside each disc's angular span are tested. The
+    // span is measured from the first beam, once as it is and once a turn
+    // earlier, so a disc across the fan's start is found either way.
+    for d in discs {
+        let rel = d.center - origin;
+        let dist = rel.length();
+        if dist - d.radius >= max_range {
+            continue;
+        }
+        let bearing = (rel.y.atan2(rel.x) - pose.theta - fan.angle_min as f64).rem_euclid(TAU);
+        let half = if dist > d.radius {
+            (d.radius / dist).asin()
+        } else {
+            std::f64::consts::PI
+        };
+        for centre in [bearing, bearing - TAU] {
+            let (a, b) = ((centre - half) / step, (centre + half) / step);
+            let (lo, hi) = (a.min(b).floor() as i64, a.max(b).ceil() as i64);
+            for j in lo.max(0)..=hi.min(n - 1) {
+                let j = j as usize;
+                if let Some(t) = ray_disc(origin, dir(j), d.center, d.radius)
+                    && (t as f32) < out[j]
+                {
+                    out[j] = t as f32;
+                }
+            }
+        }
+    }
+}
+
 /// First intersection of a unit ray with a disc (0 if the origin is inside).
 pub fn ray_disc(o: V2, dir: V2, c: V2, r: f64) -> Option<f64> {
     let oc = o - c;
@@ -171,6 +233,46 @@ mod tests {
         let i0 = ((0.0 - pose.theta + std::f64::consts::PI) / (std::f64::consts::TAU / 720.0))
             .round() as usize;
         assert!((out[i0] - 0.7).abs() < 0.01, "{}", out[i0]);
+    }
+
+    /// A fan's ranges are each beam's own ray against the walls and every
+    /// person, wherever the person stands relative to the fan's start.
+    #[test]
+    fn a_fan_casts_each_beam_against_walls_and_people() {
+        let t = 0.1;
+        let shapes = vec![
+            StaticShape::rect(v2(0.0, 2.0 + t / 2.0), v2(3.0, t / 2.0), 0.0),
+            StaticShape::rect(v2(0.0, -2.0 - t / 2.0), v2(3.0, t / 2.0), 0.0),
+            StaticShape::rect(v2(2.0 + t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
+            StaticShape::rect(v2(-2.0 - t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
+        ];
+        let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
+        let pose = Pose2::new(0.1, -0.2, 2.5);
+        // People ahead, beside, behind (outside a 270° fan) and across the
+        // fan's start, one of them close enough to cover many beams.
+        let people: Vec<Disc> = [(1.2, -0.1), (-0.3, 1.1), (-1.0, -1.2), (0.4, 0.3)]
+            .iter()
+            .map(|&(x, y)| Disc {
+                center: v2(x, y),
+                radius: 0.25,
+            })
+            .collect();
+        for (fov, beams) in [(270f64, 1440), (360.0, 721), (90.0, 3)] {
+            let fan = protocol::scan::ScanGeometry::fan(fov.to_radians(), beams, 0.0, 3.5);
+            let mut out = vec![0f32; beams];
+            cast_fan(&fan, 3.5, &scene, &people, &pose, &mut out);
+            for (j, r) in out.iter().enumerate() {
+                let a = pose.theta + fan.angle(j);
+                let dir = v2(a.cos(), a.sin());
+                let mut want = scene.cast_ray(pose.pos(), dir, 3.5);
+                for p in &people {
+                    if let Some(tp) = ray_disc(pose.pos(), dir, p.center, p.radius) {
+                        want = want.min(tp);
+                    }
+                }
+                assert_eq!(*r, want as f32, "fov {fov}, beam {j}");
+            }
+        }
     }
 
     /// The simulated robot is the one the server's box and safety layer and

@@ -227,6 +227,9 @@ pub enum Driver<'a> {
     Planner(&'a mut dyn LocalPlanner),
 }
 
+/// Mixed into an episode's seed for its domain-randomisation draws.
+const RANDOMIZE_STREAM: u64 = 0x5eed_d0d0_1a2b_3c4d;
+
 pub struct World {
     pub map: Arc<Map>,
     pub cfg: WorldConfig,
@@ -265,6 +268,15 @@ pub struct World {
     sensed: Vec<f32>,
     sensed_pose: Pose2,
     shield: Option<BaseShield>,
+    /// Commands given and not yet executed by a base with a delay
+    /// (`[base] command_delay_periods`), oldest first.
+    pending: std::collections::VecDeque<Twist>,
+    /// The pose the robot's odometry reports, when it drifts from the true
+    /// one (`[base.odometry]`).
+    odometry: Option<Pose2>,
+    /// The configuration as given; `cfg` is this episode's draw from it
+    /// when it randomises (`[randomize]`), the same otherwise.
+    nominal: WorldConfig,
 }
 
 impl World {
@@ -338,6 +350,9 @@ impl World {
             sensed: vec![0.0; beams],
             sensed_pose: Pose2::default(),
             shield: None,
+            pending: std::collections::VecDeque::new(),
+            odometry: None,
+            nominal: cfg.clone(),
             map,
             cfg,
         })
@@ -399,11 +414,12 @@ impl World {
         whole: bool,
         expert: Option<Twist>,
     ) -> (Twist, ShieldCounts) {
+        let believed = self.believed_pose();
         let Some(sh) = self.shield.as_mut() else {
             return (cmd, ShieldCounts::default());
         };
         // The newest scan, from where it was cast, in the robot's frame now.
-        let (p, s) = (self.robot.pose, self.sensed_pose);
+        let (p, s) = (believed, self.sensed_pose);
         let (sn, cs) = (-p.theta).sin_cos();
         let (dx, dy) = (s.x - p.x, s.y - p.y);
         let situation = certificate::Situation {
@@ -473,6 +489,12 @@ impl World {
             });
         }
         self.rng = ChaCha8Rng::seed_from_u64(spec.seed);
+        if !self.nominal.randomize.is_empty() {
+            // Its own stream, so the episode's other draws are the ones a
+            // world with these values fixed would make.
+            let mut draw = ChaCha8Rng::seed_from_u64(spec.seed ^ RANDOMIZE_STREAM);
+            self.cfg = self.nominal.randomize.draw(&self.nominal, &mut draw);
+        }
         self.robot = Robot {
             pose: spec.start,
             vel: Twist::ZERO,
@@ -499,6 +521,8 @@ impl World {
         self.time = 0.0;
         self.move_base.reset();
         self.rotation_left = 0.0;
+        self.pending.clear();
+        self.odometry = self.cfg.base.drifts().then_some(spec.start);
         self.peds.clear();
         match &spec.crowd {
             Crowd::Random { count } => self.spawn_random_crowd(*count, s),
@@ -686,28 +710,48 @@ impl World {
     /// A LiDAR scan, taken into the local costmap; the scan.
     fn sense(&mut self) -> Vec<f32> {
         let scan = self.cast();
-        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &self.robot.pose);
+        let believed = self.believed_pose();
+        self.costmap = LocalCostmap::from_scan(&self.cfg.lidar, &scan, &believed);
         self.sensed.clear();
         self.sensed.extend_from_slice(&scan);
-        self.sensed_pose = self.robot.pose;
+        self.sensed_pose = believed;
         scan
     }
 
+    /// The scan on the observation's directions: the scanner's own fan
+    /// when it has one, perturbed, then resampled as the robot agent does.
     fn cast(&mut self) -> Vec<f32> {
-        let mut scan = vec![0f32; self.cfg.lidar.beams];
         let discs = self.discs();
-        cast_scan(
-            &self.cfg.lidar,
+        let lidar = &self.cfg.lidar;
+        let Some(scanner) = lidar.scanner else {
+            let mut scan = vec![0f32; lidar.beams];
+            cast_scan(lidar, &self.map.scene, &discs, &self.robot.pose, &mut scan);
+            crate::robot::perturb_scan(lidar, &mut scan, &mut self.rng);
+            return scan;
+        };
+        let fan = scanner.geometry(lidar.max_range);
+        let mut raw = vec![0f32; scanner.beams];
+        crate::robot::cast_fan(
+            &fan,
+            lidar.max_range,
             &self.map.scene,
             &discs,
             &self.robot.pose,
-            &mut scan,
+            &mut raw,
         );
-        crate::robot::perturb_scan(&self.cfg.lidar, &mut scan, &mut self.rng);
-        scan
+        crate::robot::perturb_scan(lidar, &mut raw, &mut self.rng);
+        protocol::scan::resample(&fan, &raw, lidar.beams, lidar.max_range as f32)
+            .expect("a validated scanner's fan describes its beams")
     }
 
-    /// The latest scan.
+    /// The newest scan as the LiDAR gave it, the local costmap's and the
+    /// safety layer's: NaN where a beam measured nothing (outside another
+    /// scanner's field of view), where [`World::scan`] reads no return.
+    pub fn sensed_scan(&self) -> &[f32] {
+        &self.sensed
+    }
+
+    /// The latest scan of the observation's window (no return: `range_max`).
     pub fn scan(&self) -> &[f32] {
         self.scans
             .latest()
@@ -717,7 +761,7 @@ impl World {
     /// The observation, assembled by protocol's one function (the robot
     /// agent's too).
     pub fn observation(&self) -> Observation {
-        let p = self.robot.pose;
+        let p = self.believed_pose();
         let features = waypoint_features([p.x, p.y, p.theta], [self.waypoint.x, self.waypoint.y]);
         Observation(
             self.scans
@@ -734,7 +778,7 @@ impl World {
     /// and its waypoint (in the odometry's frame), as a real robot's drivers
     /// would; the robot agent assembles the policy's observation from them.
     pub fn sensor_messages(&self, seq: u64, stamp_us: u64) -> [protocol::Message; 3] {
-        let pose = self.robot.pose;
+        let pose = self.believed_pose();
         [
             protocol::Message::Scan(protocol::Scan {
                 seq,
@@ -759,7 +803,7 @@ impl World {
     /// What the local planners may look at now.
     pub fn planner_input(&self) -> PlannerInput<'_> {
         PlannerInput {
-            pose: self.robot.pose,
+            pose: self.believed_pose(),
             vel: self.robot.vel,
             costmap: &self.costmap,
             static_map: &self.map.fine,
@@ -778,7 +822,7 @@ impl World {
             lookahead: e.waypoint_lookahead,
             turn: e.waypoint_turn,
         };
-        let p = self.robot.pose.pos();
+        let p = self.believed_pose().pos();
         let w = waypoint::choose(
             &self.path[self.path_index..],
             p.into(),
@@ -790,8 +834,11 @@ impl World {
 
     /// Advance the closest-point index along the path (monotonically, in a window).
     fn track_path(&mut self) -> f64 {
-        let (index, distance) =
-            waypoint::track(&self.path, self.path_index, self.robot.pose.pos().into());
+        let (index, distance) = waypoint::track(
+            &self.path,
+            self.path_index,
+            self.believed_pose().pos().into(),
+        );
         self.path_index = index;
         distance
     }
@@ -799,7 +846,7 @@ impl World {
     /// Whether scan obstacles sit on the path within the LiDAR's range.
     fn path_blocked(&self) -> bool {
         let r = self.cfg.robot.radius;
-        let p = self.robot.pose.pos();
+        let p = self.believed_pose().pos();
         // Only obstacles on the next 2 m of path matter to the global planner; the
         // local planner handles what lies further ahead as it comes closer.
         let range = 2.0f64.min(self.cfg.lidar.max_range);
@@ -828,7 +875,7 @@ impl World {
         let far = self.cfg.episode.scan_obstacle_cost as f32;
         let lethal_within = self.cfg.episode.scan_lethal_radius;
         let cells = (r / grid.resolution).ceil() as i64;
-        let start = self.robot.pose.pos();
+        let start = self.believed_pose().pos();
         for q in &self.costmap.points {
             let d = (*q - start).length();
             if d < r + 0.15 || d > within {
@@ -934,7 +981,7 @@ impl World {
     /// plan flips between two routes around a person every few steps.
     fn adopt(&mut self, candidate: Vec<V2>) {
         self.replans += 1;
-        let mut current = vec![self.robot.pose.pos()];
+        let mut current = vec![self.believed_pose().pos()];
         current.extend_from_slice(&self.path[self.path_index..]);
         let (old, new) = (self.path_cost(&current), self.path_cost(&candidate));
         if !old.is_finite() || new < 0.85 * old {
@@ -1051,6 +1098,7 @@ impl World {
             shield.add(&counts);
             first.get_or_insert(cmd);
             let cmd = self.cfg.robot.clamp(cmd);
+            let cmd = self.executed(cmd, ticks);
             let (from, to) = (tick * substeps / ticks, (tick + 1) * substeps / ticks);
             for _ in from..to {
                 let th = self.robot.pose.theta;
@@ -1067,6 +1115,7 @@ impl World {
                     dt,
                 );
                 self.robot.integrate(&self.cfg.robot, cmd, dt);
+                self.odometry_moves(dt);
                 let (any, closing) = self.resolve_contacts(&mut touched);
                 contact_now |= any;
                 approach = approach.max(closing);
@@ -1347,5 +1396,48 @@ impl World {
 
     pub fn time(&self) -> f64 {
         self.time
+    }
+
+    /// The pose the robot's software works from: its odometry's when that
+    /// drifts, the true pose otherwise.
+    pub fn believed_pose(&self) -> Pose2 {
+        self.odometry.unwrap_or(self.robot.pose)
+    }
+
+    /// The command the base executes in a tick where `cmd` was given: the
+    /// one given `command_delay_periods` control periods (of `ticks` ticks)
+    /// before, at rest before the first.
+    fn executed(&mut self, cmd: Twist, ticks: usize) -> Twist {
+        let lag = self.cfg.base.command_delay_periods * ticks;
+        if lag == 0 {
+            return cmd;
+        }
+        self.pending.push_back(cmd);
+        let mut out = Twist::ZERO;
+        while self.pending.len() > lag {
+            out = self.pending.pop_front().expect("longer than the lag");
+        }
+        out
+    }
+
+    /// The odometry's pose after `dt` of the base's velocity: the measured
+    /// speed and turn rate (the true ones scaled by their errors) along
+    /// their arc, and the heading's random walk over the distance.
+    fn odometry_moves(&mut self, dt: f64) {
+        let Some(mut pose) = self.odometry else {
+            return;
+        };
+        let o = &self.cfg.base.odometry;
+        let v = self.robot.vel.v * (1.0 + o.v_scale_error);
+        let w = self.robot.vel.w * (1.0 + o.w_scale_error);
+        pose.advance(v, w, dt);
+        let d = (v * dt).abs();
+        if o.heading_walk > 0.0 && d > 0.0 {
+            use rand_distr::Distribution;
+            let walk = rand_distr::Normal::new(0.0, o.heading_walk * d.sqrt())
+                .expect("a positive standard deviation");
+            pose.theta = wrap_angle(pose.theta + walk.sample(&mut self.rng));
+        }
+        self.odometry = Some(pose);
     }
 }

@@ -25,6 +25,8 @@ pub fn routes() -> Router<AppState> {
         .route("/ops/compare", get(compare_page))
         .route("/ops/compare.csv", get(compare_csv))
         .route("/ops/compare/{file}", get(compare_figure))
+        .route("/ops/transfer/{suite}", get(transfer_page))
+        .route("/ops/transfer/{suite}/{file}", get(transfer_figure))
         .route("/ops/live", get(live_page))
         .route("/ops/live.json", get(live_json))
 }
@@ -68,6 +70,7 @@ struct DashboardPage {
     welcome: Vec<String>,
     training: Vec<RunSummary>,
     evals: Vec<RunSummary>,
+    suites: Vec<SuiteSummary>,
     live: LiveView,
 }
 
@@ -81,6 +84,7 @@ async fn dashboard(State(state): State<AppState>, admin: Admin) -> Result<Respon
     let src = source(&state)?;
     let runs = src.runs().await.map_err(internal)?;
     let (training, evals) = runs.into_iter().partition(|r| r.kind == "train");
+    let suites = src.suites().await.map_err(internal)?;
     let page = DashboardPage {
         csrf: admin.session.csrf,
         welcome: state
@@ -91,6 +95,7 @@ async fn dashboard(State(state): State<AppState>, admin: Admin) -> Result<Respon
             .unwrap_or_default(),
         training,
         evals,
+        suites,
         live: src.live().await,
     };
     Ok(Html(page.render()?).into_response())
@@ -180,6 +185,124 @@ async fn training_json(
 ) -> Result<Response, AppError> {
     let view = load_training(&state, &name).await?;
     Ok(axum::Json(view).into_response())
+}
+
+/// The transfer view's query: the method tested against every other.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferQuery {
+    pub focus: Option<String>,
+}
+
+async fn load_transfer(
+    state: &AppState,
+    suite: &str,
+    q: &TransferQuery,
+) -> Result<TransferView, AppError> {
+    let focus = q.focus.as_deref().filter(|f| !f.is_empty());
+    source(state)?
+        .transfer(suite, focus)
+        .await?
+        .ok_or_else(|| AppError::NotFound(format!("no suite {suite:?}")))
+}
+
+#[derive(Template)]
+#[template(path = "ops_transfer.html")]
+struct TransferPage {
+    view: TransferView,
+    /// The figures: (file, caption).
+    figures: Vec<(String, String)>,
+    query: String,
+    colors: Vec<(String, String)>,
+}
+
+impl TransferPage {
+    fn cell(&self, c: &TransferCell, prec: usize) -> String {
+        fmt_transfer_cell(c, prec)
+    }
+    fn gap(&self, c: &TransferCell, prec: usize) -> String {
+        match c.delta {
+            None => "–".into(),
+            Some(d) => format!("{d:+.prec$} (p {})", fmt_p(c.p)),
+        }
+    }
+    fn precision(&self, k: &usize) -> usize {
+        match self.view.metrics.get(*k).map(|(key, _)| key.as_str()) {
+            Some("rmse") => 3,
+            Some("proximity") => 2,
+            _ => 1,
+        }
+    }
+}
+
+fn fmt_p(p: Option<f64>) -> String {
+    match p {
+        None => "–".into(),
+        Some(p) if p < 0.001 => "<0.001".into(),
+        Some(p) => format!("{p:.3}"),
+    }
+}
+
+/// `mean ± half-width (Δ, p)`, the change only where there is one.
+pub fn fmt_transfer_cell(c: &TransferCell, prec: usize) -> String {
+    let Some(m) = c.mean else {
+        return "–".into();
+    };
+    let mut s = format!("{m:.prec$} ± {:.prec$}", c.half_width);
+    if let Some(d) = c.delta {
+        s += &format!(" ({d:+.prec$}, p {})", fmt_p(c.p));
+    }
+    s
+}
+
+async fn transfer_page(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path(suite): Path<String>,
+    axum::extract::Query(q): axum::extract::Query<TransferQuery>,
+) -> Result<Response, AppError> {
+    let view = load_transfer(&state, &suite, &q).await?;
+    let query = match &view.focus {
+        Some(f) => format!(
+            "?{}",
+            serde_urlencoded::to_string([("focus", f)]).unwrap_or_default()
+        ),
+        None => String::new(),
+    };
+    let figures = view
+        .metrics
+        .iter()
+        .map(|(key, label)| (format!("{key}.svg"), label.clone()))
+        .collect();
+    let colors = view
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (m.clone(), figures::method_color_hex(i)))
+        .collect();
+    let page = TransferPage {
+        view,
+        figures,
+        query,
+        colors,
+    };
+    Ok(Html(page.render()?).into_response())
+}
+
+async fn transfer_figure(
+    State(state): State<AppState>,
+    _admin: Admin,
+    Path((suite, file)): Path<(String, String)>,
+    axum::extract::Query(q): axum::extract::Query<TransferQuery>,
+) -> Result<Response, AppError> {
+    let view = load_transfer(&state, &suite, &q).await?;
+    let key = file.strip_suffix(".svg").unwrap_or("");
+    let k = view
+        .metrics
+        .iter()
+        .position(|(m, _)| m == key)
+        .ok_or_else(|| AppError::NotFound(format!("no figure {file:?}")))?;
+    Ok(svg(figures::degradation(&view, k).map_err(internal)?))
 }
 
 /// The compare view's query: `rows` (repeated or comma-separated

@@ -10,7 +10,7 @@
 //! every series has a legend entry, so a figure has one labelled series per
 //! method (what the tests check).
 
-use crate::run_source::{Ci, CompareRow, TrainingView};
+use crate::run_source::{Ci, CompareRow, TrainingView, TransferView};
 use plotters::prelude::*;
 use std::sync::OnceLock;
 
@@ -361,6 +361,49 @@ fn line_chart(
         root.present().map_err(err)?;
     }
     Ok(svg)
+}
+
+/// A suite's degradation in metric `k` of [`TransferView::metrics`]: per
+/// method (a line each, in the methods' colours), its change from the
+/// reference condition under each other condition (x: the conditions in the
+/// suite's order, 1 = the first after the reference).
+pub fn degradation(view: &TransferView, k: usize) -> Result<String, FigureError> {
+    let (_, label) = &view.metrics[k];
+    let others: Vec<_> = view.conditions.iter().filter(|c| !c.is_reference).collect();
+    let series: Vec<(String, Vec<(f64, f64)>)> = view
+        .methods
+        .iter()
+        .map(|m| {
+            let pts = others
+                .iter()
+                .enumerate()
+                .filter_map(|(i, c)| {
+                    let row = c.rows.iter().find(|r| &r.method == m)?;
+                    Some(((i + 1) as f64, row.cells.get(k)?.delta?))
+                })
+                .collect();
+            (m.clone(), pts)
+        })
+        .collect();
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|(_, y)| *y))
+        .fold((0.0f64, 0.0f64), |(l, h), y| (l.min(y), h.max(y)));
+    let pad = ((hi - lo) * 0.1).max(1e-3);
+    let names = others
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("{} {}", i + 1, c.name))
+        .collect::<Vec<_>>()
+        .join(", ");
+    line_chart(
+        &format!("change in {label} from {}", view.reference),
+        &names,
+        &format!("Δ {label}"),
+        (0.5, others.len() as f64 + 0.5),
+        (lo - pad, hi + pad),
+        &series,
+    )
 }
 
 /// Fig. 5: the distribution of per-episode similarity RMSE per method.

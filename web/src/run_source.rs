@@ -140,6 +140,76 @@ pub struct CompareRow {
     pub min_ranges: Vec<f64>,
 }
 
+/// A transfer suite as listed.
+#[derive(Debug, Clone, Serialize)]
+pub struct SuiteSummary {
+    pub name: String,
+    pub reference: String,
+    pub conditions: Vec<String>,
+    pub created_ms: i64,
+}
+
+/// A suite's transfer table (the runs of one `eval --suite`): every method
+/// per condition, its change from the reference condition, and the focus
+/// method's degradation against each other method's.
+#[derive(Debug, Clone, Serialize)]
+pub struct TransferView {
+    pub suite: String,
+    pub reference: String,
+    pub focus: Option<String>,
+    /// Every method of the suite (the focus can be any of them).
+    pub methods: Vec<String>,
+    /// The columns of [`TransferRowView::cells`] and [`VersusView::gaps`]:
+    /// (key, label), e.g. ("reached", "reached %"); whether a larger value
+    /// is better follows in [`TransferView::higher_is_better`].
+    pub metrics: Vec<(String, String)>,
+    pub higher_is_better: Vec<bool>,
+    pub conditions: Vec<TransferConditionView>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TransferConditionView {
+    pub name: String,
+    pub description: String,
+    pub map: String,
+    pub is_reference: bool,
+    /// Its episodes are the reference's: the changes are paired t-tests
+    /// (otherwise Welch's).
+    pub paired: bool,
+    pub rows: Vec<TransferRowView>,
+    pub versus: Vec<VersusView>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TransferRowView {
+    pub method: String,
+    /// Training seeds pooled (0: a planner).
+    pub seeds: usize,
+    pub episodes: usize,
+    pub aborted: usize,
+    /// Steps over the episodes that reached the goal.
+    pub steps: TransferCell,
+    /// One per metric of [`TransferView::metrics`].
+    pub cells: Vec<TransferCell>,
+}
+
+/// A mean (95% CI half-width) and its change from the reference condition.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct TransferCell {
+    pub mean: Option<f64>,
+    pub half_width: f64,
+    pub delta: Option<f64>,
+    pub p: Option<f64>,
+}
+
+/// The focus against another method: per metric, the change of the
+/// per-episode gap (focus - other) from the reference condition.
+#[derive(Debug, Clone, Serialize)]
+pub struct VersusView {
+    pub other: String,
+    pub gaps: Vec<TransferCell>,
+}
+
 /// What is alive on the zenoh network and how serving goes.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct LiveView {
@@ -240,6 +310,16 @@ pub trait RunSource: Send + Sync + 'static {
         baseline: &RowRef,
         min_ranges: bool,
     ) -> Result<Vec<CompareRow>, CompareError>;
+    /// Every transfer suite, newest first.
+    async fn suites(&self) -> Result<Vec<SuiteSummary>, SourceError>;
+    /// The transfer table of the suite `suite` (None: no such suite), with
+    /// `focus` tested against every other method (an unknown focus is an
+    /// error naming the suite's methods).
+    async fn transfer(
+        &self,
+        suite: &str,
+        focus: Option<&str>,
+    ) -> Result<Option<TransferView>, CompareError>;
     /// The zenoh network as this process sees it.
     async fn live(&self) -> LiveView;
 }

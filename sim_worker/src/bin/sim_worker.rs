@@ -9,6 +9,7 @@ use sim_worker::Map;
 use sim_worker::collector::CollectorConfig;
 use sim_worker::eval::{self, EpisodeSource, EvalConfig, MethodSpec, PlannerController};
 use sim_worker::policy::{OnnxPolicy, PolicyController};
+use sim_worker::suite::Suite;
 use sim_worker::world::WorldConfig;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -44,11 +45,41 @@ struct WorldArgs {
 }
 
 impl WorldArgs {
-    fn load(&self) -> Result<(Arc<Map>, WorldConfig)> {
-        let map = match &self.map {
+    fn load_map(&self) -> Result<Arc<Map>> {
+        Ok(Arc::new(match &self.map {
             Some(p) => Map::load(p)?,
             None => Map::hospital(),
+        }))
+    }
+
+    /// The configuration as a table a suite's overlays merge over (the
+    /// file's, with `--pedestrians`; empty: the paper preset).
+    fn table(&self) -> Result<toml::Table> {
+        let mut t: toml::Table = match &self.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                toml::from_str(&text)
+                    .with_context(|| format!("config {} is not TOML", p.display()))?
+            }
+            None => toml::Table::new(),
         };
+        if let Some(n) = self.pedestrians {
+            let crowd = t
+                .entry("crowd")
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            match crowd {
+                toml::Value::Table(c) => {
+                    c.insert("count".into(), toml::Value::Integer(n as i64));
+                }
+                _ => bail!("config's crowd is not a table"),
+            }
+        }
+        Ok(t)
+    }
+
+    fn load(&self) -> Result<(Arc<Map>, WorldConfig)> {
+        let map = self.load_map()?;
         let mut cfg: WorldConfig = match &self.config {
             Some(p) => {
                 let text = std::fs::read_to_string(p)
@@ -63,8 +94,192 @@ impl WorldArgs {
             cfg.crowd.count = n;
         }
         cfg.validate()?;
-        Ok((Arc::new(map), cfg))
+        Ok((map, cfg))
     }
+}
+
+/// What `eval` runs, whatever the world: the methods, the episodes, the
+/// safety layer. A suite runs it once per condition.
+struct EvalRun {
+    planner: Vec<PlannerKind>,
+    policies: Vec<(String, PathBuf)>,
+    remotes: Vec<String>,
+    net: node::ZenohArgs,
+    deadline_ms: u64,
+    episodes: usize,
+    seed: u64,
+    baseline: PlannerKind,
+    reference: PlannerKind,
+    shield: Option<certificate::ShieldConfig>,
+    keep_signals: bool,
+}
+
+impl EvalRun {
+    /// Every method on the episodes of `map` under `cfg` (random, or the
+    /// named scenario), with Table I and the safety layer's counts printed.
+    fn run(
+        &self,
+        map: &Arc<Map>,
+        cfg: WorldConfig,
+        scenario: Option<String>,
+    ) -> Result<eval::Evaluation> {
+        let source = match scenario {
+            Some(name) => {
+                if map.scenario(&name).is_none() {
+                    bail!(
+                        "unknown scenario {name:?}; {} has: {}",
+                        map.name,
+                        map.scenarios
+                            .iter()
+                            .map(|s| s.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                }
+                EpisodeSource::Scenario(name)
+            }
+            None => EpisodeSource::Random {
+                pedestrians: cfg.crowd.count,
+            },
+        };
+        let ecfg = EvalConfig {
+            episodes: self.episodes,
+            seed: self.seed,
+            source,
+            reference: self.reference,
+            world: cfg,
+            keep_signals: self.keep_signals,
+            shield: self.shield,
+        };
+        let mut order = self.planner.clone();
+        if !order.contains(&self.baseline) {
+            order.insert(0, self.baseline);
+        }
+        let mut methods: Vec<MethodSpec> = order
+            .iter()
+            .map(|k| MethodSpec::planner(*k, &ecfg.world.planners))
+            .collect();
+        for (name, path) in &self.policies {
+            let policy = OnnxPolicy::load(name, path, ecfg.world.observation_layout())?;
+            methods.push(MethodSpec::onnx(
+                name,
+                path,
+                policy,
+                &ecfg.world.planners,
+                self.reference,
+            )?);
+        }
+        let mut remote_stats = Vec::new();
+        if !self.remotes.is_empty() {
+            let session = node::open(&self.net.endpoints(node::Side::Connect))?;
+            let deadline = std::time::Duration::from_millis(self.deadline_ms);
+            for name in &self.remotes {
+                let stats = Arc::new(sim_worker::remote::RemoteStats::default());
+                remote_stats.push((name.clone(), stats.clone()));
+                let (s, n) = (session.clone(), name.clone());
+                methods.push(MethodSpec {
+                    method: eval::EvalMethod {
+                        name: name.clone(),
+                        driver: "remote".into(),
+                        model: None,
+                        seed: None,
+                    },
+                    planner: None,
+                    make: Box::new(move || {
+                        Box::new(sim_worker::remote::RemotePolicy::new(
+                            &n,
+                            s.clone(),
+                            deadline,
+                            stats.clone(),
+                        ))
+                    }),
+                });
+            }
+        }
+        let bar = ProgressBar::new((self.episodes * methods.len()) as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
+            )
+            .expect("a valid template")
+            .progress_chars("=> "),
+        );
+        let evaluation = eval::evaluate_methods(map, &ecfg, self.baseline, methods, &|name| {
+            bar.set_message(name.to_string());
+            bar.inc(1)
+        })?;
+        bar.finish_and_clear();
+        for (name, stats) in &remote_stats {
+            let n = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+            tracing::info!(
+                "remote {name}: {} inside, {} projected, {} by the safety layer, {} server fallbacks, {} no answer (expert executed)",
+                n(&stats.policy),
+                n(&stats.projected),
+                n(&stats.shielded),
+                n(&stats.server_expert),
+                n(&stats.fallback)
+            );
+            if n(&stats.policy) + n(&stats.projected) + n(&stats.shielded) + n(&stats.server_expert)
+                == 0
+            {
+                bail!(
+                    "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
+                    self.net.connect
+                );
+            }
+        }
+        println!(
+            "Table I — {} episodes, seeds {}..{}, map {}, baseline {}, similarity to {}",
+            self.episodes,
+            self.seed,
+            self.seed + self.episodes as u64 - 1,
+            map.name,
+            self.baseline,
+            self.reference
+        );
+        print!("{}", evaluation.table());
+        let d = ecfg.world.metric_definitions();
+        println!(
+            "Steps over episodes that reached the goal; {}; {}; {}; p: Welch's t-test.",
+            d.proximity, d.stuck, d.contacts
+        );
+        match &ecfg.shield {
+            Some(s) => println!("{}.", eval::shield_description(s)),
+            None => println!("safety layer off (--no-shield)."),
+        }
+        for r in &evaluation.rows {
+            if let Some(s) = &r.shield {
+                println!(
+                    "  {}: the safety layer changed {:.2}% of {} commands ({} shielded, {} braked), in {:.2}% of the steps",
+                    r.method, s.changed_pct, s.commands, s.shielded, s.brakes, s.steps_pct
+                );
+            }
+        }
+        Ok(evaluation)
+    }
+}
+
+/// Prints (and with `json`, writes) the transfer table of a suite's output
+/// directory; writes transfer.md and transfer.json beside its evaluations.
+fn print_transfer(dir: &std::path::Path, focus: Option<&str>, json: Option<PathBuf>) -> Result<()> {
+    use sim_worker::suite::SuiteRecord;
+    let record = SuiteRecord::read(dir).context("reading the suite's record")?;
+    let dirs: Vec<PathBuf> = record
+        .conditions
+        .iter()
+        .map(|c| dir.join(&c.name))
+        .collect();
+    let evaluations = sim_worker::seeds::read_evaluations(&dirs)
+        .context("reading the conditions' evaluations")?;
+    let table = sim_worker::transfer::transfer_table(&record, &evaluations, focus)?;
+    let text = sim_worker::transfer::format_transfer(&table);
+    println!("\nTransfer table ({}):{text}", dir.display());
+    artifacts::write_atomic(&dir.join("transfer.md"), text.as_bytes())?;
+    artifacts::write_json_atomic(&dir.join("transfer.json"), &table)?;
+    if let Some(p) = json {
+        artifacts::write_json_atomic(&p, &table)?;
+    }
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -116,6 +331,31 @@ enum Cmd {
         /// The safety layer between every method and the robot's base.
         #[command(flatten)]
         shield: certificate::ShieldArgs,
+        /// Evaluate under every condition of this suite file (e.g.
+        /// conditions/transfer.toml): one evaluation per condition under
+        /// --out, then the transfer table.
+        #[arg(long, requires = "out", conflicts_with_all = ["summary_json", "scenario"])]
+        suite: Option<PathBuf>,
+        /// With --suite: only these conditions (and the reference), comma-separated.
+        #[arg(long, value_delimiter = ',', requires = "suite")]
+        condition: Vec<String>,
+        /// With --suite: the method whose degradation the table tests against
+        /// every other's (a method name without its _seedK).
+        #[arg(long, requires = "suite")]
+        focus: Option<String>,
+    },
+    /// The transfer table of a suite's evaluations (`eval --suite ... --out
+    /// DIR`): every method per condition, its change from the reference
+    /// condition, and whether --focus degrades less than each other method.
+    Transfer {
+        /// The suite's output directory (with suite.json).
+        dir: PathBuf,
+        /// The method tested against every other (without its _seedK).
+        #[arg(long)]
+        focus: Option<String>,
+        /// Write the table as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Measure control steps per second on one core and TEB's time per call.
     Bench {
@@ -420,6 +660,9 @@ fn run(cli: Cli) -> Result<()> {
             summary_json,
             threads,
             shield,
+            suite,
+            condition,
+            focus,
         } => {
             if planner.is_empty() {
                 bail!("--planner needs at least one planner");
@@ -433,168 +676,66 @@ fn run(cli: Cli) -> Result<()> {
                     .build_global()
                     .ok();
             }
-            let (map, cfg) = world.load()?;
             let baseline = baseline.unwrap_or(planner[0]);
-            let reference = reference.unwrap_or(baseline);
-            let source = match scenario {
-                Some(name) => {
-                    if map.scenario(&name).is_none() {
-                        bail!(
-                            "unknown scenario {name:?}; {} has: {}",
-                            map.name,
-                            map.scenarios
-                                .iter()
-                                .map(|s| s.name.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        );
-                    }
-                    EpisodeSource::Scenario(name)
-                }
-                None => EpisodeSource::Random {
-                    pedestrians: cfg.crowd.count,
-                },
-            };
-            let ecfg = EvalConfig {
+            let run = EvalRun {
+                planner,
+                policies,
+                remotes,
+                net,
+                deadline_ms,
                 episodes,
                 seed,
-                source,
-                reference,
-                world: cfg,
-                keep_signals: out.is_some(),
-                shield: shield.config(),
-            };
-            let mut order = planner.clone();
-            if !order.contains(&baseline) {
-                order.insert(0, baseline);
-            }
-            let mut methods: Vec<MethodSpec> = order
-                .iter()
-                .map(|k| MethodSpec::planner(*k, &ecfg.world.planners))
-                .collect();
-            for (name, path) in &policies {
-                let policy = OnnxPolicy::load(name, path, ecfg.world.observation_layout())?;
-                methods.push(MethodSpec::onnx(
-                    name,
-                    path,
-                    policy,
-                    &ecfg.world.planners,
-                    reference,
-                )?);
-            }
-            let mut remote_stats = Vec::new();
-            if !remotes.is_empty() {
-                let session = node::open(&net.endpoints(node::Side::Connect))?;
-                let deadline = std::time::Duration::from_millis(deadline_ms);
-                for name in &remotes {
-                    let stats = Arc::new(sim_worker::remote::RemoteStats::default());
-                    remote_stats.push((name.clone(), stats.clone()));
-                    let (s, n) = (session.clone(), name.clone());
-                    methods.push(MethodSpec {
-                        method: eval::EvalMethod {
-                            name: name.clone(),
-                            driver: "remote".into(),
-                            model: None,
-                            seed: None,
-                        },
-                        planner: None,
-                        make: Box::new(move || {
-                            Box::new(sim_worker::remote::RemotePolicy::new(
-                                &n,
-                                s.clone(),
-                                deadline,
-                                stats.clone(),
-                            ))
-                        }),
-                    });
-                }
-            }
-            let bar = ProgressBar::new((episodes * methods.len()) as u64);
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{msg:>6} [{bar:30}] {pos}/{len} episodes {elapsed_precise} eta {eta}",
-                )
-                .expect("a valid template")
-                .progress_chars("=> "),
-            );
-            let evaluation = eval::evaluate_methods(&map, &ecfg, baseline, methods, &|name| {
-                bar.set_message(name.to_string());
-                bar.inc(1)
-            })?;
-            bar.finish_and_clear();
-            for (name, stats) in &remote_stats {
-                let n =
-                    |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
-                tracing::info!(
-                    "remote {name}: {} inside, {} projected, {} by the safety layer, {} server fallbacks, {} no answer (expert executed)",
-                    n(&stats.policy),
-                    n(&stats.projected),
-                    n(&stats.shielded),
-                    n(&stats.server_expert),
-                    n(&stats.fallback)
-                );
-                if n(&stats.policy)
-                    + n(&stats.projected)
-                    + n(&stats.shielded)
-                    + n(&stats.server_expert)
-                    == 0
-                {
-                    bail!(
-                        "no server answered for model {name} (is `server serve` running and reachable at {:?}?)",
-                        net.connect
-                    );
-                }
-            }
-            println!(
-                "Table I — {} episodes, seeds {}..{}, map {}, baseline {}, similarity to {}",
-                episodes,
-                seed,
-                seed + episodes as u64 - 1,
-                map.name,
                 baseline,
-                reference
-            );
-            print!("{}", evaluation.table());
-            let d = ecfg.world.metric_definitions();
-            println!(
-                "Steps over episodes that reached the goal; {}; {}; {}; p: Welch's t-test.",
-                d.proximity, d.stuck, d.contacts
-            );
-            match &ecfg.shield {
-                Some(s) => println!("{}.", eval::shield_description(s)),
-                None => println!("safety layer off (--no-shield)."),
-            }
-            for r in &evaluation.rows {
-                if let Some(s) = &r.shield {
-                    println!(
-                        "  {}: the safety layer changed {:.2}% of {} commands ({} shielded, {} braked), in {:.2}% of the steps",
-                        r.method, s.changed_pct, s.commands, s.shielded, s.brakes, s.steps_pct
+                reference: reference.unwrap_or(baseline),
+                shield: shield.config(),
+                keep_signals: out.is_some(),
+            };
+            let Some(suite_path) = suite else {
+                let (map, cfg) = world.load()?;
+                let evaluation = run.run(&map, cfg, scenario)?;
+                if let Some(dir) = out {
+                    std::fs::create_dir_all(&dir)
+                        .with_context(|| format!("creating {}", dir.display()))?;
+                    if format == Format::Csv {
+                        eval::write_csv(&dir.join("episodes.csv"), &evaluation.episodes())?;
+                        eval::write_csv(&dir.join("signals.csv"), &evaluation.signals())?;
+                        eval::write_csv(&dir.join("contacts.csv"), &evaluation.contacts())?;
+                    } else {
+                        evaluation.write_dir(&dir)?;
+                    }
+                    tracing::info!(
+                        "wrote {} episodes and {} step signals to {}",
+                        evaluation.episodes().len(),
+                        evaluation.signals().len(),
+                        dir.display()
                     );
                 }
-            }
-            if let Some(dir) = out {
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-                if format == Format::Csv {
-                    eval::write_csv(&dir.join("episodes.csv"), &evaluation.episodes())?;
-                    eval::write_csv(&dir.join("signals.csv"), &evaluation.signals())?;
-                    eval::write_csv(&dir.join("contacts.csv"), &evaluation.contacts())?;
-                } else {
-                    evaluation.write_dir(&dir)?;
+                if let Some(p) = summary_json {
+                    std::fs::write(&p, serde_json::to_string_pretty(&evaluation.summary())?)
+                        .with_context(|| format!("writing {}", p.display()))?;
                 }
-                tracing::info!(
-                    "wrote {} episodes and {} step signals to {}",
-                    evaluation.episodes().len(),
-                    evaluation.signals().len(),
-                    dir.display()
+                return Ok(());
+            };
+            let out = out.context("--suite needs --out")?;
+            if format == Format::Csv {
+                bail!("--suite writes evaluation directories (JSON lines): drop --format csv");
+            }
+            let mut suite = Suite::load(&suite_path, &world.table()?, world.load_map()?)?;
+            suite.select(&condition)?;
+            for c in &suite.conditions {
+                println!(
+                    "\n== condition {}: {} (map {})",
+                    c.info.name, c.info.description, c.info.map
                 );
+                let evaluation = run.run(&c.map, c.world.clone(), None)?;
+                let dir = out.join(&c.info.name);
+                evaluation.write_dir(&dir)?;
+                tracing::info!("wrote {}", dir.display());
             }
-            if let Some(p) = summary_json {
-                std::fs::write(&p, serde_json::to_string_pretty(&evaluation.summary())?)
-                    .with_context(|| format!("writing {}", p.display()))?;
-            }
-            Ok(())
+            suite.record().write(&out)?;
+            print_transfer(&out, focus.as_deref(), None)
         }
+        Cmd::Transfer { dir, focus, json } => print_transfer(&dir, focus.as_deref(), json),
         Cmd::Bench {
             steps,
             teb_calls,
