@@ -189,6 +189,15 @@ impl Default for LidarConfig {
 }
 
 impl LidarConfig {
+    /// Whether its scans depart from a perfect 360° scanner's of `beams`
+    /// beams (noise, dropouts, spurious returns, another scanner).
+    pub fn perturbed(&self) -> bool {
+        self.noise_std > 0.0
+            || self.dropout_prob > 0.0
+            || self.spurious_prob > 0.0
+            || self.scanner.is_some()
+    }
+
     /// Beam i points at heading + the observation's beam angle (ROS angle_min = -pi).
     pub fn beam_angle(&self, i: usize) -> f64 {
         protocol::observation::beam_angle(i, self.beams)

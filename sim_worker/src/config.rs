@@ -443,8 +443,10 @@ impl MetricsConfig {
     }
 
     /// The distance proximity risk measures in a step.
+    /// The distance proximity is measured with: the true one (a perturbed
+    /// scanner's noise is not the robot's nearness).
     pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
-        self.distance.of(r.min_range, r.clearance)
+        self.distance.of(r.true_min_range, r.true_clearance())
     }
 }
 

@@ -35,7 +35,9 @@ pub struct StepSignal {
     pub cmd_w: f64,
     pub expert_v: f64,
     pub expert_w: f64,
-    /// Distance from the LiDAR to the nearest return (the paper's min_range).
+    /// Distance from the LiDAR to the nearest obstacle (the paper's
+    /// min_range), as a perfect scanner reads it
+    /// ([`crate::world::StepResult::true_min_range`]).
     pub min_range: f64,
     /// min_range minus the footprint radius.
     pub clearance: f64,
@@ -240,7 +242,7 @@ impl EpisodeTally {
         self.steps += 1;
         self.close += (m.proximity_distance(r) < m.proximity_threshold) as usize;
         self.stuck += r.stuck as usize;
-        self.close_clearance += (r.clearance < m.proximity_threshold) as usize;
+        self.close_clearance += (r.true_clearance() < m.proximity_threshold) as usize;
         self.stuck_clearance +=
             V1.stuck(r.progress, V1.distance.of(r.min_range, r.clearance)) as usize;
         self.episode_return += r.reward;
@@ -377,8 +379,8 @@ pub fn run_episode(
             cmd_w: cmd.w,
             expert_v: expert.v,
             expert_w: expert.w,
-            min_range: r.min_range,
-            clearance: r.clearance,
+            min_range: r.true_min_range,
+            clearance: r.true_clearance(),
             reward: r.reward,
             stuck: r.stuck,
             collision: r.collision,

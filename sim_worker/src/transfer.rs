@@ -7,7 +7,9 @@
 //! [`crate::seeds::method_and_seed`]). Per episode, a metric is:
 //! - reached: 100 when the episode reached its goal, else 0 (its mean is
 //!   the % of goals reached);
-//! - proximity: the episode's proximity %;
+//! - proximity: the episode's proximity %, measured with the true distance
+//!   to the nearest obstacle (a perfect scanner's), not the perturbed
+//!   scanner's ([`crate::world::StepResult::true_min_range`]);
 //! - at-fault contacts: the contacts the robot was at fault for, x 100
 //!   (its mean is per 100 episodes); with people alone as well;
 //! - RMSE: the similarity to the reference planner's commands;

@@ -93,6 +93,11 @@ pub struct StepResult {
     pub outcome: Outcome,
     /// Distance from the LiDAR (robot centre) to the nearest return.
     pub min_range: f64,
+    /// The same as a perfect scanner would read it (the observation's
+    /// beams over 360°, no noise): `min_range` itself unless the LiDAR is
+    /// perturbed. The evaluation's yardstick measures this truth; the
+    /// reward and the policy see the scanner.
+    pub true_min_range: f64,
     /// min_range minus the footprint radius: the d_collision of the reward.
     pub clearance: f64,
     pub progress: f64,
@@ -112,6 +117,13 @@ pub struct StepResult {
     pub requested: Twist,
     /// What the safety layer did this step (all zero without one).
     pub shield: ShieldCounts,
+}
+
+impl StepResult {
+    /// The true clearance: [`StepResult::true_min_range`] minus the footprint.
+    pub fn true_clearance(&self) -> f64 {
+        self.true_min_range - (self.min_range - self.clearance)
+    }
 }
 
 /// Commands the safety layer saw in a step, and what it did with them.
@@ -1149,6 +1161,20 @@ impl World {
             .expect("the LiDAR casts the layout's beams");
         let min_range = scan.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
         let clearance = min_range - self.cfg.robot.radius;
+        let true_min_range = if self.cfg.lidar.perturbed() {
+            let mut clean = vec![0f32; self.cfg.lidar.beams];
+            let discs = self.discs();
+            cast_scan(
+                &self.cfg.lidar,
+                &self.map.scene,
+                &discs,
+                &self.robot.pose,
+                &mut clean,
+            );
+            clean.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64
+        } else {
+            min_range
+        };
 
         // Global planner: follow, and replan when off the path or blocked.
         let deviation = self.track_path();
@@ -1228,6 +1254,7 @@ impl World {
             truncated: self.outcome == Outcome::Timeout,
             outcome: self.outcome,
             min_range,
+            true_min_range,
             clearance,
             progress,
             stuck,

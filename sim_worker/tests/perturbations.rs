@@ -388,3 +388,24 @@ fn bad_randomisation_ranges_are_refused() {
         .to_string();
     assert!(e.contains("lidar_noise"), "{e}");
 }
+
+#[test]
+fn the_yardstick_measures_the_true_distance_not_the_noisy_scan() {
+    // Spurious returns at every beam: the scanner reads the robot as
+    // touching something, the evaluation's distance is the walls'.
+    let mut cfg = WorldConfig::default();
+    cfg.lidar.spurious_prob = 1.0;
+    cfg.lidar.spurious_max_range = 0.3;
+    let mut noisy = room_world(cfg, 5);
+    let mut clean = room_world(WorldConfig::default(), 5);
+    let (a, b) = (
+        noisy.step(Twist::ZERO).unwrap(),
+        clean.step(Twist::ZERO).unwrap(),
+    );
+    assert!(a.min_range < 0.3, "{}", a.min_range);
+    assert_eq!(a.true_min_range, b.min_range);
+    assert_eq!(b.true_min_range, b.min_range, "unperturbed: the same");
+    assert!((a.true_clearance() - b.clearance).abs() < 1e-12);
+    let m = WorldConfig::default().metrics;
+    assert_eq!(m.proximity_distance(&a), m.proximity_distance(&b));
+}

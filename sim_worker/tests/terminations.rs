@@ -185,6 +185,7 @@ fn hand_step(min_range: f64, progress: f64, stuck: bool, reward: f64) -> StepRes
         truncated: false,
         outcome: Outcome::Running,
         min_range,
+        true_min_range: min_range,
         clearance: min_range - 0.22,
         progress,
         stuck,
