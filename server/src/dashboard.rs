@@ -362,16 +362,16 @@ impl RunSource for DashboardSource {
         let mut evaluations = Vec::with_capacity(record.conditions.len());
         for c in &record.conditions {
             let run = crate::runs::suite_condition_run(suite, &c.name);
-            let manifest = self
-                .store
-                .run(&run)
-                .await
-                .map_err(SourceError::from)?
-                .map(|r| r.manifest)
-                .unwrap_or_default();
-            let methods = serde_json::from_str::<artifacts::EvalManifest>(&manifest)
-                .map(|m| m.methods)
-                .unwrap_or_default();
+            let Some(indexed) = self.store.run(&run).await.map_err(SourceError::from)? else {
+                return Err(SourceError::new(format!(
+                    "suite {suite}: its condition {} was not indexed (run {run})",
+                    c.name
+                ))
+                .into());
+            };
+            let methods = serde_json::from_str::<artifacts::EvalManifest>(&indexed.manifest)
+                .map_err(SourceError::new)?
+                .methods;
             let mut episodes = Vec::new();
             for m in self
                 .store

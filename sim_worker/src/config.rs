@@ -314,38 +314,42 @@ impl RandomizeConfig {
 
     /// `nominal` with every randomised value set by `pick`, which is given
     /// each range in the order of the fields above.
-    fn apply(&self, nominal: &WorldConfig, mut pick: impl FnMut([f64; 2]) -> f64) -> WorldConfig {
+    fn apply(
+        &self,
+        nominal: &WorldConfig,
+        mut pick: impl FnMut(&'static str, [f64; 2]) -> f64,
+    ) -> WorldConfig {
         let mut c = nominal.clone();
         if let Some(r) = self.lidar_noise_std {
-            c.lidar.noise_std = pick(r);
+            c.lidar.noise_std = pick("lidar_noise_std", r);
         }
         if let Some(r) = self.lidar_dropout_prob {
-            c.lidar.dropout_prob = pick(r);
+            c.lidar.dropout_prob = pick("lidar_dropout_prob", r);
         }
         if let Some(r) = self.lidar_spurious_prob {
-            c.lidar.spurious_prob = pick(r);
+            c.lidar.spurious_prob = pick("lidar_spurious_prob", r);
         }
         if let Some([lo, hi]) = self.command_delay_periods {
             // Uniform over the whole periods lo..=hi.
-            let x = pick([lo as f64, hi as f64 + 1.0]);
+            let x = pick("command_delay_periods", [lo as f64, hi as f64 + 1.0]);
             c.base.command_delay_periods = (x.floor() as usize).min(hi);
         }
         if let Some(r) = self.acceleration_scale {
-            let k = pick(r);
+            let k = pick("acceleration_scale", r);
             c.robot.acc_v *= k;
             c.robot.acc_w *= k;
         }
         if let Some(r) = self.odometry_v_scale_error {
-            c.base.odometry.v_scale_error = pick(r);
+            c.base.odometry.v_scale_error = pick("odometry_v_scale_error", r);
         }
         if let Some(r) = self.odometry_w_scale_error {
-            c.base.odometry.w_scale_error = pick(r);
+            c.base.odometry.w_scale_error = pick("odometry_w_scale_error", r);
         }
         if let Some(r) = self.odometry_heading_walk {
-            c.base.odometry.heading_walk = pick(r);
+            c.base.odometry.heading_walk = pick("odometry_heading_walk", r);
         }
         if let Some(r) = self.pedestrian_speed_scale {
-            let k = pick(r);
+            let k = pick("pedestrian_speed_scale", r);
             for v in c.crowd.walker_speed.iter_mut() {
                 *v *= k;
             }
@@ -358,7 +362,7 @@ impl RandomizeConfig {
 
     /// This episode's world: `nominal` with each range drawn from `rng`.
     pub fn draw(&self, nominal: &WorldConfig, rng: &mut impl rand::Rng) -> WorldConfig {
-        self.apply(nominal, |[lo, hi]| {
+        self.apply(nominal, |_, [lo, hi]| {
             if hi > lo {
                 rng.random_range(lo..hi)
             } else {
@@ -370,11 +374,21 @@ impl RandomizeConfig {
     /// Every range ordered, and the world valid at both ends of all.
     fn validate(&self, nominal: &WorldConfig) -> Result<(), crate::world::SimError> {
         let mut bad = None;
-        self.apply(nominal, |[lo, hi]| {
+        if let Some([lo, hi]) = self.command_delay_periods
+            && lo > hi
+        {
+            bad = Some(format!(
+                "randomize command_delay_periods [{lo}, {hi}] must have low <= high"
+            ));
+        }
+        self.apply(nominal, |key, [lo, hi]| {
+            let scale = key.ends_with("_scale");
             if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-                bad = Some(format!(
-                    "randomize range [{lo}, {hi}] must be finite with low <= high"
+                bad.get_or_insert(format!(
+                    "randomize {key} [{lo}, {hi}] must be finite with low <= high"
                 ));
+            } else if scale && lo <= 0.0 {
+                bad.get_or_insert(format!("randomize {key} [{lo}, {hi}] must be above 0"));
             }
             lo
         });
@@ -383,7 +397,7 @@ impl RandomizeConfig {
         }
         // The world at every range's low end, then at every high end.
         let at_ends = |end: usize| {
-            let mut c = self.apply(nominal, |r| r[end]);
+            let mut c = self.apply(nominal, |_, r| r[end]);
             c.randomize = RandomizeConfig::default();
             c.validate().map_err(|e| {
                 crate::world::SimError::Config(format!(
@@ -442,9 +456,8 @@ impl MetricsConfig {
         )
     }
 
-    /// The distance proximity risk measures in a step.
-    /// The distance proximity is measured with: the true one (a perturbed
-    /// scanner's noise is not the robot's nearness).
+    /// The distance proximity risk measures in a step: the true one (a
+    /// perturbed scanner's noise is not the robot's nearness).
     pub fn proximity_distance(&self, r: &crate::world::StepResult) -> f64 {
         self.distance.of(r.true_min_range, r.true_clearance())
     }
@@ -613,6 +626,24 @@ impl WorldConfig {
             && self.robot.max_w > 0.0)
         {
             return bad("robot needs radius > 0, max_v > min_v, max_w > 0".into());
+        }
+        if !self.robot.body().is_valid() {
+            return bad(format!(
+                "robot acc_v {} and acc_w {} must be finite and above 0",
+                self.robot.acc_v, self.robot.acc_w
+            ));
+        }
+        let c = &self.crowd;
+        for (key, [lo, hi]) in [
+            ("walker_speed", c.walker_speed),
+            ("wheelchair_speed", c.wheelchair_speed),
+            ("dwell", c.dwell),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi) {
+                return bad(format!(
+                    "crowd {key} [{lo}, {hi}] must have 0 <= low <= high"
+                ));
+            }
         }
         if !(e.severe_collision_speed.is_finite() && e.severe_collision_speed >= 0.0) {
             return bad(format!(

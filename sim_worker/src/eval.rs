@@ -241,10 +241,12 @@ impl EpisodeTally {
         const V1: RewardConfig = RewardConfig::tether_v1();
         self.steps += 1;
         self.close += (m.proximity_distance(r) < m.proximity_threshold) as usize;
-        self.stuck += r.stuck as usize;
+        self.stuck += r.true_stuck as usize;
         self.close_clearance += (r.true_clearance() < m.proximity_threshold) as usize;
-        self.stuck_clearance +=
-            V1.stuck(r.progress, V1.distance.of(r.min_range, r.clearance)) as usize;
+        self.stuck_clearance += V1.stuck(
+            r.progress,
+            V1.distance.of(r.true_min_range, r.true_clearance()),
+        ) as usize;
         self.episode_return += r.reward;
     }
 
@@ -382,7 +384,7 @@ pub fn run_episode(
             min_range: r.true_min_range,
             clearance: r.true_clearance(),
             reward: r.reward,
-            stuck: r.stuck,
+            stuck: r.true_stuck,
             collision: r.collision,
             requested_v: changed.then_some(r.requested.v),
             requested_w: changed.then_some(r.requested.w),

@@ -146,8 +146,8 @@ pub fn cast_fan(
         return;
     }
     // Discs: only the beams inside each disc's angular span are tested. The
-    // span is measured from the first beam, once as it is and once a turn
-    // earlier, so a disc across the fan's start is found either way.
+    // span is measured from the first beam, as it is and a turn either way,
+    // so a disc across the fan's start (from either side) is found.
     for d in discs {
         let rel = d.center - origin;
         let dist = rel.length();
@@ -160,7 +160,7 @@ pub fn cast_fan(
         } else {
             std::f64::consts::PI
         };
-        for centre in [bearing, bearing - TAU] {
+        for centre in [bearing - TAU, bearing, bearing + TAU] {
             let (a, b) = ((centre - half) / step, (centre + half) / step);
             let (lo, hi) = (a.min(b).floor() as i64, a.max(b).ceil() as i64);
             for j in lo.max(0)..=hi.min(n - 1) {
@@ -248,29 +248,45 @@ mod tests {
         ];
         let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
         let pose = Pose2::new(0.1, -0.2, 2.5);
-        // People ahead, beside, behind (outside a 270° fan) and across the
-        // fan's start, one of them close enough to cover many beams.
-        let people: Vec<Disc> = [(1.2, -0.1), (-0.3, 1.1), (-1.0, -1.2), (0.4, 0.3)]
-            .iter()
-            .map(|&(x, y)| Disc {
-                center: v2(x, y),
-                radius: 0.25,
-            })
-            .collect();
-        for (fov, beams) in [(270f64, 1440), (360.0, 721), (90.0, 3)] {
-            let fan = protocol::scan::ScanGeometry::fan(fov.to_radians(), beams, 0.0, 3.5);
-            let mut out = vec![0f32; beams];
-            cast_fan(&fan, 3.5, &scene, &people, &pose, &mut out);
-            for (j, r) in out.iter().enumerate() {
-                let a = pose.theta + fan.angle(j);
-                let dir = v2(a.cos(), a.sin());
-                let mut want = scene.cast_ray(pose.pos(), dir, 3.5);
-                for p in &people {
-                    if let Some(tp) = ray_disc(pose.pos(), dir, p.center, p.radius) {
-                        want = want.min(tp);
+        // People ahead, beside, behind (outside a 270° fan), across the
+        // fan's start from either side (the start is straight behind, world
+        // angle 2.5 - pi), and, alone, one the LiDAR is inside of.
+        let disc = |x: f64, y: f64| Disc {
+            center: v2(x, y),
+            radius: 0.25,
+        };
+        let behind = 2.5 - std::f64::consts::PI;
+        let across = |offset: f64| {
+            let a = behind + offset;
+            disc(0.1 + 0.8 * a.cos(), -0.2 + 0.8 * a.sin())
+        };
+        let crowds = [
+            vec![
+                disc(1.2, -0.1),
+                disc(-0.3, 1.1),
+                disc(-1.0, -1.2),
+                disc(0.4, 0.3),
+                across(0.1),
+                across(-0.1),
+            ],
+            vec![disc(0.2, -0.1)],
+        ];
+        for people in &crowds {
+            for (fov, beams) in [(270f64, 1440), (360.0, 721), (359.0, 720), (90.0, 3)] {
+                let fan = protocol::scan::ScanGeometry::fan(fov.to_radians(), beams, 0.0, 3.5);
+                let mut out = vec![0f32; beams];
+                cast_fan(&fan, 3.5, &scene, people, &pose, &mut out);
+                for (j, r) in out.iter().enumerate() {
+                    let a = pose.theta + fan.angle(j);
+                    let dir = v2(a.cos(), a.sin());
+                    let mut want = scene.cast_ray(pose.pos(), dir, 3.5);
+                    for p in people {
+                        if let Some(tp) = ray_disc(pose.pos(), dir, p.center, p.radius) {
+                            want = want.min(tp);
+                        }
                     }
+                    assert_eq!(*r, want as f32, "fov {fov}, beam {j}");
                 }
-                assert_eq!(*r, want as f32, "fov {fov}, beam {j}");
             }
         }
     }

@@ -4,7 +4,10 @@
 //! degrades less than each other.
 //!
 //! A method is pooled over its training seeds (`NAME_seedK`,
-//! [`crate::seeds::method_and_seed`]). Per episode, a metric is:
+//! [`crate::seeds::method_and_seed`]): the unit of every mean, CI and test
+//! is the episode, each episode's value the mean over the method's seeds
+//! (its seeds share the episode's scenario, so they are not independent
+//! samples). Per episode, a metric is:
 //! - reached: 100 when the episode reached its goal, else 0 (its mean is
 //!   the % of goals reached);
 //! - proximity: the episode's proximity %, measured with the true distance
@@ -19,8 +22,9 @@
 //! - **A condition's change** (condition - reference, per method): the
 //!   paired t-test over the episodes both evaluations ran, when they ran the
 //!   same episodes (the same map, the same seeds: a perturbation of the
-//!   world); otherwise (another map) Welch's t-test. Steps always Welch's
-//!   (the episodes that reached the goal differ).
+//!   world); otherwise (another map) Welch's t-test. Steps always Welch's,
+//!   over every seed's episodes that reached the goal (which differ by
+//!   seed).
 //! - **Degrades less** (focus against another method X, per condition and
 //!   metric): per episode, the gap focus - X (each method's value averaged
 //!   over its seeds), in the condition and in the reference. The change of
@@ -244,14 +248,6 @@ fn group(ev: &Evaluated) -> BTreeMap<String, Runs<'_>> {
 }
 
 impl Runs<'_> {
-    fn pooled(&self, m: Metric) -> Vec<f64> {
-        self.runs
-            .values()
-            .flatten()
-            .filter_map(|e| m.of(e))
-            .collect()
-    }
-
     /// Episode keys (index, seed, name) in order; every seed's must agree.
     fn keys(
         &self,
@@ -327,19 +323,26 @@ pub fn transfer_table(
             let mut means = BTreeMap::new();
             let mut changes = BTreeMap::new();
             for m in Metric::ALL {
-                if let Some(mean) = Mean::of(&runs.pooled(m)) {
+                let values: Vec<f64> = runs.per_episode(m).into_iter().flatten().collect();
+                if let Some(mean) = Mean::of(&values) {
                     means.insert(m, mean);
                 }
                 if is_reference {
                     continue;
                 }
                 if let Some(r) = reference.get(method) {
-                    let (a, b) = if paired {
-                        // Seed by seed, episode by episode (the runs are
-                        // keyed by name, the same in both).
-                        aligned(r, runs, m)
+                    // Episode by episode, each averaged over the seeds.
+                    let (ra, rb) = (r.per_episode(m), runs.per_episode(m));
+                    let (a, b): (Vec<f64>, Vec<f64>) = if paired {
+                        ra.iter()
+                            .zip(&rb)
+                            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+                            .unzip()
                     } else {
-                        (r.pooled(m), runs.pooled(m))
+                        (
+                            ra.into_iter().flatten().collect(),
+                            rb.into_iter().flatten().collect(),
+                        )
                     };
                     if let Some(c) = Change::of(&a, &b, paired) {
                         changes.insert(m, c);
@@ -397,6 +400,16 @@ pub fn transfer_table(
                 let Some(or) = reference.get(other) else {
                     continue;
                 };
+                // The gaps pair the two methods episode by episode.
+                for (a, b, info) in [(fc, oc, info), (fr, or, ref_info)] {
+                    if a.keys(&info.name, f)? != b.keys(&info.name, other)? {
+                        return Err(TransferError::Unaligned {
+                            condition: info.name.clone(),
+                            method: f.into(),
+                            detail: format!("{other} ran other episodes"),
+                        });
+                    }
+                }
                 let paired = paired_of[f] && paired_of[other];
                 let mut gap_change = BTreeMap::new();
                 for m in Metric::ALL {
@@ -443,21 +456,6 @@ pub fn transfer_table(
         focus: focus.map(str::to_string),
         conditions,
     })
-}
-
-/// The metric of the same runs (by name), episode by episode, in both.
-fn aligned(a: &Runs<'_>, b: &Runs<'_>, m: Metric) -> (Vec<f64>, Vec<f64>) {
-    let mut out = (Vec::new(), Vec::new());
-    for (name, ea) in &a.runs {
-        let Some(eb) = b.runs.get(name) else { continue };
-        for (x, y) in ea.iter().zip(eb) {
-            if let (Some(x), Some(y)) = (m.of(x), m.of(y)) {
-                out.0.push(x);
-                out.1.push(y);
-            }
-        }
-    }
-    out
 }
 
 fn fmt_p(p: Option<f64>) -> String {

@@ -101,7 +101,10 @@ pub struct StepResult {
     /// min_range minus the footprint radius: the d_collision of the reward.
     pub clearance: f64,
     pub progress: f64,
+    /// R_s's condition, as the reward sees it (the scanner's distance).
     pub stuck: bool,
+    /// The same with the true distance (the evaluation's stuck %).
+    pub true_stuck: bool,
     /// A new contact began during this step.
     pub collision: bool,
     /// The fastest the robot was closing in on anything it touched (m/s).
@@ -122,7 +125,11 @@ pub struct StepResult {
 impl StepResult {
     /// The true clearance: [`StepResult::true_min_range`] minus the footprint.
     pub fn true_clearance(&self) -> f64 {
-        self.true_min_range - (self.min_range - self.clearance)
+        if self.true_min_range == self.min_range {
+            self.clearance
+        } else {
+            self.true_min_range - (self.min_range - self.clearance)
+        }
     }
 }
 
@@ -426,7 +433,7 @@ impl World {
         whole: bool,
         expert: Option<Twist>,
     ) -> (Twist, ShieldCounts) {
-        let believed = self.believed_pose();
+        let (believed, velocity) = (self.believed_pose(), self.believed_velocity());
         let Some(sh) = self.shield.as_mut() else {
             return (cmd, ShieldCounts::default());
         };
@@ -436,7 +443,7 @@ impl World {
         let (dx, dy) = (s.x - p.x, s.y - p.y);
         let situation = certificate::Situation {
             ranges: &self.sensed,
-            velocity: [self.robot.vel.v, self.robot.vel.w],
+            velocity: [velocity.v, velocity.w],
             scan_pose: [
                 cs * dx - sn * dy,
                 sn * dx + cs * dy,
@@ -773,11 +780,11 @@ impl World {
     /// The observation, assembled by protocol's one function (the robot
     /// agent's too).
     pub fn observation(&self) -> Observation {
-        let p = self.believed_pose();
+        let (p, vel) = (self.believed_pose(), self.believed_velocity());
         let features = waypoint_features([p.x, p.y, p.theta], [self.waypoint.x, self.waypoint.y]);
         Observation(
             self.scans
-                .observation([self.robot.vel.v, self.robot.vel.w], features)
+                .observation([vel.v, vel.w], features)
                 .expect("a scan since the world was made"),
         )
     }
@@ -790,7 +797,7 @@ impl World {
     /// and its waypoint (in the odometry's frame), as a real robot's drivers
     /// would; the robot agent assembles the policy's observation from them.
     pub fn sensor_messages(&self, seq: u64, stamp_us: u64) -> [protocol::Message; 3] {
-        let pose = self.believed_pose();
+        let (pose, velocity) = (self.believed_pose(), self.believed_velocity());
         [
             protocol::Message::Scan(protocol::Scan {
                 seq,
@@ -802,7 +809,7 @@ impl World {
                 seq,
                 stamp_us,
                 pose: [pose.x, pose.y, pose.theta],
-                velocity: [self.robot.vel.v, self.robot.vel.w],
+                velocity: [velocity.v, velocity.w],
             }),
             protocol::Message::Waypoint(protocol::Waypoint {
                 seq,
@@ -816,7 +823,7 @@ impl World {
     pub fn planner_input(&self) -> PlannerInput<'_> {
         PlannerInput {
             pose: self.believed_pose(),
-            vel: self.robot.vel,
+            vel: self.believed_velocity(),
             costmap: &self.costmap,
             static_map: &self.map.fine,
             scene: &self.map.scene,
@@ -1209,6 +1216,12 @@ impl World {
         let rc = &self.cfg.reward;
         let d_collision = rc.distance.of(min_range, clearance);
         let stuck = rc.stuck(progress, d_collision);
+        let true_stuck = if true_min_range == min_range {
+            stuck
+        } else {
+            let true_clearance = true_min_range - self.cfg.robot.radius;
+            rc.stuck(progress, rc.distance.of(true_min_range, true_clearance))
+        };
         let mut reward = rc.step_penalty
             + progress
             + (d_collision - rc.collision_offset).min(0.0)
@@ -1258,6 +1271,7 @@ impl World {
             clearance,
             progress,
             stuck,
+            true_stuck,
             collision,
             approach_speed: approach,
             contacts,
@@ -1431,6 +1445,19 @@ impl World {
         self.odometry.unwrap_or(self.robot.pose)
     }
 
+    /// The velocity the robot's software reads: the odometry's (the true
+    /// one scaled by its errors) when that drifts, the true one otherwise.
+    pub fn believed_velocity(&self) -> Twist {
+        if self.odometry.is_none() {
+            return self.robot.vel;
+        }
+        let o = &self.cfg.base.odometry;
+        Twist::new(
+            self.robot.vel.v * (1.0 + o.v_scale_error),
+            self.robot.vel.w * (1.0 + o.w_scale_error),
+        )
+    }
+
     /// The command the base executes in a tick where `cmd` was given: the
     /// one given `command_delay_periods` control periods (of `ticks` ticks)
     /// before, at rest before the first.
@@ -1454,10 +1481,9 @@ impl World {
         let Some(mut pose) = self.odometry else {
             return;
         };
-        let o = &self.cfg.base.odometry;
-        let v = self.robot.vel.v * (1.0 + o.v_scale_error);
-        let w = self.robot.vel.w * (1.0 + o.w_scale_error);
+        let Twist { v, w } = self.believed_velocity();
         pose.advance(v, w, dt);
+        let o = &self.cfg.base.odometry;
         let d = (v * dt).abs();
         if o.heading_walk > 0.0 && d > 0.0 {
             use rand_distr::Distribution;

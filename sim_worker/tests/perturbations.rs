@@ -378,7 +378,30 @@ fn bad_randomisation_ranges_are_refused() {
     let mut cfg = WorldConfig::default();
     cfg.randomize.lidar_noise_std = Some([0.05, 0.01]);
     let e = cfg.validate().unwrap_err().to_string();
-    assert!(e.contains("randomize range [0.05, 0.01]"), "{e}");
+    assert!(e.contains("randomize lidar_noise_std [0.05, 0.01]"), "{e}");
+    let mut cfg = WorldConfig::default();
+    cfg.randomize.acceleration_scale = Some([-0.5, 1.0]);
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("acceleration_scale") && e.contains("above 0"),
+        "{e}"
+    );
+    let mut cfg = WorldConfig::default();
+    cfg.randomize.command_delay_periods = Some([2, 1]);
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("command_delay_periods [2, 1]"), "{e}");
+    // Values the world would panic on mid-episode are refused up front.
+    let mut cfg = WorldConfig::default();
+    cfg.robot.acc_v = -1.0;
+    assert!(cfg.validate().unwrap_err().to_string().contains("acc_v"));
+    let mut cfg = WorldConfig::default();
+    cfg.crowd.walker_speed = [1.0, 0.5];
+    assert!(
+        cfg.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("walker_speed")
+    );
     let mut cfg = WorldConfig::default();
     cfg.randomize.lidar_dropout_prob = Some([0.0, 1.5]);
     let e = cfg.validate().unwrap_err().to_string();

@@ -244,5 +244,66 @@ fn a_suite_run_writes_an_evaluation_per_condition_and_the_transfer_table() {
         stderr.contains("\"fog\"") && stderr.contains("as_trained, late"),
         "{stderr}"
     );
+    // A focus that is not a method is refused before anything runs.
+    let refused = Command::new(env!("CARGO_BIN_EXE_sim_worker"))
+        .args(["eval", "--planner", "dwa", "--episodes", "1", "--suite"])
+        .arg(dir.join("suite.toml"))
+        .args(["--focus", "ppo", "--out"])
+        .arg(dir.join("refused"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("\"ppo\"") && stderr.contains("dwa"),
+        "{stderr}"
+    );
+    assert!(
+        !dir.join("refused").join("as_trained").exists(),
+        "nothing ran"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_run_of_some_conditions_adds_to_the_suites_record() {
+    let dir = tmp("subset");
+    let overlay = |f: &str| repo().join("conditions").join(f).display().to_string();
+    std::fs::write(
+        dir.join("suite.toml"),
+        format!(
+            "reference = \"as_trained\"\n\
+             [[condition]]\nname = \"as_trained\"\ndescription = \"nothing changed\"\n\
+             [[condition]]\nname = \"late\"\ndescription = \"late\"\nworld = [\"{}\"]\n\
+             [[condition]]\nname = \"slow\"\ndescription = \"slow\"\nworld = [\"{}\"]\n",
+            overlay("latency.toml"),
+            overlay("low_acceleration.toml")
+        ),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let run = |only: &str| {
+        let r = Command::new(env!("CARGO_BIN_EXE_sim_worker"))
+            .args(["eval", "--planner", "dwa", "--episodes", "1", "--seed", "4"])
+            .args(["--pedestrians", "1", "--suite"])
+            .arg(dir.join("suite.toml"))
+            .args(["--condition", only, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        SuiteRecord::read(&out)
+            .unwrap()
+            .conditions
+            .into_iter()
+            .map(|c| c.name)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run("slow"), ["as_trained", "slow"]);
+    assert_eq!(
+        run("late"),
+        ["as_trained", "late", "slow"],
+        "in the suite's order"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -189,6 +189,7 @@ fn hand_step(min_range: f64, progress: f64, stuck: bool, reward: f64) -> StepRes
         clearance: min_range - 0.22,
         progress,
         stuck,
+        true_stuck: stuck,
         collision: false,
         approach_speed: 0.0,
         contacts: Vec::new(),

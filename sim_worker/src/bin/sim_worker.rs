@@ -721,7 +721,28 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--suite writes evaluation directories (JSON lines): drop --format csv");
             }
             let mut suite = Suite::load(&suite_path, &world.table()?, world.load_map()?)?;
+            let every: Vec<String> = suite
+                .conditions
+                .iter()
+                .map(|c| c.info.name.clone())
+                .collect();
             suite.select(&condition)?;
+            if let Some(f) = &focus {
+                // Checked before anything runs: a typo would cost the suite.
+                let mut names: Vec<String> = run.planner.iter().map(|k| k.name().into()).collect();
+                names.extend(run.policies.iter().map(|(n, _)| n.clone()));
+                names.extend(run.remotes.iter().cloned());
+                let methods: Vec<String> = names
+                    .iter()
+                    .map(|n| sim_worker::seeds::method_and_seed(n, None).0)
+                    .collect();
+                if !methods.contains(f) {
+                    bail!(
+                        "--focus {f:?} is not a method of this evaluation; it has: {}",
+                        methods.join(", ")
+                    );
+                }
+            }
             for c in &suite.conditions {
                 println!(
                     "\n== condition {}: {} (map {})",
@@ -732,7 +753,23 @@ fn run(cli: Cli) -> Result<()> {
                 evaluation.write_dir(&dir)?;
                 tracing::info!("wrote {}", dir.display());
             }
-            suite.record().write(&out)?;
+            // The record lists every condition evaluated under --out so far
+            // (a --condition run adds to earlier ones), in the suite's order.
+            let mut record = suite.record();
+            if let Ok(earlier) = sim_worker::suite::SuiteRecord::read(&out) {
+                record.conditions = every
+                    .iter()
+                    .filter_map(|n| {
+                        record
+                            .conditions
+                            .iter()
+                            .chain(&earlier.conditions)
+                            .find(|c| &c.name == n)
+                            .cloned()
+                    })
+                    .collect();
+            }
+            record.write(&out)?;
             print_transfer(&out, focus.as_deref(), None)
         }
         Cmd::Transfer { dir, focus, json } => print_transfer(&dir, focus.as_deref(), json),
