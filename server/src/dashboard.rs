@@ -601,3 +601,50 @@ pub fn write_figures(
     let _ = std::fs::remove_dir_all(&scratch);
     result
 }
+
+/// Writes the transfer page's degradation figures of the suite `suite`
+/// under `runs` (`degradation_METRIC.svg` into `out`), the SVGs the
+/// dashboard serves, with `focus` as the page's.
+pub fn write_transfer_figures(
+    runs: &std::path::Path,
+    suite: &str,
+    focus: Option<&str>,
+    out: &std::path::Path,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    let scratch =
+        std::env::temp_dir().join(format!("tether-transfer-figures-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch)?;
+    let url = format!("sqlite://{}", scratch.join("runs.db").display());
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let result = rt.block_on(async {
+        let store = RunStore::connect(&url).await?;
+        let report = crate::runs::index_root(&store, runs, None).await?;
+        anyhow::ensure!(
+            report.problems.is_empty(),
+            "reading {}: {}",
+            runs.display(),
+            report.problems.join("; ")
+        );
+        let source = DashboardSource::new(store, None);
+        let view = source
+            .transfer(suite, focus)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .ok_or_else(|| anyhow::anyhow!("no suite {suite:?} under {}", runs.display()))?;
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        let mut written = Vec::new();
+        for (k, (key, _)) in view.metrics.iter().enumerate() {
+            let svg =
+                web::figures::degradation(&view, k).map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
+            let p = out.join(format!("degradation_{key}.svg"));
+            artifacts::write_atomic(&p, svg.as_bytes())?;
+            written.push(p);
+        }
+        Ok(written)
+    });
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
+}

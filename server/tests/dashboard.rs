@@ -1005,3 +1005,41 @@ async fn check_transfer(d: &Dash) {
     let r = d.get_as("/ops/transfer/suiteA", "").await;
     assert_ne!(r.status, StatusCode::OK);
 }
+
+/// `server transfer-figures` writes the SVGs the transfer page serves.
+#[sqlx::test(migrations = false)]
+async fn written_transfer_figures_are_the_dashboards(pool: SqlitePool) {
+    let d = sqlite_dash(pool).await;
+    let root = temp_dir("runs-transfer-figures");
+    write_fixture_suite(&root.0, "suiteB");
+    index_root(&d.runs, &root.0, None).await.unwrap();
+    let out = temp_dir("transfer-figures-out");
+    let (r0, o0) = (root.0.clone(), out.0.clone());
+    let written = tokio::task::spawn_blocking(move || {
+        server::dashboard::write_transfer_figures(&r0, "suiteB", None, &o0)
+    })
+    .await
+    .unwrap()
+    .unwrap();
+    let keys = [
+        "reached",
+        "proximity",
+        "at_fault",
+        "at_fault_people",
+        "rmse",
+    ];
+    assert_eq!(written.len(), keys.len());
+    for key in keys {
+        let served = d.get(&format!("/ops/transfer/suiteB/{key}.svg")).await;
+        assert_eq!(served.status, StatusCode::OK);
+        let file = std::fs::read_to_string(out.0.join(format!("degradation_{key}.svg"))).unwrap();
+        assert_eq!(file, served.body, "{key}");
+    }
+    let e = tokio::task::spawn_blocking(move || {
+        server::dashboard::write_transfer_figures(&root.0, "nope", None, &out.0)
+    })
+    .await
+    .unwrap()
+    .unwrap_err();
+    assert!(e.to_string().contains("nope"), "{e}");
+}

@@ -227,6 +227,22 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// A transfer suite's degradation figures (`eval --suite ... --out
+    /// RUNS/SUITE`), one SVG per metric, as the dashboard draws them.
+    TransferFigures {
+        /// The directory holding the suite's directory.
+        #[arg(long, default_value = "runs")]
+        runs: PathBuf,
+        /// The suite (its directory's name under --runs).
+        #[arg(long)]
+        suite: String,
+        /// The method the page tests against the others (the figures are the
+        /// same either way).
+        #[arg(long)]
+        focus: Option<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The web portal: the user study (videos, consent, the six-item Likert
     /// questionnaire, MOS with 95% CIs, CSV export) behind an admin login.
     Portal {
@@ -582,6 +598,19 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => {
             for p in server::dashboard::write_figures(&runs, &rows, &baseline, &out)? {
+                println!("wrote {}", p.display());
+            }
+            Ok(())
+        }
+        Cmd::TransferFigures {
+            runs,
+            suite,
+            focus,
+            out,
+        } => {
+            for p in
+                server::dashboard::write_transfer_figures(&runs, &suite, focus.as_deref(), &out)?
+            {
                 println!("wrote {}", p.display());
             }
             Ok(())
