@@ -60,3 +60,45 @@ fn the_agent_assembles_the_simulators_observation_bit_for_bit() {
     }
     assert!(compared > 150, "only {compared} steps compared");
 }
+
+/// Another scanner where its two sides meet: the simulated robot's driver
+/// publishes its 270° fan as a LaserScan, and the agent's resampling of that
+/// message is the scan the simulator's own safety layer and costmap used,
+/// NaN (nothing seen) behind, step after step.
+#[test]
+fn the_agent_resamples_another_scanner_as_the_simulator_does() {
+    let map = Arc::new(Map::hospital());
+    let mut cfg = WorldConfig::default();
+    cfg.lidar.scanner = Some(planners::kinematics::ScannerConfig {
+        fov_deg: 270.0,
+        beams: 1440,
+    });
+    cfg.lidar.noise_std = 0.02;
+    let mut world = World::new(map.clone(), cfg.clone()).unwrap();
+    let spec = EpisodeSpec::scenario(&map, "corridor_person", 3).unwrap();
+    world.reset(&spec).unwrap();
+    let range_max = cfg.lidar.max_range as f32;
+    let mut planner = PlannerKind::Dwa.build_with(&cfg.planners);
+    for step in 0..20 {
+        let laser = sim_worker::remote::ros_laser_scan(&world, range_max, Default::default());
+        assert_eq!(laser.ranges.len(), 1440, "the device's own beams");
+        assert!((laser.angle_min.to_degrees() + 135.0).abs() < 1e-3);
+        let agent = robot_agent::ros2::scan::resample(&laser, 720, range_max).unwrap();
+        let sim = world.sensed_scan();
+        assert!(
+            agent
+                .iter()
+                .zip(sim)
+                .all(|(a, b)| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())),
+            "step {step}"
+        );
+        assert!(
+            agent[0].is_nan() && !agent[360].is_nan(),
+            "blind behind, seeing ahead"
+        );
+        let cmd = world.expert(planner.as_mut()).cmd;
+        if world.step(cmd).unwrap().outcome != Outcome::Running {
+            break;
+        }
+    }
+}

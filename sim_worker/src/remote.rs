@@ -1035,29 +1035,15 @@ impl Link {
 }
 
 /// The world's sensors as a Nav2 robot publishes them: its LiDAR as a
-/// LaserScan (its beams over 360° from -pi, as protocol's observation lays
-/// them out) and odometry in the `odom` frame (the simulator's pose is
-/// exact: map and odom coincide).
+/// LaserScan ([`ros_laser_scan`]) and odometry in the `odom` frame (the
+/// robot's believed pose: map and odom coincide).
 fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> [Vec<u8>; 2] {
-    use ros2_wire::msgs::{Header, LaserScan, Odometry, Quaternion, RosMessage, Twist as RosTwist};
+    use ros2_wire::msgs::{Header, Odometry, Quaternion, RosMessage, Twist as RosTwist};
     let header = |frame: &str| Header {
         stamp,
         frame_id: frame.into(),
     };
-    let ranges = world.scan();
-    let n = ranges.len();
-    let laser = LaserScan {
-        header: header("base_scan"),
-        angle_min: protocol::observation::beam_angle(0, n) as f32,
-        angle_max: protocol::observation::beam_angle(n - 1, n) as f32,
-        angle_increment: (std::f64::consts::TAU / n as f64) as f32,
-        time_increment: 0.0,
-        scan_time: 0.0,
-        range_min: 0.0,
-        range_max,
-        ranges: ranges.to_vec(),
-        intensities: vec![],
-    };
+    let laser = ros_laser_scan(world, range_max, stamp);
     let robot = world.planner_input();
     let mut o = Odometry {
         header: header("odom"),
@@ -1069,6 +1055,50 @@ fn ros_messages(world: &World, range_max: f32, stamp: ros2_wire::msgs::Time) -> 
     o.pose.pose.orientation = Quaternion::yaw(robot.pose.theta);
     o.twist.twist = RosTwist::planar(robot.vel.v, robot.vel.w);
     [laser.to_cdr(), o.to_cdr()]
+}
+
+/// The world's LiDAR as its driver publishes it: another scanner's own fan
+/// (`[lidar.scanner]`: its angles, its ranges before resampling, so the
+/// robot agent resamples it as on a real robot), else the observation's
+/// beams over 360° from -pi, as protocol's observation lays them out.
+pub fn ros_laser_scan(
+    world: &World,
+    range_max: f32,
+    stamp: ros2_wire::msgs::Time,
+) -> ros2_wire::msgs::LaserScan {
+    use ros2_wire::msgs::{Header, LaserScan};
+    let header = Header {
+        stamp,
+        frame_id: "base_scan".into(),
+    };
+    if let Some((fan, ranges)) = world.scanner_scan() {
+        return LaserScan {
+            header,
+            angle_min: fan.angle_min,
+            angle_max: fan.angle_max,
+            angle_increment: fan.angle_increment,
+            time_increment: 0.0,
+            scan_time: 0.0,
+            range_min: fan.range_min,
+            range_max: fan.range_max,
+            ranges: ranges.to_vec(),
+            intensities: vec![],
+        };
+    }
+    let ranges = world.scan();
+    let n = ranges.len();
+    LaserScan {
+        header,
+        angle_min: protocol::observation::beam_angle(0, n) as f32,
+        angle_max: protocol::observation::beam_angle(n - 1, n) as f32,
+        angle_increment: (std::f64::consts::TAU / n as f64) as f32,
+        time_increment: 0.0,
+        scan_time: 0.0,
+        range_min: 0.0,
+        range_max,
+        ranges: ranges.to_vec(),
+        intensities: vec![],
+    }
 }
 
 /// The global path from the robot's closest point on, in `odom`, as Nav2's

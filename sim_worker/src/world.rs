@@ -293,6 +293,9 @@ pub struct World {
     /// The pose the robot's odometry reports, when it drifts from the true
     /// one (`[base.odometry]`).
     odometry: Option<Pose2>,
+    /// The newest cast of another scanner's own fan (`[lidar.scanner]`),
+    /// before resampling: what its driver would publish.
+    fan_scan: Option<(protocol::scan::ScanGeometry, Vec<f32>)>,
     /// The configuration as given; `cfg` is this episode's draw from it
     /// when it randomises (`[randomize]`), the same otherwise.
     nominal: WorldConfig,
@@ -371,6 +374,7 @@ impl World {
             shield: None,
             pending: std::collections::VecDeque::new(),
             odometry: None,
+            fan_scan: None,
             nominal: cfg.clone(),
             map,
             cfg,
@@ -759,8 +763,10 @@ impl World {
             &mut raw,
         );
         crate::robot::perturb_scan(lidar, &mut raw, &mut self.rng);
-        protocol::scan::resample(&fan, &raw, lidar.beams, lidar.max_range as f32)
-            .expect("a validated scanner's fan describes its beams")
+        let scan = protocol::scan::resample(&fan, &raw, lidar.beams, lidar.max_range as f32)
+            .expect("a validated scanner's fan describes its beams");
+        self.fan_scan = Some((fan, raw));
+        scan
     }
 
     /// The newest scan as the LiDAR gave it, the local costmap's and the
@@ -768,6 +774,14 @@ impl World {
     /// scanner's field of view), where [`World::scan`] reads no return.
     pub fn sensed_scan(&self) -> &[f32] {
         &self.sensed
+    }
+
+    /// The newest scan of another scanner (`[lidar.scanner]`) as its
+    /// driver gives it, its fan's geometry and ranges, before resampling
+    /// (None: the scanner is the observation's own).
+    pub fn scanner_scan(&self) -> Option<(&protocol::scan::ScanGeometry, &[f32])> {
+        self.cfg.lidar.scanner?;
+        self.fan_scan.as_ref().map(|(g, r)| (g, r.as_slice()))
     }
 
     /// The latest scan of the observation's window (no return: `range_max`).
