@@ -742,3 +742,108 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     }
     Ok(())
 }
+
+/// A transfer suite as an operator reads it: `sim_worker eval --suite`
+/// writes two conditions (DWA and a shipped RL+OE actor), the portal indexes
+/// them, the suite is listed on /ops, its page shows both conditions' tables,
+/// the focus chosen in the form adds the "degrades less" table, and the
+/// degradation figures load.
+#[test]
+fn an_operator_reads_a_transfer_suite_in_chromium() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("transfer");
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let suite = dir.join("suite.toml");
+    std::fs::write(
+        &suite,
+        format!(
+            "reference = \"as_trained\"\n\
+             [[condition]]\nname = \"as_trained\"\ndescription = \"nothing changed\"\n\
+             [[condition]]\nname = \"late\"\ndescription = \"one period late\"\nworld = [\"{}\"]\n",
+            repo.join("conditions/latency.toml").display()
+        ),
+    )
+    .unwrap();
+    let actor = repo.join("docs/table1/models/td3oe_dwa_seed1.onnx");
+    let st = Command::new(bin("sim_worker"))
+        .args([
+            "eval",
+            "--planner",
+            "dwa",
+            "--episodes",
+            "2",
+            "--pedestrians",
+            "2",
+        ])
+        .arg("--policy")
+        .arg(format!("td3oe_dwa_seed1={}", actor.display()))
+        .arg("--suite")
+        .arg(&suite)
+        .arg("--out")
+        .arg(dir.join("runs").join("suiteA"))
+        .env("ORT_DYLIB_PATH", system_tests::ort_dylib())
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "the suite's evaluation");
+    let port = free_port();
+    let portal = Proc::spawn("portal", &mut portal_command(&dir, port, PASSWORD), &dir);
+    wait_for_portal(port);
+    in_browser(&dir, portal, async |c| transfer_page(c, port).await);
+}
+
+async fn transfer_page(c: &fantoccini::Client, port: u16) -> R<()> {
+    let base = format!("http://127.0.0.1:{port}");
+    log_in(c, &format!("{base}/ops")).await?;
+    // The indexer runs every 2 s: the suite appears on /ops.
+    let t0 = std::time::Instant::now();
+    loop {
+        c.goto(&format!("{base}/ops")).await?;
+        if let Ok(link) = c
+            .find(Locator::Css("#suites a[href='/ops/transfer/suiteA']"))
+            .await
+        {
+            link.click().await?;
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            return Err("the suite is not listed on /ops".into());
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    let late = c
+        .wait()
+        .for_element(Locator::Id("condition-late"))
+        .await?
+        .text()
+        .await?;
+    if !late.contains("paired with the reference's episodes") || !late.contains("td3oe_dwa") {
+        return Err(format!("the late condition: {late}").into());
+    }
+    let rows = c
+        .find_all(Locator::Css(
+            "#condition-late table.transfer tr[data-method]",
+        ))
+        .await?;
+    if rows.len() != 2 {
+        return Err(format!("{} method rows under late", rows.len()).into());
+    }
+    // Choosing the focus adds its comparison against the other method.
+    c.find(Locator::Id("focus"))
+        .await?
+        .select_by_value("td3oe_dwa")
+        .await?;
+    c.find(Locator::Css("#focus-form button[type=submit]"))
+        .await?
+        .click()
+        .await?;
+    c.wait()
+        .for_element(Locator::Css(
+            "#condition-late table.versus tr[data-other='dwa']",
+        ))
+        .await?;
+    if !c.current_url().await?.as_str().contains("focus=td3oe_dwa") {
+        return Err("the focus is not in the URL".into());
+    }
+    images_loaded(c, 5).await
+}
