@@ -153,15 +153,7 @@ fn transfer_view(suite: &str, t: TransferTable) -> TransferView {
                         other: v.other.clone(),
                         gaps: Metric::ALL
                             .iter()
-                            .map(|m| {
-                                let g = v.gap_change.get(m);
-                                TransferCell {
-                                    mean: None,
-                                    half_width: 0.0,
-                                    delta: g.map(|c| c.delta),
-                                    p: g.and_then(|c| c.p),
-                                }
-                            })
+                            .map(|m| cell(None, v.gap_change.get(m)))
                             .collect(),
                     })
                     .collect(),
@@ -547,20 +539,12 @@ fn live_robots(
 /// A figure of the compare page.
 type Figure = fn(&[CompareRow]) -> Result<String, web::figures::FigureError>;
 
-/// Figures 4–8 of the evaluations under `runs` (each `eval --out runs/NAME`),
-/// drawn as the dashboard's compare page draws them, written to `out` as
-/// fig4.svg .. fig8.svg: the dashboard's store over a scratch SQLite file,
-/// indexed once. `rows` and `baseline` are `EVAL/METHOD`.
-pub fn write_figures(
+/// `f` over the dashboard's source of the runs under `runs`: the store over
+/// a scratch SQLite file, indexed once (every run must read), then removed.
+fn with_indexed_runs<T>(
     runs: &std::path::Path,
-    rows: &[String],
-    baseline: &str,
-    out: &std::path::Path,
-) -> anyhow::Result<Vec<std::path::PathBuf>> {
-    use anyhow::Context;
-    let parse = |s: &str| RowRef::parse(s).map_err(|e| anyhow::anyhow!("{s}: {e}"));
-    let keys: Vec<RowRef> = rows.iter().map(|r| parse(r)).collect::<Result<_, _>>()?;
-    let base = parse(baseline)?;
+    f: impl AsyncFnOnce(&DashboardSource) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
     let scratch = std::env::temp_dir().join(format!("tether-figures-{}", std::process::id()));
     std::fs::create_dir_all(&scratch)?;
     let url = format!("sqlite://{}", scratch.join("runs.db").display());
@@ -576,30 +560,61 @@ pub fn write_figures(
             runs.display(),
             report.problems.join("; ")
         );
-        let source = DashboardSource::new(store, None);
-        let compared = source
-            .compare(&keys, &base, true)
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let draw: [(&str, Figure); 5] = [
-            ("fig4.svg", web::figures::fig4_steps_proximity),
-            ("fig5.svg", web::figures::fig5_rmse),
-            ("fig6.svg", web::figures::fig6_obstacle_distance),
-            ("fig7.svg", web::figures::fig7_stuck_aborted),
-            ("fig8.svg", web::figures::fig8_contacts),
-        ];
-        let mut written = Vec::new();
-        for (name, f) in draw {
-            let svg = f(&compared).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-            let p = out.join(name);
-            artifacts::write_atomic(&p, svg.as_bytes())?;
-            written.push(p);
-        }
-        Ok(written)
+        f(&DashboardSource::new(store, None)).await
     });
     let _ = std::fs::remove_dir_all(&scratch);
     result
+}
+
+/// Writes each `(file, svg)` into `out`; the paths written.
+fn write_svgs(
+    out: &std::path::Path,
+    svgs: impl IntoIterator<Item = anyhow::Result<(String, String)>>,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut written = Vec::new();
+    for svg in svgs {
+        let (name, svg) = svg?;
+        let p = out.join(name);
+        artifacts::write_atomic(&p, svg.as_bytes())?;
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// Figures 4–8 of the evaluations under `runs` (each `eval --out runs/NAME`),
+/// drawn as the dashboard's compare page draws them, written to `out` as
+/// fig4.svg .. fig8.svg. `rows` and `baseline` are `EVAL/METHOD`.
+pub fn write_figures(
+    runs: &std::path::Path,
+    rows: &[String],
+    baseline: &str,
+    out: &std::path::Path,
+) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    let parse = |s: &str| RowRef::parse(s).map_err(|e| anyhow::anyhow!("{s}: {e}"));
+    let keys: Vec<RowRef> = rows.iter().map(|r| parse(r)).collect::<Result<_, _>>()?;
+    let base = parse(baseline)?;
+    let compared = with_indexed_runs(runs, async |source| {
+        source
+            .compare(&keys, &base, true)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    })?;
+    let draw: [(&str, Figure); 5] = [
+        ("fig4.svg", web::figures::fig4_steps_proximity),
+        ("fig5.svg", web::figures::fig5_rmse),
+        ("fig6.svg", web::figures::fig6_obstacle_distance),
+        ("fig7.svg", web::figures::fig7_stuck_aborted),
+        ("fig8.svg", web::figures::fig8_contacts),
+    ];
+    write_svgs(
+        out,
+        draw.into_iter().map(|(name, f)| {
+            let svg = f(&compared).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+            Ok((name.to_string(), svg))
+        }),
+    )
 }
 
 /// Writes the transfer page's degradation figures of the suite `suite`
@@ -611,40 +626,19 @@ pub fn write_transfer_figures(
     focus: Option<&str>,
     out: &std::path::Path,
 ) -> anyhow::Result<Vec<std::path::PathBuf>> {
-    use anyhow::Context;
-    let scratch =
-        std::env::temp_dir().join(format!("tether-transfer-figures-{}", std::process::id()));
-    std::fs::create_dir_all(&scratch)?;
-    let url = format!("sqlite://{}", scratch.join("runs.db").display());
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let result = rt.block_on(async {
-        let store = RunStore::connect(&url).await?;
-        let report = crate::runs::index_root(&store, runs, None).await?;
-        anyhow::ensure!(
-            report.problems.is_empty(),
-            "reading {}: {}",
-            runs.display(),
-            report.problems.join("; ")
-        );
-        let source = DashboardSource::new(store, None);
-        let view = source
+    let view = with_indexed_runs(runs, async |source| {
+        source
             .transfer(suite, focus)
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?
-            .ok_or_else(|| anyhow::anyhow!("no suite {suite:?} under {}", runs.display()))?;
-        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let mut written = Vec::new();
-        for (k, (key, _)) in view.metrics.iter().enumerate() {
+            .ok_or_else(|| anyhow::anyhow!("no suite {suite:?} under {}", runs.display()))
+    })?;
+    write_svgs(
+        out,
+        view.metrics.iter().enumerate().map(|(k, (key, _))| {
             let svg =
                 web::figures::degradation(&view, k).map_err(|e| anyhow::anyhow!("{key}: {e}"))?;
-            let p = out.join(format!("degradation_{key}.svg"));
-            artifacts::write_atomic(&p, svg.as_bytes())?;
-            written.push(p);
-        }
-        Ok(written)
-    });
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+            Ok((format!("degradation_{key}.svg"), svg))
+        }),
+    )
 }

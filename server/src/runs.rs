@@ -605,13 +605,7 @@ async fn index_suite(
     dir: &Path,
     report: &mut IndexReport,
 ) -> Result<(), IndexError> {
-    let path = dir.join(sim_worker::suite::SUITE_RECORD);
-    let text = std::fs::read_to_string(&path).map_err(FileError::io(&path))?;
-    let record: sim_worker::suite::SuiteRecord =
-        serde_json::from_str(&text).map_err(|source| FileError::Json {
-            path: path.clone(),
-            source,
-        })?;
+    let record = sim_worker::suite::SuiteRecord::read(dir)?;
     for c in &record.conditions {
         let run = suite_condition_run(name, &c.name);
         if !protocol::keys::valid_name(&run) {
@@ -619,7 +613,17 @@ async fn index_suite(
         }
         index_eval(store, &run, &dir.join(&c.name), report).await?;
     }
+    // The suite's own row only when its record changed since the last pass.
+    let path = dir.join(sim_worker::suite::SUITE_RECORD);
     let created_ms = std::fs::metadata(&path).map_or(0, |m| modified_ms(&m));
+    let key = path.display().to_string();
+    if store
+        .offset(&key)
+        .await?
+        .is_some_and(|(_, stamp)| stamp == created_ms)
+    {
+        return Ok(());
+    }
     store
         .upsert_suite(&SuiteRow {
             name: name.into(),
@@ -631,11 +635,15 @@ async fn index_suite(
                 .collect::<Vec<_>>()
                 .join(","),
             dir: dir.display().to_string(),
-            manifest: text,
+            manifest: serde_json::to_string(&record).map_err(|source| FileError::Json {
+                path: path.clone(),
+                source,
+            })?,
             created_ms,
             updated_ms: now_ms(),
         })
         .await?;
+    store.set_offset(&key, 0, created_ms).await?;
     Ok(())
 }
 

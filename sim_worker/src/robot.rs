@@ -196,10 +196,8 @@ mod tests {
     use super::*;
     use planners::geometry::StaticShape;
 
-    /// A 4 m x 4 m box room centred on the robot: each beam's range is the
-    /// distance to the inner wall face along that beam, max range where it is beyond.
-    #[test]
-    fn lidar_in_a_square_room_matches_geometry() {
+    /// A 4 m x 4 m box room centred on the origin, walls 0.1 m thick.
+    fn square_room() -> StaticScene {
         let t = 0.1;
         let shapes = vec![
             StaticShape::rect(v2(0.0, 2.0 + t / 2.0), v2(3.0, t / 2.0), 0.0),
@@ -207,7 +205,14 @@ mod tests {
             StaticShape::rect(v2(2.0 + t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
             StaticShape::rect(v2(-2.0 - t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
         ];
-        let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
+        StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0))
+    }
+
+    /// A 4 m x 4 m box room centred on the robot: each beam's range is the
+    /// distance to the inner wall face along that beam, max range where it is beyond.
+    #[test]
+    fn lidar_in_a_square_room_matches_geometry() {
+        let scene = square_room();
         let cfg = LidarConfig::default();
         let pose = Pose2::new(0.0, 0.0, 0.3);
         let person = Disc {
@@ -239,14 +244,7 @@ mod tests {
     /// person, wherever the person stands relative to the fan's start.
     #[test]
     fn a_fan_casts_each_beam_against_walls_and_people() {
-        let t = 0.1;
-        let shapes = vec![
-            StaticShape::rect(v2(0.0, 2.0 + t / 2.0), v2(3.0, t / 2.0), 0.0),
-            StaticShape::rect(v2(0.0, -2.0 - t / 2.0), v2(3.0, t / 2.0), 0.0),
-            StaticShape::rect(v2(2.0 + t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
-            StaticShape::rect(v2(-2.0 - t / 2.0, 0.0), v2(t / 2.0, 3.0), 0.0),
-        ];
-        let scene = StaticScene::new(shapes, v2(-4.0, -4.0), v2(4.0, 4.0));
+        let scene = square_room();
         let pose = Pose2::new(0.1, -0.2, 2.5);
         // People ahead, beside, behind (outside a 270° fan), across the
         // fan's start from either side (the start is straight behind, world

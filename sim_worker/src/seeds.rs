@@ -506,7 +506,8 @@ pub const PAPER_TEB: [PaperRow; 5] = [
     ),
 ];
 
-fn fmt_p(p: f64) -> String {
+/// A p-value as the tables print it.
+pub(crate) fn fmt_p(p: f64) -> String {
     if p < 0.001 {
         "<0.001".into()
     } else {

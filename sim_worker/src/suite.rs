@@ -67,6 +67,9 @@ pub struct Suite {
     pub path: PathBuf,
     pub reference: String,
     pub conditions: Vec<Condition>,
+    /// Every condition of the file, in its order (the reference first),
+    /// whatever [`Suite::select`] kept.
+    order: Vec<String>,
 }
 
 /// What `suite.json` in a suite's output directory says.
@@ -215,6 +218,7 @@ impl Suite {
         Ok(Suite {
             path: path.to_path_buf(),
             reference: file.reference,
+            order: conditions.iter().map(|c| c.info.name.clone()).collect(),
             conditions,
         })
     }
@@ -238,11 +242,21 @@ impl Suite {
         Ok(())
     }
 
-    pub fn record(&self) -> SuiteRecord {
+    /// The record of an output directory holding these conditions and
+    /// those `earlier` records there (a run of some conditions adds to the
+    /// ones before), in the suite's order.
+    pub fn record_adding_to(&self, earlier: Option<&SuiteRecord>) -> SuiteRecord {
+        let run = self.conditions.iter().map(|c| &c.info);
+        let before = earlier.iter().flat_map(|r| &r.conditions);
+        let known: Vec<&ConditionInfo> = run.chain(before).collect();
         SuiteRecord {
             suite: self.path.clone(),
             reference: self.reference.clone(),
-            conditions: self.conditions.iter().map(|c| c.info.clone()).collect(),
+            conditions: self
+                .order
+                .iter()
+                .filter_map(|n| known.iter().find(|c| &c.name == n).map(|c| (*c).clone()))
+                .collect(),
         }
     }
 }

@@ -136,6 +136,23 @@ pub struct Change {
 }
 
 impl Change {
+    /// `b - a` over per-episode values: paired episode by episode (where
+    /// both have a value), or all of each by Welch.
+    fn between(a: Vec<Option<f64>>, b: Vec<Option<f64>>, paired: bool) -> Option<Change> {
+        let (a, b): (Vec<f64>, Vec<f64>) = if paired {
+            a.iter()
+                .zip(&b)
+                .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+                .unzip()
+        } else {
+            (
+                a.into_iter().flatten().collect(),
+                b.into_iter().flatten().collect(),
+            )
+        };
+        Change::of(&a, &b, paired)
+    }
+
     /// `b - a` tested paired (`a[i]` with `b[i]`) or by Welch.
     fn of(a: &[f64], b: &[f64], paired: bool) -> Option<Change> {
         if a.is_empty() || b.is_empty() {
@@ -219,6 +236,9 @@ pub enum TransferError {
     },
 }
 
+/// An episode as two evaluations can share it: (index, seed, name).
+type EpisodeKey = (usize, u64, String);
+
 /// A method's runs (one per seed) of one evaluation.
 struct Runs<'a> {
     seeds: usize,
@@ -248,13 +268,9 @@ fn group(ev: &Evaluated) -> BTreeMap<String, Runs<'_>> {
 }
 
 impl Runs<'_> {
-    /// Episode keys (index, seed, name) in order; every seed's must agree.
-    fn keys(
-        &self,
-        condition: &str,
-        method: &str,
-    ) -> Result<Vec<(usize, u64, String)>, TransferError> {
-        let mut keys: Option<Vec<(usize, u64, String)>> = None;
+    /// Episode keys in order; every seed's must agree.
+    fn keys(&self, condition: &str, method: &str) -> Result<Vec<EpisodeKey>, TransferError> {
+        let mut keys: Option<Vec<EpisodeKey>> = None;
         for (name, eps) in &self.runs {
             let k: Vec<_> = eps
                 .iter()
@@ -302,12 +318,17 @@ pub fn transfer_table(
         });
     }
     let groups: Vec<_> = evaluations.iter().map(group).collect();
+    // Every method's episode keys, per condition (its seeds checked to agree).
+    let mut keys: Vec<BTreeMap<&str, Vec<EpisodeKey>>> = Vec::new();
+    for (info, g) in record.conditions.iter().zip(&groups) {
+        let mut k = BTreeMap::new();
+        for (method, runs) in g {
+            k.insert(method.as_str(), runs.keys(&info.name, method)?);
+        }
+        keys.push(k);
+    }
     let reference = &groups[0];
     let ref_info = &record.conditions[0];
-    let mut keys_ref = BTreeMap::new();
-    for (method, runs) in reference {
-        keys_ref.insert(method.clone(), runs.keys(&ref_info.name, method)?);
-    }
     let mut conditions = Vec::new();
     for (ci, (info, g)) in record.conditions.iter().zip(&groups).enumerate() {
         let is_reference = ci == 0;
@@ -315,9 +336,9 @@ pub fn transfer_table(
         let mut cells = Vec::new();
         let mut paired_of = BTreeMap::new();
         for (method, runs) in g {
-            let keys = runs.keys(&info.name, method)?;
-            let paired =
-                !is_reference && info.map == ref_info.map && keys_ref.get(method) == Some(&keys);
+            let paired = !is_reference
+                && info.map == ref_info.map
+                && keys[0].get(method.as_str()) == keys[ci].get(method.as_str());
             paired_all &= paired;
             paired_of.insert(method.clone(), paired);
             let mut means = BTreeMap::new();
@@ -330,23 +351,12 @@ pub fn transfer_table(
                 if is_reference {
                     continue;
                 }
-                if let Some(r) = reference.get(method) {
-                    // Episode by episode, each averaged over the seeds.
-                    let (ra, rb) = (r.per_episode(m), runs.per_episode(m));
-                    let (a, b): (Vec<f64>, Vec<f64>) = if paired {
-                        ra.iter()
-                            .zip(&rb)
-                            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-                            .unzip()
-                    } else {
-                        (
-                            ra.into_iter().flatten().collect(),
-                            rb.into_iter().flatten().collect(),
-                        )
-                    };
-                    if let Some(c) = Change::of(&a, &b, paired) {
-                        changes.insert(m, c);
-                    }
+                // Episode by episode, each averaged over the seeds.
+                if let Some(c) = reference
+                    .get(method)
+                    .and_then(|r| Change::between(r.per_episode(m), runs.per_episode(m), paired))
+                {
+                    changes.insert(m, c);
                 }
             }
             let steps_of = |r: &Runs<'_>| -> Vec<f64> {
@@ -401,8 +411,8 @@ pub fn transfer_table(
                     continue;
                 };
                 // The gaps pair the two methods episode by episode.
-                for (a, b, info) in [(fc, oc, info), (fr, or, ref_info)] {
-                    if a.keys(&info.name, f)? != b.keys(&info.name, other)? {
+                for (k, info) in [(&keys[ci], info), (&keys[0], ref_info)] {
+                    if k.get(f) != k.get(other.as_str()) {
                         return Err(TransferError::Unaligned {
                             condition: info.name.clone(),
                             method: f.into(),
@@ -420,19 +430,7 @@ pub fn transfer_table(
                             .map(|(x, y)| Some(x? - y?))
                             .collect()
                     };
-                    let (gc, gr) = (gaps(fc, oc), gaps(fr, or));
-                    let (a, b): (Vec<f64>, Vec<f64>) = if paired {
-                        gr.iter()
-                            .zip(&gc)
-                            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-                            .unzip()
-                    } else {
-                        (
-                            gr.into_iter().flatten().collect(),
-                            gc.into_iter().flatten().collect(),
-                        )
-                    };
-                    if let Some(c) = Change::of(&a, &b, paired) {
+                    if let Some(c) = Change::between(gaps(fr, or), gaps(fc, oc), paired) {
                         gap_change.insert(m, c);
                     }
                 }
@@ -459,11 +457,7 @@ pub fn transfer_table(
 }
 
 fn fmt_p(p: Option<f64>) -> String {
-    match p {
-        None => "–".into(),
-        Some(p) if p < 0.001 => "<0.001".into(),
-        Some(p) => format!("{p:.3}"),
-    }
+    p.map_or("–".into(), crate::seeds::fmt_p)
 }
 
 fn fmt_mean(m: Option<&Mean>, prec: usize) -> String {

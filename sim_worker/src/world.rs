@@ -744,14 +744,13 @@ impl World {
     /// The scan on the observation's directions: the scanner's own fan
     /// when it has one, perturbed, then resampled as the robot agent does.
     fn cast(&mut self) -> Vec<f32> {
-        let discs = self.discs();
         let lidar = &self.cfg.lidar;
         let Some(scanner) = lidar.scanner else {
-            let mut scan = vec![0f32; lidar.beams];
-            cast_scan(lidar, &self.map.scene, &discs, &self.robot.pose, &mut scan);
-            crate::robot::perturb_scan(lidar, &mut scan, &mut self.rng);
+            let mut scan = self.perfect_scan();
+            crate::robot::perturb_scan(&self.cfg.lidar, &mut scan, &mut self.rng);
             return scan;
         };
+        let discs = self.discs();
         let fan = scanner.geometry(lidar.max_range);
         let mut raw = vec![0f32; scanner.beams];
         crate::robot::cast_fan(
@@ -766,6 +765,20 @@ impl World {
         let scan = protocol::scan::resample(&fan, &raw, lidar.beams, lidar.max_range as f32)
             .expect("a validated scanner's fan describes its beams");
         self.fan_scan = Some((fan, raw));
+        scan
+    }
+
+    /// What a perfect scanner of the observation's beams over 360° reads
+    /// from the true pose now.
+    fn perfect_scan(&self) -> Vec<f32> {
+        let mut scan = vec![0f32; self.cfg.lidar.beams];
+        cast_scan(
+            &self.cfg.lidar,
+            &self.map.scene,
+            &self.discs(),
+            &self.robot.pose,
+            &mut scan,
+        );
         scan
     }
 
@@ -1183,15 +1196,7 @@ impl World {
         let min_range = scan.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64;
         let clearance = min_range - self.cfg.robot.radius;
         let true_min_range = if self.cfg.lidar.perturbed() {
-            let mut clean = vec![0f32; self.cfg.lidar.beams];
-            let discs = self.discs();
-            cast_scan(
-                &self.cfg.lidar,
-                &self.map.scene,
-                &discs,
-                &self.robot.pose,
-                &mut clean,
-            );
+            let clean = self.perfect_scan();
             clean.iter().fold(f32::INFINITY, |a, &b| a.min(b)) as f64
         } else {
             min_range
@@ -1230,12 +1235,8 @@ impl World {
         let rc = &self.cfg.reward;
         let d_collision = rc.distance.of(min_range, clearance);
         let stuck = rc.stuck(progress, d_collision);
-        let true_stuck = if true_min_range == min_range {
-            stuck
-        } else {
-            let true_clearance = true_min_range - self.cfg.robot.radius;
-            rc.stuck(progress, rc.distance.of(true_min_range, true_clearance))
-        };
+        let true_clearance = true_min_range - self.cfg.robot.radius;
+        let true_stuck = rc.stuck(progress, rc.distance.of(true_min_range, true_clearance));
         let mut reward = rc.step_penalty
             + progress
             + (d_collision - rc.collision_offset).min(0.0)

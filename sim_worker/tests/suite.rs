@@ -20,6 +20,21 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// `sim_worker eval --planner dwa --episodes 1 --suite SUITE FLAGS --out
+/// OUT`, which must fail: its stderr.
+fn refused_suite_run(suite: &Path, flags: &[&str], out: &Path) -> String {
+    let r = Command::new(env!("CARGO_BIN_EXE_sim_worker"))
+        .args(["eval", "--planner", "dwa", "--episodes", "1", "--suite"])
+        .arg(suite)
+        .args(flags)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(!r.status.success(), "{flags:?} ran");
+    String::from_utf8_lossy(&r.stderr).into_owned()
+}
+
 fn hospital() -> Arc<Map> {
     Arc::new(Map::hospital())
 }
@@ -231,29 +246,14 @@ fn a_suite_run_writes_an_evaluation_per_condition_and_the_transfer_table() {
         .output()
         .unwrap();
     assert!(again.status.success());
-    let refused = Command::new(env!("CARGO_BIN_EXE_sim_worker"))
-        .args(["eval", "--planner", "dwa", "--episodes", "1", "--suite"])
-        .arg(dir.join("suite.toml"))
-        .args(["--condition", "fog", "--out"])
-        .arg(dir.join("refused"))
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&refused.stderr);
-    assert!(!refused.status.success());
+    let suite = dir.join("suite.toml");
+    let stderr = refused_suite_run(&suite, &["--condition", "fog"], &dir.join("refused"));
     assert!(
         stderr.contains("\"fog\"") && stderr.contains("as_trained, late"),
         "{stderr}"
     );
     // A focus that is not a method is refused before anything runs.
-    let refused = Command::new(env!("CARGO_BIN_EXE_sim_worker"))
-        .args(["eval", "--planner", "dwa", "--episodes", "1", "--suite"])
-        .arg(dir.join("suite.toml"))
-        .args(["--focus", "ppo", "--out"])
-        .arg(dir.join("refused"))
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&refused.stderr);
-    assert!(!refused.status.success());
+    let stderr = refused_suite_run(&suite, &["--focus", "ppo"], &dir.join("refused"));
     assert!(
         stderr.contains("\"ppo\"") && stderr.contains("dwa"),
         "{stderr}"

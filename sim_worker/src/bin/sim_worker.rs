@@ -80,19 +80,10 @@ impl WorldArgs {
 
     fn load(&self) -> Result<(Arc<Map>, WorldConfig)> {
         let map = self.load_map()?;
-        let mut cfg: WorldConfig = match &self.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading config {}", p.display()))?;
-                toml::from_str(&text).with_context(|| {
-                    format!("config {} is not a valid world configuration", p.display())
-                })?
-            }
-            None => WorldConfig::default(),
-        };
-        if let Some(n) = self.pedestrians {
-            cfg.crowd.count = n;
-        }
+        let cfg = WorldConfig::try_from(self.table()?).with_context(|| match &self.config {
+            Some(p) => format!("config {} is not a valid world configuration", p.display()),
+            None => "the world configuration".into(),
+        })?;
         cfg.validate()?;
         Ok((map, cfg))
     }
@@ -721,11 +712,6 @@ fn run(cli: Cli) -> Result<()> {
                 bail!("--suite writes evaluation directories (JSON lines): drop --format csv");
             }
             let mut suite = Suite::load(&suite_path, &world.table()?, world.load_map()?)?;
-            let every: Vec<String> = suite
-                .conditions
-                .iter()
-                .map(|c| c.info.name.clone())
-                .collect();
             suite.select(&condition)?;
             if let Some(f) = &focus {
                 // Checked before anything runs: a typo would cost the suite.
@@ -753,23 +739,8 @@ fn run(cli: Cli) -> Result<()> {
                 evaluation.write_dir(&dir)?;
                 tracing::info!("wrote {}", dir.display());
             }
-            // The record lists every condition evaluated under --out so far
-            // (a --condition run adds to earlier ones), in the suite's order.
-            let mut record = suite.record();
-            if let Ok(earlier) = sim_worker::suite::SuiteRecord::read(&out) {
-                record.conditions = every
-                    .iter()
-                    .filter_map(|n| {
-                        record
-                            .conditions
-                            .iter()
-                            .chain(&earlier.conditions)
-                            .find(|c| &c.name == n)
-                            .cloned()
-                    })
-                    .collect();
-            }
-            record.write(&out)?;
+            let earlier = sim_worker::suite::SuiteRecord::read(&out).ok();
+            suite.record_adding_to(earlier.as_ref()).write(&out)?;
             print_transfer(&out, focus.as_deref(), None)
         }
         Cmd::Transfer { dir, focus, json } => print_transfer(&dir, focus.as_deref(), json),
