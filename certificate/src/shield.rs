@@ -21,6 +21,16 @@
 //! safe set's boundary may find its braking a millimetre short of it. The
 //! horizon ends when v is zero (turning in place moves nothing).
 //!
+//! A base that executes commands late (actuation latency: the command given
+//! now is executed after those still queued) is told so by the situation's
+//! `pending` commands, oldest first, each held for one period: the horizon
+//! tracks them first, then the new command for its period, then brakes. A
+//! command certified that way keeps the guarantee above: at the next step
+//! the queue has moved on by one, ends with this command, and the braking
+//! that follows it was part of this check. Without it, a base one period
+//! late drives the certified command's braking a whole period after it was
+//! planned, and touches what the check kept it off.
+//!
 //! While it drives each arc at speed |v|, the footprint's centre must stay
 //! at least `keep(v, q) = min(radius + max(floor, margin · min(1, |v| /
 //! margin_speed)), d0(q))` from every point `q` of the scan (robot frame),
@@ -203,6 +213,8 @@ pub enum ShieldError {
     Velocity(f64, f64),
     #[error("the scan pose {0:?} is not finite")]
     ScanPose([f64; 3]),
+    #[error("the pending command {0:?} is not finite")]
+    Pending([f64; 2]),
 }
 
 /// What the safety layer knows of the robot's situation when a command is
@@ -217,6 +229,10 @@ pub struct Situation<'a> {
     /// Where the sensor was when it took the scan, in the robot's frame now
     /// (x, y, theta): zero when the scan is this instant's.
     pub scan_pose: [f64; 3],
+    /// Commands already given that the base has yet to execute, oldest
+    /// first, each for one period (a late base; see the module doc): empty
+    /// when the base executes each command at once.
+    pub pending: &'a [[f64; 2]],
 }
 
 impl<'a> Situation<'a> {
@@ -225,6 +241,7 @@ impl<'a> Situation<'a> {
             ranges,
             velocity,
             scan_pose: [0.0; 3],
+            pending: &[],
         }
     }
 }
@@ -373,6 +390,10 @@ pub struct Obstacles {
     points: Vec<[f64; 2]>,
     /// Each beam's reading (m), reused between scans.
     readings: Vec<f64>,
+    /// The situation's pending commands, which every horizon tracks first.
+    pending: Vec<[f64; 2]>,
+    /// The velocity when the pending commands have been executed.
+    after_pending: [f64; 2],
 }
 
 impl Obstacles {
@@ -392,6 +413,11 @@ impl Obstacles {
     pub fn nearest_first(&mut self) {
         self.points
             .sort_unstable_by(|a, b| dot(*a, *a).total_cmp(&dot(*b, *b)));
+    }
+
+    /// The commands every horizon tracks before the one checked.
+    pub fn pending(&self) -> &[[f64; 2]] {
+        &self.pending
     }
 
     /// The nearest point's distance now (m; infinite without a point).
@@ -579,6 +605,24 @@ impl Shield {
         len
     }
 
+    /// The velocity after the `pending` commands from `v0`, and the length
+    /// of the path they drive the centre along.
+    fn after_pending(&self, pending: &[[f64; 2]], v0: [f64; 2]) -> ([f64; 2], f64) {
+        let dt = self.cfg.dt;
+        let acc = self.body.acc;
+        let (mut vel, mut len) = (v0, 0.0);
+        for c in pending {
+            for _ in 0..self.hold_steps() {
+                vel = [
+                    approach(vel[0], c[0], acc[0] * dt),
+                    approach(vel[1], c[1], acc[1] * dt),
+                ];
+                len += vel[0].abs() * dt;
+            }
+        }
+        (vel, len)
+    }
+
     /// The horizon of command `c` from velocity `v0`: held for the period,
     /// then braked to a stop (see the module doc).
     pub fn horizon(&self, v0: [f64; 2], c: [f64; 2]) -> Horizon {
@@ -587,11 +631,24 @@ impl Shield {
 
     /// The horizon of command `c` from `v0`, braking as `braking` says.
     pub fn horizon_braking(&self, v0: [f64; 2], c: [f64; 2], braking: Braking) -> Horizon {
+        self.horizon_after(&[], v0, c, braking)
+    }
+
+    /// The horizon of command `c` from `v0` on a base that executes the
+    /// `pending` commands first, each for one period; braking as `braking`
+    /// says.
+    pub fn horizon_after(
+        &self,
+        pending: &[[f64; 2]],
+        v0: [f64; 2],
+        c: [f64; 2],
+        braking: Braking,
+    ) -> Horizon {
         let dt = self.cfg.dt;
         let acc = self.body.acc;
         let dec = self.body.decel;
         let mut h = Horizon {
-            arcs: Vec::with_capacity(32),
+            arcs: Vec::with_capacity(32 + pending.len() * self.hold_steps()),
             groups: Vec::with_capacity(8),
             bounds: [0.0; 4],
             farthest: 0.0,
@@ -648,12 +705,14 @@ impl Shield {
             p = p1;
             dir = dir1;
         };
-        for _ in 0..self.hold_steps() {
-            vel = [
-                approach(vel[0], c[0], acc[0] * dt),
-                approach(vel[1], c[1], acc[1] * dt),
-            ];
-            push(vel, &mut h);
+        for c in pending.iter().chain(std::iter::once(&c)) {
+            for _ in 0..self.hold_steps() {
+                vel = [
+                    approach(vel[0], c[0], acc[0] * dt),
+                    approach(vel[1], c[1], acc[1] * dt),
+                ];
+                push(vel, &mut h);
+            }
         }
         // Braking: at most this many steps bring both components to zero
         // (once v is zero, turning in place moves nothing).
@@ -698,6 +757,7 @@ impl Shield {
             ranges,
             velocity: v0,
             scan_pose,
+            pending,
         } = *situation;
         if ranges.len() != self.beams {
             return Err(ShieldError::ScanSize {
@@ -711,10 +771,20 @@ impl Shield {
         if !scan_pose.iter().all(|x| x.is_finite()) {
             return Err(ShieldError::ScanPose(scan_pose));
         }
+        if let Some(c) = pending
+            .iter()
+            .find(|c| !(c[0].is_finite() && c[1].is_finite()))
+        {
+            return Err(ShieldError::Pending(*c));
+        }
         out.points.clear();
+        out.pending.clear();
+        out.pending.extend_from_slice(pending);
+        let (after, before) = self.after_pending(pending, v0);
+        out.after_pending = after;
         let r = self.body.radius;
         let keep = self.keep_out();
-        let reach = self.reach(v0[0], limits);
+        let reach = before + self.reach(after[0], limits);
         let far = reach + keep;
         let (ps, pc) = scan_pose[2].sin_cos();
         let moved = scan_pose != [0.0; 3];
@@ -777,9 +847,10 @@ impl Shield {
     /// [`Shield::is_safe`] with every clearance less `slack`: a braking the
     /// search returns is safe with [`EMERGENCY_SLACK`].
     pub fn keeps(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2], slack: f64) -> bool {
-        [Braking::Both, Braking::TurnHeld]
-            .into_iter()
-            .any(|b| self.horizon_keeps(obstacles, &self.horizon_braking(v0, c, b), slack))
+        [Braking::Both, Braking::TurnHeld].into_iter().any(|b| {
+            let h = self.horizon_after(&obstacles.pending, v0, c, b);
+            self.horizon_keeps(obstacles, &h, slack)
+        })
     }
 
     /// Whether the footprint's centre keeps every point's clearance over `h`
@@ -849,7 +920,13 @@ impl Shield {
         //    the region's centre; each safe end bisected to the safe set's
         //    boundary nearest the projection.
         let mut found: Option<[f64; 2]> = None;
-        for (k, end) in region.rays(start, v0[1]).into_iter().enumerate() {
+        // The turn held is the one the robot has when this command begins.
+        let w0 = if obstacles.pending.is_empty() {
+            v0[1]
+        } else {
+            obstacles.after_pending[1]
+        };
+        for (k, end) in region.rays(start, w0).into_iter().enumerate() {
             // The two brakings first, checked with the slack a new scan's
             // sampling needs (what was certified last step must stay so).
             let ok = if k < 2 {
@@ -1164,6 +1241,69 @@ mod tests {
             safe(&sh, &close, [0.0, 0.0], [0.0, 1.5]),
             "turning in place"
         );
+    }
+
+    #[test]
+    fn a_late_base_is_checked_after_the_commands_it_still_holds() {
+        let sh = shield();
+        // The wall 0.8 m ahead at 0.8 m/s: braking now stops short (above),
+        // but not when the base will first hold full speed for a period.
+        let wall = scan(&[([0.8, -3.0], [0.8, 3.0])], &[]);
+        let v0 = [0.8, 0.0];
+        let late = |pending: &[[f64; 2]], c: [f64; 2]| {
+            let sit = Situation {
+                pending,
+                ..Situation::new(&wall, v0)
+            };
+            let obs = sh.obstacles(&sit, &limits()).unwrap();
+            assert_eq!(obs.pending(), pending);
+            sh.is_safe(&obs, v0, c)
+        };
+        assert!(late(&[], [0.0, 0.0]));
+        assert!(
+            !late(&[[1.0, 0.0]], [0.0, 0.0]),
+            "a period at full speed first"
+        );
+        assert!(late(&[[0.0, 0.0]], [0.0, 0.0]), "a stop already queued");
+        assert!(
+            !late(&[[0.0, 0.0]], [1.0, 0.0]),
+            "full speed after a queued stop"
+        );
+        // The pending commands come first, a period each, then the command.
+        let h = sh.horizon_after(&[[1.0, 0.5]], v0, [0.0, 0.0], Braking::Both);
+        let first = sh.horizon_braking(v0, [1.0, 0.5], Braking::Both);
+        let n = sh.hold_steps();
+        for (a, b) in h.arcs[..n].iter().zip(&first.arcs[..n]) {
+            assert_eq!((a.p0, a.p1, a.v), (b.p0, b.p1, b.v));
+        }
+        // Then the command from the velocity the queue leaves, as a prompt
+        // base would drive it from there.
+        let (v1, _) = sh.after_pending(&[[1.0, 0.5]], v0);
+        let rest = sh.horizon_braking(v1, [0.0, 0.0], Braking::Both);
+        assert_eq!(h.len(), n + rest.len());
+        for (a, b) in h.arcs[n..].iter().zip(&rest.arcs) {
+            assert_eq!(a.v, b.v);
+        }
+        // The certifier brakes when the queue already drives into the wall,
+        // and says so; a non-finite pending command is refused by name.
+        let certifier =
+            crate::Certifier::new(limits(), None, Some(sh.clone())).expect("a certifier");
+        let sit = Situation {
+            pending: &[[1.0, 0.0]],
+            ..Situation::new(&wall, v0)
+        };
+        let c = certifier
+            .certify([1.0, 0.0], [0.5, 0.0], Some(&sit))
+            .unwrap();
+        assert_eq!(c.status, crate::ActStatus::Brake, "{c:?}");
+        let sit = Situation {
+            pending: &[[f64::NAN, 0.0]],
+            ..Situation::new(&wall, v0)
+        };
+        assert!(matches!(
+            sh.obstacles(&sit, &limits()),
+            Err(ShieldError::Pending(_))
+        ));
     }
 
     #[test]

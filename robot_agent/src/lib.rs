@@ -21,6 +21,10 @@
 //!   not safe is replaced by the safe command nearest it
 //!   ([`CommandSource::Shielded`]) or, when none is, by braking
 //!   ([`CommandSource::Brake`]) (`fallback`);
+//! - on a base that executes commands late (`command_delay_periods`), the
+//!   check runs after the commands the base still holds: the agent's last
+//!   `command_delay_periods` published commands, the stop standing in for
+//!   any before the first (`fallback`, `finish_step`);
 //! - a reply outside the trust region is accepted only when the server says
 //!   its safety layer chose it (`shielded_outside`, `brake`) and the agent's
 //!   own check agrees: the command is safe (or is the stop) and the expert's
@@ -78,6 +82,9 @@ pub struct AgentConfig {
     pub body: protocol::RobotBody,
     /// How long the robot holds a command before the next (s).
     pub control_period: f64,
+    /// Control periods the base executes each command late (actuation
+    /// latency): the safety layer checks a command after those still queued.
+    pub command_delay_periods: usize,
 }
 
 /// The default of [`AgentConfig::max_deviation`]: the paper preset's
@@ -93,6 +100,7 @@ impl AgentConfig {
             shield: Some(certificate::ShieldConfig::default()),
             body: protocol::RobotBody::PAPER,
             control_period: DEFAULT_CONTROL_PERIOD,
+            command_delay_periods: 0,
             robot: robot.into(),
             model: model.into(),
             deadline: Duration::from_millis(100),
@@ -152,6 +160,9 @@ pub struct Agent {
     pub mode: Mode,
     pub counts: Counts,
     next_request: u64,
+    /// The last `command_delay_periods` commands published, oldest first:
+    /// what a late base executes before the next.
+    queued: std::collections::VecDeque<[f64; 2]>,
 }
 
 impl Agent {
@@ -176,6 +187,7 @@ impl Agent {
             mode: Mode::Starting,
             counts: Counts::default(),
             next_request: 0,
+            queued: std::collections::VecDeque::new(),
         }
     }
 
@@ -302,9 +314,22 @@ impl Agent {
         self.stop(0, "the robot agent is stopping".into())
     }
 
+    /// `c` is published: a late base queues it.
+    fn publishing(&mut self, c: [f64; 2]) {
+        let n = self.cfg.command_delay_periods;
+        if n == 0 {
+            return;
+        }
+        self.queued.push_back(c);
+        while self.queued.len() > n {
+            self.queued.pop_front();
+        }
+    }
+
     fn stop(&mut self, seq: u64, reason: String) -> Twist {
         self.counts.stop += 1;
         self.mode = Mode::Stop(reason.clone());
+        self.publishing([0.0; 2]);
         Twist {
             seq,
             stamp_us: 0,
@@ -327,7 +352,14 @@ impl Agent {
             .as_ref()
             .map(|(o, _)| o.velocity)
             .unwrap_or([0.0; 2]);
-        let situation = Situation::new(&self.newest, velocity);
+        let n = self.cfg.command_delay_periods;
+        let pending: Vec<[f64; 2]> = std::iter::repeat_n([0.0; 2], n - self.queued.len())
+            .chain(self.queued.iter().copied())
+            .collect();
+        let situation = Situation {
+            pending: &pending,
+            ..Situation::new(&self.newest, velocity)
+        };
         Some(
             certifier
                 .certify_with(c, c, Some(&situation), &mut self.obstacles)
@@ -377,6 +409,7 @@ impl Agent {
             _ => self.counts.fallback += 1,
         }
         self.mode = Mode::Fallback(reason.clone());
+        self.publishing(cmd);
         Twist {
             seq: expert.seq,
             stamp_us: 0,
@@ -476,6 +509,7 @@ impl Agent {
             }
         };
         self.mode = Mode::Policy;
+        self.publishing(r.certified);
         Twist {
             seq: expert.seq,
             stamp_us: 0,
@@ -864,6 +898,35 @@ mod tests {
         let req = a.begin_step(&e, ms(1)).unwrap();
         let t = a.finish_step(&e, &req, Err::<Vec<u8>, _>("timeout"));
         assert_eq!((t.v, t.source), (0.6, CommandSource::Fallback));
+    }
+
+    #[test]
+    fn a_late_base_is_checked_after_the_command_it_still_holds() {
+        // A wall 1 m ahead at 0.5 m/s: (0.8, 0) held for a period and then
+        // braked stops short of it, but not after a period of the same.
+        let run = |delay: usize| {
+            let mut a = facing_a_wall(1.0, 0.5);
+            a.cfg.command_delay_periods = delay;
+            let mut sources = Vec::new();
+            for (k, at) in [(5, 1), (6, 2)] {
+                let e = expert(k);
+                let req = a.begin_step(&e, ms(at)).unwrap();
+                let answer = reply(req.request_id, [0.8, 0.0], ActStatus::Policy);
+                let t = a.finish_step(&e, &req, Ok::<_, String>(answer));
+                sources.push((t.source, t.v));
+            }
+            sources
+        };
+        assert_eq!(
+            run(0),
+            vec![(CommandSource::Policy, 0.8), (CommandSource::Policy, 0.8)]
+        );
+        let late = run(1);
+        assert_eq!(late[0], (CommandSource::Policy, 0.8), "{late:?}");
+        assert!(
+            matches!(late[1].0, CommandSource::Shielded | CommandSource::Brake) && late[1].1 < 0.8,
+            "{late:?}"
+        );
     }
 
     #[test]

@@ -65,6 +65,10 @@ struct Cli {
     /// 0.05).
     #[arg(long, default_value_t = robot_agent::DEFAULT_CONTROL_PERIOD)]
     control_period_s: f64,
+    /// Control periods the base executes each command late (its actuation
+    /// latency): the safety layer checks a command after those still queued.
+    #[arg(long, default_value_t = 0)]
+    command_delay_periods: usize,
     /// The footprint's radius (m) and the base's acceleration limits
     /// (m/s², rad/s²; it is taken to brake as hard).
     #[arg(long, default_value_t = protocol::RobotBody::PAPER.radius)]
@@ -120,6 +124,7 @@ fn run(cli: Cli) -> Result<()> {
     };
     cfg.shield = cli.shield.config();
     cfg.control_period = cli.control_period_s;
+    cfg.command_delay_periods = cli.command_delay_periods;
     cfg.body = protocol::RobotBody {
         radius: cli.radius,
         acc: [acc_v, acc_w],

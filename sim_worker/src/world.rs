@@ -165,6 +165,8 @@ pub struct BaseShield {
     step: certificate::Certifier,
     tick: certificate::Certifier,
     obstacles: certificate::Obstacles,
+    /// What a late base will execute before the command being checked.
+    pending: Vec<[f64; 2]>,
 }
 
 /// What the robot touched.
@@ -417,6 +419,7 @@ impl World {
                     step: make(self.cfg.episode.control_period)?,
                     tick: make(tick.max(c.dt))?,
                     obstacles: certificate::Obstacles::default(),
+                    pending: Vec::new(),
                 })
             }
         };
@@ -428,19 +431,30 @@ impl World {
         self.shield.is_some()
     }
 
-    /// `cmd` through the safety layer, held for a whole control step
-    /// (`whole`) or a controller tick, beside the expert's command when it is
-    /// known: the command the base gets, and what the layer did.
+    /// `cmd` through the safety layer, held for a whole control step of
+    /// `ticks` ticks (one tick: `whole`) or a controller tick, beside the
+    /// expert's command when it is known: the command the base gets, and
+    /// what the layer did. A late base's queue is the layer's pending
+    /// commands: what it executes before this one, at rest before the first
+    /// command given.
     fn through_shield(
         &mut self,
         cmd: Twist,
-        whole: bool,
+        ticks: usize,
         expert: Option<Twist>,
     ) -> (Twist, ShieldCounts) {
+        let whole = ticks == 1;
         let (believed, velocity) = (self.believed_pose(), self.believed_velocity());
+        let lag = self.cfg.base.command_delay_periods * ticks;
         let Some(sh) = self.shield.as_mut() else {
             return (cmd, ShieldCounts::default());
         };
+        sh.pending.clear();
+        sh.pending.extend(std::iter::repeat_n(
+            [0.0; 2],
+            lag.saturating_sub(self.pending.len()),
+        ));
+        sh.pending.extend(self.pending.iter().map(|c| c.as_array()));
         // The newest scan, from where it was cast, in the robot's frame now.
         let (p, s) = (believed, self.sensed_pose);
         let (sn, cs) = (-p.theta).sin_cos();
@@ -453,6 +467,7 @@ impl World {
                 sn * dx + cs * dy,
                 wrap_angle(s.theta - p.theta),
             ],
+            pending: &sh.pending,
         };
         let certifier = if whole { &sh.step } else { &sh.tick };
         let c = certifier
@@ -1140,7 +1155,7 @@ impl World {
                 }
             };
             requested.get_or_insert(cmd);
-            let (cmd, counts) = self.through_shield(cmd, ticks == 1, expert);
+            let (cmd, counts) = self.through_shield(cmd, ticks, expert);
             shield.add(&counts);
             first.get_or_insert(cmd);
             let cmd = self.cfg.robot.clamp(cmd);

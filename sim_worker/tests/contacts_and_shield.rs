@@ -5,11 +5,12 @@
 
 use certificate::{ActStatus, Certifier, Shield, ShieldConfig, Situation};
 use planners::geometry::{StaticScene, StaticShape, V2, v2};
+use planners::{LocalPlanner, PlanOutput, PlannerInput};
 use proptest::prelude::*;
 use sim_worker::map::{Map, PedKind};
 use sim_worker::robot::{Disc, LidarConfig, Robot, RobotConfig, cast_scan};
 use sim_worker::scenario::{Crowd, EpisodeSpec, ScriptedPed};
-use sim_worker::world::{ContactKind, World, WorldConfig};
+use sim_worker::world::{ContactKind, Driver, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
@@ -138,6 +139,58 @@ fn the_safety_layer_stops_a_policy_short_of_a_wall() {
     assert!(x > 9.4 && x < 10.0 - 0.22, "stopped at {x}");
 }
 
+/// A local planner that asks for full speed ahead at every tick.
+struct FullAhead;
+
+impl LocalPlanner for FullAhead {
+    fn name(&self) -> &'static str {
+        "full_ahead"
+    }
+    fn plan(&mut self, _: &PlannerInput) -> PlanOutput {
+        PlanOutput {
+            cmd: Twist::new(1.0, 0.0),
+            ok: true,
+        }
+    }
+    fn reset(&mut self) {}
+}
+
+#[test]
+fn the_safety_layer_stops_a_late_base_short_of_a_wall() {
+    // A base one control period late (the transfer suite's latency): the
+    // layer checks each command after the one still queued, so full speed
+    // at the wall ends short of it, as with a prompt base.
+    let mut cfg = WorldConfig::default();
+    cfg.base.command_delay_periods = 1;
+    for policy in [true, false] {
+        let mut w = World::new(room(), cfg.clone()).unwrap();
+        w.set_shield(Some(ShieldConfig::default())).unwrap();
+        w.reset(&episode(Pose2::new(6.5, 3.0, 0.0), vec![]))
+            .unwrap();
+        let (mut contacts, mut changed) = (0, 0);
+        for _ in 0..30 {
+            let r = if policy {
+                w.step(Twist::new(1.0, 0.0)).unwrap()
+            } else {
+                // A planner's ticks: the queue holds a period of them.
+                w.step_with(Driver::Planner(&mut FullAhead)).unwrap()
+            };
+            contacts += r.contacts.len();
+            changed += r.shield.changed();
+            if r.outcome != sim_worker::Outcome::Running {
+                break;
+            }
+        }
+        let x = w.robot.pose.x;
+        assert_eq!(contacts, 0, "policy {policy}: stopped at {x}");
+        assert!(changed > 0);
+        assert!(
+            x > 9.0 && x < 10.0 - 0.22,
+            "policy {policy}: stopped at {x}"
+        );
+    }
+}
+
 /// A box: centre, half extents, angle.
 type BoxSpec = ((f64, f64), (f64, f64), f64);
 
@@ -161,9 +214,10 @@ fn touches(scene: &StaticScene, people: &[Disc], p: V2, r: f64) -> bool {
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(96))]
 
-    /// Random static scenes, velocities and policy actions: whatever the
-    /// certifier returns (but the brake, which is offered when nothing is
-    /// safe), held for the control period and then braked as the simulated
+    /// Random static scenes, velocities, policy actions and (for a late
+    /// base) pending commands: whatever the certifier returns (but the
+    /// brake, which is offered when nothing is safe), held for the control
+    /// period after the pending commands and then braked as the simulated
     /// base does (everything, or v on the turn held: the layer certifies
     /// that one of the two keeps clear), never brings the footprint into
     /// contact.
@@ -176,6 +230,10 @@ proptest! {
         raw in (-0.5f64..2.0, -2.0f64..2.0),
         expert in (-0.2f64..1.0, -1.5f64..1.5),
         eps in prop_oneof![Just(None), Just(Some(1.0)), Just(Some(0.3))],
+        pending in prop_oneof![
+            2 => Just(Vec::new()),
+            1 => prop::collection::vec((-0.2f64..1.0, -1.5f64..1.5), 1..3),
+        ],
     ) {
         let robot = RobotConfig::default();
         let lidar = LidarConfig::default();
@@ -200,18 +258,27 @@ proptest! {
         .unwrap();
         let certifier = Certifier::new(robot.limits(), eps, Some(shield)).unwrap();
         let v0 = [v0.0, v0.1];
+        // A late base executes the pending commands first, a period each.
+        let pending: Vec<[f64; 2]> = pending.iter().map(|&(v, w)| [v, w]).collect();
+        let situation = Situation { pending: &pending, ..Situation::new(&ranges, v0) };
         let c = certifier
-            .certify([raw.0, raw.1], [expert.0, expert.1], Some(&Situation::new(&ranges, v0)))
+            .certify([raw.0, raw.1], [expert.0, expert.1], Some(&situation))
             .unwrap();
         prop_assume!(c.status != ActStatus::Brake);
-        // Held for the period, then one of the two brakings the layer
-        // certifies with: everything braked, or v braked on the turn held.
-        let cmd = Twist::new(c.action[0], c.action[1]);
+        // The pending commands, then the certified one, each held for the
+        // period; then one of the two brakings the layer certifies with:
+        // everything braked, or v braked on the turn held.
+        let commands: Vec<Twist> = pending
+            .iter()
+            .chain(std::iter::once(&c.action))
+            .map(|a| Twist::new(a[0], a[1]))
+            .collect();
+        let until = 10 * commands.len();
         let replay = |turn_held: bool| -> Option<(Pose2, usize)> {
             let mut body = Robot { pose, vel: Twist::new(v0[0], v0[1]) };
-            for k in 0..200 {
-                let command = if k < 10 {
-                    cmd
+            for k in 0..200 + until {
+                let command = if k < until {
+                    commands[k / 10]
                 } else if turn_held {
                     Twist::new(0.0, body.vel.w)
                 } else {
@@ -221,7 +288,7 @@ proptest! {
                 if touches(&scene, &people, body.pose.pos(), r) {
                     return Some((body.pose, k + 1));
                 }
-                if k >= 10 && body.vel.v == 0.0 {
+                if k >= until && body.vel.v == 0.0 {
                     break;
                 }
             }
@@ -230,8 +297,8 @@ proptest! {
         let (both, held) = (replay(false), replay(true));
         prop_assert!(
             both.is_none() || held.is_none(),
-            "{:?} from {:?}: contact braking both at {:?}, on the turn at {:?}",
-            c, v0, both, held
+            "{:?} from {:?} after {:?}: contact braking both at {:?}, on the turn at {:?}",
+            c, v0, pending, both, held
         );
     }
 }
