@@ -99,6 +99,10 @@ fn the_crate_graph_is_the_documented_one() {
             ],
         ),
         (
+            "tether_sim",
+            &["sim_worker", "planners", "protocol", "certificate"],
+        ),
+        (
             "robot_agent",
             &["protocol", "certificate", "node", "ros2_wire"],
         ),
@@ -161,12 +165,14 @@ fn the_arrows_that_must_never_exist_do_not() {
             assert!(!t.contains(*bad), "{krate} reaches {bad}");
         }
     }
-    let t = tree("learner");
-    for bad in io {
-        assert!(
-            !t.contains(bad),
-            "learner reaches {bad} (through sim_worker's remote feature?)"
-        );
+    for krate in ["learner", "tether_sim"] {
+        let t = tree(krate);
+        for bad in io {
+            assert!(
+                !t.contains(bad),
+                "{krate} reaches {bad} (through sim_worker's remote feature?)"
+            );
+        }
     }
     let t = tree("web");
     for bad in ["server", "learner", "sim_worker"] {

@@ -1,6 +1,8 @@
-//! The protocol is language-neutral: examples/act_client.py (eclipse-zenoh from
-//! PyPI, the struct module, no Tether code) gets a certified action from the
-//! real server.
+//! Tether from Python. The protocol is language-neutral:
+//! examples/act_client.py (eclipse-zenoh from PyPI, the struct module, no
+//! Tether code) gets a certified action from the real server. The world is
+//! too: the tether_sim wheel (gym/, which scripts/venv.sh builds and
+//! installs) passes its pytest suite, held against a real `sim_worker eval`.
 
 use std::process::Command;
 use std::time::Duration;
@@ -127,4 +129,41 @@ fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
     assert_eq!(json["newest_scan_query_bytes"], 11_578 - 3 * 720 * 4);
     assert!(json["per_core_vs_python"].as_f64().unwrap() > 0.0);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// gym/tests/test_env.py with the installed tether_sim wheel: Gymnasium's
+/// checker, bad input, the vector environment against Gymnasium's
+/// SyncVectorEnv, and expert rollouts against this `sim_worker eval`.
+#[test]
+fn the_gymnasium_environment_passes_its_python_tests() {
+    let python = std::env::var("TETHER_PYTHON").expect("TETHER_PYTHON (use bash scripts/test.sh)");
+    let dir = temp_dir("gym");
+    let eval = dir.join("eval");
+    let out = Command::new(bin("sim_worker"))
+        .args(["eval", "--planner", "dwa", "--episodes", "3", "--seed", "1"])
+        .arg("--out")
+        .arg(&eval)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "sim_worker eval: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The wheel's module, not the source tree's (which has no extension).
+    let tests = concat!(env!("CARGO_MANIFEST_DIR"), "/../gym/tests");
+    let out = Command::new(&python)
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", tests])
+        .env("TETHER_EVAL_DIR", &eval)
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "pytest gym/tests (the wheel is built and installed by `TETHER_WHEEL=1 source scripts/venv.sh`, as scripts/test.sh does):\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains(" passed"), "{stdout}");
+    assert!(!stdout.contains("skipped"), "{stdout}");
 }

@@ -150,6 +150,21 @@ impl PlannerKind {
     }
 }
 
+/// A planner name that is none of them.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown planner {0:?}: the planners are dwa, teb")]
+pub struct UnknownPlanner(pub String);
+
+impl std::str::FromStr for PlannerKind {
+    type Err = UnknownPlanner;
+    fn from_str(s: &str) -> Result<PlannerKind, UnknownPlanner> {
+        [PlannerKind::Dwa, PlannerKind::Teb]
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| UnknownPlanner(s.into()))
+    }
+}
+
 impl std::fmt::Display for PlannerKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

@@ -63,6 +63,19 @@ impl ObservationLayout {
         (layout.describe() == s).then_some(layout)
     }
 
+    /// Each element's bounds (low, high): the ranges in [0, range_max], v and
+    /// w unbounded (the odometry's, which may read beyond the velocity box),
+    /// sin and cos in [-1, 1], the distance non-negative: the box a
+    /// Gymnasium observation space states.
+    pub fn bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        let n = self.history * self.beams;
+        let mut low = vec![0.0; n];
+        let mut high = vec![self.range_max; n];
+        low.extend([f32::NEG_INFINITY, f32::NEG_INFINITY, -1.0, -1.0, 0.0]);
+        high.extend([f32::INFINITY, f32::INFINITY, 1.0, 1.0, f32::INFINITY]);
+        (low, high)
+    }
+
     /// A range as the observation holds it: at most `range_max`, no return
     /// (infinite, NaN, beyond the range) as `range_max`.
     pub fn clip_range(&self, r: f32) -> f32 {
@@ -223,6 +236,21 @@ mod tests {
         let o = w.observation([0.0; 2], [0.0; 3]).unwrap();
         assert!(o[..12].iter().all(|&r| r == 3.5), "{o:?}");
         assert_eq!(w.push(&[1.0; 5]), Err(BeamCount { got: 5, want: 4 }));
+    }
+
+    #[test]
+    fn every_observation_lies_within_the_layouts_bounds() {
+        let (low, high) = SMALL.bounds();
+        assert_eq!((low.len(), high.len()), (SMALL.dim(), SMALL.dim()));
+        let mut w = ScanWindow::new(SMALL);
+        w.push(&[0.0, f32::INFINITY, 9.0, f32::NAN]).unwrap();
+        let o = w
+            .observation([-0.2, 1.5], waypoint_features([0.0; 3], [-3.0, 0.0]))
+            .unwrap();
+        for (i, x) in o.iter().enumerate() {
+            assert!(low[i] <= *x && *x <= high[i], "{i}: {x}");
+        }
+        assert_eq!(high[..12], [3.5; 12]);
     }
 
     #[test]
