@@ -5,8 +5,9 @@
 # onnx.checker, eclipse-zenoh for the Python client example, rosbags (an
 # independent ROS 2 CDR encoder and type hasher for the ROS 2 wire tests), and
 # Gymnasium, numpy, pytest and maturin for the tether_sim wheel (gym/);
-# exports ORT_DYLIB_PATH and TETHER_PYTHON. With TETHER_WHEEL=1 (scripts/test.sh
-# sets it) it also builds the tether_sim wheel and installs it.
+# exports ORT_DYLIB_PATH and TETHER_PYTHON. With TETHER_WHEEL=1 it also builds
+# the tether_sim wheel with maturin and installs it (the tests do not need it:
+# they import the extension their own build makes, a second build saved).
 if ! .venv/bin/python -c "import onnxruntime, onnx, zenoh, rosbags, gymnasium, numpy, pytest, maturin" 2>/dev/null; then
   python3 -m venv .venv
   .venv/bin/pip install --quiet --disable-pip-version-check \

@@ -1,8 +1,8 @@
 //! Tether from Python. The protocol is language-neutral:
 //! examples/act_client.py (eclipse-zenoh from PyPI, the struct module, no
 //! Tether code) gets a certified action from the real server. The world is
-//! too: the tether_sim wheel (gym/, which scripts/venv.sh builds and
-//! installs) passes its pytest suite, held against a real `sim_worker eval`.
+//! too: the tether_sim extension (gym/) passes its pytest suite, held
+//! against a real `sim_worker eval`.
 
 use std::process::Command;
 use std::time::Duration;
@@ -131,13 +131,34 @@ fn the_act_benchmark_runs_every_party_and_every_reply_decodes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// gym/tests/test_env.py with the installed tether_sim wheel: Gymnasium's
-/// checker, bad input, the vector environment against Gymnasium's
-/// SyncVectorEnv, and expert rollouts against this `sim_worker eval`.
+/// gym/tests/test_env.py against the extension this test build made
+/// (`target/<profile>/deps/lib_core.so`, staged beside the Python package as
+/// `tether_sim/_core.abi3.so`, so the tests never import a stale build):
+/// Gymnasium's checker, bad input, the vector environment against
+/// Gymnasium's SyncVectorEnv, and expert rollouts against this `sim_worker
+/// eval`. maturin's packaging of the same crate is checked by its source
+/// distribution, which needs no second build.
 #[test]
 fn the_gymnasium_environment_passes_its_python_tests() {
     let python = std::env::var("TETHER_PYTHON").expect("TETHER_PYTHON (use bash scripts/test.sh)");
     let dir = temp_dir("gym");
+    let gym = concat!(env!("CARGO_MANIFEST_DIR"), "/../gym");
+    let package = dir.join("site/tether_sim");
+    std::fs::create_dir_all(&package).unwrap();
+    std::fs::copy(
+        format!("{gym}/python/tether_sim/__init__.py"),
+        package.join("__init__.py"),
+    )
+    .unwrap();
+    // cargo test builds the crate's cdylib beside the test executables.
+    let exe = std::env::current_exe().unwrap();
+    let built = exe.with_file_name("lib_core.so");
+    assert!(
+        built.exists(),
+        "{} is missing: run the tests with `bash scripts/test.sh` (cargo test --workspace builds it)",
+        built.display()
+    );
+    std::fs::copy(&built, package.join("_core.abi3.so")).unwrap();
     let eval = dir.join("eval");
     let out = Command::new(bin("sim_worker"))
         .args(["eval", "--planner", "dwa", "--episodes", "3", "--seed", "1"])
@@ -150,10 +171,10 @@ fn the_gymnasium_environment_passes_its_python_tests() {
         "sim_worker eval: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // The wheel's module, not the source tree's (which has no extension).
-    let tests = concat!(env!("CARGO_MANIFEST_DIR"), "/../gym/tests");
     let out = Command::new(&python)
-        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider", tests])
+        .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
+        .arg(format!("{gym}/tests"))
+        .env("PYTHONPATH", dir.join("site"))
         .env("TETHER_EVAL_DIR", &eval)
         .current_dir(&dir)
         .output()
@@ -161,9 +182,41 @@ fn the_gymnasium_environment_passes_its_python_tests() {
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "pytest gym/tests (the wheel is built and installed by `TETHER_WHEEL=1 source scripts/venv.sh`, as scripts/test.sh does):\n{stdout}\n{}",
+        "pytest gym/tests:\n{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains(" passed"), "{stdout}");
     assert!(!stdout.contains("skipped"), "{stdout}");
+    // The wheel's packaging: maturin reads the crate and the Python package.
+    let maturin = std::path::Path::new(&python).with_file_name("maturin");
+    let out = Command::new(&maturin)
+        .args(["sdist", "-m"])
+        .arg(format!("{gym}/Cargo.toml"))
+        .arg("--out")
+        .arg(dir.join("sdist"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "maturin sdist: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sdist = std::fs::read_dir(dir.join("sdist"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.to_string_lossy().ends_with(".tar.gz"))
+        .expect("a source distribution");
+    let listing = Command::new("tar").arg("tzf").arg(&sdist).output().unwrap();
+    let listing = String::from_utf8_lossy(&listing.stdout);
+    for want in [
+        "python/tether_sim/__init__.py",
+        "gym/src/lib.rs",
+        "pyproject.toml",
+    ] {
+        assert!(
+            listing.contains(want),
+            "{want} not in the sdist:\n{listing}"
+        );
+    }
 }
