@@ -411,6 +411,9 @@ impl ActQueue {
             Err(_) => [f64::NAN, f64::NAN],
         };
         // The newest scan is the window's last (the size was checked on arrival).
+        // The request carries no queue of commands: a base that executes late
+        // is checked with its queue by its robot agent, which refuses a reply
+        // its own check finds unsafe.
         let beams = self.layout.beams;
         let newest = (self.layout.history - 1) * beams;
         let situation = Situation::new(
