@@ -353,8 +353,10 @@ impl Agent {
             .map(|(o, _)| o.velocity)
             .unwrap_or([0.0; 2]);
         let n = self.cfg.command_delay_periods;
-        let pending: Vec<[f64; 2]> = std::iter::repeat_n([0.0; 2], n - self.queued.len())
-            .chain(self.queued.iter().copied())
+        // The last n published, the stop before the first.
+        let held = self.queued.len();
+        let pending: Vec<[f64; 2]> = std::iter::repeat_n([0.0; 2], n.saturating_sub(held))
+            .chain(self.queued.iter().skip(held.saturating_sub(n)).copied())
             .collect();
         let situation = Situation {
             pending: &pending,
