@@ -92,17 +92,47 @@ impl EnvSpec {
         })
     }
 
-    /// The map and the validated configuration.
+    /// The map, its pedestrian routes computed, and the validated
+    /// configuration.
     pub fn load(&self) -> Result<(Arc<Map>, WorldConfig), EnvError> {
-        let map = match &self.map {
-            Some(p) => Map::load(p).map_err(|e| EnvError::Config(format!("{e:#}")))?,
-            None => Map::hospital(),
-        };
         let cfg = WorldConfig::try_from(self.config.clone())
             .map_err(|e| EnvError::Config(format!("the world configuration: {e}")))?;
         cfg.validate()?;
-        Ok((Arc::new(map), cfg))
+        let radius = cfg.crowd.route_radius();
+        let map = match &self.map {
+            Some(p) => {
+                let map = Arc::new(Map::load(p).map_err(|e| EnvError::Config(format!("{e:#}")))?);
+                map.warm_routes(radius);
+                map
+            }
+            None => hospital(radius),
+        };
+        Ok((map, cfg))
     }
+}
+
+/// The built-in hospital, one per pedestrian route radius in this process,
+/// its routes computed when first made (as training's and the bench's worlds
+/// have them): every environment on it shares them, so no environment's
+/// steps pay for the A* of a route it meets first (computed lazily, they
+/// took an environment's first thousands of steps from 2500 to 1000 steps/s).
+/// The routes are deterministic, so sharing them changes no episode.
+fn hospital(route_radius: f64) -> Arc<Map> {
+    /// The hospitals made so far, by their route radius's bits.
+    type Hospitals = std::sync::Mutex<Vec<(u64, Arc<Map>)>>;
+    static MAPS: std::sync::OnceLock<Hospitals> = std::sync::OnceLock::new();
+    let mut maps = MAPS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|p| p.into_inner());
+    let key = route_radius.to_bits();
+    if let Some((_, m)) = maps.iter().find(|(k, _)| *k == key) {
+        return m.clone();
+    }
+    let map = Arc::new(Map::hospital());
+    map.warm_routes(route_radius);
+    maps.push((key, map.clone()));
+    map
 }
 
 /// A planner by the name `sim_worker eval --planner` takes.
