@@ -392,8 +392,26 @@ pub struct Obstacles {
     readings: Vec<f64>,
     /// The situation's pending commands, which every horizon tracks first.
     pending: Vec<[f64; 2]>,
-    /// The velocity when the pending commands have been executed.
-    after_pending: [f64; 2],
+    /// Their track from the situation's velocity (built once: every check
+    /// of the situation starts from it), and that velocity.
+    prefix: Option<([f64; 2], Track)>,
+}
+
+/// A horizon being built: its arcs so far, and where the centre is, which
+/// way it heads (cos, sin) and how fast it goes after them.
+#[derive(Debug, Clone)]
+struct Track {
+    h: Horizon,
+    p: [f64; 2],
+    dir: [f64; 2],
+    vel: [f64; 2],
+}
+
+impl Track {
+    /// The length of the path its arcs drive the centre along, at `dt` each.
+    fn length(&self, dt: f64) -> f64 {
+        self.h.arcs.iter().fold(0.0, |len, a| len + a.v.abs() * dt)
+    }
 }
 
 impl Obstacles {
@@ -605,22 +623,114 @@ impl Shield {
         len
     }
 
-    /// The velocity after the `pending` commands from `v0`, and the length
-    /// of the path they drive the centre along.
-    fn after_pending(&self, pending: &[[f64; 2]], v0: [f64; 2]) -> ([f64; 2], f64) {
-        let dt = self.cfg.dt;
-        let acc = self.body.acc;
-        let (mut vel, mut len) = (v0, 0.0);
+    /// The track of the `pending` commands from `v0`, each held a period.
+    fn track_of(&self, pending: &[[f64; 2]], v0: [f64; 2]) -> Track {
+        let mut t = Track {
+            h: Horizon {
+                arcs: Vec::with_capacity(32 + pending.len() * self.hold_steps()),
+                groups: Vec::with_capacity(8),
+                bounds: [0.0; 4],
+                farthest: 0.0,
+            },
+            p: [0.0, 0.0],
+            dir: [1.0, 0.0],
+            vel: v0,
+        };
         for c in pending {
-            for _ in 0..self.hold_steps() {
-                vel = [
-                    approach(vel[0], c[0], acc[0] * dt),
-                    approach(vel[1], c[1], acc[1] * dt),
-                ];
-                len += vel[0].abs() * dt;
+            self.hold(&mut t, *c);
+        }
+        t
+    }
+
+    /// `c` tracked for the period: the base's zero-order hold, arc by arc.
+    fn hold(&self, t: &mut Track, c: [f64; 2]) {
+        let (dt, acc) = (self.cfg.dt, self.body.acc);
+        for _ in 0..self.hold_steps() {
+            t.vel = [
+                approach(t.vel[0], c[0], acc[0] * dt),
+                approach(t.vel[1], c[1], acc[1] * dt),
+            ];
+            self.push(t);
+        }
+    }
+
+    /// The arc of the track's velocity for `dt`, appended.
+    fn push(&self, t: &mut Track) {
+        let dt = self.cfg.dt;
+        let (v, w) = (t.vel[0], t.vel[1]);
+        let (p, dir) = (t.p, t.dir);
+        let h = &mut t.h;
+        let phi = w * dt;
+        // Position and heading turned arc by arc: one sin_cos of the half
+        // turn per arc.
+        let (p1, dir1) = if phi.abs() > 1e-12 {
+            // (sin phi, 1 - cos phi) from the half angle: no cancellation.
+            let (sh, ch) = (phi / 2.0).sin_cos();
+            let (sin, one_minus_cos) = (2.0 * sh * ch, 2.0 * sh * sh);
+            let k = v / w;
+            (
+                [
+                    p[0] + k * (dir[0] * sin - dir[1] * one_minus_cos),
+                    p[1] + k * (dir[1] * sin + dir[0] * one_minus_cos),
+                ],
+                [
+                    dir[0] * (1.0 - one_minus_cos) - dir[1] * sin,
+                    dir[1] * (1.0 - one_minus_cos) + dir[0] * sin,
+                ],
+            )
+        } else {
+            ([p[0] + v * dir[0] * dt, p[1] + v * dir[1] * dt], dir)
+        };
+        let arc = Arc {
+            keep: self.keep_at(v),
+            ..Arc::new(p, dir, v, w, dt, p1)
+        };
+        let (m, r) = (arc.mid, arc.reach);
+        let grow = |b: &mut [f64; 4]| {
+            b[0] = b[0].min(m[0] - r);
+            b[1] = b[1].min(m[1] - r);
+            b[2] = b[2].max(m[0] + r);
+            b[3] = b[3].max(m[1] + r);
+        };
+        grow(&mut h.bounds);
+        h.farthest = h.farthest.max(hypot(m) + r);
+        if h.arcs.len().is_multiple_of(GROUP) {
+            h.groups.push([
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ]);
+        }
+        grow(h.groups.last_mut().expect("a group"));
+        h.arcs.push(arc);
+        t.p = p1;
+        t.dir = dir1;
+    }
+
+    /// The track held with `c` for the period and then braked as `braking`
+    /// says: the whole horizon.
+    fn finish(&self, mut t: Track, c: [f64; 2], braking: Braking) -> Horizon {
+        self.hold(&mut t, c);
+        let (dt, dec) = (self.cfg.dt, self.body.decel);
+        // Braking: at most this many steps bring both components to zero
+        // (once v is zero, turning in place moves nothing).
+        let vel = t.vel;
+        let steps = (vel[0].abs() / (dec[0] * dt)).max(vel[1].abs() / (dec[1] * dt));
+        for _ in 0..(steps.ceil() as usize).min(100_000) {
+            if t.vel[0] == 0.0 {
+                break;
+            }
+            let w = match braking {
+                Braking::Both => approach(t.vel[1], 0.0, dec[1] * dt),
+                Braking::TurnHeld => t.vel[1],
+            };
+            t.vel = [approach(t.vel[0], 0.0, dec[0] * dt), w];
+            if t.vel[0] != 0.0 {
+                self.push(&mut t);
             }
         }
-        (vel, len)
+        t.h
     }
 
     /// The horizon of command `c` from velocity `v0`: held for the period,
@@ -644,93 +754,7 @@ impl Shield {
         c: [f64; 2],
         braking: Braking,
     ) -> Horizon {
-        let dt = self.cfg.dt;
-        let acc = self.body.acc;
-        let dec = self.body.decel;
-        let mut h = Horizon {
-            arcs: Vec::with_capacity(32 + pending.len() * self.hold_steps()),
-            groups: Vec::with_capacity(8),
-            bounds: [0.0; 4],
-            farthest: 0.0,
-        };
-        let mut vel = v0;
-        // Position and heading (cos, sin), turned arc by arc: one sin_cos of
-        // the half turn per arc.
-        let (mut p, mut dir) = ([0.0, 0.0], [1.0, 0.0]);
-        let mut push = |vel: [f64; 2], h: &mut Horizon| {
-            let (v, w) = (vel[0], vel[1]);
-            let phi = w * dt;
-            let (p1, dir1) = if phi.abs() > 1e-12 {
-                // (sin phi, 1 - cos phi) from the half angle: no cancellation.
-                let (sh, ch) = (phi / 2.0).sin_cos();
-                let (sin, one_minus_cos) = (2.0 * sh * ch, 2.0 * sh * sh);
-                let k = v / w;
-                (
-                    [
-                        p[0] + k * (dir[0] * sin - dir[1] * one_minus_cos),
-                        p[1] + k * (dir[1] * sin + dir[0] * one_minus_cos),
-                    ],
-                    [
-                        dir[0] * (1.0 - one_minus_cos) - dir[1] * sin,
-                        dir[1] * (1.0 - one_minus_cos) + dir[0] * sin,
-                    ],
-                )
-            } else {
-                ([p[0] + v * dir[0] * dt, p[1] + v * dir[1] * dt], dir)
-            };
-            let arc = Arc {
-                keep: self.keep_at(v),
-                ..Arc::new(p, dir, v, w, dt, p1)
-            };
-            let (m, r) = (arc.mid, arc.reach);
-            let grow = |b: &mut [f64; 4]| {
-                b[0] = b[0].min(m[0] - r);
-                b[1] = b[1].min(m[1] - r);
-                b[2] = b[2].max(m[0] + r);
-                b[3] = b[3].max(m[1] + r);
-            };
-            grow(&mut h.bounds);
-            h.farthest = h.farthest.max(hypot(m) + r);
-            let k = h.arcs.len();
-            if k.is_multiple_of(GROUP) {
-                h.groups.push([
-                    f64::INFINITY,
-                    f64::INFINITY,
-                    f64::NEG_INFINITY,
-                    f64::NEG_INFINITY,
-                ]);
-            }
-            grow(h.groups.last_mut().expect("a group"));
-            h.arcs.push(arc);
-            p = p1;
-            dir = dir1;
-        };
-        for c in pending.iter().chain(std::iter::once(&c)) {
-            for _ in 0..self.hold_steps() {
-                vel = [
-                    approach(vel[0], c[0], acc[0] * dt),
-                    approach(vel[1], c[1], acc[1] * dt),
-                ];
-                push(vel, &mut h);
-            }
-        }
-        // Braking: at most this many steps bring both components to zero
-        // (once v is zero, turning in place moves nothing).
-        let steps = (vel[0].abs() / (dec[0] * dt)).max(vel[1].abs() / (dec[1] * dt));
-        for _ in 0..(steps.ceil() as usize).min(100_000) {
-            if vel[0] == 0.0 {
-                break;
-            }
-            let w = match braking {
-                Braking::Both => approach(vel[1], 0.0, dec[1] * dt),
-                Braking::TurnHeld => vel[1],
-            };
-            vel = [approach(vel[0], 0.0, dec[0] * dt), w];
-            if vel[0] != 0.0 {
-                push(vel, &mut h);
-            }
-        }
-        h
+        self.finish(self.track_of(pending, v0), c, braking)
     }
 
     /// The scan's points in the robot's frame now, each with the clearance
@@ -780,8 +804,15 @@ impl Shield {
         out.points.clear();
         out.pending.clear();
         out.pending.extend_from_slice(pending);
-        let (after, before) = self.after_pending(pending, v0);
-        out.after_pending = after;
+        let (after, before) = if pending.is_empty() {
+            out.prefix = None;
+            (v0, 0.0)
+        } else {
+            let t = self.track_of(pending, v0);
+            let moved = (t.vel, t.length(self.cfg.dt));
+            out.prefix = Some((v0, t));
+            moved
+        };
         let r = self.body.radius;
         let keep = self.keep_out();
         let reach = before + self.reach(after[0], limits);
@@ -848,8 +879,13 @@ impl Shield {
     /// search returns is safe with [`EMERGENCY_SLACK`].
     pub fn keeps(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2], slack: f64) -> bool {
         [Braking::Both, Braking::TurnHeld].into_iter().any(|b| {
-            let h = self.horizon_after(&obstacles.pending, v0, c, b);
-            self.horizon_keeps(obstacles, &h, slack)
+            // The pending commands' track, when the situation's (the same
+            // for every command checked), else from this velocity.
+            let t = match &obstacles.prefix {
+                Some((from, t)) if *from == v0 => t.clone(),
+                _ => self.track_of(&obstacles.pending, v0),
+            };
+            self.horizon_keeps(obstacles, &self.finish(t, c, b), slack)
         })
     }
 
@@ -921,10 +957,9 @@ impl Shield {
         //    boundary nearest the projection.
         let mut found: Option<[f64; 2]> = None;
         // The turn held is the one the robot has when this command begins.
-        let w0 = if obstacles.pending.is_empty() {
-            v0[1]
-        } else {
-            obstacles.after_pending[1]
+        let w0 = match &obstacles.prefix {
+            Some((from, t)) if *from == v0 => t.vel[1],
+            _ => v0[1],
         };
         for (k, end) in region.rays(start, w0).into_iter().enumerate() {
             // The two brakings first, checked with the slack a new scan's
@@ -1278,7 +1313,7 @@ mod tests {
         }
         // Then the command from the velocity the queue leaves, as a prompt
         // base would drive it from there.
-        let (v1, _) = sh.after_pending(&[[1.0, 0.5]], v0);
+        let v1 = sh.track_of(&[[1.0, 0.5]], v0).vel;
         let rest = sh.horizon_braking(v1, [0.0, 0.0], Braking::Both);
         assert_eq!(h.len(), n + rest.len());
         for (a, b) in h.arcs[n..].iter().zip(&rest.arcs) {

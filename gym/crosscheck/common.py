@@ -10,6 +10,7 @@ Nothing here is imported by Tether; `compare.py` does not import it either
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -363,3 +364,18 @@ def manifest(learner: str, method: str, args: Any, settings: PaperSettings) -> d
         "torch_threads": torch.get_num_threads(),
         "created_unix": time.time(),
     }
+
+
+def run_arguments(description: str, out_help: str) -> argparse.ArgumentParser:
+    """The arguments both Python learners take: run seed, budget, run
+    directory, expert, warm-up and torch threads."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seed", type=int, default=1, help="run seed (training episodes, networks, noise)")
+    p.add_argument("--steps", type=int, default=20_000, help="environment steps")
+    p.add_argument("--out", type=Path, required=True, help=out_help)
+    p.add_argument("--expert", default="dwa", choices=["dwa", "teb"], help="the online expert")
+    p.add_argument("--warmup-steps", type=int, default=PAPER.warmup_steps,
+                   help="noisy-expert steps before the actor acts and updates start")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (1: on 2 shared cores more threads were slower, README.md)")
+    return p

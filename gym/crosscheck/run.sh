@@ -42,15 +42,7 @@ ONNXRUNTIME=onnxruntime==1.31.1  # check_networks.py reads Tether's model.onnx
 
 mkdir -p "$ROOT"
 
-# timed LABEL CMD...: runs CMD, then appends "date<TAB>LABEL<TAB>seconds" to $TIMES.
-timed() {
-  local label=$1 start
-  shift
-  start=$(date +%s.%N)
-  "$@"
-  printf '%s\t%s\t%s s\n' "$(date -Iseconds)" "$label" \
-    "$(awk -v a="$start" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }')" >> "$TIMES"
-}
+source gym/crosscheck/timed.sh
 
 build() {
   cargo build --release -p server

@@ -44,7 +44,7 @@ from stable_baselines3.common.utils import update_learning_rate
 from stable_baselines3.td3.policies import TD3Policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER, PaperSettings, ScanEncoder, make_env, manifest, write_json  # noqa: E402
+from common import PAPER, PaperSettings, ScanEncoder, make_env, manifest, run_arguments, write_json  # noqa: E402
 
 
 class ScanEncoderExtractor(BaseFeaturesExtractor):
@@ -150,17 +150,9 @@ class TetherTD3(TD3):
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seed", type=int, default=1, help="run seed (training episodes, networks, noise)")
-    p.add_argument("--steps", type=int, default=20_000, help="environment steps")
-    p.add_argument("--out", type=Path, required=True, help="run directory (episodes.jsonl, run.json, ...)")
-    p.add_argument("--expert", default="dwa", choices=["dwa", "teb"], help="the online expert")
-    p.add_argument("--warmup-steps", type=int, default=PAPER.warmup_steps,
-                   help="noisy-expert steps before the actor acts and updates start (SB3 learning_starts)")
+    p = run_arguments(__doc__, "run directory (episodes.jsonl, run.json, ...)")
     p.add_argument("--grad-clip", type=float, default=PAPER.grad_clip,
                    help="global gradient-norm clip of each optimiser (0: none, stock SB3)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (1: on 2 shared cores more threads were slower, README.md)")
     return p.parse_args(argv)
 
 

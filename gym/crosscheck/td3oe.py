@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import PAPER, PaperSettings, ScanEncoder, make_env, manifest, mlp, write_json  # noqa: E402
+from common import PAPER, PaperSettings, ScanEncoder, make_env, manifest, mlp, run_arguments, write_json  # noqa: E402
 
 
 class Actor(nn.Module):
@@ -237,18 +237,10 @@ class MetricsWindow:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seed", type=int, default=1, help="run seed (training episodes, networks, noise)")
-    p.add_argument("--steps", type=int, default=20_000, help="environment steps")
-    p.add_argument("--out", type=Path, required=True, help="run directory (episodes.jsonl, metrics.jsonl, ...)")
-    p.add_argument("--expert", default="dwa", choices=["dwa", "teb"], help="the online expert")
+    p = run_arguments(__doc__, "run directory (episodes.jsonl, metrics.jsonl, ...)")
     p.add_argument("--method", default="td3oe", choices=["td3oe", "td3"],
                    help="td3: no expert term (Tether's RL baseline, gradient penalty kept)")
-    p.add_argument("--warmup-steps", type=int, default=PAPER.warmup_steps,
-                   help="noisy-expert steps before the actor acts and updates start")
     p.add_argument("--log-every", type=int, default=500, help="updates per metrics.jsonl line (Tether: 500)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (1: on 2 shared cores more threads were slower, README.md)")
     return p.parse_args(argv)
 
 

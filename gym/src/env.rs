@@ -183,7 +183,6 @@ pub struct Env {
     others: Vec<(PlannerKind, Box<dyn LocalPlanner>)>,
     expert: Option<PlanOutput>,
     running: bool,
-    seed: Option<u64>,
     trace: Trace,
     background: Option<Canvas>,
 }
@@ -194,6 +193,11 @@ pub const RENDER_PX: f64 = 0.05;
 impl Env {
     pub fn new(spec: EnvSpec) -> Result<Env, EnvError> {
         let (map, cfg) = spec.load()?;
+        Env::on(spec, map, cfg)
+    }
+
+    /// An environment on a map and configuration already loaded (`spec`'s).
+    pub fn on(spec: EnvSpec, map: Arc<Map>, cfg: WorldConfig) -> Result<Env, EnvError> {
         let mut world = World::new(map.clone(), cfg.clone())?;
         world.set_shield(spec.shield)?;
         Ok(Env {
@@ -205,7 +209,6 @@ impl Env {
             world,
             expert: None,
             running: false,
-            seed: None,
             trace: Trace::default(),
             background: None,
         })
@@ -224,17 +227,8 @@ impl Env {
         self.world.cfg.robot.limits()
     }
 
-    pub fn expert_kind(&self) -> PlannerKind {
-        self.spec.expert
-    }
-
     pub fn world(&self) -> &World {
         &self.world
-    }
-
-    /// The episode seed of the current (or last) episode.
-    pub fn seed(&self) -> Option<u64> {
-        self.seed
     }
 
     /// Start the episode of `seed`: its first observation and a_e there.
@@ -248,7 +242,6 @@ impl Env {
         for (_, p) in &mut self.others {
             p.reset();
         }
-        self.seed = Some(seed);
         self.running = true;
         self.trace = Trace::default();
         self.trace.capture(&self.world);
@@ -258,17 +251,22 @@ impl Env {
         Ok((obs.0, a_e))
     }
 
+    /// a_e of the current state, or why there is none: no episode yet.
+    fn started(&self) -> Result<PlanOutput, EnvError> {
+        self.expert
+            .ok_or_else(|| EnvError::Ended("no episode has started: call reset() first".into()))
+    }
+
+    /// a_e of the current state of an episode that is still running.
     fn check_running(&self) -> Result<PlanOutput, EnvError> {
-        match self.expert {
-            None => Err(EnvError::Ended(
-                "no episode has started: call reset() first".into(),
-            )),
-            Some(_) if !self.running => Err(EnvError::Ended(format!(
+        let a_e = self.started()?;
+        if !self.running {
+            return Err(EnvError::Ended(format!(
                 "the episode has ended ({}): call reset() to start another",
                 outcome_name(self.world.outcome)
-            ))),
-            Some(e) => Ok(e),
+            )));
         }
+        Ok(a_e)
     }
 
     /// Hold `action` (v, w) for one control period beside the expert.
@@ -322,14 +320,7 @@ impl Env {
     /// A planner's command in the current state (the configured expert's is
     /// the a_e the last step reported).
     pub fn expert_action(&mut self, kind: Option<PlannerKind>) -> Result<PlanOutput, EnvError> {
-        let a_e = match self.expert {
-            Some(e) => e,
-            None => {
-                return Err(EnvError::Ended(
-                    "no episode has started: call reset() first".into(),
-                ));
-            }
-        };
+        let a_e = self.started()?;
         let kind = kind.unwrap_or(self.spec.expert);
         if kind == self.spec.expert {
             return Ok(a_e);
@@ -349,11 +340,7 @@ impl Env {
     /// plan, the robot's track so far, the pedestrians, the goal; the view
     /// is fixed for the episode (its start and goal with the videos' margin).
     pub fn render(&mut self) -> Result<Canvas, EnvError> {
-        if self.expert.is_none() {
-            return Err(EnvError::Ended(
-                "no episode has started: call reset() first".into(),
-            ));
-        }
+        self.started()?;
         let background = self.background.get_or_insert_with(|| {
             let start = self.trace.robot.first().map_or(self.trace.goal, |r| r.0);
             let goal = self.trace.goal;

@@ -45,20 +45,9 @@ fn config_table(config_toml: Option<&str>, config_json: Option<&str>) -> PyResul
                 "the configuration is not a table of TOML values: {e}"
             ))
         })?;
-        merge(&mut t, over);
+        sim_worker::config::merge(&mut t, over);
     }
     Ok(t)
-}
-
-fn merge(into: &mut toml::Table, over: toml::Table) {
-    for (k, v) in over {
-        match (into.get_mut(&k), v) {
-            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-            (_, v) => {
-                into.insert(k, v);
-            }
-        }
-    }
 }
 
 fn spec(
@@ -125,6 +114,30 @@ fn expert_info<'py>(py: Python<'py>, a_e: &PlanOutput) -> PyResult<Bound<'py, Py
 }
 
 type StepTuple<'py> = (Bound<'py, PyByteArray>, f64, bool, bool, Bound<'py, PyDict>);
+type ResetTuple<'py> = (Bound<'py, PyByteArray>, Bound<'py, PyDict>);
+
+/// `env` reset to the episode of `seed`: the observation and its `info`.
+fn reset_tuple<'py>(py: Python<'py>, env: &mut Env, seed: u64) -> PyResult<ResetTuple<'py>> {
+    let (obs, a_e) = env.reset(seed)?;
+    let info = expert_info(py, &a_e)?;
+    info.set_item("episode_seed", seed)?;
+    Ok((floats(py, &obs), info))
+}
+
+type Spaces<'py> = (
+    Bound<'py, PyByteArray>,
+    Bound<'py, PyByteArray>,
+    [f64; 2],
+    [f64; 2],
+);
+
+/// The observation space's (low, high) as float32 bytes, then the action
+/// box's (low, high).
+fn spaces<'py>(py: Python<'py>, env: &Env) -> Spaces<'py> {
+    let (low, high) = env.layout().bounds();
+    let l = env.limits();
+    (floats(py, &low), floats(py, &high), l.low, l.high)
+}
 
 fn step_tuple<'py>(py: Python<'py>, t: &Transition) -> PyResult<StepTuple<'py>> {
     Ok((
@@ -167,25 +180,9 @@ impl Sim {
         })
     }
 
-    /// (history, beams, range_max) of the observation.
-    fn layout(&self) -> (usize, usize, f32) {
-        let l = self.env().layout();
-        (l.history, l.beams, l.range_max)
-    }
-
-    /// The observation space's (low, high), as float32 bytes each.
-    fn observation_bounds<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> (Bound<'py, PyByteArray>, Bound<'py, PyByteArray>) {
-        let (low, high) = self.env().layout().bounds();
-        (floats(py, &low), floats(py, &high))
-    }
-
-    /// The action box: ((v_low, w_low), (v_high, w_high)).
-    fn action_bounds(&self) -> ([f64; 2], [f64; 2]) {
-        let l = self.env().limits();
-        (l.low, l.high)
+    /// (observation low, observation high, action low, action high).
+    fn spaces<'py>(&self, py: Python<'py>) -> Spaces<'py> {
+        spaces(py, &self.env())
     }
 
     /// The step cap (a truncation) and the control period (s).
@@ -197,19 +194,8 @@ impl Sim {
         self.env().config().episode.control_period
     }
 
-    fn expert(&self) -> &'static str {
-        self.env().expert_kind().name()
-    }
-
-    fn reset<'py>(
-        &self,
-        py: Python<'py>,
-        seed: u64,
-    ) -> PyResult<(Bound<'py, PyByteArray>, Bound<'py, PyDict>)> {
-        let (obs, a_e) = self.env().reset(seed)?;
-        let info = expert_info(py, &a_e)?;
-        info.set_item("episode_seed", seed)?;
-        Ok((floats(py, &obs), info))
+    fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<ResetTuple<'py>> {
+        reset_tuple(py, &mut self.env(), seed)
     }
 
     fn step<'py>(&self, py: Python<'py>, v: f64, w: f64) -> PyResult<StepTuple<'py>> {
@@ -250,6 +236,12 @@ struct VecSim {
     envs: Mutex<Vec<Env>>,
 }
 
+impl VecSim {
+    fn envs(&self) -> std::sync::MutexGuard<'_, Vec<Env>> {
+        self.envs.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
 #[pymethods]
 impl VecSim {
     #[new]
@@ -267,8 +259,10 @@ impl VecSim {
             return Err(PyValueError::new_err("a vector environment needs n >= 1"));
         }
         let spec = spec(preset, expert, config_toml, config_json, map, shield)?;
+        // One map and its routes for all the worlds.
+        let (map, cfg) = spec.load()?;
         let envs = (0..n)
-            .map(|_| Env::new(spec.clone()))
+            .map(|_| Env::on(spec.clone(), map.clone(), cfg.clone()))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(VecSim {
             envs: Mutex::new(envs),
@@ -276,25 +270,22 @@ impl VecSim {
     }
 
     fn __len__(&self) -> usize {
-        self.envs.lock().map_or(0, |e| e.len())
+        self.envs().len()
     }
 
     /// Reset world `i` to the episode of `seed`: (observation, info).
-    fn reset_one<'py>(
-        &self,
-        py: Python<'py>,
-        i: usize,
-        seed: u64,
-    ) -> PyResult<(Bound<'py, PyByteArray>, Bound<'py, PyDict>)> {
-        let mut envs = self.envs.lock().unwrap_or_else(|p| p.into_inner());
+    fn reset_one<'py>(&self, py: Python<'py>, i: usize, seed: u64) -> PyResult<ResetTuple<'py>> {
+        let mut envs = self.envs();
         let n = envs.len();
         let e = envs
             .get_mut(i)
             .ok_or_else(|| PyValueError::new_err(format!("no world {i} of {n}")))?;
-        let (obs, a_e) = e.reset(seed)?;
-        let info = expert_info(py, &a_e)?;
-        info.set_item("episode_seed", seed)?;
-        Ok((floats(py, &obs), info))
+        reset_tuple(py, e, seed)
+    }
+
+    /// The worlds' spaces (they share one configuration): as `Sim.spaces`.
+    fn spaces<'py>(&self, py: Python<'py>) -> Spaces<'py> {
+        spaces(py, &self.envs()[0])
     }
 
     /// Step every world with its action (`actions`: n (v, w) pairs, or None
@@ -307,7 +298,7 @@ impl VecSim {
         expert: bool,
     ) -> PyResult<Vec<Option<StepTuple<'py>>>> {
         let results: Vec<Option<Result<Transition, EnvError>>> = py.detach(|| {
-            let mut envs = self.envs.lock().unwrap_or_else(|p| p.into_inner());
+            let mut envs = self.envs();
             if actions.len() != envs.len() {
                 return Err(EnvError::Action(format!(
                     "{} actions for {} worlds",

@@ -108,9 +108,8 @@ def _info(raw: dict) -> dict:
 
 
 def _spaces(sim) -> tuple[spaces.Box, spaces.Box]:
-    low, high = sim.observation_bounds()
+    low, high, (vl, wl), (vh, wh) = sim.spaces()
     obs = spaces.Box(low=_array(low).copy(), high=_array(high).copy(), dtype=np.float32)
-    (vl, wl), (vh, wh) = sim.action_bounds()
     act = spaces.Box(
         low=np.array([vl, wl], dtype=np.float32),
         high=np.array([vh, wh], dtype=np.float32),
@@ -219,9 +218,8 @@ class HospitalVectorEnv(VectorEnv):
             None if map is None else os.fspath(map),
             shield,
         )
-        probe = _core.Sim(preset, expert, toml_text, json_text, map, shield)
         self.num_envs = num_envs
-        self.single_observation_space, self.single_action_space = _spaces(probe)
+        self.single_observation_space, self.single_action_space = _spaces(self._sims)
         self.observation_space = gym.vector.utils.batch_space(
             self.single_observation_space, num_envs
         )
