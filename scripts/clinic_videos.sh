@@ -13,8 +13,8 @@ cd "$(dirname "$0")/.."
 OUT=${1:-runs/clinic_videos}
 mkdir -p "$OUT"
 source scripts/venv.sh
-bin=${TETHER_BIN:-target/release}
-[ -n "${TETHER_BIN:-}" ] || cargo build --release -p sim_worker
+source scripts/eval_lib.sh
+release_bin -p sim_worker
 models=docs/table1/models
 for s in hallway_trash_can_person corridor_person doorway_crossing; do
     for method in dwa td3oe td3 residual applr; do

@@ -19,8 +19,8 @@ cd "$(dirname "$0")/.."
 OUT=${1:-runs/shield}
 mkdir -p "$OUT"
 source scripts/venv.sh
-bin=${TETHER_BIN:-target/release}
-[ -n "${TETHER_BIN:-}" ] || cargo build --release -p sim_worker
+source scripts/eval_lib.sh
+release_bin -p sim_worker
 models=docs/table1/models
 
 # --policy NAME=MODEL for every shipped actor trained against the expert.
@@ -36,12 +36,8 @@ for expert in $experts; do
         name=shield_${expert}_${setting}
         flags=()
         [ "$setting" = off ] && flags=(--no-shield)
-        t0=$(date +%s)
         # shellcheck disable=SC2046
-        "$bin/sim_worker" eval --planner "$expert" --episodes 100 --seed 1 --threads 2 \
-            $(policies "$expert") "${flags[@]}" --out "$OUT/$name" \
-            --summary-json "$OUT/$name.summary.json" > "$OUT/$name.txt"
-        echo "$(date -u +%FT%TZ) $name wall=$(( $(date +%s) - t0 ))s" >> "$OUT/times.log"
+        timed_eval "$OUT" "$name" --planner "$expert" $(policies "$expert") "${flags[@]}"
         "$bin/sim_worker" seeds --eval "$OUT/$name" --baseline "$expert" --paper "$expert" \
             --json "$OUT/seeds_$name.json" > "$OUT/seeds_$name.txt"
     done
@@ -63,12 +59,8 @@ if [ -f "$trained" ] && [[ " $experts " == *" dwa "* ]]; then
         name=shield_trained_dwa_${setting}
         flags=()
         [ "$setting" = off ] && flags=(--no-shield)
-        t0=$(date +%s)
-        "$bin/sim_worker" eval --planner dwa --episodes 100 --seed 1 --threads 2 \
-            --policy "td3oe_dwa_shielded_seed1=$trained" \
-            --policy "td3oe_dwa_seed1=$models/td3oe_dwa_seed1.onnx" "${flags[@]}" \
-            --out "$OUT/$name" --summary-json "$OUT/$name.summary.json" > "$OUT/$name.txt"
-        echo "$(date -u +%FT%TZ) $name wall=$(( $(date +%s) - t0 ))s" >> "$OUT/times.log"
+        timed_eval "$OUT" "$name" --planner dwa --policy "td3oe_dwa_shielded_seed1=$trained" \
+            --policy "td3oe_dwa_seed1=$models/td3oe_dwa_seed1.onnx" "${flags[@]}"
     done
     "$bin/sim_worker" paired --a "$OUT/shield_trained_dwa_off" --b "$OUT/shield_trained_dwa_on" \
         --json "$OUT/paired_trained_dwa.json" > "$OUT/paired_trained_dwa.txt"

@@ -3,7 +3,7 @@
 # ablations (docs/RESULTS.md). Long: about 30 min per 1e5-step run on two
 # cores, one run at a time.
 #
-#   bash scripts/table1.sh train [JOBS]   # every training run not yet done
+#   bash scripts/table1.sh train [JOBS]   # every training run not yet done (JOBS: a file of lines as below)
 #   bash scripts/table1.sh eval           # the 100 paired episodes of each table
 #   bash scripts/table1.sh table          # the multi-seed tables from the evaluations
 #
@@ -23,7 +23,8 @@ printf '[world]\npreset = "tether-v1"\n' > "$DIR/configs/oldworld.toml"
 printf '[net]\nsectors = 180\n' > "$DIR/configs/sectors180.toml"
 
 # method expert seed steps name [config]: Table I's seeds, then the ablations
-# (5e4 steps, seed 1; against DWA but the last two, which are against TEB).
+# (5e4 steps, seed 1; against DWA but the last two, which are against TEB),
+# then RL+OE with g_max 2 (lambda0 0.5, the same certified radius) per expert.
 JOBS_DEFAULT=$(cat <<'EOF'
 td3oe dwa 1 100000 td3oe_dwa_seed1
 td3oe dwa 1 50000 abl_paper_5e4
@@ -49,11 +50,20 @@ applr teb 1 100000 applr_teb_seed1
 td3oe dwa 1 50000 abl_sectors180_5e4 sectors180
 td3oe teb 1 50000 abl_teb_paper_5e4
 td3oe teb 1 50000 abl_teb_gmax2_5e4 gmax2
+td3oe teb 1 100000 td3oe_teb_gmax2_seed1 gmax2
+td3oe teb 2 100000 td3oe_teb_gmax2_seed2 gmax2
+td3oe teb 3 100000 td3oe_teb_gmax2_seed3 gmax2
+td3oe dwa 1 100000 td3oe_dwa_gmax2_seed1 gmax2
+td3oe dwa 2 100000 td3oe_dwa_gmax2_seed2 gmax2
+td3oe dwa 3 100000 td3oe_dwa_gmax2_seed3 gmax2
 EOF
 )
 
+# TETHER_BIN: release binaries already built (scripts/eval_lib.sh).
+source scripts/eval_lib.sh
+
 train() {
-    cargo build --release -p server -p sim_worker
+    release_bin -p server -p sim_worker
     local jobs=${1:-}
     while read -r method expert seed steps name config; do
         [ -z "$method" ] && continue
@@ -65,7 +75,7 @@ train() {
         local t0
         t0=$(date +%s)
         echo "$(date -u +%FT%TZ) start $name" >> "$DIR/times.log"
-        target/release/server train --method "$method" --expert "$expert" --steps "$steps" \
+        "$bin/server" train --method "$method" --expert "$expert" --steps "$steps" \
             --seed "$seed" --out "$DIR/runs/$name" "${extra[@]}" > "$DIR/logs/$name.log" 2>&1
         echo "$(date -u +%FT%TZ) end $name wall=$(( $(date +%s) - t0 ))s" >> "$DIR/times.log"
     done < <(if [ -n "$jobs" ]; then cat "$jobs"; else echo "$JOBS_DEFAULT"; fi)
@@ -84,8 +94,11 @@ policies() {
 
 evaluate() {
     source scripts/venv.sh
-    cargo build --release -p sim_worker
-    local ev="target/release/sim_worker eval --episodes 100 --seed 1 --threads 1"
+    release_bin -p sim_worker
+    # The committed tables predate the safety layer: --no-shield, as
+    # tests/shipped_actors.rs reproduces them (scripts/shield_evals.sh has the
+    # layer on and off).
+    local ev="$bin/sim_worker eval --episodes 100 --seed 1 --threads 1 --no-shield"
     # shellcheck disable=SC2046
     $ev --planner dwa $(policies '*_seed*' dwa) --out "$DIR/evals/table1_dwa" \
         --summary-json "$DIR/evals/table1_dwa.json"
@@ -101,8 +114,8 @@ evaluate() {
 }
 
 table() {
-    cargo build --release -p sim_worker
-    local t=target/release/sim_worker
+    release_bin -p sim_worker
+    local t=$bin/sim_worker
     $t seeds --eval "$DIR/evals/table1_dwa" --baseline dwa --paper dwa --json "$DIR/evals/seeds_dwa.json"
     $t seeds --eval "$DIR/evals/table1_teb" --baseline teb --paper teb --json "$DIR/evals/seeds_teb.json"
     $t seeds --eval "$DIR/evals/ablations_dwa" --baseline dwa --json "$DIR/evals/seeds_ablations.json"

@@ -17,8 +17,8 @@ cd "$(dirname "$0")/.."
 OUT=${1:-runs/teb_evals}
 mkdir -p "$OUT"
 source scripts/venv.sh
-bin=${TETHER_BIN:-target/release}
-[ -n "${TETHER_BIN:-}" ] || cargo build --release -p sim_worker -p server
+source scripts/eval_lib.sh
+release_bin -p sim_worker -p server
 M=docs/table1/models
 
 # The committed evaluations predate the safety layer: --no-shield, as
@@ -26,11 +26,7 @@ M=docs/table1/models
 run() {
     local name=$1
     shift
-    local t0
-    t0=$(date +%s)
-    "$bin/sim_worker" eval --episodes 100 --seed 1 --threads 2 --no-shield "$@" \
-        --out "$OUT/$name" --summary-json "$OUT/$name.summary.json" > "$OUT/$name.txt"
-    echo "$(date -u +%FT%TZ) $name wall=$(( $(date +%s) - t0 ))s" >> "$OUT/times.log"
+    timed_eval "$OUT" "$name" --no-shield "$@"
 }
 
 run table1_teb --planner teb \

@@ -17,8 +17,8 @@ cd "$(dirname "$0")/.."
 OUT=${1:-runs/transfer}
 mkdir -p "$OUT"
 source scripts/venv.sh
-bin=${TETHER_BIN:-target/release}
-[ -n "${TETHER_BIN:-}" ] || cargo build --release -p sim_worker
+source scripts/eval_lib.sh
+release_bin -p sim_worker
 models=docs/table1/models
 
 policies=()

@@ -70,7 +70,9 @@ fn shipped_actors_carry_their_cards() {
 fn committed_evaluations_come_out_again() {
     let ort = ort_dylib();
     let evals = docs().join("evals");
-    let mut checked = 0;
+    // Every evaluation's replay starts at once (each a one-thread process),
+    // then each is compared: the cores share them.
+    let mut running = Vec::new();
     for entry in std::fs::read_dir(&evals).unwrap() {
         let dir = entry.unwrap().path();
         if !dir.join("eval.json").exists() {
@@ -93,7 +95,8 @@ fn committed_evaluations_come_out_again() {
             ],
         };
         let seed = manifest["seed"].as_u64().unwrap().to_string();
-        let out = temp_dir("shipped-eval");
+        let eval_name = dir.file_name().unwrap().to_string_lossy().to_string();
+        let out = temp_dir(&format!("shipped-eval-{eval_name}"));
         let mut cmd = Command::new(bin("sim_worker"));
         cmd.env("ORT_DYLIB_PATH", &ort)
             .args([
@@ -117,7 +120,16 @@ fn committed_evaluations_come_out_again() {
                     .arg(format!("{name}={}", model.display()));
             }
         }
-        let status = cmd.stdout(std::process::Stdio::null()).status().unwrap();
+        let child = cmd.stdout(std::process::Stdio::null()).spawn().unwrap();
+        running.push((dir, manifest, out, child));
+    }
+    assert!(
+        !running.is_empty(),
+        "no evaluation under {}",
+        evals.display()
+    );
+    for (dir, manifest, out, mut child) in running {
+        let status = child.wait().unwrap();
         assert!(status.success(), "{}: eval failed", dir.display());
         let committed = jsonl(&dir.join("episodes.jsonl"));
         let again = jsonl(&out.join("episodes.jsonl"));
@@ -143,7 +155,5 @@ fn committed_evaluations_come_out_again() {
             assert!(e["contacts_walker"].is_u64(), "contacts recorded: {e}");
         }
         let _ = std::fs::remove_dir_all(out);
-        checked += 1;
     }
-    assert!(checked >= 1, "no evaluation under {}", evals.display());
 }

@@ -438,6 +438,13 @@ impl Obstacles {
         &self.pending
     }
 
+    /// The pending commands' track, when built for velocity `v0`.
+    fn prefix_from(&self, v0: [f64; 2]) -> Option<&Track> {
+        self.prefix
+            .as_ref()
+            .and_then(|(from, t)| (*from == v0).then_some(t))
+    }
+
     /// The nearest point's distance now (m; infinite without a point).
     pub fn nearest(&self) -> f64 {
         self.points
@@ -708,10 +715,8 @@ impl Shield {
         t.dir = dir1;
     }
 
-    /// The track held with `c` for the period and then braked as `braking`
-    /// says: the whole horizon.
-    fn finish(&self, mut t: Track, c: [f64; 2], braking: Braking) -> Horizon {
-        self.hold(&mut t, c);
+    /// The track braked to a stop as `braking` says.
+    fn brake(&self, mut t: Track, braking: Braking) -> Horizon {
         let (dt, dec) = (self.cfg.dt, self.body.decel);
         // Braking: at most this many steps bring both components to zero
         // (once v is zero, turning in place moves nothing).
@@ -754,7 +759,9 @@ impl Shield {
         c: [f64; 2],
         braking: Braking,
     ) -> Horizon {
-        self.finish(self.track_of(pending, v0), c, braking)
+        let mut t = self.track_of(pending, v0);
+        self.hold(&mut t, c);
+        self.brake(t, braking)
     }
 
     /// The scan's points in the robot's frame now, each with the clearance
@@ -878,15 +885,16 @@ impl Shield {
     /// [`Shield::is_safe`] with every clearance less `slack`: a braking the
     /// search returns is safe with [`EMERGENCY_SLACK`].
     pub fn keeps(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2], slack: f64) -> bool {
-        [Braking::Both, Braking::TurnHeld].into_iter().any(|b| {
-            // The pending commands' track, when the situation's (the same
-            // for every command checked), else from this velocity.
-            let t = match &obstacles.prefix {
-                Some((from, t)) if *from == v0 => t.clone(),
-                _ => self.track_of(&obstacles.pending, v0),
-            };
-            self.horizon_keeps(obstacles, &self.finish(t, c, b), slack)
-        })
+        // The pending commands' track, when the situation's (the same for
+        // every command checked), else from this velocity; then `c` held for
+        // its period, the same for both brakings.
+        let mut held = match obstacles.prefix_from(v0) {
+            Some(t) => t.clone(),
+            None => self.track_of(&obstacles.pending, v0),
+        };
+        self.hold(&mut held, c);
+        self.horizon_keeps(obstacles, &self.brake(held.clone(), Braking::Both), slack)
+            || self.horizon_keeps(obstacles, &self.brake(held, Braking::TurnHeld), slack)
     }
 
     /// Whether the footprint's centre keeps every point's clearance over `h`
@@ -957,10 +965,7 @@ impl Shield {
         //    boundary nearest the projection.
         let mut found: Option<[f64; 2]> = None;
         // The turn held is the one the robot has when this command begins.
-        let w0 = match &obstacles.prefix {
-            Some((from, t)) if *from == v0 => t.vel[1],
-            _ => v0[1],
-        };
+        let w0 = obstacles.prefix_from(v0).map_or(v0[1], |t| t.vel[1]);
         for (k, end) in region.rays(start, w0).into_iter().enumerate() {
             // The two brakings first, checked with the slack a new scan's
             // sampling needs (what was certified last step must stay so).

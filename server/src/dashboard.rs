@@ -545,7 +545,12 @@ fn with_indexed_runs<T>(
     runs: &std::path::Path,
     f: impl AsyncFnOnce(&DashboardSource) -> anyhow::Result<T>,
 ) -> anyhow::Result<T> {
-    let scratch = std::env::temp_dir().join(format!("tether-figures-{}", std::process::id()));
+    // A store of its own per call: two calls at once (the figures of two
+    // evaluations, two tests of one binary) must not migrate one file.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let scratch =
+        std::env::temp_dir().join(format!("tether-figures-{}-{call}", std::process::id()));
     std::fs::create_dir_all(&scratch)?;
     let url = format!("sqlite://{}", scratch.join("runs.db").display());
     let rt = tokio::runtime::Builder::new_current_thread()

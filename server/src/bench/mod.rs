@@ -119,6 +119,9 @@ pub struct ShieldBench {
     /// a_e), each asked with a policy action a_e + N(0, spread²) per axis.
     pub situations: usize,
     pub beams: usize,
+    /// Commands each situation's base still holds (a late base): DWA's
+    /// last ones before the situation, oldest first, each for a period.
+    pub pending: usize,
     /// Today's certificate alone: the trust region's projection.
     pub projection: CallTimes,
     /// The trust region and the safety layer (reading the scan included).
@@ -134,10 +137,14 @@ pub struct ShieldBench {
 /// The shielded projection beside today's on the same requests: situations
 /// recorded along DWA's episodes in the hospital (the paper world, 720
 /// beams), with policy actions scattered around the expert's command by
-/// `spread` per axis, eps_max 1.0 (the paper preset's card).
+/// `spread` per axis, eps_max 1.0 (the paper preset's card). With a positive
+/// `pending` the base is late by that many periods: each situation's queue
+/// holds the commands DWA gave in the steps before it (the stop before the
+/// episode's first), and every check tracks them first.
 pub fn bench_shield(
     situations: usize,
     spread: f64,
+    pending: usize,
     seed: u64,
 ) -> Result<ShieldBench, sim_worker::world::SimError> {
     use certificate::{Certifier, Obstacles, ShieldConfig, Situation};
@@ -146,7 +153,9 @@ pub fn bench_shield(
     let cfg = WorldConfig::default();
     let map = std::sync::Arc::new(sim_worker::Map::hospital());
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut recorded: Vec<(Vec<f32>, [f64; 2], [f64; 2])> = Vec::with_capacity(situations);
+    // (scan, velocity, a_e, the queue of commands the base holds)
+    type Recorded = (Vec<f32>, [f64; 2], [f64; 2], Vec<[f64; 2]>);
+    let mut recorded: Vec<Recorded> = Vec::with_capacity(situations);
     let mut episode = 0;
     while recorded.len() < situations {
         let spec = sim_worker::EpisodeSpec::random(
@@ -160,13 +169,19 @@ pub fn bench_shield(
         let mut w = World::new(map.clone(), cfg.clone())?;
         w.reset(&spec)?;
         let mut dwa = PlannerKind::Dwa.build_with(&cfg.planners);
+        let mut queue = vec![[0.0; 2]; pending];
         while recorded.len() < situations {
             let e = w.expert(dwa.as_mut()).cmd;
             recorded.push((
                 w.scan().to_vec(),
                 [w.robot.vel.v, w.robot.vel.w],
                 [e.v, e.w],
+                queue.clone(),
             ));
+            if pending > 0 {
+                queue.remove(0);
+                queue.push([e.v, e.w]);
+            }
             let r = w.step_with(Driver::Planner(dwa.as_mut()))?;
             if r.outcome != sim_worker::Outcome::Running {
                 break;
@@ -176,7 +191,7 @@ pub fn bench_shield(
     let normal = rand_distr::Normal::new(0.0, spread.max(1e-9)).expect("a positive spread");
     let raws: Vec<[f64; 2]> = recorded
         .iter()
-        .map(|(_, _, e)| {
+        .map(|(_, _, e, _)| {
             [
                 e[0] + rand_distr::Distribution::sample(&normal, &mut rng),
                 e[1] + rand_distr::Distribution::sample(&normal, &mut rng),
@@ -192,11 +207,14 @@ pub fn bench_shield(
     let (mut t_plain, mut t_all, mut t_safe, mut t_search) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut statuses = std::collections::BTreeMap::new();
-    for ((scan, v0, e), raw) in recorded.iter().zip(&raws) {
+    for ((scan, v0, e, queue), raw) in recorded.iter().zip(&raws) {
         let t = Instant::now();
         let p = std::hint::black_box(plain.project(std::hint::black_box(*raw), *e));
         t_plain.push(t.elapsed().as_nanos() as f64);
-        let situation = Situation::new(scan, *v0);
+        let situation = Situation {
+            pending: queue,
+            ..Situation::new(scan, *v0)
+        };
         let t = Instant::now();
         let c = std::hint::black_box(shielded.certify_with(
             std::hint::black_box(*raw),
@@ -217,10 +235,30 @@ pub fn bench_shield(
     Ok(ShieldBench {
         situations: recorded.len(),
         beams: cfg.lidar.beams,
+        pending,
         projection: call_times(t_plain),
         shielded: call_times(t_all),
         shielded_safe: call_times(t_safe),
         shielded_search: call_times(t_search),
         statuses,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every situation is certified, with a late base's queue as without:
+    /// a queue the bench builds wrongly (non-finite, or refused) would drop
+    /// calls from the statuses.
+    #[test]
+    fn the_shield_bench_certifies_every_situation_with_a_queue() {
+        for pending in [0, 1, 2] {
+            let b = bench_shield(60, 0.3, pending, 1).unwrap();
+            assert_eq!((b.situations, b.pending), (60, pending));
+            assert_eq!(b.statuses.values().sum::<usize>(), 60, "{:?}", b.statuses);
+            assert_eq!(b.shielded.n, 60);
+            assert_eq!(b.shielded_safe.n + b.shielded_search.n, 60);
+        }
+    }
 }

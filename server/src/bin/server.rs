@@ -325,6 +325,10 @@ enum Cmd {
         /// Std of the policy actions around the expert's, per axis.
         #[arg(long, default_value_t = 0.3)]
         spread: f64,
+        /// A late base: the periods of commands it still holds when each
+        /// command is checked (DWA's last ones; 0: a prompt base).
+        #[arg(long, default_value_t = 0)]
+        pending: usize,
         /// Write the figures as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -792,6 +796,7 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             situations,
             spread,
+            pending,
             json,
         } => {
             let b = server::bench::bench_projection(calls, seed);
@@ -806,7 +811,7 @@ fn run(cli: Cli) -> Result<()> {
                 b.clarabel_ns
             );
             let shield = (situations > 0)
-                .then(|| server::bench::bench_shield(situations, spread, seed))
+                .then(|| server::bench::bench_shield(situations, spread, pending, seed))
                 .transpose()?;
             if let Some(s) = &shield {
                 let line = |name: &str, t: &server::bench::CallTimes| {
@@ -816,8 +821,8 @@ fn run(cli: Cli) -> Result<()> {
                     )
                 };
                 println!(
-                    "certify on {} situations of DWA's episodes ({} beams), policy = a_e + N(0, {spread}²):",
-                    s.situations, s.beams
+                    "certify on {} situations of DWA's episodes ({} beams), policy = a_e + N(0, {spread}²), {} pending command(s):",
+                    s.situations, s.beams, s.pending
                 );
                 line("trust region alone (today)", &s.projection);
                 line("with the safety layer", &s.shielded);
