@@ -90,6 +90,18 @@ fn err<E: std::fmt::Display>(e: E) -> FigureError {
     FigureError(format!("drawing the figure: {e}"))
 }
 
+/// A bar panel's caption size, margin and x label area (px).
+const CAPTION: u32 = 16;
+const MARGIN: u32 = 10;
+const X_LABELS: u32 = 30;
+/// A legend line's height and the legend's padding (px), as plotters draws
+/// the series labels at their default font (15 and 14 measured), with room
+/// to spare.
+const LEGEND_LINE: f64 = 17.0;
+const LEGEND_PAD: f64 = 20.0;
+/// The width of one character of an x label (px) at the default label font.
+const LABEL_CHAR: f64 = 6.5;
+
 /// One panel of bars (one per method) with optional 95% CI error bars.
 fn bar_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
@@ -101,19 +113,39 @@ where
     DB::ErrorType: 'static,
 {
     let n = bars.len().max(1);
-    let top = bars
+    let highest = bars
         .iter()
         .map(|(_, m, ci)| ci.map_or(*m, |c| c.1.max(*m)))
         .fold(0.0f64, f64::max);
-    let top = if top > 0.0 { top * 1.15 } else { 1.0 };
+    // The legend sits in the plot's top right corner, a line per bar: the
+    // y range leaves it that much room above the highest bar, so that it
+    // hides none of them.
+    let (w, h) = area.dim_in_pixel();
+    let plot_height = (h as f64 - (CAPTION + 2 * MARGIN + X_LABELS) as f64).max(1.0);
+    let legend = ((n as f64 * LEGEND_LINE + LEGEND_PAD) / plot_height).min(0.7);
+    let top = if highest > 0.0 {
+        highest * 1.05 / (1.0 - legend)
+    } else {
+        1.0
+    };
     let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 16))
-        .margin(10)
-        .x_label_area_size(30)
+        .caption(title, ("sans-serif", CAPTION))
+        .margin(MARGIN)
+        .x_label_area_size(X_LABELS)
         .y_label_area_size(55)
         .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..top)
         .map_err(err)?;
-    let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
+    // A method's name under its bar where the names fit side by side; else
+    // the legend alone names them, in the bars' order and colours.
+    let plot_width = w as f64 - (2 * MARGIN + 55) as f64;
+    let fit = bars
+        .iter()
+        .all(|b| b.0.chars().count() as f64 * LABEL_CHAR + 8.0 <= plot_width / n as f64);
+    let labels: Vec<String> = if fit {
+        bars.iter().map(|b| b.0.clone()).collect()
+    } else {
+        Vec::new()
+    };
     let fmt = move |x: &f64| {
         let i = x.round();
         if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
@@ -154,12 +186,15 @@ where
                 .map_err(err)?;
         }
     }
-    draw_legend(&mut chart)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
-/// The chart's legend: one entry per labelled series.
-fn draw_legend<'a, DB, CT>(chart: &mut ChartContext<'a, DB, CT>) -> DrawResult
+/// The chart's legend at `position`: one entry per labelled series.
+fn draw_legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> DrawResult
 where
     DB: DrawingBackend + 'a,
     DB::ErrorType: 'static,
@@ -167,6 +202,7 @@ where
 {
     chart
         .configure_series_labels()
+        .position(position)
         .border_style(BLACK)
         .background_style(WHITE.mix(0.8))
         .draw()
@@ -357,7 +393,7 @@ fn line_chart(
                     PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2))
                 });
         }
-        draw_legend(&mut chart)?;
+        draw_legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
         root.present().map_err(err)?;
     }
     Ok(svg)
@@ -525,4 +561,100 @@ fn draw_curve(
         (0.0, 1.0)
     };
     line_chart(title, "environment steps", "", (x0, x1), (y0, y1), &series)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// (x, y, width, height, fill, stroke) of every `<rect>` of an SVG.
+    fn rects(svg: &str) -> Vec<(f64, f64, f64, f64, String, String)> {
+        let attr = |r: &str, k: &str| -> String {
+            let at = r.find(&format!(" {k}=\"")).expect("the attribute") + k.len() + 3;
+            r[at..].split('"').next().unwrap().to_string()
+        };
+        svg.split("<rect")
+            .skip(1)
+            .map(|r| {
+                let r = &r[..r.find("/>").unwrap()];
+                let n = |k| attr(r, k).parse::<f64>().unwrap();
+                (
+                    n("x"),
+                    n("y"),
+                    n("width"),
+                    n("height"),
+                    attr(r, "fill"),
+                    attr(r, "stroke"),
+                )
+            })
+            .collect()
+    }
+
+    fn bars(names: &[&str]) -> Vec<Bar> {
+        names
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                (
+                    n.to_string(),
+                    100.0 + 10.0 * i as f64,
+                    Some((90.0, 130.0 + 10.0 * i as f64)),
+                )
+            })
+            .collect()
+    }
+
+    /// Each panel's legend box, and the bars (method colours, outside it).
+    fn check_legend_clear(svg: &str, n: usize) {
+        let rs = rects(svg);
+        let boxes: Vec<_> = rs
+            .iter()
+            .filter(|r| r.5 == "#000000" && r.4 == "none")
+            .collect();
+        assert_eq!(boxes.len(), 2, "a legend per panel: {rs:?}");
+        let colours: Vec<String> = (0..n).map(method_color_hex).collect();
+        let mut bars = 0;
+        for r in rs.iter().filter(|r| colours.contains(&r.4)) {
+            let inside = boxes.iter().any(|b| {
+                r.0 >= b.0 && r.1 >= b.1 && r.0 + r.2 <= b.0 + b.2 && r.1 + r.3 <= b.1 + b.3
+            });
+            if inside {
+                continue; // a legend's colour swatch
+            }
+            bars += 1;
+            for b in &boxes {
+                let apart =
+                    r.0 + r.2 <= b.0 || b.0 + b.2 <= r.0 || r.1 + r.3 <= b.1 || b.1 + b.3 <= r.1;
+                assert!(apart, "the bar {r:?} is under the legend {b:?}");
+            }
+        }
+        assert_eq!(bars, 2 * n, "every bar drawn");
+    }
+
+    #[test]
+    fn a_bar_legend_hides_no_bar_and_long_names_are_not_overlapped() {
+        let long = [
+            "dwa",
+            "td3oe_dwa_seed1",
+            "td3oe_dwa_seed2",
+            "td3oe_dwa_seed3",
+            "td3oe_dwa_gmax2_seed1",
+            "td3oe_dwa_gmax2_seed2",
+            "td3oe_dwa_gmax2_seed3",
+        ];
+        let svg = two_panels("a", "y", bars(&long), "b", "y", bars(&long)).unwrap();
+        check_legend_clear(&svg, long.len());
+        // Seven long names do not fit under their bars: the legend alone
+        // names each, once a panel.
+        for name in &long[1..] {
+            assert_eq!(svg.matches(&format!("\n{name}\n")).count(), 2, "{name}");
+        }
+        // Three short ones do, and are written under the bars as well.
+        let short = ["dwa", "rl_oe", "applr"];
+        let svg = two_panels("a", "y", bars(&short), "b", "y", bars(&short)).unwrap();
+        check_legend_clear(&svg, short.len());
+        for name in &short {
+            assert_eq!(svg.matches(&format!("\n{name}\n")).count(), 4, "{name}");
+        }
+    }
 }
