@@ -634,7 +634,12 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     // The front page, before any login, says the same.
     c.goto(&format!("{base}/")).await?;
     let front = c.find(Locator::Id("welcome")).await?.text().await?;
-    if !front.contains("td3oe_dwa_seed1") {
+    let shipped = std::path::Path::new(server::quickstart::SHIPPED_ACTOR)
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .into_owned();
+    if !front.contains(&shipped) {
         return Err(format!("the front page: {front}").into());
     }
     log_in(c, &format!("{base}/ops")).await?;
@@ -652,7 +657,7 @@ async fn dashboard(c: &fantoccini::Client, port: u16, link: &str) -> R<()> {
     // It says what the user is looking at: the shipped actor, and the short
     // run as the machinery only.
     let welcome = c.find(Locator::Id("welcome")).await?.text().await?;
-    if !welcome.contains("1e5") || !welcome.contains("machinery") {
+    if !welcome.contains("1e5") || !welcome.contains("g_max") || !welcome.contains("machinery") {
         return Err(format!("the dashboard's welcome: {welcome}").into());
     }
     for sel in [

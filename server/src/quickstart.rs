@@ -2,13 +2,15 @@
 //! defaults (an SQLite file, zenoh on loopback, in-process workers).
 //!
 //! What it compares is the real result: the RL+OE actor trained to the
-//! paper's budget (1e5 steps, seed 1, committed under docs/table1/models:
-//! seed 1 was chosen before any result was seen) against DWA. Its own short
-//! training only shows the machinery, and is labelled so.
+//! paper's budget against DWA ([`SHIPPED_ACTOR`]: 1e5 steps, g_max 2, seed
+//! 1, committed under docs/table1/models; seed 1 was chosen before any
+//! result was seen). Its own short training only shows the machinery, and
+//! is labelled so.
 //!
 //! Stages, each with its own progress bar:
-//! 1. train TD3+OE with DWA as the online expert for a short budget (the
-//!    learner and the simulator on separate threads, as `server train`);
+//! 1. train TD3+OE with DWA as the online expert for a short budget, with
+//!    the compared actor's certificate (the learner and the simulator on
+//!    separate threads, as `server train`);
 //! 2. evaluate DWA, the shipped actor and the short run's actor over the
 //!    same seeded episodes (`eval.json` + episodes + signals, as `sim_worker
 //!    eval --out`);
@@ -57,6 +59,13 @@ pub const EVAL_RUN: &str = "eval_quick";
 pub const MODEL: &str = "td3oe";
 /// The short run's actor, served too.
 pub const QUICK_MODEL: &str = "td3oe_quick";
+/// The RL+OE actor the quick start compares with DWA and serves unless
+/// `--actor` names another (docs/RESULTS.md, "Which setting ships", says
+/// why this one).
+pub const SHIPPED_ACTOR: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../docs/table1/models/td3oe_dwa_gmax2_seed1.onnx"
+);
 const MARKER: &str = ".tether-quickstart";
 
 #[derive(Debug, Clone, clap::Args)]
@@ -65,8 +74,8 @@ pub struct QuickstartOptions {
     #[arg(long, default_value = "demo")]
     pub dir: PathBuf,
     /// The RL+OE actor compared with DWA: an exported actor with its model
-    /// card (default: the committed 1e5-step actor, seed 1).
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/table1/models/td3oe_dwa_seed1.onnx"))]
+    /// card (default: the shipped one, trained to the paper's 1e5 steps).
+    #[arg(long, default_value = SHIPPED_ACTOR)]
     pub actor: PathBuf,
     /// Environment steps of the short training run that shows the machinery
     /// (one update per step after the warm-up).
@@ -105,6 +114,8 @@ pub struct QuickstartReport {
     pub dashboard_url: String,
     pub admin_password: Option<String>,
     pub stage_seconds: Vec<(&'static str, f64)>,
+    /// What the portal's front page and dashboard say these runs are.
+    pub welcome: String,
 }
 
 fn bar(len: u64, prefix: &str, unit: &str) -> ProgressBar {
@@ -163,15 +174,21 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
     let mut stages = Vec::new();
     let map = Arc::new(Map::hospital());
 
+    // The shipped actor first: a bad --actor fails before the training.
+    let model = opts.actor.clone();
+    let world = TrainConfig::default().world;
+    let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
+        .with_context(|| format!("loading the shipped actor {}", model.display()))?;
+
     // 1. Train.
     let t = Instant::now();
     let cfg = TrainConfig {
         warmup_steps: opts.warmup,
         log_every: (opts.steps / 40).clamp(50, 500),
         checkpoint_every: opts.steps,
+        td3: certificate_of(&policy.card),
         ..Default::default()
     };
-    let world = cfg.world.clone();
     let b = bar(opts.steps, "train", "steps");
     let summary = train(
         TrainRequest {
@@ -197,7 +214,6 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
     ));
     stages.push(("train", t.elapsed().as_secs_f64()));
     let quick_model = summary.model.clone();
-    let model = opts.actor.clone();
     let shipped = std::fs::read(&model)
         .with_context(|| format!("the shipped actor {} (--actor)", model.display()))?;
     let models = ModelRepository::new(dir.join("models"));
@@ -218,8 +234,6 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         keep_signals: true,
         shield: Some(certificate::ShieldConfig::default()),
     };
-    let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
-        .with_context(|| format!("loading the shipped actor {}", model.display()))?;
     let quick = OnnxPolicy::load(QUICK_MODEL, &quick_model, world.observation_layout())?;
     let params = world.planners.clone();
     let b = bar(3 * opts.episodes as u64, "evaluate", "episodes");
@@ -303,6 +317,7 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
             dashboard_url: String::new(),
             admin_password: None,
             stage_seconds: stages,
+            welcome: welcome(&opts, &policy.card),
         },
     ))?;
     Ok(report)
@@ -324,7 +339,7 @@ async fn portal_and_serve(
     popts.runs = Some(dir.join("runs"));
     popts.models = Some(dir.join("models"));
     popts.admin_password = opts.admin_password.clone();
-    popts.web.welcome = Some(welcome(&opts));
+    popts.web.welcome = Some(report.welcome.clone());
     let server_state = Arc::new(ServerState::default());
     b.set_message("database and run index");
     let (state, indexer) = open_with(&popts, Some(server_state.clone())).await?;
@@ -424,8 +439,23 @@ async fn portal_and_serve(
     Ok(report)
 }
 
-/// What the quick start's portal shows, on its front page and dashboard.
-fn welcome(opts: &QuickstartOptions) -> String {
+/// The short run's TD3+OE settings: the paper preset's, with the shipped
+/// actor's certificate (its card's eps_max and g_max, hence lambda0) where
+/// the card gives one, so that the machinery shown trains the setting
+/// compared and served.
+fn certificate_of(card: &protocol::ModelCard) -> learner::agent::Td3OeConfig {
+    let mut td3 = TrainConfig::default().td3;
+    if card.method == "td3oe" {
+        td3.eps_max = card.eps_max.unwrap_or(td3.eps_max);
+        td3.g_max = card.g_max.unwrap_or(td3.g_max);
+    }
+    td3
+}
+
+/// What the quick start's portal shows, on its front page and dashboard:
+/// the compared actor as its model card describes it, so that another
+/// `--actor` is described as what it is.
+fn welcome(opts: &QuickstartOptions, card: &protocol::ModelCard) -> String {
     let actor = opts
         .actor
         .file_name()
@@ -433,16 +463,43 @@ fn welcome(opts: &QuickstartOptions) -> String {
         .unwrap_or_default();
     format!(
         "This is Tether's quick start. Its Table I (the evaluation {EVAL_RUN}) compares DWA with \
-         {MODEL}, the RL+OE actor trained with DWA as its online expert to the paper's budget \
-         of 1e5 steps ({actor}, seed 1), over the same {} seeded episodes. The demo robot on \
-         the live view drives with {MODEL}, and the demo study's videos show it against DWA.\n\n\
+         {MODEL}, {}, over the same {} seeded episodes. The demo robot on the live view drives \
+         with {MODEL}, and the demo study's videos show it against DWA.\n\n\
          The training run {TRAIN_RUN} and its actor {QUICK_MODEL} are this quick start's own \
          {}-step training: they show the machinery (training curves, export, serving). A run \
          this short is not the paper's result: its actor stays close to DWA, which it \
          imitates, and it is not compared over seeds. docs/RESULTS.md has every method over \
          several seeds.",
-        opts.episodes, opts.steps
+        describe_actor(&actor, card),
+        opts.episodes,
+        opts.steps
     )
+}
+
+/// An actor as its card tells it: method, expert, training budget and, for
+/// RL+OE, the certificate's settings.
+fn describe_actor(file: &str, card: &protocol::ModelCard) -> String {
+    let method = match card.method.as_str() {
+        "td3oe" => "the RL+OE actor",
+        "td3" => "the RL (TD3) actor",
+        "residual" => "the Residual RL actor",
+        "applr" => "the APPLR actor",
+        _ => "the actor",
+    };
+    let mut s = format!("{method} {file}");
+    if let Some(e) = &card.expert {
+        s += &format!(", trained with {} as its expert", e.to_uppercase());
+    }
+    if let Some(n) = card.training_steps {
+        s += &format!(" for {:e} steps", n as f64);
+        if n == 100_000 {
+            s += " (the paper's budget)";
+        }
+    }
+    if let (Some(g), Some(l), Some(e)) = (card.g_max, card.lambda0, card.eps_max) {
+        s += &format!(", g_max {g} and lambda0 {l} (certified radius eps_max {e})");
+    }
+    s
 }
 
 fn print_report(r: &QuickstartReport, opts: &QuickstartOptions) {
@@ -554,4 +611,36 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
         episode += 1;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_welcome_describes_the_actor_by_its_card() {
+        let mut card = protocol::ModelCard::new("td3oe", protocol::PolicyOutput::Command);
+        card.expert = Some("dwa".into());
+        card.training_steps = Some(100_000);
+        card.g_max = Some(2.0);
+        card.lambda0 = Some(0.5);
+        card.eps_max = Some(1.0);
+        assert_eq!(
+            describe_actor("a.onnx", &card),
+            "the RL+OE actor a.onnx, trained with DWA as its expert for 1e5 steps \
+             (the paper's budget), g_max 2 and lambda0 0.5 (certified radius eps_max 1)"
+        );
+        // The short run trains that certificate.
+        let td3 = certificate_of(&card);
+        assert_eq!((td3.eps_max, td3.g_max, td3.lambda0()), (1.0, 2.0, 0.5));
+        // A card that says less is told as less, not filled in.
+        let mut short = protocol::ModelCard::new("td3", protocol::PolicyOutput::Command);
+        short.training_steps = Some(3000);
+        assert_eq!(
+            describe_actor("b.onnx", &short),
+            "the RL (TD3) actor b.onnx for 3e3 steps"
+        );
+        // and trains the paper preset's certificate.
+        assert_eq!(certificate_of(&short), TrainConfig::default().td3);
+    }
 }

@@ -45,7 +45,7 @@ struct Args {
     /// In-process iterations of the per-step work.
     #[arg(long, default_value_t = 20000)]
     iterations: usize,
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/table1/models/td3oe_dwa_seed1.onnx"))]
+    #[arg(long, default_value = server::quickstart::SHIPPED_ACTOR)]
     model: PathBuf,
 }
 

@@ -53,7 +53,7 @@ struct Args {
     #[arg(long, default_value_t = 15.0)]
     checkpoint_s: f64,
     /// The served actor (the robots' model), an ONNX file with its card.
-    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/table1/models/td3oe_dwa_seed1.onnx"))]
+    #[arg(long, default_value = server::quickstart::SHIPPED_ACTOR)]
     model: PathBuf,
     /// Where the processes' logs, reports and the run go (default: a temporary directory).
     #[arg(long)]
