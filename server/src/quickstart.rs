@@ -168,17 +168,17 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
              sets ORT_DYLIB_PATH to the PyPI wheel's libonnxruntime.so)"
         )
     })?;
+    // The compared actor first: a bad --actor fails before anything of a
+    // previous quick start is cleared or any training is done.
+    let model = opts.actor.clone();
+    let world = TrainConfig::default().world;
+    let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
+        .with_context(|| format!("loading the shipped actor {}", model.display()))?;
     let dir = opts.dir.clone();
     prepare_dir(&dir)?;
     let runs_dir = dir.join("runs");
     let mut stages = Vec::new();
     let map = Arc::new(Map::hospital());
-
-    // The shipped actor first: a bad --actor fails before the training.
-    let model = opts.actor.clone();
-    let world = TrainConfig::default().world;
-    let policy = OnnxPolicy::load(MODEL, &model, world.observation_layout())
-        .with_context(|| format!("loading the shipped actor {}", model.display()))?;
 
     // 1. Train.
     let t = Instant::now();
@@ -616,6 +616,33 @@ fn demo_robot(endpoint: &str, seed: u64, stop: &AtomicBool) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bad_actor_fails_before_a_previous_quick_start_is_cleared() {
+        let dir = std::env::temp_dir().join(format!("tether-qs-actor-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(MARKER), b"a previous quick start").unwrap();
+        std::fs::write(dir.join("kept.txt"), b"its results").unwrap();
+        let actor = dir.join("not_a_model.onnx");
+        std::fs::write(&actor, b"not an ONNX model").unwrap();
+        let opts = QuickstartOptions {
+            dir: dir.clone(),
+            actor,
+            steps: 3000,
+            warmup: 1000,
+            episodes: 1,
+            seed: 1,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            zenoh_port: 0,
+            exit: true,
+            admin_password: None,
+        };
+        let e = format!("{:#}", run(opts).unwrap_err());
+        assert!(e.contains("loading the shipped actor"), "{e}");
+        assert_eq!(std::fs::read(dir.join("kept.txt")).unwrap(), b"its results");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn the_welcome_describes_the_actor_by_its_card() {
