@@ -6,7 +6,7 @@
 # (docs/RESULTS.md, "RL+OE with g_max 2"). The actors come from
 # `bash scripts/table1.sh train` (td3oe_EXPERT_gmax2_seedK) and are committed
 # as docs/table1/models/td3oe_EXPERT_gmax2_seedK.onnx. On two cores: DWA about
-# 2 min, TEB about 15 min.
+# 1 min, TEB about 11 min (docs/BENCHMARKS.md).
 #
 #   bash scripts/gmax2_evals.sh [OUT]    # default OUT: runs/gmax2
 #
