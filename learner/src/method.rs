@@ -37,6 +37,24 @@ impl Method {
             Method::Applr => "applr",
         }
     }
+
+    /// The method as the paper's Table I names it.
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            Method::Td3oe => "RL+OE",
+            Method::Td3 => "RL (TD3)",
+            Method::Residual => "Residual RL",
+            Method::Applr => "APPLR",
+        }
+    }
+
+    /// The method a model card's `method` names, if it is one of these.
+    pub fn from_name(name: &str) -> Option<Method> {
+        <Method as clap::ValueEnum>::value_variants()
+            .iter()
+            .copied()
+            .find(|m| m.name() == name)
+    }
 }
 
 /// What a method trains: its networks' layout and its learner's settings.

@@ -445,7 +445,7 @@ async fn portal_and_serve(
 /// compared and served.
 fn certificate_of(card: &protocol::ModelCard) -> learner::agent::Td3OeConfig {
     let mut td3 = TrainConfig::default().td3;
-    if card.method == "td3oe" {
+    if Method::from_name(&card.method) == Some(Method::Td3oe) {
         td3.eps_max = card.eps_max.unwrap_or(td3.eps_max);
         td3.g_max = card.g_max.unwrap_or(td3.g_max);
     }
@@ -479,14 +479,10 @@ fn welcome(opts: &QuickstartOptions, card: &protocol::ModelCard) -> String {
 /// An actor as its card tells it: method, expert, training budget and, for
 /// RL+OE, the certificate's settings.
 fn describe_actor(file: &str, card: &protocol::ModelCard) -> String {
-    let method = match card.method.as_str() {
-        "td3oe" => "the RL+OE actor",
-        "td3" => "the RL (TD3) actor",
-        "residual" => "the Residual RL actor",
-        "applr" => "the APPLR actor",
-        _ => "the actor",
+    let mut s = match Method::from_name(&card.method) {
+        Some(m) => format!("the {} actor {file}", m.paper_name()),
+        None => format!("the actor {file}"),
     };
-    let mut s = format!("{method} {file}");
     if let Some(e) = &card.expert {
         s += &format!(", trained with {} as its expert", e.to_uppercase());
     }
