@@ -38,16 +38,40 @@ struct GruTrace {
     h_prev: Vec<Vec<f32>>,
 }
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-/// tanh x = 1 - 2 / (e^{2x} + 1), by `exp`: glibc's `tanhf` (through `expm1f`)
-/// was 6% of an update. Absolute error ~1e-7 (relative error grows only for
-/// |x| < 1e-6, where the value itself is below 1e-6); e^{2x} overflowing to
-/// infinity gives exactly 1, underflowing to 0 exactly -1.
-fn tanh(x: f32) -> f32 {
-    1.0 - 2.0 / ((2.0 * x).exp() + 1.0)
+/// One sample's gates at one step, G wide: r = sigmoid(gi_r + gh_r),
+/// z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r gh_n), h' = n + z (h - n),
+/// with sigmoid x = 1 / (1 + e^{-x}) and tanh x = 1 - 2 / (e^{2x} + 1).
+///
+/// tanh by `exp`: glibc's `tanhf` (through `expm1f`) was 6% of an update.
+/// Absolute error ~1e-7 (relative error grows only for |x| < 1e-6, where the
+/// value itself is below 1e-6); e^{2x} overflowing to infinity gives exactly
+/// 1, underflowing to 0 exactly -1.
+///
+/// Computed in passes, the `exp` calls (glibc's, scalar) in loops of their
+/// own, so the additions, divisions and products around them vectorise;
+/// every element is computed by the same operations in the same order as
+/// element by element.
+fn gates(gi: [&[f32]; 3], gh: [&[f32]; 3], h: &[f32], out: [&mut [f32]; 3], h_next: &mut [f32]) {
+    let [r, z, n] = out;
+    for j in 0..r.len() {
+        r[j] = -(gi[0][j] + gh[0][j]);
+        z[j] = -(gi[1][j] + gh[1][j]);
+    }
+    for v in r.iter_mut().chain(z.iter_mut()) {
+        *v = v.exp();
+    }
+    for j in 0..r.len() {
+        r[j] = 1.0 / (1.0 + r[j]);
+        z[j] = 1.0 / (1.0 + z[j]);
+        n[j] = 2.0 * (gi[2][j] + r[j] * gh[2][j]);
+    }
+    for v in n.iter_mut() {
+        *v = v.exp();
+    }
+    for j in 0..n.len() {
+        n[j] = 1.0 - 2.0 / (n[j] + 1.0);
+        h_next[j] = n[j] + z[j] * (h[j] - n[j]);
+    }
 }
 
 impl GruLastState {
@@ -106,17 +130,15 @@ impl GruLastState {
             for s in 0..b {
                 let gi_t = &gi[(s * hs + t) * g3..(s * hs + t + 1) * g3];
                 let gh_s = &gh[s * g3..(s + 1) * g3];
-                for j in 0..g {
-                    let k = s * g + j;
-                    let rv = sigmoid(gi_t[j] + gh_s[j]);
-                    let zv = sigmoid(gi_t[g + j] + gh_s[g + j]);
-                    let nv = tanh(gi_t[2 * g + j] + rv * gh_s[2 * g + j]);
-                    r[k] = rv;
-                    z[k] = zv;
-                    n[k] = nv;
-                    hn[k] = gh_s[2 * g + j];
-                    h_next[k] = nv + zv * (h[k] - nv);
-                }
+                let k = s * g..(s + 1) * g;
+                gates(
+                    [&gi_t[..g], &gi_t[g..2 * g], &gi_t[2 * g..]],
+                    [&gh_s[..g], &gh_s[g..2 * g], &gh_s[2 * g..]],
+                    &h[k.clone()],
+                    [&mut r[k.clone()], &mut z[k.clone()], &mut n[k.clone()]],
+                    &mut h_next[k.clone()],
+                );
+                hn[k].copy_from_slice(&gh_s[2 * g..]);
             }
             trace.r.push(r);
             trace.z.push(z);
@@ -151,13 +173,20 @@ fn bias_column(p: &[f32], n: usize, k: usize) -> Vec<f32> {
     (0..n).map(|i| p[i * (k + 1) + k]).collect()
 }
 
-/// Add the column sums of a row-major [_, n] matrix into the bias column of a
-/// packed [n, k + 1] gradient.
-fn add_bias_grad(dp: &mut [f32], k: usize, m: &[f32], n: usize) {
-    for row in m.chunks_exact(n) {
-        for (i, v) in row.iter().enumerate() {
-            dp[i * (k + 1) + k] += v;
+/// Add the column sums of a row-major [_, n] matrix into `db` [n], row by
+/// row (the lanes are the columns, so it vectorises).
+fn add_column_sums(db: &mut [f32], m: &[f32]) {
+    for row in m.chunks_exact(db.len()) {
+        for (d, v) in db.iter_mut().zip(row) {
+            *d += v;
         }
+    }
+}
+
+/// Write `db` [n] into the bias column of a packed [n, k + 1] gradient.
+fn set_bias_column(dp: &mut [f32], k: usize, db: &[f32]) {
+    for (i, v) in db.iter().enumerate() {
+        dp[i * (k + 1) + k] = *v;
     }
 }
 
@@ -218,6 +247,10 @@ impl CustomOp3 for GruLastState {
         let mut dgi = vec![0.0f32; b * hs * g3]; // [B*H, 3G], rows as x's
         let mut dp_hh = vec![0.0f32; g3 * (g + 1)];
         let mut dgh = vec![0.0f32; b * g3]; // [B, 3G]
+        // The biases' gradients, summed where they are contiguous and written
+        // into the packed bias columns at the end (the same additions in the
+        // same order as summing in place).
+        let mut db_hh = vec![0.0f32; g3];
         for step in (0..hs).rev() {
             let (r, z, n, hn, hp) = (
                 &t.r[step],
@@ -253,7 +286,7 @@ impl CustomOp3 for GruLastState {
                 Mat::rows(hp, b, g),
                 true,
             );
-            add_bias_grad(&mut dp_hh, g, &dgh, g3);
+            add_column_sums(&mut db_hh, &dgh);
             gemm_into(
                 MatMut::rows(&mut dh_prev, b, g),
                 Mat::rows(&dgh, b, g3),
@@ -269,7 +302,10 @@ impl CustomOp3 for GruLastState {
             Mat::rows(&xv, b * hs, f),
             false,
         );
-        add_bias_grad(&mut dp_ih, f, &dgi, g3);
+        set_bias_column(&mut dp_hh, g, &db_hh);
+        let mut db_ih = vec![0.0f32; g3];
+        add_column_sums(&mut db_ih, &dgi);
+        set_bias_column(&mut dp_ih, f, &db_ih);
         let mut dx = vec![0.0f32; b * hs * f];
         gemm_into(
             MatMut::rows(&mut dx, b * hs, f),
