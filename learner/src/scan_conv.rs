@@ -228,16 +228,19 @@ struct Grads {
 // counts as constants, so a position's accumulators stay in registers instead
 // of a load and store per tap, and a ReLU's zero is multiplied rather than
 // branched around. Every output channel is its own lane and every sum keeps
-// its order; a skipped zero product and an added one give the same bits
-// (x + 0 = x, and +0 + -0 = +0: the accumulators start at a bias or at +0),
-// so each version computes the same bits as the generic loops, tested.
+// its order. A skipped zero product and an added one give the same bits:
+// with finite weights the product is ±0, and x + ±0 = x for every x but -0
+// (+0 + -0 = +0), so the sums differ only if a bias is exactly -0 with no
+// other term (the gradients' accumulators start at +0). The backward masks
+// its input products by selection, so a non-finite input the generic loop
+// skips is skipped here too. Tested against the generic loops bit for bit.
 
 /// The paper network's channels (conv1, conv2), for which the row loops run
 /// with constant widths.
 const PAPER_CHANNELS: (usize, usize) = (8, 16);
 
-/// The forward over all rows: [w1t, b1, w2t, b2] as `split_transposed` gives
-/// them, a1 scratch of n1 = L1*c1 floats.
+/// The forward over all rows into `out` [M, L2*c2]: [w1t, b1, w2t, b2] as
+/// `split_transposed` gives them.
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2"))]
 fn forward_rows(conv: ScanConv, x: &[f32], params: [&[f32]; 4], out: &mut [f32]) {
     if (conv.c1, conv.c2) == PAPER_CHANNELS {
