@@ -179,18 +179,12 @@ impl CustomOp3 for ScanConv {
             .chunks_exact(k2 + 1)
             .flat_map(|r| r[..k2].iter().copied())
             .collect();
-        let grads = Grads {
-            w1t: vec![0.0f32; K1 * c1],
-            b1: vec![0.0f32; c1],
-            w2: vec![0.0f32; c2 * k2],
-            b2: vec![0.0f32; c2],
-        };
         let Grads {
             w1t: gw1t,
             b1: gb1,
             w2: gw2,
             b2: gb2,
-        } = backward_rows(*self, [&xv, &y, &g], [&w1t, &b1, &w2], grads);
+        } = backward_rows(*self, [&xv, &y, &g], [&w1t, &b1, &w2]);
         // Back to the packed layouts of p1 and p2.
         let mut gp1 = vec![0.0f32; c1 * (K1 + 1)];
         for c in 0..c1 {
@@ -213,13 +207,24 @@ impl CustomOp3 for ScanConv {
     }
 }
 
-/// The parameters' gradients the backward accumulates over the rows: conv1's
+/// The parameters' gradients the backward sums over the rows: conv1's
 /// weight transposed [5][c1] and bias [c1], conv2's weight [c2, 3*c1] and bias [c2].
 struct Grads {
     w1t: Vec<f32>,
     b1: Vec<f32>,
     w2: Vec<f32>,
     b2: Vec<f32>,
+}
+
+impl Grads {
+    fn zeros(conv: ScanConv) -> Grads {
+        Grads {
+            w1t: vec![0.0; K1 * conv.c1],
+            b1: vec![0.0; conv.c1],
+            w2: vec![0.0; conv.c2 * K2 * conv.c1],
+            b2: vec![0.0; conv.c2],
+        }
+    }
 }
 
 // The row loops are compiled once per instruction set and the widest the CPU
@@ -262,24 +267,20 @@ fn forward_generic(conv: ScanConv, x: &[f32], params: [&[f32]; 4], out: &mut [f3
 }
 
 /// The backward over all rows: data [x, y, g] (inputs, outputs, outputs'
-/// gradient), parameters [w1t, b1, w2] (see `bwd`); returns `grads` with the
-/// rows' sums added.
+/// gradient), parameters [w1t, b1, w2] (see `bwd`); the gradients summed
+/// over the rows.
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2"))]
-fn backward_rows(conv: ScanConv, data: [&[f32]; 3], params: [&[f32]; 3], grads: Grads) -> Grads {
+fn backward_rows(conv: ScanConv, data: [&[f32]; 3], params: [&[f32]; 3]) -> Grads {
     if (conv.c1, conv.c2) == PAPER_CHANNELS {
-        fixed::backward::<8, 16, 24>(conv, data, params, grads)
+        fixed::backward::<8, 16, 24>(conv, data, params)
     } else {
-        backward_generic(conv, data, params, grads)
+        backward_generic(conv, data, params)
     }
 }
 
 #[inline(always)]
-fn backward_generic(
-    conv: ScanConv,
-    data: [&[f32]; 3],
-    params: [&[f32]; 3],
-    mut grads: Grads,
-) -> Grads {
+fn backward_generic(conv: ScanConv, data: [&[f32]; 3], params: [&[f32]; 3]) -> Grads {
+    let mut grads = Grads::zeros(conv);
     let [xv, y, g] = data;
     let [w1t, b1, w2] = params;
     let (c1, c2, l1, l2, s) = (conv.c1, conv.c2, conv.l1(), conv.l2(), conv.sectors);
@@ -346,6 +347,27 @@ mod fixed {
         v.try_into().expect("a slice of the lane count")
     }
 
+    fn lanes_mut<const N: usize>(v: &mut [f32]) -> &mut [f32; N] {
+        v.try_into().expect("a slice of the lane count")
+    }
+
+    /// One output position of either layer, N channels wide:
+    /// out = relu(bias + sum_k inputs[k] w[k]), with w [inputs.len()][N]
+    /// (the layer's weight transposed), summed in k's order.
+    #[inline(always)]
+    fn relu_position<const N: usize>(bias: &[f32; N], inputs: &[f32], w: &[f32], out: &mut [f32]) {
+        let mut acc = *bias;
+        for (k, &v) in inputs.iter().enumerate() {
+            let w = lanes::<N>(&w[k * N..(k + 1) * N]);
+            for o in 0..N {
+                acc[o] += w[o] * v;
+            }
+        }
+        for (o, a) in out.iter_mut().zip(acc) {
+            *o = a.max(0.0);
+        }
+    }
+
     /// conv1 + ReLU for one scan, as `ScanConv::conv1_row`.
     #[inline(always)]
     fn conv1_row<const C1: usize>(
@@ -356,17 +378,7 @@ mod fixed {
         a1: &mut [f32],
     ) {
         for (q, out) in a1.chunks_exact_mut(C1).take(l1).enumerate() {
-            let mut acc = *b1;
-            for j in 0..K1 {
-                let xv = x[2 * q + j];
-                let w = lanes::<C1>(&w1t[j * C1..(j + 1) * C1]);
-                for c in 0..C1 {
-                    acc[c] += w[c] * xv;
-                }
-            }
-            for c in 0..C1 {
-                out[c] = acc[c].max(0.0);
-            }
+            relu_position::<C1>(b1, &x[2 * q..2 * q + K1], w1t, out);
         }
     }
 
@@ -389,16 +401,7 @@ mod fixed {
             conv1_row::<C1>(l1, row, w1t, b1, &mut a1);
             for (p, out) in y.chunks_exact_mut(C2).enumerate() {
                 let window = lanes::<K>(&a1[2 * p * C1..2 * p * C1 + K]);
-                let mut acc = *b2;
-                for (k, &av) in window.iter().enumerate() {
-                    let w = lanes::<C2>(&w2t[k * C2..(k + 1) * C2]);
-                    for o in 0..C2 {
-                        acc[o] += w[o] * av;
-                    }
-                }
-                for o in 0..C2 {
-                    out[o] = acc[o].max(0.0);
-                }
+                relu_position::<C2>(b2, window, w2t, out);
             }
         }
     }
@@ -408,7 +411,6 @@ mod fixed {
         conv: ScanConv,
         data: [&[f32]; 3],
         params: [&[f32]; 3],
-        mut grads: Grads,
     ) -> Grads {
         debug_assert_eq!(K, K2 * C1);
         let [xv, y, g] = data;
@@ -418,7 +420,7 @@ mod fixed {
         let mut gw1t = [[0.0f32; C1]; K1];
         let mut gb1 = [0.0f32; C1];
         let mut gb2 = [0.0f32; C2];
-        let gw2 = &mut grads.w2;
+        let mut gw2 = vec![0.0f32; C2 * K];
         let mut a1 = vec![0.0f32; l1 * C1];
         let mut da1 = vec![0.0f32; l1 * C1];
         for ((row, yr), gr) in xv
@@ -441,9 +443,7 @@ mod fixed {
                     let i = p * C2 + o;
                     let d = if yr[i] > 0.0 { gr[i] } else { 0.0 };
                     gb2[o] += d;
-                    let gw: &mut [f32; K] = (&mut gw2[o * K..(o + 1) * K])
-                        .try_into()
-                        .expect("a slice of the lane count");
+                    let gw = lanes_mut::<K>(&mut gw2[o * K..(o + 1) * K]);
                     let mut acc = *gw;
                     for k in 0..K {
                         acc[k] += d * window[k];
@@ -474,18 +474,14 @@ mod fixed {
                 }
             }
         }
-        for (dst, src) in grads.w1t.chunks_exact_mut(C1).zip(&gw1t) {
-            for c in 0..C1 {
-                dst[c] += src[c];
-            }
+        // The sums started at +0, as the generic loop's, and no sum of
+        // floats from +0 is -0: they are the gradients as they stand.
+        Grads {
+            w1t: gw1t.concat(),
+            b1: gb1.to_vec(),
+            w2: gw2,
+            b2: gb2.to_vec(),
         }
-        for (dst, src) in grads.b1.iter_mut().zip(gb1) {
-            *dst += src;
-        }
-        for (dst, src) in grads.b2.iter_mut().zip(gb2) {
-            *dst += src;
-        }
-        grads
     }
 }
 
@@ -542,15 +538,9 @@ mod tests {
         for v in g.iter_mut().step_by(7) {
             *v = 0.0;
         }
-        let zeros = || Grads {
-            w1t: vec![0.0; K1 * c1],
-            b1: vec![0.0; c1],
-            w2: vec![0.0; c2 * k2],
-            b2: vec![0.0; c2],
-        };
         let data = [&x[..], &fast[..], &g[..]];
-        let a = fixed::backward::<8, 16, 24>(conv, data, [&w1t, &b1, &w2], zeros());
-        let b = backward_generic(conv, data, [&w1t, &b1, &w2], zeros());
+        let a = fixed::backward::<8, 16, 24>(conv, data, [&w1t, &b1, &w2]);
+        let b = backward_generic(conv, data, [&w1t, &b1, &w2]);
         for (name, a, b) in [
             ("conv1 weight", &a.w1t, &b.w1t),
             ("conv1 bias", &a.b1, &b.b1),

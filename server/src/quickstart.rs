@@ -187,6 +187,7 @@ pub fn run(opts: QuickstartOptions) -> Result<QuickstartReport> {
         log_every: (opts.steps / 40).clamp(50, 500),
         checkpoint_every: opts.steps,
         td3: certificate_of(&policy.card),
+        world: world.clone(),
         ..Default::default()
     };
     let b = bar(opts.steps, "train", "steps");

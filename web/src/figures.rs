@@ -90,10 +90,11 @@ fn err<E: std::fmt::Display>(e: E) -> FigureError {
     FigureError(format!("drawing the figure: {e}"))
 }
 
-/// A bar panel's caption size, margin and x label area (px).
+/// A bar panel's caption size, margin and x and y label areas (px).
 const CAPTION: u32 = 16;
 const MARGIN: u32 = 10;
 const X_LABELS: u32 = 30;
+const Y_LABELS: u32 = 55;
 /// A legend line's height and the legend's padding (px), as plotters draws
 /// the series labels at their default font (15 and 14 measured), with room
 /// to spare.
@@ -132,12 +133,12 @@ where
         .caption(title, ("sans-serif", CAPTION))
         .margin(MARGIN)
         .x_label_area_size(X_LABELS)
-        .y_label_area_size(55)
+        .y_label_area_size(Y_LABELS)
         .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..top)
         .map_err(err)?;
     // A method's name under its bar where the names fit side by side; else
     // the legend alone names them, in the bars' order and colours.
-    let plot_width = w as f64 - (2 * MARGIN + 55) as f64;
+    let plot_width = w as f64 - (2 * MARGIN + Y_LABELS) as f64;
     let fit = bars
         .iter()
         .all(|b| b.0.chars().count() as f64 * LABEL_CHAR + 8.0 <= plot_width / n as f64);
