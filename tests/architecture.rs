@@ -370,3 +370,19 @@ fn no_crate_has_an_import_circle_between_its_files() {
         }
     }
 }
+
+/// The dev profile names every workspace crate (opt-level 1, line tables);
+/// a crate left out would fall to the dependencies' opt-level 2 and no
+/// line tables, and a name that is no crate's would only warn.
+#[test]
+fn the_dev_profile_names_every_workspace_crate() {
+    let manifest = std::fs::read_to_string(workspace().join("Cargo.toml")).unwrap();
+    let named: BTreeSet<String> = manifest
+        .lines()
+        .filter_map(|l| l.strip_prefix("[profile.dev.package."))
+        .filter_map(|l| l.strip_suffix(']'))
+        .map(str::to_string)
+        .collect();
+    let crates: BTreeSet<String> = crate_graph().into_keys().collect();
+    assert_eq!(named, crates, "[profile.dev.package.NAME] in Cargo.toml");
+}
