@@ -1,7 +1,5 @@
 //! What the integration tests share: a walled rectangle with whatever is
-//! inside, and a planner driving one episode. Each test binary compiles this
-//! module and uses part of it.
-#![allow(dead_code)]
+//! inside, and a planner driving one episode.
 
 use planners::PlannerKind;
 use sim_worker::eval::{self, EpisodeMetrics, PlannerController};

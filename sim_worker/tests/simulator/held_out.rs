@@ -13,7 +13,7 @@ use sim_worker::world::{Outcome, World, WorldConfig};
 use std::path::Path;
 use std::sync::Arc;
 
-mod common;
+use crate::common;
 
 fn clinic() -> Arc<Map> {
     Arc::new(Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/clinic.toml")).unwrap())

@@ -9,7 +9,7 @@
 //! - Odometry drift (`[base.odometry]`): the believed pose moves by the
 //!   scaled velocity, its heading walks by the stated deviation.
 
-mod common;
+use crate::common;
 
 use planners::geometry::v2;
 use rand::{Rng, SeedableRng};

@@ -9,7 +9,7 @@ use sim_worker::world::{Outcome, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
-mod common;
+use crate::common;
 
 /// A 12 m x 6 m room with a 1.6 m x 1.6 m box on the straight line from start to goal.
 fn room_with_box() -> Arc<Map> {

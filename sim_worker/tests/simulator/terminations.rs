@@ -9,7 +9,7 @@ use sim_worker::world::{MetricsConfig, Outcome, StepResult, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
-mod common;
+use crate::common;
 
 /// Two 6 m x 6 m rooms joined by one 0.9 m door at x = 6, y = 2.55..3.45.
 fn two_rooms() -> Arc<Map> {

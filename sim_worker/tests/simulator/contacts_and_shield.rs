@@ -14,7 +14,7 @@ use sim_worker::world::{ContactKind, Driver, World, WorldConfig};
 use sim_worker::{Pose2, Twist};
 use std::sync::Arc;
 
-mod common;
+use crate::common;
 
 /// A 10 m x 6 m room.
 fn room() -> Arc<Map> {
