@@ -12,4 +12,7 @@ cd "$(dirname "$0")/.."
 source scripts/venv.sh
 # PostgreSQL, Chromium + chromedriver, ffmpeg, fonts-dejavu-core.
 source scripts/services.sh
+# proptest's cases from a fixed seed, so a run is repeatable like every
+# other seeded test; set PROPTEST_RNG_SEED to explore other cases.
+export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-1}"
 cargo test --workspace "$@"
