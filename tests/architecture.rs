@@ -376,13 +376,14 @@ fn no_crate_has_an_import_circle_between_its_files() {
 /// line tables, and a name that is no crate's would only warn.
 #[test]
 fn the_dev_profile_names_every_workspace_crate() {
-    let manifest = std::fs::read_to_string(workspace().join("Cargo.toml")).unwrap();
-    let named: BTreeSet<String> = manifest
-        .lines()
-        .filter_map(|l| l.strip_prefix("[profile.dev.package."))
-        .filter_map(|l| l.strip_suffix(']'))
-        .map(str::to_string)
+    let manifest: toml::Table =
+        toml::from_str(&std::fs::read_to_string(workspace().join("Cargo.toml")).unwrap()).unwrap();
+    let named: BTreeSet<String> = manifest["profile"]["dev"]["package"]
+        .as_table()
+        .expect("[profile.dev.package] in Cargo.toml")
+        .keys()
+        .cloned()
         .collect();
     let crates: BTreeSet<String> = crate_graph().into_keys().collect();
-    assert_eq!(named, crates, "[profile.dev.package.NAME] in Cargo.toml");
+    assert_eq!(named, crates, "[profile.dev.package] in Cargo.toml");
 }

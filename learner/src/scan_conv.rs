@@ -347,10 +347,6 @@ mod fixed {
         v.try_into().expect("a slice of the lane count")
     }
 
-    fn lanes_mut<const N: usize>(v: &mut [f32]) -> &mut [f32; N] {
-        v.try_into().expect("a slice of the lane count")
-    }
-
     /// One output position of either layer, N channels wide:
     /// out = relu(bias + sum_k inputs[k] w[k]), with w [inputs.len()][N]
     /// (the layer's weight transposed), summed in k's order.
@@ -420,7 +416,7 @@ mod fixed {
         let mut gw1t = [[0.0f32; C1]; K1];
         let mut gb1 = [0.0f32; C1];
         let mut gb2 = [0.0f32; C2];
-        let mut gw2 = vec![0.0f32; C2 * K];
+        let mut gw2 = [[0.0f32; K]; C2];
         let mut a1 = vec![0.0f32; l1 * C1];
         let mut da1 = vec![0.0f32; l1 * C1];
         for ((row, yr), gr) in xv
@@ -443,7 +439,7 @@ mod fixed {
                     let i = p * C2 + o;
                     let d = if yr[i] > 0.0 { gr[i] } else { 0.0 };
                     gb2[o] += d;
-                    let gw = lanes_mut::<K>(&mut gw2[o * K..(o + 1) * K]);
+                    let gw = &mut gw2[o];
                     let mut acc = *gw;
                     for k in 0..K {
                         acc[k] += d * window[k];
@@ -479,7 +475,7 @@ mod fixed {
         Grads {
             w1t: gw1t.concat(),
             b1: gb1.to_vec(),
-            w2: gw2,
+            w2: gw2.concat(),
             b2: gb2.to_vec(),
         }
     }
