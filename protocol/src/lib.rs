@@ -273,6 +273,27 @@ pub struct TransitionBatch {
 }
 
 impl TransitionBatch {
+    /// The sending worker's name, read from an encoded batch without its
+    /// transitions: what a hub needs to decide whose turn it is before it
+    /// pays for decoding the rest. The name is what `decode` would return
+    /// (its validity is the caller's check, as after `decode`).
+    pub fn peek_worker(bytes: &[u8]) -> Result<String, DecodeError> {
+        if bytes.len() > MAX_MESSAGE {
+            return Err(DecodeError::TooLarge {
+                field: "message",
+                len: bytes.len(),
+                max: MAX_MESSAGE,
+            });
+        }
+        let (kind, mut r) = Reader::open(bytes)?;
+        if kind != Kind::TransitionBatch {
+            return Err(DecodeError::Invalid(format!(
+                "expected a TransitionBatch, got {kind:?}"
+            )));
+        }
+        r.string("worker")
+    }
+
     fn check_sizes(&self) -> Result<(), DecodeError> {
         if self.transitions.len() > MAX_BATCH {
             return Err(DecodeError::TooLarge {

@@ -138,8 +138,16 @@ fn rejections_are_specific() {
     w.u32(4000);
     w.u32(10);
     w.u32(2);
+    let short = w.finish();
     assert!(matches!(
-        Message::decode(&w.finish()),
+        Message::decode(&short),
+        Err(DecodeError::Truncated { .. })
+    ));
+    // Its sender is read all the same (the hub's turn needs nothing else);
+    // a batch cut inside the name is not.
+    assert_eq!(TransitionBatch::peek_worker(&short).unwrap(), "w1");
+    assert!(matches!(
+        TransitionBatch::peek_worker(&short[..9]),
         Err(DecodeError::Truncated { .. })
     ));
     // Unequal sizes inside one batch cannot be encoded.
@@ -279,6 +287,14 @@ proptest! {
         for m in msgs {
             let bytes = m.encode().unwrap();
             let back = Message::decode(&bytes).unwrap();
+            // A batch's sender is read without decoding the rest, and only
+            // from a batch.
+            match &back {
+                Message::TransitionBatch(b) => {
+                    prop_assert_eq!(TransitionBatch::peek_worker(&bytes).unwrap(), b.worker.clone())
+                }
+                _ => prop_assert!(TransitionBatch::peek_worker(&bytes).is_err()),
+            }
             // NaN != NaN: compare re-encodings.
             prop_assert_eq!(back.encode().unwrap(), bytes);
         }

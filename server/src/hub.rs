@@ -8,7 +8,8 @@
 //!   and queued for the learner thread. The queue is bounded: when it is full the
 //!   reply is a `TrainAck` with `accepted = 0` and a retry delay, the worker keeps
 //!   its batch and sends it again, so a fast worker slows down instead of filling
-//!   memory.
+//!   memory. A slot that frees goes to the worker deferred longest
+//!   ([`crate::admission`]), so a fast worker cannot starve a slow one.
 //! - A batch is written to the run's transition journal ([`crate::journal`])
 //!   before it is acknowledged; a checkpoint records the last journal record
 //!   it holds. `--resume` replays the records past it, so a server killed at
@@ -27,6 +28,7 @@
 //! Unlike `server train`, a distributed run is not repeatable: which worker's
 //! batch arrives first depends on timing.
 
+use crate::admission::{Admission, Turn};
 use crate::journal::{self, Journal, JournalError};
 use crate::state::{ServerState, TrainingInfo};
 use artifacts::{ModelRepository, RunDir, RunManifest, now_ms};
@@ -44,7 +46,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 use zenoh::query::Query;
 
@@ -160,6 +162,8 @@ struct Shared {
     stop: AtomicBool,
     /// Batches waiting for the learner (the queue's length).
     queued: AtomicUsize,
+    /// Whose batch a free slot of the queue takes.
+    admission: Mutex<Admission>,
     gate: Mutex<Gate>,
 }
 
@@ -273,6 +277,7 @@ impl Hub {
             latest_actor: Mutex::new(None),
             stop: AtomicBool::new(false),
             queued: AtomicUsize::new(0),
+            admission: Mutex::new(Admission::for_retry(cfg.retry_after)),
             gate: Mutex::new(Gate {
                 accepting: true,
                 journal,
@@ -639,15 +644,27 @@ impl IngestCheck {
             st.metrics.transition_batches_deferred.inc();
             ack(0, self.retry_ms, "learner busy: send again".into())
         };
-        // A full queue answers before decoding: a waiting worker's resends
-        // must not take CPU from the learner.
-        if sh.queued.load(Ordering::Acquire) >= self.queue_batches {
+        let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
+        // Whose turn it is, from the sender's name alone: a waiting worker's
+        // resends must not take CPU from the learner. A batch whose name
+        // cannot be read goes on to the full check and its clear refusal.
+        let worker = TransitionBatch::peek_worker(&payload).ok();
+        let turn = |free: usize| match &worker {
+            Some(w) => sh
+                .admission
+                .lock()
+                .expect("admission lock")
+                .offer(w, free, Instant::now()),
+            None if free > 0 => Turn::Admit,
+            None => Turn::Defer,
+        };
+        let free = self
+            .queue_batches
+            .saturating_sub(sh.queued.load(Ordering::Acquire));
+        if turn(free) == Turn::Defer {
             return reply(q, busy());
         }
-        let bytes = q
-            .payload()
-            .map(|p| p.to_bytes().to_vec())
-            .unwrap_or_default();
+        let bytes = payload.into_owned();
         let reply_msg = match self.check(&bytes) {
             Err(refused) => {
                 st.metrics.transition_batches_rejected.inc();
@@ -677,6 +694,8 @@ impl IngestCheck {
                 // the send cannot find it full.
                 if sh.queued.load(Ordering::Acquire) >= self.queue_batches {
                     drop(gate);
+                    // Admitted, but another batch took the slot: in the line.
+                    turn(0);
                     return reply(q, busy());
                 }
                 match gate.journal.append(&bytes, d) {
