@@ -114,8 +114,16 @@ fn main() {
 }
 
 /// How far the search's answer is from the best of a 61 x 61 grid of the
-/// box, on random scenes of discs (a seeded LCG: no dependency).
+/// region, on random scenes of discs (a seeded LCG: no dependency), and how
+/// often it found nothing where the grid found a safe command, for balls of
+/// the paper's `eps_max` and half of it.
 fn gaps(sh: &Shield, limits: &VelocityLimits) {
+    for eps in [1.0, 0.5] {
+        gaps_for(sh, limits, eps, 4000);
+    }
+}
+
+fn gaps_for(sh: &Shield, limits: &VelocityLimits, eps: f64, scenes: usize) {
     let mut seed: u64 = 12345;
     let mut rnd = |lo: f64, hi: f64| {
         seed = seed
@@ -124,8 +132,9 @@ fn gaps(sh: &Shield, limits: &VelocityLimits) {
         lo + (hi - lo) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
     };
     let mut gaps = Vec::new();
+    let (mut misses, mut nonempty) = (0, 0);
     let mut obs = Obstacles::default();
-    while gaps.len() < 400 {
+    for _ in 0..scenes {
         let discs: Vec<(f64, f64, f64)> = (0..3)
             .map(|_| (rnd(-1.2, 1.5), rnd(-1.2, 1.2), rnd(0.1, 0.4)))
             .filter(|(x, y, r)| (x * x + y * y).sqrt() > r + 0.25)
@@ -151,7 +160,7 @@ fn gaps(sh: &Shield, limits: &VelocityLimits) {
             .unwrap();
         obs.nearest_first();
         let region = certificate::Region::Ball {
-            region: certificate::TrustRegion::new(1.0, *limits).unwrap(),
+            region: certificate::TrustRegion::new(eps, *limits).unwrap(),
             centre: e,
         };
         let d = |c: [f64; 2]| ((c[0] - target[0]).powi(2) + (c[1] - target[1]).powi(2)).sqrt();
@@ -165,16 +174,18 @@ fn gaps(sh: &Shield, limits: &VelocityLimits) {
                 }
             }
         }
-        if let (Some(c), Some(b)) = (ours, best)
-            && region.project(target) != c
-        {
-            gaps.push(d(c) - b);
+        nonempty += best.is_some() as usize;
+        match (ours, best) {
+            (Some(c), Some(b)) if region.project(target) != c => gaps.push(d(c) - b),
+            (None, Some(_)) => misses += 1,
+            _ => {}
         }
     }
     gaps.sort_by(|a, b| a.total_cmp(b));
     let q = |p: f64| gaps[((gaps.len() - 1) as f64 * p) as usize];
     println!(
-        "gap to the grid's best over {} searches: median {:.3}, p90 {:.3}, p99 {:.3}, max {:.3}",
+        "eps_max {eps}: gap to the grid's best over {} searches: median {:.3}, p90 {:.3}, p99 {:.3}, max {:.3}; \
+         nothing found where the grid found a safe command: {misses} of {nonempty} scenes",
         gaps.len(),
         q(0.5),
         q(0.9),

@@ -97,15 +97,24 @@
 //!    box, points on the rays), only those nearer the target than step 2's
 //!    best, checked nearest first: the first safe one replaces it (the rays
 //!    cannot see round an obstacle);
-//! 4. a pattern search in shrinking steps (0.04, 0.012) around the best,
+//! 4. when steps 2 and 3 found nothing: the region sampled densely (a
+//!    ball's boundary at 64 points and a 21 × 21 grid of its square, a box's
+//!    25 × 25 grid), nearest first. A safe set that only grazes the region
+//!    slips between the coarse candidates: braking from 0.6 m/s beside a
+//!    disc was safe only on a lens 0.06 wide and 0.03 high on the ball's
+//!    edge (the proptest below found it; the regression file keeps it);
+//! 5. a pattern search in shrinking steps (0.04, 0.012) around the best,
 //!    and a bisection towards the projection.
 //!
 //! Every command returned has been checked safe and lies in the region: the
 //! certificate is exact. The optimality is the search's: on random scenes of
-//! discs its answer is at most 0.1 (in (v, w)) farther from the target than
-//! the best of a 61 × 61 grid of the box in 99% of searches, 0.15 in all
-//! (`examples/shield_timing.rs`; the test holds it to 0.2). A search checks
-//! the nearest points first, so an unsafe command fails at its first points.
+//! discs its answer is at most 0.063 (in (v, w)) farther from the target
+//! than the best of a 61 × 61 grid of the region in 99% of searches, 0.152
+//! in all, with balls of radius 1 (0.030 and 0.055 with radius 0.5); in
+//! none of 7700 scenes did it find nothing where the grid found a safe
+//! command (`examples/shield_timing.rs`; the proptest holds the gap to 0.2
+//! and allows no such miss). A search checks the nearest points first, so
+//! an unsafe command fails at its first points.
 
 use crate::trust_region::TrustRegion;
 use protocol::{RobotBody, VelocityLimits};
@@ -993,8 +1002,16 @@ impl Shield {
         if let Some(c) = candidates.into_iter().take(CANDIDATES).find(|c| safe(*c)) {
             found = Some(c);
         }
+        // 3. Nothing yet: the region sampled densely, nearest first (a safe
+        //    set that only grazes the region, e.g. a thin lens on the ball's
+        //    edge, slips between the coarse candidates).
+        if found.is_none() {
+            let mut dense = region.dense();
+            dense.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
+            found = dense.into_iter().find(|c| safe(*c));
+        }
         let mut found = found?;
-        // 3. Closer in around it, in shrinking steps, while that gains.
+        // 4. Closer in around it, in shrinking steps, while that gains.
         for step in REFINE {
             for _ in 0..REFINE_MOVES {
                 let before = found;
@@ -1012,7 +1029,7 @@ impl Shield {
                 }
             }
         }
-        // 4. Towards the projection, to the safe set's boundary.
+        // 5. Towards the projection, to the safe set's boundary.
         Some(boundary_between(found, start, &safe))
     }
 }
@@ -1220,7 +1237,54 @@ impl Region {
         out.retain(|c| self.contains(*c));
         out
     }
+
+    /// The region sampled densely, for a search the coarse candidates left
+    /// empty-handed: a ball's boundary at [`DENSE_RING`] points and a grid
+    /// of its bounding square at a tenth of its radius; a box's grid at
+    /// [`DENSE_GRID`] points a side.
+    fn dense(&self) -> Vec<[f64; 2]> {
+        let b = self.limits();
+        let mut out = Vec::new();
+        match self {
+            Region::Ball { region, centre } => {
+                let r = region.eps_max;
+                for k in 0..DENSE_RING {
+                    let (s, c) = (k as f64 * std::f64::consts::TAU / DENSE_RING as f64).sin_cos();
+                    out.push(b.clamp([centre[0] + r * c, centre[1] + r * s]));
+                }
+                for i in -10..=10 {
+                    for j in -10..=10 {
+                        out.push(b.clamp([
+                            centre[0] + r * i as f64 / 10.0,
+                            centre[1] + r * j as f64 / 10.0,
+                        ]));
+                    }
+                }
+            }
+            Region::Box(_) => {
+                let n = DENSE_GRID - 1;
+                for i in 0..=n {
+                    for j in 0..=n {
+                        out.push([
+                            b.low[0] + (b.high[0] - b.low[0]) * i as f64 / n as f64,
+                            b.low[1] + (b.high[1] - b.low[1]) * j as f64 / n as f64,
+                        ]);
+                    }
+                }
+            }
+        }
+        out.retain(|c| self.contains(*c));
+        out
+    }
 }
+
+/// Points on a ball's boundary in the dense sampling: 4.9 cm apart at
+/// `eps_max` 0.5.
+const DENSE_RING: usize = 64;
+
+/// Points a side of a box's grid in the dense sampling: 5 cm apart in v and
+/// 12.5 cm in w for the paper's box.
+const DENSE_GRID: usize = 25;
 
 #[cfg(test)]
 mod tests {
