@@ -94,6 +94,35 @@ fn main() {
         "certify, pushing on: {:>8.0} ns ({searched} of {m} searched)",
         t.elapsed().as_nanos() as f64 / m as f64
     );
+    // The worst case: nothing is safe (a wall 0.3 m ahead at 1 m/s, too
+    // near to stop for), so both searches sample densely and give up.
+    let wall: Vec<f32> = (0..beams)
+        .map(|i| {
+            let c = protocol::observation::beam_angle(i, beams).cos();
+            if c > 1e-9 {
+                (0.3 / c).min(3.5) as f32
+            } else {
+                3.5
+            }
+        })
+        .collect();
+    let t = Instant::now();
+    let mut braked = 0;
+    for _ in 0..m {
+        let r = cert
+            .certify_with(
+                [1.0, 0.0],
+                [0.5, 0.0],
+                Some(&Situation::new(&wall, [1.0, 0.0])),
+                &mut obs,
+            )
+            .unwrap();
+        braked += (r.status == protocol::ActStatus::Brake) as usize;
+    }
+    println!(
+        "certify, nothing safe: {:>8.0} ns ({braked} of {m} braked)",
+        t.elapsed().as_nanos() as f64 / m as f64
+    );
     // One search alone, and how many checks it makes.
     let s = &scans[0];
     let sit = Situation::new(s, [0.5, 0.1]);
