@@ -647,8 +647,12 @@ impl IngestCheck {
         let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
         // Whose turn it is, from the sender's name alone: a waiting worker's
         // resends must not take CPU from the learner. A batch whose name
-        // cannot be read goes on to the full check and its clear refusal.
-        let worker = TransitionBatch::peek_worker(&payload).ok();
+        // cannot be read, or is not a valid name, takes no place in the line;
+        // it goes on to the full check and its clear refusal when there is
+        // room.
+        let worker = TransitionBatch::peek_worker(&payload)
+            .ok()
+            .filter(|w| keys::valid_name(w));
         let turn = |free: usize| match &worker {
             Some(w) => sh
                 .admission
@@ -775,6 +779,73 @@ impl IngestCheck {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::WireTransition;
+
+    fn ingest() -> IngestCheck {
+        let cfg = HubConfig::new("run1", Method::Td3oe, PlannerKind::Dwa, "out".into());
+        IngestCheck {
+            obs_dim: cfg.train.world.observation_dim(),
+            action_dim: 2,
+            capacity: 100,
+            retry_ms: 100,
+            queue_batches: 2,
+            net: cfg.train.net_for(cfg.method, cfg.expert),
+        }
+    }
+
+    fn batch(worker: &str, obs: usize, edit: impl Fn(&mut WireTransition)) -> Vec<u8> {
+        let mut t = WireTransition {
+            observation: vec![0.5; obs],
+            action: vec![0.1, 0.2],
+            expert: [0.1, 0.0],
+            next_expert: [0.2, 0.0],
+            reward: 1.0,
+            next_observation: vec![0.5; obs],
+            done: false,
+            truncated: false,
+        };
+        edit(&mut t);
+        Message::TransitionBatch(TransitionBatch {
+            worker: worker.into(),
+            actor_version: 0,
+            transitions: vec![t],
+        })
+        .encode()
+        .unwrap()
+    }
+
+    /// Every kind of bad batch is refused with its reason, before anything
+    /// is journaled; a good one is pooled.
+    #[test]
+    fn a_bad_batch_is_refused_with_its_reason() {
+        let c = ingest();
+        let d = c.obs_dim;
+        let why = |bytes: &[u8]| {
+            c.check(bytes)
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+        assert!(c.check(&batch("w1", d, |_| ())).is_ok());
+        assert!(why(b"hello").contains("malformed transition batch"));
+        let ack = Message::TrainAck(TrainAck {
+            accepted: 0,
+            buffered: 0,
+            capacity: 0,
+            updates: 0,
+            actor_version: 0,
+            retry_after_ms: 0,
+            reason: String::new(),
+        });
+        assert!(why(&ack.encode().unwrap()).contains("expected a TransitionBatch"));
+        assert!(why(&batch("a/b", d, |_| ())).contains("not a valid name"));
+        assert!(why(&batch("w1", d + 1, |_| ())).contains("this run takes"));
+        assert!(why(&batch("w1", d, |t| t.reward = 2e4)).contains("sensor or worker fault"));
+        assert!(
+            why(&batch("w1", d, |t| t.next_observation[3] = -1e5))
+                .contains("sensor or worker fault")
+        );
+    }
 
     #[test]
     fn bad_hub_configs_are_refused_with_the_reason() {
