@@ -16,7 +16,10 @@
 //!    than the queue has free slots: each free slot is kept for the earliest
 //!    waiters. A worker not in the line (a new batch) stands behind all of
 //!    them; equal times are ordered by name.
-//! 3. An admitted worker leaves the line: its next batch queues anew.
+//! 3. An admitted worker leaves the line once its batch is queued
+//!    ([`Admission::taken`]); until then it holds its place, so of two sends
+//!    admitted for one slot the one that finds it taken keeps its place.
+//!    Its next batch queues anew.
 //! 4. A waiter not heard from for `stale` loses its place (a worker that
 //!    died or gave up keeps a slot free at most that long).
 //! 5. The line holds at most `max_waiting` workers; a worker beyond them is
@@ -68,7 +71,8 @@ impl Admission {
 
     /// A batch from `worker` at `now`, with `free` slots left in the queue.
     /// A caller that admits a batch and then finds the queue full after all
-    /// (another was queued in between) offers it again with `free = 0`.
+    /// (another was queued in between) offers it again with `free = 0`: a
+    /// worker in the line keeps its place, one not in it joins.
     pub fn offer(&mut self, worker: &str, free: usize, now: Instant) -> Turn {
         let stale = self.stale;
         self.waiting
@@ -83,7 +87,6 @@ impl Admission {
             })
             .count();
         if free > ahead {
-            self.waiting.remove(worker);
             return Turn::Admit;
         }
         let room = self.waiting.len() < self.max_waiting;
@@ -103,6 +106,12 @@ impl Admission {
         Turn::Defer
     }
 
+    /// `worker`'s batch was queued (or answered otherwise than "busy"): it
+    /// leaves the line.
+    pub fn taken(&mut self, worker: &str) {
+        self.waiting.remove(worker);
+    }
+
     /// Workers in the line.
     pub fn waiting(&self) -> usize {
         self.waiting.len()
@@ -117,13 +126,22 @@ mod tests {
         t0 + Duration::from_millis(n)
     }
 
+    /// An offer, and for an admitted batch its queueing (as the hub does).
+    fn send(a: &mut Admission, worker: &str, free: usize, now: Instant) -> Turn {
+        let turn = a.offer(worker, free, now);
+        if turn == Turn::Admit {
+            a.taken(worker);
+        }
+        turn
+    }
+
     #[test]
     fn an_empty_line_admits_while_the_queue_has_room() {
         let mut a = Admission::new(Duration::from_secs(1), 8);
         let t0 = Instant::now();
-        assert_eq!(a.offer("wa", 2, t0), Turn::Admit);
-        assert_eq!(a.offer("wb", 1, t0), Turn::Admit);
-        assert_eq!(a.offer("wa", 0, t0), Turn::Defer);
+        assert_eq!(send(&mut a, "wa", 2, t0), Turn::Admit);
+        assert_eq!(send(&mut a, "wb", 1, t0), Turn::Admit);
+        assert_eq!(send(&mut a, "wa", 0, t0), Turn::Defer);
         assert_eq!(a.waiting(), 1);
     }
 
@@ -133,19 +151,19 @@ mod tests {
     fn a_free_slot_goes_to_the_longest_waiting() {
         let mut a = Admission::new(Duration::from_secs(1), 8);
         let t0 = Instant::now();
-        assert_eq!(a.offer("late", 0, ms(t0, 0)), Turn::Defer);
-        assert_eq!(a.offer("fast", 0, ms(t0, 10)), Turn::Defer);
+        assert_eq!(send(&mut a, "late", 0, ms(t0, 0)), Turn::Defer);
+        assert_eq!(send(&mut a, "fast", 0, ms(t0, 10)), Turn::Defer);
         // Resending keeps the place it had.
-        assert_eq!(a.offer("late", 0, ms(t0, 100)), Turn::Defer);
+        assert_eq!(send(&mut a, "late", 0, ms(t0, 100)), Turn::Defer);
         // A slot frees; the later waiter and a worker not in the line send
         // first, and are told to wait.
-        assert_eq!(a.offer("fast", 1, ms(t0, 110)), Turn::Defer);
-        assert_eq!(a.offer("new", 1, ms(t0, 115)), Turn::Defer);
-        assert_eq!(a.offer("late", 1, ms(t0, 200)), Turn::Admit);
+        assert_eq!(send(&mut a, "fast", 1, ms(t0, 110)), Turn::Defer);
+        assert_eq!(send(&mut a, "new", 1, ms(t0, 115)), Turn::Defer);
+        assert_eq!(send(&mut a, "late", 1, ms(t0, 200)), Turn::Admit);
         // Then the next in line.
-        assert_eq!(a.offer("new", 1, ms(t0, 205)), Turn::Defer);
-        assert_eq!(a.offer("fast", 1, ms(t0, 210)), Turn::Admit);
-        assert_eq!(a.offer("new", 1, ms(t0, 215)), Turn::Admit);
+        assert_eq!(send(&mut a, "new", 1, ms(t0, 205)), Turn::Defer);
+        assert_eq!(send(&mut a, "fast", 1, ms(t0, 210)), Turn::Admit);
+        assert_eq!(send(&mut a, "new", 1, ms(t0, 215)), Turn::Admit);
         assert_eq!(a.waiting(), 0);
     }
 
@@ -155,14 +173,14 @@ mod tests {
         let mut a = Admission::new(Duration::from_secs(1), 8);
         let t0 = Instant::now();
         for (k, w) in ["w1", "w2", "w3"].iter().enumerate() {
-            assert_eq!(a.offer(w, 0, ms(t0, k as u64)), Turn::Defer);
+            assert_eq!(send(&mut a, w, 0, ms(t0, k as u64)), Turn::Defer);
         }
-        assert_eq!(a.offer("w3", 2, ms(t0, 50)), Turn::Defer);
-        assert_eq!(a.offer("w2", 2, ms(t0, 51)), Turn::Admit);
+        assert_eq!(send(&mut a, "w3", 2, ms(t0, 50)), Turn::Defer);
+        assert_eq!(send(&mut a, "w2", 2, ms(t0, 51)), Turn::Admit);
         // One slot left (the caller's count), still w1's.
-        assert_eq!(a.offer("w3", 1, ms(t0, 52)), Turn::Defer);
-        assert_eq!(a.offer("w1", 1, ms(t0, 53)), Turn::Admit);
-        assert_eq!(a.offer("w3", 1, ms(t0, 54)), Turn::Admit);
+        assert_eq!(send(&mut a, "w3", 1, ms(t0, 52)), Turn::Defer);
+        assert_eq!(send(&mut a, "w1", 1, ms(t0, 53)), Turn::Admit);
+        assert_eq!(send(&mut a, "w3", 1, ms(t0, 54)), Turn::Admit);
     }
 
     /// Rule 3, and the hub's fast worker against a late one: admitted
@@ -175,12 +193,12 @@ mod tests {
         // Each round one slot frees and both send: "fast" first (its next
         // batch straight after its last was taken), "late" 50 ms later.
         // First come, first served, "fast" would take every slot.
-        assert_eq!(a.offer("late", 0, ms(t0, 0)), Turn::Defer);
+        assert_eq!(send(&mut a, "late", 0, ms(t0, 0)), Turn::Defer);
         for round in 0..6u64 {
             let t = 100 * (round + 1);
             let mut free = 1;
             for (w, dt) in [("fast", 0), ("late", 50)] {
-                if a.offer(w, free, ms(t0, t + dt)) == Turn::Admit {
+                if send(&mut a, w, free, ms(t0, t + dt)) == Turn::Admit {
                     admitted.push(w);
                     free -= 1;
                 }
@@ -193,15 +211,34 @@ mod tests {
         );
     }
 
+    /// Rule 3: two sends admitted for one slot; the one that finds it taken
+    /// keeps its place ahead of the workers that came later.
+    #[test]
+    fn a_send_that_loses_the_race_for_a_slot_keeps_its_place() {
+        let mut a = Admission::new(Duration::from_secs(1), 8);
+        let t0 = Instant::now();
+        assert_eq!(send(&mut a, "w1", 0, ms(t0, 0)), Turn::Defer);
+        assert_eq!(send(&mut a, "w2", 0, ms(t0, 10)), Turn::Defer);
+        // Two slots free: both are admitted, then only w2's batch is queued.
+        assert_eq!(a.offer("w1", 2, ms(t0, 100)), Turn::Admit);
+        assert_eq!(a.offer("w2", 2, ms(t0, 101)), Turn::Admit);
+        a.taken("w2");
+        assert_eq!(a.offer("w1", 0, ms(t0, 102)), Turn::Defer);
+        assert_eq!(send(&mut a, "w3", 0, ms(t0, 103)), Turn::Defer);
+        // The next slot is still w1's.
+        assert_eq!(send(&mut a, "w3", 1, ms(t0, 200)), Turn::Defer);
+        assert_eq!(send(&mut a, "w1", 1, ms(t0, 201)), Turn::Admit);
+    }
+
     /// Rule 4: a waiter that stops sending gives its place up after `stale`.
     #[test]
     fn a_silent_waiter_loses_its_place() {
         let mut a = Admission::new(Duration::from_millis(500), 8);
         let t0 = Instant::now();
-        assert_eq!(a.offer("dead", 0, ms(t0, 0)), Turn::Defer);
-        assert_eq!(a.offer("alive", 0, ms(t0, 10)), Turn::Defer);
-        assert_eq!(a.offer("alive", 1, ms(t0, 400)), Turn::Defer);
-        assert_eq!(a.offer("alive", 1, ms(t0, 501)), Turn::Admit);
+        assert_eq!(send(&mut a, "dead", 0, ms(t0, 0)), Turn::Defer);
+        assert_eq!(send(&mut a, "alive", 0, ms(t0, 10)), Turn::Defer);
+        assert_eq!(send(&mut a, "alive", 1, ms(t0, 400)), Turn::Defer);
+        assert_eq!(send(&mut a, "alive", 1, ms(t0, 501)), Turn::Admit);
         assert_eq!(a.waiting(), 0);
     }
 
@@ -211,12 +248,12 @@ mod tests {
         let mut a = Admission::new(Duration::from_secs(1), 2);
         let t0 = Instant::now();
         for w in ["w1", "w2", "w3", "w4"] {
-            assert_eq!(a.offer(w, 0, t0), Turn::Defer);
+            assert_eq!(send(&mut a, w, 0, t0), Turn::Defer);
         }
         assert_eq!(a.waiting(), 2);
         // w3 has no place: it stands behind the line.
-        assert_eq!(a.offer("w3", 2, ms(t0, 1)), Turn::Defer);
-        assert_eq!(a.offer("w1", 2, ms(t0, 2)), Turn::Admit);
+        assert_eq!(send(&mut a, "w3", 2, ms(t0, 1)), Turn::Defer);
+        assert_eq!(send(&mut a, "w1", 2, ms(t0, 2)), Turn::Admit);
     }
 
     /// Equal times are ordered by name, so the line is the same on every run.
@@ -224,9 +261,9 @@ mod tests {
     fn equal_times_are_ordered_by_name() {
         let mut a = Admission::new(Duration::from_secs(1), 8);
         let t0 = Instant::now();
-        assert_eq!(a.offer("wb", 0, t0), Turn::Defer);
-        assert_eq!(a.offer("wa", 0, t0), Turn::Defer);
-        assert_eq!(a.offer("wb", 1, ms(t0, 1)), Turn::Defer);
-        assert_eq!(a.offer("wa", 1, ms(t0, 1)), Turn::Admit);
+        assert_eq!(send(&mut a, "wb", 0, t0), Turn::Defer);
+        assert_eq!(send(&mut a, "wa", 0, t0), Turn::Defer);
+        assert_eq!(send(&mut a, "wb", 1, ms(t0, 1)), Turn::Defer);
+        assert_eq!(send(&mut a, "wa", 1, ms(t0, 1)), Turn::Admit);
     }
 }

@@ -668,6 +668,12 @@ impl IngestCheck {
         if turn(free) == Turn::Defer {
             return reply(q, busy());
         }
+        // Answered otherwise than "busy": out of the line.
+        let leave = || {
+            if let Some(w) = &worker {
+                sh.admission.lock().expect("admission lock").taken(w);
+            }
+        };
         let bytes = payload.into_owned();
         let reply_msg = match self.check(&bytes) {
             Err(refused) => {
@@ -685,11 +691,13 @@ impl IngestCheck {
                 let mut gate = sh.gate.lock().expect("gate lock");
                 if !gate.accepting {
                     drop(gate);
+                    leave();
                     return reply(q, ack(0, 0, "the run has finished".into()));
                 }
                 if gate.journal.holds(&d) {
                     // Sent again: its acknowledgement was lost (a restart).
                     drop(gate);
+                    leave();
                     st.metrics.transition_batches_repeated.inc();
                     return reply(q, ack(n, 0, "already journaled".into()));
                 }
@@ -698,7 +706,8 @@ impl IngestCheck {
                 // the send cannot find it full.
                 if sh.queued.load(Ordering::Acquire) >= self.queue_batches {
                     drop(gate);
-                    // Admitted, but another batch took the slot: in the line.
+                    // Admitted, but another batch took the slot: in the line
+                    // (where it was, if it was waiting).
                     turn(0);
                     return reply(q, busy());
                 }
@@ -730,6 +739,7 @@ impl IngestCheck {
                 }
             }
         };
+        leave();
         reply(q, reply_msg);
     }
 
