@@ -95,7 +95,8 @@ fn main() {
         t.elapsed().as_nanos() as f64 / m as f64
     );
     // The worst case: nothing is safe (a wall 0.3 m ahead at 1 m/s, too
-    // near to stop for), so both searches sample densely and give up.
+    // near to stop for), so the ball's search tries every candidate and its
+    // dense grid, the box's every candidate, and both give up.
     let wall: Vec<f32> = (0..beams)
         .map(|i| {
             let c = protocol::observation::beam_angle(i, beams).cos();

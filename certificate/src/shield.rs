@@ -99,13 +99,14 @@
 //!    those nearer the target than step 2's best, checked nearest first:
 //!    the first safe one replaces it (the rays cannot see round an
 //!    obstacle). With 16 points on the boundary the proptest below found
-//!    islands of the safe set on it, between two of them, 0.23 nearer the
-//!    target than the answer;
-//! 4. when steps 2 and 3 found nothing in a ball: its inside sampled
-//!    densely (an 11 × 11 grid of its square), nearest first. A safe set
-//!    that only grazes the ball slipped between the coarse candidates:
-//!    braking from 0.6 m/s beside a disc was safe only on a lens 0.06 wide
-//!    and 0.03 high on the ball's edge (the regression file keeps it);
+//!    a safe set that only grazes the ball slipping between them: braking
+//!    from 0.6 m/s beside a disc was safe only on a lens 0.06 wide and 0.03
+//!    high on the ball's edge, and the search found nothing; elsewhere
+//!    islands on the edge 0.23 nearer the target than the answer (the
+//!    regression file keeps both);
+//! 4. when steps 2 and 3 found nothing in a ball: its inside sampled on an
+//!    11 × 11 grid of its square, nearest first (an island inside the ball
+//!    between the rings);
 //! 5. a pattern search in shrinking steps (0.04, 0.012) around the best,
 //!    and a bisection towards the projection.
 //!
@@ -972,12 +973,13 @@ impl Shield {
         region: &Region,
     ) -> Option<[f64; 2]> {
         let safe = |c: [f64; 2]| self.is_safe(obstacles, v0, c);
+        // 1. The target's projection onto the region.
         let start = region.project(target);
         if safe(start) {
             return Some(start);
         }
         let dist = |c: &[f64; 2]| hypot(sub(*c, target));
-        // 1. Rays from the projection: slower on the same turn, the stop,
+        // 2. Rays from the projection: slower on the same turn, the stop,
         //    the region's centre; each safe end bisected to the safe set's
         //    boundary nearest the projection.
         let mut found: Option<[f64; 2]> = None;
@@ -998,7 +1000,7 @@ impl Shield {
                 }
             }
         }
-        // 2. The coarse candidates nearer than that, nearest first: the
+        // 3. The coarse candidates nearer than that, nearest first: the
         //    first safe one is nearer (the rays miss the other side of an
         //    obstacle).
         let mut candidates = region.candidates(start);
@@ -1010,16 +1012,15 @@ impl Shield {
         if let Some(c) = candidates.into_iter().take(CANDIDATES).find(|c| safe(*c)) {
             found = Some(c);
         }
-        // 3. Nothing yet: the region sampled densely, nearest first (a safe
-        //    set that only grazes the region, e.g. a thin lens on the ball's
-        //    edge, slips between the coarse candidates).
+        // 4. Nothing yet: a ball's inside sampled densely, nearest first (an
+        //    island of the safe set between the coarse candidates).
         if found.is_none() {
             let mut dense = region.dense();
             dense.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
             found = dense.into_iter().find(|c| safe(*c));
         }
         let mut found = found?;
-        // 4. Closer in around it, in shrinking steps, while that gains.
+        // 5. Closer in around it, in shrinking steps, while that gains,
         for step in REFINE {
             for _ in 0..REFINE_MOVES {
                 let before = found;
@@ -1037,7 +1038,7 @@ impl Shield {
                 }
             }
         }
-        // 5. Towards the projection, to the safe set's boundary.
+        //    then towards the projection, to the safe set's boundary.
         Some(boundary_between(found, start, &safe))
     }
 }

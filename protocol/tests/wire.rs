@@ -144,12 +144,15 @@ fn rejections_are_specific() {
         Err(DecodeError::Truncated { .. })
     ));
     // Its sender is read all the same (the hub's turn needs nothing else);
-    // a batch cut inside the name is not.
+    // a batch cut inside the name's length or the name is not (the header
+    // is 8 bytes, the length 2, the name 2).
     assert_eq!(TransitionBatch::peek_worker(&short).unwrap(), "w1");
-    assert!(matches!(
-        TransitionBatch::peek_worker(&short[..9]),
-        Err(DecodeError::Truncated { .. })
-    ));
+    for cut in [9, 11] {
+        assert!(matches!(
+            TransitionBatch::peek_worker(&short[..cut]),
+            Err(DecodeError::Truncated { .. })
+        ));
+    }
     // Unequal sizes inside one batch cannot be encoded.
     let t = |n: usize| WireTransition {
         observation: vec![0.0; n],

@@ -39,7 +39,7 @@ pub enum Turn {
 
 #[derive(Debug, Clone, Copy)]
 struct Waiter {
-    /// Its first deferral since it was last admitted.
+    /// Its first deferral since it last left the line.
     since: Instant,
     /// Its latest send.
     seen: Instant,
@@ -87,6 +87,11 @@ impl Admission {
             })
             .count();
         if free > ahead {
+            // Heard from: an admitted send slow to reach the queue keeps
+            // its place should it find the slot taken.
+            if let Some(w) = self.waiting.get_mut(worker) {
+                w.seen = now;
+            }
             return Turn::Admit;
         }
         let room = self.waiting.len() < self.max_waiting;
@@ -228,6 +233,21 @@ mod tests {
         // The next slot is still w1's.
         assert_eq!(send(&mut a, "w3", 1, ms(t0, 200)), Turn::Defer);
         assert_eq!(send(&mut a, "w1", 1, ms(t0, 201)), Turn::Admit);
+    }
+
+    /// Rule 4's clock restarts at an admission: a send admitted late in its
+    /// wait that finds the slot taken has not gone silent.
+    #[test]
+    fn an_admitted_send_is_heard_from() {
+        let mut a = Admission::new(Duration::from_millis(500), 8);
+        let t0 = Instant::now();
+        assert_eq!(send(&mut a, "w1", 0, ms(t0, 0)), Turn::Defer);
+        assert_eq!(a.offer("w1", 1, ms(t0, 400)), Turn::Admit);
+        assert_eq!(send(&mut a, "w2", 0, ms(t0, 850)), Turn::Defer);
+        // 850 ms after its first deferral, 450 after its admission: w1 is
+        // still first.
+        assert_eq!(send(&mut a, "w2", 1, ms(t0, 860)), Turn::Defer);
+        assert_eq!(send(&mut a, "w1", 1, ms(t0, 870)), Turn::Admit);
     }
 
     /// Rule 4: a waiter that stops sending gives its place up after `stale`.

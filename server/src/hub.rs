@@ -644,14 +644,21 @@ impl IngestCheck {
             st.metrics.transition_batches_deferred.inc();
             ack(0, self.retry_ms, "learner busy: send again".into())
         };
-        let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
-        // Whose turn it is, from the sender's name alone: a waiting worker's
-        // resends must not take CPU from the learner. A batch whose name
+        // Whose turn it is, from the sender's name alone, read from the
+        // payload's first slice: a waiting worker's resends must not take CPU
+        // from the learner (a batch of hundreds of KiB arrives in fragments,
+        // and is not copied whole to be told "busy"). A batch whose name
         // cannot be read, or is not a valid name, takes no place in the line;
         // it goes on to the full check and its clear refusal when there is
         // room.
-        let worker = TransitionBatch::peek_worker(&payload)
-            .ok()
+        let worker = q
+            .payload()
+            .and_then(|p| {
+                let first = p.slices().next().unwrap_or(&[]);
+                TransitionBatch::peek_worker(first)
+                    .or_else(|_| TransitionBatch::peek_worker(&p.to_bytes()))
+                    .ok()
+            })
             .filter(|w| keys::valid_name(w));
         let turn = |free: usize| match &worker {
             Some(w) => sh
@@ -668,13 +675,19 @@ impl IngestCheck {
         if turn(free) == Turn::Defer {
             return reply(q, busy());
         }
-        // Answered otherwise than "busy": out of the line.
+        // Answered otherwise than "busy" or "send again": out of the line.
         let leave = || {
             if let Some(w) = &worker {
                 sh.admission.lock().expect("admission lock").taken(w);
             }
         };
-        let bytes = payload.into_owned();
+        let bytes = q
+            .payload()
+            .map(|p| p.to_bytes().to_vec())
+            .unwrap_or_default();
+        // A batch the server could not journal is sent again: its sender
+        // keeps its place in the line.
+        let mut keep_place = false;
         let reply_msg = match self.check(&bytes) {
             Err(refused) => {
                 st.metrics.transition_batches_rejected.inc();
@@ -714,6 +727,7 @@ impl IngestCheck {
                 match gate.journal.append(&bytes, d) {
                     Err(e) => {
                         tracing::error!("transition batch not acknowledged: {e}");
+                        keep_place = true;
                         Message::ErrorReply(ErrorReply {
                             request_id: 0,
                             code: 503,
@@ -739,7 +753,11 @@ impl IngestCheck {
                 }
             }
         };
-        leave();
+        if keep_place {
+            turn(0);
+        } else {
+            leave();
+        }
         reply(q, reply_msg);
     }
 
