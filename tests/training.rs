@@ -113,6 +113,16 @@ fn training_goes_on_when_a_worker_dies() {
     let wc = read_json(&dir.join("wc.json"));
     assert!(wc["actor_versions_seen"].as_u64().unwrap() >= 1, "{wc}");
     assert_eq!(wc["transitions_acked"].as_u64(), Some(64), "{wc}");
+    // The hub's line is published; it never holds more workers than sent.
+    let (_, metrics) = http_get(hport, "/metrics").expect("metrics");
+    let waiting = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("tether_transition_workers_waiting "))
+        .unwrap_or_else(|| panic!("no waiting-line gauge in\n{metrics}"));
+    assert!(
+        waiting.trim().parse::<u64>().is_ok_and(|n| n <= 3),
+        "{waiting}"
+    );
 
     // The run finishes by itself; the server saves it and exits cleanly.
     let status = server.wait_exit(limit);

@@ -172,6 +172,7 @@ mod tests {
             state.metrics.reply("projected");
             state.metrics.error(409);
             state.metrics.act_latency.observe(0.0004);
+            state.metrics.transition_workers_waiting.set(2);
             let (code, body) = get(app.clone(), "/readyz").await;
             assert_eq!(code, StatusCode::OK);
             let v: serde_json::Value = serde_json::from_str(&body).unwrap();
@@ -189,6 +190,7 @@ mod tests {
                 "tether_act_latency_seconds_bucket{le=\"0.00064\"} 1",
                 "tether_alive{role=\"robot\"} 1",
                 "tether_alive{role=\"worker\"} 0",
+                "tether_transition_workers_waiting 2",
             ] {
                 assert!(
                     text.lines().any(|l| l == line),

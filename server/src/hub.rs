@@ -660,12 +660,17 @@ impl IngestCheck {
                     .ok()
             })
             .filter(|w| keys::valid_name(w));
+        // The line, its length published after every change.
+        let line = |f: &dyn Fn(&mut Admission) -> Turn| {
+            let mut a = sh.admission.lock().expect("admission lock");
+            let t = f(&mut a);
+            st.metrics
+                .transition_workers_waiting
+                .set(a.waiting() as i64);
+            t
+        };
         let turn = |free: usize| match &worker {
-            Some(w) => sh
-                .admission
-                .lock()
-                .expect("admission lock")
-                .offer(w, free, Instant::now()),
+            Some(w) => line(&|a| a.offer(w, free, Instant::now())),
             None if free > 0 => Turn::Admit,
             None => Turn::Defer,
         };
@@ -678,7 +683,10 @@ impl IngestCheck {
         // Answered otherwise than "busy" or "send again": out of the line.
         let leave = || {
             if let Some(w) = &worker {
-                sh.admission.lock().expect("admission lock").taken(w);
+                line(&|a| {
+                    a.taken(w);
+                    Turn::Admit
+                });
             }
         };
         let bytes = q

@@ -77,6 +77,9 @@ pub struct Metrics {
     pub transitions_ingested: Counter,
     /// Batches a worker had to send again because the learner was busy.
     pub transition_batches_deferred: Counter,
+    /// Workers in the hub's line: deferred, waiting for a slot of the
+    /// ingest queue (`server::admission`).
+    pub transition_workers_waiting: Gauge,
     /// Batches refused as invalid.
     pub transition_batches_rejected: Counter,
     /// Batches sent again after their acknowledgement was lost (already in
@@ -107,6 +110,7 @@ impl Default for Metrics {
             batch_size: Histogram::new(exponential_buckets(1.0, 2.0, 8)),
             transitions_ingested: Counter::default(),
             transition_batches_deferred: Counter::default(),
+            transition_workers_waiting: Gauge::default(),
             transition_batches_rejected: Counter::default(),
             transition_batches_repeated: Counter::default(),
             learner_updates: Gauge::default(),
@@ -166,6 +170,11 @@ impl Default for Metrics {
             "transition_batches_deferred",
             "transition batches pushed back (learner busy): the worker sends them again",
             m.transition_batches_deferred.clone(),
+        );
+        registry.register(
+            "transition_workers_waiting",
+            "workers deferred and waiting in line for a slot of the hub's ingest queue",
+            m.transition_workers_waiting.clone(),
         );
         registry.register(
             "transition_batches_rejected",
