@@ -272,20 +272,27 @@ pub struct TransitionBatch {
     pub transitions: Vec<WireTransition>,
 }
 
+/// A message's size checked against the limit and its header read: the
+/// kind and a reader at the body, for `Message::decode` and the peeks that
+/// read a field without decoding the rest.
+fn open_message(bytes: &[u8]) -> Result<(Kind, Reader<'_>), DecodeError> {
+    if bytes.len() > MAX_MESSAGE {
+        return Err(DecodeError::TooLarge {
+            field: "message",
+            len: bytes.len(),
+            max: MAX_MESSAGE,
+        });
+    }
+    Reader::open(bytes)
+}
+
 impl TransitionBatch {
     /// The sending worker's name, read from an encoded batch without its
     /// transitions: what a hub needs to decide whose turn it is before it
     /// pays for decoding the rest. The name is what `decode` would return
     /// (its validity is the caller's check, as after `decode`).
     pub fn peek_worker(bytes: &[u8]) -> Result<String, DecodeError> {
-        if bytes.len() > MAX_MESSAGE {
-            return Err(DecodeError::TooLarge {
-                field: "message",
-                len: bytes.len(),
-                max: MAX_MESSAGE,
-            });
-        }
-        let (kind, mut r) = Reader::open(bytes)?;
+        let (kind, mut r) = open_message(bytes)?;
         if kind != Kind::TransitionBatch {
             return Err(DecodeError::Invalid(format!(
                 "expected a TransitionBatch, got {kind:?}"
@@ -595,14 +602,7 @@ impl Message {
     }
 
     pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
-        if bytes.len() > MAX_MESSAGE {
-            return Err(DecodeError::TooLarge {
-                field: "message",
-                len: bytes.len(),
-                max: MAX_MESSAGE,
-            });
-        }
-        let (kind, mut r) = Reader::open(bytes)?;
+        let (kind, mut r) = open_message(bytes)?;
         let m = match kind {
             Kind::ActRequest => Message::ActRequest(ActRequest {
                 request_id: r.u64()?,

@@ -238,14 +238,7 @@ impl Hub {
             },
             cfg.resume,
         )?;
-        let ingest = IngestCheck {
-            obs_dim: cfg.train.world.observation_dim(),
-            action_dim: net.action_dim(),
-            capacity: cfg.train.buffer as u64,
-            retry_ms: cfg.retry_after.as_millis() as u32,
-            queue_batches: cfg.queue_batches,
-            net: net.clone(),
-        };
+        let ingest = IngestCheck::new(&cfg, net.clone());
         // What was acknowledged after the checkpoint, for the learner first.
         let mut replayed = std::collections::VecDeque::new();
         let (journal, n) = Journal::open(
@@ -587,6 +580,16 @@ impl Feed for ZenohFeed {
     }
 }
 
+/// `f` on the hub's waiting line, its length published after.
+fn in_line<T>(sh: &Shared, st: &ServerState, f: impl FnOnce(&mut Admission) -> T) -> T {
+    let mut a = sh.admission.lock().expect("admission lock");
+    let t = f(&mut a);
+    st.metrics
+        .transition_workers_waiting
+        .set(a.waiting() as i64);
+    t
+}
+
 fn reply(q: Query, m: Message) {
     let bytes = m.encode().expect("acks encode");
     if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
@@ -628,6 +631,18 @@ enum Refused {
 }
 
 impl IngestCheck {
+    /// The checks of `cfg`'s run, whose networks are `net`.
+    fn new(cfg: &HubConfig, net: NetConfig) -> IngestCheck {
+        IngestCheck {
+            obs_dim: cfg.train.world.observation_dim(),
+            action_dim: net.action_dim(),
+            capacity: cfg.train.buffer as u64,
+            retry_ms: cfg.retry_after.as_millis() as u32,
+            queue_batches: cfg.queue_batches,
+            net,
+        }
+    }
+
     fn handle(&self, q: Query, tx: &SyncSender<Arrival>, sh: &Shared, st: &ServerState) {
         let ack = |accepted: u32, retry_after_ms: u32, reason: String| {
             Message::TrainAck(TrainAck {
@@ -655,22 +670,18 @@ impl IngestCheck {
             .payload()
             .and_then(|p| {
                 let first = p.slices().next().unwrap_or(&[]);
-                TransitionBatch::peek_worker(first)
-                    .or_else(|_| TransitionBatch::peek_worker(&p.to_bytes()))
-                    .ok()
+                match TransitionBatch::peek_worker(first) {
+                    // The name runs past the first slice.
+                    Err(protocol::DecodeError::Truncated { .. }) => {
+                        TransitionBatch::peek_worker(&p.to_bytes())
+                    }
+                    read => read,
+                }
+                .ok()
             })
             .filter(|w| keys::valid_name(w));
-        // The line, its length published after every change.
-        let line = |f: &dyn Fn(&mut Admission) -> Turn| {
-            let mut a = sh.admission.lock().expect("admission lock");
-            let t = f(&mut a);
-            st.metrics
-                .transition_workers_waiting
-                .set(a.waiting() as i64);
-            t
-        };
         let turn = |free: usize| match &worker {
-            Some(w) => line(&|a| a.offer(w, free, Instant::now())),
+            Some(w) => in_line(sh, st, |a| a.offer(w, free, Instant::now())),
             None if free > 0 => Turn::Admit,
             None => Turn::Defer,
         };
@@ -683,10 +694,7 @@ impl IngestCheck {
         // Answered otherwise than "busy" or "send again": out of the line.
         let leave = || {
             if let Some(w) = &worker {
-                line(&|a| {
-                    a.taken(w);
-                    Turn::Admit
-                });
+                in_line(sh, st, |a| a.taken(w));
             }
         };
         let bytes = q
@@ -819,14 +827,8 @@ mod tests {
 
     fn ingest() -> IngestCheck {
         let cfg = HubConfig::new("run1", Method::Td3oe, PlannerKind::Dwa, "out".into());
-        IngestCheck {
-            obs_dim: cfg.train.world.observation_dim(),
-            action_dim: 2,
-            capacity: 100,
-            retry_ms: 100,
-            queue_batches: 2,
-            net: cfg.train.net_for(cfg.method, cfg.expert),
-        }
+        let net = cfg.train.net_for(cfg.method, cfg.expert);
+        IngestCheck::new(&cfg, net)
     }
 
     fn batch(worker: &str, obs: usize, edit: impl Fn(&mut WireTransition)) -> Vec<u8> {
