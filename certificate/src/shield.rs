@@ -79,10 +79,20 @@
 //! The distance from a point to an arc is the distance to its circle when
 //! the point's direction from the circle's centre lies within the arc's
 //! span, else the distance to the nearer end ([`distance_to_arc`]). The check
-//! is exact for the model; bounding discs of each arc and a bounding box of
-//! the whole horizon skip the points that cannot be near it. parry2d (the
+//! is exact for the model; bounding discs of each arc and bounding boxes of
+//! its parts skip the points that cannot be near it, and with the points
+//! sorted nearest first (as a search sorts them) the pass over them ends at
+//! the first point beyond the farthest the horizon reaches. parry2d (the
 //! distance from a point to a densely sampled polyline of the same arcs) is
 //! the reference it is tested against.
+//!
+//! A horizon is built and checked in parts: the queued commands' track,
+//! the command's held period, and a braking from where the period ends.
+//! Both brakings share the first two, so a command that fails while it is
+//! held (most unsafe ones do) is not braked the second way, and neither
+//! braking copies the arcs before it. A horizon keeps clear exactly when
+//! each of its parts does, so the answer is the whole horizon's (a proptest
+//! holds the two equal, points sorted or not).
 //!
 //! # Searching the safe set
 //!
@@ -387,6 +397,17 @@ pub struct Horizon {
 }
 
 impl Horizon {
+    /// No arcs yet, room for `arcs`. The bounding box starts at the origin
+    /// (where the robot is), which only widens it.
+    fn with_capacity(arcs: usize) -> Horizon {
+        Horizon {
+            arcs: Vec::with_capacity(arcs),
+            groups: Vec::with_capacity(arcs.div_ceil(GROUP)),
+            bounds: [0.0; 4],
+            farthest: 0.0,
+        }
+    }
+
     /// Where the centre ends up (robot frame now).
     pub fn end(&self) -> [f64; 2] {
         self.arcs.last().map_or([0.0; 2], |a| a.p1)
@@ -413,6 +434,8 @@ pub struct Obstacles {
     /// Their track from the situation's velocity (built once: every check
     /// of the situation starts from it), and that velocity.
     prefix: Option<([f64; 2], Track)>,
+    /// Whether `points` are sorted nearest first ([`Obstacles::nearest_first`]).
+    nearest_first: bool,
 }
 
 /// A horizon being built: its arcs so far, and where the centre is, which
@@ -423,9 +446,24 @@ struct Track {
     p: [f64; 2],
     dir: [f64; 2],
     vel: [f64; 2],
+    /// The last arc's turn and its (sin, 1 - cos): a turn rate held (braking
+    /// on its turn, a command reached) turns every arc alike.
+    turned: (f64, [f64; 2]),
 }
 
 impl Track {
+    /// A track with no arcs yet, starting where this one ends (its position,
+    /// heading and velocity), with room for `arcs`.
+    fn after(&self, arcs: usize) -> Track {
+        Track {
+            h: Horizon::with_capacity(arcs),
+            p: self.p,
+            dir: self.dir,
+            vel: self.vel,
+            turned: self.turned,
+        }
+    }
+
     /// The length of the path its arcs drive the centre along, at `dt` each.
     fn length(&self, dt: f64) -> f64 {
         self.h.arcs.iter().fold(0.0, |len, a| len + a.v.abs() * dt)
@@ -449,6 +487,7 @@ impl Obstacles {
     pub fn nearest_first(&mut self) {
         self.points
             .sort_unstable_by(|a, b| dot(*a, *a).total_cmp(&dot(*b, *b)));
+        self.nearest_first = true;
     }
 
     /// The commands every horizon tracks before the one checked.
@@ -651,15 +690,13 @@ impl Shield {
     /// The track of the `pending` commands from `v0`, each held a period.
     fn track_of(&self, pending: &[[f64; 2]], v0: [f64; 2]) -> Track {
         let mut t = Track {
-            h: Horizon {
-                arcs: Vec::with_capacity(32 + pending.len() * self.hold_steps()),
-                groups: Vec::with_capacity(8),
-                bounds: [0.0; 4],
-                farthest: 0.0,
-            },
+            // Only the queue's arcs: a check holds and brakes on tracks of
+            // their own, so without a queue nothing is allocated here.
+            h: Horizon::with_capacity(pending.len() * self.hold_steps()),
             p: [0.0, 0.0],
             dir: [1.0, 0.0],
             vel: v0,
+            turned: (0.0, [0.0, 0.0]),
         };
         for c in pending {
             self.hold(&mut t, *c);
@@ -690,8 +727,11 @@ impl Shield {
         // turn per arc.
         let (p1, dir1) = if phi.abs() > 1e-12 {
             // (sin phi, 1 - cos phi) from the half angle: no cancellation.
-            let (sh, ch) = (phi / 2.0).sin_cos();
-            let (sin, one_minus_cos) = (2.0 * sh * ch, 2.0 * sh * sh);
+            if t.turned.0 != phi {
+                let (sh, ch) = (phi / 2.0).sin_cos();
+                t.turned = (phi, [2.0 * sh * ch, 2.0 * sh * sh]);
+            }
+            let [sin, one_minus_cos] = t.turned.1;
             let k = v / w;
             (
                 [
@@ -827,6 +867,7 @@ impl Shield {
             return Err(ShieldError::Pending(*c));
         }
         out.points.clear();
+        out.nearest_first = false;
         out.pending.clear();
         out.pending.extend_from_slice(pending);
         let (after, before) = if pending.is_empty() {
@@ -905,14 +946,33 @@ impl Shield {
     pub fn keeps(&self, obstacles: &Obstacles, v0: [f64; 2], c: [f64; 2], slack: f64) -> bool {
         // The pending commands' track, when the situation's (the same for
         // every command checked), else from this velocity; then `c` held for
-        // its period, the same for both brakings.
-        let mut held = match obstacles.prefix_from(v0) {
-            Some(t) => t.clone(),
-            None => self.track_of(&obstacles.pending, v0),
+        // its period, the same for both brakings. A horizon keeps clear when
+        // each of its parts does, so the parts are built and checked apart:
+        // the pending commands', the held period, and a braking from where
+        // the period ends. When the first two fail (most unsafe commands
+        // fail while the command is held), the other braking is not tried.
+        // The answer is the whole horizons', arc for arc.
+        let built;
+        let pending = match obstacles.prefix_from(v0) {
+            Some(t) => t,
+            None => {
+                built = self.track_of(&obstacles.pending, v0);
+                &built
+            }
         };
+        let mut held = pending.after(self.hold_steps());
         self.hold(&mut held, c);
-        self.horizon_keeps(obstacles, &self.brake(held.clone(), Braking::Both), slack)
-            || self.horizon_keeps(obstacles, &self.brake(held, Braking::TurnHeld), slack)
+        let braked = |braking| self.brake(held.after(BRAKING_ARCS), braking);
+        let both = braked(Braking::Both);
+        match self.parts_keep(obstacles, &[&pending.h, &held.h, &both], slack) {
+            Ok(()) => true,
+            Err(part) if part < 2 => false,
+            Err(_) => {
+                let turning = braked(Braking::TurnHeld);
+                self.parts_keep(obstacles, &[&pending.h, &held.h, &turning], slack)
+                    .is_ok()
+            }
+        }
     }
 
     /// Whether the footprint's centre keeps every point's clearance over `h`
@@ -923,44 +983,72 @@ impl Shield {
 
     /// [`Shield::horizon_is_safe`] with every clearance less `slack` (m).
     fn horizon_keeps(&self, obstacles: &Obstacles, h: &Horizon, slack: f64) -> bool {
-        if h.farthest + self.keep_out() > self.range_max {
-            return false;
+        self.parts_keep(obstacles, &[h], slack).is_ok()
+    }
+
+    /// Whether every part of a horizon (consecutive runs of its arcs) keeps
+    /// every point's clearance, less `slack`, in one pass over the points;
+    /// else the index of a part that does not.
+    fn parts_keep(
+        &self,
+        obstacles: &Obstacles,
+        parts: &[&Horizon],
+        slack: f64,
+    ) -> Result<(), usize> {
+        let mut farthest: f64 = 0.0;
+        for (k, h) in parts.iter().enumerate() {
+            if h.farthest + self.keep_out() > self.range_max {
+                return Err(k);
+            }
+            farthest = farthest.max(h.farthest);
         }
         // The largest clearance any arc keeps bounds the boxes' tests.
         let need = self.keep_at(self.cfg.margin_speed);
         let out = |b: &[f64; 4], q: &[f64; 2]| {
             q[0] < b[0] - need || q[0] > b[2] + need || q[1] < b[1] - need || q[1] > b[3] + need
         };
+        // Points nearest first: none past the farthest the horizon gets,
+        // plus that clearance, can be near it, nor can any after it.
+        let last = if obstacles.nearest_first {
+            (farthest + need) * (farthest + need)
+        } else {
+            f64::INFINITY
+        };
         for q in &obstacles.points {
-            if out(&h.bounds, q) {
-                continue;
-            }
             // The point's own cap: its distance now, when nearer than the
             // footprint and margin (squared, so the root is taken only then).
             let d02 = dot(*q, *q);
-            for (g, group) in h.groups.iter().enumerate() {
-                if out(group, q) {
+            if d02 > last {
+                break;
+            }
+            for (k, h) in parts.iter().enumerate() {
+                if h.arcs.is_empty() || out(&h.bounds, q) {
                     continue;
                 }
-                for a in &h.arcs[g * GROUP..((g + 1) * GROUP).min(h.arcs.len())] {
-                    let keep = if d02 < a.keep * a.keep {
-                        d02.sqrt()
-                    } else {
-                        a.keep
-                    };
-                    let limit = keep - slack - TOL;
-                    let d = sub(*q, a.mid);
-                    let far = a.reach + limit;
-                    if dot(d, d) >= far * far {
+                for (g, group) in h.groups.iter().enumerate() {
+                    if out(group, q) {
                         continue;
                     }
-                    if a.distance(*q) < limit {
-                        return false;
+                    for a in &h.arcs[g * GROUP..((g + 1) * GROUP).min(h.arcs.len())] {
+                        let keep = if d02 < a.keep * a.keep {
+                            d02.sqrt()
+                        } else {
+                            a.keep
+                        };
+                        let limit = keep - slack - TOL;
+                        let d = sub(*q, a.mid);
+                        let far = a.reach + limit;
+                        if dot(d, d) >= far * far {
+                            continue;
+                        }
+                        if a.distance(*q) < limit {
+                            return Err(k);
+                        }
                     }
                 }
             }
         }
-        true
+        Ok(())
     }
 
     /// The safe command inside `region` nearest `target`, or None when no
@@ -1132,6 +1220,10 @@ fn read_ranges(ranges: &[f32], radius: f64, range_max: f64, out: &mut Vec<f64>) 
 
 /// Arcs per bounding box of a horizon.
 const GROUP: usize = 4;
+
+/// Room reserved for a braking's arcs (the paper base stops from 1 m/s at
+/// 1.5 m/s² in 14 steps of 0.05 s; a longer stop grows the buffer).
+const BRAKING_ARCS: usize = 16;
 
 /// Halvings of a segment to the safe set's boundary: 1/64 of its length.
 const BISECTIONS: usize = 6;
@@ -1692,6 +1784,44 @@ mod tests {
             if worst < -1e-6 {
                 prop_assert!(!ours, "dense replay misses by {}", -worst);
             }
+        }
+
+        /// A check part by part (the queue, the held period, each braking
+        /// from its end), with the points in the scan's order or nearest
+        /// first, answers as the whole horizons checked arc by arc do.
+        #[test]
+        fn the_check_by_parts_is_the_whole_horizons(
+            pts in prop::collection::vec((-1.2f64..1.2, -1.2f64..1.2), 1..24),
+            v0 in (-0.2f64..1.0, -1.5f64..1.5),
+            c in (-0.2f64..1.0, -1.5f64..1.5),
+            queued in prop::collection::vec((-0.2f64..1.0, -1.5f64..1.5), 0..3),
+            slack in prop_oneof![Just(0.0), Just(EMERGENCY_SLACK)],
+            at_the_stop in any::<bool>(),
+        ) {
+            let sh = shield();
+            let (v0, c) = ([v0.0, v0.1], [c.0, c.1]);
+            let pending: Vec<[f64; 2]> = queued.iter().map(|q| [q.0, q.1]).collect();
+            // A point where braking both ways stops: that braking fails in
+            // its last arcs, and the other decides.
+            let mut pts = pts;
+            if at_the_stop {
+                let end = sh.horizon_after(&pending, v0, c, Braking::Both).end();
+                pts.push((end[0] + 0.1, end[1]));
+            }
+            let mut ranges = vec![RANGE_MAX as f32; BEAMS];
+            for (x, y) in &pts {
+                let i = (((y.atan2(*x) + std::f64::consts::PI) / std::f64::consts::TAU
+                    * BEAMS as f64).round() as usize) % BEAMS;
+                ranges[i] = ranges[i].min(x.hypot(*y) as f32);
+            }
+            let situation = Situation { pending: &pending, ..Situation::new(&ranges, v0) };
+            let mut obs = sh.obstacles(&situation, &limits()).unwrap();
+            let whole = [Braking::Both, Braking::TurnHeld]
+                .into_iter()
+                .any(|b| sh.horizon_keeps(&obs, &sh.horizon_after(&pending, v0, c, b), slack));
+            prop_assert_eq!(sh.keeps(&obs, v0, c, slack), whole);
+            obs.nearest_first();
+            prop_assert_eq!(sh.keeps(&obs, v0, c, slack), whole);
         }
 
         /// The search's answer is safe, inside the region, and no farther

@@ -132,6 +132,9 @@ pub struct ShieldBench {
     pub shielded_search: CallTimes,
     /// Answers by status name.
     pub statuses: std::collections::BTreeMap<String, usize>,
+    /// SHA-256 of every answer in order (the command's bits and its status):
+    /// two builds with the same digest served the same commands bit for bit.
+    pub answers_sha256: String,
 }
 
 /// The shielded projection beside today's on the same requests: situations
@@ -149,6 +152,7 @@ pub fn bench_shield(
 ) -> Result<ShieldBench, sim_worker::world::SimError> {
     use certificate::{Certifier, Obstacles, ShieldConfig, Situation};
     use planners::PlannerKind;
+    use sha2::Digest;
     use sim_worker::world::{Driver, World, WorldConfig};
     let cfg = WorldConfig::default();
     let map = std::sync::Arc::new(sim_worker::Map::hospital());
@@ -207,6 +211,7 @@ pub fn bench_shield(
     let (mut t_plain, mut t_all, mut t_safe, mut t_search) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut statuses = std::collections::BTreeMap::new();
+    let mut answers = sha2::Sha256::new();
     for ((scan, v0, e, queue), raw) in recorded.iter().zip(&raws) {
         let t = Instant::now();
         let p = std::hint::black_box(plain.project(std::hint::black_box(*raw), *e));
@@ -231,6 +236,10 @@ pub fn bench_shield(
             t_search.push(ns);
         }
         *statuses.entry(c.status.name().to_string()).or_insert(0) += 1;
+        for x in c.action {
+            answers.update(x.to_bits().to_le_bytes());
+        }
+        answers.update(c.status.name().as_bytes());
     }
     Ok(ShieldBench {
         situations: recorded.len(),
@@ -241,6 +250,7 @@ pub fn bench_shield(
         shielded_safe: call_times(t_safe),
         shielded_search: call_times(t_search),
         statuses,
+        answers_sha256: format!("{:x}", answers.finalize()),
     })
 }
 

@@ -829,6 +829,7 @@ fn run(cli: Cli) -> Result<()> {
                 line("  of which the projection was safe", &s.shielded_safe);
                 line("  of which the layer searched", &s.shielded_search);
                 println!("  statuses: {:?}", s.statuses);
+                println!("  answers sha256: {}", s.answers_sha256);
             }
             if let Some(p) = json {
                 std::fs::write(
