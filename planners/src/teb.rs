@@ -1227,10 +1227,11 @@ fn optimize_once(
             x[o..o + 3].copy_from_slice(&band.poses[k + 1]);
         }
     }
-    let mut h = BandedSpd::zeros(n, prob.bandwidth());
+    let bandwidth = prob.bandwidth();
+    let mut h = BandedSpd::zeros(n, bandwidth);
     // The damped matrix of each trial, its step and the candidate: buffers
     // reused across the iterations.
-    let mut a = BandedSpd::zeros(n, prob.bandwidth());
+    let mut a = BandedSpd::zeros(n, bandwidth);
     let mut delta = vec![0.0; n];
     let mut cand = vec![0.0; n];
     let mut g = vec![0.0; n];

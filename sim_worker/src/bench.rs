@@ -10,6 +10,7 @@ use crate::scenario::EpisodeSpec;
 use crate::world::{Driver, Outcome, World, WorldConfig};
 use planners::{LocalPlanner, PlanOutput, PlannerInput, PlannerKind, Teb};
 use serde::Serialize;
+use sha2::{Digest, Sha256};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -48,6 +49,9 @@ pub struct TebBench {
     pub mean_classes: f64,
     /// The calls grouped by how many bands they optimised.
     pub by_bands: Vec<BandsBench>,
+    /// SHA-256 of every command in order (v and w bits, and whether it was
+    /// valid): two builds with the same digest planned the same commands.
+    pub commands_sha256: String,
 }
 
 /// TEB calls that optimised the same number of bands.
@@ -63,6 +67,7 @@ struct TimedTeb {
     teb: Teb,
     times_ms: Vec<f64>,
     bands: Vec<usize>,
+    commands: Sha256,
 }
 
 impl LocalPlanner for TimedTeb {
@@ -74,6 +79,9 @@ impl LocalPlanner for TimedTeb {
         let out = self.teb.plan(input);
         self.times_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         self.bands.push(self.teb.last_classes);
+        self.commands.update(out.cmd.v.to_bits().to_le_bytes());
+        self.commands.update(out.cmd.w.to_bits().to_le_bytes());
+        self.commands.update([u8::from(out.ok)]);
         out
     }
     fn reset(&mut self) {
@@ -93,6 +101,7 @@ fn bench_teb(
         teb: Teb::new(cfg.planners.teb.clone()),
         times_ms: Vec::with_capacity(calls),
         bands: Vec::with_capacity(calls),
+        commands: Sha256::new(),
     };
     let mut episode = 0u64;
     while timed.times_ms.len() < calls {
@@ -144,6 +153,7 @@ fn bench_teb(
         max_ms: times.last().copied().unwrap_or(f64::NAN),
         mean_classes,
         by_bands,
+        commands_sha256: format!("{:x}", timed.commands.finalize()),
     })
 }
 

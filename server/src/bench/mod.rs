@@ -261,6 +261,18 @@ mod tests {
     /// Every situation is certified, with a late base's queue as without:
     /// a queue the bench builds wrongly (non-finite, or refused) would drop
     /// calls from the statuses.
+    /// The answers' digest is the answers': the same situations and actions
+    /// give the same digest, other actions another.
+    #[test]
+    fn the_shield_bench_digest_follows_the_answers() {
+        let a = bench_shield(40, 0.3, 0, 1).unwrap();
+        let b = bench_shield(40, 0.3, 0, 1).unwrap();
+        let c = bench_shield(40, 0.6, 0, 1).unwrap();
+        assert_eq!(a.answers_sha256, b.answers_sha256);
+        assert_ne!(a.answers_sha256, c.answers_sha256);
+        assert_eq!(a.answers_sha256.len(), 64);
+    }
+
     #[test]
     fn the_shield_bench_certifies_every_situation_with_a_queue() {
         for pending in [0, 1, 2] {

@@ -791,6 +791,7 @@ fn run(cli: Cli) -> Result<()> {
                         b.bands, b.calls, b.mean_ms
                     );
                 }
+                println!("    commands sha256: {}", t.commands_sha256);
             }
             if let Some(p) = json {
                 std::fs::write(&p, serde_json::to_string_pretty(&r)?)
