@@ -949,9 +949,9 @@ impl Shield {
         // its period, the same for both brakings. A horizon keeps clear when
         // each of its parts does, so the parts are built and checked apart:
         // the pending commands', the held period, and a braking from where
-        // the period ends. When the first two fail (most unsafe commands
-        // fail while the command is held), the other braking is not tried.
-        // The answer is the whole horizons', arc for arc.
+        // the period ends. When the queue's track or the held period fails
+        // (most unsafe commands fail while held), the other braking is not
+        // tried. The answer is the whole horizons', arc for arc.
         let built;
         let pending = match obstacles.prefix_from(v0) {
             Some(t) => t,
