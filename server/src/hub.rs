@@ -697,9 +697,11 @@ impl IngestCheck {
                 in_line(sh, st, |a| a.taken(w));
             }
         };
+        // A fragmented payload is gathered once, here, and moved, not
+        // copied again.
         let bytes = q
             .payload()
-            .map(|p| p.to_bytes().to_vec())
+            .map(|p| p.to_bytes().into_owned())
             .unwrap_or_default();
         // A batch the server could not journal is sent again: its sender
         // keeps its place in the line.

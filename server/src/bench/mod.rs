@@ -258,9 +258,6 @@ pub fn bench_shield(
 mod tests {
     use super::*;
 
-    /// Every situation is certified, with a late base's queue as without:
-    /// a queue the bench builds wrongly (non-finite, or refused) would drop
-    /// calls from the statuses.
     /// The answers' digest is the answers': the same situations and actions
     /// give the same digest, other actions another.
     #[test]
@@ -273,6 +270,9 @@ mod tests {
         assert_eq!(a.answers_sha256.len(), 64);
     }
 
+    /// Every situation is certified, with a late base's queue as without:
+    /// a queue the bench builds wrongly (non-finite, or refused) would drop
+    /// calls from the statuses.
     #[test]
     fn the_shield_bench_certifies_every_situation_with_a_queue() {
         for pending in [0, 1, 2] {
